@@ -1,0 +1,73 @@
+"""Command line: ``coopctl run EXPERIMENT.toml --out DIR [--set section.key=value ...]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from .spec import ConfigError
+
+__all__ = ["main"]
+
+
+def _progress_bar(desc: str):
+    from tqdm import tqdm
+
+    bar = tqdm(total=100, desc=desc, unit="%", leave=False, disable=not sys.stderr.isatty())
+
+    def update(fraction: float) -> None:
+        bar.n = round(100 * fraction)
+        bar.refresh()
+
+    return bar, update
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from governors import GovernorError
+
+    from .config import load_experiment
+    from .results import write_run
+    from .simulation import simulate
+
+    exp = load_experiment(args.experiment, args.set or ())
+    bar, update = _progress_bar(exp.title or str(args.experiment))
+    try:
+        traj = simulate(exp, progress=update)
+    except GovernorError as exc:
+        bar.close()
+        print(f"coopctl: governor error: {exc}", file=sys.stderr)
+        return 2
+    bar.close()
+    m = write_run(traj, args.out)
+    print(f"wrote {args.out}: ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, "
+          f"max alpha = {m['max_alpha']:.4f} rad, fell = {m['fell']}, violated = {m['violated']}, "
+          f"constraint_violated = {m['constraint_violated']}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``coopctl`` command."""
+    parser = argparse.ArgumentParser(prog="coopctl", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="simulate one experiment file")
+    run.add_argument("experiment", help="experiment TOML file")
+    run.add_argument("--out", required=True, help="output folder")
+    run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                     help="override a key (value parsed as TOML, else a string); repeatable")
+    run.set_defaults(func=_cmd_run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit code (2 for bad input, printed without a traceback)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"coopctl: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

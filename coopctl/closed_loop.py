@@ -1,0 +1,114 @@
+"""The pre-stabilized closed loop as CasADi expressions.
+
+Assembles :mod:`coopctl.model` and :mod:`coopctl.control_laws` into one
+right-hand side ``s_dot = f(s, v, p_model, p_ctrl)`` with ground contact, and
+exposes the symbols so that the integrator, the Jacobians, the constraint set
+and the ``control`` systems all derive from this single expression.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+
+from .control_laws import CONTROLLER_PARAM_NAMES, control_signals
+from .model import (
+    IA,
+    IAD,
+    IB,
+    IBD,
+    II,
+    IX,
+    IXD,
+    MODEL_PARAM_NAMES,
+    STATE,
+    accelerations,
+    as_named,
+    resting_x_acceleration,
+)
+
+__all__ = ["Symbols", "symbols", "closed_loop_rhs", "attitude_relaxation_rate"]
+
+N_STATE = len(STATE)
+N_REF = 2
+N_PM = len(MODEL_PARAM_NAMES)
+N_PC = len(CONTROLLER_PARAM_NAMES)
+
+
+@dataclass(frozen=True)
+class Symbols:
+    """The symbolic closed loop: inputs and the expressions built from them."""
+
+    s: ca.SX
+    v: ca.SX
+    pm: ca.SX
+    pc: ca.SX
+    rhs: ca.SX
+    rhs_free: ca.SX
+    signals: dict
+    mode: ca.SX
+    rhs_modal: ca.SX
+    fast_rate_modal: ca.SX
+    u2_regime: ca.SX
+
+
+def _rhs(s: ca.SX, v: ca.SX, pm: ca.SX, pc: ca.SX, contact: bool,
+         u2_mode: ca.SX | None = None) -> tuple[ca.SX, dict]:
+    sig = control_signals(s, v, pm, pc, u2_mode)
+    x_dd, alpha_dd, beta_dd = accelerations(s, sig["force_x"], sig["torque_alpha"], sig["u2"], pm)
+    alpha_rate = s[IAD]
+    if contact:
+        # resting on the ground: no bounce, lifts off only if the free
+        # acceleration turns the rod away from the ground
+        rest_top = ca.logic_and(s[IA] >= math.pi, alpha_dd >= 0)
+        rest_bottom = ca.logic_and(s[IA] <= 0.0, alpha_dd <= 0)
+        resting = ca.logic_or(rest_top, rest_bottom)
+        x_dd = ca.if_else(resting, resting_x_acceleration(s, sig["force_x"], pm), x_dd)
+        alpha_dd = ca.if_else(resting, 0.0, alpha_dd)
+        alpha_rate = ca.if_else(resting, 0.0, alpha_rate)
+    rhs = ca.vertcat(s[IXD], x_dd, alpha_rate, alpha_dd, s[IBD], beta_dd, sig["integral_rate"])
+    return rhs, sig
+
+
+@functools.lru_cache(maxsize=1)
+def symbols() -> Symbols:
+    """Build (once per process) the symbolic closed loop."""
+    s = ca.SX.sym("s", N_STATE)
+    v = ca.SX.sym("v", N_REF)
+    pm = ca.SX.sym("pm", N_PM)
+    pc = ca.SX.sym("pc", N_PC)
+    rhs, sig = _rhs(s, v, pm, pc, contact=True)
+    rhs_free, _ = _rhs(s, v, pm, pc, contact=False)
+    mode = ca.SX.sym("u2_mode")
+    rhs_modal, _ = _rhs(s, v, pm, pc, contact=True, u2_mode=mode)
+    p = as_named(pm)
+    req = sig["u2_request"]
+    regime = ca.if_else(req > p.tau_max, 1.0, ca.if_else(req < -p.tau_max, -1.0, 0.0))
+    return Symbols(s=s, v=v, pm=pm, pc=pc, rhs=rhs, rhs_free=rhs_free, signals=sig, mode=mode,
+                   rhs_modal=rhs_modal, fast_rate_modal=attitude_relaxation_rate(mode, pm, pc),
+                   u2_regime=regime)
+
+
+def attitude_relaxation_rate(mode: ca.SX, pm: ca.SX, pc: ca.SX) -> ca.SX:
+    """Rate lambda [1/s] of the stiff beta_dot mode in a torque saturation regime.
+
+    Unsaturated (``mode == 0``): ``(k_vbeta + zeta_beta) / I_a`` (about
+    2860 1/s with the paper's values); saturated: ``zeta_beta / I_a``.
+    """
+    p = as_named(pm)
+    k_vbeta = pc[CONTROLLER_PARAM_NAMES.index("k_vbeta")]
+    return ca.if_else(mode == 0, k_vbeta + p.zeta_beta, p.zeta_beta) / p.I_a
+
+
+def closed_loop_rhs() -> ca.Function:
+    """CasADi function ``f(s[7], v[2], pm[14], pc[14]) -> s_dot[7]`` with ground contact."""
+    y = symbols()
+    return ca.Function("closed_loop_rhs", [y.s, y.v, y.pm, y.pc], [y.rhs],
+                       ["s", "v", "pm", "pc"], ["s_dot"])
+
+
+INDEX = {"x": IX, "x_dot": IXD, "alpha": IA, "alpha_dot": IAD, "beta": IB, "beta_dot": IBD,
+         "alpha_integral": II}

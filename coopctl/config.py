@@ -1,0 +1,289 @@
+"""Experiment files: TOML in, a frozen, validated :class:`Experiment` out.
+
+Sections and keys (defaults are the paper's):
+
+- ``[model]``: :class:`coopctl.model.ModelParams`
+- ``[controller]``: :class:`coopctl.control_laws.ControllerParams`
+- ``[initial]``: :class:`InitialState`
+- ``[reference]``: :class:`Reference` (the desired set-point)
+- ``[governor]``: :class:`GovernorConfig`; each kind's own keys go in
+  ``[governor.<kind>]`` and ``[governor.prediction_model]`` overrides model
+  keys for the governor's prediction
+- ``[constraints]``: :class:`coopctl.constraints.ConstraintConfig`
+- ``[simulation]``: :class:`SimulationConfig`
+
+Unknown sections or keys, wrong types and out-of-range values raise
+:class:`coopctl.spec.ConfigError` naming the key and its allowed range.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import tomli_w
+
+from .constraints import ConstraintConfig
+from .control_laws import ControllerParams
+from .model import ModelParams
+from .spec import ConfigError, from_mapping, param, to_mapping, validate
+
+__all__ = [
+    "Experiment", "InitialState", "Reference", "GovernorConfig", "SimulationConfig",
+    "load_experiment", "parse_experiment", "apply_overrides", "parse_set", "dump_experiment",
+]
+
+SECTIONS = ("title", "model", "controller", "initial", "reference", "governor", "constraints",
+            "simulation")
+
+
+@dataclasses.dataclass(frozen=True)
+class InitialState:
+    """The ``[initial]`` section: the initial state, defaults from section "Simulations"."""
+
+    x: float = param(0.0, "object position", unit="m")
+    x_dot: float = param(0.0, "object velocity", unit="m/s")
+    alpha: float = param(math.pi / 2, "object inclination, in [0, pi]", unit="rad", ge=0, le=math.pi)
+    alpha_dot: float = param(0.0, "inclination rate", unit="rad/s")
+    beta: float = param(math.pi / 2, "UAV attitude", unit="rad", ge=-2 * math.pi, le=2 * math.pi)
+    beta_dot: float = param(0.0, "UAV attitude rate", unit="rad/s")
+
+    def __post_init__(self) -> None:
+        validate(self, "initial")
+
+    def vector(self) -> Any:
+        """The closed-loop initial state, shape (7,) (integral state 0)."""
+        import numpy as np
+
+        return np.array([self.x, self.x_dot, self.alpha, self.alpha_dot, self.beta, self.beta_dot, 0.0])
+
+
+@dataclasses.dataclass(frozen=True)
+class Reference:
+    """The ``[reference]`` section: the desired set-point (x_d, alpha_d)."""
+
+    x: float = param(0.5, "desired object position x_d", unit="m")
+    alpha: float = param(3 * math.pi / 4, "desired inclination alpha_d, in [0, pi]", unit="rad",
+                         ge=0, le=math.pi)
+
+    def __post_init__(self) -> None:
+        validate(self, "reference")
+
+    def vector(self) -> Any:
+        """(x_d [m], alpha_d [rad]), shape (2,)."""
+        import numpy as np
+
+        return np.array([self.x, self.alpha])
+
+
+@dataclasses.dataclass(frozen=True)
+class GovernorConfig:
+    """The ``[governor]`` section.
+
+    ``options`` holds the validated option records of every ``[governor.<kind>]``
+    sub-table present (by kind name); ``prediction_model`` the governor's own
+    model (``None``: the plant's).
+    """
+
+    kind: str = param("none", "governor name in the registry, or 'package.module:ClassName'")
+    period: float = param(0.2, "governor period t_s", unit="s", gt=0)
+    horizon: float = param(15.0, "prediction horizon t_h", unit="s", gt=0)
+    prediction_step: float = param(0.01, "integrator step of the governor's predictions",
+                                   unit="s", gt=0, le=0.05)
+    options: Mapping[str, Any] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
+    prediction_model: ModelParams | None = None
+
+    def __post_init__(self) -> None:
+        validate(self, "governor")
+        if self.horizon < self.period:
+            raise ConfigError(f"governor.horizon = {self.horizon!r} s is shorter than governor.period = "
+                              f"{self.period!r} s; allowed [period, inf) s")
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+
+@dataclasses.dataclass(frozen=True)
+class SimulationConfig:
+    """The ``[simulation]`` section."""
+
+    duration: float = param(30.0, "simulated time", unit="s", gt=0)
+    output_step: float = param(0.01, "time step of trajectory.csv", unit="s", gt=0)
+    step: float = param(0.005, "integrator step (the fine grid of constraint checks and metrics)",
+                        unit="s", gt=0, le=0.02)
+
+    def __post_init__(self) -> None:
+        validate(self, "simulation")
+        _check_multiple("simulation.output_step", self.output_step, "simulation.step", self.step)
+        _check_multiple("simulation.duration", self.duration, "simulation.output_step", self.output_step)
+
+
+def _check_multiple(name: str, value: float, base_name: str, base: float) -> None:
+    ratio = value / base
+    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+        raise ConfigError(f"{name} = {value!r} s must be a whole multiple of {base_name} = {base!r} s")
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """A fully resolved experiment."""
+
+    title: str = ""
+    model: ModelParams = dataclasses.field(default_factory=ModelParams)
+    controller: ControllerParams = dataclasses.field(default_factory=ControllerParams)
+    initial: InitialState = dataclasses.field(default_factory=InitialState)
+    reference: Reference = dataclasses.field(default_factory=Reference)
+    governor: GovernorConfig = dataclasses.field(default_factory=GovernorConfig)
+    constraints: ConstraintConfig = dataclasses.field(default_factory=ConstraintConfig)
+    simulation: SimulationConfig = dataclasses.field(default_factory=SimulationConfig)
+
+    def __post_init__(self) -> None:
+        if self.governor.kind != "none":
+            _check_multiple("governor.period", self.governor.period, "simulation.step", self.simulation.step)
+            _check_multiple("governor.period", self.governor.period, "governor.prediction_step",
+                            self.governor.prediction_step)
+
+    @property
+    def prediction_model(self) -> ModelParams:
+        """The governor's prediction model (the plant unless overridden)."""
+        return self.governor.prediction_model or self.model
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved experiment as plain TOML-able data."""
+        gov = self.governor
+        governor = {"kind": gov.kind, "period": gov.period, "horizon": gov.horizon,
+                    "prediction_step": gov.prediction_step}
+        for kind, opts in gov.options.items():
+            governor[kind] = to_mapping(opts)
+        if gov.prediction_model is not None:
+            governor["prediction_model"] = to_mapping(gov.prediction_model)
+        out = {"title": self.title} if self.title else {}
+        out.update({
+            "model": to_mapping(self.model), "controller": to_mapping(self.controller),
+            "initial": to_mapping(self.initial), "reference": to_mapping(self.reference),
+            "governor": governor, "constraints": to_mapping(self.constraints),
+            "simulation": to_mapping(self.simulation),
+        })
+        return out
+
+
+def _governor_from_table(table: Mapping[str, Any] | None, model: ModelParams) -> GovernorConfig:
+    from governors import options_class, resolve_kind
+
+    table = dict(table or {})
+    if not isinstance(table, dict):
+        raise ConfigError("[governor] must be a table")
+    sub = {k: v for k, v in table.items() if isinstance(v, dict)}
+    flat = {k: v for k, v in table.items() if not isinstance(v, dict)}
+    pred = sub.pop("prediction_model", None)
+    prediction_model = from_mapping(ModelParams, pred, "governor.prediction_model",
+                                    **to_mapping(model)) if pred is not None else None
+    known = {f.name for f in dataclasses.fields(GovernorConfig) if f.name not in ("options", "prediction_model")}
+    unknown = sorted(set(flat) - known)
+    if unknown:
+        raise ConfigError(f"unknown key governor.{unknown[0]}; known keys of [governor]: "
+                          f"{', '.join(sorted(known | {'prediction_model', '<kind>'}))}")
+    kind = flat.get("kind", "none")
+    if not isinstance(kind, str):
+        raise ConfigError(f"governor.kind: expected a string, got {kind!r}")
+    resolve_kind(kind)  # raises, listing the known kinds
+    options = {}
+    for name, opts in sub.items():
+        cls = options_class(name)
+        options[name] = from_mapping(cls, opts, f"governor.{name}")
+    return GovernorConfig(**flat, options=options, prediction_model=prediction_model)
+
+
+def parse_experiment(data: Mapping[str, Any]) -> Experiment:
+    """Build an :class:`Experiment` from parsed TOML data.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown section or key, a wrong type, an out-of-range value or an
+        inconsistent combination (each message names the key).
+    """
+    unknown = sorted(set(data) - set(SECTIONS))
+    if unknown:
+        raise ConfigError(f"unknown section [{unknown[0]}]; known sections: {', '.join(SECTIONS)}")
+    for name in SECTIONS[1:]:
+        if name in data and not isinstance(data[name], dict):
+            raise ConfigError(f"[{name}] must be a table, got {type(data[name]).__name__}")
+    title = data.get("title", "")
+    if not isinstance(title, str):
+        raise ConfigError(f"title: expected a string, got {title!r}")
+    model = from_mapping(ModelParams, data.get("model"), "model")
+    return Experiment(
+        title=title,
+        model=model,
+        controller=from_mapping(ControllerParams, data.get("controller"), "controller"),
+        initial=from_mapping(InitialState, data.get("initial"), "initial"),
+        reference=from_mapping(Reference, data.get("reference"), "reference"),
+        governor=_governor_from_table(data.get("governor"), model),
+        constraints=from_mapping(ConstraintConfig, data.get("constraints"), "constraints"),
+        simulation=from_mapping(SimulationConfig, data.get("simulation"), "simulation"),
+    )
+
+
+def parse_set(assignment: str) -> tuple[list[str], Any]:
+    """Parse one ``section.key=value`` override; the value is TOML, else a string.
+
+    Returns
+    -------
+    path, value
+        The dotted key split into parts, and the parsed value.
+    """
+    if "=" not in assignment:
+        raise ConfigError(f"--set {assignment!r}: expected section.key=value")
+    key, raw = assignment.split("=", 1)
+    path = [p.strip() for p in key.strip().split(".")]
+    if len(path) < 2 or not all(path):
+        raise ConfigError(f"--set {assignment!r}: the key must be section.key (e.g. model.T_max)")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return path, value
+
+
+def apply_overrides(data: Mapping[str, Any], assignments: Sequence[str] | Mapping[str, Any]) -> dict[str, Any]:
+    """Return a deep copy of TOML data with ``section.key=value`` overrides applied."""
+    out = copy.deepcopy(dict(data))
+    items = (assignments.items() if isinstance(assignments, Mapping)
+             else (parse_set(a) for a in assignments))
+    for path, value in items:
+        if isinstance(path, str):
+            path = path.split(".")
+        node = out
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"cannot set {'.'.join(path)}: {part} is not a table")
+        node[path[-1]] = value
+    return out
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file, turning syntax errors into :class:`ConfigError`."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"experiment file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+
+
+def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experiment:
+    """Load and validate an experiment file, with optional ``section.key=value`` overrides."""
+    return parse_experiment(apply_overrides(read_toml(path), overrides))
+
+
+def dump_experiment(exp: Experiment) -> str:
+    """The fully resolved experiment as TOML text."""
+    return tomli_w.dumps(exp.to_dict())

@@ -1,0 +1,162 @@
+"""The explicit constraint set shared by governors, metrics and tests.
+
+Each constraint is a margin ``g_i(s, v) >= 0``; the margins are CasADi
+expressions of the closed loop, so the compiled rollouts evaluate them on
+every integrator step (the fine grid).  Margins are in rad for the angle
+bounds, in m for the position bounds, and relative (fraction of the limit)
+for the force bounds.  A disabled constraint reads as :data:`DISABLED`.
+
+Default set (see the README): ``alpha`` in ``[alpha_min + 0.02, alpha_max - 0.02]``
+rad and ``|f_t| <= (1 - 0.02) T_max L``.  The alpha margin keeps the governed
+loop off alpha_max, where the feedforward loop under a saturated thrust has an
+equilibrium and a margin-free governor stalls; the f_t bound keeps the
+outer-loop request inside what the thrust can deliver.  Both margins stay
+below what the paper's RG case leaves (0.068 rad and 6 % at alpha_d = 3 pi/4
+with T_max = 0.85 N).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+
+from .equilibria import attainable_interval
+from .model import IA, IX, ModelParams
+from .spec import ConfigError, param, validate
+
+__all__ = ["ConstraintConfig", "ConstraintSet", "CONSTRAINT_NAMES", "DISABLED", "margins_expr"]
+
+CONSTRAINT_NAMES = (
+    "alpha_upper", "alpha_lower", "tangential_force", "thrust_request",
+    "torque_request", "force_request", "x_upper", "x_lower",
+)
+"""Names of the margins, in the order of the margin vector."""
+DISABLED = 1.0e3
+"""Value a disabled margin takes."""
+N_CONSTRAINTS = len(CONSTRAINT_NAMES)
+N_PK = 5 + N_CONSTRAINTS
+
+
+@dataclasses.dataclass(frozen=True)
+class ConstraintConfig:
+    """The ``[constraints]`` section."""
+
+    alpha_bounds: bool = param(True, "keep alpha in [alpha_min + alpha_margin, alpha_max - alpha_margin]")
+    alpha_margin: float = param(0.02, "tightening of the attainable alpha interval", unit="rad", ge=0)
+    tangential_force: bool = param(True, "keep |f_t| <= (1 - tangential_margin) T_max L")
+    tangential_margin: float = param(0.02, "relative tightening of the tangential force bound",
+                                     ge=0, lt=1)
+    input_requests: bool = param(False, "keep the unsaturated thrust, torque and force requests "
+                                        "within the saturations (1)")
+    x_bounds: bool = param(False, "keep x in [x_min, x_max]")
+    x_min: float = param(-10.0, "lower bound on x", unit="m")
+    x_max: float = param(10.0, "upper bound on x", unit="m")
+
+    def __post_init__(self) -> None:
+        validate(self, "constraints")
+        if not self.x_min < self.x_max:
+            raise ConfigError(f"constraints.x_min = {self.x_min!r} must be below constraints.x_max = "
+                              f"{self.x_max!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ConstraintSet:
+    """The constraint set resolved for one plant: bounds as numbers.
+
+    Attributes
+    ----------
+    alpha_lo, alpha_hi
+        Tightened inclination bounds [rad].
+    f_t_limit
+        Bound on |f_t| [N m].
+    enabled
+        Which margins are active, shape (8,), in :data:`CONSTRAINT_NAMES` order.
+    """
+
+    config: ConstraintConfig
+    alpha_lo: float
+    alpha_hi: float
+    f_t_limit: float
+    x_lo: float
+    x_hi: float
+    enabled: tuple[bool, ...]
+
+    @classmethod
+    def build(cls, config: ConstraintConfig, model: ModelParams) -> ConstraintSet:
+        """Resolve ``config`` for the plant ``model``.
+
+        Raises
+        ------
+        ConfigError
+            If the margin leaves an empty alpha interval.
+        """
+        lo, hi = attainable_interval(model)
+        m = config.alpha_margin
+        if lo + m >= hi - m:
+            raise ConfigError(f"constraints.alpha_margin = {m!r} rad leaves no admissible alpha: "
+                              f"allowed [0, {(hi - lo) / 2:.6g}) rad for this T_max")
+        req = config.input_requests
+        enabled = (config.alpha_bounds, config.alpha_bounds, config.tangential_force,
+                   req, req, req, config.x_bounds, config.x_bounds)
+        return cls(config=config, alpha_lo=lo + m, alpha_hi=hi - m,
+                   f_t_limit=(1.0 - config.tangential_margin) * model.T_max * model.L,
+                   x_lo=config.x_min, x_hi=config.x_max, enabled=enabled)
+
+    def vector(self) -> np.ndarray:
+        """Constraint parameter vector passed to the compiled rollouts, shape (13,)."""
+        return np.array([self.alpha_lo, self.alpha_hi, self.f_t_limit, self.x_lo, self.x_hi,
+                         *map(float, self.enabled)])
+
+    def admissible_reference_alpha(self) -> tuple[float, float]:
+        """Steady-state admissible interval for the reference inclination [rad]."""
+        if self.config.alpha_bounds:
+            return self.alpha_lo, self.alpha_hi
+        return self.alpha_lo - self.config.alpha_margin, self.alpha_hi + self.config.alpha_margin
+
+    def project_reference(self, r: np.ndarray) -> np.ndarray:
+        """Clip a desired reference onto the steady-state admissible set, shape (2,)."""
+        lo, hi = self.admissible_reference_alpha()
+        out = np.array(r, dtype=float)
+        out[1] = min(max(out[1], lo), hi)
+        if self.config.x_bounds:
+            out[0] = min(max(out[0], self.x_lo), self.x_hi)
+        return out
+
+    def x_vector_bounds(self) -> tuple[float, float]:
+        """x bounds [m] (infinite when disabled)."""
+        if self.config.x_bounds:
+            return self.x_lo, self.x_hi
+        return -np.inf, np.inf
+
+
+def margins_expr(s: ca.SX, signals: dict, pm: ca.SX, pk: ca.SX) -> ca.SX:
+    """Symbolic margin vector, shape (8,), in :data:`CONSTRAINT_NAMES` order.
+
+    Parameters
+    ----------
+    s
+        State, shape (7,).
+    signals
+        Output of :func:`coopctl.control_laws.control_signals` at ``s``.
+    pm
+        Plant parameter vector (for the saturation levels).
+    pk
+        Constraint vector of :meth:`ConstraintSet.vector`, shape (13,).
+    """
+    from .model import as_named
+
+    p = as_named(pm)
+    ratio = signals["thrust_ratio"]
+    raw = [
+        pk[1] - s[IA],
+        s[IA] - pk[0],
+        1.0 - ca.fabs(signals["f_t"]) / pk[2],
+        ca.fmin(ratio, 1.0 - ratio),
+        1.0 - ca.fabs(signals["u2_request"]) / p.tau_max,
+        1.0 - ca.fabs(signals["u3_request"]) / p.F_max,
+        pk[4] - s[IX],
+        s[IX] - pk[3],
+    ]
+    return ca.vertcat(*[ca.if_else(pk[5 + i] > 0.5, g, DISABLED) for i, g in enumerate(raw)])

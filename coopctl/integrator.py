@@ -1,0 +1,384 @@
+"""Stiff-aware fixed-step integration of the closed loop, compiled once.
+
+The inner attitude loop is stiff: ``beta_dot`` relaxes at about 2860 1/s
+while every other mode is slower than about 10 1/s.  The scheme is a
+second-order exponential Runge-Kutta method (ETD2RK of Cox and Matthews) with
+the linear part ``-lambda beta_dot`` of the beta equation treated exactly
+(lambda by saturation regime, frozen over the step, see
+:func:`coopctl.closed_loop.attitude_relaxation_rate`) and Heun's method on the
+other states.  It is L-stable in the stiff mode, so steps of a few ms are
+accurate where explicit schemes need less than 1 ms.  Ground contact is a
+projection after each stage (no bounce).
+
+The step is a CasADi expression of the single closed-loop model.  It is
+generated to C together with a small driver loop (``coop_rollout``) that runs
+a whole rollout in one call, keeps the running minimum of the constraint
+margins and can stop at the first violation.  The shared library is compiled
+once per machine and cached (``$COOPCTL_CACHE``, default
+``~/.cache/coopctl``); parameters are inputs, so new parameter values never
+recompile.  Without a C compiler the same step runs on CasADi's virtual
+machine (slower, same numbers up to rounding).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .closed_loop import N_PC, N_PM, N_REF, N_STATE, symbols
+from .constraints import N_CONSTRAINTS, N_PK, margins_expr
+from .model import IA, IAD, IB, IBD
+
+__all__ = ["step_function", "Rollout", "RolloutResult", "compiled_backend"]
+
+
+SUBSTEPS = 16
+"""Substeps of a step in which the torque saturation regime changes."""
+
+
+def _project(s: ca.SX) -> ca.SX:
+    """Ground contact: clamp alpha to [0, pi]; an impact kills the inward velocity."""
+    alpha, alpha_dot = s[IA], s[IAD]
+    over = alpha > math.pi
+    under = alpha < 0.0
+    new_alpha = ca.if_else(over, math.pi, ca.if_else(under, 0.0, alpha))
+    new_rate = ca.if_else(over, ca.fmin(alpha_dot, 0.0), ca.if_else(under, ca.fmax(alpha_dot, 0.0), alpha_dot))
+    out = ca.SX(s)
+    out[IA] = new_alpha
+    out[IAD] = new_rate
+    return out
+
+
+def _phi(x: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """phi_1, phi_2, phi_3 of exponential integrators at -x (x = lambda h >= 0)."""
+    small = x < 1e-2
+    xs = ca.if_else(small, 1.0, x)
+    E = ca.exp(-x)
+    phi1 = ca.if_else(small, 1 - x / 2 + x**2 / 6 - x**3 / 24, (1 - E) / xs)
+    phi2 = ca.if_else(small, 0.5 - x / 6 + x**2 / 24 - x**3 / 120, (1 - phi1) / xs)
+    phi3 = ca.if_else(small, 1 / 6 - x / 24 + x**2 / 120 - x**3 / 720, (0.5 - phi2) / xs)
+    return phi1, phi2, phi3
+
+
+@functools.lru_cache(maxsize=1)
+def step_function() -> ca.Function:
+    """One ETD2RK step: ``(s, v, pm, pc, pk, h) -> (s_next[7], margins[8], switched)``.
+
+    ``switched`` is 1 when the torque saturation regime at the end of the step
+    differs from the one the step assumed; the driver then redoes that step in
+    :data:`SUBSTEPS` substeps, so the regime change is located to h / SUBSTEPS.
+    """
+    y = symbols()
+    h = ca.SX.sym("h")
+    pk = ca.SX.sym("pk", N_PK)
+    # the torque saturation regime is decided once per step, at its start, so
+    # that both stages share one linear part (a regime change between stages
+    # would put the stiff term on the explicit side)
+    regime = ca.Function("regime", [y.s, y.v, y.pm, y.pc], [y.u2_regime])
+    f = ca.Function("f", [y.s, y.v, y.pm, y.pc, y.mode], [y.rhs_modal, y.fast_rate_modal])
+
+    s0 = ca.SX.sym("s0", N_STATE)
+    mode = regime(s0, y.v, y.pm, y.pc)
+    f0, lam = f(s0, y.v, y.pm, y.pc, mode)
+    phi1, phi2, phi3 = _phi(lam * h)
+    n0 = f0[IBD] + lam * s0[IBD]
+
+    # predictor: exact for N frozen at n0, Euler on the slow states
+    a = s0 + h * f0
+    a[IBD] = (1 - lam * h * phi1) * s0[IBD] + h * phi1 * n0
+    a[IB] = s0[IB] + h * phi1 * s0[IBD] + h**2 * phi2 * n0
+    a = _project(a)
+    f1, _ = f(a, y.v, y.pm, y.pc, mode)
+    n1 = f1[IBD] + lam * a[IBD]
+    # corrector: Heun on the slow states; for (beta, beta_dot) the exact
+    # solution with N linear in time over the step (ETD2RK), which keeps
+    # beta second order when beta_dot sits on its slow manifold
+    s1 = s0 + 0.5 * h * (f0 + f1)
+    s1[IBD] = a[IBD] + h * phi2 * (n1 - n0)
+    s1[IB] = a[IB] + h**2 * phi3 * (n1 - n0)
+    s1 = _project(s1)
+
+    margins = margins_expr(y.s, y.signals, y.pm, pk)
+    g = ca.Function("g", [y.s, y.v, y.pm, y.pc, pk], [margins])(s1, y.v, y.pm, y.pc, pk)
+    switched = regime(s1, y.v, y.pm, y.pc) != mode
+    s1, g, switched = ca.cse([s1, g, switched])
+    return ca.Function("coop_step", [s0, y.v, y.pm, y.pc, pk, h], [s1, g, switched],
+                       ["s", "v", "pm", "pc", "pk", "h"], ["s_next", "margins", "switched"])
+
+
+_DRIVER = r"""
+#include <stdlib.h>
+#include <string.h>
+
+static casadi_real coop_w[COOP_SZ_W];
+static casadi_int coop_iw[COOP_SZ_IW + 1];
+
+/* one step of length h; redone in COOP_SUB substeps when the torque
+   saturation regime changes inside it */
+static void coop_advance(const double* s, const double* v, const double* pm, const double* pc,
+                         const double* pk, double h, double* sn, double* g) {
+  const casadi_real* arg[COOP_SZ_ARG];
+  casadi_real* res[COOP_SZ_RES];
+  double sw, hs = h / COOP_SUB, tmp[COOP_NS];
+  int j;
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk; arg[5] = &h;
+  res[0] = sn; res[1] = g; res[2] = &sw;
+  coop_step(arg, res, coop_iw, coop_w, 0);
+  if (sw == 0.0) return;
+  memcpy(tmp, s, sizeof(tmp));
+  arg[0] = tmp; arg[5] = &hs;
+  for (j = 0; j < COOP_SUB; ++j) {
+    coop_step(arg, res, coop_iw, coop_w, 0);
+    memcpy(tmp, sn, sizeof(tmp));
+  }
+}
+
+/* Runs n_steps steps from s0 with the reference v held.  Writes the states
+   and margins of every step when S_out / G_out are not NULL, the running
+   minimum of the margins into gmin, the last state into s_end.  With
+   stop_on_violation, stops after the first step with a negative margin.
+   Returns the number of steps taken. */
+int coop_rollout(const double* s0, const double* v, const double* pm, const double* pc,
+                 const double* pk, double h, int n_steps, double* S_out, double* G_out,
+                 double* gmin, double* s_end, int stop_on_violation) {
+  double s[COOP_NS], sn[COOP_NS], g[COOP_NG];
+  int k, i, violated;
+  memcpy(s, s0, sizeof(s));
+  for (i = 0; i < COOP_NG; ++i) gmin[i] = 1e300;
+  for (k = 0; k < n_steps; ++k) {
+    coop_advance(s, v, pm, pc, pk, h, sn, g);
+    memcpy(s, sn, sizeof(s));
+    violated = 0;
+    for (i = 0; i < COOP_NG; ++i) {
+      if (g[i] < gmin[i]) gmin[i] = g[i];
+      if (g[i] < 0) violated = 1;
+    }
+    if (S_out) memcpy(S_out + (size_t)k * COOP_NS, s, sizeof(s));
+    if (G_out) memcpy(G_out + (size_t)k * COOP_NG, g, sizeof(g));
+    if (violated && stop_on_violation) { ++k; break; }
+  }
+  memcpy(s_end, s, sizeof(s));
+  return k;
+}
+"""
+
+
+_CFLAGS = ("-O2", "-fPIC", "-shared")
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("COOPCTL_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "coopctl")
+    path = Path(root)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _generate_source() -> str:
+    fun = step_function()
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
+        cg.add(fun)
+        cwd = os.getcwd()
+        os.chdir(tmp)
+        try:
+            cg.generate()
+        finally:
+            os.chdir(cwd)
+        source = Path(tmp, "coop_step.c").read_text()
+    sz_arg, sz_res, sz_iw, sz_w = fun.sz_arg(), fun.sz_res(), fun.sz_iw(), fun.sz_w()
+    defines = (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n"
+               f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
+               f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"
+               f"#define COOP_SUB {SUBSTEPS}\n")
+    return source + "\n" + defines + _DRIVER
+
+
+def _compile(source: str) -> Path | None:
+    digest = hashlib.sha256((source + ca.__version__ + " ".join(_CFLAGS)).encode()).hexdigest()[:16]
+    target = _cache_dir() / f"coop_step_{digest}.so"
+    if target.exists():
+        return target
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp, "coop_step.c")
+        src.write_text(source)
+        out = Path(tmp, target.name)
+        cmd = [cc, *_CFLAGS, "-o", str(out), str(src), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            warnings.warn(f"compiling the rollout failed, using CasADi's VM: {proc.stderr[:500]}",
+                          RuntimeWarning, stacklevel=3)
+            return None
+        # atomic publish, so that parallel processes never load a half-written file
+        tmp_target = target.with_suffix(f".{os.getpid()}.tmp")
+        shutil.copyfile(out, tmp_target)
+        os.replace(tmp_target, target)
+    return target
+
+
+@dataclass
+class _Native:
+    lib: ctypes.CDLL
+    fn: object
+
+
+@functools.lru_cache(maxsize=1)
+def _native() -> _Native | None:
+    if os.environ.get("COOPCTL_BACKEND", "").lower() == "casadi":
+        return None
+    path = _compile(_generate_source())
+    if path is None:
+        return None
+    lib = ctypes.CDLL(str(path))
+    fn = lib.coop_rollout
+    dp = ctypes.POINTER(ctypes.c_double)
+    fn.argtypes = [dp, dp, dp, dp, dp, ctypes.c_double, ctypes.c_int, dp, dp, dp, dp, ctypes.c_int]
+    fn.restype = ctypes.c_int
+    return _Native(lib=lib, fn=fn)
+
+
+def compiled_backend() -> str:
+    """``"native"`` when the compiled C rollout is in use, else ``"casadi"``."""
+    return "native" if _native() is not None else "casadi"
+
+
+def warm_up() -> float:
+    """Build (or load from cache) the compiled rollout; return the seconds it took."""
+    import time
+
+    t0 = time.perf_counter()
+    _native()
+    step_function()
+    return time.perf_counter() - t0
+
+
+@dataclass
+class RolloutResult:
+    """Result of one rollout.
+
+    Attributes
+    ----------
+    steps
+        Steps taken (fewer than asked when stopped at a violation).
+    s_end
+        Last state, shape (7,).
+    min_margins
+        Running minimum of each margin, shape (8,).
+    states, margins
+        Per-step states (steps, 7) and margins (steps, 8) when recorded.
+    """
+
+    steps: int
+    s_end: np.ndarray
+    min_margins: np.ndarray
+    states: np.ndarray | None = None
+    margins: np.ndarray | None = None
+
+    @property
+    def admissible(self) -> bool:
+        """True when no margin went negative."""
+        return bool(np.all(self.min_margins >= 0.0))
+
+
+def _ptr(a: np.ndarray) -> ctypes._Pointer:
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+class Rollout:
+    """A compiled closed-loop rollout for fixed parameter vectors.
+
+    Parameters
+    ----------
+    pm, pc, pk
+        Plant (14,), controller (14,) and constraint (13,) parameter vectors.
+    h
+        Integrator step [s].
+    """
+
+    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray, h: float) -> None:
+        self.pm = np.ascontiguousarray(pm, dtype=float)
+        self.pc = np.ascontiguousarray(pc, dtype=float)
+        self.pk = np.ascontiguousarray(pk, dtype=float)
+        if self.pm.shape != (N_PM,) or self.pc.shape != (N_PC,) or self.pk.shape != (N_PK,):
+            raise ValueError("parameter vectors have the wrong shapes")
+        if not h > 0:
+            raise ValueError(f"integrator step h = {h!r} s must be > 0")
+        self.h = float(h)
+        self._native = _native()
+        self._step = None if self._native is not None else step_function()
+        self._gmin = np.empty(N_CONSTRAINTS)
+        self._s_end = np.empty(N_STATE)
+
+    def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, record: bool = False,
+            stop_on_violation: bool = False) -> RolloutResult:
+        """Integrate ``n_steps`` steps from ``s0`` with the applied reference ``v`` held.
+
+        Parameters
+        ----------
+        s0
+            Initial state, shape (7,).
+        v
+            Applied reference (x_a [m], alpha_a [rad]), shape (2,).
+        n_steps
+            Number of steps of length ``h``.
+        record
+            Return the per-step states and margins.
+        stop_on_violation
+            Stop after the first step with a negative margin.
+        """
+        s0 = np.ascontiguousarray(s0, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        if s0.shape != (N_STATE,) or v.shape != (N_REF,):
+            raise ValueError(f"s0 must have shape (7,) and v shape (2,), got {s0.shape}, {v.shape}")
+        n_steps = int(n_steps)
+        if self._native is not None:
+            S = np.empty((n_steps, N_STATE)) if record else None
+            G = np.empty((n_steps, N_CONSTRAINTS)) if record else None
+            null = ctypes.POINTER(ctypes.c_double)()
+            k = self._native.fn(_ptr(s0), _ptr(v), _ptr(self.pm), _ptr(self.pc), _ptr(self.pk),
+                                self.h, n_steps, _ptr(S) if record else null,
+                                _ptr(G) if record else null, _ptr(self._gmin), _ptr(self._s_end),
+                                int(stop_on_violation))
+            if record:
+                S, G = S[:k], G[:k]
+            return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
+        return self._run_vm(s0, v, n_steps, record, stop_on_violation)
+
+    def _run_vm(self, s0: np.ndarray, v: np.ndarray, n_steps: int, record: bool,
+                stop_on_violation: bool) -> RolloutResult:
+        s = s0
+        gmin = np.full(N_CONSTRAINTS, 1e300)
+        S, G = [], []
+        done = 0
+        for _ in range(n_steps):
+            done += 1
+            s_next, g, switched = self._step(s, v, self.pm, self.pc, self.pk, self.h)
+            if float(switched):
+                s_next = s
+                for _ in range(SUBSTEPS):
+                    s_next, g, _ = self._step(s_next, v, self.pm, self.pc, self.pk, self.h / SUBSTEPS)
+            s = np.asarray(s_next).ravel()
+            g = np.asarray(g).ravel()
+            gmin = np.minimum(gmin, g)
+            if record:
+                S.append(s)
+                G.append(g)
+            if stop_on_violation and np.any(g < 0):
+                break
+        return RolloutResult(done, s.copy(), gmin,
+                             np.array(S).reshape(-1, N_STATE) if record else None,
+                             np.array(G).reshape(-1, N_CONSTRAINTS) if record else None)

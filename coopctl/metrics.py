@@ -1,0 +1,118 @@
+"""Metrics of a run, on the fine grid.
+
+ISE and IAE of the alpha error against the desired alpha_d (trapezoidal
+rule), extremes of alpha, violation of the physical limits
+[alpha_min, alpha_max] (no margin), fall, final errors, settling time, the
+governed run against the constraint set, and governor timing.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .constraints import CONSTRAINT_NAMES, DISABLED
+from .equilibria import attainable_interval
+from .model import IA, IX
+
+__all__ = ["compute_metrics", "settling_time", "version_info"]
+
+SETTLE_ALPHA = 0.01
+"""Settling band on alpha [rad]."""
+SETTLE_X = 0.01
+"""Settling band on x [m]."""
+GROUND_TOL = 1e-9
+
+
+def settling_time(t: np.ndarray, alpha: np.ndarray, x: np.ndarray, alpha_d: float, x_d: float) -> float | None:
+    """First time [s] after which |alpha - alpha_d| < 0.01 rad and |x - x_d| < 0.01 m stay true.
+
+    Returns ``None`` if the run ends outside the band.
+    """
+    inside = (np.abs(alpha - alpha_d) < SETTLE_ALPHA) & (np.abs(x - x_d) < SETTLE_X)
+    if not inside[-1]:
+        return None
+    outside = np.flatnonzero(~inside)
+    return float(t[0] if outside.size == 0 else t[outside[-1] + 1])
+
+
+def _trapz(y: np.ndarray, t: np.ndarray) -> float:
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def version_info() -> dict[str, Any]:
+    """coopctl version and, where known, the git commit of the source tree."""
+    from . import __version__
+
+    info: dict[str, Any] = {"coopctl_version": __version__, "git_commit": None}
+    try:
+        root = Path(__file__).resolve().parent.parent
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5)
+        if out.returncode == 0:
+            info["git_commit"] = out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return info
+
+
+def compute_metrics(traj) -> dict[str, Any]:
+    """Metrics of a :class:`coopctl.simulation.Trajectory` as a JSON-able dict."""
+    exp = traj.experiment
+    t, S = traj.t, traj.states
+    alpha, x = S[:, IA], S[:, IX]
+    x_d, alpha_d = float(traj.desired[0]), float(traj.desired[1])
+    err = alpha - alpha_d
+    a_min, a_max = attainable_interval(exp.model)
+    over = np.maximum(alpha - a_max, 0.0)
+    under = np.maximum(a_min - alpha, 0.0)
+    max_violation = float(max(over.max(), under.max()))
+    fell = bool(np.any(alpha >= math.pi - GROUND_TOL) or np.any(alpha <= GROUND_TOL))
+    enabled = traj.margins < DISABLED * 0.5
+    per = {}
+    for i, name in enumerate(CONSTRAINT_NAMES):
+        if enabled[:, i].any():
+            per[name] = float(traj.margins[:, i].min())
+    min_margin = min(per.values()) if per else None
+    m: dict[str, Any] = {
+        "ise_alpha": _trapz(err**2, t),
+        "iae_alpha": _trapz(np.abs(err), t),
+        "max_alpha": float(alpha.max()),
+        "min_alpha": float(alpha.min()),
+        "alpha_min": a_min,
+        "alpha_max": a_max,
+        "final_x": float(x[-1]),
+        "final_alpha": float(alpha[-1]),
+        "final_error_x": float(x[-1] - x_d),
+        "final_error_alpha": float(alpha[-1] - alpha_d),
+        "settling_time": settling_time(t, alpha, x, alpha_d, x_d),
+        "fell": fell,
+        "violated": max_violation > 0.0,
+        "max_violation": max_violation,
+        "constraint_violated": bool(min_margin is not None and min_margin < 0.0),
+        "min_constraint_margin": min_margin,
+        "min_margins": per,
+        "fine_step_s": float(t[1] - t[0]) if len(t) > 1 else None,
+        "governor": exp.governor.kind,
+        "wall_s": traj.wall_s,
+    }
+    if exp.governor.kind != "none":
+        times = np.array([u[1] for u in traj.updates]) if traj.updates else np.zeros(1)
+        rollouts = np.array([u[2] for u in traj.updates]) if traj.updates else np.zeros(1)
+        events = [e for u in traj.updates for e in u[4]]
+        m.update({
+            "governor_updates": len(traj.updates),
+            "governor_update_mean_s": float(times.mean()),
+            "governor_update_max_s": float(times.max()),
+            "governor_rollouts_mean": float(rollouts.mean()),
+            "governor_rollouts_max": int(rollouts.max()),
+            "inadmissible_events": events.count("inadmissible_hold"),
+            "projected_reference_events": events.count("projected_reference"),
+            "rejected_references": events.count("rejected_reference"),
+        })
+    m.update(version_info())
+    return m

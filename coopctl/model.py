@@ -1,0 +1,231 @@
+"""The UAV-UGV-rod model, written once.
+
+Physical parameters (:class:`ModelParams`) and the Euler-Lagrange equations of
+motion of section "Problem Statement" (eq. ``roboticsystem1`` and
+``systemS3``) with the viscous frictions of section "Simulations".  The
+functions here work on floats, numpy arrays and CasADi symbols alike; every
+other use of the dynamics (simulation, Jacobians, control systems, governors)
+is derived from :func:`accelerations`.
+
+State layout (``STATE``): ``x`` [m], ``x_dot`` [m/s], ``alpha`` [rad],
+``alpha_dot`` [rad/s], ``beta`` [rad], ``beta_dot`` [rad/s] and the
+controller's integral state ``alpha_integral`` [rad s].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .spec import ConfigError, param, validate
+
+__all__ = [
+    "STATE",
+    "REFERENCE",
+    "INPUTS",
+    "ModelParams",
+    "derived",
+    "mass_matrix",
+    "coriolis_matrix",
+    "gravity_vector",
+    "accelerations",
+]
+
+STATE = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "alpha_integral")
+"""Names of the closed-loop state components, in order."""
+REFERENCE = ("x", "alpha")
+"""Names of the applied-reference components (x_a [m], alpha_a [rad])."""
+INPUTS = ("u1", "u2", "u3")
+"""Plant inputs: thrust u1 [N], torque u2 [N m], UGV force u3 [N]."""
+
+IX, IXD, IA, IAD, IB, IBD, II = range(7)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelParams:
+    """Physical parameters of the plant, defaults from section "Simulations"."""
+
+    m_a: float = param(0.1, "UAV mass", unit="kg", gt=0)
+    I_a: float = param(1.014e-3, "UAV moment of inertia", unit="kg m^2", gt=0)
+    m_s: float = param(1.0, "UGV mass", unit="kg", gt=0)
+    m_b: float = param(0.03, "object (rod) mass", unit="kg", gt=0)
+    L: float = param(1.25, "rod length", unit="m", gt=0)
+    I_b: float = param(2.0, "rod moment of inertia", unit="kg m^2", gt=0)
+    d_G: float = param(0.625, "distance UGV joint to rod centre of mass, in (0, L]", unit="m", gt=0)
+    g: float = param(9.81, "gravity acceleration", unit="m/s^2", gt=0)
+    T_max: float = param(5.0, "maximum UAV thrust", unit="N", gt=0)
+    tau_max: float = param(0.2, "maximum UAV torque", unit="N m", gt=0)
+    F_max: float = param(20.0, "maximum UGV force, > T_max", unit="N", gt=0)
+    zeta_x: float = param(1.5, "viscous friction on x", unit="N s/m", ge=0)
+    zeta_alpha: float = param(0.1, "viscous friction on alpha", unit="N m s", ge=0)
+    zeta_beta: float = param(0.05, "viscous friction on beta", unit="N m s", ge=0)
+
+    def __post_init__(self) -> None:
+        validate(self, "model")
+        if self.d_G > self.L:
+            raise ConfigError(
+                f"model.d_G = {self.d_G!r}: out of range, allowed (0, L] = (0, {self.L:g}] m"
+            )
+        if not self.F_max > self.T_max:
+            raise ConfigError(
+                f"model.F_max = {self.F_max!r}: must exceed model.T_max = {self.T_max:g} N "
+                "(the paper's assumption F_max > T_max), allowed ({self.T_max:g}, inf) N"
+            )
+
+    def replace(self, **changes: Any) -> ModelParams:
+        """Return a copy with ``changes`` applied (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    def vector(self) -> np.ndarray:
+        """Parameters as a float vector in field order, shape (14,)."""
+        return np.array([getattr(self, n) for n in MODEL_PARAM_NAMES], dtype=float)
+
+    @property
+    def M_t(self) -> float:
+        """Total mass m_s + m_b + m_a [kg]."""
+        return derived(self)["M_t"]
+
+    @property
+    def M_a(self) -> float:
+        """Apparent mass m_b d_G / L + m_a [kg]."""
+        return derived(self)["M_a"]
+
+    @property
+    def I_0(self) -> float:
+        """Moment of inertia divided by L, (m_b d_G^2 + I_b)/L + m_a L [kg m]."""
+        return derived(self)["I_0"]
+
+
+MODEL_PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))
+
+
+class _Named:
+    """Attribute access to a parameter vector (numeric or symbolic)."""
+
+    def __init__(self, names: tuple[str, ...], values: Any) -> None:
+        for i, n in enumerate(names):
+            setattr(self, n, values[i])
+
+
+def as_named(p: Any) -> Any:
+    """Return an object with the model parameters as attributes.
+
+    ``p`` may be a :class:`ModelParams`, or a vector (numpy or CasADi) in the
+    order of :data:`MODEL_PARAM_NAMES`.
+    """
+    if isinstance(p, ModelParams):
+        return p
+    return _Named(MODEL_PARAM_NAMES, p)
+
+
+def derived(p: Any) -> dict[str, Any]:
+    """Derived quantities of section "Problem Statement".
+
+    Returns
+    -------
+    dict
+        ``M_t`` [kg], ``M_a`` [kg], ``I_0`` [kg m].
+    """
+    p = as_named(p)
+    return {
+        "M_t": p.m_s + p.m_b + p.m_a,
+        "M_a": p.m_b * p.d_G / p.L + p.m_a,
+        "I_0": (p.m_b * p.d_G**2 + p.I_b) / p.L + p.m_a * p.L,
+    }
+
+
+def _lib(z: Any) -> Any:
+    return ca if isinstance(z, (ca.SX, ca.MX, ca.DM)) else np
+
+
+def mass_matrix(alpha: Any, p: Any) -> Any:
+    """Inertia matrix M(q) of eq. ``roboticsystem1``, shape (2, 2)."""
+    d = derived(p)
+    pn = as_named(p)
+    m = _lib(alpha)
+    off = -d["M_a"] * pn.L * m.sin(alpha)
+    if m is ca:
+        return ca.vertcat(ca.horzcat(d["M_t"], off), ca.horzcat(off, d["I_0"] * pn.L))
+    return np.array([[d["M_t"], off], [off, d["I_0"] * pn.L]])
+
+
+def coriolis_matrix(alpha: Any, alpha_dot: Any, p: Any) -> Any:
+    """Coriolis matrix C(q, q_dot) of eq. ``roboticsystem1``, shape (2, 2)."""
+    d = derived(p)
+    pn = as_named(p)
+    m = _lib(alpha)
+    c = -d["M_a"] * pn.L * alpha_dot * m.cos(alpha)
+    if m is ca:
+        return ca.vertcat(ca.horzcat(0, c), ca.horzcat(0, 0))
+    return np.array([[0.0, c], [0.0, 0.0]])
+
+
+def gravity_vector(alpha: Any, p: Any) -> Any:
+    """Gravity vector g(q) of eq. ``roboticsystem1``, shape (2,) [N, N m]."""
+    d = derived(p)
+    pn = as_named(p)
+    m = _lib(alpha)
+    gv = d["M_a"] * pn.L * pn.g * m.cos(alpha)
+    if m is ca:
+        return ca.vertcat(0, gv)
+    return np.array([0.0, gv])
+
+
+def accelerations(state: Any, force_x: Any, torque_alpha: Any, u2: Any, p: Any) -> tuple[Any, Any, Any]:
+    """Accelerations of the free (not ground-resting) system.
+
+    Solves ``M(q) q_dd = tau - C q_dot - g(q) - friction`` in closed form and
+    ``I_a beta_dd = u2 - zeta_beta beta_dot``.
+
+    Parameters
+    ----------
+    state
+        Closed-loop state, shape (7,) (see :data:`STATE`).
+    force_x
+        Generalized force on x, ``u_ff = u3 + u1 cos(beta)`` [N].
+    torque_alpha
+        Generalized force on alpha, ``u1 L sin(beta - alpha)`` [N m].
+    u2
+        UAV torque [N m].
+    p
+        Model parameters (:class:`ModelParams` or vector).
+
+    Returns
+    -------
+    x_dd, alpha_dd, beta_dd
+        [m/s^2], [rad/s^2], [rad/s^2].
+    """
+    pn = as_named(p)
+    d = derived(p)
+    m = _lib(state[IA]) if not isinstance(state, np.ndarray) else np
+    alpha, alpha_dot = state[IA], state[IAD]
+    s, c = m.sin(alpha), m.cos(alpha)
+    ML = d["M_a"] * pn.L
+    # right-hand side of M q_dd = r
+    r1 = force_x - pn.zeta_x * state[IXD] + ML * alpha_dot**2 * c
+    r2 = torque_alpha - pn.zeta_alpha * alpha_dot - ML * pn.g * c
+    m11, m12, m22 = d["M_t"], -ML * s, d["I_0"] * pn.L
+    det = m11 * m22 - m12 * m12
+    x_dd = (m22 * r1 - m12 * r2) / det
+    alpha_dd = (m11 * r2 - m12 * r1) / det
+    beta_dd = (u2 - pn.zeta_beta * state[IBD]) / pn.I_a
+    return x_dd, alpha_dd, beta_dd
+
+
+def resting_x_acceleration(state: Any, force_x: Any, p: Any) -> Any:
+    """x acceleration while the rod rests on the ground (alpha_dd = 0) [m/s^2].
+
+    The ground's normal force at the rod's free end is vertical, so it does no
+    work on x; with alpha held, the x equation decouples.
+    """
+    pn = as_named(p)
+    d = derived(p)
+    return (force_x - pn.zeta_x * state[IXD]) / d["M_t"]
+
+
+GROUND_ANGLES = (0.0, math.pi)
+"""Inclinations [rad] at which the rod rests on the ground."""

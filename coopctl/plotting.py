@@ -1,0 +1,68 @@
+"""Figures of a run (matplotlib, no display needed)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .equilibria import attainable_interval  # noqa: E402
+from .model import IA, IB, IX  # noqa: E402
+
+__all__ = ["plot_states", "save_figure"]
+
+
+def save_figure(fig: plt.Figure, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:
+    """Save ``fig`` as ``stem.<fmt>`` for each format; return the paths."""
+    paths = []
+    for fmt in formats:
+        path = stem.with_suffix(f".{fmt}")
+        fig.savefig(path, dpi=150, bbox_inches="tight")
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
+def plot_states(runs: Sequence[tuple[str, object]], title: str = "") -> plt.Figure:
+    """Fig. ``firstcontroller``-style plot: x, alpha, beta against time.
+
+    States are solid lines, applied references dashed, alpha_max red dash-dot
+    (drawn when the thrust limits the attainable interval).
+
+    Parameters
+    ----------
+    runs
+        (label, :class:`coopctl.simulation.Trajectory`) pairs.
+    """
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    drawn_limits = set()
+    for i, (label, traj) in enumerate(runs):
+        c = colors[i % len(colors)]
+        t, S, V = traj.t, traj.states, traj.applied
+        axes[0].plot(t, S[:, IX], color=c, label=label)
+        axes[0].plot(t, V[:, 0], color=c, ls="--", lw=1)
+        axes[1].plot(t, S[:, IA], color=c, label=label)
+        axes[1].plot(t, V[:, 1], color=c, ls="--", lw=1)
+        axes[2].plot(t, S[:, IB], color=c, label=label)
+        _, a_max = attainable_interval(traj.experiment.model)
+        if a_max < np.pi and a_max not in drawn_limits:
+            drawn_limits.add(a_max)
+            axes[1].axhline(a_max, color="red", ls="-.", lw=1.2,
+                            label=rf"$\alpha_{{max}}$ (T_max = {traj.experiment.model.T_max:g} N)")
+    axes[0].set_ylabel("x [m]")
+    axes[1].set_ylabel(r"$\alpha$ [rad]")
+    axes[2].set_ylabel(r"$\beta$ [rad]")
+    axes[2].set_xlabel("t [s]")
+    axes[1].legend(fontsize=8, loc="lower right")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,58 @@
+"""Writing a run's results: metrics.json, trajectory.csv, config.toml and a figure."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import dump_experiment
+from .metrics import compute_metrics
+from .model import II
+from .simulation import SIGNAL_NAMES, signals_at
+
+__all__ = ["write_run", "json_safe", "TRAJECTORY_COLUMNS"]
+
+TRAJECTORY_COLUMNS = ("t", "x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "x_applied",
+                      "alpha_applied", "u1", "u2", "u3", "alpha_integral")
+
+
+def json_safe(obj: Any) -> Any:
+    """Replace non-finite floats by strings ("inf", "-inf", "nan") recursively."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if math.isfinite(f) else ("nan" if math.isnan(f) else ("inf" if f > 0 else "-inf"))
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
+    """Write a trajectory's results into the folder ``out``; return the metrics."""
+    from .plotting import plot_states, save_figure
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    exp = traj.experiment
+    metrics = compute_metrics(traj)
+    (out / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2) + "\n")
+    (out / "config.toml").write_text(dump_experiment(exp))
+    stride = int(round(exp.simulation.output_step / exp.simulation.step))
+    S, V = traj.states[::stride], traj.applied[::stride]
+    sig = signals_at(S, V, exp)
+    u = sig[:, [SIGNAL_NAMES.index(n) for n in ("u1", "u2", "u3")]]
+    table = np.column_stack([traj.t[::stride], S[:, :II], V, u, S[:, II]])
+    header = ",".join(TRAJECTORY_COLUMNS)
+    np.savetxt(out / "trajectory.csv", table, delimiter=",", header=header, comments="", fmt="%.10g")
+    if figure:
+        save_figure(plot_states([(exp.title or exp.governor.kind, traj)], exp.title), out / "states")
+    return metrics

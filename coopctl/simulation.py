@@ -1,0 +1,231 @@
+"""Closed-loop simulation: plant, pre-stabilizing controller and governor.
+
+The applied reference is piecewise constant: a governor changes it at its
+period; without one it is the desired reference.  The plant runs on the
+compiled stiff-aware rollout (:mod:`coopctl.integrator`), whose steps are the
+fine grid on which constraints and metrics are evaluated.
+:func:`reference_solution` integrates the same closed loop with scipy's Radau
+at tight tolerance, with the ground contact as an event, for accuracy checks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from collections.abc import Callable
+
+import casadi as ca
+import numpy as np
+
+from .closed_loop import closed_loop_rhs, symbols
+from .config import Experiment
+from .constraints import N_PK, ConstraintSet, margins_expr
+from .control_laws import controller_vector
+from .integrator import Rollout
+from .model import IA, IAD
+
+__all__ = ["Trajectory", "simulate", "reference_solution", "build_governor", "signals_at"]
+
+
+@dataclasses.dataclass
+class Trajectory:
+    """A simulated run on the fine grid.
+
+    Attributes
+    ----------
+    t
+        Times [s], shape (N+1,).
+    states
+        States, shape (N+1, 7) (see :data:`coopctl.model.STATE`).
+    applied
+        Applied reference (x_a, alpha_a), shape (N+1, 2).
+    margins
+        Constraint margins, shape (N+1, 8), in
+        :data:`coopctl.constraints.CONSTRAINT_NAMES` order.
+    desired
+        Desired reference (x_d, alpha_d), shape (2,).
+    updates
+        Per governor update: (t, wall time [s], rollouts, status, events).
+    """
+
+    t: np.ndarray
+    states: np.ndarray
+    applied: np.ndarray
+    margins: np.ndarray
+    desired: np.ndarray
+    updates: list[tuple[float, float, int, str, tuple[str, ...]]]
+    wall_s: float
+    experiment: Experiment
+
+
+def build_governor(exp: Experiment):
+    """Instantiate the experiment's governor with its context (built once)."""
+    from governors import GovernorContext, options_for, resolve_kind
+
+    cls = resolve_kind(exp.governor.kind)
+    pred = exp.prediction_model
+    ctx = GovernorContext(
+        model=pred, controller=exp.controller, controller_estimate=exp.model,
+        constraints=ConstraintSet.build(exp.constraints, pred),
+        period=exp.governor.period, horizon=exp.governor.horizon,
+        prediction_step=exp.governor.prediction_step,
+    )
+    return cls(ctx, options_for(cls, dict(exp.governor.options)))
+
+
+@functools.lru_cache(maxsize=1)
+def _margin_function() -> ca.Function:
+    y = symbols()
+    pk = ca.SX.sym("pk", N_PK)
+    return ca.Function("margins", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])
+
+
+@functools.lru_cache(maxsize=1)
+def _signal_function() -> ca.Function:
+    y = symbols()
+    names = ("u1", "u2", "u3", "f_t", "beta_d", "theta_d")
+    return ca.Function("signals", [y.s, y.v, y.pm, y.pc], [ca.vertcat(*[y.signals[n] for n in names])])
+
+
+SIGNAL_NAMES = ("u1", "u2", "u3", "f_t", "beta_d", "theta_d")
+
+
+def signals_at(states: np.ndarray, applied: np.ndarray, exp: Experiment) -> np.ndarray:
+    """Controller signals at given states, shape (n, 6) in :data:`SIGNAL_NAMES` order."""
+    f = _signal_function().map(states.shape[0])
+    out = f(states.T, applied.T, exp.model.vector(), controller_vector(exp.controller, exp.model))
+    return np.asarray(out).T
+
+
+def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] | None = None) -> Trajectory:
+    """Simulate an experiment.
+
+    Parameters
+    ----------
+    exp
+        The experiment.
+    governor
+        A governor instance; default: built from ``exp.governor``.
+    progress
+        Called with the fraction done after each governor period.
+
+    Returns
+    -------
+    Trajectory
+        States, applied references and margins on the fine grid
+        (``exp.simulation.step``).
+    """
+    wall0 = time.perf_counter()
+    sim = exp.simulation
+    h = sim.step
+    n_total = int(round(sim.duration / h))
+    pm = exp.model.vector()
+    pc = controller_vector(exp.controller, exp.model)
+    cset = ConstraintSet.build(exp.constraints, exp.model)
+    plant = Rollout(pm, pc, cset.vector(), h)
+    s = exp.initial.vector()
+    r = exp.reference.vector()
+    if governor is None:
+        governor = build_governor(exp)
+    v = governor.reset(0.0, s.copy(), r)
+    if exp.governor.kind == "none":
+        chunk = n_total
+    else:
+        chunk = int(round(exp.governor.period / h))
+    S = [s[None, :]]
+    V = [v[None, :]]
+    G = [np.asarray(_margin_function()(s, v, pm, pc, cset.vector())).reshape(1, -1)]
+    updates = []
+    k = 0
+    while k < n_total:
+        if k > 0:
+            v, info = governor.timed_update(k * h, s.copy(), r)
+            updates.append((k * h, info.time_s, info.rollouts, info.status, info.events))
+        n = min(chunk, n_total - k)
+        res = plant.run(s, v, n, record=True)
+        S.append(res.states)
+        G.append(res.margins)
+        V.append(np.repeat(v[None, :], n, axis=0))
+        s = res.s_end
+        k += n
+        if progress is not None:
+            progress(k / n_total)
+    return Trajectory(t=np.arange(n_total + 1) * h, states=np.vstack(S), applied=np.vstack(V),
+                      margins=np.vstack(G), desired=r, updates=updates,
+                      wall_s=time.perf_counter() - wall0, experiment=exp)
+
+
+def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,
+                       atol: float = 1e-12, v: np.ndarray | None = None) -> np.ndarray:
+    """Tight-tolerance solution of the ungoverned closed loop with scipy's Radau.
+
+    The ground contact is an event: at alpha = 0 or pi the integration stops,
+    the rod is set at rest on the ground and integration resumes; the resting
+    dynamics come from the same closed-loop expression.
+
+    Parameters
+    ----------
+    exp
+        The experiment (its reference is held, or ``v``).
+    t_eval
+        Output times [s], increasing, starting at 0.
+    rtol, atol
+        Tolerances of Radau.
+
+    Returns
+    -------
+    np.ndarray
+        States at ``t_eval``, shape (len(t_eval), 7).
+    """
+    from scipy.integrate import solve_ivp
+
+    pm = exp.model.vector()
+    pc = controller_vector(exp.controller, exp.model)
+    v = exp.reference.vector() if v is None else v
+    y = symbols()
+    f = closed_loop_rhs()
+    jac = ca.Function("jac", [y.s, y.v, y.pm, y.pc], [ca.jacobian(y.rhs, y.s)])
+
+    def rhs(_t, s):
+        return np.asarray(f(s, v, pm, pc)).ravel()
+
+    def jacobian(_t, s):
+        return np.asarray(jac(s, v, pm, pc))
+
+    def hit_top(_t, s):
+        return s[IA] - math.pi
+
+    def hit_bottom(_t, s):
+        return s[IA]
+
+    for ev in (hit_top, hit_bottom):
+        ev.terminal = True
+    hit_top.direction = 1
+    hit_bottom.direction = -1
+
+    out = np.empty((len(t_eval), 7))
+    t0, s0 = 0.0, exp.initial.vector()
+    t_end = float(t_eval[-1])
+    resting = False
+    while True:
+        mask = (t_eval >= t0) & (t_eval <= t_end)
+        events = () if resting else (hit_top, hit_bottom)
+        sol = solve_ivp(rhs, (t0, t_end), s0, method="Radau", rtol=rtol, atol=atol,
+                        t_eval=t_eval[mask], jac=jacobian, events=events or None)
+        out[mask] = sol.y.T[: mask.sum()] if sol.status == 0 else np.nan
+        if sol.status != 1:
+            if sol.status == 0:
+                break
+            raise RuntimeError(f"reference solution failed: {sol.message}")
+        # contact: put the rod at rest on the ground, then continue (the
+        # contact logic of the right-hand side keeps it there or lifts it off)
+        t_hit = float(sol.t_events[0][0] if sol.t_events[0].size else sol.t_events[1][0])
+        s_hit = (sol.y_events[0][0] if sol.t_events[0].size else sol.y_events[1][0]).copy()
+        done = t_eval[mask] <= t_hit
+        out[np.flatnonzero(mask)[done]] = sol.y.T[: done.sum()]
+        s_hit[IA] = math.pi if s_hit[IA] > 1.0 else 0.0
+        s_hit[IAD] = 0.0
+        t0, s0, resting = t_hit, s_hit, True
+    return out

@@ -1,0 +1,198 @@
+"""Validated, frozen configuration records.
+
+Every configuration section of an experiment is a frozen dataclass whose
+fields are declared with :func:`param`.  A field carries its unit, its
+documentation and its admissible range; :func:`validate` checks an instance
+and :func:`from_mapping` builds one from a TOML table, rejecting unknown keys,
+wrong types and out-of-range values with a :class:`ConfigError` that names the
+key and the allowed range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+__all__ = ["ConfigError", "param", "validate", "from_mapping", "to_mapping", "describe"]
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+def param(
+    default: Any,
+    doc: str,
+    *,
+    unit: str = "",
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+    choices: tuple[Any, ...] | None = None,
+    kind: type | None = None,
+) -> Any:
+    """Declare a configuration field.
+
+    Parameters
+    ----------
+    default
+        Default value (the paper's value where the paper gives one).
+    doc
+        One-line description.
+    unit
+        SI unit, e.g. ``"kg"``, ``"rad/s"``; empty for dimensionless values.
+    gt, ge, lt, le
+        Exclusive / inclusive bounds for numeric fields.
+    choices
+        Allowed values for string fields.
+    kind
+        The field's value type (``float``, ``int``, ``bool``, ``str``, ``tuple``);
+        inferred from ``default`` when omitted.
+    """
+    if kind is None:
+        kind = type(default)
+        if kind is int and not isinstance(default, bool):
+            kind = float if gt is not None or ge is not None else int
+    meta = {"doc": doc, "unit": unit, "gt": gt, "ge": ge, "lt": lt, "le": le,
+            "choices": choices, "kind": kind}
+    if isinstance(default, (list, dict)):
+        raise TypeError("mutable defaults are not allowed")
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _range_text(meta: Mapping[str, Any]) -> str:
+    if meta["choices"] is not None:
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo = "-inf"
+    hi = "inf"
+    left, right = "(", ")"
+    if meta["gt"] is not None:
+        lo = f"{meta['gt']:g}"
+    if meta["ge"] is not None:
+        lo, left = f"{meta['ge']:g}", "["
+    if meta["lt"] is not None:
+        hi = f"{meta['lt']:g}"
+    if meta["le"] is not None:
+        hi, right = f"{meta['le']:g}", "]"
+    unit = f" {meta['unit']}" if meta["unit"] else ""
+    return f"{left}{lo}, {hi}{right}{unit}"
+
+
+def _check_value(section: str, name: str, value: Any, meta: Mapping[str, Any]) -> Any:
+    key = f"{section}.{name}" if section else name
+    kind = meta["kind"]
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {type(value).__name__} {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: must be finite, got {value!r}; allowed range {_range_text(meta)}")
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {type(value).__name__} {value!r}")
+    elif kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {type(value).__name__} {value!r}")
+    elif kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {type(value).__name__} {value!r}")
+    elif kind is tuple:
+        if isinstance(value, list):
+            value = tuple(value)
+        if not isinstance(value, tuple):
+            raise ConfigError(f"{key}: expected a list, got {type(value).__name__} {value!r}")
+    if meta["choices"] is not None and value not in meta["choices"]:
+        raise ConfigError(f"{key} = {value!r}: must be {_range_text(meta)}")
+    if kind in (float, int):
+        bad = (
+            (meta["gt"] is not None and not value > meta["gt"])
+            or (meta["ge"] is not None and not value >= meta["ge"])
+            or (meta["lt"] is not None and not value < meta["lt"])
+            or (meta["le"] is not None and not value <= meta["le"])
+        )
+        if bad:
+            raise ConfigError(f"{key} = {value!r}: out of range, allowed {_range_text(meta)}")
+    return value
+
+
+def validate(obj: Any, section: str) -> None:
+    """Check every declared field of the dataclass instance ``obj``.
+
+    Normalizes ints to floats and lists to tuples in place (frozen dataclasses
+    are updated through ``object.__setattr__``).
+
+    Raises
+    ------
+    ConfigError
+        On the first field whose type or range is wrong.
+    """
+    for f in dataclasses.fields(obj):
+        if "kind" not in f.metadata:
+            continue
+        value = _check_value(section, f.name, getattr(obj, f.name), f.metadata)
+        object.__setattr__(obj, f.name, value)
+
+
+def from_mapping(cls: type[T], table: Mapping[str, Any] | None, section: str,
+                 **overrides: Any) -> T:
+    """Build the dataclass ``cls`` from a TOML table.
+
+    Parameters
+    ----------
+    cls
+        A dataclass declared with :func:`param` fields.
+    table
+        The TOML table (``None`` means all defaults).
+    section
+        Dotted name of the table, used in error messages.
+    overrides
+        Values used in place of the field defaults for keys the table omits.
+
+    Raises
+    ------
+    ConfigError
+        For a key that ``cls`` does not declare (the message lists the known
+        keys), a wrong type or an out-of-range value.
+    """
+    table = dict(table or {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{section}] must be a table")
+    known = {f.name for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ConfigError(
+            f"unknown key {section}.{unknown[0]}; known keys of [{section}]: {', '.join(sorted(known))}"
+        )
+    kwargs = {**overrides, **table}
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:  # a missing required field
+        raise ConfigError(f"[{section}]: {exc}") from None
+
+
+def to_mapping(obj: Any) -> dict[str, Any]:
+    """Return the declared fields of ``obj`` as a plain dict (tuples become lists)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            value = to_mapping(value)
+        elif isinstance(value, tuple):
+            value = list(value)
+        out[f.name] = value
+    return out
+
+
+def describe(cls: type) -> list[tuple[str, str, str, str]]:
+    """Rows ``(name, default, unit/range, doc)`` documenting a config dataclass."""
+    rows = []
+    for f in dataclasses.fields(cls):
+        if "kind" not in f.metadata:
+            continue
+        rows.append((f.name, repr(f.default), _range_text(f.metadata), f.metadata["doc"]))
+    return rows

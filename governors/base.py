@@ -1,0 +1,141 @@
+"""The governor interface.
+
+A governor sits between the desired reference r = (x_d, alpha_d) and the
+pre-stabilized loop: at each period it maps (time, measured state, r) to the
+applied reference v = (x_a, alpha_a).  Every governor implements
+:class:`Governor`; :class:`GovernorContext` gives it the prediction model,
+the constraint set and a compiled rollout built once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+
+from coopctl.constraints import ConstraintSet
+from coopctl.control_laws import ControllerParams, controller_vector
+from coopctl.equilibria import equilibrium_state
+from coopctl.integrator import Rollout, RolloutResult
+from coopctl.model import ModelParams
+
+__all__ = ["Governor", "GovernorContext", "UpdateInfo", "GovernorError", "NoOptions"]
+
+
+class GovernorError(RuntimeError):
+    """A governor cannot proceed (e.g. the initial state is not admissible)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class NoOptions:
+    """A governor without options of its own."""
+
+
+@dataclasses.dataclass
+class UpdateInfo:
+    """What one update did.
+
+    Attributes
+    ----------
+    rollouts
+        Nonlinear rollouts run.
+    status
+        Short solver status (``"ok"``, ``"hold"``, ``"infeasible"``, ...).
+    events
+        Notable events (``"projected_reference"``, ``"inadmissible_hold"``, ...).
+    time_s
+        Wall time of the update [s] (filled in by :meth:`Governor.timed_update`).
+    extra
+        Governor-specific numbers (e.g. the bisection's c).
+    """
+
+    rollouts: int = 0
+    status: str = "ok"
+    events: tuple[str, ...] = ()
+    time_s: float = 0.0
+    extra: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+class GovernorContext:
+    """Everything a governor may use, built once per run.
+
+    Parameters
+    ----------
+    model
+        The governor's prediction model.
+    controller
+        The pre-stabilizing controller (known to the governor).
+    controller_estimate
+        The model the controller uses for gravity compensation and gamma.
+    constraints
+        The constraint set, resolved for the prediction model.
+    period, horizon, prediction_step
+        Governor period t_s, horizon t_h and the predictions' integrator step [s].
+    """
+
+    def __init__(self, model: ModelParams, controller: ControllerParams, controller_estimate: ModelParams,
+                 constraints: ConstraintSet, period: float, horizon: float, prediction_step: float) -> None:
+        self.model = model
+        self.controller = controller
+        self.controller_estimate = controller_estimate
+        self.constraints = constraints
+        self.period = period
+        self.horizon = horizon
+        self.prediction_step = prediction_step
+        self.horizon_steps = int(round(horizon / prediction_step))
+        self.rollout = Rollout(model.vector(), controller_vector(controller, controller_estimate),
+                               constraints.vector(), prediction_step)
+
+    def predict(self, s: np.ndarray, v: np.ndarray, record: bool = False,
+                stop_on_violation: bool = True, steps: int | None = None) -> RolloutResult:
+        """Roll the prediction model out from ``s`` with ``v`` held over the horizon."""
+        return self.rollout.run(s, v, self.horizon_steps if steps is None else steps,
+                                record=record, stop_on_violation=stop_on_violation)
+
+    def admissible(self, s: np.ndarray, v: np.ndarray) -> bool:
+        """True if holding ``v`` from ``s`` keeps every margin >= 0 over the horizon."""
+        return self.predict(s, v).admissible
+
+    def equilibrium(self, v: np.ndarray) -> np.ndarray:
+        """Equilibrium state of the prediction model for the reference ``v``, shape (7,)."""
+        return equilibrium_state(v, self.model, self.controller, self.controller_estimate)
+
+
+class Governor(ABC):
+    """Base class of every governor.
+
+    Subclasses set :attr:`name` and :attr:`Options` (a frozen dataclass of
+    their ``[governor.<name>]`` keys) and implement :meth:`reset` and
+    :meth:`update`.
+    """
+
+    name: ClassVar[str] = ""
+    Options: ClassVar[type] = NoOptions
+
+    def __init__(self, context: GovernorContext, options: Any) -> None:
+        self.context = context
+        self.options = options
+
+    @abstractmethod
+    def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Start a run; return the initial applied reference, shape (2,).
+
+        Raises
+        ------
+        GovernorError
+            If the governor cannot start from ``s0``.
+        """
+
+    @abstractmethod
+    def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
+        """New applied reference (shape (2,)) from time t [s], state s (7,) and desired r (2,)."""
+
+    def timed_update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
+        """:meth:`update`, with its wall time recorded in the info."""
+        t0 = time.perf_counter()
+        v, info = self.update(t, s, r)
+        info.time_s = time.perf_counter() - t0
+        return np.asarray(v, dtype=float), info

@@ -1,0 +1,86 @@
+"""``kind = "bisection"``: the scalar reference governor of the paper (after Bemporad 1998).
+
+At each period, ``v_{k+1} = v_k + c (r - v_k)`` with the largest c in [0, 1]
+such that holding v_{k+1} keeps the predicted closed loop admissible over
+the horizon on the fine grid; c is found by bisection.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from coopctl.spec import param, validate
+
+from .base import Governor, GovernorError, UpdateInfo
+
+
+@dataclasses.dataclass(frozen=True)
+class BisectionOptions:
+    """The ``[governor.bisection]`` section."""
+
+    tolerance: float = param(0.01, "bisection tolerance on c", gt=0, lt=1)
+
+    def __post_init__(self) -> None:
+        validate(self, "governor.bisection")
+
+
+class BisectionRG(Governor):
+    """Scalar reference governor with c found by bisection.
+
+    The desired reference is first projected on the steady-state admissible
+    set (event ``projected_reference``).  c = 1 is tried first (one rollout
+    when the reference is reachable at once); otherwise bisection on [0, 1]
+    to :attr:`BisectionOptions.tolerance`.  When no c > 0 is admissible and
+    the current reference is no longer admissible either (model mismatch,
+    noise), the reference is held and ``inadmissible_hold`` recorded.
+    """
+
+    name = "bisection"
+    Options = BisectionOptions
+
+    def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
+        v0 = np.array([s0[0], s0[2]], dtype=float)
+        self.v = v0
+        if not self.context.admissible(s0, v0):
+            lo, hi = self.context.constraints.admissible_reference_alpha()
+            raise GovernorError(
+                "the initial state is not admissible for v0 = (x(0), alpha(0)) = "
+                f"({v0[0]:.4g} m, {v0[1]:.4g} rad): the prediction from it violates a constraint "
+                f"(tightened alpha interval [{lo:.4g}, {hi:.4g}] rad); start from an admissible equilibrium"
+            )
+        return v0.copy()
+
+    def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
+        ctx = self.context
+        events: list[str] = []
+        target = ctx.constraints.project_reference(r)
+        if not np.allclose(target, r):
+            events.append("projected_reference")
+        direction = target - self.v
+        if not np.any(direction):
+            return self.v.copy(), UpdateInfo(rollouts=0, status="at_target", events=tuple(events),
+                                             extra={"c": 1.0})
+        rollouts = 1
+        if ctx.admissible(s, target):
+            self.v = target
+            return self.v.copy(), UpdateInfo(rollouts=1, events=tuple(events), extra={"c": 1.0})
+        lo, hi = 0.0, 1.0
+        tol = self.options.tolerance
+        while hi - lo > tol:
+            mid = 0.5 * (lo + hi)
+            rollouts += 1
+            if ctx.admissible(s, self.v + mid * direction):
+                lo = mid
+            else:
+                hi = mid
+        status = "ok"
+        if lo == 0.0:
+            rollouts += 1
+            if not ctx.admissible(s, self.v):
+                events.append("inadmissible_hold")
+                status = "hold"
+        self.v = self.v + lo * direction
+        return self.v.copy(), UpdateInfo(rollouts=rollouts, status=status, events=tuple(events),
+                                         extra={"c": lo})

@@ -1,0 +1,33 @@
+"""Regenerates the figures and numbers of the paper's section "Simulations".
+
+``python -m paper_repro [--out DIR]`` runs the experiment files in
+``experiments/paper/`` (shipped with the package) and writes the figures,
+``metrics.json`` and a table of published against reproduced figures.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["experiments_dir", "PAPER_CASES", "PUBLISHED"]
+
+
+def experiments_dir() -> Path:
+    """Folder of the experiment files (installed copy, else the source tree's)."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "experiments", here.parent / "experiments"):
+        if (candidate / "paper").is_dir():
+            return candidate
+    raise FileNotFoundError("experiment files not found next to paper_repro")
+
+
+PAPER_CASES = ("no_feedforward", "feedforward", "no_rg", "rg")
+"""The cases of section "Simulations", in the paper's order."""
+
+PUBLISHED = {
+    "no_feedforward": {"ise_alpha": 1.18, "iae_alpha": 2.47},
+    "feedforward": {"ise_alpha": 0.91, "iae_alpha": 1.93},
+    "no_rg": {"violated": True, "fell": True},
+    "rg": {"violated": False, "fell": False},
+}
+"""Published values (section "Simulations")."""

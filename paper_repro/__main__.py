@@ -1,0 +1,67 @@
+"""``python -m paper_repro [--out DIR]``: regenerate the section "Simulations"."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from coopctl.config import load_experiment
+from coopctl.plotting import plot_states, save_figure
+from coopctl.results import json_safe, write_run
+from coopctl.simulation import simulate
+from coopctl.spec import ConfigError
+
+from . import PAPER_CASES, PUBLISHED, experiments_dir
+from .figures import ft_cot_theta_figure
+
+
+def _table(cases: dict) -> str:
+    rows = [f"{'case':<16}{'figure':<12}{'published':>12}{'reproduced':>14}{'rel. err':>10}"]
+    for name, m in cases.items():
+        for key, pub in m["published"].items():
+            ours = m[key]
+            if isinstance(pub, bool):
+                rows.append(f"{name:<16}{key:<12}{str(pub):>12}{str(ours):>14}{'':>10}")
+            else:
+                rows.append(f"{name:<16}{key:<12}{pub:>12.3f}{ours:>14.4f}{(ours - pub) / pub:>+10.2%}")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m paper_repro", description=__doc__)
+    parser.add_argument("--out", default="results/paper", help="output folder (default: results/paper)")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    folder = experiments_dir() / "paper"
+    cases, runs = {}, {}
+    try:
+        for name in PAPER_CASES:
+            exp = load_experiment(folder / f"{name}.toml")
+            traj = simulate(exp)
+            m = write_run(traj, out / name, figure=False)
+            m["published"] = PUBLISHED[name]
+            cases[name] = m
+            runs[name] = traj
+            print(f"  {name}: done in {traj.wall_s:.2f} s", file=sys.stderr)
+    except ConfigError as exc:
+        print(f"paper_repro: error: {exc}", file=sys.stderr)
+        return 2
+    labels = {"no_feedforward": "No feedforward", "feedforward": "Feedforward", "no_rg": "No RG", "rg": "RG"}
+    fig = plot_states([(labels[n], runs[n]) for n in PAPER_CASES],
+                      "Numerical simulations (Fig. firstcontroller)")
+    save_figure(fig, out / "fig_simulations", ("png", "pdf"))
+    save_figure(ft_cot_theta_figure(runs["feedforward"].experiment.model), out / "fig_ft_cot_theta",
+                ("png", "pdf"))
+    (out / "metrics.json").write_text(json.dumps(json_safe({"cases": cases}), indent=2) + "\n")
+    table = _table(cases)
+    (out / "table.txt").write_text(table + "\n")
+    print(table)
+    print(f"results in {out.resolve()}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,43 @@
+"""The paper's figures, drawn from simulation results."""
+
+from __future__ import annotations
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from coopctl.control_laws import gamma_of, theta_d_of  # noqa: E402
+from coopctl.model import ModelParams  # noqa: E402
+
+__all__ = ["ft_cot_theta_figure"]
+
+
+def ft_cot_theta_figure(model: ModelParams, epsilons=(0.05, 0.5, 2.4, 10.0, 100.0)) -> plt.Figure:
+    """Fig. ``u1costhetafig``: ``f_t cot(theta_bar)`` against f_t for several eps.
+
+    theta_bar is the mapping of eq. ``maptheta`` with gamma of eq. ``gamma``;
+    the limit at f_t = 0 is ``1/(gamma eps)`` (bounded by 2/pi as eps -> 0).
+    """
+    TL = model.T_max * model.L
+    f = np.linspace(-1.2 * TL, 1.2 * TL, 1201)
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for eps in epsilons:
+        gamma = gamma_of(eps, model.T_max, model.L)
+        theta = np.array([theta_d_of(fi, eps, gamma) for fi in f])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            y = np.where(np.abs(f) < 1e-12, 1.0 / (gamma * eps), f / np.tan(theta))
+        ax.plot(f, y, label=rf"$\epsilon$ = {eps:g}")
+    ax.axhline(2 / math.pi, color="k", ls=":", lw=1, label=r"$2/\pi$")
+    ax.axvline(TL, color="gray", ls="--", lw=0.8)
+    ax.axvline(-TL, color="gray", ls="--", lw=0.8)
+    ax.set_xlabel(r"$f_t$ [N m]")
+    ax.set_ylabel(r"$f_t \cot\bar\theta$ [N m]")
+    ax.set_title(rf"$T_{{max}} L$ = {TL:g} N m")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
