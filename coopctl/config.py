@@ -96,6 +96,8 @@ class GovernorConfig:
     horizon: float = param(15.0, "prediction horizon t_h", unit="s", gt=0)
     prediction_step: float = param(0.01, "integrator step of the governor's predictions",
                                    unit="s", gt=0, le=0.05)
+    prediction_margin: float = param(1e-4, "extra tightening of every constraint in the governor's "
+                                           "predictions (rad, m, or relative)", ge=0, lt=0.1)
     options: Mapping[str, Any] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
     prediction_model: ModelParams | None = None
 
@@ -156,7 +158,7 @@ class Experiment:
         """The resolved experiment as plain TOML-able data."""
         gov = self.governor
         governor = {"kind": gov.kind, "period": gov.period, "horizon": gov.horizon,
-                    "prediction_step": gov.prediction_step}
+                    "prediction_step": gov.prediction_step, "prediction_margin": gov.prediction_margin}
         for kind, opts in gov.options.items():
             governor[kind] = to_mapping(opts)
         if gov.prediction_model is not None:

@@ -18,12 +18,13 @@ with T_max = 0.85 N).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import casadi as ca
 import numpy as np
 
 from .equilibria import attainable_interval
-from .model import IA, IX, ModelParams
+from .model import IA, IX, ModelParams, derived
 from .spec import ConfigError, param, validate
 
 __all__ = ["ConstraintConfig", "ConstraintSet", "CONSTRAINT_NAMES", "DISABLED", "margins_expr"]
@@ -82,6 +83,7 @@ class ConstraintSet:
     x_lo: float
     x_hi: float
     enabled: tuple[bool, ...]
+    steady_alpha: tuple[float, float]
 
     @classmethod
     def build(cls, config: ConstraintConfig, model: ModelParams) -> ConstraintSet:
@@ -100,9 +102,31 @@ class ConstraintSet:
         req = config.input_requests
         enabled = (config.alpha_bounds, config.alpha_bounds, config.tangential_force,
                    req, req, req, config.x_bounds, config.x_bounds)
-        return cls(config=config, alpha_lo=lo + m, alpha_hi=hi - m,
-                   f_t_limit=(1.0 - config.tangential_margin) * model.T_max * model.L,
-                   x_lo=config.x_min, x_hi=config.x_max, enabled=enabled)
+        f_t_limit = (1.0 - config.tangential_margin) * model.T_max * model.L
+        # steady state: alpha within its bounds and the equilibrium f_t =
+        # M_a L g cos(alpha) within the tangential bound
+        ss_lo, ss_hi = (lo + m, hi - m) if config.alpha_bounds else (lo, hi)
+        if config.tangential_force:
+            c = min(1.0, f_t_limit / (derived(model)["M_a"] * model.L * model.g))
+            ss_lo, ss_hi = max(ss_lo, math.acos(c)), min(ss_hi, math.acos(-c))
+        return cls(config=config, alpha_lo=lo + m, alpha_hi=hi - m, f_t_limit=f_t_limit,
+                   x_lo=config.x_min, x_hi=config.x_max, enabled=enabled, steady_alpha=(ss_lo, ss_hi))
+
+    def tightened(self, delta: float) -> ConstraintSet:
+        """A copy with every bound tightened by ``delta`` (rad, m, or relative for forces).
+
+        Governors check their predictions against a slightly tightened set so
+        that the prediction's discretization error (below 2e-5 rad with the
+        default steps) cannot turn a predicted-admissible move into a
+        violation of the plant.
+        """
+        if delta == 0:
+            return self
+        lo, hi = self.steady_alpha
+        return dataclasses.replace(
+            self, alpha_lo=self.alpha_lo + delta, alpha_hi=self.alpha_hi - delta,
+            f_t_limit=self.f_t_limit * (1 - delta), x_lo=self.x_lo + delta, x_hi=self.x_hi - delta,
+            steady_alpha=(lo + delta, hi - delta))
 
     def vector(self) -> np.ndarray:
         """Constraint parameter vector passed to the compiled rollouts, shape (13,)."""
@@ -110,10 +134,12 @@ class ConstraintSet:
                          *map(float, self.enabled)])
 
     def admissible_reference_alpha(self) -> tuple[float, float]:
-        """Steady-state admissible interval for the reference inclination [rad]."""
-        if self.config.alpha_bounds:
-            return self.alpha_lo, self.alpha_hi
-        return self.alpha_lo - self.config.alpha_margin, self.alpha_hi + self.config.alpha_margin
+        """Steady-state admissible interval for the reference inclination [rad].
+
+        The alpha bounds intersected with the inclinations whose equilibrium
+        tangential force ``M_a L g cos(alpha)`` meets the f_t bound.
+        """
+        return self.steady_alpha
 
     def project_reference(self, r: np.ndarray) -> np.ndarray:
         """Clip a desired reference onto the steady-state admissible set, shape (2,)."""

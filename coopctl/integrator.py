@@ -74,11 +74,12 @@ def _phi(x: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
 
 @functools.lru_cache(maxsize=1)
 def step_function() -> ca.Function:
-    """One ETD2RK step: ``(s, v, pm, pc, pk, h) -> (s_next[7], margins[8], switched)``.
+    """One ETD2RK step: ``(s, v, pm, pc, pk, h) -> (s_next[7], margins[8], switched, margins_start[8])``.
 
     ``switched`` is 1 when the torque saturation regime at the end of the step
-    differs from the one the step assumed; the driver then redoes that step in
-    :data:`SUBSTEPS` substeps, so the regime change is located to h / SUBSTEPS.
+    differs from the one the step assumed, or when the rod reached the ground
+    in the step; the driver then redoes that step in :data:`SUBSTEPS`
+    substeps, so the event is located to h / SUBSTEPS.
     """
     y = symbols()
     h = ca.SX.sym("h")
@@ -99,6 +100,7 @@ def step_function() -> ca.Function:
     a = s0 + h * f0
     a[IBD] = (1 - lam * h * phi1) * s0[IBD] + h * phi1 * n0
     a[IB] = s0[IB] + h * phi1 * s0[IBD] + h**2 * phi2 * n0
+    a_alpha = a[IA]
     a = _project(a)
     f1, _ = f(a, y.v, y.pm, y.pc, mode)
     n1 = f1[IBD] + lam * a[IBD]
@@ -111,11 +113,20 @@ def step_function() -> ca.Function:
     s1 = _project(s1)
 
     margins = margins_expr(y.s, y.signals, y.pm, pk)
-    g = ca.Function("g", [y.s, y.v, y.pm, y.pc, pk], [margins])(s1, y.v, y.pm, y.pc, pk)
-    switched = regime(s1, y.v, y.pm, y.pc) != mode
-    s1, g, switched = ca.cse([s1, g, switched])
-    return ca.Function("coop_step", [s0, y.v, y.pm, y.pc, pk, h], [s1, g, switched],
-                       ["s", "v", "pm", "pc", "pk", "h"], ["s_next", "margins", "switched"])
+    gfun = ca.Function("g", [y.s, y.v, y.pm, y.pc, pk], [margins])
+    g = gfun(s1, y.v, y.pm, y.pc, pk)
+    # margins at the start: a new reference can make signals such as f_t jump
+    g0 = gfun(s0, y.v, y.pm, y.pc, pk)
+    # redo in substeps where the torque regime changes or the rod hits the
+    # ground inside the step, so both events are located to h / SUBSTEPS
+    reach = ca.fmax(a_alpha, s1[IA])
+    dip = ca.fmin(a_alpha, s1[IA])
+    hit = ca.logic_or(ca.logic_and(s0[IA] < math.pi, reach >= math.pi),
+                      ca.logic_and(s0[IA] > 0.0, dip <= 0.0))
+    switched = ca.logic_or(regime(s1, y.v, y.pm, y.pc) != mode, hit)
+    s1, g, switched, g0 = ca.cse([s1, g, switched, g0])
+    return ca.Function("coop_step", [s0, y.v, y.pm, y.pc, pk, h], [s1, g, switched, g0],
+                       ["s", "v", "pm", "pc", "pk", "h"], ["s_next", "margins", "switched", "margins_start"])
 
 
 _DRIVER = r"""
@@ -128,17 +139,17 @@ static casadi_int coop_iw[COOP_SZ_IW + 1];
 /* one step of length h; redone in COOP_SUB substeps when the torque
    saturation regime changes inside it */
 static void coop_advance(const double* s, const double* v, const double* pm, const double* pc,
-                         const double* pk, double h, double* sn, double* g) {
+                         const double* pk, double h, double* sn, double* g, double* g0) {
   const casadi_real* arg[COOP_SZ_ARG];
   casadi_real* res[COOP_SZ_RES];
   double sw, hs = h / COOP_SUB, tmp[COOP_NS];
   int j;
   arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk; arg[5] = &h;
-  res[0] = sn; res[1] = g; res[2] = &sw;
+  res[0] = sn; res[1] = g; res[2] = &sw; res[3] = g0;
   coop_step(arg, res, coop_iw, coop_w, 0);
   if (sw == 0.0) return;
   memcpy(tmp, s, sizeof(tmp));
-  arg[0] = tmp; arg[5] = &hs;
+  arg[0] = tmp; arg[5] = &hs; res[3] = 0;
   for (j = 0; j < COOP_SUB; ++j) {
     coop_step(arg, res, coop_iw, coop_w, 0);
     memcpy(tmp, sn, sizeof(tmp));
@@ -147,18 +158,20 @@ static void coop_advance(const double* s, const double* v, const double* pm, con
 
 /* Runs n_steps steps from s0 with the reference v held.  Writes the states
    and margins of every step when S_out / G_out are not NULL, the running
-   minimum of the margins into gmin, the last state into s_end.  With
+   minimum of the margins (the start included) into gmin, the last state
+   into s_end.  With
    stop_on_violation, stops after the first step with a negative margin.
    Returns the number of steps taken. */
 int coop_rollout(const double* s0, const double* v, const double* pm, const double* pc,
                  const double* pk, double h, int n_steps, double* S_out, double* G_out,
                  double* gmin, double* s_end, int stop_on_violation) {
-  double s[COOP_NS], sn[COOP_NS], g[COOP_NG];
+  double s[COOP_NS], sn[COOP_NS], g[COOP_NG], g0[COOP_NG];
   int k, i, violated;
   memcpy(s, s0, sizeof(s));
   for (i = 0; i < COOP_NG; ++i) gmin[i] = 1e300;
   for (k = 0; k < n_steps; ++k) {
-    coop_advance(s, v, pm, pc, pk, h, sn, g);
+    coop_advance(s, v, pm, pc, pk, h, sn, g, k == 0 ? g0 : 0);
+    if (k == 0) for (i = 0; i < COOP_NG; ++i) if (g0[i] < gmin[i]) gmin[i] = g0[i];
     memcpy(s, sn, sizeof(s));
     violated = 0;
     for (i = 0; i < COOP_NG; ++i) {
@@ -277,7 +290,7 @@ class RolloutResult:
     s_end
         Last state, shape (7,).
     min_margins
-        Running minimum of each margin, shape (8,).
+        Running minimum of each margin over the start and every step, shape (8,).
     states, margins
         Per-step states (steps, 7) and margins (steps, 8) when recorded.
     """
@@ -319,7 +332,7 @@ class Rollout:
             raise ValueError(f"integrator step h = {h!r} s must be > 0")
         self.h = float(h)
         self._native = _native()
-        self._step = None if self._native is not None else step_function()
+        self._step = step_function()
         self._gmin = np.empty(N_CONSTRAINTS)
         self._s_end = np.empty(N_STATE)
 
@@ -366,11 +379,13 @@ class Rollout:
         done = 0
         for _ in range(n_steps):
             done += 1
-            s_next, g, switched = self._step(s, v, self.pm, self.pc, self.pk, self.h)
+            s_next, g, switched, g0 = self._step(s, v, self.pm, self.pc, self.pk, self.h)
+            if done == 1:
+                gmin = np.minimum(gmin, np.asarray(g0).ravel())
             if float(switched):
                 s_next = s
                 for _ in range(SUBSTEPS):
-                    s_next, g, _ = self._step(s_next, v, self.pm, self.pc, self.pk, self.h / SUBSTEPS)
+                    s_next, g, _, _ = self._step(s_next, v, self.pm, self.pc, self.pk, self.h / SUBSTEPS)
             s = np.asarray(s_next).ravel()
             g = np.asarray(g).ravel()
             gmin = np.minimum(gmin, g)

@@ -72,11 +72,12 @@ def compute_metrics(traj) -> dict[str, Any]:
     under = np.maximum(a_min - alpha, 0.0)
     max_violation = float(max(over.max(), under.max()))
     fell = bool(np.any(alpha >= math.pi - GROUND_TOL) or np.any(alpha <= GROUND_TOL))
-    enabled = traj.margins < DISABLED * 0.5
+    margins = np.vstack([traj.margins, traj.switch_margins]) if len(traj.switch_margins) else traj.margins
+    enabled = margins < DISABLED * 0.5
     per = {}
     for i, name in enumerate(CONSTRAINT_NAMES):
         if enabled[:, i].any():
-            per[name] = float(traj.margins[:, i].min())
+            per[name] = float(margins[:, i].min())
     min_margin = min(per.values()) if per else None
     m: dict[str, Any] = {
         "ise_alpha": _trapz(err**2, t),

@@ -46,6 +46,9 @@ class Trajectory:
         :data:`coopctl.constraints.CONSTRAINT_NAMES` order.
     desired
         Desired reference (x_d, alpha_d), shape (2,).
+    switch_margins
+        Margins at the start of each reference period with the new reference
+        applied (signals such as f_t jump there), shape (n_periods, 8).
     updates
         Per governor update: (t, wall time [s], rollouts, status, events).
     """
@@ -56,6 +59,7 @@ class Trajectory:
     margins: np.ndarray
     desired: np.ndarray
     updates: list[tuple[float, float, int, str, tuple[str, ...]]]
+    switch_margins: np.ndarray
     wall_s: float
     experiment: Experiment
 
@@ -68,7 +72,7 @@ def build_governor(exp: Experiment):
     pred = exp.prediction_model
     ctx = GovernorContext(
         model=pred, controller=exp.controller, controller_estimate=exp.model,
-        constraints=ConstraintSet.build(exp.constraints, pred),
+        constraints=ConstraintSet.build(exp.constraints, pred).tightened(exp.governor.prediction_margin),
         period=exp.governor.period, horizon=exp.governor.horizon,
         prediction_step=exp.governor.prediction_step,
     )
@@ -138,6 +142,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     V = [v[None, :]]
     G = [np.asarray(_margin_function()(s, v, pm, pc, cset.vector())).reshape(1, -1)]
     updates = []
+    switch = []
     k = 0
     while k < n_total:
         if k > 0:
@@ -145,6 +150,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             updates.append((k * h, info.time_s, info.rollouts, info.status, info.events))
         n = min(chunk, n_total - k)
         res = plant.run(s, v, n, record=True)
+        switch.append(np.asarray(_margin_function()(s, v, pm, pc, cset.vector())).ravel())
         S.append(res.states)
         G.append(res.margins)
         V.append(np.repeat(v[None, :], n, axis=0))
@@ -153,7 +159,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         if progress is not None:
             progress(k / n_total)
     return Trajectory(t=np.arange(n_total + 1) * h, states=np.vstack(S), applied=np.vstack(V),
-                      margins=np.vstack(G), desired=r, updates=updates,
+                      margins=np.vstack(G), desired=r, updates=updates, switch_margins=np.array(switch),
                       wall_s=time.perf_counter() - wall0, experiment=exp)
 
 
@@ -186,7 +192,7 @@ def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,
     v = exp.reference.vector() if v is None else v
     y = symbols()
     f = closed_loop_rhs()
-    jac = ca.Function("jac", [y.s, y.v, y.pm, y.pc], [ca.jacobian(y.rhs, y.s)])
+    jac = ca.Function("cl_rhs_jacobian", [y.s, y.v, y.pm, y.pc], [ca.jacobian(y.rhs, y.s)])
 
     def rhs(_t, s):
         return np.asarray(f(s, v, pm, pc)).ravel()

@@ -1,0 +1,29 @@
+"""Shared fixtures and the hypothesis profiles (``ci``: default; ``thorough``: HYPOTHESIS_PROFILE=thorough)."""
+
+import math
+import os
+
+import pytest
+from hypothesis import HealthCheck, settings
+
+from coopctl.config import parse_experiment
+
+settings.register_profile("ci", max_examples=20, deadline=None, derandomize=True,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("thorough", max_examples=500, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+ALPHA_D = 3 * math.pi / 4
+
+
+@pytest.fixture(scope="session")
+def paper_dir():
+    from paper_repro import experiments_dir
+
+    return experiments_dir() / "paper"
+
+
+def experiment(**sections):
+    """An experiment from keyword sections, e.g. experiment(model={"T_max": 0.85})."""
+    return parse_experiment(sections)

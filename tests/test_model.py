@@ -1,0 +1,143 @@
+"""The model: M(q), skew symmetry, equilibria, the corrected theta interval, the mapping lemma, Jacobians."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from coopctl.closed_loop import closed_loop_rhs
+from coopctl.control_laws import ControllerParams, controller_vector, gamma_of
+from coopctl.equilibria import (
+    attainable_interval,
+    equilibrium_state,
+    equilibrium_theta,
+    jacobians,
+    steady_state_inputs,
+    theta_interval,
+)
+from coopctl.model import ModelParams, coriolis_matrix, derived, mass_matrix
+from coopctl.spec import ConfigError
+
+PAPER = ModelParams()
+LOW = ModelParams(T_max=0.85)
+
+
+def test_derived_quantities():
+    d = derived(PAPER)
+    assert d["M_t"] == pytest.approx(1.13)
+    assert d["M_a"] == pytest.approx(0.03 * 0.625 / 1.25 + 0.1)
+    assert d["I_0"] == pytest.approx((0.03 * 0.625**2 + 2.0) / 1.25 + 0.1 * 1.25)
+
+
+@given(st.floats(0, math.pi), st.floats(-20, 20))
+def test_mass_matrix_spd_and_skew_symmetry(alpha, alpha_dot):
+    M = mass_matrix(alpha, PAPER)
+    assert np.allclose(M, M.T)
+    assert np.all(np.linalg.eigvalsh(M) > 0)
+    # dM/dt = dM/dalpha * alpha_dot
+    da = 1e-6
+    Mdot = (mass_matrix(alpha + da, PAPER) - mass_matrix(alpha - da, PAPER)) / (2 * da) * alpha_dot
+    N = Mdot - 2 * coriolis_matrix(alpha, alpha_dot, PAPER)
+    assert np.allclose(N, -N.T, atol=1e-6 * (1 + abs(alpha_dot)))
+
+
+def test_attainable_interval_published():
+    assert attainable_interval(PAPER) == (0.0, math.pi)
+    lo, hi = attainable_interval(LOW)
+    assert lo == pytest.approx(0.7175, abs=1e-4)
+    assert hi == pytest.approx(2.4241, abs=1e-4)
+
+
+@given(st.floats(0.72, 2.42), st.sampled_from(["nominal", "feedforward"]))
+def test_equilibria_satisfy_equilibrium1(alpha, law):
+    ctrl = ControllerParams(thrust_law=law)
+    s = equilibrium_state(np.array([0.3, alpha]), LOW, ctrl)
+    rhs = np.asarray(closed_loop_rhs()(s, [0.3, alpha], LOW.vector(), controller_vector(ctrl, LOW))).ravel()
+    assert np.allclose(rhs[:6], 0.0, atol=1e-9)
+    u1, u2, u3 = steady_state_inputs(alpha, s[4], LOW, ctrl)
+    d = derived(LOW)
+    assert u1 * math.sin(s[4] - alpha) == pytest.approx(d["M_a"] * LOW.g * math.cos(alpha), abs=1e-9)
+    assert u2 == 0.0
+    assert u3 == pytest.approx(-u1 * math.cos(s[4]))
+
+
+@given(st.floats(0.7176, 2.424))
+def test_corrected_theta_interval(alpha):
+    lo, hi = theta_interval(alpha, LOW)
+    w = derived(LOW)["M_a"] * LOW.g * math.cos(alpha)
+    # at both ends the thrust is exactly T_max, in between it is below
+    for th in (lo, hi):
+        assert w / math.sin(th) == pytest.approx(LOW.T_max, rel=1e-6, abs=1e-9) or abs(w) < 1e-12
+    mid = 0.5 * (lo + hi)
+    if abs(w) > 1e-9:
+        assert 0 <= w / math.sin(mid) <= LOW.T_max + 1e-12
+    if alpha > math.pi / 2:
+        assert hi <= 0.0  # the paper's interval is wrong on this side: theta is negative here
+
+
+def test_theta_interval_rejects_unattainable():
+    with pytest.raises(ConfigError, match=r"\[0.717"):
+        theta_interval(2.6, LOW)
+
+
+@given(st.floats(1e-3, 1e3), st.floats(0.0, math.pi), st.floats(0.3, 10.0))
+def test_mapping_lemma_epsilontuning(eps, alpha, T_max):
+    """Lemma epsilontuning: with gamma of eq. gamma, the steady-state thrust is within T_max for any eps."""
+    model = ModelParams(T_max=T_max)
+    lo, hi = attainable_interval(model)
+    alpha = min(max(alpha, lo), hi)
+    ctrl = ControllerParams(epsilon=eps)
+    theta = equilibrium_theta(alpha, ctrl, model)
+    u1 = steady_state_inputs(alpha, theta + alpha, model, ctrl)[0]
+    assert 0.0 <= u1 <= T_max * (1 + 1e-9)
+
+
+def test_gamma_formula():
+    assert gamma_of(2.4, 5.0, 1.25) == pytest.approx(math.pi / (2 * math.atan(2.4 * 5.0 * 1.25)))
+
+
+@pytest.mark.parametrize(("law", "alpha"), [("nominal", 1.0), ("nominal", math.pi / 2), ("nominal", 2.3),
+                                            ("feedforward", 1.0), ("feedforward", 2.3)])
+def test_jacobians_against_finite_differences(law, alpha):
+    # (feedforward, pi/2) is the non-differentiable 0/0 point: see the regular-branch test
+    ctrl = ControllerParams(thrust_law=law)
+    v = np.array([0.2, alpha])
+    A, B = jacobians(v, LOW, ctrl, include_integral=True)
+    f = closed_loop_rhs()
+    pm, pc = LOW.vector(), controller_vector(ctrl, LOW)
+    s0 = equilibrium_state(v, LOW, ctrl)
+    eps = 1e-7
+    for j in range(7):
+        ds = np.zeros(7)
+        ds[j] = eps
+        fd = (np.asarray(f(s0 + ds, v, pm, pc)) - np.asarray(f(s0 - ds, v, pm, pc))).ravel() / (2 * eps)
+        assert np.allclose(A[:, j], fd, rtol=1e-5, atol=1e-4), j
+    for j in range(2):
+        dv = np.zeros(2)
+        dv[j] = eps
+        fd = (np.asarray(f(s0, v + dv, pm, pc)) - np.asarray(f(s0, v - dv, pm, pc))).ravel() / (2 * eps)
+        assert np.allclose(B[:, j], fd, rtol=1e-5, atol=1e-4)
+
+
+def test_jacobian_regular_branch_at_theta_zero():
+    """At alpha_bar = pi/2 the feedforward law is 0/0; the torque's Jacobian is that of f_t, finite."""
+    ctrl = ControllerParams(thrust_law="feedforward")
+    A, _ = jacobians(np.array([0.0, math.pi / 2]), PAPER, ctrl)
+    assert np.all(np.isfinite(A))
+    I0L = derived(PAPER)["I_0"] * PAPER.L
+    # d alpha_dd / d alpha = (-k_palpha + d/dalpha of the gravity terms, which cancel) / (I_0 L) at sin = 1
+    M = mass_matrix(math.pi / 2, PAPER)
+    Minv = np.linalg.inv(M)
+    assert A[3, 2] == pytest.approx(Minv[1, 1] * (-ctrl.k_palpha) + Minv[1, 0] * 0.0, rel=1e-6)
+    assert I0L > 0
+
+
+def test_closed_loop_poles_of_attitude_loop():
+    ctrl = ControllerParams()
+    A, _ = jacobians(np.array([0.5, 3 * math.pi / 4]), PAPER, ctrl)
+    ev = np.sort(np.linalg.eigvals(A).real)
+    assert ev[0] == pytest.approx(-2859, rel=2e-3)
+    assert np.any(np.isclose(ev, -1.03, atol=0.01))
+    assert np.all(ev < 0)
