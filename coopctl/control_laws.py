@@ -25,7 +25,8 @@ import numpy as np
 from .model import IA, IAD, IB, IBD, II, IX, IXD, ModelParams, as_named, derived
 from .spec import param, validate
 
-__all__ = ["ControllerParams", "controller_vector", "CONTROLLER_PARAM_NAMES", "gamma_of", "theta_d_of", "control_signals"]
+__all__ = ["ControllerParams", "controller_vector", "CONTROLLER_PARAM_NAMES", "gamma_of", "theta_d_of",
+           "control_signals"]
 
 THRUST_LAWS = ("nominal", "feedforward")
 

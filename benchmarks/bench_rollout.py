@@ -1,0 +1,124 @@
+"""Benchmarks, side by side in one run (these machines are noisy: compare ratios).
+
+1. The 30 s feedforward case: our compiled stiff-aware rollout against
+   ``scipy.integrate.solve_ivp(method="LSODA")`` on a numpy right-hand side of
+   the same closed loop (the same CasADi expression, evaluated per call), the
+   baseline's rtol chosen so its alpha error against a tight Radau reference is
+   no smaller than ours.  Both errors are printed.
+2. One 15 s rollout (governor prediction, default step) against one LSODA
+   rollout of the same closed loop at equal accuracy.
+3. The bisection RG over the ``rg`` case: mean / max update time and rollouts.
+
+Run: ``python benchmarks/bench_rollout.py``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from coopctl.closed_loop import closed_loop_rhs
+from coopctl.config import load_experiment
+from coopctl.constraints import ConstraintSet
+from coopctl.control_laws import controller_vector
+from coopctl.integrator import Rollout, compiled_backend, warm_up
+from coopctl.metrics import compute_metrics
+from coopctl.model import IA
+from coopctl.simulation import reference_solution, simulate
+from paper_repro import experiments_dir
+
+
+def median_time(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def lsoda(exp, t_eval, rtol):
+    f = closed_loop_rhs()
+    pm, pc, v = exp.model.vector(), controller_vector(exp.controller, exp.model), exp.reference.vector()
+
+    def rhs(_t, s):
+        return np.asarray(f(s, v, pm, pc)).ravel()
+
+    return solve_ivp(rhs, (t_eval[0], t_eval[-1]), exp.initial.vector(), method="LSODA", rtol=rtol,
+                     atol=rtol * 1e-2, t_eval=t_eval).y.T
+
+
+def main() -> None:
+    print(f"one-time build/load of the compiled rollout: {warm_up():.3f} s (backend: {compiled_backend()})")
+    paper = experiments_dir() / "paper"
+
+    # 1. the 30 s feedforward case
+    exp = load_experiment(paper / "feedforward.toml")
+    h = exp.simulation.step
+    n = int(round(exp.simulation.duration / h))
+    t = np.arange(n + 1) * h
+    ref = reference_solution(exp, t)
+    cset = ConstraintSet.build(exp.constraints, exp.model)
+    roll = Rollout(exp.model.vector(), controller_vector(exp.controller, exp.model), cset.vector(), h)
+    s0, v = exp.initial.vector(), exp.reference.vector()
+    ours = np.vstack([s0, roll.run(s0, v, n, record=True).states])
+    err_ours = np.max(np.abs(ours[:, IA] - ref[:, IA]))
+    t_ours = median_time(lambda: roll.run(s0, v, n, record=True), 50)
+    # loosest rtol whose error is still no smaller than ours... i.e. pick the
+    # tightest that is not more accurate than ours, so the baseline is not handicapped
+    chosen = None
+    for rtol in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9):
+        err = np.max(np.abs(lsoda(exp, t, rtol)[:, IA] - ref[:, IA]))
+        if err >= err_ours:
+            chosen = (rtol, err)
+        else:
+            break
+    if chosen is None:
+        chosen = (1e-4, np.max(np.abs(lsoda(exp, t, 1e-4)[:, IA] - ref[:, IA])))
+    rtol, err_base = chosen
+    t_base = median_time(lambda: lsoda(exp, t, rtol), 5)
+    print("\n30 s feedforward case")
+    print(f"  ours   : {t_ours * 1e3:8.3f} ms   max |alpha err| = {err_ours:.2e} rad  (step {h * 1e3:g} ms)")
+    print(f"  LSODA  : {t_base * 1e3:8.3f} ms   max |alpha err| = {err_base:.2e} rad  (rtol {rtol:g})")
+    print(f"  speed-up: {t_base / t_ours:.1f}x")
+
+    # 2. one 15 s governor rollout
+    rg = load_experiment(paper / "rg.toml")
+    hp = rg.governor.prediction_step
+    n15 = int(round(15.0 / hp))
+    cset = ConstraintSet.build(rg.constraints, rg.model)
+    pred = Rollout(rg.model.vector(), controller_vector(rg.controller, rg.model), cset.vector(), hp)
+    s0, v = rg.initial.vector(), np.array([0.4, 2.2])
+    t15 = np.arange(n15 + 1) * hp
+    exp15 = load_experiment(paper / "rg.toml", ["reference.x=0.4", "reference.alpha=2.2", "simulation.duration=15.0"])
+    ref15 = reference_solution(exp15, t15)
+    out15 = np.vstack([s0, pred.run(s0, v, n15, record=True).states])
+    e15 = np.max(np.abs(out15[:, IA] - ref15[:, IA]))
+    t_roll = median_time(lambda: pred.run(s0, v, n15), 200)
+    chosen = (1e-4, None)
+    for rtol in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8):
+        err = np.max(np.abs(lsoda(exp15, t15, rtol)[:, IA] - ref15[:, IA]))
+        if err >= e15:
+            chosen = (rtol, err)
+        else:
+            break
+    t_l15 = median_time(lambda: lsoda(exp15, t15, chosen[0]), 5)
+    print("\none 15 s rollout (prediction step %g ms)" % (hp * 1e3))
+    print(f"  ours   : {t_roll * 1e3:8.3f} ms   max |alpha err| = {e15:.2e} rad")
+    print(f"  LSODA  : {t_l15 * 1e3:8.3f} ms   (rtol {chosen[0]:g}, err {chosen[1]})")
+    print(f"  speed-up: {t_l15 / t_roll:.1f}x")
+
+    # 3. the bisection RG over the rg case
+    runs = [compute_metrics(simulate(rg)) for _ in range(5)]
+    best = min(runs, key=lambda m: m["governor_update_mean_s"])
+    print("\nbisection RG, rg case (best of 5 runs)")
+    print(f"  mean update {best['governor_update_mean_s'] * 1e3:.3f} ms, max {best['governor_update_max_s'] * 1e3:.3f} ms,"
+          f" rollouts/update mean {best['governor_rollouts_mean']:.2f} max {best['governor_rollouts_max']}")
+    print(f"  whole 30 s governed run: {min(m['wall_s'] for m in runs):.3f} s")
+
+
+if __name__ == "__main__":
+    main()
