@@ -115,8 +115,9 @@ def main() -> None:
     runs = [compute_metrics(simulate(rg)) for _ in range(5)]
     best = min(runs, key=lambda m: m["governor_update_mean_s"])
     print("\nbisection RG, rg case (best of 5 runs)")
-    print(f"  mean update {best['governor_update_mean_s'] * 1e3:.3f} ms, max {best['governor_update_max_s'] * 1e3:.3f} ms,"
-          f" rollouts/update mean {best['governor_rollouts_mean']:.2f} max {best['governor_rollouts_max']}")
+    mean, worst = best["governor_update_mean_s"] * 1e3, best["governor_update_max_s"] * 1e3
+    print(f"  mean update {mean:.3f} ms, max {worst:.3f} ms, rollouts/update mean "
+          f"{best['governor_rollouts_mean']:.2f} max {best['governor_rollouts_max']}")
     print(f"  whole 30 s governed run: {min(m['wall_s'] for m in runs):.3f} s")
 
 
