@@ -18,10 +18,7 @@ from .control_laws import CONTROLLER_PARAM_NAMES, control_signals
 from .model import (
     IA,
     IAD,
-    IB,
     IBD,
-    II,
-    IX,
     IXD,
     MODEL_PARAM_NAMES,
     STATE,
@@ -103,12 +100,10 @@ def attitude_relaxation_rate(mode: ca.SX, pm: ca.SX, pc: ca.SX) -> ca.SX:
     return ca.if_else(mode == 0, k_vbeta + p.zeta_beta, p.zeta_beta) / p.I_a
 
 
+@functools.lru_cache(maxsize=1)
 def closed_loop_rhs() -> ca.Function:
     """CasADi function ``f(s[7], v[2], pm[14], pc[14]) -> s_dot[7]`` with ground contact."""
     y = symbols()
     return ca.Function("closed_loop_rhs", [y.s, y.v, y.pm, y.pc], [y.rhs],
                        ["s", "v", "pm", "pc"], ["s_dot"])
 
-
-INDEX = {"x": IX, "x_dot": IXD, "alpha": IA, "alpha_dot": IAD, "beta": IB, "beta_dot": IBD,
-         "alpha_integral": II}

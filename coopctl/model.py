@@ -15,7 +15,6 @@ controller's integral state ``alpha_integral`` [rad s].
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import casadi as ca
@@ -226,6 +225,3 @@ def resting_x_acceleration(state: Any, force_x: Any, p: Any) -> Any:
     d = derived(p)
     return (force_x - pn.zeta_x * state[IXD]) / d["M_t"]
 
-
-GROUND_ANGLES = (0.0, math.pi)
-"""Inclinations [rad] at which the rod rests on the ground."""

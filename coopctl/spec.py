@@ -17,7 +17,7 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
-__all__ = ["ConfigError", "param", "validate", "from_mapping", "to_mapping", "describe"]
+__all__ = ["ConfigError", "param", "validate", "from_mapping", "to_mapping"]
 
 
 class ConfigError(ValueError):
@@ -186,13 +186,3 @@ def to_mapping(obj: Any) -> dict[str, Any]:
             value = list(value)
         out[f.name] = value
     return out
-
-
-def describe(cls: type) -> list[tuple[str, str, str, str]]:
-    """Rows ``(name, default, unit/range, doc)`` documenting a config dataclass."""
-    rows = []
-    for f in dataclasses.fields(cls):
-        if "kind" not in f.metadata:
-            continue
-        rows.append((f.name, repr(f.default), _range_text(f.metadata), f.metadata["doc"]))
-    return rows
