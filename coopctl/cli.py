@@ -1,4 +1,8 @@
-"""Command line: ``coopctl run EXPERIMENT.toml --out DIR [--set section.key=value ...]``."""
+"""Command line.
+
+``coopctl run EXPERIMENT.toml --out DIR [--set section.key=value ...]`` simulates;
+``coopctl analyze EXPERIMENT.toml --out DIR`` writes the stability analysis.
+"""
 
 from __future__ import annotations
 
@@ -46,6 +50,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from .config import load_experiment
+    from .results import write_analysis
+
+    exp = load_experiment(args.experiment, args.set or ())
+    r = write_analysis(exp, args.out)
+    print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
+          f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "
+          f"linearized {r['small_gain_holds_linearized']}, bound {r['small_gain_holds_bound']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``coopctl`` command."""
     parser = argparse.ArgumentParser(prog="coopctl", description=__doc__)
@@ -56,6 +72,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                      help="override a key (value parsed as TOML, else a string); repeatable")
     run.set_defaults(func=_cmd_run)
+    ana = sub.add_parser("analyze", help="stability analysis at the experiment's reference")
+    ana.add_argument("experiment", help="experiment TOML file")
+    ana.add_argument("--out", required=True, help="output folder")
+    ana.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
+    ana.set_defaults(func=_cmd_analyze)
     return parser
 
 

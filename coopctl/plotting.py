@@ -66,3 +66,39 @@ def plot_states(runs: Sequence[tuple[str, object]], title: str = "") -> plt.Figu
         fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def plot_gain_map(k_pbeta: np.ndarray, k_vbeta: np.ndarray, gamma_in: np.ndarray, gamma_out: float,
+                  paper_gains: tuple[float, float], title: str = "") -> plt.Figure:
+    """Map of gamma_in over attitude gains with the small-gain boundary gamma_in * gamma_out = 1.
+
+    Parameters
+    ----------
+    gamma_in
+        Shape (len(k_vbeta), len(k_pbeta)).
+    gamma_out
+        The outer-loop gain at the equilibrium (0: the test holds everywhere).
+    paper_gains
+        (k_pbeta, k_vbeta) to mark.
+    """
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    KP, KV = np.meshgrid(k_pbeta, k_vbeta)
+    mesh = ax.pcolormesh(KP, KV, np.log10(gamma_in), shading="auto", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label=r"$\log_{10}\gamma_{in}$")
+    if gamma_out > 0:
+        prod = gamma_in * gamma_out
+        cs = ax.contour(KP, KV, prod, levels=[1.0], colors="red", linewidths=1.5)
+        ax.clabel(cs, fmt={1.0: r"$\gamma_{in}\gamma_{out}=1$"}, fontsize=8)
+        ax.contourf(KP, KV, prod, levels=[1.0, np.inf], colors="none", hatches=["//"])
+        subtitle = rf"$\gamma_{{out}}$ = {gamma_out:.3g}; hatched: small gain fails"
+    else:
+        subtitle = r"$\gamma_{out}$ = 0 (feedforward law): the linearized test holds everywhere"
+    ax.plot(*paper_gains, "w*", ms=12, mec="k", label="paper gains")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$k_{p,\beta}$ [N m/rad]")
+    ax.set_ylabel(r"$k_{v,\beta}$ [N m s/rad]")
+    ax.set_title((title + "\n" if title else "") + subtitle, fontsize=9)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -14,7 +14,7 @@ from .metrics import compute_metrics
 from .model import II
 from .simulation import SIGNAL_NAMES, signals_at
 
-__all__ = ["write_run", "json_safe", "TRAJECTORY_COLUMNS"]
+__all__ = ["write_run", "write_analysis", "json_safe", "TRAJECTORY_COLUMNS"]
 
 TRAJECTORY_COLUMNS = ("t", "x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "x_applied",
                       "alpha_applied", "u1", "u2", "u3", "alpha_integral")
@@ -56,3 +56,28 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     if figure:
         save_figure(plot_states([(exp.title or exp.governor.kind, traj)], exp.title), out / "states")
     return metrics
+
+
+def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
+    """Write analysis.json, config.toml and the gain-map figure of an experiment into ``out``."""
+    from .analysis import analyze, gain_sweep, gamma_out_linearized
+    from .plotting import plot_gain_map, save_figure
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = analyze(exp)
+    k_p = np.geomspace(0.1, 100.0, 61)
+    k_v = np.geomspace(0.01, 30.0, 61)
+    sweep = gain_sweep(exp.model, exp.controller, k_p, k_v)
+    fraction = float(np.mean(sweep * report["gamma_out_linearized"] < 1))
+    report["gain_sweep"] = {"k_pbeta": [k_p[0], k_p[-1], len(k_p)], "k_vbeta": [k_v[0], k_v[-1], len(k_v)],
+                            "fraction_small_gain_holds_linearized": fraction}
+    (out / "analysis.json").write_text(json.dumps(json_safe(report), indent=2) + "\n")
+    (out / "config.toml").write_text(dump_experiment(exp))
+    if figure:
+        g_out = gamma_out_linearized(exp.reference.vector(), exp.model, exp.controller)
+        fig = plot_gain_map(k_p, k_v, sweep, g_out, (exp.controller.k_pbeta, exp.controller.k_vbeta),
+                            f"{exp.controller.thrust_law} law, T_max = {exp.model.T_max:g} N, "
+                            f"alpha_d = {exp.reference.alpha:.4g} rad")
+        save_figure(fig, out / "small_gain_map")
+    return report

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from coopctl.config import load_experiment
 from coopctl.plotting import plot_states, save_figure
-from coopctl.results import json_safe, write_run
+from coopctl.results import json_safe, write_analysis, write_run
 from coopctl.simulation import simulate
 from coopctl.spec import ConfigError
 
@@ -26,6 +26,18 @@ def _table(cases: dict) -> str:
                 rows.append(f"{name:<16}{key:<12}{str(pub):>12}{str(ours):>14}{'':>10}")
             else:
                 rows.append(f"{name:<16}{key:<12}{pub:>12.3f}{ours:>14.4f}{(ours - pub) / pub:>+10.2%}")
+    return "\n".join(rows)
+
+
+def _analysis_table(analysis: dict) -> str:
+    rows = ["small-gain analysis at alpha_d = 3 pi/4 (paper's gains)",
+            f"{'law, T_max':<22}{'gamma_in':>10}{'g_out lin':>11}{'g_out bnd':>11}{'prod lin':>10}"
+            f"{'holds lin':>11}{'holds bnd':>11}{'max Re eig':>12}"]
+    for key, r in analysis.items():
+        slow = max(e[0] for e in r["eigenvalues"])
+        rows.append(f"{key:<22}{r['gamma_in']:>10.4f}{r['gamma_out_linearized']:>11.4g}{r['gamma_out_bound']:>11.4g}"
+                    f"{r['small_gain_product_linearized']:>10.4g}{str(r['small_gain_holds_linearized']):>11}"
+                    f"{str(r['small_gain_holds_bound']):>11}{slow:>12.4f}")
     return "\n".join(rows)
 
 
@@ -55,8 +67,16 @@ def main(argv: list[str] | None = None) -> int:
     save_figure(fig, out / "fig_simulations", ("png", "pdf"))
     save_figure(ft_cot_theta_figure(runs["feedforward"].experiment.model), out / "fig_ft_cot_theta",
                 ("png", "pdf"))
-    (out / "metrics.json").write_text(json.dumps(json_safe({"cases": cases}), indent=2) + "\n")
-    table = _table(cases)
+    analysis = {}
+    for name in ("no_feedforward", "feedforward"):
+        base = load_experiment(folder / f"{name}.toml")
+        for T_max in (5.0, 0.85):
+            exp = load_experiment(folder / f"{name}.toml", [f"model.T_max={T_max}"])
+            key = f"{exp.controller.thrust_law}_T{T_max:g}"
+            analysis[key] = write_analysis(exp, out / "analysis" / key, figure=T_max == base.model.T_max)
+    (out / "metrics.json").write_text(json.dumps(json_safe({"cases": cases, "analysis": analysis}), indent=2)
+                                      + "\n")
+    table = _table(cases) + "\n\n" + _analysis_table(analysis)
     (out / "table.txt").write_text(table + "\n")
     print(table)
     print(f"results in {out.resolve()}")
