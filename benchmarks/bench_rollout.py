@@ -7,7 +7,8 @@
    no smaller than ours.  Both errors are printed.
 2. One 15 s rollout (governor prediction, default step) against one LSODA
    rollout of the same closed loop at equal accuracy.
-3. The bisection RG over the ``rg`` case: mean / max update time and rollouts.
+3. Every governor of ``paper_repro.GOVERNOR_CASES`` on the ``rg`` scenario: mean / max
+   update time and rollouts per update.
 
 Run: ``python benchmarks/bench_rollout.py``.
 """
@@ -28,7 +29,7 @@ from coopctl.integrator import Rollout, compiled_backend, warm_up
 from coopctl.metrics import compute_metrics
 from coopctl.model import IA
 from coopctl.simulation import reference_solution, simulate
-from paper_repro import experiments_dir
+from paper_repro import GOVERNOR_CASES, experiments_dir
 
 
 def median_time(fn, repeat: int) -> float:
@@ -111,14 +112,17 @@ def main() -> None:
     print(f"  LSODA  : {t_l15 * 1e3:8.3f} ms   (rtol {chosen[0]:g}, err {chosen[1]})")
     print(f"  speed-up: {t_l15 / t_roll:.1f}x")
 
-    # 3. the bisection RG over the rg case
-    runs = [compute_metrics(simulate(rg)) for _ in range(5)]
-    best = min(runs, key=lambda m: m["governor_update_mean_s"])
-    print("\nbisection RG, rg case (best of 5 runs)")
-    mean, worst = best["governor_update_mean_s"] * 1e3, best["governor_update_max_s"] * 1e3
-    print(f"  mean update {mean:.3f} ms, max {worst:.3f} ms, rollouts/update mean "
-          f"{best['governor_rollouts_mean']:.2f} max {best['governor_rollouts_max']}")
-    print(f"  whole 30 s governed run: {min(m['wall_s'] for m in runs):.3f} s")
+    # 3. every governor on the rg scenario, side by side (best of 5 runs each)
+    print("\ngovernors on the rg scenario (best of 5 runs each)")
+    print(f"  {'case':<16}{'mean update':>14}{'max update':>13}{'rollouts mean/max':>19}{'whole run':>11}")
+    for case in GOVERNOR_CASES:
+        exp = load_experiment(paper / f"{case}.toml")
+        runs = [compute_metrics(simulate(exp)) for _ in range(5)]
+        best = min(runs, key=lambda m: m["governor_update_mean_s"])
+        mean_us, max_us = best["governor_update_mean_s"] * 1e6, best["governor_update_max_s"] * 1e6
+        print(f"  {case:<16}{mean_us:>11.1f} us{max_us:>10.1f} us"
+              f"{best['governor_rollouts_mean']:>13.2f} / {best['governor_rollouts_max']:<3}"
+              f"{min(m['wall_s'] for m in runs):>9.3f} s")
 
 
 if __name__ == "__main__":

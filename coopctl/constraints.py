@@ -18,6 +18,7 @@ with T_max = 0.85 N).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import casadi as ca
@@ -141,13 +142,17 @@ class ConstraintSet:
         """
         return self.steady_alpha
 
-    def project_reference(self, r: np.ndarray) -> np.ndarray:
-        """Clip a desired reference onto the steady-state admissible set, shape (2,)."""
+    def project_reference(self, r: np.ndarray, inset: float = 0.0) -> np.ndarray:
+        """Clip a desired reference onto the steady-state admissible set, shape (2,).
+
+        ``inset`` [rad, m] shrinks the set first (a governor whose navigation
+        field repels from the bounds projects inside its repulsion zone).
+        """
         lo, hi = self.admissible_reference_alpha()
         out = np.array(r, dtype=float)
-        out[1] = min(max(out[1], lo), hi)
+        out[1] = min(max(out[1], lo + inset), hi - inset)
         if self.config.x_bounds:
-            out[0] = min(max(out[0], self.x_lo), self.x_hi)
+            out[0] = min(max(out[0], self.x_lo + inset), self.x_hi - inset)
         return out
 
     def x_vector_bounds(self) -> tuple[float, float]:
@@ -186,3 +191,24 @@ def margins_expr(s: ca.SX, signals: dict, pm: ca.SX, pk: ca.SX) -> ca.SX:
         s[IX] - pk[3],
     ]
     return ca.vertcat(*[ca.if_else(pk[5 + i] > 0.5, g, DISABLED) for i, g in enumerate(raw)])
+
+
+@functools.lru_cache(maxsize=1)
+def margin_function() -> ca.Function:
+    """CasADi function ``(s, v, pm, pc, pk) -> margins[8]``, built once."""
+    from .closed_loop import symbols
+
+    y = symbols()
+    pk = ca.SX.sym("pk", N_PK)
+    return ca.Function("margins", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])
+
+
+@functools.lru_cache(maxsize=1)
+def margin_jacobian_function() -> ca.Function:
+    """CasADi function ``(s, v, pm, pc, pk) -> (margins[8], d margins / d s [8 x 7])``, built once."""
+    from .closed_loop import symbols
+
+    y = symbols()
+    pk = ca.SX.sym("pk", N_PK)
+    g = margins_expr(y.s, y.signals, y.pm, pk)
+    return ca.Function("margin_jacobian", [y.s, y.v, y.pm, y.pc, pk], [g, ca.jacobian(g, y.s)])

@@ -21,7 +21,7 @@ import numpy as np
 
 from .closed_loop import closed_loop_rhs, symbols
 from .config import Experiment
-from .constraints import N_PK, ConstraintSet, margins_expr
+from .constraints import ConstraintSet, margin_function
 from .control_laws import controller_vector
 from .integrator import Rollout
 from .model import IA, IAD
@@ -80,13 +80,6 @@ def build_governor(exp: Experiment):
 
 
 @functools.lru_cache(maxsize=1)
-def _margin_function() -> ca.Function:
-    y = symbols()
-    pk = ca.SX.sym("pk", N_PK)
-    return ca.Function("margins", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])
-
-
-@functools.lru_cache(maxsize=1)
 def _signal_function() -> ca.Function:
     y = symbols()
     names = ("u1", "u2", "u3", "f_t", "beta_d", "theta_d")
@@ -140,7 +133,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         chunk = int(round(exp.governor.period / h))
     S = [s[None, :]]
     V = [v[None, :]]
-    G = [np.asarray(_margin_function()(s, v, pm, pc, cset.vector())).reshape(1, -1)]
+    G = [np.asarray(margin_function()(s, v, pm, pc, cset.vector())).reshape(1, -1)]
     updates = []
     switch = []
     k = 0
@@ -150,7 +143,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             updates.append((k * h, info.time_s, info.rollouts, info.status, info.events))
         n = min(chunk, n_total - k)
         res = plant.run(s, v, n, record=True)
-        switch.append(np.asarray(_margin_function()(s, v, pm, pc, cset.vector())).ravel())
+        switch.append(np.asarray(margin_function()(s, v, pm, pc, cset.vector())).ravel())
         S.append(res.states)
         G.append(res.margins)
         V.append(np.repeat(v[None, :], n, axis=0))

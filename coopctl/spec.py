@@ -56,8 +56,6 @@ def param(
     """
     if kind is None:
         kind = type(default)
-        if kind is int and not isinstance(default, bool):
-            kind = float if gt is not None or ge is not None else int
     meta = {"doc": doc, "unit": unit, "gt": gt, "ge": ge, "lt": lt, "le": le,
             "choices": choices, "kind": kind}
     if isinstance(default, (list, dict)):

@@ -15,6 +15,7 @@ from coopctl.spec import ConfigError
 
 from .base import Governor, GovernorContext, GovernorError, NoOptions, UpdateInfo
 from .bisection import BisectionRG
+from .erg import ExplicitRG
 from .none import NoGovernor
 
 __all__ = ["REGISTRY", "Governor", "GovernorContext", "GovernorError", "NoOptions", "UpdateInfo", "resolve_kind",
@@ -23,6 +24,7 @@ __all__ = ["REGISTRY", "Governor", "GovernorContext", "GovernorError", "NoOption
 REGISTRY: dict[str, type[Governor]] = {
     "none": NoGovernor,
     "bisection": BisectionRG,
+    "erg": ExplicitRG,
 }
 
 

@@ -114,6 +114,8 @@ class Governor(ABC):
 
     name: ClassVar[str] = ""
     Options: ClassVar[type] = NoOptions
+    variants: ClassVar[tuple[dict[str, Any], ...]] = ({},)
+    """Option sets under which the shared governor test suite runs this governor."""
 
     def __init__(self, context: GovernorContext, options: Any) -> None:
         self.context = context

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["experiments_dir", "PAPER_CASES", "PUBLISHED"]
+__all__ = ["experiments_dir", "PAPER_CASES", "GOVERNOR_CASES", "PUBLISHED"]
 
 
 def experiments_dir() -> Path:
@@ -23,6 +23,9 @@ def experiments_dir() -> Path:
 
 PAPER_CASES = ("no_feedforward", "feedforward", "no_rg", "rg")
 """The cases of section "Simulations", in the paper's order."""
+
+GOVERNOR_CASES = ("rg", "erg_lyapunov", "erg_trajectory")
+"""Governed runs of the paper's RG scenario compared in the extra figure (rg is the paper's)."""
 
 PUBLISHED = {
     "no_feedforward": {"ise_alpha": 1.18, "iae_alpha": 2.47},

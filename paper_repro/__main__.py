@@ -13,8 +13,8 @@ from coopctl.results import json_safe, write_analysis, write_run
 from coopctl.simulation import simulate
 from coopctl.spec import ConfigError
 
-from . import PAPER_CASES, PUBLISHED, experiments_dir
-from .figures import ft_cot_theta_figure
+from . import GOVERNOR_CASES, PAPER_CASES, PUBLISHED, experiments_dir
+from .figures import ft_cot_theta_figure, governor_comparison_figure
 
 
 def _table(cases: dict) -> str:
@@ -26,6 +26,19 @@ def _table(cases: dict) -> str:
                 rows.append(f"{name:<16}{key:<12}{str(pub):>12}{str(ours):>14}{'':>10}")
             else:
                 rows.append(f"{name:<16}{key:<12}{pub:>12.3f}{ours:>14.4f}{(ours - pub) / pub:>+10.2%}")
+    return "\n".join(rows)
+
+
+def _governor_table(cases: dict) -> str:
+    rows = ["governors on the RG case (T_max = 0.85 N, feedforward law)",
+            f"{'case':<16}{'settling [s]':>13}{'max alpha':>11}{'violated':>10}{'min margin':>12}"
+            f"{'update mean [ms]':>18}{'max [ms]':>10}{'rollouts':>10}"]
+    for name, m in cases.items():
+        st = m["settling_time"]
+        rows.append(f"{name:<16}{(f'{st:.2f}' if st is not None else 'never'):>13}{m['max_alpha']:>11.4f}"
+                    f"{str(m['constraint_violated']):>10}{m['min_constraint_margin']:>12.4g}"
+                    f"{m['governor_update_mean_s'] * 1e3:>18.3f}{m['governor_update_max_s'] * 1e3:>10.3f}"
+                    f"{m['governor_rollouts_mean']:>10.2f}")
     return "\n".join(rows)
 
 
@@ -50,11 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     folder = experiments_dir() / "paper"
     cases, runs = {}, {}
     try:
-        for name in PAPER_CASES:
+        for name in dict.fromkeys(PAPER_CASES + GOVERNOR_CASES):
             exp = load_experiment(folder / f"{name}.toml")
             traj = simulate(exp)
             m = write_run(traj, out / name, figure=False)
-            m["published"] = PUBLISHED[name]
+            m["published"] = PUBLISHED.get(name, {})
             cases[name] = m
             runs[name] = traj
             print(f"  {name}: done in {traj.wall_s:.2f} s", file=sys.stderr)
@@ -67,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     save_figure(fig, out / "fig_simulations", ("png", "pdf"))
     save_figure(ft_cot_theta_figure(runs["feedforward"].experiment.model), out / "fig_ft_cot_theta",
                 ("png", "pdf"))
+    save_figure(governor_comparison_figure({n: runs[n] for n in GOVERNOR_CASES}), out / "fig_governors",
+                ("png", "pdf"))
     analysis = {}
     for name in ("no_feedforward", "feedforward"):
         base = load_experiment(folder / f"{name}.toml")
@@ -76,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
             analysis[key] = write_analysis(exp, out / "analysis" / key, figure=T_max == base.model.T_max)
     (out / "metrics.json").write_text(json.dumps(json_safe({"cases": cases, "analysis": analysis}), indent=2)
                                       + "\n")
-    table = _table(cases) + "\n\n" + _analysis_table(analysis)
+    table = (_table(cases) + "\n\n" + _governor_table({n: cases[n] for n in GOVERNOR_CASES}) + "\n\n"
+             + _analysis_table(analysis))
     (out / "table.txt").write_text(table + "\n")
     print(table)
     print(f"results in {out.resolve()}")

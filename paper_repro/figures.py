@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 from coopctl.control_laws import gamma_of, theta_d_of  # noqa: E402
 from coopctl.model import ModelParams  # noqa: E402
 
-__all__ = ["ft_cot_theta_figure"]
+__all__ = ["ft_cot_theta_figure", "governor_comparison_figure"]
 
 
 def ft_cot_theta_figure(model: ModelParams, epsilons=(0.05, 0.5, 2.4, 10.0, 100.0)) -> plt.Figure:
@@ -39,5 +39,33 @@ def ft_cot_theta_figure(model: ModelParams, epsilons=(0.05, 0.5, 2.4, 10.0, 100.
     ax.set_title(rf"$T_{{max}} L$ = {TL:g} N m")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def governor_comparison_figure(runs: dict) -> plt.Figure:
+    """Applied references (dashed) and alpha (solid) of the governed runs, with alpha_max."""
+    from coopctl.equilibria import attainable_interval
+    from coopctl.model import IA, IX
+
+    fig, axes = plt.subplots(2, 1, figsize=(7.5, 6), sharex=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (label, traj) in enumerate(runs.items()):
+        c = colors[i % len(colors)]
+        axes[0].plot(traj.t, traj.states[:, IA], color=c, label=label)
+        axes[0].plot(traj.t, traj.applied[:, 1], color=c, ls="--", lw=1)
+        axes[1].plot(traj.t, traj.states[:, IX], color=c, label=label)
+        axes[1].plot(traj.t, traj.applied[:, 0], color=c, ls="--", lw=1)
+    exp = next(iter(runs.values())).experiment
+    _, a_max = attainable_interval(exp.model)
+    axes[0].axhline(a_max, color="red", ls="-.", lw=1.2, label=r"$\alpha_{max}$")
+    axes[0].axhline(exp.reference.alpha, color="k", ls=":", lw=0.8)
+    axes[0].set_ylabel(r"$\alpha$ [rad]")
+    axes[1].set_ylabel("x [m]")
+    axes[1].set_xlabel("t [s]")
+    axes[0].legend(fontsize=8, loc="lower right")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle("Governors on the paper's RG case (T_max = 0.85 N): solid states, dashed applied references")
     fig.tight_layout()
     return fig

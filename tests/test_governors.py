@@ -14,11 +14,22 @@ from coopctl.metrics import compute_metrics
 from coopctl.simulation import build_governor, simulate
 from governors import REGISTRY, Governor, GovernorError, UpdateInfo, register, resolve_kind
 
-GOVERNED = sorted(k for k in REGISTRY if k != "none")
+
+def _configs():
+    """(id, --set list) for every registered governor and each of its declared variants."""
+    out = []
+    for kind in sorted(k for k in REGISTRY if k != "none"):
+        for variant in REGISTRY[kind].variants:
+            sets = [f"governor.kind={kind!r}"] + [f"governor.{kind}.{k}={v!r}" for k, v in variant.items()]
+            out.append(pytest.param(sets, id="-".join([kind, *map(str, variant.values())])))
+    return out
 
 
-def run(paper_dir, kind, *sets):
-    exp = load_experiment(paper_dir / "rg.toml", [f"governor.kind={kind!r}", *sets])
+GOVERNED = _configs()
+
+
+def run(paper_dir, config, *sets):
+    exp = load_experiment(paper_dir / "rg.toml", [*config, *sets])
     traj = simulate(exp)
     return traj, compute_metrics(traj)
 
@@ -34,6 +45,11 @@ def assert_safe(traj, m):
 @pytest.mark.parametrize("kind", GOVERNED)
 @pytest.mark.parametrize("law", ["feedforward", "nominal"])
 def test_paper_rg_case(paper_dir, kind, law):
+    if law == "nominal" and "governor.erg.dsm='lyapunov'" in kind:
+        # the nominal law's linearization is unstable near alpha = pi/2: no Lyapunov P exists there
+        with pytest.raises(GovernorError, match="not a Lyapunov matrix"):
+            run(paper_dir, kind, f"controller.thrust_law={law!r}")
+        return
     traj, m = run(paper_dir, kind, f"controller.thrust_law={law!r}")
     assert_safe(traj, m)
     assert m["max_alpha"] < m["alpha_max"]
@@ -42,7 +58,7 @@ def test_paper_rg_case(paper_dir, kind, law):
 
 
 def test_none_fails_the_rg_case(paper_dir):
-    traj, m = run(paper_dir, "none")
+    traj, m = run(paper_dir, ["governor.kind='none'"])
     assert m["fell"] and m["constraint_violated"]
 
 
@@ -53,7 +69,8 @@ def test_none_fails_the_rg_case(paper_dir):
     ("reference.x=-3.0", "reference.alpha=1.0"),
 ])
 def test_scenarios(paper_dir, kind, sets):
-    traj, m = run(paper_dir, kind, *sets)
+    # 60 s: a 5 m step takes the Lyapunov ERG about 33 s
+    traj, m = run(paper_dir, kind, *sets, "simulation.duration=60.0")
     assert_safe(traj, m)
     assert abs(m["final_error_alpha"]) < 0.01 and abs(m["final_error_x"]) < 0.01
 
@@ -65,7 +82,8 @@ def test_unreachable_reference_is_projected(paper_dir, kind, alpha_d):
     assert_safe(traj, m)
     exp = traj.experiment
     target = ConstraintSet.build(exp.constraints, exp.model).project_reference(exp.reference.vector())
-    assert abs(m["final_alpha"] - target[1]) < 0.01
+    inset = getattr(build_governor(exp), "target_inset", 0.0)  # e.g. the ERG's repulsion zone
+    assert abs(m["final_alpha"] - target[1]) < 0.01 + inset
     assert m["projected_reference_events"] > 0
 
 
@@ -73,11 +91,11 @@ def test_unreachable_reference_is_projected(paper_dir, kind, alpha_d):
 @given(alpha0=st.floats(0.0, 1.0), alpha_d=st.floats(0.0, math.pi), x_d=st.floats(-2.0, 2.0))
 def test_property_admissible_equilibria(paper_dir, kind, alpha0, alpha_d, x_d):
     """From any admissible equilibrium at rest, any desired alpha in [0, pi]: no violation, no fall."""
-    base = load_experiment(paper_dir / "rg.toml", [f"governor.kind={kind!r}"])
+    base = load_experiment(paper_dir / "rg.toml", kind)
     lo, hi = ConstraintSet.build(base.constraints, base.model).admissible_reference_alpha()
     a0 = lo + 2e-3 + alpha0 * (hi - lo - 4e-3)
     s0 = equilibrium_state(np.array([0.0, a0]), base.model, base.controller)
-    sets = [f"governor.kind={kind!r}", f"initial.alpha={a0}", f"initial.beta={s0[4]}",
+    sets = [*kind, f"initial.alpha={a0}", f"initial.beta={s0[4]}",
             f"reference.alpha={alpha_d}", f"reference.x={x_d}", "simulation.duration=12.0"]
     traj = simulate(load_experiment(paper_dir / "rg.toml", sets))
     assert_safe(traj, compute_metrics(traj))
@@ -85,10 +103,11 @@ def test_property_admissible_equilibria(paper_dir, kind, alpha0, alpha_d, x_d):
 
 def test_margin_prevents_creep_and_stall(paper_dir):
     """Without margins the loop creeps to alpha_max and stalls there; the default margins prevent it."""
-    _, bare = run(paper_dir, "bisection", "constraints.alpha_margin=0.0", "constraints.tangential_force=false")
+    bisection = ["governor.kind='bisection'"]
+    _, bare = run(paper_dir, bisection, "constraints.alpha_margin=0.0", "constraints.tangential_force=false")
     assert abs(bare["final_alpha"] - bare["alpha_max"]) < 1e-3   # stalled at alpha_max ...
     assert bare["settling_time"] is None                           # ... never reaching 3 pi / 4
-    _, default = run(paper_dir, "bisection")
+    _, default = run(paper_dir, bisection)
     assert default["settling_time"] is not None and default["settling_time"] < 30.0
 
 
@@ -100,13 +119,13 @@ def test_inadmissible_start_is_refused(paper_dir):
 
 def test_mismatch_hold_is_recorded(paper_dir):
     """A prediction model lighter than the plant: the governor may find v inadmissible, holds it and counts it."""
-    traj, m = run(paper_dir, "bisection", "governor.prediction_model.T_max=0.95")
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "governor.prediction_model.T_max=0.95")
     assert "inadmissible_events" in m and m["inadmissible_events"] >= 0
     assert m["governor_updates"] == 149
 
 
 def test_info_records_rollouts(paper_dir):
-    traj, m = run(paper_dir, "bisection")
+    traj, m = run(paper_dir, ["governor.kind='bisection'"])
     assert m["governor_rollouts_mean"] >= 1
     assert m["governor_update_mean_s"] > 0
 

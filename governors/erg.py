@@ -1,0 +1,233 @@
+"""``kind = "erg"``: the Explicit Reference Governor (Nicotra and Garone, IEEE CSM 2018).
+
+The applied reference moves as ``v' = Delta(x, v) rho(r, v)``:
+
+- **navigation field** rho: attraction ``(r - v) / max(||r - v||, eta)`` towards
+  the (projected) desired reference, plus a repulsion on alpha_v that grows
+  linearly from 0 at ``influence`` rad from the steady-state admissible
+  bounds to 1 at ``static_margin`` rad from them (likewise for x bounds);
+- **dynamic safety margin** Delta:
+
+  - ``dsm = "lyapunov"``: ``kappa * g_bar(v) * max(Gamma(v) - V(x, v), 0) / Gamma(v)``
+    with ``V = (x - x_bar(v))' P(v) (x - x_bar(v))`` and ``Gamma(v)`` the largest
+    level set inside the linearized constraints and g_bar(v) the smallest
+    margin at the equilibrium of v (so kappa means the same for both DSMs).
+    P is tabulated ahead of the run over the admissible alpha_v (Lyapunov
+    equation ``A'P + PA = -Q``) and interpolated: an update never solves one.
+  - ``dsm = "trajectory"``: ``kappa * (smallest margin)`` along one rollout
+    with v held.
+
+Discrete-time update, correct at the period: the Lyapunov ERG takes
+``v+ = v + t_s Delta rho`` and halves the step until the current state lies in
+the new reference's threshold level set (no rollout).  The trajectory ERG
+rolls the candidate ``v+ = v + b t_s Delta_prev rho`` out once: accepted if
+admissible (its smallest margin gives the next Delta, and the back-off b
+doubles back towards 1), else v is held and b is halved.  So no applied reference is ever unchecked,
+and each update costs at most one rollout.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from coopctl.constraints import DISABLED, margin_jacobian_function
+from coopctl.control_laws import controller_vector
+from coopctl.equilibria import jacobians
+from coopctl.spec import ConfigError, param, validate
+
+from .base import Governor, GovernorError, UpdateInfo
+
+
+@dataclasses.dataclass(frozen=True)
+class ErgOptions:
+    """The ``[governor.erg]`` section."""
+
+    dsm: str = param("trajectory", "dynamic safety margin", choices=("lyapunov", "trajectory"))
+    kappa: float = param(2.0, "DSM gain: Delta = kappa * (a margin) [1/s]", gt=0)
+    attraction_smoothing: float = param(0.05, "eta of the attraction field", unit="rad", gt=0)
+    influence: float = param(0.03, "distance from the admissible bounds where repulsion starts",
+                             unit="rad", gt=0)
+    static_margin: float = param(0.005, "distance from the bounds where repulsion equals attraction",
+                                 unit="rad", ge=0)
+    lyapunov_weights: tuple = param((1.0, 1.0, 1.0, 1.0, 1.0, 1.0),
+                                    "diagonal of Q in A'P + PA = -Q, one per state (lyapunov dsm)")
+    grid_points: int = param(25, "alpha_v points at which P is tabulated (lyapunov dsm)", ge=2)
+    threshold_scale: float = param(0.5, "fraction of the linearized threshold Gamma used (lyapunov dsm)",
+                                   gt=0, le=1)
+    trajectory_horizon: float = param(0.0, "rollout horizon of the trajectory dsm; 0: the governor horizon",
+                                      unit="s", ge=0)
+
+    def __post_init__(self) -> None:
+        validate(self, "governor.erg")
+        if not self.influence > self.static_margin:
+            raise ConfigError(f"governor.erg.influence = {self.influence!r} rad must exceed "
+                              f"governor.erg.static_margin = {self.static_margin!r} rad")
+
+
+class ExplicitRG(Governor):
+    """Explicit Reference Governor with a Lyapunov or trajectory-based dynamic safety margin."""
+
+    name = "erg"
+    Options = ErgOptions
+    variants = ({"dsm": "lyapunov"}, {"dsm": "trajectory"})
+
+    def __init__(self, context: Any, options: ErgOptions) -> None:
+        super().__init__(context, options)
+        cs = context.constraints
+        lo, hi = cs.admissible_reference_alpha()
+        self.alpha_range = (lo, hi)
+        if options.dsm == "lyapunov":
+            self._tabulate()
+        else:
+            steps = options.trajectory_horizon or context.horizon
+            self.traj_steps = int(round(steps / context.prediction_step))
+
+    # navigation field ----------------------------------------------------
+    def navigation(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """rho(r, v) in reference space (x [m], alpha [rad]), shape (2,)."""
+        o = self.options
+        diff = r - v
+        rho = diff / max(math.hypot(diff[0], diff[1]), o.attraction_smoothing)
+        lo, hi = self.alpha_range
+        span = o.influence - o.static_margin
+        rho[1] += max((o.influence - (v[1] - lo)) / span, 0.0)
+        rho[1] -= max((o.influence - (hi - v[1])) / span, 0.0)
+        xlo, xhi = self.context.constraints.x_vector_bounds()
+        if math.isfinite(xlo):
+            rho[0] += max((o.influence - (v[0] - xlo)) / span, 0.0)
+            rho[0] -= max((o.influence - (xhi - v[0])) / span, 0.0)
+        return rho
+
+    @property
+    def target_inset(self) -> float:
+        """How far inside the steady-state admissible bounds a projected reference is placed [rad]."""
+        return self.options.influence
+
+    def _target(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
+        key = (float(r[0]), float(r[1]))
+        if getattr(self, "_target_key", None) != key:  # the desired reference rarely changes
+            # project inside the repulsion zone, so attraction alone brings v there
+            target = self.context.constraints.project_reference(r, inset=self.options.influence)
+            self._target_key = key
+            self._target_value = (target, bool(target[0] != key[0] or target[1] != key[1]))
+        return self._target_value[0].copy(), self._target_value[1]
+
+    @staticmethod
+    def _clip_step(v: np.ndarray, step: np.ndarray, target: np.ndarray) -> np.ndarray:
+        # never overshoot the target along the attraction direction
+        dx, da = target[0] - v[0], target[1] - v[1]
+        dist = math.hypot(dx, da)
+        if math.hypot(step[0], step[1]) > dist > 0 and step[0] * dx + step[1] * da > 0:
+            return target.copy()
+        return v + step
+
+    # Lyapunov DSM --------------------------------------------------------
+    def _tabulate(self) -> None:
+        ctx = self.context
+        lo, hi = self.alpha_range
+        # the bounds themselves have zero margin; the field keeps v inside by static_margin
+        inset = max(self.options.static_margin, 1e-3)
+        grid = np.linspace(lo + inset, hi - inset, self.options.grid_points)
+        pm = ctx.model.vector()
+        pc = controller_vector(ctx.controller, ctx.controller_estimate)
+        pk = ctx.constraints.vector()
+        mj = margin_jacobian_function()
+        keep = 7 if ctx.controller.k_i > 0 else 6
+        self.n = keep
+        self.grid = grid
+        self.s_bar = np.empty((len(grid), 7))
+        self.P = np.empty((len(grid), keep, keep))
+        self.Gamma = np.empty(len(grid))
+        self.g_bar = np.empty(len(grid))
+        for i, a in enumerate(grid):
+            v = np.array([0.0, a])
+            s_bar = ctx.equilibrium(v)
+            A, _ = jacobians(v, ctx.model, ctx.controller, ctx.controller_estimate, include_integral=keep == 7)
+            g, dg = mj(s_bar, v, pm, pc, pk)
+            g, dg = np.asarray(g).ravel(), np.asarray(dg)[:, :keep]
+            active = g < DISABLED * 0.5
+            if np.any(g[active] <= 0):
+                raise GovernorError(f"the equilibrium of alpha_v = {a:.4g} rad is not strictly admissible")
+            P = self._solve_P(A)
+            self.s_bar[i] = s_bar
+            self.P[i] = P
+            Pinv = np.linalg.inv(P)
+            levels = [gi**2 / float(ci @ Pinv @ ci) for gi, ci in zip(g[active], dg[active], strict=True)
+                      if np.any(ci)]
+            self.Gamma[i] = self.options.threshold_scale * min(levels)
+            self.g_bar[i] = float(g[active].min())
+        # slopes for the linear interpolation in alpha_v
+        self.ds_bar = np.diff(self.s_bar[:, :keep], axis=0)
+        self.dP = np.diff(self.P, axis=0)
+
+    def _solve_P(self, A: np.ndarray) -> np.ndarray:
+        n = A.shape[0]
+        q = np.array(self.options.lyapunov_weights, dtype=float)
+        if q.shape != (6,) or np.any(q <= 0):
+            raise ConfigError("governor.erg.lyapunov_weights must be 6 positive numbers (Q must be positive definite)")
+        Q = np.diag(np.append(q, 1.0)[:n])
+        P = scipy.linalg.solve_continuous_lyapunov(A.T, -Q)
+        P = 0.5 * (P + P.T)
+        ev = np.linalg.eigvalsh(P)
+        decay = np.linalg.eigvalsh(A.T @ P + P @ A)
+        if not (np.all(ev > 0) and np.all(decay < 0)):
+            raise GovernorError(f"P is not a Lyapunov matrix of the linearized loop (eigenvalues of P from "
+                                f"{ev.min():.3g}; of A'P + PA up to {decay.max():.3g}): refusing to use it")
+        return P
+
+    def _lyapunov_delta(self, s: np.ndarray, v: np.ndarray) -> float:
+        grid = self.grid
+        a = min(max(float(v[1]), grid[0]), grid[-1])
+        j = min(max(bisect.bisect_right(grid, a) - 1, 0), len(grid) - 2)
+        w = (a - grid[j]) / (grid[j + 1] - grid[j])
+        e = s[: self.n] - (self.s_bar[j, : self.n] + w * self.ds_bar[j])
+        e[0] = s[0] - v[0]
+        V = float(e @ (self.P[j] + w * self.dP[j]) @ e)
+        Gamma = self.Gamma[j] + w * (self.Gamma[j + 1] - self.Gamma[j])
+        g_bar = self.g_bar[j] + w * (self.g_bar[j + 1] - self.g_bar[j])
+        return self.options.kappa * g_bar * max(Gamma - V, 0.0) / Gamma
+
+    # interface -----------------------------------------------------------
+    def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
+        self.v = np.array([s0[0], s0[2]], dtype=float)
+        res = self.context.predict(s0, self.v, steps=getattr(self, "traj_steps", None))
+        if not res.admissible:
+            raise GovernorError("the initial state is not admissible for v0 = (x(0), alpha(0)) = "
+                                f"({self.v[0]:.4g} m, {self.v[1]:.4g} rad); start from an admissible equilibrium")
+        self.delta = self.options.kappa * float(res.min_margins.min()) if self.options.dsm == "trajectory" else 0.0
+        self.backoff = 1.0
+        return self.v.copy()
+
+    def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
+        target, projected = self._target(r)
+        events = ("projected_reference",) if projected else ()
+        ts = self.context.period
+        if self.options.dsm == "lyapunov":
+            delta = self._lyapunov_delta(s, self.v)
+            step = ts * delta * self.navigation(target, self.v)
+            for _ in range(12):
+                cand = self._clip_step(self.v, step, target)
+                if self._lyapunov_delta(s, cand) > 0:
+                    self.v = cand
+                    return self.v.copy(), UpdateInfo(rollouts=0, events=events, extra={"delta": delta})
+                step = 0.5 * step
+            return self.v.copy(), UpdateInfo(rollouts=0, status="hold", events=events, extra={"delta": delta})
+        step = ts * self.backoff * self.delta * self.navigation(target, self.v)
+        cand = self._clip_step(self.v, step, target)
+        res = self.context.predict(s, cand, steps=self.traj_steps)
+        if res.admissible:
+            self.v = cand
+            self.delta = self.options.kappa * float(res.min_margins.min())
+            self.backoff = min(1.0, 2.0 * self.backoff)
+            return self.v.copy(), UpdateInfo(rollouts=1, events=events, extra={"delta": self.delta})
+        # the rollout found the candidate inadmissible: hold v (admissible by
+        # induction) and try a shorter step next period
+        self.backoff *= 0.5
+        return self.v.copy(), UpdateInfo(rollouts=1, status="hold", events=(*events, "rejected_reference"),
+                                         extra={"delta": self.delta, "backoff": self.backoff})
