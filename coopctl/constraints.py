@@ -205,10 +205,11 @@ def margin_function() -> ca.Function:
 
 @functools.lru_cache(maxsize=1)
 def margin_jacobian_function() -> ca.Function:
-    """CasADi function ``(s, v, pm, pc, pk) -> (margins[8], d margins / d s [8 x 7])``, built once."""
+    """CasADi function ``(s, v, pm, pc, pk) -> (margins[8], d/ds [8 x 7], d/dv [8 x 2])``, built once."""
     from .closed_loop import symbols
 
     y = symbols()
     pk = ca.SX.sym("pk", N_PK)
     g = margins_expr(y.s, y.signals, y.pm, pk)
-    return ca.Function("margin_jacobian", [y.s, y.v, y.pm, y.pc, pk], [g, ca.jacobian(g, y.s)])
+    return ca.Function("margin_jacobian", [y.s, y.v, y.pm, y.pc, pk],
+                       [g, ca.jacobian(g, y.s), ca.jacobian(g, y.v)])

@@ -95,8 +95,17 @@ def theta_d_of(f_t: Any, epsilon: Any, gamma: Any) -> Any:
 
     Works on CasADi symbols and on floats (then returns a float).
     """
-    value = ca.fmin(ca.fmax(gamma * ca.atan(epsilon * f_t), -math.pi / 2), math.pi / 2)
-    return float(value) if isinstance(value, ca.DM) else value
+    symbolic = any(isinstance(z, (ca.SX, ca.MX)) for z in (f_t, epsilon, gamma))
+    m = ca if symbolic else _FloatOps
+    return m.fmin(m.fmax(gamma * m.atan(epsilon * f_t), -math.pi / 2), math.pi / 2)
+
+
+class _FloatOps:
+    """The few CasADi operations the mapping uses, on floats (no DM round trip)."""
+
+    fmin = staticmethod(min)
+    fmax = staticmethod(max)
+    atan = staticmethod(math.atan)
 
 
 def _safe_div(a: ca.SX, b: ca.SX) -> ca.SX:

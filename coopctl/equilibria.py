@@ -29,6 +29,7 @@ __all__ = [
     "equilibrium_state",
     "check_attainable",
     "jacobians",
+    "linearize",
 ]
 
 
@@ -164,7 +165,20 @@ def _newton_equilibrium(s0: np.ndarray, v: np.ndarray, model: ModelParams, ctrl:
 def _jacobian_function() -> ca.Function:
     y = symbols()
     return ca.Function("cl_jacobians", [y.s, y.v, y.pm, y.pc],
-                       [ca.jacobian(y.rhs_free, y.s), ca.jacobian(y.rhs_free, y.v)])
+                       [ca.jacobian(y.rhs_free, y.s), ca.jacobian(y.rhs_free, y.v), y.rhs_free])
+
+
+def linearize(s: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Closed-loop right-hand side and its Jacobians at any (s, v), for parameter vectors.
+
+    Returns
+    -------
+    A, B, f
+        ``d f / d s`` (7, 7), ``d f / d v`` (7, 2) and ``f(s, v)`` (7,), from the
+        free (no ground contact) closed loop, feedforward law on its regular branch.
+    """
+    A, B, f = _jacobian_function()(s, v, pm, pc)
+    return np.asarray(A), np.asarray(B), np.asarray(f).ravel()
 
 
 def jacobians(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
@@ -195,8 +209,7 @@ def jacobians(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
     """
     if state is None:
         state = equilibrium_state(v, model, ctrl, estimate)
-    A, B = _jacobian_function()(state, v, model.vector(), controller_vector(ctrl, estimate or model))
-    A, B = np.asarray(A), np.asarray(B)
+    A, B, _ = linearize(state, v, model.vector(), controller_vector(ctrl, estimate or model))
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise FloatingPointError(f"non-finite Jacobian at state {np.asarray(state).tolist()}")
     if include_integral is None:

@@ -114,6 +114,7 @@ def compute_metrics(traj) -> dict[str, Any]:
             "inadmissible_events": events.count("inadmissible_hold"),
             "projected_reference_events": events.count("projected_reference"),
             "rejected_references": events.count("rejected_reference"),
+            "qp_unsolved_events": events.count("qp_unsolved"),
         })
     m.update(version_info())
     return m

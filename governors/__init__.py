@@ -16,6 +16,7 @@ from coopctl.spec import ConfigError
 from .base import Governor, GovernorContext, GovernorError, NoOptions, UpdateInfo
 from .bisection import BisectionRG
 from .erg import ExplicitRG
+from .mpc import MpcGovernor
 from .none import NoGovernor
 
 __all__ = ["REGISTRY", "Governor", "GovernorContext", "GovernorError", "NoOptions", "UpdateInfo", "resolve_kind",
@@ -25,6 +26,7 @@ REGISTRY: dict[str, type[Governor]] = {
     "none": NoGovernor,
     "bisection": BisectionRG,
     "erg": ExplicitRG,
+    "mpc": MpcGovernor,
 }
 
 

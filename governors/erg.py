@@ -149,7 +149,7 @@ class ExplicitRG(Governor):
             v = np.array([0.0, a])
             s_bar = ctx.equilibrium(v)
             A, _ = jacobians(v, ctx.model, ctx.controller, ctx.controller_estimate, include_integral=keep == 7)
-            g, dg = mj(s_bar, v, pm, pc, pk)
+            g, dg, _ = mj(s_bar, v, pm, pc, pk)
             g, dg = np.asarray(g).ravel(), np.asarray(dg)[:, :keep]
             active = g < DISABLED * 0.5
             if np.any(g[active] <= 0):

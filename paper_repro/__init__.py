@@ -24,7 +24,7 @@ def experiments_dir() -> Path:
 PAPER_CASES = ("no_feedforward", "feedforward", "no_rg", "rg")
 """The cases of section "Simulations", in the paper's order."""
 
-GOVERNOR_CASES = ("rg", "erg_lyapunov", "erg_trajectory")
+GOVERNOR_CASES = ("rg", "erg_lyapunov", "erg_trajectory", "mpc")
 """Governed runs of the paper's RG scenario compared in the extra figure (rg is the paper's)."""
 
 PUBLISHED = {

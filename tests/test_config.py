@@ -39,7 +39,7 @@ from paper_repro import PAPER_CASES
     ({"governor": {"kind": "bisection", "bisection": {"tolerance": 0.0}}}, r"governor\.bisection\.tolerance.*\(0, 1\)"),
     ({"governor": {"kind": "bisection", "bisection": {"tolerance": 1.5}}}, r"governor\.bisection\.tolerance"),
     ({"governor": {"kind": "bisection", "bisection": {"tol": 0.1}}}, r"unknown key governor\.bisection\.tol"),
-    ({"governor": {"kind": "simplex"}}, r"unknown governor\.kind = 'simplex'; known kinds: bisection, erg, none"),
+    ({"governor": {"kind": "simplex"}}, r"unknown governor\.kind = 'simplex'; known kinds: bisection, erg, mpc, none"),
     ({"governor": {"kind": "nosuchmodule:Thing"}}, r"cannot load"),
     ({"governor": {"speed": 1}}, r"unknown key governor\.speed"),
     ({"governor": {"frobnicate": {}}}, r"unknown section \[governor\.frobnicate\]"),

@@ -1,0 +1,267 @@
+"""``kind = "mpc"``: a linearized MPC governor on OSQP, certified by a nonlinear rollout.
+
+At each period the pre-stabilized closed loop is linearized (the CasADi
+Jacobians of the single model) about the equilibrium of the current applied
+reference (``linearize_at = "reference"``) or about the current state
+(``"state"``, with the drift term), discretized exactly at the period
+(matrix exponential, zero-order hold on the reference) and split into
+``constraint_substeps`` substeps, so the linearized margins are imposed at
+every predicted sample and between samples.  The QP's decision is the
+applied reference: one value held over the horizon (``decision =
+"constant"``, a command governor) or one value per period (``"sequence"``);
+it minimizes ``sum (v_k - r)' W (v_k - r) + (v_k - v_{k-1})' R (v_k - v_{k-1})``
+inside a trust region around the current reference.
+
+OSQP is set up once per run with a fixed sparsity pattern; each update only
+changes matrix values and vectors and warm-starts from the last solution.
+Before it is applied, the QP's first reference, held, is certified by one
+nonlinear rollout over the governor horizon; if the rollout violates a
+constraint, or the QP is infeasible or stops unsolved, the previous
+reference (admissible by induction) is kept and the reason recorded.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import osqp
+import scipy.linalg
+import scipy.sparse as sp
+
+from coopctl.constraints import DISABLED, margin_jacobian_function
+from coopctl.control_laws import controller_vector
+from coopctl.equilibria import linearize
+from coopctl.spec import ConfigError, param, validate
+
+from .base import Governor, GovernorError, UpdateInfo
+
+__all__ = ["MpcGovernor", "MpcOptions", "qp_reference_solution"]
+
+
+@dataclasses.dataclass(frozen=True)
+class MpcOptions:
+    """The ``[governor.mpc]`` section."""
+
+    horizon: float = param(6.0, "QP prediction horizon (N = horizon / period steps)", unit="s", gt=0)
+    decision: str = param("constant", "QP decision: one held reference or one per period",
+                          choices=("constant", "sequence"))
+    linearize_at: str = param("reference", "linearization point: equilibrium of the applied reference, "
+                                           "or the current state", choices=("reference", "state"))
+    weight_x: float = param(1.0, "weight on (x_a - x_d)^2", unit="1/m^2", gt=0)
+    weight_alpha: float = param(10.0, "weight on (alpha_a - alpha_d)^2", unit="1/rad^2", gt=0)
+    weight_rate: float = param(0.1, "weight on the change of the reference per period (>= 0)", ge=0)
+    constraint_substeps: int = param(2, "constraint points per period (between-sample tightening)", ge=1)
+    qp_margin: float = param(0.01, "tightening of the linearized margins in the QP", ge=0)
+    trust_region: float = param(0.5, "largest change of the reference per update (inf-norm; halves on "
+                                     "a rejected reference)", unit="rad or m", gt=0)
+    eps: float = param(1e-5, "OSQP absolute and relative tolerance", gt=0, lt=1)
+    max_iter: int = param(1000, "OSQP iteration limit", ge=1)
+
+    def __post_init__(self) -> None:
+        validate(self, "governor.mpc")
+
+
+class MpcGovernor(Governor):
+    """Linearized MPC governor (see the module docstring)."""
+
+    name = "mpc"
+    Options = MpcOptions
+    variants = ({"decision": "constant"}, {"decision": "sequence", "linearize_at": "state"})
+
+    def __init__(self, context: Any, options: MpcOptions) -> None:
+        super().__init__(context, options)
+        if options.horizon < context.period:
+            raise ConfigError(f"governor.mpc.horizon = {options.horizon!r} s is shorter than one governor "
+                              f"period ({context.period!r} s); allowed [period, inf) s")
+        self.N = int(round(options.horizon / context.period))
+        self.m = options.constraint_substeps
+        self.M = self.N * self.m
+        self.n = 7 if context.controller.k_i > 0 else 6
+        self.nv = 2 if options.decision == "constant" else 2 * self.N
+        self.pm = context.model.vector()
+        self.pc = controller_vector(context.controller, context.controller_estimate)
+        self.pk = context.constraints.vector()
+        self._margins = margin_jacobian_function()
+        g, _, _ = self._margins(context.equilibrium(np.array([0.0, 1.0])), [0.0, 1.0], self.pm, self.pc, self.pk)
+        self.active = np.flatnonzero(np.asarray(g).ravel() < DISABLED * 0.5)
+        self._setup_qp()
+
+    @property
+    def target_inset(self) -> float:
+        """About how far inside the admissible bounds the QP's tightening leaves the reference [rad]."""
+        return 2.0 * self.options.qp_margin
+
+    # QP structure ----------------------------------------------------------
+    def _setup_qp(self) -> None:
+        o = self.options
+        W = np.diag([o.weight_x, o.weight_alpha])
+        nv, N = self.nv, self.N
+        if o.decision == "constant":
+            P = 2 * W
+        else:
+            R = o.weight_rate * np.eye(2)
+            D = np.eye(N) - np.eye(N, k=-1)  # v_k - v_{k-1}; the first row uses v_{-1} in q
+            P = 2 * (np.kron(np.eye(N), W) + np.kron(D.T @ D, R))
+        if o.decision == "constant":
+            P = P + 2 * o.weight_rate * np.eye(2)
+        self.W = W
+        self.P = sp.csc_matrix(np.triu(P))
+        n_rows = self.M * len(self.active)
+        # dense constraint block (every entry stored, so new values never change the pattern)
+        # followed by the box rows of each decision value
+        self._rows = n_rows
+        pattern = np.vstack([np.ones((n_rows, nv)), np.eye(nv)])
+        self.A_pattern = sp.csc_matrix(pattern)
+        self._A_order = (self.A_pattern.indices, np.repeat(np.arange(nv), np.diff(self.A_pattern.indptr)))
+        self.solver = osqp.OSQP()
+        self.solver.setup(self.P, np.zeros(nv), self.A_pattern, -np.inf * np.ones(n_rows + nv),
+                          np.inf * np.ones(n_rows + nv), verbose=False, eps_abs=o.eps, eps_rel=o.eps,
+                          max_iter=o.max_iter, polishing=False, warm_starting=True)
+        self.last_qp: dict[str, Any] | None = None
+        self._cache: tuple | None = None
+
+    def _prediction(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Linearize, discretize and build the constraint rows L z >= b."""
+        ctx = self.context
+        v = self.v
+        n = self.n
+        key = (float(v[0]), float(v[1]))
+        if self.options.linearize_at == "reference" and self._cache is not None and self._cache[0] == key:
+            # same applied reference: the linear model is the same, only x0 moves
+            _, s_lin, g, Gs, Gv, powers, C = self._cache
+            free = powers[1:] @ (np.asarray(s, float)[:n] - s_lin[:n]) + C[1:, :, 2]
+            return g, Gs, Gv, free, C
+        if self.options.linearize_at == "reference":
+            s_lin = ctx.equilibrium(v)
+        else:
+            s_lin = np.asarray(s, float)
+        A, B, f = linearize(s_lin, v, self.pm, self.pc)
+        g, Gs, Gv = self._margins(s_lin, v, self.pm, self.pc, self.pk)
+        A, B = A[:n, :n], B[:n]
+        drift = f[:n] if self.options.linearize_at == "state" else np.zeros(n)
+        g = np.asarray(g).ravel()[self.active]
+        Gs = np.asarray(Gs)[self.active][:, :n]
+        Gv = np.asarray(Gv)[self.active]
+        # exact ZOH over one substep of [B, drift] (the drift as a constant input)
+        hs = ctx.period / self.m
+        aug = np.zeros((n + 3, n + 3))
+        aug[:n, :n], aug[:n, n:n + 2], aug[:n, n + 2] = A, B, drift
+        E = scipy.linalg.expm(aug * hs)
+        As, Gam = E[:n, :n], E[:n, n:]
+        powers = np.empty((self.M + 1, n, n))
+        powers[0] = np.eye(n)
+        for i in range(1, self.M + 1):
+            powers[i] = powers[i - 1] @ As
+        H = powers[:-1] @ Gam                       # (M, n, 3): A_s^l Gamma
+        C = np.concatenate([np.zeros((1, n, 3)), np.cumsum(H, axis=0)])  # C_i = sum_{l<i} H_l
+        x0 = np.asarray(s, float)[:n] - s_lin[:n]
+        free = powers[1:] @ x0 + C[1:, :, 2]        # (M, n): response to x0 and the drift
+        self._cache = (key, s_lin, g, Gs, Gv, powers, C)
+        return g, Gs, Gv, free, C
+
+    def _constraints(self, g, Gs, Gv, free, C) -> tuple[np.ndarray, np.ndarray]:
+        """Rows (M * n_c, nv) and right-hand sides of ``g + Gs x_i + Gv (v_i - v) >= qp_margin``."""
+        M, m, N = self.M, self.m, self.N
+        nc = len(g)
+        base = g[None, :] + free @ Gs.T             # (M, nc)
+        i = np.arange(1, M + 1)
+        if self.options.decision == "constant":
+            rows = np.einsum("cn,inv->icv", Gs, C[1:, :, :2]) + Gv[None]   # (M, nc, 2)
+            L = rows.reshape(M * nc, 2)
+            rhs = (self.options.qp_margin - base).reshape(-1) + L @ self.v
+        else:
+            L = np.zeros((M, nc, N, 2))
+            for j in range(N):
+                start = j * m
+                hi = np.clip(i - start, 0, None)
+                lo = np.clip(i - start - m, 0, None)
+                block = C[hi, :, :2] - C[lo, :, :2]     # (M, n, 2)
+                L[:, :, j, :] = np.einsum("cn,inv->icv", Gs, block)
+            # the margin's direct dependence on the reference applied at sample i
+            period_of = np.minimum((i - 1) // m, N - 1)
+            for j in range(N):
+                L[period_of == j, :, j, :] += Gv[None]
+            L = L.reshape(M * nc, 2 * N)
+            rhs = (self.options.qp_margin - base).reshape(-1) + L @ np.tile(self.v, N)
+        return L, rhs
+
+    def _box(self) -> tuple[np.ndarray, np.ndarray]:
+        cs = self.context.constraints
+        lo_a, hi_a = cs.admissible_reference_alpha()
+        lo_x, hi_x = cs.x_vector_bounds()
+        t = self.trust
+        lo = np.array([max(lo_x, self.v[0] - t), max(lo_a, self.v[1] - t)])
+        hi = np.array([min(hi_x, self.v[0] + t), min(hi_a, self.v[1] + t)])
+        reps = self.nv // 2
+        return np.tile(lo, reps), np.tile(hi, reps)
+
+    def solve_qp(self, s: np.ndarray, target: np.ndarray) -> tuple[str, np.ndarray | None]:
+        """Set up the values of this period's QP and solve it; returns (status, decision)."""
+        L, rhs = self._constraints(*self._prediction(s))
+        full = np.vstack([L, np.eye(self.nv)])
+        Ax = full[self._A_order[0], self._A_order[1]]
+        box_lo, box_hi = self._box()
+        l = np.concatenate([rhs, box_lo])
+        u = np.concatenate([np.full(len(rhs), np.inf), box_hi])
+        o = self.options
+        if o.decision == "constant":
+            q = -2 * self.W @ target - 2 * o.weight_rate * self.v
+        else:
+            q = -2 * np.tile(self.W @ target, self.N)
+            q[:2] -= 2 * o.weight_rate * self.v
+        self.solver.update(q=q, l=l, u=u, Ax=Ax)
+        res = self.solver.solve(raise_error=False)
+        self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": res.x, "status": res.info.status}
+        if res.info.status != "solved" or res.x is None or not np.all(np.isfinite(res.x)):
+            return res.info.status, None
+        self.solver.warm_start(x=res.x)
+        return "solved", np.asarray(res.x[:2], float)
+
+    # interface ---------------------------------------------------------------
+    def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
+        self.v = np.array([s0[0], s0[2]], dtype=float)
+        self.trust = self.options.trust_region
+        if not self.context.admissible(s0, self.v):
+            raise GovernorError("the initial state is not admissible for v0 = (x(0), alpha(0)) = "
+                                f"({self.v[0]:.4g} m, {self.v[1]:.4g} rad); start from an admissible equilibrium")
+        return self.v.copy()
+
+    def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
+        target = self.context.constraints.project_reference(r)
+        events = ["projected_reference"] if not np.array_equal(target, r) else []
+        status, cand = self.solve_qp(s, target)
+        if cand is None:
+            events.append("qp_unsolved")
+            self.trust = max(0.5 * self.trust, 1e-3)
+            return self.v.copy(), UpdateInfo(rollouts=0, status=f"hold ({status})", events=tuple(events))
+        if np.max(np.abs(cand - self.v)) < 1e-9:
+            # nothing to move: the current reference is admissible by induction
+            return self.v.copy(), UpdateInfo(rollouts=0, status="at_optimum", events=tuple(events))
+        if self.context.admissible(s, cand):
+            self.v = cand
+            self.trust = min(self.options.trust_region, 1.5 * self.trust)
+            return self.v.copy(), UpdateInfo(rollouts=1, events=tuple(events))
+        events.append("rejected_reference")
+        self.trust = max(0.5 * self.trust, 1e-3)
+        return self.v.copy(), UpdateInfo(rollouts=1, status="hold (certification failed)", events=tuple(events))
+
+
+def qp_reference_solution(qp: dict[str, Any]) -> np.ndarray:
+    """Solve a stored QP (``MpcGovernor.last_qp``) with cvxpy and Clarabel, for cross-checks."""
+    import cvxpy as cp
+
+    P = qp["P"].toarray()
+    P = P + np.triu(P, 1).T
+    z = cp.Variable(len(qp["q"]))
+    A = np.asarray(qp["A"])
+    finite_u = np.isfinite(qp["u"])
+    cons = [A @ z >= qp["l"], A[finite_u] @ z <= qp["u"][finite_u]]
+    prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(z, cp.psd_wrap(P)) + qp["q"] @ z), cons)
+    prob.solve(solver=cp.CLARABEL)
+    if prob.status != "optimal":
+        raise RuntimeError(f"cvxpy/Clarabel: {prob.status}")
+    return np.asarray(z.value)
+
+

@@ -1,0 +1,70 @@
+"""The MPC governor: QP cross-check with cvxpy, forced OSQP failure, options, the paper case."""
+
+import numpy as np
+import pytest
+
+from coopctl.config import load_experiment, parse_experiment
+from coopctl.metrics import compute_metrics
+from coopctl.simulation import build_governor, simulate
+from coopctl.spec import ConfigError
+from governors.mpc import qp_reference_solution
+
+
+@pytest.mark.parametrize(("table", "pattern"), [
+    ({"weight_x": 0.0}, r"governor\.mpc\.weight_x.*\(0, inf\)"),
+    ({"weight_alpha": -1.0}, r"governor\.mpc\.weight_alpha"),
+    ({"weight_rate": -0.1}, r"governor\.mpc\.weight_rate"),
+    ({"linearize_at": "origin"}, r"governor\.mpc\.linearize_at.*'reference', 'state'"),
+    ({"decision": "tree"}, r"governor\.mpc\.decision.*'constant', 'sequence'"),
+    ({"constraint_substeps": 0}, r"governor\.mpc\.constraint_substeps"),
+    ({"horizon": 0.0}, r"governor\.mpc\.horizon"),
+])
+def test_bad_options(table, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        parse_experiment({"governor": {"kind": "mpc", "mpc": table}})
+
+
+def test_horizon_shorter_than_one_period(paper_dir):
+    exp = load_experiment(paper_dir / "mpc.toml", ["governor.mpc.horizon=0.1"])
+    with pytest.raises(ConfigError, match="shorter than one governor period"):
+        build_governor(exp)
+
+
+def test_paper_case(paper_dir):
+    m = compute_metrics(simulate(load_experiment(paper_dir / "mpc.toml")))
+    assert not m["constraint_violated"] and not m["fell"]
+    assert abs(m["final_alpha"] - 3 * np.pi / 4) < 0.01 and abs(m["final_x"] - 0.5) < 0.01
+    assert m["governor_rollouts_max"] <= 1
+    assert "rejected_references" in m and "qp_unsolved_events" in m
+
+
+@pytest.mark.parametrize("sets", [[], ["governor.mpc.decision='sequence'", "governor.mpc.linearize_at='state'"]])
+def test_qp_agrees_with_cvxpy_clarabel(paper_dir, sets):
+    exp = load_experiment(paper_dir / "mpc.toml", ["governor.mpc.eps=1e-8", "governor.mpc.max_iter=100000", *sets])
+    gov = build_governor(exp)
+    s = exp.initial.vector()
+    gov.reset(0.0, s, exp.reference.vector())
+    status, _ = gov.solve_qp(s, exp.reference.vector())
+    assert status == "solved"
+    qp = gov.last_qp
+    z = qp_reference_solution(qp)
+    assert np.allclose(qp["x"], z, atol=1e-4)
+
+
+def test_forced_osqp_failure_never_applies_an_unchecked_reference(paper_dir):
+    exp = load_experiment(paper_dir / "mpc.toml", ["governor.mpc.max_iter=1", "simulation.duration=4.0"])
+    traj = simulate(exp)
+    m = compute_metrics(traj)
+    assert m["qp_unsolved_events"] == m["governor_updates"]
+    assert np.all(traj.applied == traj.applied[0])  # v0 held throughout
+    assert not m["constraint_violated"]
+
+
+def test_rejected_reference_keeps_previous(paper_dir, monkeypatch):
+    exp = load_experiment(paper_dir / "mpc.toml", ["simulation.duration=2.0"])
+    gov = build_governor(exp)
+    s = exp.initial.vector()
+    v0 = gov.reset(0.0, s, exp.reference.vector())
+    monkeypatch.setattr(gov.context, "admissible", lambda s, v: False)  # certification rejects everything
+    v, info = gov.update(0.2, s, exp.reference.vector())
+    assert np.array_equal(v, v0) and "rejected_reference" in info.events
