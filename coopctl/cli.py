@@ -1,7 +1,9 @@
 """Command line.
 
 ``coopctl run EXPERIMENT.toml --out DIR [--set section.key=value ...]`` simulates;
-``coopctl analyze EXPERIMENT.toml --out DIR`` writes the stability analysis.
+``coopctl analyze EXPERIMENT.toml --out DIR`` writes the stability analysis;
+``coopctl sweep EXPERIMENT.toml --out DIR [--jobs N] [--executor dask --scheduler ADDR]`` runs a grid;
+``coopctl animate DIR`` writes an animated GIF of a run.
 """
 
 from __future__ import annotations
@@ -62,6 +64,28 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .config import apply_overrides, read_toml
+    from .sweep import parse_sweep, run_sweep, write_outputs
+
+    data = apply_overrides(read_toml(args.experiment), args.set or ())
+    spec = parse_sweep(data)
+    rows = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler,
+                     yes=args.yes)
+    failed = write_outputs(spec, rows, args.out, data.get("title", ""))
+    print(f"wrote {args.out}: {len(rows)} points ({failed} failed), table.csv"
+          + (", figure.png" if spec.plot else ""))
+    return 0
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from .animation import animate_run
+
+    path = animate_run(args.run, fps=args.fps, speed=args.speed)
+    print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``coopctl`` command."""
     parser = argparse.ArgumentParser(prog="coopctl", description=__doc__)
@@ -77,6 +101,20 @@ def build_parser() -> argparse.ArgumentParser:
     ana.add_argument("--out", required=True, help="output folder")
     ana.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
     ana.set_defaults(func=_cmd_analyze)
+    sw = sub.add_parser("sweep", help="run the [sweep] grid of an experiment file (parallel, resumable)")
+    sw.add_argument("experiment", help="experiment TOML file with a [sweep] section")
+    sw.add_argument("--out", required=True, help="output folder (re-running it resumes)")
+    sw.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
+    sw.add_argument("--executor", default="process", choices=("process", "serial", "dask"))
+    sw.add_argument("--scheduler", default=None, help="Dask scheduler address, with --executor dask")
+    sw.add_argument("--yes", action="store_true", help="allow a grid larger than sweep.max_points")
+    sw.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
+    sw.set_defaults(func=_cmd_sweep)
+    an = sub.add_parser("animate", help="write animation.gif of a run folder (from trajectory.csv)")
+    an.add_argument("run", help="a folder written by 'coopctl run'")
+    an.add_argument("--fps", type=int, default=20)
+    an.add_argument("--speed", type=float, default=2.0, help="simulated seconds per wall second")
+    an.set_defaults(func=_cmd_animate)
     return parser
 
 

@@ -18,6 +18,7 @@ from .control_laws import CONTROLLER_PARAM_NAMES, control_signals
 from .model import (
     IA,
     IAD,
+    IB,
     IBD,
     IXD,
     MODEL_PARAM_NAMES,
@@ -55,7 +56,17 @@ class Symbols:
 def _rhs(s: ca.SX, v: ca.SX, pm: ca.SX, pc: ca.SX, contact: bool,
          u2_mode: ca.SX | None = None) -> tuple[ca.SX, dict]:
     sig = control_signals(s, v, pm, pc, u2_mode)
-    x_dd, alpha_dd, beta_dd = accelerations(s, sig["force_x"], sig["torque_alpha"], sig["u2"], pm)
+    return dynamics(s, sig["force_x"], sig["torque_alpha"], sig["u2"], sig["integral_rate"], pm, contact), sig
+
+
+def dynamics(s: ca.SX, force_x: ca.SX, torque_alpha: ca.SX, u2: ca.SX, integral_rate: ca.SX, pm: ca.SX,
+             contact: bool = True) -> ca.SX:
+    """State derivative from the generalized forces, with ground contact, shape (7,).
+
+    The closed loop feeds it the controller's forces; the sampled-data plant
+    feeds it held inputs.
+    """
+    x_dd, alpha_dd, beta_dd = accelerations(s, force_x, torque_alpha, u2, pm)
     alpha_rate = s[IAD]
     if contact:
         # resting on the ground: no bounce, lifts off only if the free
@@ -63,11 +74,10 @@ def _rhs(s: ca.SX, v: ca.SX, pm: ca.SX, pc: ca.SX, contact: bool,
         rest_top = ca.logic_and(s[IA] >= math.pi, alpha_dd >= 0)
         rest_bottom = ca.logic_and(s[IA] <= 0.0, alpha_dd <= 0)
         resting = ca.logic_or(rest_top, rest_bottom)
-        x_dd = ca.if_else(resting, resting_x_acceleration(s, sig["force_x"], pm), x_dd)
+        x_dd = ca.if_else(resting, resting_x_acceleration(s, force_x, pm), x_dd)
         alpha_dd = ca.if_else(resting, 0.0, alpha_dd)
         alpha_rate = ca.if_else(resting, 0.0, alpha_rate)
-    rhs = ca.vertcat(s[IXD], x_dd, alpha_rate, alpha_dd, s[IBD], beta_dd, sig["integral_rate"])
-    return rhs, sig
+    return ca.vertcat(s[IXD], x_dd, alpha_rate, alpha_dd, s[IBD], beta_dd, integral_rate)
 
 
 @functools.lru_cache(maxsize=1)
@@ -98,6 +108,26 @@ def attitude_relaxation_rate(mode: ca.SX, pm: ca.SX, pc: ca.SX) -> ca.SX:
     p = as_named(pm)
     k_vbeta = pc[CONTROLLER_PARAM_NAMES.index("k_vbeta")]
     return ca.if_else(mode == 0, k_vbeta + p.zeta_beta, p.zeta_beta) / p.I_a
+
+
+@functools.lru_cache(maxsize=1)
+def sampled_functions() -> tuple[ca.Function, ca.Function]:
+    """For a sampled controller: ``controller(s, v, pm, pc) -> w[4]`` and ``plant(s, w, pm) -> s_dot[7]``.
+
+    ``w = (u1 [N], u2 [N m], u3 [N], integral rate [rad])`` are the applied
+    (saturated) inputs and the controller's integrator input, held between samples.
+    """
+    y = symbols()
+    sig = y.signals
+    w = ca.SX.sym("w", 4)
+    p = as_named(y.pm)
+    theta = y.s[IB] - y.s[IA]
+    force_x = w[2] + w[0] * ca.cos(y.s[IB])
+    torque = w[0] * p.L * ca.sin(theta)
+    ctrl = ca.Function("coop_ctrl", [y.s, y.v, y.pm, y.pc],
+                       [ca.vertcat(sig["u1"], sig["u2"], sig["u3"], sig["integral_rate"])])
+    plant = ca.Function("coop_plant", [y.s, w, y.pm], [dynamics(y.s, force_x, torque, w[1], w[3], y.pm)])
+    return ctrl, plant
 
 
 @functools.lru_cache(maxsize=1)

@@ -35,12 +35,12 @@ from .model import ModelParams
 from .spec import ConfigError, from_mapping, param, to_mapping, validate
 
 __all__ = [
-    "Experiment", "InitialState", "Reference", "GovernorConfig", "SimulationConfig",
+    "Experiment", "InitialState", "Reference", "GovernorConfig", "SimulationConfig", "DisturbanceConfig",
     "load_experiment", "parse_experiment", "apply_overrides", "parse_set", "dump_experiment",
 ]
 
-SECTIONS = ("title", "model", "controller", "initial", "reference", "governor", "constraints",
-            "simulation")
+SECTIONS = ("title", "model", "controller", "controller_model", "initial", "reference", "governor",
+            "constraints", "disturbances", "simulation", "sweep")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +53,8 @@ class InitialState:
     alpha_dot: float = param(0.0, "inclination rate", unit="rad/s")
     beta: float = param(math.pi / 2, "UAV attitude", unit="rad", ge=-2 * math.pi, le=2 * math.pi)
     beta_dot: float = param(0.0, "UAV attitude rate", unit="rad/s")
+    at_equilibrium: bool = param(False, "start at rest at the closed-loop equilibrium of (x, alpha): beta "
+                                        "and the rates are derived, and must not be given")
 
     def __post_init__(self) -> None:
         validate(self, "initial")
@@ -131,6 +133,48 @@ def _check_multiple(name: str, value: float, base_name: str, base: float) -> Non
 
 
 @dataclasses.dataclass(frozen=True)
+class DisturbanceConfig:
+    """The ``[disturbances]`` section: measurement noise, actuator delay, a sampled controller."""
+
+    noise_states: tuple = param((), "states with seeded Gaussian measurement noise (names from "
+                                    "x, x_dot, alpha, alpha_dot, beta, beta_dot)")
+    noise_std: tuple = param((), "standard deviation of each noisy state, in its unit")
+    noise_seed: int = param(0, "seed of the measurement noise", ge=0)
+    actuator_delay: float = param(0.0, "delay of every actuator command; needs a sampled controller",
+                                  unit="s", ge=0)
+    controller_sample_time: float = param(0.0, "controller sample time; 0 = continuous", unit="s", ge=0)
+
+    def __post_init__(self) -> None:
+        validate(self, "disturbances")
+        names = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot")
+        for n in self.noise_states:
+            if n not in names:
+                raise ConfigError(f"disturbances.noise_states: unknown state {n!r}; allowed {', '.join(names)}")
+        if len(self.noise_std) != len(self.noise_states):
+            raise ConfigError(f"disturbances.noise_std must have one value per noise state "
+                              f"({len(self.noise_states)}), got {len(self.noise_std)}")
+        for v in self.noise_std:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or not math.isfinite(v):
+                raise ConfigError(f"disturbances.noise_std: {v!r} must be a finite number >= 0")
+        if self.actuator_delay > 0 and self.controller_sample_time == 0:
+            raise ConfigError("disturbances.actuator_delay > 0 needs disturbances.controller_sample_time > 0 "
+                              "(the delay is a whole number of controller samples)")
+        if self.controller_sample_time > 0:
+            _check_multiple("disturbances.actuator_delay", self.actuator_delay or self.controller_sample_time,
+                            "disturbances.controller_sample_time", self.controller_sample_time)
+
+    @property
+    def sampled(self) -> bool:
+        """True when the controller runs at a sample rate (with optional delay and noise)."""
+        return self.controller_sample_time > 0
+
+    @property
+    def noisy(self) -> bool:
+        """True when any measurement noise is on."""
+        return any(v > 0 for v in self.noise_std)
+
+
+@dataclasses.dataclass(frozen=True)
 class Experiment:
     """A fully resolved experiment."""
 
@@ -141,13 +185,41 @@ class Experiment:
     reference: Reference = dataclasses.field(default_factory=Reference)
     governor: GovernorConfig = dataclasses.field(default_factory=GovernorConfig)
     constraints: ConstraintConfig = dataclasses.field(default_factory=ConstraintConfig)
+    disturbances: DisturbanceConfig = dataclasses.field(default_factory=DisturbanceConfig)
     simulation: SimulationConfig = dataclasses.field(default_factory=SimulationConfig)
+    controller_model: ModelParams | None = None
 
     def __post_init__(self) -> None:
+        if self.disturbances.sampled:
+            _check_multiple("simulation.output_step", self.simulation.output_step,
+                            "disturbances.controller_sample_time", self.disturbances.controller_sample_time)
+            if self.governor.kind != "none":
+                _check_multiple("governor.period", self.governor.period, "disturbances.controller_sample_time",
+                                self.disturbances.controller_sample_time)
         if self.governor.kind != "none":
             _check_multiple("governor.period", self.governor.period, "simulation.step", self.simulation.step)
             _check_multiple("governor.period", self.governor.period, "governor.prediction_step",
                             self.governor.prediction_step)
+
+    @property
+    def fine_step(self) -> float:
+        """The plant's integrator step [s]: ``simulation.step``, or with a sampled controller the
+        largest divisor of its sample time not above ``simulation.step``."""
+        ts = self.disturbances.controller_sample_time
+        if ts <= 0:
+            return self.simulation.step
+        return ts / math.ceil(ts / self.simulation.step - 1e-9)
+
+    @property
+    def controller_estimate(self) -> ModelParams:
+        """The model the controller uses for gravity compensation and gamma (the plant unless overridden)."""
+        return self.controller_model or self.model
+
+    def controller_vector(self) -> Any:
+        """The controller parameter vector of the compiled closed loop, shape (14,)."""
+        from .control_laws import controller_vector
+
+        return controller_vector(self.controller, self.controller_estimate)
 
     @property
     def prediction_model(self) -> ModelParams:
@@ -164,12 +236,18 @@ class Experiment:
         if gov.prediction_model is not None:
             governor["prediction_model"] = to_mapping(gov.prediction_model)
         out = {"title": self.title} if self.title else {}
+        initial = to_mapping(self.initial)
+        if self.initial.at_equilibrium:  # derived keys are not repeated
+            for key in ("beta", "x_dot", "alpha_dot", "beta_dot"):
+                initial.pop(key)
         out.update({
             "model": to_mapping(self.model), "controller": to_mapping(self.controller),
-            "initial": to_mapping(self.initial), "reference": to_mapping(self.reference),
+            "initial": initial, "reference": to_mapping(self.reference),
             "governor": governor, "constraints": to_mapping(self.constraints),
-            "simulation": to_mapping(self.simulation),
+            "disturbances": to_mapping(self.disturbances), "simulation": to_mapping(self.simulation),
         })
+        if self.controller_model is not None:
+            out["controller_model"] = to_mapping(self.controller_model)
         return out
 
 
@@ -219,16 +297,40 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
     if not isinstance(title, str):
         raise ConfigError(f"title: expected a string, got {title!r}")
     model = from_mapping(ModelParams, data.get("model"), "model")
+    cm = data.get("controller_model")
+    controller_model = (from_mapping(ModelParams, cm, "controller_model", **to_mapping(model))
+                        if cm is not None else None)
+    controller = from_mapping(ControllerParams, data.get("controller"), "controller")
+    initial = from_mapping(InitialState, data.get("initial"), "initial")
+    if initial.at_equilibrium:
+        initial = _initial_at_equilibrium(initial, data.get("initial") or {}, model, controller,
+                                          controller_model or model)
     return Experiment(
         title=title,
         model=model,
-        controller=from_mapping(ControllerParams, data.get("controller"), "controller"),
-        initial=from_mapping(InitialState, data.get("initial"), "initial"),
+        controller=controller,
+        controller_model=controller_model,
+        initial=initial,
         reference=from_mapping(Reference, data.get("reference"), "reference"),
         governor=_governor_from_table(data.get("governor"), model),
         constraints=from_mapping(ConstraintConfig, data.get("constraints"), "constraints"),
+        disturbances=from_mapping(DisturbanceConfig, data.get("disturbances"), "disturbances"),
         simulation=from_mapping(SimulationConfig, data.get("simulation"), "simulation"),
     )
+
+
+def _initial_at_equilibrium(initial: InitialState, table: Mapping[str, Any], model: ModelParams,
+                            controller: ControllerParams, estimate: ModelParams) -> InitialState:
+    import numpy as np
+
+    from .equilibria import equilibrium_state
+
+    given = sorted(set(table) & {"beta", "x_dot", "alpha_dot", "beta_dot"})
+    if given:
+        raise ConfigError(f"initial.{given[0]} cannot be given with initial.at_equilibrium = true "
+                          "(it is derived from the equilibrium)")
+    s = equilibrium_state(np.array([initial.x, initial.alpha]), model, controller, estimate)
+    return dataclasses.replace(initial, beta=float(s[4]), x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
 
 
 def parse_set(assignment: str) -> tuple[list[str], Any]:

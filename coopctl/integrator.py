@@ -37,7 +37,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .closed_loop import N_PC, N_PM, N_REF, N_STATE, symbols
+from .closed_loop import N_PC, N_PM, N_REF, N_STATE, sampled_functions, symbols
 from .constraints import N_CONSTRAINTS, N_PK, margins_expr
 from .model import IA, IAD, IB, IBD
 
@@ -129,12 +129,37 @@ def step_function() -> ca.Function:
                        ["s", "v", "pm", "pc", "pk", "h"], ["s_next", "margins", "switched", "margins_start"])
 
 
+@functools.lru_cache(maxsize=1)
+def plant_step_function() -> ca.Function:
+    """One Heun step of the plant with held inputs: ``(s, w, v, pm, pc, pk, h) -> (s_next, margins)``.
+
+    For the sampled-data controller: the plant alone is not stiff (its
+    fastest rate is zeta_beta / I_a, about 49 1/s), so an explicit step of
+    at most the simulation step is accurate.  Margins are those of the
+    constraint set at the new state (f_t and the requests as the controller
+    would compute them from the true state).
+    """
+    _, plant = sampled_functions()
+    y = symbols()
+    pk = ca.SX.sym("pk", N_PK)
+    h = ca.SX.sym("h")
+    w = ca.SX.sym("w", 4)
+    s0 = ca.SX.sym("s0", N_STATE)
+    f0 = plant(s0, w, y.pm)
+    a = _project(s0 + h * f0)
+    s1 = _project(s0 + 0.5 * h * (f0 + plant(a, w, y.pm)))
+    g = ca.Function("g", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])(
+        s1, y.v, y.pm, y.pc, pk)
+    s1, g = ca.cse([s1, g])
+    return ca.Function("coop_plant_step", [s0, w, y.v, y.pm, y.pc, pk, h], [s1, g])
+
+
 _DRIVER = r"""
 #include <stdlib.h>
 #include <string.h>
 
-static casadi_real coop_w[COOP_SZ_W];
-static casadi_int coop_iw[COOP_SZ_IW + 1];
+static __thread casadi_real coop_w[COOP_SZ_W];
+static __thread casadi_int coop_iw[COOP_SZ_IW + 1];
 
 /* one step of length h; redone in COOP_SUB substeps when the torque
    saturation regime changes inside it */
@@ -185,6 +210,48 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
   memcpy(s_end, s, sizeof(s));
   return k;
 }
+
+static __thread casadi_real coop_w2[COOP_SZ_W2];
+static __thread casadi_int coop_iw2[COOP_SZ_IW2 + 1];
+static __thread casadi_real coop_w3[COOP_SZ_W3];
+static __thread casadi_int coop_iw3[COOP_SZ_IW3 + 1];
+
+/* Sampled-data controller: n_samples samples; at each, the controller reads
+   s + noise[k] (noise may be NULL), its command enters a FIFO of length
+   delay + 1 (wbuf, 4 * (delay + 1) values, carried across calls; head at
+   *wpos), the oldest command is held over n_sub plant steps of length h. */
+int coop_sampled_rollout(const double* s0, const double* v, const double* pm, const double* pc,
+                         const double* pk, double h, int n_sub, int n_samples, const double* noise,
+                         int delay, double* wbuf, int* wpos, double* S_out, double* G_out,
+                         double* gmin, double* s_end) {
+  double s[COOP_NS], sn[COOP_NS], y[COOP_NS], g[COOP_NG], w[4];
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  int k, j, i, step = 0, slot;
+  memcpy(s, s0, sizeof(s));
+  for (i = 0; i < COOP_NG; ++i) gmin[i] = 1e300;
+  for (k = 0; k < n_samples; ++k) {
+    for (i = 0; i < COOP_NS; ++i) y[i] = s[i] + (noise ? noise[(size_t)k * COOP_NS + i] : 0.0);
+    arg[0] = y; arg[1] = v; arg[2] = pm; arg[3] = pc; res[0] = w;
+    coop_ctrl(arg, res, coop_iw2, coop_w2, 0);
+    slot = *wpos;
+    memcpy(wbuf + 4 * slot, w, sizeof(w));           /* newest command */
+    *wpos = (slot + 1) % (delay + 1);
+    memcpy(w, wbuf + 4 * (*wpos), sizeof(w));        /* oldest one is applied */
+    for (j = 0; j < n_sub; ++j) {
+      arg[0] = s; arg[1] = w; arg[2] = v; arg[3] = pm; arg[4] = pc; arg[5] = pk; arg[6] = &h;
+      res[0] = sn; res[1] = g;
+      coop_plant_step(arg, res, coop_iw3, coop_w3, 0);
+      memcpy(s, sn, sizeof(s));
+      for (i = 0; i < COOP_NG; ++i) if (g[i] < gmin[i]) gmin[i] = g[i];
+      if (S_out) memcpy(S_out + (size_t)step * COOP_NS, s, sizeof(s));
+      if (G_out) memcpy(G_out + (size_t)step * COOP_NG, g, sizeof(g));
+      ++step;
+    }
+  }
+  memcpy(s_end, s, sizeof(s));
+  return step;
+}
 """
 
 
@@ -200,9 +267,13 @@ def _cache_dir() -> Path:
 
 def _generate_source() -> str:
     fun = step_function()
+    ctrl, _ = sampled_functions()
+    pstep = plant_step_function()
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
         cg.add(fun)
+        cg.add(ctrl)
+        cg.add(pstep)
         cwd = os.getcwd()
         os.chdir(tmp)
         try:
@@ -214,7 +285,11 @@ def _generate_source() -> str:
     defines = (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n"
                f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
                f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"
-               f"#define COOP_SUB {SUBSTEPS}\n")
+               f"#define COOP_SUB {SUBSTEPS}\n"
+               f"#define COOP_SZ_W2 {max(ctrl.sz_w(), 1)}\n#define COOP_SZ_IW2 {ctrl.sz_iw()}\n"
+               f"#define COOP_SZ_W3 {max(pstep.sz_w(), 1)}\n#define COOP_SZ_IW3 {pstep.sz_iw()}\n"
+               f"#define COOP_SZ_ARG_MAX {max(ctrl.sz_arg(), pstep.sz_arg(), 8)}\n"
+               f"#define COOP_SZ_RES_MAX {max(ctrl.sz_res(), pstep.sz_res(), 4)}\n")
     return source + "\n" + defines + _DRIVER
 
 
@@ -247,6 +322,7 @@ def _compile(source: str) -> Path | None:
 class _Native:
     lib: ctypes.CDLL
     fn: object
+    sampled: object
 
 
 @functools.lru_cache(maxsize=1)
@@ -261,7 +337,12 @@ def _native() -> _Native | None:
     dp = ctypes.POINTER(ctypes.c_double)
     fn.argtypes = [dp, dp, dp, dp, dp, ctypes.c_double, ctypes.c_int, dp, dp, dp, dp, ctypes.c_int]
     fn.restype = ctypes.c_int
-    return _Native(lib=lib, fn=fn)
+    sampled = lib.coop_sampled_rollout
+    ip = ctypes.POINTER(ctypes.c_int)
+    sampled.argtypes = [dp, dp, dp, dp, dp, ctypes.c_double, ctypes.c_int, ctypes.c_int, dp, ctypes.c_int, dp,
+                        ip, dp, dp, dp, dp]
+    sampled.restype = ctypes.c_int
+    return _Native(lib=lib, fn=fn, sampled=sampled)
 
 
 def compiled_backend() -> str:
@@ -305,6 +386,29 @@ class RolloutResult:
     def admissible(self) -> bool:
         """True when no margin went negative."""
         return bool(np.all(self.min_margins >= 0.0))
+
+
+class DelayLine:
+    """FIFO of actuator commands for a delay of ``samples`` controller samples.
+
+    Parameters
+    ----------
+    samples
+        The delay in samples (0: the command is applied at once).
+    initial
+        The command assumed before the start, shape (4,) (u1, u2, u3, integral rate).
+    """
+
+    def __init__(self, samples: int, initial: np.ndarray) -> None:
+        self.samples = int(samples)
+        self.buffer = np.ascontiguousarray(np.tile(np.asarray(initial, float), self.samples + 1))
+        self.pos = 0
+
+    def push(self, w: np.ndarray) -> np.ndarray:
+        """Store the newest command; return the one applied now (the oldest)."""
+        self.buffer[4 * self.pos: 4 * self.pos + 4] = w
+        self.pos = (self.pos + 1) % (self.samples + 1)
+        return self.buffer[4 * self.pos: 4 * self.pos + 4].copy()
 
 
 def _ptr(a: np.ndarray) -> ctypes._Pointer:
@@ -370,6 +474,56 @@ class Rollout:
                 S, G = S[:k], G[:k]
             return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
         return self._run_vm(s0, v, n_steps, record, stop_on_violation)
+
+    def run_sampled(self, s0: np.ndarray, v: np.ndarray, n_samples: int, n_sub: int, delay: DelayLine,
+                    noise: np.ndarray | None = None) -> RolloutResult:
+        """Sampled-data controller: ``n_samples`` samples of ``n_sub`` plant steps each, states recorded.
+
+        Parameters
+        ----------
+        s0, v
+            Initial state (7,) and applied reference (2,).
+        n_samples, n_sub
+            Controller samples, and plant steps of length ``h`` per sample.
+        delay
+            The actuator FIFO (:class:`DelayLine`), carried across calls.
+        noise
+            Measurement noise added to the controller's reading, shape (n_samples, 7), or ``None``.
+        """
+        s0 = np.ascontiguousarray(s0, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        n = n_samples * n_sub
+        S = np.empty((n, N_STATE))
+        G = np.empty((n, N_CONSTRAINTS))
+        if noise is not None:
+            noise = np.ascontiguousarray(noise, dtype=float)
+            if noise.shape != (n_samples, N_STATE):
+                raise ValueError(f"noise must have shape ({n_samples}, 7)")
+        if self._native is None:
+            return self._run_sampled_vm(s0, v, n_samples, n_sub, delay, noise, S, G)
+        null = ctypes.POINTER(ctypes.c_double)()
+        pos = ctypes.c_int(delay.pos)
+        k = self._native.sampled(_ptr(s0), _ptr(v), _ptr(self.pm), _ptr(self.pc), _ptr(self.pk), self.h, n_sub,
+                                 n_samples, _ptr(noise) if noise is not None else null, delay.samples,
+                                 _ptr(delay.buffer), ctypes.byref(pos), _ptr(S), _ptr(G), _ptr(self._gmin),
+                                 _ptr(self._s_end))
+        delay.pos = pos.value
+        return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
+
+    def _run_sampled_vm(self, s, v, n_samples, n_sub, delay, noise, S, G) -> RolloutResult:
+        ctrl, _ = sampled_functions()
+        pstep = plant_step_function()
+        step = 0
+        for k in range(n_samples):
+            y = s if noise is None else s + noise[k]
+            w = np.asarray(ctrl(y, v, self.pm, self.pc)).ravel()
+            w = delay.push(w)
+            for _ in range(n_sub):
+                s_next, g = pstep(s, w, v, self.pm, self.pc, self.pk, self.h)
+                s = np.asarray(s_next).ravel()
+                S[step], G[step] = s, np.asarray(g).ravel()
+                step += 1
+        return RolloutResult(step, s.copy(), G.min(axis=0), S, G)
 
     def _run_vm(self, s0: np.ndarray, v: np.ndarray, n_steps: int, record: bool,
                 stop_on_violation: bool) -> RolloutResult:

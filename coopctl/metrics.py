@@ -3,7 +3,10 @@
 ISE and IAE of the alpha error against the desired alpha_d (trapezoidal
 rule), extremes of alpha, violation of the physical limits
 [alpha_min, alpha_max] (no margin), fall, final errors, settling time, the
-governed run against the constraint set, and governor timing.
+governed run against the constraint set, and governor timing.  ``success``
+(used by the sweeps): the run ends within 0.01 rad / 0.01 m of the target
+(the desired reference projected on the steady-state admissible set), with
+no violation and no fall.
 """
 
 from __future__ import annotations
@@ -79,6 +82,11 @@ def compute_metrics(traj) -> dict[str, Any]:
         if enabled[:, i].any():
             per[name] = float(margins[:, i].min())
     min_margin = min(per.values()) if per else None
+    # the target: the desired reference projected on the steady-state admissible set
+    from .constraints import ConstraintSet
+
+    target = ConstraintSet.build(exp.constraints, exp.model).project_reference(traj.desired)
+    settled = bool(abs(alpha[-1] - target[1]) < SETTLE_ALPHA and abs(x[-1] - target[0]) < SETTLE_X)
     m: dict[str, Any] = {
         "ise_alpha": _trapz(err**2, t),
         "iae_alpha": _trapz(np.abs(err), t),
@@ -91,6 +99,8 @@ def compute_metrics(traj) -> dict[str, Any]:
         "final_error_x": float(x[-1] - x_d),
         "final_error_alpha": float(alpha[-1] - alpha_d),
         "settling_time": settling_time(t, alpha, x, alpha_d, x_d),
+        "target_alpha": float(target[1]),
+        "settled_on_target": settled,
         "fell": fell,
         "violated": max_violation > 0.0,
         "max_violation": max_violation,
@@ -99,6 +109,8 @@ def compute_metrics(traj) -> dict[str, Any]:
         "min_margins": per,
         "fine_step_s": float(t[1] - t[0]) if len(t) > 1 else None,
         "governor": exp.governor.kind,
+        "success": bool(settled and max_violation == 0.0 and not fell and not (min_margin is not None
+                                                                                and min_margin < 0.0)),
         "wall_s": traj.wall_s,
     }
     if exp.governor.kind != "none":

@@ -99,6 +99,7 @@ class ModelParams:
         return derived(self)["I_0"]
 
 
+ModelParams.SECTION = "model"
 MODEL_PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))
 
 

@@ -102,3 +102,105 @@ def plot_gain_map(k_pbeta: np.ndarray, k_vbeta: np.ndarray, gamma_in: np.ndarray
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def _as_float(v) -> float:
+    if isinstance(v, bool):
+        return float(v)
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
+    """Figure of a sweep table as ``[sweep.plot]`` asks: ``kind = "heatmap"`` or ``"lines"``.
+
+    Parameters
+    ----------
+    rows
+        Table rows (dicts of grid keys and metrics).
+    plot
+        ``kind``, ``x``, ``y`` (heatmap), ``values`` (metric names), ``facet``
+        (optional grid key: one row of panels per value).
+    """
+    kind = plot.get("kind", "heatmap")
+    values = list(plot.get("values", ["success"]))
+    facet = plot.get("facet")
+    facets = list(dict.fromkeys(r[facet] for r in rows)) if facet else [None]
+    fig, axes = plt.subplots(len(facets), len(values), figsize=(4.2 * len(values), 3.6 * len(facets)),
+                             squeeze=False)
+    x = plot["x"]
+    for i, fv in enumerate(facets):
+        sub = [r for r in rows if facet is None or r[facet] == fv]
+        for j, metric in enumerate(values):
+            ax = axes[i, j]
+            if kind == "heatmap":
+                y = plot["y"]
+                xs = sorted(set(r[x] for r in sub))
+                ys = sorted(set(r[y] for r in sub))
+                Z = np.full((len(ys), len(xs)), np.nan)
+                boolean = all(isinstance(r.get(metric), bool) for r in sub)
+                for r in sub:
+                    Z[ys.index(r[y]), xs.index(r[x])] = _as_float(r.get(metric))
+                if boolean:
+                    cmap = matplotlib.colors.ListedColormap(["0.85", "tab:green" if metric == "success" else "tab:red"])
+                    mesh = ax.pcolormesh(range(len(xs)) if isinstance(xs[0], str) else xs,
+                                         range(len(ys)) if isinstance(ys[0], str) else ys, Z,
+                                         shading="nearest", cmap=cmap, vmin=0, vmax=1)
+                    cb = fig.colorbar(mesh, ax=ax, ticks=[0.25, 0.75])
+                    cb.ax.set_yticklabels(["false", "true"])
+                    ax.set_title(f"{metric}: {int(np.nansum(Z))} of {np.isfinite(Z).sum()} true", fontsize=9)
+                else:
+                    mesh = ax.pcolormesh(range(len(xs)) if isinstance(xs[0], str) else xs,
+                                         range(len(ys)) if isinstance(ys[0], str) else ys, Z,
+                                         shading="nearest", cmap="viridis")
+                    fig.colorbar(mesh, ax=ax)
+                if isinstance(xs[0], str):
+                    ax.set_xticks(range(len(xs)), xs, rotation=30, fontsize=7)
+                if isinstance(ys[0], str):
+                    ax.set_yticks(range(len(ys)), ys, fontsize=7)
+                ax.set_ylabel(y)
+            else:
+                series = plot.get("series")
+                groups = list(dict.fromkeys(r[series] for r in sub)) if series else [None]
+                for g in groups:
+                    pts = sorted((r[x], _as_float(r.get(metric))) for r in sub if series is None or r[series] == g)
+                    ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=3, label=str(g))
+                if series:
+                    ax.legend(fontsize=7)
+                ax.set_ylabel(metric)
+                ax.grid(alpha=0.3)
+            ax.set_xlabel(x)
+            head = ax.get_title() or metric
+            ax.set_title(head + (f" ({facet} = {fv})" if facet else ""), fontsize=9)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_overlay(runs: list[tuple[str, np.ndarray]], alpha_max: float | None, title: str = "") -> plt.Figure:
+    """alpha(t) (solid) and alpha_applied(t) (dashed) of several runs from their trajectory tables.
+
+    Parameters
+    ----------
+    runs
+        (label, trajectory table with columns t, ..., alpha (index 3), ..., alpha_applied (index 8)).
+    """
+    fig, ax = plt.subplots(figsize=(7.5, 4))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, (label, table) in enumerate(runs):
+        c = colors[k % len(colors)]
+        ax.plot(table[:, 0], table[:, 3], color=c, label=label)
+        ax.plot(table[:, 0], table[:, 8], color=c, ls="--", lw=1)
+    if alpha_max is not None and alpha_max < np.pi:
+        ax.axhline(alpha_max, color="red", ls="-.", lw=1.2, label=r"$\alpha_{max}$")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$\alpha$ [rad]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    return fig

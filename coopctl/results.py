@@ -46,7 +46,7 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     metrics = compute_metrics(traj)
     (out / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2) + "\n")
     (out / "config.toml").write_text(dump_experiment(exp))
-    stride = int(round(exp.simulation.output_step / exp.simulation.step))
+    stride = int(round(exp.simulation.output_step / exp.fine_step))
     S, V = traj.states[::stride], traj.applied[::stride]
     sig = signals_at(S, V, exp)
     u = sig[:, [SIGNAL_NAMES.index(n) for n in ("u1", "u2", "u3")]]

@@ -19,11 +19,10 @@ from collections.abc import Callable
 import casadi as ca
 import numpy as np
 
-from .closed_loop import closed_loop_rhs, symbols
+from .closed_loop import closed_loop_rhs, sampled_functions, symbols
 from .config import Experiment
 from .constraints import ConstraintSet, margin_function
-from .control_laws import controller_vector
-from .integrator import Rollout
+from .integrator import DelayLine, Rollout
 from .model import IA, IAD
 
 __all__ = ["Trajectory", "simulate", "reference_solution", "build_governor", "signals_at"]
@@ -64,6 +63,31 @@ class Trajectory:
     experiment: Experiment
 
 
+class MeasurementNoise:
+    """Seeded Gaussian noise on the measured states (``[disturbances]``)."""
+
+    def __init__(self, exp: Experiment, stream: int = 0) -> None:
+        from .model import STATE
+
+        d = exp.disturbances
+        self.std = np.zeros(7)
+        for name, sd in zip(d.noise_states, d.noise_std, strict=True):
+            self.std[STATE.index(name)] = sd
+        # independent streams for the governor's and the controller's readings
+        self.rng = np.random.default_rng([d.noise_seed, stream])
+        self.on = bool(np.any(self.std > 0))
+
+    def draw(self, n: int) -> np.ndarray:
+        """``n`` noise vectors, shape (n, 7)."""
+        return self.std * self.rng.standard_normal((n, 7))
+
+    def measure(self, s: np.ndarray) -> np.ndarray:
+        """The measured state: ``s`` plus a fresh noise draw, shape (7,)."""
+        if not self.on:
+            return s.copy()
+        return s + self.std * self.rng.standard_normal(7)
+
+
 def build_governor(exp: Experiment):
     """Instantiate the experiment's governor with its context (built once)."""
     from governors import GovernorContext, options_for, resolve_kind
@@ -71,7 +95,7 @@ def build_governor(exp: Experiment):
     cls = resolve_kind(exp.governor.kind)
     pred = exp.prediction_model
     ctx = GovernorContext(
-        model=pred, controller=exp.controller, controller_estimate=exp.model,
+        model=pred, controller=exp.controller, controller_estimate=exp.controller_estimate,
         constraints=ConstraintSet.build(exp.constraints, pred).tightened(exp.governor.prediction_margin),
         period=exp.governor.period, horizon=exp.governor.horizon,
         prediction_step=exp.governor.prediction_step,
@@ -92,7 +116,7 @@ SIGNAL_NAMES = ("u1", "u2", "u3", "f_t", "beta_d", "theta_d")
 def signals_at(states: np.ndarray, applied: np.ndarray, exp: Experiment) -> np.ndarray:
     """Controller signals at given states, shape (n, 6) in :data:`SIGNAL_NAMES` order."""
     f = _signal_function().map(states.shape[0])
-    out = f(states.T, applied.T, exp.model.vector(), controller_vector(exp.controller, exp.model))
+    out = f(states.T, applied.T, exp.model.vector(), exp.controller_vector())
     return np.asarray(out).T
 
 
@@ -116,17 +140,25 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     """
     wall0 = time.perf_counter()
     sim = exp.simulation
-    h = sim.step
+    h = exp.fine_step
     n_total = int(round(sim.duration / h))
     pm = exp.model.vector()
-    pc = controller_vector(exp.controller, exp.model)
+    pc = exp.controller_vector()
     cset = ConstraintSet.build(exp.constraints, exp.model)
     plant = Rollout(pm, pc, cset.vector(), h)
+    noise = MeasurementNoise(exp)
     s = exp.initial.vector()
     r = exp.reference.vector()
     if governor is None:
         governor = build_governor(exp)
     v = governor.reset(0.0, s.copy(), r)
+    dist = exp.disturbances
+    if dist.sampled:
+        n_sub = int(round(dist.controller_sample_time / h))
+        ctrl, _ = sampled_functions()
+        delay = DelayLine(int(round(dist.actuator_delay / dist.controller_sample_time)),
+                          np.asarray(ctrl(s, v, pm, pc)).ravel())
+        ctrl_noise = MeasurementNoise(exp, stream=1)
     if exp.governor.kind == "none":
         chunk = n_total
     else:
@@ -139,10 +171,16 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     k = 0
     while k < n_total:
         if k > 0:
-            v, info = governor.timed_update(k * h, s.copy(), r)
+            v, info = governor.timed_update(k * h, noise.measure(s), r)
             updates.append((k * h, info.time_s, info.rollouts, info.status, info.events))
         n = min(chunk, n_total - k)
-        res = plant.run(s, v, n, record=True)
+        if dist.sampled:
+            samples = n // n_sub
+            reading_noise = ctrl_noise.draw(samples) if ctrl_noise.on else None
+            res = plant.run_sampled(s, v, samples, n_sub, delay, reading_noise)
+            n = samples * n_sub
+        else:
+            res = plant.run(s, v, n, record=True)
         switch.append(np.asarray(margin_function()(s, v, pm, pc, cset.vector())).ravel())
         S.append(res.states)
         G.append(res.margins)
@@ -181,7 +219,7 @@ def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,
     from scipy.integrate import solve_ivp
 
     pm = exp.model.vector()
-    pc = controller_vector(exp.controller, exp.model)
+    pc = exp.controller_vector()
     v = exp.reference.vector() if v is None else v
     y = symbols()
     f = closed_loop_rhs()

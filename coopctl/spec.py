@@ -171,6 +171,12 @@ def from_mapping(cls: type[T], table: Mapping[str, Any] | None, section: str,
         return cls(**kwargs)
     except TypeError as exc:  # a missing required field
         raise ConfigError(f"[{section}]: {exc}") from None
+    except ConfigError as exc:
+        # a record validated under its usual section name, used under another (e.g. [controller_model])
+        own = getattr(cls, "SECTION", None)
+        if own and section != own:
+            raise ConfigError(str(exc).replace(f"{own}.", f"{section}.")) from None
+        raise
 
 
 def to_mapping(obj: Any) -> dict[str, Any]:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["experiments_dir", "PAPER_CASES", "GOVERNOR_CASES", "PUBLISHED"]
+__all__ = ["experiments_dir", "PAPER_CASES", "GOVERNOR_CASES", "STUDIES", "PUBLISHED"]
 
 
 def experiments_dir() -> Path:
@@ -26,6 +26,9 @@ PAPER_CASES = ("no_feedforward", "feedforward", "no_rg", "rg")
 
 GOVERNOR_CASES = ("rg", "erg_lyapunov", "erg_trajectory", "mpc")
 """Governed runs of the paper's RG scenario compared in the extra figure (rg is the paper's)."""
+
+STUDIES = ("governor_comparison", "tmax_sweep", "basin", "robustness", "experimental")
+"""The studies of ``experiments/studies/`` that ``python -m paper_repro --full`` runs (sweeps, then a run)."""
 
 PUBLISHED = {
     "no_feedforward": {"ise_alpha": 1.18, "iae_alpha": 2.47},

@@ -13,8 +13,8 @@ from coopctl.results import json_safe, write_analysis, write_run
 from coopctl.simulation import simulate
 from coopctl.spec import ConfigError
 
-from . import GOVERNOR_CASES, PAPER_CASES, PUBLISHED, experiments_dir
-from .figures import ft_cot_theta_figure, governor_comparison_figure
+from . import GOVERNOR_CASES, PAPER_CASES, PUBLISHED, STUDIES, experiments_dir
+from .figures import ft_cot_theta_figure, governor_comparison_figure, system_figure
 
 
 def _table(cases: dict) -> str:
@@ -57,6 +57,9 @@ def _analysis_table(analysis: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m paper_repro", description=__doc__)
     parser.add_argument("--out", default="results/paper", help="output folder (default: results/paper)")
+    parser.add_argument("--full", action="store_true",
+                        help="also run the studies of experiments/studies (several minutes)")
+    parser.add_argument("--jobs", type=int, default=None, help="worker processes for the studies' sweeps")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -82,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                 ("png", "pdf"))
     save_figure(governor_comparison_figure({n: runs[n] for n in GOVERNOR_CASES}), out / "fig_governors",
                 ("png", "pdf"))
+    save_figure(system_figure(runs["rg"].experiment.model), out / "fig_system", ("png", "pdf"))
     analysis = {}
     for name in ("no_feedforward", "feedforward"):
         base = load_experiment(folder / f"{name}.toml")
@@ -95,8 +99,29 @@ def main(argv: list[str] | None = None) -> int:
              + _analysis_table(analysis))
     (out / "table.txt").write_text(table + "\n")
     print(table)
+    if args.full:
+        _run_studies(out / "studies", args.jobs)
     print(f"results in {out.resolve()}")
     return 0
+
+
+def _run_studies(out: Path, jobs: int | None) -> None:
+    from coopctl.config import read_toml
+    from coopctl.sweep import parse_sweep, run_sweep, write_outputs
+
+    folder = experiments_dir() / "studies"
+    for name in STUDIES:
+        path = folder / f"{name}.toml"
+        data = read_toml(path)
+        print(f"study {name} ...", file=sys.stderr)
+        if "sweep" in data:
+            spec = parse_sweep(data)
+            rows = run_sweep(spec, out / name, jobs=jobs, yes=True)
+            write_outputs(spec, rows, out / name, data.get("title", ""))
+        else:
+            exp = load_experiment(path)
+            traj = simulate(exp)
+            write_run(traj, out / name)
 
 
 if __name__ == "__main__":

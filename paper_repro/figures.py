@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 from coopctl.control_laws import gamma_of, theta_d_of  # noqa: E402
 from coopctl.model import ModelParams  # noqa: E402
 
-__all__ = ["ft_cot_theta_figure", "governor_comparison_figure"]
+__all__ = ["ft_cot_theta_figure", "governor_comparison_figure", "system_figure"]
 
 
 def ft_cot_theta_figure(model: ModelParams, epsilons=(0.05, 0.5, 2.4, 10.0, 100.0)) -> plt.Figure:
@@ -67,5 +67,28 @@ def governor_comparison_figure(runs: dict) -> plt.Figure:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle("Governors on the paper's RG case (T_max = 0.85 N): solid states, dashed applied references")
+    fig.tight_layout()
+    return fig
+
+
+def system_figure(model: ModelParams) -> plt.Figure:
+    """A labelled, to-scale drawing of the system (Fig. ``model`` of the paper)."""
+    from coopctl.animation import draw_system
+    from coopctl.control_laws import ControllerParams
+    from coopctl.equilibria import equilibrium_state, steady_state_inputs
+
+    ctrl = ControllerParams()
+    alpha = 2.1
+    s = equilibrium_state(np.array([0.6, alpha]), model, ctrl)
+    u1, _, u3 = steady_state_inputs(alpha, s[4], model, ctrl)
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    ax.axhline(0, color="k", lw=1)
+    draw_system(ax, 0.6, alpha, s[4], u1, u3, model, labels=True)
+    ax.set_xlim(-1.0, 1.6)
+    ax.set_ylim(-0.25, 1.6)
+    ax.set_aspect("equal")
+    ax.set_xlabel("m")
+    ax.set_title(f"The system to scale (L = {model.L:g} m, d_G = {model.d_G:g} m), at equilibrium alpha = "
+                 f"{alpha:g} rad", fontsize=9)
     fig.tight_layout()
     return fig

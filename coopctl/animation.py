@@ -1,0 +1,128 @@
+"""A to-scale drawing of the system and an animated GIF of a run.
+
+The drawing is in metres: the cart (UGV) at x on the ground, the rod of
+length L at inclination alpha from the joint, its centre of mass at d_G, the
+UAV at the rod's tip with its body across its thrust direction beta, the
+thrust u1 and the UGV force u3 as arrows (1 N drawn as ``force_scale`` m).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import FancyArrowPatch, Rectangle  # noqa: E402
+
+from .model import ModelParams  # noqa: E402
+
+__all__ = ["draw_system", "animate_run"]
+
+CART_W, CART_H = 0.3, 0.12
+UAV_SPAN = 0.25
+
+
+def _arrow(ax, start, vec, color, label=None):
+    arr = FancyArrowPatch(start, (start[0] + vec[0], start[1] + vec[1]), arrowstyle="-|>", mutation_scale=12,
+                          color=color, lw=1.8, label=label)
+    ax.add_patch(arr)
+    return arr
+
+
+def draw_system(ax: plt.Axes, x: float, alpha: float, beta: float, u1: float, u3: float, model: ModelParams,
+                labels: bool = False, force_scale: float = 0.3) -> list:
+    """Draw the system at one instant on ``ax`` (metres); return the artists.
+
+    Parameters
+    ----------
+    x, alpha, beta
+        Cart position [m], rod inclination [rad], UAV attitude [rad].
+    u1, u3
+        Thrust [N] and UGV force [N], drawn as arrows.
+    labels
+        Annotate x, alpha, beta, L, d_G, u1 and u3 (for the static figure).
+    """
+    L = model.L
+    joint = np.array([x, CART_H])
+    tip = joint + L * np.array([math.cos(alpha), math.sin(alpha)])
+    cog = joint + model.d_G * np.array([math.cos(alpha), math.sin(alpha)])
+    art = []
+    art.append(ax.add_patch(Rectangle((x - CART_W / 2, 0), CART_W, CART_H, color="0.35")))
+    art += ax.plot([joint[0], tip[0]], [joint[1], tip[1]], color="saddlebrown", lw=3)
+    art += ax.plot(*cog, "o", color="k", ms=4)
+    body = 0.5 * UAV_SPAN * np.array([math.sin(beta), -math.cos(beta)])
+    art += ax.plot([tip[0] - body[0], tip[0] + body[0]], [tip[1] - body[1], tip[1] + body[1]], color="tab:blue",
+                   lw=4, solid_capstyle="round")
+    thrust = force_scale * u1 * np.array([math.cos(beta), math.sin(beta)])
+    art.append(_arrow(ax, tuple(tip), thrust, "tab:red"))
+    art.append(_arrow(ax, (x, CART_H / 2), (force_scale * 0.1 * u3, 0.0), "tab:green"))
+    if labels:
+        ax.annotate("", xy=(x, -0.08), xytext=(0, -0.08), arrowprops={"arrowstyle": "->"})
+        ax.text(x / 2, -0.14, "x", ha="center")
+        ax.text(*(joint + [0.18, 0.05]), r"$\alpha$", fontsize=12)
+        ax.plot([joint[0], joint[0] + 0.35], [joint[1], joint[1]], "k:", lw=0.8)
+        ax.text(*(0.5 * (joint + tip) + [-0.12, 0.05]), "L", fontsize=11)
+        ax.text(*(cog + [0.05, -0.08]), r"$d_G$", fontsize=10)
+        ax.text(*(tip + thrust + [0.02, 0.02]), r"$u_1$", color="tab:red", fontsize=11)
+        ax.text(x + force_scale * 0.1 * u3 - 0.05, CART_H + 0.04, r"$u_3$", color="tab:green", fontsize=11)
+        ax.plot([tip[0], tip[0] + 0.3], [tip[1], tip[1]], "k:", lw=0.8)
+        ax.text(*(tip + [0.3, 0.03]), r"$\beta$", fontsize=12)
+    return art
+
+
+def _frame_limits(xs: np.ndarray, L: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    return (float(xs.min()) - L - 0.4, float(xs.max()) + L + 0.4), (-0.25, L + 0.6)
+
+
+def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str | Path | None = None) -> Path:
+    """Write ``animation.gif`` of a run folder (``trajectory.csv`` and ``config.toml``).
+
+    Parameters
+    ----------
+    run_dir
+        A folder written by ``coopctl run``.
+    fps
+        Frames per second of the GIF.
+    speed
+        Simulated seconds per second of the GIF.
+    """
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from .config import load_experiment
+    from .spec import ConfigError
+
+    run_dir = Path(run_dir)
+    table_path = run_dir / "trajectory.csv"
+    if not table_path.exists():
+        raise ConfigError(f"{table_path} not found: animate a folder written by 'coopctl run'")
+    exp = load_experiment(run_dir / "config.toml")
+    header = table_path.read_text().splitlines()[0].split(",")
+    data = np.loadtxt(table_path, delimiter=",", skiprows=1)
+    col = {name: data[:, i] for i, name in enumerate(header)}
+    t = col["t"]
+    frame_times = np.arange(t[0], t[-1] + 1e-9, speed / fps)
+    idx = np.searchsorted(t, frame_times).clip(0, len(t) - 1)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    xlim, ylim = _frame_limits(col["x"], exp.model.L)
+
+    def frame(k: int):
+        ax.clear()
+        i = idx[k]
+        ax.axhline(0, color="k", lw=1)
+        draw_system(ax, col["x"][i], col["alpha"][i], col["beta"][i], col["u1"][i], col["u3"][i], exp.model)
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*ylim)
+        ax.set_aspect("equal")
+        ax.set_title(f"{exp.title or run_dir.name}   t = {t[i]:5.2f} s   alpha = {col['alpha'][i]:.3f} rad",
+                     fontsize=9)
+        return []
+
+    anim = FuncAnimation(fig, frame, frames=len(idx), blit=False)
+    target = Path(out) if out else run_dir / "animation.gif"
+    anim.save(target, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return target
