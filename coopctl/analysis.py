@@ -147,9 +147,8 @@ def _outer_functions() -> tuple[ca.Function, ca.Function]:
     z = ca.SX.sym("z", 5)  # x, x_dot, alpha, alpha_dot, alpha_integral
     beta_d = ca.substitute(y.signals["beta_d"], y.s, ca.vertcat(z[0], z[1], z[2], z[3], 0, 0, z[4]))
     s = ca.vertcat(z[0], z[1], z[2], z[3], beta_d + b_err, 0, z[4])
-    sub = ca.Function("sub", [y.s, y.v, y.pm, y.pc], [y.rhs_free, y.signals["beta_d"], y.signals["f_t"],
-                                                          y.signals["force_x"], y.signals["u2"]])
-    rhs, bd, f_t, force_x, u2 = sub(s, y.v, y.pm, y.pc)
+    sub = ca.Function("sub", [y.s, y.v, y.pm, y.pc], [y.rhs_free, y.signals["beta_d"]])
+    rhs, bd = sub(s, y.v, y.pm, y.pc)
     zdot = ca.vertcat(rhs[IX], rhs[IXD], rhs[IA], rhs[IAD], rhs[II])
     # output beta_d_dot = d beta_d / dz * z_dot
     bd_dot = ca.jtimes(bd, z, zdot)
@@ -166,7 +165,6 @@ def _outer_functions() -> tuple[ca.Function, ca.Function]:
     zdot_open = ca.substitute(zdot_open, b_err, 0)
     lin_ft = ca.Function("outer_ft", [z, torque, y.v, y.pm, y.pc],
                          [ca.jacobian(zdot_open, z), ca.jacobian(zdot_open, torque), ca.jacobian(f_t0, z)])
-    del f_t, force_x, u2
     return lin_beta, lin_ft
 
 

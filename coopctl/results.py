@@ -37,7 +37,12 @@ def json_safe(obj: Any) -> Any:
 
 
 def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
-    """Write a trajectory's results into the folder ``out``; return the metrics."""
+    """Write a trajectory's results into the folder ``out``; return the metrics.
+
+    trajectory.csv's u1, u2, u3 are the control law at the recorded state
+    (with a sampled or delayed controller: the law's value there, not the
+    held command).
+    """
     from .plotting import plot_states, save_figure
 
     out = Path(out)
