@@ -41,7 +41,7 @@ from .closed_loop import N_PC, N_PM, N_REF, N_STATE, sampled_functions, symbols
 from .constraints import N_CONSTRAINTS, N_PK, margins_expr
 from .model import IA, IAD, IB, IBD
 
-__all__ = ["step_function", "Rollout", "RolloutResult", "compiled_backend"]
+__all__ = ["step_function", "Rollout", "RolloutResult", "Linearizer", "DelayLine", "compiled_backend"]
 
 
 SUBSTEPS = 16
@@ -154,6 +154,23 @@ def plant_step_function() -> ca.Function:
     return ca.Function("coop_plant_step", [s0, w, y.v, y.pm, y.pc, pk, h], [s1, g])
 
 
+@functools.lru_cache(maxsize=1)
+def linearization_function() -> ca.Function:
+    """``(s, v, pm, pc, pk) -> (A[7x7], B[7x2], f[7], g[8], Gs[8x7], Gv[8x2])``, all dense.
+
+    The free closed loop (no ground contact; the feedforward law on its
+    regular branch) and the constraint margins with their Jacobians: what a
+    linearizing governor needs at every period, compiled with the rollout.
+    """
+    y = symbols()
+    pk = ca.SX.sym("pk", N_PK)
+    g = margins_expr(y.s, y.signals, y.pm, pk)
+    outs = [ca.jacobian(y.rhs_free, y.s), ca.jacobian(y.rhs_free, y.v), y.rhs_free,
+            g, ca.jacobian(g, y.s), ca.jacobian(g, y.v)]
+    outs = ca.cse([ca.densify(o) for o in outs])
+    return ca.Function("coop_lin", [y.s, y.v, y.pm, y.pc, pk], outs)
+
+
 _DRIVER = r"""
 #include <stdlib.h>
 #include <string.h>
@@ -209,6 +226,19 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
   }
   memcpy(s_end, s, sizeof(s));
   return k;
+}
+
+static __thread casadi_real coop_w4[COOP_SZ_W4];
+static __thread casadi_int coop_iw4[COOP_SZ_IW4 + 1];
+
+/* the dense linearization of coop_lin into caller arrays (column-major) */
+int coop_linearize(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
+                   double* A, double* B, double* f, double* g, double* Gs, double* Gv) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;
+  res[0] = A; res[1] = B; res[2] = f; res[3] = g; res[4] = Gs; res[5] = Gv;
+  return coop_lin(arg, res, coop_iw4, coop_w4, 0);
 }
 
 static __thread casadi_real coop_w2[COOP_SZ_W2];
@@ -269,11 +299,13 @@ def _generate_source() -> str:
     fun = step_function()
     ctrl, _ = sampled_functions()
     pstep = plant_step_function()
+    lin = linearization_function()
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
         cg.add(fun)
         cg.add(ctrl)
         cg.add(pstep)
+        cg.add(lin)
         cwd = os.getcwd()
         os.chdir(tmp)
         try:
@@ -288,8 +320,9 @@ def _generate_source() -> str:
                f"#define COOP_SUB {SUBSTEPS}\n"
                f"#define COOP_SZ_W2 {max(ctrl.sz_w(), 1)}\n#define COOP_SZ_IW2 {ctrl.sz_iw()}\n"
                f"#define COOP_SZ_W3 {max(pstep.sz_w(), 1)}\n#define COOP_SZ_IW3 {pstep.sz_iw()}\n"
-               f"#define COOP_SZ_ARG_MAX {max(ctrl.sz_arg(), pstep.sz_arg(), 8)}\n"
-               f"#define COOP_SZ_RES_MAX {max(ctrl.sz_res(), pstep.sz_res(), 4)}\n")
+               f"#define COOP_SZ_W4 {max(lin.sz_w(), 1)}\n#define COOP_SZ_IW4 {lin.sz_iw()}\n"
+               f"#define COOP_SZ_ARG_MAX {max(ctrl.sz_arg(), pstep.sz_arg(), lin.sz_arg(), 8)}\n"
+               f"#define COOP_SZ_RES_MAX {max(ctrl.sz_res(), pstep.sz_res(), lin.sz_res(), 8)}\n")
     return source + "\n" + defines + _DRIVER
 
 
@@ -323,6 +356,7 @@ class _Native:
     lib: ctypes.CDLL
     fn: object
     sampled: object
+    linearize: object
 
 
 @functools.lru_cache(maxsize=1)
@@ -342,7 +376,10 @@ def _native() -> _Native | None:
     sampled.argtypes = [dp, dp, dp, dp, dp, ctypes.c_double, ctypes.c_int, ctypes.c_int, dp, ctypes.c_int, dp,
                         ip, dp, dp, dp, dp]
     sampled.restype = ctypes.c_int
-    return _Native(lib=lib, fn=fn, sampled=sampled)
+    lin = lib.coop_linearize
+    lin.argtypes = [dp] * 11
+    lin.restype = ctypes.c_int
+    return _Native(lib=lib, fn=fn, sampled=sampled, linearize=lin)
 
 
 def compiled_backend() -> str:
@@ -551,3 +588,37 @@ class Rollout:
         return RolloutResult(done, s.copy(), gmin,
                              np.array(S).reshape(-1, N_STATE) if record else None,
                              np.array(G).reshape(-1, N_CONSTRAINTS) if record else None)
+
+
+class Linearizer:
+    """Dense closed-loop and margin Jacobians at any (s, v), compiled (see :func:`linearization_function`).
+
+    Parameters
+    ----------
+    pm, pc, pk
+        Plant (14,), controller (14,) and constraint (13,) parameter vectors.
+    """
+
+    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> None:
+        self.pm = np.ascontiguousarray(pm, dtype=float)
+        self.pc = np.ascontiguousarray(pc, dtype=float)
+        self.pk = np.ascontiguousarray(pk, dtype=float)
+        self._native = _native()
+        self._fun = linearization_function()
+        # casadi's dense outputs are column-major: Fortran-ordered buffers read them as is
+        self._bufs = [np.empty((N_STATE, N_STATE), order="F"), np.empty((N_STATE, N_REF), order="F"),
+                      np.empty(N_STATE), np.empty(N_CONSTRAINTS), np.empty((N_CONSTRAINTS, N_STATE), order="F"),
+                      np.empty((N_CONSTRAINTS, N_REF), order="F")]
+        # pointers of the fixed arrays, made once (ctypes conversions cost about 1 us each)
+        self._fixed = [_ptr(self.pm), _ptr(self.pc), _ptr(self.pk)]
+        self._outs = [_ptr(b) for b in self._bufs]
+
+    def __call__(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(A, B, f, g, Gs, Gv)`` at (s, v); copies, shapes (7,7), (7,2), (7,), (8,), (8,7), (8,2)."""
+        s = np.ascontiguousarray(s, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        if self._native is None:
+            return tuple(np.asarray(o).reshape(b.shape) if b.ndim > 1 else np.asarray(o).ravel()
+                         for o, b in zip(self._fun(s, v, self.pm, self.pc, self.pk), self._bufs, strict=True))
+        self._native.linearize(_ptr(s), _ptr(v), *self._fixed, *self._outs)
+        return tuple(b.copy() for b in self._bufs)

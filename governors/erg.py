@@ -18,8 +18,9 @@ The applied reference moves as ``v' = Delta(x, v) rho(r, v)``:
     with v held.
 
 Discrete-time update, correct at the period: the Lyapunov ERG takes
-``v+ = v + t_s Delta rho`` and halves the step until the current state lies in
-the new reference's threshold level set (no rollout).  The trajectory ERG
+``v+ = v + b t_s Delta rho`` and halves the step until the current state lies
+in the new reference's threshold level set (no rollout; the back-off b
+remembers the fraction that worked).  The trajectory ERG
 rolls the candidate ``v+ = v + b t_s Delta_prev rho`` out once: accepted if
 admissible (its smallest margin gives the next Delta, and the back-off b
 doubles back towards 1), else v is held and b is halved.  So no applied reference is ever unchecked,
@@ -58,7 +59,7 @@ class ErgOptions:
     lyapunov_weights: tuple = param((1.0, 1.0, 1.0, 1.0, 1.0, 1.0),
                                     "diagonal of Q in A'P + PA = -Q, one per state (lyapunov dsm)")
     grid_points: int = param(25, "alpha_v points at which P is tabulated (lyapunov dsm)", ge=2)
-    threshold_scale: float = param(0.5, "fraction of the linearized threshold Gamma used (lyapunov dsm)",
+    threshold_scale: float = param(0.25, "fraction of the linearized threshold Gamma used (lyapunov dsm)",
                                    gt=0, le=1)
     trajectory_horizon: float = param(0.0, "rollout horizon of the trajectory dsm; 0: the governor horizon",
                                       unit="s", ge=0)
@@ -165,6 +166,9 @@ class ExplicitRG(Governor):
         # slopes for the linear interpolation in alpha_v
         self.ds_bar = np.diff(self.s_bar[:, :keep], axis=0)
         self.dP = np.diff(self.P, axis=0)
+        self._grid_list = [float(a) for a in grid]
+        self._Gamma_list = [float(g) for g in self.Gamma]
+        self._g_bar_list = [float(g) for g in self.g_bar]
 
     def _solve_P(self, A: np.ndarray) -> np.ndarray:
         n = A.shape[0]
@@ -182,15 +186,17 @@ class ExplicitRG(Governor):
         return P
 
     def _lyapunov_delta(self, s: np.ndarray, v: np.ndarray) -> float:
-        grid = self.grid
+        # the hot path of this governor: plain floats where numpy would only add overhead
+        grid = self._grid_list
         a = min(max(float(v[1]), grid[0]), grid[-1])
         j = min(max(bisect.bisect_right(grid, a) - 1, 0), len(grid) - 2)
         w = (a - grid[j]) / (grid[j + 1] - grid[j])
-        e = s[: self.n] - (self.s_bar[j, : self.n] + w * self.ds_bar[j])
+        e = s[: self.n] - self.s_bar[j, : self.n] - w * self.ds_bar[j]
         e[0] = s[0] - v[0]
-        V = float(e @ (self.P[j] + w * self.dP[j]) @ e)
-        Gamma = self.Gamma[j] + w * (self.Gamma[j + 1] - self.Gamma[j])
-        g_bar = self.g_bar[j] + w * (self.g_bar[j + 1] - self.g_bar[j])
+        V = float(e @ self.P[j] @ e) + w * float(e @ self.dP[j] @ e)
+        G, gb = self._Gamma_list, self._g_bar_list
+        Gamma = G[j] + w * (G[j + 1] - G[j])
+        g_bar = gb[j] + w * (gb[j + 1] - gb[j])
         return self.options.kappa * g_bar * max(Gamma - V, 0.0) / Gamma
 
     # interface -----------------------------------------------------------
@@ -210,13 +216,17 @@ class ExplicitRG(Governor):
         ts = self.context.period
         if self.options.dsm == "lyapunov":
             delta = self._lyapunov_delta(s, self.v)
-            step = ts * delta * self.navigation(target, self.v)
+            # start from the fraction of the full step that worked last time (halved
+            # on every failed check, doubled back on success), so one check usually suffices
+            step = ts * delta * self.backoff * self.navigation(target, self.v)
             for _ in range(12):
                 cand = self._clip_step(self.v, step, target)
                 if self._lyapunov_delta(s, cand) > 0:
                     self.v = cand
+                    self.backoff = min(1.0, 2.0 * self.backoff)
                     return self.v.copy(), UpdateInfo(rollouts=0, events=events, extra={"delta": delta})
                 step = 0.5 * step
+                self.backoff = max(0.5 * self.backoff, 1e-4)
             return self.v.copy(), UpdateInfo(rollouts=0, status="hold", events=events, extra={"delta": delta})
         step = ts * self.backoff * self.delta * self.navigation(target, self.v)
         cand = self._clip_step(self.v, step, target)

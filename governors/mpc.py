@@ -16,8 +16,13 @@ OSQP is set up once per run with a fixed sparsity pattern; each update only
 changes matrix values and vectors and warm-starts from the last solution.
 Before it is applied, the QP's first reference, held, is certified by one
 nonlinear rollout over the governor horizon; if the rollout violates a
-constraint, or the QP is infeasible or stops unsolved, the previous
-reference (admissible by induction) is kept and the reason recorded.
+constraint, the halfway point is certified once more (the linear model is
+better for the shorter move); if that fails too, or the QP is infeasible or
+stops unsolved, the previous reference (admissible by induction) is kept
+and the reason recorded.  Margin rows that the linear prediction already
+breaks at the current reference are dropped from that period's QP, so the
+QP stays feasible and cannot pin the reference (safety rests on the
+certification).
 """
 
 from __future__ import annotations
@@ -30,9 +35,8 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
-from coopctl.constraints import DISABLED, margin_jacobian_function
 from coopctl.control_laws import controller_vector
-from coopctl.equilibria import linearize
+from coopctl.integrator import Linearizer
 from coopctl.spec import ConfigError, param, validate
 
 from .base import Governor, GovernorError, UpdateInfo
@@ -56,8 +60,9 @@ class MpcOptions:
     qp_margin: float = param(0.01, "tightening of the linearized margins in the QP", ge=0)
     trust_region: float = param(0.5, "largest change of the reference per update (inf-norm; halves on "
                                      "a rejected reference)", unit="rad or m", gt=0)
-    eps: float = param(1e-5, "OSQP absolute and relative tolerance", gt=0, lt=1)
-    max_iter: int = param(1000, "OSQP iteration limit", ge=1)
+    eps: float = param(1e-4, "OSQP absolute and relative tolerance", gt=0, lt=1)
+    max_iter: int = param(0, "OSQP iteration limit (an unsolved QP holds the reference); 0: 1000 for the "
+                             "constant decision, 4000 for the sequence", ge=0)
 
     def __post_init__(self) -> None:
         validate(self, "governor.mpc")
@@ -83,9 +88,8 @@ class MpcGovernor(Governor):
         self.pm = context.model.vector()
         self.pc = controller_vector(context.controller, context.controller_estimate)
         self.pk = context.constraints.vector()
-        self._margins = margin_jacobian_function()
-        g, _, _ = self._margins(context.equilibrium(np.array([0.0, 1.0])), [0.0, 1.0], self.pm, self.pc, self.pk)
-        self.active = np.flatnonzero(np.asarray(g).ravel() < DISABLED * 0.5)
+        self._linearize = Linearizer(self.pm, self.pc, self.pk)  # compiled once, with the rollout
+        self.active = np.flatnonzero(np.asarray(self.pk[5:]) > 0.5)
         self._setup_qp()
 
     @property
@@ -116,9 +120,11 @@ class MpcGovernor(Governor):
         self.A_pattern = sp.csc_matrix(pattern)
         self._A_order = (self.A_pattern.indices, np.repeat(np.arange(nv), np.diff(self.A_pattern.indptr)))
         self.solver = osqp.OSQP()
-        self.solver.setup(self.P, np.zeros(nv), self.A_pattern, -np.inf * np.ones(n_rows + nv),
-                          np.inf * np.ones(n_rows + nv), verbose=False, eps_abs=o.eps, eps_rel=o.eps,
-                          max_iter=o.max_iter, polishing=False, warm_starting=True)
+        m_rows = n_rows + nv
+        self.solver.setup(self.P, np.zeros(nv), self.A_pattern, -np.inf * np.ones(m_rows),
+                          np.inf * np.ones(m_rows), verbose=False, eps_abs=o.eps, eps_rel=o.eps,
+                          max_iter=o.max_iter or (1000 if o.decision == "constant" else 4000), polishing=False,
+                          warm_starting=True)
         self.last_qp: dict[str, Any] | None = None
         self._cache: tuple | None = None
 
@@ -137,23 +143,19 @@ class MpcGovernor(Governor):
             s_lin = ctx.equilibrium(v)
         else:
             s_lin = np.asarray(s, float)
-        A, B, f = linearize(s_lin, v, self.pm, self.pc)
-        g, Gs, Gv = self._margins(s_lin, v, self.pm, self.pc, self.pk)
+        A, B, f, g, Gs, Gv = self._linearize(s_lin, v)
         A, B = A[:n, :n], B[:n]
         drift = f[:n] if self.options.linearize_at == "state" else np.zeros(n)
-        g = np.asarray(g).ravel()[self.active]
-        Gs = np.asarray(Gs)[self.active][:, :n]
-        Gv = np.asarray(Gv)[self.active]
+        g = g[self.active]
+        Gs = Gs[self.active][:, :n]
+        Gv = Gv[self.active]
         # exact ZOH over one substep of [B, drift] (the drift as a constant input)
         hs = ctx.period / self.m
         aug = np.zeros((n + 3, n + 3))
         aug[:n, :n], aug[:n, n:n + 2], aug[:n, n + 2] = A, B, drift
         E = scipy.linalg.expm(aug * hs)
         As, Gam = E[:n, :n], E[:n, n:]
-        powers = np.empty((self.M + 1, n, n))
-        powers[0] = np.eye(n)
-        for i in range(1, self.M + 1):
-            powers[i] = powers[i - 1] @ As
+        powers = _matrix_powers(As, self.M)
         H = powers[:-1] @ Gam                       # (M, n, 3): A_s^l Gamma
         C = np.concatenate([np.zeros((1, n, 3)), np.cumsum(H, axis=0)])  # C_i = sum_{l<i} H_l
         x0 = np.asarray(s, float)[:n] - s_lin[:n]
@@ -200,6 +202,11 @@ class MpcGovernor(Governor):
     def solve_qp(self, s: np.ndarray, target: np.ndarray) -> tuple[str, np.ndarray | None]:
         """Set up the values of this period's QP and solve it; returns (status, decision)."""
         L, rhs = self._constraints(*self._prediction(s))
+        # keep holding the current reference feasible: rows that the linearized prediction
+        # already breaks at the current reference are dropped (pinning v there would deadlock
+        # the governor; the rollout certification, not the linear model, guards safety)
+        hold = self.v if self.options.decision == "constant" else np.tile(self.v, self.N)
+        rhs = np.where(L @ hold < rhs, -np.inf, rhs)
         full = np.vstack([L, np.eye(self.nv)])
         Ax = full[self._A_order[0], self._A_order[1]]
         box_lo, box_hi = self._box()
@@ -245,7 +252,25 @@ class MpcGovernor(Governor):
             return self.v.copy(), UpdateInfo(rollouts=1, events=tuple(events))
         events.append("rejected_reference")
         self.trust = max(0.5 * self.trust, 1e-3)
-        return self.v.copy(), UpdateInfo(rollouts=1, status="hold (certification failed)", events=tuple(events))
+        # one more certified try, halfway: the linear model is better for the shorter move
+        half = 0.5 * (self.v + cand)
+        if self.context.admissible(s, half):
+            self.v = half
+            return self.v.copy(), UpdateInfo(rollouts=2, status="ok (halfway)", events=tuple(events))
+        return self.v.copy(), UpdateInfo(rollouts=2, status="hold (certification failed)", events=tuple(events))
+
+
+def _matrix_powers(A: np.ndarray, m: int) -> np.ndarray:
+    """``A^0 .. A^m``, shape (m + 1, n, n), by doubling: log2(m) batched products instead of m."""
+    out = np.empty((m + 1, *A.shape))
+    out[0] = np.eye(A.shape[0])
+    out[1] = A
+    have = 1
+    while have < m:
+        take = min(have, m - have)
+        out[have + 1: have + 1 + take] = out[1: 1 + take] @ out[have]
+        have += take
+    return out
 
 
 def qp_reference_solution(qp: dict[str, Any]) -> np.ndarray:

@@ -34,7 +34,7 @@ def test_paper_case(paper_dir):
     m = compute_metrics(simulate(load_experiment(paper_dir / "mpc.toml")))
     assert not m["constraint_violated"] and not m["fell"]
     assert abs(m["final_alpha"] - 3 * np.pi / 4) < 0.01 and abs(m["final_x"] - 0.5) < 0.01
-    assert m["governor_rollouts_max"] <= 1
+    assert m["governor_rollouts_max"] <= 2  # the certification, and one halfway retry after a rejection
     assert "rejected_references" in m and "qp_unsolved_events" in m
 
 
