@@ -83,6 +83,7 @@ class ExplicitRG(Governor):
         cs = context.constraints
         lo, hi = cs.admissible_reference_alpha()
         self.alpha_range = (lo, hi)
+        self._x_bounds = cs.x_vector_bounds()
         if options.dsm == "lyapunov":
             self._tabulate()
         else:
@@ -92,18 +93,19 @@ class ExplicitRG(Governor):
     # navigation field ----------------------------------------------------
     def navigation(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
         """rho(r, v) in reference space (x [m], alpha [rad]), shape (2,)."""
+        # plain floats: two components do not pay for numpy's per-call overhead
         o = self.options
-        diff = r - v
-        rho = diff / max(math.hypot(diff[0], diff[1]), o.attraction_smoothing)
+        vx, va = float(v[0]), float(v[1])
+        dx, da = float(r[0]) - vx, float(r[1]) - va
+        scale = max(math.hypot(dx, da), o.attraction_smoothing)
+        rx, ra = dx / scale, da / scale
         lo, hi = self.alpha_range
         span = o.influence - o.static_margin
-        rho[1] += max((o.influence - (v[1] - lo)) / span, 0.0)
-        rho[1] -= max((o.influence - (hi - v[1])) / span, 0.0)
-        xlo, xhi = self.context.constraints.x_vector_bounds()
+        ra += max((o.influence - (va - lo)) / span, 0.0) - max((o.influence - (hi - va)) / span, 0.0)
+        xlo, xhi = self._x_bounds
         if math.isfinite(xlo):
-            rho[0] += max((o.influence - (v[0] - xlo)) / span, 0.0)
-            rho[0] -= max((o.influence - (xhi - v[0])) / span, 0.0)
-        return rho
+            rx += max((o.influence - (vx - xlo)) / span, 0.0) - max((o.influence - (xhi - vx)) / span, 0.0)
+        return np.array([rx, ra])
 
     @property
     def target_inset(self) -> float:
