@@ -11,6 +11,13 @@ Sections and keys (defaults are the paper's):
   keys for the governor's prediction
 - ``[constraints]``: :class:`coopctl.constraints.ConstraintConfig`
 - ``[simulation]``: :class:`SimulationConfig`
+- ``[nominal_model]``: the model the controller and the governor believe in;
+  when present, ``[model]`` (the true plant), ``[controller_model]`` and
+  ``[governor.prediction_model]`` each start from it, so varying a ``[model]``
+  key changes the plant only.  When absent (older files), all three start from
+  ``[model]``: the beliefs then inherit every plant key they do not list.
+- ``[uncertainty]``: :class:`coopctl.uncertainty.UncertaintyConfig`, the box a
+  robust governor predicts over
 
 Unknown sections or keys, wrong types and out-of-range values raise
 :class:`coopctl.spec.ConfigError` naming the key and its allowed range.
@@ -33,14 +40,15 @@ from .constraints import ConstraintConfig
 from .control_laws import ControllerParams
 from .model import ModelParams
 from .spec import ConfigError, from_mapping, param, to_mapping, validate
+from .uncertainty import UncertaintyConfig, check_plant_in_box, scenario_models, uncertainty_from_table
 
 __all__ = [
     "Experiment", "InitialState", "Reference", "GovernorConfig", "SimulationConfig", "DisturbanceConfig",
     "load_experiment", "parse_experiment", "apply_overrides", "parse_set", "dump_experiment",
 ]
 
-SECTIONS = ("title", "model", "controller", "controller_model", "initial", "reference", "governor",
-            "constraints", "disturbances", "simulation", "sweep")
+SECTIONS = ("title", "model", "nominal_model", "controller", "controller_model", "initial", "reference", "governor",
+            "constraints", "disturbances", "uncertainty", "simulation", "sweep")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +108,9 @@ class GovernorConfig:
                                    unit="s", gt=0, le=0.05)
     prediction_margin: float = param(1e-4, "extra tightening of every constraint in the governor's "
                                            "predictions (rad, m, or relative)", ge=0, lt=0.1)
+    projection_inset: float = param(0.005, "how far inside the steady-state admissible set an unreachable "
+                                           "desired reference is projected (without [uncertainty]; with it, "
+                                           "uncertainty.inset)", unit="rad", ge=0, lt=0.5)
     options: Mapping[str, Any] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
     prediction_model: ModelParams | None = None
 
@@ -188,6 +199,8 @@ class Experiment:
     disturbances: DisturbanceConfig = dataclasses.field(default_factory=DisturbanceConfig)
     simulation: SimulationConfig = dataclasses.field(default_factory=SimulationConfig)
     controller_model: ModelParams | None = None
+    nominal_model: ModelParams | None = None
+    uncertainty: UncertaintyConfig | None = None
 
     def __post_init__(self) -> None:
         if self.disturbances.sampled:
@@ -230,7 +243,8 @@ class Experiment:
         """The resolved experiment as plain TOML-able data."""
         gov = self.governor
         governor = {"kind": gov.kind, "period": gov.period, "horizon": gov.horizon,
-                    "prediction_step": gov.prediction_step, "prediction_margin": gov.prediction_margin}
+                    "prediction_step": gov.prediction_step, "prediction_margin": gov.prediction_margin,
+                    "projection_inset": gov.projection_inset}
         for kind, opts in gov.options.items():
             governor[kind] = to_mapping(opts)
         if gov.prediction_model is not None:
@@ -248,6 +262,10 @@ class Experiment:
         })
         if self.controller_model is not None:
             out["controller_model"] = to_mapping(self.controller_model)
+        if self.nominal_model is not None:
+            out["nominal_model"] = to_mapping(self.nominal_model)
+        if self.uncertainty is not None:
+            out["uncertainty"] = self.uncertainty.to_table()
         return out
 
 
@@ -296,23 +314,37 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
     title = data.get("title", "")
     if not isinstance(title, str):
         raise ConfigError(f"title: expected a string, got {title!r}")
-    model = from_mapping(ModelParams, data.get("model"), "model")
+    nm = data.get("nominal_model")
+    nominal = from_mapping(ModelParams, nm, "nominal_model") if nm is not None else None
+    model = from_mapping(ModelParams, data.get("model"), "model", **(to_mapping(nominal) if nominal else {}))
+    # the beliefs start from the nominal model when there is one, else (older files) from the plant
+    belief = nominal or model
     cm = data.get("controller_model")
-    controller_model = (from_mapping(ModelParams, cm, "controller_model", **to_mapping(model))
-                        if cm is not None else None)
+    controller_model = (from_mapping(ModelParams, cm, "controller_model", **to_mapping(belief))
+                        if cm is not None else nominal)
     controller = from_mapping(ControllerParams, data.get("controller"), "controller")
     initial = from_mapping(InitialState, data.get("initial"), "initial")
     if initial.at_equilibrium:
         initial = _initial_at_equilibrium(initial, data.get("initial") or {}, model, controller,
                                           controller_model or model)
+    governor = _governor_from_table(data.get("governor"), belief)
+    if nominal is not None and governor.prediction_model is None:
+        governor = dataclasses.replace(governor, prediction_model=nominal)
+    uncertainty = uncertainty_from_table(data["uncertainty"]) if "uncertainty" in data else None
+    if uncertainty is not None:
+        prediction = governor.prediction_model or model
+        scenario_models(uncertainty, prediction)  # every scenario must be a valid model
+        check_plant_in_box(uncertainty, model, prediction)
     return Experiment(
         title=title,
         model=model,
+        nominal_model=nominal,
+        uncertainty=uncertainty,
         controller=controller,
         controller_model=controller_model,
         initial=initial,
         reference=from_mapping(Reference, data.get("reference"), "reference"),
-        governor=_governor_from_table(data.get("governor"), model),
+        governor=governor,
         constraints=from_mapping(ConstraintConfig, data.get("constraints"), "constraints"),
         disturbances=from_mapping(DisturbanceConfig, data.get("disturbances"), "disturbances"),
         simulation=from_mapping(SimulationConfig, data.get("simulation"), "simulation"),

@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from .closed_loop import symbols
 from .control_laws import ControllerParams, controller_vector, gamma_of, theta_d_of
-from .model import IA, IB, II, IX, ModelParams, derived
+from .model import IA, IAD, IB, II, IX, ModelParams, derived
 from .spec import ConfigError
 
 __all__ = [
@@ -110,55 +111,249 @@ def equilibrium_state(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
         The controller gains.
     estimate
         The controller's model (defaults to the plant).  With a mismatch and
-        no integral action the equilibrium inclination differs from alpha_a;
-        it is then found by Newton's method on the closed-loop right-hand side.
+        no integral action the equilibrium inclination differs from alpha_a:
+        it solves the one-dimensional torque balance of
+        :func:`equilibrium_alpha` (with integral action alpha = alpha_a and the
+        integral state solves it).
 
     Raises
     ------
     ConfigError
-        If alpha_a is outside the attainable interval.
+        If alpha_a is outside the attainable interval, or if the plant has no
+        rest point for ``v`` under the mismatched controller (thrust saturates).
     """
     estimate = estimate or model
     x_a, alpha_a = float(v[0]), float(v[1])
-    check_attainable(alpha_a, model, "reference alpha")
     s = np.zeros(7)
     s[IX], s[IA] = x_a, alpha_a
-    s[IB] = alpha_a + equilibrium_theta(alpha_a, ctrl, estimate)
     if estimate == model:
+        check_attainable(alpha_a, model, "reference alpha")
+        s[IB] = alpha_a + equilibrium_theta(alpha_a, ctrl, estimate)
         return s
-    return _newton_equilibrium(s, np.asarray(v, float), model, ctrl, estimate)
+    pm, pc = model.vector(), controller_vector(ctrl, estimate)
+    if ctrl.k_i > 0:
+        s[II] = _integral_equilibrium(alpha_a, x_a, pm, pc, ctrl)
+    else:
+        s[IA] = equilibrium_alpha(alpha_a, x_a, pm, pc)
+    s[IB] = float(_beta_d_function()(s, np.asarray(v, float), pm, pc))
+    return s
 
 
 @functools.lru_cache(maxsize=1)
-def _residual_function() -> ca.Function:
+def _beta_d_function() -> ca.Function:
     y = symbols()
-    # unknowns: alpha, beta, integral; x and the velocities are fixed at rest
-    z = ca.SX.sym("z", 3)
-    k_i = y.pc[7]
-    s = ca.vertcat(y.s[IX], 0, z[0], 0, z[1], 0, z[2])
-    rhs = ca.substitute(y.rhs_free, y.s, s)
-    # with k_i = 0 the integral state is free: pin it to 0
-    r = ca.vertcat(rhs[3], rhs[5], ca.if_else(k_i > 0, rhs[6], z[2]))
-    return ca.Function("eq_residual", [z, y.s, y.v, y.pm, y.pc], [r, ca.jacobian(r, z)])
+    return ca.Function("beta_d", [y.s, y.v, y.pm, y.pc], [y.signals["beta_d"]])
 
 
-def _newton_equilibrium(s0: np.ndarray, v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
-                        estimate: ModelParams) -> np.ndarray:
-    fun = _residual_function()
-    pm, pc = model.vector(), controller_vector(ctrl, estimate)
-    z = np.array([s0[IA], s0[IB], s0[II]])
-    for _ in range(50):
-        r, J = fun(z, s0, v, pm, pc)
-        r, J = np.asarray(r).ravel(), np.asarray(J)
-        if np.max(np.abs(r)) < 1e-12:
+@functools.lru_cache(maxsize=1)
+def rest_function() -> ca.Function:
+    """``(alpha, z, v, pm, pc) -> (alpha_dd, d alpha_dd/d v_alpha, thrust_ratio, s_rest[7])`` at rest.
+
+    The rest state at inclination ``alpha`` with integral state ``z``: x at
+    x_a, every rate 0 and beta at the controller's beta_d (so u2 = 0).  Its
+    alpha acceleration is zero exactly when the state is an equilibrium
+    (x_dd = 0 holds by the UGV law's feed-forward, beta_dd = 0 by u2 = 0).
+    beta_d does not depend on beta, so it is evaluated at beta = 0 first.
+    Built from the one closed-loop expression.
+    """
+    y = symbols()
+    alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
+    base = ca.vertcat(y.v[0], 0, alpha, 0, 0, 0, z)
+    beta_d = ca.substitute(y.signals["beta_d"], y.s, base)
+    s_rest = ca.vertcat(y.v[0], 0, alpha, 0, beta_d, 0, z)
+    acc = ca.substitute(y.rhs_free[IAD], y.s, s_rest)
+    ratio = ca.substitute(y.signals["thrust_ratio"], y.s, s_rest)
+    return ca.Function("rest", [alpha, z, y.v, y.pm, y.pc],
+                       [acc, ca.jacobian(acc, y.v)[1], ratio, s_rest])
+
+
+def _rest_acc(alpha: float, z: float, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> float:
+    return float(rest_function()(alpha, z, v, pm, pc)[0])
+
+
+def equilibrium_alpha(v_alpha: float, x_a: float, pm: np.ndarray, pc: np.ndarray) -> float:
+    """Equilibrium inclination [rad] of the plant ``pm`` under the controller ``pc`` (no integral action).
+
+    Solves the torque balance ``alpha_dd(alpha) = 0`` at rest (see
+    :func:`rest_function`), for the feedforward law
+    ``k_palpha (v_alpha - alpha) = (M_a - M_a_hat) L g cos(alpha)``.  The
+    stable root (``d alpha_dd / d alpha < 0``) nearest ``v_alpha`` is taken, on a
+    grid of [0, pi] refined by Brent's method.
+
+    Raises
+    ------
+    ConfigError
+        If no stable rest point exists or the thrust it needs saturates.
+    """
+    from scipy.optimize import brentq
+
+    v = np.array([x_a, v_alpha])
+    grid = np.linspace(0.0, math.pi, 721)
+    f = rest_function().map(grid.size)
+    acc = np.asarray(f(grid, 0.0, v, pm, pc)[0]).ravel()
+    # stable roots: alpha_dd goes from + to - as alpha increases
+    idx = np.flatnonzero((acc[:-1] > 0) & (acc[1:] <= 0))
+    roots = []
+    for i in idx:
+        a = brentq(_rest_acc, grid[i], grid[i + 1], args=(0.0, v, pm, pc), xtol=1e-14, rtol=1e-15)
+        ratio = float(rest_function()(a, 0.0, v, pm, pc)[2])
+        if 0.0 < a < math.pi and -1e-12 <= ratio <= 1.0 + 1e-12:
+            roots.append(a)
+    if not roots:
+        raise ConfigError(f"reference alpha = {v_alpha!r} rad: the plant has no rest point under the "
+                          "controller's model (the thrust it needs saturates, or the rod falls); "
+                          "choose a reference further inside the attainable interval")
+    return float(min(roots, key=lambda a: abs(a - v_alpha)))
+
+
+def _integral_equilibrium(alpha_a: float, x_a: float, pm: np.ndarray, pc: np.ndarray,
+                          ctrl: ControllerParams) -> float:
+    from scipy.optimize import brentq
+
+    v = np.array([x_a, alpha_a])
+    z_max = ctrl.integral_limit / ctrl.k_i
+    lo, hi = _rest_acc(alpha_a, -z_max, v, pm, pc), _rest_acc(alpha_a, z_max, v, pm, pc)
+    if lo * hi > 0:
+        raise ConfigError(f"reference alpha = {alpha_a!r} rad: the integral term, limited to "
+                          f"controller.integral_limit = {ctrl.integral_limit!r} N m, cannot balance the "
+                          "controller's model error there")
+    return float(brentq(lambda z: _rest_acc(alpha_a, z, v, pm, pc), -z_max, z_max, xtol=1e-14))
+
+
+def steady_reference_intervals(PM: np.ndarray, PK: np.ndarray, ctrl: ControllerParams,
+                               estimate: ModelParams, n_grid: int = 181) -> np.ndarray:
+    """Intervals of applied inclinations v_alpha [rad] whose rest point is admissible, per plant.
+
+    For each plant (row of ``PM``) and each inclination alpha on a grid of
+    [0, pi], the reference v_alpha that makes alpha a rest point of that plant
+    under the (possibly mismatched) controller is found by Newton's method on
+    the torque balance (alpha_dd is affine in f_t, and f_t in v_alpha, on the
+    unsaturated branch, so a few steps converge); the rest point is admissible
+    when the thrust is unsaturated and every margin of the plant's constraint
+    vector (row of ``PK``) is >= 0.  The admissible inclinations form an
+    interval; its edges are refined on nested grids (to about 1e-9 rad) and
+    mapped to v_alpha.  With integral action the rest point has alpha = v_alpha
+    and the integral state balances the torque.  All plants and grid points
+    go through one vectorized CasADi call per refinement.
+
+    Parameters
+    ----------
+    PM
+        Plant parameter vectors, shape (N, 14).
+    PK
+        Constraint vectors of each plant, shape (N, 13) (see :meth:`ConstraintSet.vector`).
+    ctrl, estimate
+        The controller and the controller's model (shared by every plant).
+    n_grid
+        Grid points on [0, pi].
+
+    Returns
+    -------
+    np.ndarray
+        ``[[lo, hi], ...]`` [rad], shape (N, 2).
+
+    Raises
+    ------
+    ConfigError
+        If no inclination is admissible for some plant, or the map from rest
+        inclination to reference is not monotone (the mismatch is too large for
+        a unique rest point).
+    """
+    PM, PK = np.atleast_2d(PM), np.atleast_2d(PK)
+    pc = controller_vector(ctrl, estimate)
+    n_p = PM.shape[0]
+    out = np.empty((n_p, 2))
+    grid = np.linspace(0.0, math.pi, n_grid)
+    v_all, ok_all = _rest_references(np.tile(grid, n_p), np.repeat(PM, n_grid, 0), np.repeat(PK, n_grid, 0),
+                                     pc, ctrl)
+    lo_in, lo_out, hi_in, hi_out = [], [], [], []
+    for j in range(n_p):
+        vg, ok = v_all[j * n_grid:(j + 1) * n_grid], ok_all[j * n_grid:(j + 1) * n_grid]
+        if not ok.any():
+            raise ConfigError("no admissible rest point for any reference inclination: the constraint set, "
+                              "the thrust limit and the controller's model leave nothing "
+                              f"(plant {j}: {PM[j].tolist()})")
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]]))).reshape(-1, 2)
+        i0, i1 = max(edges, key=lambda r: r[1] - r[0])
+        i1 -= 1
+        if np.any(np.diff(vg[i0:i1 + 1]) <= 0):
+            raise ConfigError("the reference that holds the rod at a given inclination is not monotone in the "
+                              "inclination: the controller's model error is too large for a unique rest point")
+        lo_in.append(grid[i0])
+        lo_out.append(grid[max(i0 - 1, 0)])
+        hi_in.append(grid[i1])
+        hi_out.append(grid[min(i1 + 1, n_grid - 1)])
+    # nested grids between the last admissible and the first inadmissible point of each edge
+    inside = np.array(lo_in + hi_in)
+    outside = np.array(lo_out + hi_out)
+    PM2, PK2 = np.vstack([PM, PM]), np.vstack([PK, PK])
+    m = 33
+    for _ in range(5):
+        frac = np.linspace(0.0, 1.0, m)
+        pts = inside[:, None] + frac[None, :] * (outside - inside)[:, None]
+        _, ok = _rest_references(pts.ravel(), np.repeat(PM2, m, 0), np.repeat(PK2, m, 0), pc, ctrl)
+        ok = ok.reshape(-1, m)
+        # first inadmissible point along each segment (index 0 is admissible)
+        first_bad = np.where(ok.all(axis=1), m - 1, np.argmin(ok, axis=1))
+        k = np.maximum(first_bad - 1, 0)
+        rows = np.arange(pts.shape[0])
+        inside, outside = pts[rows, k], pts[rows, first_bad]
+    v_edges, _ = _rest_references(inside, PM2, PK2, pc, ctrl)
+    out[:, 0], out[:, 1] = v_edges[:n_p], v_edges[n_p:]
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _mapped_rest(n: int) -> tuple[ca.Function, ca.Function, ca.Function]:
+    from .constraints import margin_function
+
+    y = symbols()
+    alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
+    from .constraints import N_PK
+
+    pk = ca.SX.sym("pk", N_PK)
+    acc, dacc, ratio, s_rest = rest_function()(alpha, z, y.v, y.pm, y.pc)
+    g = margin_function()(s_rest, y.v, y.pm, y.pc, pk)
+    dz = _rest_integral_function()(alpha, z, y.v, y.pm, y.pc)
+    full = ca.Function("rest_full", [alpha, z, y.v, y.pm, y.pc, pk], [acc, dacc, dz, ratio, g])
+    return full.map(n, "serial"), None, None
+
+
+def _rest_references(alphas: np.ndarray, PM: np.ndarray, PK: np.ndarray, pc: np.ndarray,
+                     ctrl: ControllerParams) -> tuple[np.ndarray, np.ndarray]:
+    """Reference v_alpha making each alpha a rest point of plant PM[i], and whether it is admissible."""
+    n = alphas.size
+    f = _mapped_rest(n)[0]
+    V = np.vstack([np.zeros(n), alphas])
+    Z = np.zeros(n)
+    integral = ctrl.k_i > 0
+    for _ in range(8):
+        acc, dacc, dz, _, _ = f(alphas, Z, V, PM.T, pc, PK.T)
+        acc = np.asarray(acc).ravel()
+        if np.all(np.abs(acc) < 1e-13):
             break
-        z = z - np.linalg.solve(J, r)
-    else:
-        raise ConfigError(f"no closed-loop equilibrium found near reference {v.tolist()} "
-                          "(model mismatch too large?)")
-    s = s0.copy()
-    s[IA], s[IB], s[II] = z
-    return s
+        if integral:
+            dz = np.asarray(dz).ravel()
+            Z = Z - acc / np.where(dz == 0, 1.0, dz)
+        else:
+            dacc = np.asarray(dacc).ravel()
+            V[1] = V[1] - acc / np.where(dacc == 0, 1.0, dacc)
+    acc, _, _, ratio, g = f(alphas, Z, V, PM.T, pc, PK.T)
+    ratio = np.asarray(ratio).ravel()
+    ok = (np.abs(np.asarray(acc).ravel()) < 1e-9) & np.isfinite(V[1])
+    ok &= (ratio >= -1e-12) & (ratio <= 1.0 + 1e-12) & (alphas > 0) & (alphas < math.pi)
+    if integral:
+        ok &= np.abs(ctrl.k_i * Z) <= ctrl.integral_limit
+    ok &= np.all(np.asarray(g) >= 0.0, axis=0)
+    return V[1], ok
+
+
+@functools.lru_cache(maxsize=1)
+def _rest_integral_function() -> ca.Function:
+    y = symbols()
+    alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
+    acc = rest_function()(alpha, z, y.v, y.pm, y.pc)[0]
+    return ca.Function("rest_dz", [alpha, z, y.v, y.pm, y.pc], [ca.jacobian(acc, z)])
 
 
 @functools.lru_cache(maxsize=1)

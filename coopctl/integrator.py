@@ -41,7 +41,8 @@ from .closed_loop import N_PC, N_PM, N_REF, N_STATE, sampled_functions, symbols
 from .constraints import N_CONSTRAINTS, N_PK, margins_expr
 from .model import IA, IAD, IB, IBD
 
-__all__ = ["step_function", "Rollout", "RolloutResult", "Linearizer", "DelayLine", "compiled_backend"]
+__all__ = ["step_function", "Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "Linearizer",
+           "DelayLine", "compiled_backend"]
 
 
 SUBSTEPS = 16
@@ -228,6 +229,28 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
   return k;
 }
 
+/* Ensemble: n_scen scenarios, each with its own initial state (row of S0),
+   plant and constraint vectors (rows of PM, PK), the controller pc shared,
+   rolled out with v held, one after the other in the given order.  With
+   stop_on_violation the whole call stops at the first violation in any
+   scenario.  Writes each run scenario's running margin minimum (GMIN row),
+   steps and last state (S_END row); rows of scenarios not run are left as
+   they were.  Returns the index of the violating scenario, or -1. */
+int coop_ensemble(const double* S0, const double* v, const double* PM, const double* pc, const double* PK,
+                  const int* order, int n_scen, double h, int n_steps, double* GMIN, int* steps,
+                  double* S_END, int stop_on_violation) {
+  int o, j, i;
+  for (o = 0; o < n_scen; ++o) {
+    j = order[o];
+    steps[j] = coop_rollout(S0 + (size_t)j * COOP_NS, v, PM + (size_t)j * COOP_NPM, pc,
+                            PK + (size_t)j * COOP_NPK, h, n_steps, 0, 0, GMIN + (size_t)j * COOP_NG,
+                            S_END + (size_t)j * COOP_NS, stop_on_violation);
+    if (stop_on_violation)
+      for (i = 0; i < COOP_NG; ++i) if (GMIN[(size_t)j * COOP_NG + i] < 0) return j;
+  }
+  return -1;
+}
+
 static __thread casadi_real coop_w4[COOP_SZ_W4];
 static __thread casadi_int coop_iw4[COOP_SZ_IW4 + 1];
 
@@ -315,6 +338,7 @@ def _generate_source() -> str:
         source = Path(tmp, "coop_step.c").read_text()
     sz_arg, sz_res, sz_iw, sz_w = fun.sz_arg(), fun.sz_res(), fun.sz_iw(), fun.sz_w()
     defines = (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n"
+               f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n"
                f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
                f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"
                f"#define COOP_SUB {SUBSTEPS}\n"
@@ -357,6 +381,7 @@ class _Native:
     fn: object
     sampled: object
     linearize: object
+    ensemble: object
 
 
 @functools.lru_cache(maxsize=1)
@@ -379,7 +404,10 @@ def _native() -> _Native | None:
     lin = lib.coop_linearize
     lin.argtypes = [dp] * 11
     lin.restype = ctypes.c_int
-    return _Native(lib=lib, fn=fn, sampled=sampled, linearize=lin)
+    ens = lib.coop_ensemble
+    ens.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int]
+    ens.restype = ctypes.c_int
+    return _Native(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens)
 
 
 def compiled_backend() -> str:
@@ -588,6 +616,142 @@ class Rollout:
         return RolloutResult(done, s.copy(), gmin,
                              np.array(S).reshape(-1, N_STATE) if record else None,
                              np.array(G).reshape(-1, N_CONSTRAINTS) if record else None)
+
+
+@dataclass
+class EnsembleResult:
+    """Result of one ensemble rollout (every scenario from the same reference).
+
+    Attributes
+    ----------
+    admissible
+        True when every scenario kept every margin >= 0 over the horizon.
+    violator
+        Index of the scenario that violated first (the call stopped there), or -1.
+    ran
+        Which scenarios were rolled out, shape (N,) bool (those after the violator in the
+        order tried were not).
+    steps
+        Steps taken by each scenario, shape (N,) (0 if not run).
+    min_margins_per_scenario
+        Running margin minimum of each run scenario, shape (N, 8) (``inf`` rows if not run).
+    s_end
+        Last state of each scenario, shape (N, 7).
+    """
+
+    admissible: bool
+    violator: int
+    ran: np.ndarray
+    steps: np.ndarray
+    min_margins_per_scenario: np.ndarray
+    s_end: np.ndarray
+
+    @property
+    def min_margins(self) -> np.ndarray:
+        """Smallest margin over the scenarios run, shape (8,)."""
+        return self.min_margins_per_scenario[self.ran].min(axis=0)
+
+    @property
+    def total_steps(self) -> int:
+        """Integrator steps over all scenarios (the cost of the call)."""
+        return int(self.steps.sum())
+
+
+class EnsembleRollout:
+    """N scenario rollouts from one state and reference in one compiled call.
+
+    Each scenario has its own plant vector and constraint vector (the
+    constraint bounds depend on the plant: alpha_max and T_max L); the
+    controller vector is shared (the controller's belief does not change with
+    the plant).  The scenarios run one after the other and the call stops at
+    the first violation; the last scenario that violated is tried first on the
+    next call (move to front), so a rejected candidate usually costs one
+    scenario's rollout up to its violation.
+
+    Parameters
+    ----------
+    PM
+        Plant parameter vectors, shape (N, 14).
+    pc
+        Controller parameter vector, shape (14,).
+    PK
+        Constraint vectors, shape (N, 13).
+    h
+        Integrator step [s].
+    """
+
+    def __init__(self, PM: np.ndarray, pc: np.ndarray, PK: np.ndarray, h: float) -> None:
+        self.PM = np.ascontiguousarray(np.atleast_2d(PM), dtype=float)
+        self.PK = np.ascontiguousarray(np.atleast_2d(PK), dtype=float)
+        self.pc = np.ascontiguousarray(pc, dtype=float)
+        n = self.PM.shape[0]
+        if self.PM.shape != (n, N_PM) or self.PK.shape != (n, N_PK) or self.pc.shape != (N_PC,) or n < 1:
+            raise ValueError("ensemble parameter arrays have the wrong shapes")
+        if not h > 0:
+            raise ValueError(f"integrator step h = {h!r} s must be > 0")
+        self.n = n
+        self.h = float(h)
+        self._native = _native()
+        self.order = np.arange(n, dtype=np.intc)
+        self._steps = np.zeros(n, dtype=np.intc)
+        self._gmin = np.empty((n, N_CONSTRAINTS))
+        self._s_end = np.empty((n, N_STATE))
+        self._S0 = np.empty((n, N_STATE))
+        self._fixed = [_ptr(self.PM), _ptr(self.pc), _ptr(self.PK)]
+        self._rollouts = None if self._native is not None else [
+            Rollout(self.PM[j], self.pc, self.PK[j], h) for j in range(n)]
+
+    def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, stop_on_violation: bool = True) -> EnsembleResult:
+        """Roll every scenario out ``n_steps`` steps from ``s0`` with ``v`` held.
+
+        Parameters
+        ----------
+        s0
+            Initial state, shape (7,) (shared), or one per scenario, shape (N, 7).
+        v
+            Applied reference (x_a [m], alpha_a [rad]), shape (2,).
+        n_steps
+            Steps of length ``h``.
+        stop_on_violation
+            Stop the whole call at the first violation in any scenario.
+        """
+        s0 = np.asarray(s0, dtype=float)
+        if s0.shape == (N_STATE,):
+            self._S0[:] = s0
+        elif s0.shape == (self.n, N_STATE):
+            self._S0[:] = s0
+        else:
+            raise ValueError(f"s0 must have shape (7,) or ({self.n}, 7), got {s0.shape}")
+        v = np.ascontiguousarray(v, dtype=float)
+        if v.shape != (N_REF,):
+            raise ValueError(f"v must have shape (2,), got {v.shape}")
+        if int(n_steps) < 1:
+            raise ValueError(f"n_steps = {n_steps!r} must be >= 1")
+        self._gmin.fill(np.inf)
+        self._steps.fill(0)
+        if self._native is not None:
+            ip = ctypes.POINTER(ctypes.c_int)
+            bad = self._native.ensemble(_ptr(self._S0), _ptr(v), self._fixed[0], self._fixed[1], self._fixed[2],
+                                        self.order.ctypes.data_as(ip), self.n, self.h, int(n_steps),
+                                        _ptr(self._gmin), self._steps.ctypes.data_as(ip), _ptr(self._s_end),
+                                        int(stop_on_violation))
+        else:
+            bad = -1
+            for j in self.order:
+                res = self._rollouts[j].run(self._S0[j], v, n_steps, stop_on_violation=stop_on_violation)
+                self._gmin[j], self._steps[j], self._s_end[j] = res.min_margins, res.steps, res.s_end
+                if stop_on_violation and not res.admissible:
+                    bad = int(j)
+                    break
+        ran = self._steps > 0
+        if bad >= 0:
+            # move to front: the scenario that violated is the likeliest to violate next time
+            pos = int(np.flatnonzero(self.order == bad)[0])
+            self.order[1:pos + 1] = self.order[:pos].copy()
+            self.order[0] = bad
+        return EnsembleResult(admissible=bool(bad < 0 and np.all(self._gmin[ran] >= 0.0)), violator=int(bad),
+                              ran=ran.copy(), steps=self._steps.astype(int), min_margins_per_scenario=self._gmin.copy(),
+                              s_end=self._s_end.copy())
 
 
 class Linearizer:

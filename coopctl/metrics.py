@@ -5,8 +5,12 @@ rule), extremes of alpha, violation of the physical limits
 [alpha_min, alpha_max] (no margin), fall, final errors, settling time, the
 governed run against the constraint set, and governor timing.  ``success``
 (used by the sweeps): the run ends within 0.01 rad / 0.01 m of the target
-(the desired reference projected on the steady-state admissible set), with
-no violation and no fall.
+(the governor's projection of the desired reference on the steady-state
+admissible set), with no violation and no fall; with ``[uncertainty]`` the rod
+rests at the true plant's equilibrium for the applied reference, not at it,
+so success is ``settled_on_robust_target`` (the applied reference within 1e-3
+of the robust target and |alpha_dot|, |x_dot| < 1e-3 at the end) with no
+violation and no fall.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import numpy as np
 
 from .constraints import CONSTRAINT_NAMES, DISABLED
 from .equilibria import attainable_interval
-from .model import IA, IX
+from .model import IA, IAD, IX, IXD
 
 __all__ = ["compute_metrics", "settling_time", "version_info"]
 
@@ -29,6 +33,9 @@ SETTLE_ALPHA = 0.01
 SETTLE_X = 0.01
 """Settling band on x [m]."""
 GROUND_TOL = 1e-9
+SETTLE_REST = 1e-3
+"""Band for settling on the robust target: applied reference within it [rad, m], and
+|alpha_dot| [rad/s], |x_dot| [m/s] below it at the end."""
 
 
 def settling_time(t: np.ndarray, alpha: np.ndarray, x: np.ndarray, alpha_d: float, x_d: float) -> float | None:
@@ -82,11 +89,17 @@ def compute_metrics(traj) -> dict[str, Any]:
         if enabled[:, i].any():
             per[name] = float(margins[:, i].min())
     min_margin = min(per.values()) if per else None
-    # the target: the desired reference projected on the steady-state admissible set
+    # the target: the governor's projection of the desired reference (robust with
+    # [uncertainty]); ungoverned, the desired reference projected on the plant's set
     from .constraints import ConstraintSet
 
-    target = ConstraintSet.build(exp.constraints, exp.model).project_reference(traj.desired)
+    target = traj.target if traj.target is not None else (
+        ConstraintSet.build(exp.constraints, exp.model).project_reference(traj.desired))
     settled = bool(abs(alpha[-1] - target[1]) < SETTLE_ALPHA and abs(x[-1] - target[0]) < SETTLE_X)
+    # under mismatch the rod rests at the true plant's equilibrium for v, not at v:
+    # judge the applied reference and the rest instead
+    at_rest = bool(abs(S[-1, IAD]) < SETTLE_REST and abs(S[-1, IXD]) < SETTLE_REST)
+    on_target = bool(np.max(np.abs(traj.applied[-1] - target)) < SETTLE_REST)
     m: dict[str, Any] = {
         "ise_alpha": _trapz(err**2, t),
         "iae_alpha": _trapz(np.abs(err), t),
@@ -109,10 +122,17 @@ def compute_metrics(traj) -> dict[str, Any]:
         "min_margins": per,
         "fine_step_s": float(t[1] - t[0]) if len(t) > 1 else None,
         "governor": exp.governor.kind,
-        "success": bool(settled and max_violation == 0.0 and not fell and not (min_margin is not None
-                                                                                and min_margin < 0.0)),
+        "success": bool((on_target and at_rest if exp.uncertainty is not None else settled)
+                        and max_violation == 0.0 and not fell and not (min_margin is not None and min_margin < 0.0)),
         "wall_s": traj.wall_s,
     }
+    if exp.uncertainty is not None:
+        m.update({
+            "robust_target": [float(target[0]), float(target[1])],
+            "settled_on_robust_target": on_target and at_rest,
+            "scenarios": exp.uncertainty.count(),
+            "scenario_steps": int(traj.scenario_steps),
+        })
     if exp.governor.kind != "none":
         times = np.array([u[1] for u in traj.updates]) if traj.updates else np.zeros(1)
         rollouts = np.array([u[2] for u in traj.updates]) if traj.updates else np.zeros(1)

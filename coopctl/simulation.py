@@ -24,6 +24,7 @@ from .config import Experiment
 from .constraints import ConstraintSet, margin_function
 from .integrator import DelayLine, Rollout
 from .model import IA, IAD
+from .spec import ConfigError
 
 __all__ = ["Trajectory", "simulate", "reference_solution", "build_governor", "signals_at"]
 
@@ -61,6 +62,10 @@ class Trajectory:
     switch_margins: np.ndarray
     wall_s: float
     experiment: Experiment
+    target: np.ndarray | None = None
+    """The governor's projection of the desired reference (robust with ``[uncertainty]``), shape (2,)."""
+    scenario_steps: int = 0
+    """Integrator steps the governor's ensemble ran (summed over scenarios and updates)."""
 
 
 class MeasurementNoise:
@@ -88,19 +93,62 @@ class MeasurementNoise:
         return s + self.std * self.rng.standard_normal(7)
 
 
+def build_context(exp: Experiment):
+    """The governor's :class:`governors.GovernorContext` for an experiment (built once per run).
+
+    The constraint set is resolved for the governor's prediction model and
+    tightened by ``governor.prediction_margin``.  Its steady-state interval of
+    applied inclinations is computed under the controller's model; with
+    ``[uncertainty]`` it is the intersection over the nominal model and every
+    scenario (each with its own constraint set), inset by ``uncertainty.inset``,
+    else inset by ``governor.projection_inset``.
+
+    Raises
+    ------
+    ConfigError
+        If the (robust) steady-state admissible set is empty.
+    """
+    from governors import GovernorContext
+
+    from .equilibria import steady_reference_intervals
+    from .uncertainty import scenario_models
+
+    pred = exp.prediction_model
+    gov = exp.governor
+    delta = gov.prediction_margin
+    cset = ConstraintSet.build(exp.constraints, pred).tightened(delta)
+    estimate = exp.controller_estimate
+    scenarios: tuple = ()
+    if exp.uncertainty is not None:
+        scenarios = tuple((m, ConstraintSet.build(exp.constraints, m).tightened(delta))
+                          for m in scenario_models(exp.uncertainty, pred))
+        inset = exp.uncertainty.inset
+    else:
+        inset = gov.projection_inset
+    if scenarios or estimate != pred:
+        sets = [(pred, cset), *scenarios]
+        iv = steady_reference_intervals(np.array([m.vector() for m, _ in sets]),
+                                        np.array([c.vector() for _, c in sets]), exp.controller, estimate)
+        lo, hi = float(iv[:, 0].max()), float(iv[:, 1].min())
+    else:
+        lo, hi = cset.steady_alpha
+    if not lo + inset <= hi - inset:
+        what = "robust " if scenarios else ""
+        raise ConfigError(f"the {what}steady-state admissible set of applied inclinations is empty "
+                          f"([{lo:.4g}, {hi:.4g}] rad before the inset of {inset:g} rad): narrow "
+                          "[uncertainty.model] or lower uncertainty.inset / governor.projection_inset")
+    cset = dataclasses.replace(cset, steady_alpha=(lo + inset, hi - inset))
+    return GovernorContext(model=pred, controller=exp.controller, controller_estimate=estimate,
+                           constraints=cset, period=gov.period, horizon=gov.horizon,
+                           prediction_step=gov.prediction_step, scenarios=scenarios)
+
+
 def build_governor(exp: Experiment):
     """Instantiate the experiment's governor with its context (built once)."""
-    from governors import GovernorContext, options_for, resolve_kind
+    from governors import options_for, resolve_kind
 
     cls = resolve_kind(exp.governor.kind)
-    pred = exp.prediction_model
-    ctx = GovernorContext(
-        model=pred, controller=exp.controller, controller_estimate=exp.controller_estimate,
-        constraints=ConstraintSet.build(exp.constraints, pred).tightened(exp.governor.prediction_margin),
-        period=exp.governor.period, horizon=exp.governor.horizon,
-        prediction_step=exp.governor.prediction_step,
-    )
-    return cls(ctx, options_for(cls, dict(exp.governor.options)))
+    return cls(build_context(exp), options_for(cls, dict(exp.governor.options)))
 
 
 @functools.lru_cache(maxsize=1)
@@ -189,9 +237,12 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         k += n
         if progress is not None:
             progress(k / n_total)
+    ctx = getattr(governor, "context", None)
+    target = ctx.project(r) if ctx is not None and exp.governor.kind != "none" else None
     return Trajectory(t=np.arange(n_total + 1) * h, states=np.vstack(S), applied=np.vstack(V),
                       margins=np.vstack(G), desired=r, updates=updates, switch_margins=np.array(switch),
-                      wall_s=time.perf_counter() - wall0, experiment=exp)
+                      wall_s=time.perf_counter() - wall0, experiment=exp, target=target,
+                      scenario_steps=getattr(ctx, "scenario_steps", 0))
 
 
 def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,

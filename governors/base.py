@@ -19,7 +19,7 @@ import numpy as np
 from coopctl.constraints import ConstraintSet
 from coopctl.control_laws import ControllerParams, controller_vector
 from coopctl.equilibria import equilibrium_state
-from coopctl.integrator import Rollout, RolloutResult
+from coopctl.integrator import EnsembleResult, EnsembleRollout, Rollout, RolloutResult
 from coopctl.model import ModelParams
 
 __all__ = ["Governor", "GovernorContext", "UpdateInfo", "GovernorError", "NoOptions"]
@@ -65,19 +65,27 @@ class GovernorContext:
     Parameters
     ----------
     model
-        The governor's prediction model.
+        The governor's nominal prediction model.
     controller
         The pre-stabilizing controller (known to the governor).
     controller_estimate
         The model the controller uses for gravity compensation and gamma.
     constraints
-        The constraint set, resolved for the prediction model.
+        The constraint set, resolved for the prediction model; its
+        steady-state interval is the (robust, when scenarios are given) set of
+        admissible applied inclinations, already inset.
     period, horizon, prediction_step
         Governor period t_s, horizon t_h and the predictions' integrator step [s].
+    scenarios
+        Robust governors: the scenario plants of ``[uncertainty]`` with their
+        constraint sets (same tightening as ``constraints``).  When given,
+        :meth:`admissible` and :meth:`predict_robust` check every scenario in one
+        compiled call (:class:`coopctl.integrator.EnsembleRollout`).
     """
 
     def __init__(self, model: ModelParams, controller: ControllerParams, controller_estimate: ModelParams,
-                 constraints: ConstraintSet, period: float, horizon: float, prediction_step: float) -> None:
+                 constraints: ConstraintSet, period: float, horizon: float, prediction_step: float,
+                 scenarios: tuple[tuple[ModelParams, ConstraintSet], ...] = ()) -> None:
         self.model = model
         self.controller = controller
         self.controller_estimate = controller_estimate
@@ -86,22 +94,46 @@ class GovernorContext:
         self.horizon = horizon
         self.prediction_step = prediction_step
         self.horizon_steps = int(round(horizon / prediction_step))
-        self.rollout = Rollout(model.vector(), controller_vector(controller, controller_estimate),
-                               constraints.vector(), prediction_step)
+        pc = controller_vector(controller, controller_estimate)
+        self.rollout = Rollout(model.vector(), pc, constraints.vector(), prediction_step)
+        self.scenarios = tuple(scenarios)
+        self.ensemble = (EnsembleRollout(np.array([m.vector() for m, _ in self.scenarios]), pc,
+                                         np.array([c.vector() for _, c in self.scenarios]), prediction_step)
+                         if self.scenarios else None)
+        self.scenario_steps = 0
+        """Integrator steps run by the ensemble so far (its cost, summed over scenarios)."""
+
+    @property
+    def robust(self) -> bool:
+        """True when predictions run over the ``[uncertainty]`` scenarios."""
+        return self.ensemble is not None
 
     def predict(self, s: np.ndarray, v: np.ndarray, record: bool = False,
                 stop_on_violation: bool = True, steps: int | None = None) -> RolloutResult:
-        """Roll the prediction model out from ``s`` with ``v`` held over the horizon."""
+        """Roll the nominal prediction model out from ``s`` with ``v`` held over the horizon."""
         return self.rollout.run(s, v, self.horizon_steps if steps is None else steps,
                                 record=record, stop_on_violation=stop_on_violation)
 
+    def predict_robust(self, s: np.ndarray, v: np.ndarray, stop_on_violation: bool = True,
+                       steps: int | None = None) -> EnsembleResult | RolloutResult:
+        """Every scenario's prediction (robust), else the nominal one; both have ``admissible`` and ``min_margins``."""
+        if self.ensemble is None:
+            return self.predict(s, v, stop_on_violation=stop_on_violation, steps=steps)
+        res = self.ensemble.run(s, v, self.horizon_steps if steps is None else steps, stop_on_violation)
+        self.scenario_steps += res.total_steps
+        return res
+
     def admissible(self, s: np.ndarray, v: np.ndarray) -> bool:
-        """True if holding ``v`` from ``s`` keeps every margin >= 0 over the horizon."""
-        return self.predict(s, v).admissible
+        """True if holding ``v`` from ``s`` keeps every margin >= 0 over the horizon (every scenario, if robust)."""
+        return self.predict_robust(s, v).admissible
 
     def equilibrium(self, v: np.ndarray) -> np.ndarray:
         """Equilibrium state of the prediction model for the reference ``v``, shape (7,)."""
         return equilibrium_state(v, self.model, self.controller, self.controller_estimate)
+
+    def project(self, r: np.ndarray, inset: float = 0.0) -> np.ndarray:
+        """The desired reference projected on the (robust) steady-state admissible set, shape (2,)."""
+        return self.constraints.project_reference(r, inset=inset)
 
 
 class Governor(ABC):

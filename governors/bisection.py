@@ -21,6 +21,9 @@ class BisectionOptions:
     """The ``[governor.bisection]`` section."""
 
     tolerance: float = param(0.01, "bisection tolerance on c", gt=0, lt=1)
+    min_step: float = param(1e-4, "smallest reference step tried when no c >= tolerance is admissible: "
+                                  "c keeps halving while c * max|r - v| >= min_step", unit="rad or m",
+                            ge=0)
 
     def __post_init__(self) -> None:
         validate(self, "governor.bisection")
@@ -30,11 +33,18 @@ class BisectionRG(Governor):
     """Scalar reference governor with c found by bisection.
 
     The desired reference is first projected on the steady-state admissible
-    set (event ``projected_reference``).  c = 1 is tried first (one rollout
-    when the reference is reachable at once); otherwise bisection on [0, 1]
-    to :attr:`BisectionOptions.tolerance`.  When no c > 0 is admissible and
-    the current reference is no longer admissible either (model mismatch,
-    noise), the reference is held and ``inadmissible_hold`` recorded.
+    set (event ``projected_reference``; robust with ``[uncertainty]``).  c = 1
+    is tried first (one rollout when the reference is reachable at once);
+    otherwise bisection on [0, 1] to :attr:`BisectionOptions.tolerance`.  When
+    that finds no c >= tolerance, the bracket shrinks geometrically towards 0
+    (c = hi/2, hi/4, ...) while the step ``c * max|r - v|`` stays at least
+    :attr:`BisectionOptions.min_step`: near the admissible edge the largest
+    admissible step can be far below the tolerance, and a plain bisection
+    would hold there forever; ordinary updates never reach this branch, so it
+    costs nothing there.  When no c > 0 is admissible and the current
+    reference is no longer admissible either (model mismatch, noise), the
+    reference is held and ``inadmissible_hold`` recorded.  With
+    ``[uncertainty]`` every check runs over all scenarios (the robust RG).
     """
 
     name = "bisection"
@@ -55,7 +65,7 @@ class BisectionRG(Governor):
     def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
         ctx = self.context
         events: list[str] = []
-        target = ctx.constraints.project_reference(r)
+        target = ctx.project(r)
         if not np.allclose(target, r):
             events.append("projected_reference")
         direction = target - self.v
@@ -75,6 +85,16 @@ class BisectionRG(Governor):
                 lo = mid
             else:
                 hi = mid
+        if lo == 0.0:
+            # geometric bracket towards 0, see the class docstring
+            span = float(np.max(np.abs(direction)))
+            c = 0.5 * hi
+            while c * span >= self.options.min_step and c > 0.0:
+                rollouts += 1
+                if ctx.admissible(s, self.v + c * direction):
+                    lo = c
+                    break
+                c *= 0.5
         status = "ok"
         if lo == 0.0:
             rollouts += 1

@@ -1,0 +1,194 @@
+"""The ``[uncertainty]`` section: what a robust governor must be robust to.
+
+A box of absolute intervals on model parameters (``[uncertainty.model]``,
+``key = [lo, hi]`` for any ``[model]`` key) around the governor's nominal
+prediction model.  The governor checks its predictions on a finite set of
+*scenarios* drawn from the box: every vertex (``scenarios = "vertices"``, the
+default), ``samples`` seeded uniform draws (``"samples"``), or both.  Keys the
+box does not list keep the value of the governor's nominal model, never the
+true plant's: the true plant reaches the governor only through the measured
+state.
+
+What the scenarios certify: a reference is accepted only when the prediction
+of *every* scenario keeps every margin >= 0 over the horizon.  Vertices are
+exact for the worst case only where the worst margin is reached at a vertex
+of the box; for the masses and T_max here the steady-state constraints are
+monotone in each parameter, so the extreme rest points are at vertices, and the
+transients in between are covered by the projection inset
+(:attr:`UncertaintyConfig.inset`).  The guarantee does not extend to a true
+plant outside the box (a warning says so).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import warnings
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from .model import ModelParams
+from .spec import ConfigError, param, validate
+
+__all__ = ["UncertaintyConfig", "scenario_models", "check_plant_in_box", "SCENARIO_MODES"]
+
+SCENARIO_MODES = ("vertices", "samples", "vertices+samples")
+MODEL_KEYS = tuple(f.name for f in dataclasses.fields(ModelParams))
+
+
+@dataclasses.dataclass(frozen=True)
+class UncertaintyConfig:
+    """The ``[uncertainty]`` section (absent: no robustness, today's nominal governors).
+
+    Attributes
+    ----------
+    model
+        ``{key: (lo, hi)}``: absolute intervals on ``[model]`` keys, in each key's unit.
+    """
+
+    scenarios: str = param("vertices", "which points of the box the governor predicts with",
+                           choices=SCENARIO_MODES)
+    samples: int = param(0, "number of seeded uniform draws inside the box (scenarios 'samples', "
+                            "'vertices+samples')", ge=0)
+    seed: int = param(0, "seed of the scenario draws", ge=0)
+    max_scenarios: int = param(64, "largest scenario set accepted (each scenario is one rollout per check)",
+                               ge=1, le=4096)
+    inset: float = param(0.03, "inset of the robust projection of the desired reference inside the robust "
+                               "steady-state admissible set; covers the transients between scenarios",
+                         unit="rad", ge=0, lt=0.5)
+    model: Mapping[str, tuple[float, float]] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
+
+    def __post_init__(self) -> None:
+        validate(self, "uncertainty")
+        box = {}
+        for key, value in dict(self.model).items():
+            name = f"uncertainty.model.{key}"
+            if key not in MODEL_KEYS:
+                raise ConfigError(f"unknown key {name}; known keys of [uncertainty.model]: {', '.join(MODEL_KEYS)}")
+            if (not isinstance(value, (list, tuple)) or len(value) != 2
+                    or any(isinstance(z, bool) or not isinstance(z, (int, float)) for z in value)):
+                raise ConfigError(f"{name}: expected an interval [lo, hi] of two numbers, got {value!r}")
+            lo, hi = float(value[0]), float(value[1])
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise ConfigError(f"{name} = {list(value)!r}: the bounds must be finite")
+            if lo > hi:
+                raise ConfigError(f"{name} = {list(value)!r}: lo > hi; allowed lo <= hi")
+            box[key] = (lo, hi)
+        object.__setattr__(self, "model", MappingProxyType(box))
+        if self.scenarios != "vertices" and self.samples < 1:
+            raise ConfigError(f"uncertainty.samples = {self.samples!r}: scenarios = {self.scenarios!r} needs "
+                              "samples >= 1")
+        n = self.count()
+        if n > self.max_scenarios:
+            raise ConfigError(f"[uncertainty] gives {n} scenarios ({self._count_text()}), more than "
+                              f"uncertainty.max_scenarios = {self.max_scenarios}; allowed at most "
+                              f"{self.max_scenarios}: raise it, or use scenarios = 'samples'")
+
+    def _free_keys(self) -> list[str]:
+        return [k for k, (lo, hi) in self.model.items() if hi > lo]
+
+    def _count_text(self) -> str:
+        parts = []
+        if "vertices" in self.scenarios:
+            parts.append(f"2^{len(self._free_keys())} vertices")
+        if "samples" in self.scenarios:
+            parts.append(f"{self.samples} samples")
+        return " + ".join(parts)
+
+    def count(self) -> int:
+        """Number of scenarios."""
+        n = 0
+        if "vertices" in self.scenarios:
+            n += 2 ** len(self._free_keys())
+        if "samples" in self.scenarios:
+            n += self.samples
+        return n
+
+    def to_table(self) -> dict[str, Any]:
+        """The section as plain TOML-able data."""
+        return {"scenarios": self.scenarios, "samples": self.samples, "seed": self.seed,
+                "max_scenarios": self.max_scenarios, "inset": self.inset,
+                "model": {k: [lo, hi] for k, (lo, hi) in self.model.items()}}
+
+
+def uncertainty_from_table(table: Mapping[str, Any]) -> UncertaintyConfig:
+    """Build :class:`UncertaintyConfig` from the TOML table (unknown keys are errors naming the key)."""
+    if not isinstance(table, Mapping):
+        raise ConfigError("[uncertainty] must be a table")
+    known = {f.name for f in dataclasses.fields(UncertaintyConfig)}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ConfigError(f"unknown key uncertainty.{unknown[0]}; known keys of [uncertainty]: "
+                          f"{', '.join(sorted(known))}")
+    model = table.get("model", {})
+    if not isinstance(model, Mapping):
+        raise ConfigError("[uncertainty.model] must be a table of key = [lo, hi]")
+    return UncertaintyConfig(**{**dict(table), "model": dict(model)})
+
+
+def scenario_models(unc: UncertaintyConfig, nominal: ModelParams) -> tuple[ModelParams, ...]:
+    """The scenario plants: the box's vertices and/or seeded draws, other keys from ``nominal``.
+
+    Parameters
+    ----------
+    unc
+        The uncertainty box.
+    nominal
+        The governor's nominal (prediction) model.
+
+    Returns
+    -------
+    tuple of ModelParams
+        Vertices first (in binary order of the box's keys, lo before hi), then the draws.
+
+    Raises
+    ------
+    ConfigError
+        If a scenario is not a valid model (e.g. T_max above F_max), naming the box key.
+    """
+    keys = list(unc.model)
+    out: list[ModelParams] = []
+    points: list[dict[str, float]] = []
+    if "vertices" in unc.scenarios:
+        free = [k for k in keys if unc.model[k][1] > unc.model[k][0]]
+        fixed = {k: unc.model[k][0] for k in keys if k not in free}
+        for corner in itertools.product((0, 1), repeat=len(free)):
+            points.append({**fixed, **{k: unc.model[k][c] for k, c in zip(free, corner, strict=True)}})
+    if "samples" in unc.scenarios:
+        rng = np.random.default_rng(unc.seed)
+        for _ in range(unc.samples):
+            points.append({k: float(rng.uniform(*unc.model[k])) for k in keys})
+    for point in points:
+        try:
+            out.append(nominal.replace(**point))
+        except ConfigError as exc:
+            raise ConfigError(f"[uncertainty.model] gives an invalid scenario {point}: {exc}") from None
+    return tuple(out)
+
+
+def check_plant_in_box(unc: UncertaintyConfig, plant: ModelParams, nominal: ModelParams) -> list[str]:
+    """Warn (and return the messages) where the true plant lies outside the declared box.
+
+    A key the box declares must lie in its interval; a key it does not declare
+    must equal the governor's nominal value.  Either way the robust guarantee
+    does not cover the plant.
+    """
+    messages = []
+    for key in MODEL_KEYS:
+        value = getattr(plant, key)
+        if key in unc.model:
+            lo, hi = unc.model[key]
+            if not lo - 1e-12 * max(1.0, abs(lo)) <= value <= hi + 1e-12 * max(1.0, abs(hi)):
+                messages.append(f"model.{key} = {value!r} lies outside uncertainty.model.{key} = [{lo!r}, {hi!r}]: "
+                                "the robust guarantee does not cover this plant")
+        elif value != getattr(nominal, key) and unc.model:
+            messages.append(f"model.{key} = {value!r} differs from the governor's nominal value "
+                            f"{getattr(nominal, key)!r} and is not in [uncertainty.model]: the robust guarantee "
+                            "does not cover this plant")
+    for msg in messages:
+        warnings.warn(msg, UserWarning, stacklevel=3)
+    return messages
