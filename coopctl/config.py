@@ -154,10 +154,20 @@ class DisturbanceConfig:
     actuator_delay: float = param(0.0, "delay of every actuator command; needs a sampled controller",
                                   unit="s", ge=0)
     controller_sample_time: float = param(0.0, "controller sample time; 0 = continuous", unit="s", ge=0)
+    rod_torque: float = param(0.0, "constant unmodelled torque on the rod joint of the simulated plant, "
+                                   "positive towards larger alpha", unit="N m")
+    noise_bound: Mapping[str, float] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
+    """``{state: bound}``: seeded uniform measurement noise within +-bound (the state's unit)."""
 
     def __post_init__(self) -> None:
         validate(self, "disturbances")
         names = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot")
+        object.__setattr__(self, "noise_bound", MappingProxyType(
+            _state_bounds(self.noise_bound, "disturbances.noise_bound")))
+        both = sorted(set(self.noise_bound) & set(self.noise_states))
+        if both:
+            raise ConfigError(f"disturbances.noise_bound.{both[0]}: the state already has Gaussian noise "
+                              "(disturbances.noise_states / noise_std); allowed one noise model per state")
         for n in self.noise_states:
             if n not in names:
                 raise ConfigError(f"disturbances.noise_states: unknown state {n!r}; allowed {', '.join(names)}")
@@ -182,7 +192,24 @@ class DisturbanceConfig:
     @property
     def noisy(self) -> bool:
         """True when any measurement noise is on."""
-        return any(v > 0 for v in self.noise_std)
+        return any(v > 0 for v in self.noise_std) or any(v > 0 for v in self.noise_bound.values())
+
+
+NOISE_STATES = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot")
+
+
+def _state_bounds(table: Any, key: str) -> dict[str, float]:
+    """Validate a ``{state: bound}`` table (bounds finite and >= 0, in the state's unit)."""
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{key}: expected a table of state = bound, e.g. {{ alpha = 0.005 }}, got {table!r}")
+    out = {}
+    for name, value in table.items():
+        if name not in NOISE_STATES:
+            raise ConfigError(f"unknown key {key}.{name}; allowed states: {', '.join(NOISE_STATES)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise ConfigError(f"{key}.{name} = {value!r}: out of range, allowed [0, inf) in the state's unit")
+        out[name] = float(value)
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,12 +285,18 @@ class Experiment:
             "model": to_mapping(self.model), "controller": to_mapping(self.controller),
             "initial": initial, "reference": to_mapping(self.reference),
             "governor": governor, "constraints": to_mapping(self.constraints),
-            "disturbances": to_mapping(self.disturbances), "simulation": to_mapping(self.simulation),
+            "disturbances": {**to_mapping(self.disturbances), "noise_bound": dict(self.disturbances.noise_bound)},
+            "simulation": to_mapping(self.simulation),
         })
+        # the rod torque is a disturbance of the plant, not a model key
+        for table in (out["model"], out["governor"].get("prediction_model"), out.get("controller_model")):
+            if table is not None:
+                table.pop("rod_torque", None)
         if self.controller_model is not None:
-            out["controller_model"] = to_mapping(self.controller_model)
+            out["controller_model"] = {k: v for k, v in to_mapping(self.controller_model).items()
+                                       if k != "rod_torque"}
         if self.nominal_model is not None:
-            out["nominal_model"] = to_mapping(self.nominal_model)
+            out["nominal_model"] = {k: v for k, v in to_mapping(self.nominal_model).items() if k != "rod_torque"}
         if self.uncertainty is not None:
             out["uncertainty"] = self.uncertainty.to_table()
         return out
@@ -314,6 +347,15 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
     title = data.get("title", "")
     if not isinstance(title, str):
         raise ConfigError(f"title: expected a string, got {title!r}")
+    for section in ("model", "nominal_model", "controller_model"):
+        if isinstance(data.get(section), dict) and "rod_torque" in data[section]:
+            raise ConfigError(f"{section}.rod_torque: set the plant's rod torque with disturbances.rod_torque "
+                              "and the governor's interval with uncertainty.disturbance_torque")
+    gtable = data.get("governor")
+    if isinstance(gtable, dict) and isinstance(gtable.get("prediction_model"), dict) \
+            and "rod_torque" in gtable["prediction_model"]:
+        raise ConfigError("governor.prediction_model.rod_torque: the governor's rod torque is the interval "
+                          "uncertainty.disturbance_torque")
     nm = data.get("nominal_model")
     nominal = from_mapping(ModelParams, nm, "nominal_model") if nm is not None else None
     model = from_mapping(ModelParams, data.get("model"), "model", **(to_mapping(nominal) if nominal else {}))
@@ -327,6 +369,9 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
     if initial.at_equilibrium:
         initial = _initial_at_equilibrium(initial, data.get("initial") or {}, model, controller,
                                           controller_model or model)
+    disturbances = from_mapping(DisturbanceConfig, data.get("disturbances"), "disturbances")
+    if disturbances.rod_torque != 0.0:
+        model = model.replace(rod_torque=disturbances.rod_torque)
     governor = _governor_from_table(data.get("governor"), belief)
     if nominal is not None and governor.prediction_model is None:
         governor = dataclasses.replace(governor, prediction_model=nominal)
@@ -346,7 +391,7 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
         reference=from_mapping(Reference, data.get("reference"), "reference"),
         governor=governor,
         constraints=from_mapping(ConstraintConfig, data.get("constraints"), "constraints"),
-        disturbances=from_mapping(DisturbanceConfig, data.get("disturbances"), "disturbances"),
+        disturbances=disturbances,
         simulation=from_mapping(SimulationConfig, data.get("simulation"), "simulation"),
     )
 

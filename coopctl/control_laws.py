@@ -124,7 +124,7 @@ def control_signals(state: ca.SX, ref: ca.SX, pm: ca.SX, pc: ca.SX,
     ref
         Applied reference (x_a [m], alpha_a [rad]), shape (2,).
     pm
-        Plant model parameter vector, shape (14,) (actuator saturations and the
+        Plant model parameter vector, shape (15,) (actuator saturations and the
         plant's L, for the generalized forces).
     pc
         Controller parameter vector, shape (14,).

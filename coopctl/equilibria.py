@@ -238,7 +238,7 @@ def steady_reference_intervals(PM: np.ndarray, PK: np.ndarray, ctrl: ControllerP
     Parameters
     ----------
     PM
-        Plant parameter vectors, shape (N, 14).
+        Plant parameter vectors, shape (N, 15).
     PK
         Constraint vectors of each plant, shape (N, 13) (see :meth:`ConstraintSet.vector`).
     ctrl, estimate

@@ -486,7 +486,7 @@ class Rollout:
     Parameters
     ----------
     pm, pc, pk
-        Plant (14,), controller (14,) and constraint (13,) parameter vectors.
+        Plant (15,), controller (14,) and constraint (13,) parameter vectors.
     h
         Integrator step [s].
     """
@@ -671,7 +671,7 @@ class EnsembleRollout:
     Parameters
     ----------
     PM
-        Plant parameter vectors, shape (N, 14).
+        Plant parameter vectors, shape (N, 15).
     pc
         Controller parameter vector, shape (14,).
     PK
@@ -760,7 +760,7 @@ class Linearizer:
     Parameters
     ----------
     pm, pc, pk
-        Plant (14,), controller (14,) and constraint (13,) parameter vectors.
+        Plant (15,), controller (14,) and constraint (13,) parameter vectors.
     """
 
     def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> None:

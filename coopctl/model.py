@@ -62,6 +62,9 @@ class ModelParams:
     zeta_x: float = param(1.5, "viscous friction on x", unit="N s/m", ge=0)
     zeta_alpha: float = param(0.1, "viscous friction on alpha", unit="N m s", ge=0)
     zeta_beta: float = param(0.05, "viscous friction on beta", unit="N m s", ge=0)
+    rod_torque: float = param(0.0, "constant unmodelled torque on the rod joint, positive towards larger "
+                                   "alpha (e.g. a cable's weight); set it with disturbances.rod_torque, the "
+                                   "governor's interval with uncertainty.disturbance_torque", unit="N m")
 
     def __post_init__(self) -> None:
         validate(self, "model")
@@ -80,7 +83,7 @@ class ModelParams:
         return dataclasses.replace(self, **changes)
 
     def vector(self) -> np.ndarray:
-        """Parameters as a float vector in field order, shape (14,)."""
+        """Parameters as a float vector in field order, shape (15,)."""
         return np.array([getattr(self, n) for n in MODEL_PARAM_NAMES], dtype=float)
 
     @property
@@ -207,7 +210,7 @@ def accelerations(state: Any, force_x: Any, torque_alpha: Any, u2: Any, p: Any) 
     ML = d["M_a"] * pn.L
     # right-hand side of M q_dd = r
     r1 = force_x - pn.zeta_x * state[IXD] + ML * alpha_dot**2 * c
-    r2 = torque_alpha - pn.zeta_alpha * alpha_dot - ML * pn.g * c
+    r2 = torque_alpha - pn.zeta_alpha * alpha_dot - ML * pn.g * c + pn.rod_torque
     m11, m12, m22 = d["M_t"], -ML * s, d["I_0"] * pn.L
     det = m11 * m22 - m12 * m12
     x_dd = (m22 * r1 - m12 * r2) / det

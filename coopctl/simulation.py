@@ -69,7 +69,13 @@ class Trajectory:
 
 
 class MeasurementNoise:
-    """Seeded Gaussian noise on the measured states (``[disturbances]``)."""
+    """Seeded measurement noise on the measured states (``[disturbances]``).
+
+    Gaussian with ``noise_std`` on ``noise_states``, and uniform within
+    ``+-noise_bound`` on the states of that table (a state has one or the
+    other).  The uniform draws come from a stream of their own, so adding a
+    bound on one state leaves the Gaussian draws of the others unchanged.
+    """
 
     def __init__(self, exp: Experiment, stream: int = 0) -> None:
         from .model import STATE
@@ -78,19 +84,31 @@ class MeasurementNoise:
         self.std = np.zeros(7)
         for name, sd in zip(d.noise_states, d.noise_std, strict=True):
             self.std[STATE.index(name)] = sd
+        self.bound = np.zeros(7)
+        for name, b in d.noise_bound.items():
+            self.bound[STATE.index(name)] = b
         # independent streams for the governor's and the controller's readings
         self.rng = np.random.default_rng([d.noise_seed, stream])
-        self.on = bool(np.any(self.std > 0))
+        self.rng_uniform = np.random.default_rng([d.noise_seed, stream, 1])
+        self.gaussian = bool(np.any(self.std > 0))
+        self.uniform = bool(np.any(self.bound > 0))
+        self.on = self.gaussian or self.uniform
 
     def draw(self, n: int) -> np.ndarray:
         """``n`` noise vectors, shape (n, 7)."""
-        return self.std * self.rng.standard_normal((n, 7))
+        out = self.std * self.rng.standard_normal((n, 7)) if self.gaussian else np.zeros((n, 7))
+        if self.uniform:
+            out += self.bound * self.rng_uniform.uniform(-1.0, 1.0, (n, 7))
+        return out
 
     def measure(self, s: np.ndarray) -> np.ndarray:
         """The measured state: ``s`` plus a fresh noise draw, shape (7,)."""
         if not self.on:
             return s.copy()
-        return s + self.std * self.rng.standard_normal(7)
+        out = s + self.std * self.rng.standard_normal(7) if self.gaussian else s.copy()
+        if self.uniform:
+            out += self.bound * self.rng_uniform.uniform(-1.0, 1.0, 7)
+        return out
 
 
 def build_context(exp: Experiment):
@@ -123,9 +141,18 @@ def build_context(exp: Experiment):
         scenarios = tuple((m, ConstraintSet.build(exp.constraints, m).tightened(delta))
                           for m in scenario_models(exp.uncertainty, pred))
         inset = exp.uncertainty.inset
+        if exp.uncertainty.noise:
+            from .robust import noise_tightening, tighten
+
+            dn = noise_tightening(pred, exp.controller, estimate, cset, cset.steady_alpha,
+                                  dict(exp.uncertainty.noise), gov.prediction_step,
+                                  int(round(gov.horizon / gov.prediction_step)),
+                                  noisy_controller=exp.disturbances.sampled)
+            cset = tighten(cset, dn)
+            scenarios = tuple((m, tighten(c, dn)) for m, c in scenarios)
     else:
         inset = gov.projection_inset
-    if scenarios or estimate != pred:
+    if scenarios or estimate != pred or exp.uncertainty is not None:
         sets = [(pred, cset), *scenarios]
         iv = steady_reference_intervals(np.array([m.vector() for m, _ in sets]),
                                         np.array([c.vector() for _, c in sets]), exp.controller, estimate)
@@ -227,6 +254,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             reading_noise = ctrl_noise.draw(samples) if ctrl_noise.on else None
             res = plant.run_sampled(s, v, samples, n_sub, delay, reading_noise)
             n = samples * n_sub
+            _command_margins(res, s, v, n_sub, reading_noise, pm, pc, cset.vector())
         else:
             res = plant.run(s, v, n, record=True)
         switch.append(np.asarray(margin_function()(s, v, pm, pc, cset.vector())).ravel())
@@ -243,6 +271,34 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
                       margins=np.vstack(G), desired=r, updates=updates, switch_margins=np.array(switch),
                       wall_s=time.perf_counter() - wall0, experiment=exp, target=target,
                       scenario_steps=getattr(ctx, "scenario_steps", 0))
+
+
+COMMAND_ROWS = (2, 3, 4, 5)
+"""Margins of the commands (f_t and the input requests), in CONSTRAINT_NAMES order."""
+
+
+def _command_margins(res, s0: np.ndarray, v: np.ndarray, n_sub: int, reading_noise: np.ndarray | None,
+                     pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> None:
+    """Judge the command margins of a sampled run on the controller's actual commands.
+
+    A sampled controller computes f_t and its requests from its reading (the
+    true state at the sample plus the measurement noise) and holds them; the
+    rollout's margins are of the true state.  Each command row becomes the
+    smaller of the two, held over the sample (``res.margins`` in place).
+    """
+    n_samples = res.states.shape[0] // n_sub
+    at_sample = np.vstack([s0[None, :], res.states[n_sub - 1:-1:n_sub]])[:n_samples]
+    reading = at_sample if reading_noise is None else at_sample + reading_noise
+    f = _mapped_margins(n_samples)
+    g = np.asarray(f(reading.T, v, pm, pc, pk)).T
+    held = np.repeat(g[:, COMMAND_ROWS], n_sub, axis=0)
+    rows = list(COMMAND_ROWS)
+    res.margins[:, rows] = np.minimum(res.margins[:, rows], held)
+
+
+@functools.lru_cache(maxsize=4)
+def _mapped_margins(n: int) -> ca.Function:
+    return margin_function().map(n)
 
 
 def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,

@@ -60,10 +60,27 @@ class UncertaintyConfig:
     inset: float = param(0.03, "inset of the robust projection of the desired reference inside the robust "
                                "steady-state admissible set; covers the transients between scenarios",
                          unit="rad", ge=0, lt=0.5)
+    disturbance_torque: tuple = param((), "interval [lo, hi] of a constant torque on the rod joint that the "
+                                          "governor must be robust to (a box key, like [uncertainty.model])",
+                                      unit="N m")
     model: Mapping[str, tuple[float, float]] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
+    noise: Mapping[str, float] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
+    """``{state: bound}``: the measurement-noise bound the governor assumes (the state's unit)."""
 
     def __post_init__(self) -> None:
+        from .config import _state_bounds
+
         validate(self, "uncertainty")
+        object.__setattr__(self, "noise", MappingProxyType(_state_bounds(self.noise, "uncertainty.noise")))
+        if self.disturbance_torque:
+            dt = self.disturbance_torque
+            if (len(dt) != 2 or any(isinstance(z, bool) or not isinstance(z, (int, float)) or not math.isfinite(z)
+                                    for z in dt)):
+                raise ConfigError(f"uncertainty.disturbance_torque: expected an interval [lo, hi] of two finite "
+                                  f"numbers in N m, got {list(dt)!r}")
+            if dt[0] > dt[1]:
+                raise ConfigError(f"uncertainty.disturbance_torque = {list(dt)!r}: lo > hi; allowed lo <= hi")
+            object.__setattr__(self, "disturbance_torque", (float(dt[0]), float(dt[1])))
         box = {}
         for key, value in dict(self.model).items():
             name = f"uncertainty.model.{key}"
@@ -78,6 +95,9 @@ class UncertaintyConfig:
             if lo > hi:
                 raise ConfigError(f"{name} = {list(value)!r}: lo > hi; allowed lo <= hi")
             box[key] = (lo, hi)
+        if "rod_torque" in box:
+            raise ConfigError("uncertainty.model.rod_torque: give the rod torque's interval as "
+                              "uncertainty.disturbance_torque")
         object.__setattr__(self, "model", MappingProxyType(box))
         if self.scenarios != "vertices" and self.samples < 1:
             raise ConfigError(f"uncertainty.samples = {self.samples!r}: scenarios = {self.scenarios!r} needs "
@@ -88,8 +108,16 @@ class UncertaintyConfig:
                               f"uncertainty.max_scenarios = {self.max_scenarios}; allowed at most "
                               f"{self.max_scenarios}: raise it, or use scenarios = 'samples'")
 
+    @property
+    def box(self) -> dict[str, tuple[float, float]]:
+        """Every interval of the box by model key (the disturbance torque as ``rod_torque``)."""
+        out = dict(self.model)
+        if self.disturbance_torque:
+            out["rod_torque"] = self.disturbance_torque
+        return out
+
     def _free_keys(self) -> list[str]:
-        return [k for k, (lo, hi) in self.model.items() if hi > lo]
+        return [k for k, (lo, hi) in self.box.items() if hi > lo]
 
     def _count_text(self) -> str:
         parts = []
@@ -110,9 +138,14 @@ class UncertaintyConfig:
 
     def to_table(self) -> dict[str, Any]:
         """The section as plain TOML-able data."""
-        return {"scenarios": self.scenarios, "samples": self.samples, "seed": self.seed,
-                "max_scenarios": self.max_scenarios, "inset": self.inset,
-                "model": {k: [lo, hi] for k, (lo, hi) in self.model.items()}}
+        out = {"scenarios": self.scenarios, "samples": self.samples, "seed": self.seed,
+               "max_scenarios": self.max_scenarios, "inset": self.inset,
+               "model": {k: [lo, hi] for k, (lo, hi) in self.model.items()}}
+        if self.disturbance_torque:
+            out["disturbance_torque"] = list(self.disturbance_torque)
+        if self.noise:
+            out["noise"] = dict(self.noise)
+        return out
 
 
 def uncertainty_from_table(table: Mapping[str, Any]) -> UncertaintyConfig:
@@ -127,7 +160,8 @@ def uncertainty_from_table(table: Mapping[str, Any]) -> UncertaintyConfig:
     model = table.get("model", {})
     if not isinstance(model, Mapping):
         raise ConfigError("[uncertainty.model] must be a table of key = [lo, hi]")
-    return UncertaintyConfig(**{**dict(table), "model": dict(model)})
+    noise = table.get("noise", {})
+    return UncertaintyConfig(**{**dict(table), "model": dict(model), "noise": noise})
 
 
 def scenario_models(unc: UncertaintyConfig, nominal: ModelParams) -> tuple[ModelParams, ...]:
@@ -150,18 +184,19 @@ def scenario_models(unc: UncertaintyConfig, nominal: ModelParams) -> tuple[Model
     ConfigError
         If a scenario is not a valid model (e.g. T_max above F_max), naming the box key.
     """
-    keys = list(unc.model)
+    box = unc.box
+    keys = list(box)
     out: list[ModelParams] = []
     points: list[dict[str, float]] = []
     if "vertices" in unc.scenarios:
-        free = [k for k in keys if unc.model[k][1] > unc.model[k][0]]
-        fixed = {k: unc.model[k][0] for k in keys if k not in free}
+        free = [k for k in keys if box[k][1] > box[k][0]]
+        fixed = {k: box[k][0] for k in keys if k not in free}
         for corner in itertools.product((0, 1), repeat=len(free)):
-            points.append({**fixed, **{k: unc.model[k][c] for k, c in zip(free, corner, strict=True)}})
+            points.append({**fixed, **{k: box[k][c] for k, c in zip(free, corner, strict=True)}})
     if "samples" in unc.scenarios:
         rng = np.random.default_rng(unc.seed)
         for _ in range(unc.samples):
-            points.append({k: float(rng.uniform(*unc.model[k])) for k in keys})
+            points.append({k: float(rng.uniform(*box[k])) for k in keys})
     for point in points:
         try:
             out.append(nominal.replace(**point))
@@ -178,14 +213,17 @@ def check_plant_in_box(unc: UncertaintyConfig, plant: ModelParams, nominal: Mode
     does not cover the plant.
     """
     messages = []
+    box = unc.box
     for key in MODEL_KEYS:
         value = getattr(plant, key)
-        if key in unc.model:
-            lo, hi = unc.model[key]
+        name = "disturbance_torque" if key == "rod_torque" else f"model.{key}"
+        if key in box:
+            lo, hi = box[key]
             if not lo - 1e-12 * max(1.0, abs(lo)) <= value <= hi + 1e-12 * max(1.0, abs(hi)):
-                messages.append(f"model.{key} = {value!r} lies outside uncertainty.model.{key} = [{lo!r}, {hi!r}]: "
+                plant_key = "disturbances.rod_torque" if key == "rod_torque" else f"model.{key}"
+                messages.append(f"{plant_key} = {value!r} lies outside uncertainty.{name} = [{lo!r}, {hi!r}]: "
                                 "the robust guarantee does not cover this plant")
-        elif value != getattr(nominal, key) and unc.model:
+        elif value != getattr(nominal, key) and box:
             messages.append(f"model.{key} = {value!r} differs from the governor's nominal value "
                             f"{getattr(nominal, key)!r} and is not in [uncertainty.model]: the robust guarantee "
                             "does not cover this plant")

@@ -15,7 +15,10 @@ The applied reference moves as ``v' = Delta(x, v) rho(r, v)``:
     P is tabulated ahead of the run over the admissible alpha_v (Lyapunov
     equation ``A'P + PA = -Q``) and interpolated: an update never solves one.
   - ``dsm = "trajectory"``: ``kappa * (smallest margin)`` along one rollout
-    with v held.
+    with v held; with ``[uncertainty]``, the smallest margin over every
+    scenario's rollout (one compiled ensemble call).  The Lyapunov DSM refuses
+    ``[uncertainty]``: a P valid for every scenario's linearization would need
+    an LMI, which the loop's 3000:1 stiffness defeats (see the MPC/ERG notes).
 
 Discrete-time update, correct at the period: the Lyapunov ERG takes
 ``v+ = v + b t_s Delta rho`` and halves the step until the current state lies
@@ -85,6 +88,10 @@ class ExplicitRG(Governor):
         self.alpha_range = (lo, hi)
         self._x_bounds = cs.x_vector_bounds()
         if options.dsm == "lyapunov":
+            if context.robust:
+                raise ConfigError("governor.erg.dsm = 'lyapunov' does not support [uncertainty]: its P and "
+                                  "threshold come from one linearization; use dsm = 'trajectory' (robust over "
+                                  "the scenarios) or remove [uncertainty]")
             self._tabulate()
         else:
             steps = options.trajectory_horizon or context.horizon
@@ -116,7 +123,7 @@ class ExplicitRG(Governor):
         key = (float(r[0]), float(r[1]))
         if getattr(self, "_target_key", None) != key:  # the desired reference rarely changes
             # project inside the repulsion zone, so attraction alone brings v there
-            target = self.context.constraints.project_reference(r, inset=self.options.influence)
+            target = self.context.project(r, inset=self.options.influence)
             self._target_key = key
             self._target_value = (target, bool(target[0] != key[0] or target[1] != key[1]))
         return self._target_value[0].copy(), self._target_value[1]
@@ -204,7 +211,7 @@ class ExplicitRG(Governor):
     # interface -----------------------------------------------------------
     def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
         self.v = np.array([s0[0], s0[2]], dtype=float)
-        res = self.context.predict(s0, self.v, steps=getattr(self, "traj_steps", None))
+        res = self.context.predict_robust(s0, self.v, steps=getattr(self, "traj_steps", None))
         if not res.admissible:
             raise GovernorError("the initial state is not admissible for v0 = (x(0), alpha(0)) = "
                                 f"({self.v[0]:.4g} m, {self.v[1]:.4g} rad); start from an admissible equilibrium")
@@ -232,7 +239,8 @@ class ExplicitRG(Governor):
             return self.v.copy(), UpdateInfo(rollouts=0, status="hold", events=events, extra={"delta": delta})
         step = ts * self.backoff * self.delta * self.navigation(target, self.v)
         cand = self._clip_step(self.v, step, target)
-        res = self.context.predict(s, cand, steps=self.traj_steps)
+        # with [uncertainty], every scenario: the DSM is the worst margin over them
+        res = self.context.predict_robust(s, cand, steps=self.traj_steps)
         if res.admissible:
             self.v = cand
             self.delta = self.options.kappa * float(res.min_margins.min())

@@ -22,7 +22,9 @@ stops unsolved, the previous reference (admissible by induction) is kept
 and the reason recorded.  Margin rows that the linear prediction already
 breaks at the current reference are dropped from that period's QP, so the
 QP stays feasible and cannot pin the reference (safety rests on the
-certification).
+certification).  With ``[uncertainty]`` the QP stays on the nominal model,
+its bounds on v are the robust steady-state set, and the certification runs
+over every scenario (one compiled ensemble call): the robust MPC governor.
 """
 
 from __future__ import annotations
@@ -236,7 +238,7 @@ class MpcGovernor(Governor):
         return self.v.copy()
 
     def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
-        target = self.context.constraints.project_reference(r)
+        target = self.context.project(r)
         events = ["projected_reference"] if not np.array_equal(target, r) else []
         status, cand = self.solve_qp(s, target)
         if cand is None:
