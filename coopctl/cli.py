@@ -69,12 +69,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from .sweep import parse_sweep, run_sweep, write_outputs
 
     data = apply_overrides(read_toml(args.experiment), args.set or ())
-    spec = parse_sweep(data)
+    spec = parse_sweep(data)  # the whole [sweep] (plot included) is checked before any point runs
     rows = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler,
-                     yes=args.yes)
+                     yes=args.yes, retry_failed=args.retry_failed, wait=not args.no_wait)
     failed = write_outputs(spec, rows, args.out, data.get("title", ""))
-    print(f"wrote {args.out}: {len(rows)} points ({failed} failed), table.csv"
-          + (", figure.png" if spec.plot else ""))
+    print(f"wrote {args.out}: {len(rows)} points ({len(rows.computed)} computed, {rows.reused} reused, "
+          f"{failed} failed), table.csv" + (", figure.png" if spec.plot else ""))
+    if failed:
+        print(f"coopctl: {failed} of {len(rows)} points failed (their errors are in table.csv); "
+              "--retry-failed recomputes them", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -108,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--executor", default="process", choices=("process", "serial", "dask"))
     sw.add_argument("--scheduler", default=None, help="Dask scheduler address, with --executor dask")
     sw.add_argument("--yes", action="store_true", help="allow a grid larger than sweep.max_points")
+    sw.add_argument("--retry-failed", action="store_true", help="recompute the points that failed before")
+    sw.add_argument("--no-wait", action="store_true",
+                    help="if another sweep is writing into --out, stop (exit 2) instead of waiting for it")
     sw.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
     sw.set_defaults(func=_cmd_sweep)
     an = sub.add_parser("animate", help="write animation.gif of a run folder (from trajectory.csv)")

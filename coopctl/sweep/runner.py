@@ -1,0 +1,402 @@
+"""Running a sweep: resolve every point once, serve valid stored results, run the rest on one executor path.
+
+Every executor is a :class:`concurrent.futures.Executor`: :class:`InlineExecutor`
+(``"serial"``), :class:`concurrent.futures.ProcessPoolExecutor` (``"process"``)
+or a Dask client's ``get_executor()`` (``"dask"``).  Workers receive the
+frozen :class:`coopctl.config.Experiment` (pickled once in the parent), never
+experiment data to parse again.
+
+A worker process that dies (SIGKILL, out of memory) breaks a process pool
+and every point in flight with it.  The pool is recreated; the points that
+were in flight are re-run one at a time in a pool of their own, and a point
+whose worker dies while it runs alone is recorded as failed.  The others
+complete normally.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import copyreg
+import io
+import json
+import os
+import pickle
+import sys
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from ..config import Experiment
+from ..spec import ConfigError
+from .grid import Point, invalid_point_key, resolve_point
+from .keys import code_fingerprint, plugin_fingerprint, point_key
+from .outputs import build_rows, write_table
+from .spec import SweepSpec
+from .store import PointStore, atomic_write, folder_lock
+
+__all__ = ["run_sweep", "run_point", "SweepRows", "InlineExecutor", "EXECUTORS", "WORKER_LOST"]
+
+EXECUTORS = ("process", "serial", "dask")
+WORKER_LOST = "WorkerLost: the worker process died while running this point (killed by a signal, or out of memory)"
+
+
+# --- the frozen experiment, shipped to workers ------------------------------------------------------------
+
+def _mappingproxy(data: dict[str, Any]) -> MappingProxyType:
+    return MappingProxyType(data)
+
+
+def freeze(exp: Experiment) -> bytes:
+    """Pickle a resolved experiment for a worker.
+
+    ``Experiment`` holds read-only ``MappingProxyType`` tables, which pickle
+    cannot handle; this pickler writes them as a call rebuilding the proxy,
+    so the worker gets the same frozen records without parsing anything, and
+    no process-wide pickle registration is needed.
+    """
+    buf = io.BytesIO()
+    pickler = pickle.Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL)
+    pickler.dispatch_table = copyreg.dispatch_table.copy()
+    pickler.dispatch_table[MappingProxyType] = lambda m: (_mappingproxy, (dict(m),))
+    pickler.dump(exp)
+    return buf.getvalue()
+
+
+_version_lock = threading.Lock()
+_version_depth = 0
+_version_saved: Any = None
+
+
+@contextlib.contextmanager
+def _known_version(info: Mapping[str, Any]) -> Iterator[None]:
+    """Serve ``coopctl.metrics.version_info`` from the sweep's manifest while a point runs.
+
+    ``compute_metrics`` asks git for the commit on every call; the sweep has
+    already recorded it once, so a point must not start a git subprocess.
+    Reference-counted under a lock: Dask may run several points per process
+    on threads.
+    """
+    global _version_depth, _version_saved
+    from .. import metrics
+
+    with _version_lock:
+        if _version_depth == 0:
+            _version_saved = metrics.version_info
+            metrics.version_info = lambda: dict(info)
+        _version_depth += 1
+    try:
+        yield
+    finally:
+        with _version_lock:
+            _version_depth -= 1
+            if _version_depth == 0:
+                metrics.version_info = _version_saved
+
+
+def run_point(frozen: bytes, trajectory_dir: str | None, version: Mapping[str, Any]) -> dict[str, Any]:
+    """Run one point; never raises: an error is returned as ``{"metrics": {}, "error": ...}``.
+
+    Top level so that process pools and Dask workers can pickle it.
+
+    Parameters
+    ----------
+    frozen
+        The resolved experiment from :func:`freeze`.
+    trajectory_dir
+        Folder for trajectory.csv, metrics.json and config.toml, or ``None``.
+    version
+        ``coopctl_version`` / ``git_commit`` of the sweep's manifest.
+    """
+    from ..metrics import compute_metrics
+    from ..results import write_run
+    from ..simulation import simulate
+
+    try:
+        exp = pickle.loads(frozen)
+        with _known_version(version):
+            traj = simulate(exp)
+            if trajectory_dir is not None:
+                metrics = write_run(traj, trajectory_dir, figure=False)
+            else:
+                metrics = compute_metrics(traj)
+        return {"metrics": metrics, "error": None}
+    except Exception as exc:  # a failed point is recorded, the sweep goes on
+        return {"metrics": {}, "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(limit=3)}
+
+
+# --- executors ----------------------------------------------------------------------------------------------
+
+class InlineExecutor(concurrent.futures.Executor):
+    """An executor that runs each call at submission, in this process (``--executor serial``)."""
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> concurrent.futures.Future:
+        fut: concurrent.futures.Future = concurrent.futures.Future()
+        try:
+            fut.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # run_point does not raise; anything else is the caller's to see
+            fut.set_exception(exc)
+        return fut
+
+
+@dataclass
+class _Backend:
+    """How to make executors of one kind, and how many calls to keep in flight."""
+
+    make: Callable[[int | None], concurrent.futures.Executor]
+    window: int
+
+
+def _backend(executor: str, jobs: int | None, scheduler: Any) -> tuple[_Backend, Callable[[], None]]:
+    """The executor factory of ``--executor`` and a function releasing what it opened."""
+    if executor == "serial":
+        return _Backend(lambda n: InlineExecutor(), 1), lambda: None
+    if executor == "process":
+        workers = jobs or os.cpu_count() or 1
+        # at most `workers` points in flight: a dying worker then implicates no more than that many
+        return (_Backend(lambda n: concurrent.futures.ProcessPoolExecutor(max_workers=n or workers), workers),
+                lambda: None)
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ConfigError("--executor dask needs the 'dask' extra: pip install 'coopctl[dask]'") from None
+    if scheduler is None:
+        raise ConfigError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+    client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+    threads = sum(client.nthreads().values()) or 1
+    # pure=False: Dask must not deduplicate two points by their arguments; the store does that
+    backend = _Backend(lambda n: client.get_executor(pure=False), 2 * threads)
+    return backend, (lambda: None) if client is scheduler else client.close
+
+
+Task = tuple[int, bytes, str | None]
+
+
+def execute(tasks: list[Task], backend: _Backend, version: Mapping[str, Any],
+            finish: Callable[[int, dict[str, Any]], None]) -> None:
+    """Run ``tasks`` (point index, frozen experiment, trajectory dir); call ``finish`` with each result.
+
+    One loop for every executor: keep up to ``backend.window`` calls in
+    flight, record each result as it arrives.  An exception from a future is
+    the point's failure (e.g. Dask's ``KilledWorker``), except a broken
+    process pool, which implicates every call in flight: see the module
+    docstring.
+    """
+    pending: deque[Task] = deque(tasks)
+    while pending:
+        suspects = _run_pool(pending, backend, version, finish)
+        for task in suspects:  # alone in a pool of one: a death now is this point's
+            lone: deque[Task] = deque([task])
+            if _run_pool(lone, backend, version, finish, workers=1):
+                finish(task[0], {"metrics": {}, "error": WORKER_LOST})
+
+
+def _run_pool(pending: deque[Task], backend: _Backend, version: Mapping[str, Any],
+              finish: Callable[[int, dict[str, Any]], None], workers: int | None = None) -> list[Task]:
+    """Run from ``pending`` until it is empty or the pool breaks; return the tasks the break caught."""
+    broken: list[Task] = []
+    ex = backend.make(workers)
+    inflight: dict[concurrent.futures.Future, Task] = {}
+    refused = False
+    try:
+        while (pending and not broken and not refused) or inflight:
+            while pending and not (broken or refused) and len(inflight) < (workers or backend.window):
+                try:
+                    fut = ex.submit(run_point, pending[0][1], pending[0][2], version)
+                except BrokenProcessPool:
+                    # an in-flight point broke the pool first; this one never ran: it stays queued
+                    refused = True
+                    break
+                inflight[fut] = pending.popleft()
+            done, _ = concurrent.futures.wait(inflight, return_when=concurrent.futures.FIRST_COMPLETED)
+            for fut in done:
+                task = inflight.pop(fut)
+                try:
+                    result = fut.result()
+                except BrokenProcessPool:
+                    broken.append(task)
+                    continue
+                except Exception as exc:  # the executor lost the call (e.g. Dask's KilledWorker)
+                    result = {"metrics": {}, "error": f"{type(exc).__name__}: {exc}"}
+                finish(task[0], result)
+    finally:
+        for fut in inflight:  # only left on an exception (e.g. Ctrl-C): do not start them
+            fut.cancel()
+        ex.shutdown(wait=True)  # Dask's executor knows no cancel_futures argument
+    return broken
+
+
+# --- the sweep ----------------------------------------------------------------------------------------------
+
+class SweepRows(list):
+    """The table rows of a sweep (a list of dicts, in grid order), with what the run did.
+
+    Attributes
+    ----------
+    computed
+        Keys of the points computed by this run, in completion order.
+    reused
+        Number of points served from the store.
+    invalid_files
+        ``(path, reason)`` of every point file found unusable (and recomputed).
+    failed
+        Number of failed points (status ``"failed"``).
+    """
+
+    computed: list[str]
+    reused: int
+    invalid_files: list[tuple[str, str]]
+
+    @property
+    def failed(self) -> int:
+        """Number of rows with status ``"failed"``."""
+        return sum(r["status"] == "failed" for r in self)
+
+
+def _stderr(message: str) -> None:
+    print(f"coopctl: {message}", file=sys.stderr)
+
+
+def _progress(total: int, initial: int):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="pt", desc="sweep", file=sys.stderr, dynamic_ncols=True,
+                mininterval=0.5 if sys.stderr.isatty() else 5.0,
+                bar_format="{desc}: {n_fmt}/{total_fmt} points [{elapsed}<{remaining}, {rate_fmt}]")
+
+
+def run_sweep(spec: SweepSpec, out: str | Path, jobs: int | None = None, executor: str = "process",
+              scheduler: Any = None, yes: bool = False, retry_failed: bool = False, wait: bool = True,
+              on_result: Callable[[str], None] | None = None,
+              report: Callable[[str], None] = _stderr) -> SweepRows:
+    """Run every point without a valid stored result; write ``points/``, ``table.csv`` and ``manifest.json``.
+
+    Parameters
+    ----------
+    spec
+        The parsed sweep.
+    out
+        Output folder.
+    jobs
+        Worker processes of ``"process"`` (default: the number of CPUs).
+    executor
+        ``"process"`` (default), ``"serial"`` or ``"dask"`` (with ``scheduler``,
+        the address of a Dask distributed scheduler, or a ``distributed.Client``).
+    yes
+        Allow a grid larger than ``max_points``.
+    retry_failed
+        Recompute the points stored as failed (otherwise their failure is reused).
+    wait
+        If another sweep holds the folder: wait for it (default), else raise
+        :class:`coopctl.sweep.store.SweepBusyError`.
+    on_result
+        Called with each computed point's key (tests use it to count and interrupt).
+    report
+        Called with each notice (an unusable point file, waiting for the lock).
+
+    Returns
+    -------
+    SweepRows
+        The rows of the table, in grid order.
+
+    Raises
+    ------
+    ConfigError
+        A grid over ``max_points`` without ``yes``, an unknown executor or bad ``jobs``.
+    """
+    n = spec.n_points
+    if n > spec.max_points and not yes:
+        raise ConfigError(f"the sweep has {n} points, more than sweep.max_points = {spec.max_points}; "
+                          "pass --yes to run it anyway")
+    if executor not in EXECUTORS:
+        raise ConfigError(f"--executor {executor!r}: allowed {', '.join(EXECUTORS)}")
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise ConfigError(f"--jobs {jobs!r}: must be a positive integer")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out, wait=wait, report=report):
+        return _run_locked(spec, out, jobs, executor, scheduler, retry_failed, on_result, report)
+
+
+def _run_locked(spec: SweepSpec, out: Path, jobs: int | None, executor: str, scheduler: Any, retry_failed: bool,
+                on_result: Callable[[str], None] | None, report: Callable[[str], None]) -> SweepRows:
+    from .. import __version__
+    from ..metrics import version_info
+
+    store = PointStore(out)
+    version = version_info()  # the sweep's single git call; points reuse it
+    code = code_fingerprint()
+    points: list[Point] = []
+    keys: list[str] = []
+    plugins: dict[str, str | None] = {}
+    for i, values in enumerate(spec.points):
+        data = spec.point_data(values)
+        point = resolve_point(i, values, data)
+        points.append(point)
+        if point.experiment is None:
+            keys.append(invalid_point_key(data))
+            continue
+        kind = point.experiment.governor.kind
+        if kind not in plugins:
+            plugins[kind] = plugin_fingerprint(kind)
+        keys.append(point_key(point.config, code, plugins[kind]))
+    manifest = {"coopctl_version": __version__, "git_commit": version.get("git_commit"),
+                "code_fingerprint": code, "plugin_fingerprints": {k: v for k, v in plugins.items() if v},
+                "python": sys.version.split()[0], "executor": executor, "points": len(points),
+                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    atomic_write(out / "manifest.json", json.dumps(manifest, indent=2) + "\n")
+
+    results: dict[int, dict[str, Any]] = {}
+    rows = SweepRows()
+    rows.computed, rows.reused, rows.invalid_files = [], 0, []
+    todo: list[int] = []
+    for point, key in zip(points, keys, strict=True):
+        if point.experiment is None:
+            results[point.index] = {"metrics": {}, "error": point.error}
+            continue
+        result, problem = store.load(key, point.config)
+        if problem is not None:
+            rows.invalid_files.append((str(store.path(key)), problem))
+            report(f"sweep point file {store.path(key)} {problem}: recomputing it")
+        if result is None or (retry_failed and result.get("error")):
+            todo.append(point.index)
+        else:
+            results[point.index] = result
+            rows.reused += 1
+
+    def trajectory_dir(i: int) -> str | None:
+        return str(store.trajectory_dir(keys[i])) if spec.save_trajectories else None
+
+    tasks = [(i, freeze(points[i].experiment), trajectory_dir(i)) for i in todo]
+    bar = _progress(len(points), len(points) - len(todo))
+
+    def finish(i: int, result: dict[str, Any]) -> None:
+        # the table uses the stored (JSON) form, so a fresh and a resumed sweep write the same table
+        results[i] = store.save(keys[i], points[i], code, plugins[points[i].experiment.governor.kind], result)
+        rows.computed.append(keys[i])
+        bar.update(1)
+        if on_result is not None:
+            on_result(keys[i])
+
+    backend, close = _backend(executor, jobs, scheduler)
+    try:
+        if tasks:
+            execute(tasks, backend, {"coopctl_version": __version__, "git_commit": version.get("git_commit")},
+                    finish)
+    finally:
+        bar.close()
+        close()
+    rows.extend(build_rows(spec, keys, [results[i] for i in range(len(points))]))
+    write_table(rows, out)
+    manifest.update({"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "computed": len(rows.computed),
+                     "reused": rows.reused, "failed": rows.failed})
+    atomic_write(out / "manifest.json", json.dumps(manifest, indent=2) + "\n")
+    return rows
