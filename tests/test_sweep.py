@@ -156,6 +156,13 @@ def test_grid_larger_than_max_needs_yes(tmp_path):
     assert len(run_sweep(spec, tmp_path, executor="serial", yes=True)) == 3
 
 
+def test_points_that_resolve_alike_run_once(tmp_path):
+    spec = parse_sweep(sweep_data({"reference.alpha": [1.2, 2.0, 1.2]}))
+    rows = run_sweep(spec, tmp_path, executor="serial")
+    assert len(rows) == 3 and len(rows.computed) == 2 and rows[0]["point"] == rows[2]["point"]
+    assert comparable([rows[0]]) == comparable([rows[2]]) and rows[0]["ise_alpha"] != rows[1]["ise_alpha"]
+
+
 def test_linspace_over_attainable_interval():
     spec = parse_sweep(sweep_data({"initial.alpha": {"linspace": ["alpha_min", "alpha_max", 3], "inset": 0.1}}))
     lo, mid, hi = (p[0] for p in spec.points)
@@ -216,6 +223,8 @@ def test_bad_point_files_are_named_and_recomputed(tmp_path):
     assert reasons[str(path[keys[3]])] == "holds another point's result"
     assert len(notices) == 4 and all(str(path[k]) in n for k, n in zip(keys, notices, strict=False))
     assert comparable(again) == comparable(first)
+    listed = json.loads((tmp_path / "manifest.json").read_text())["invalid_point_files"]
+    assert [entry["file"] for entry in listed] == [str(path[k]) for k in keys[:4]]
     table = read_csv(tmp_path / "table.csv")
     assert "999.0" not in {r["ise_alpha"] for r in table} and len(table) == 5
     computed.clear()
@@ -304,7 +313,7 @@ def test_points_are_resolved_once_and_git_runs_once_per_sweep(tmp_path, monkeypa
 
 def test_a_worker_killed_by_sigkill_loses_only_its_point(tmp_path, plugin, capsys):
     kind, write, _, _ = plugin
-    write(kill=[1.6])
+    write(kill=[1.6], sleep=0.3)  # slow points: another point is surely in flight when the killer dies
     exp = write_toml(tmp_path / "s.toml", sweep_data({"reference.alpha": [1.2, 1.6, 2.0, 2.2, 2.4]},
                                                      base={**BASE, "governor": {"kind": kind}}))
     code = main(["sweep", str(exp), "--out", str(tmp_path / "out"), "--jobs", "2"])

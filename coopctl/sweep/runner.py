@@ -45,6 +45,8 @@ from .store import PointStore, atomic_write, folder_lock
 __all__ = ["run_sweep", "run_point", "SweepRows", "InlineExecutor", "EXECUTORS", "WORKER_LOST"]
 
 EXECUTORS = ("process", "serial", "dask")
+MAX_NOTICES = 20
+"""Unusable point files named one line each on stderr; beyond, one summary line (all are in the manifest)."""
 WORKER_LOST = "WorkerLost: the worker process died while running this point (killed by a signal, or out of memory)"
 
 
@@ -251,9 +253,11 @@ class SweepRows(list):
         Number of failed points (status ``"failed"``).
     """
 
-    computed: list[str]
-    reused: int
-    invalid_files: list[tuple[str, str]]
+    def __init__(self, rows: Iterator[dict[str, Any]] | list[dict[str, Any]] = ()) -> None:
+        super().__init__(rows)
+        self.computed: list[str] = []
+        self.reused = 0
+        self.invalid_files: list[tuple[str, str]] = []
 
     @property
     def failed(self) -> int:
@@ -321,7 +325,10 @@ def run_sweep(spec: SweepSpec, out: str | Path, jobs: int | None = None, executo
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
         raise ConfigError(f"--jobs {jobs!r}: must be a positive integer")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # e.g. --out names a file
+        raise ConfigError(f"--out {out}: cannot create the output folder ({exc.strerror})") from None
     with folder_lock(out, wait=wait, report=report):
         return _run_locked(spec, out, jobs, executor, scheduler, retry_failed, on_result, report)
 
@@ -354,33 +361,45 @@ def _run_locked(spec: SweepSpec, out: Path, jobs: int | None, executor: str, sch
                 "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     atomic_write(out / "manifest.json", json.dumps(manifest, indent=2) + "\n")
 
-    results: dict[int, dict[str, Any]] = {}
+    # by key: two grid points that resolve to the same experiment (e.g. a key the governor ignores) run once
+    results: dict[str, dict[str, Any]] = {}
     rows = SweepRows()
-    rows.computed, rows.reused, rows.invalid_files = [], 0, []
     todo: list[int] = []
+    seen: set[str] = set()
     for point, key in zip(points, keys, strict=True):
+        if key in seen:
+            continue
+        seen.add(key)
         if point.experiment is None:
-            results[point.index] = {"metrics": {}, "error": point.error}
+            results[key] = {"metrics": {}, "error": point.error}
             continue
         result, problem = store.load(key, point.config)
         if problem is not None:
             rows.invalid_files.append((str(store.path(key)), problem))
-            report(f"sweep point file {store.path(key)} {problem}: recomputing it")
+            if len(rows.invalid_files) <= MAX_NOTICES:
+                report(f"sweep point file {store.path(key)} {problem}: recomputing it")
         if result is None or (retry_failed and result.get("error")):
             todo.append(point.index)
         else:
-            results[point.index] = result
+            results[key] = result
             rows.reused += 1
+
+    if len(rows.invalid_files) > MAX_NOTICES:  # a mass corruption: name them all in the manifest, not on screen
+        report(f"... and {len(rows.invalid_files) - MAX_NOTICES} more unusable point files (listed in "
+               f"{out / 'manifest.json'}): recomputing them")
+    if rows.invalid_files:
+        manifest["invalid_point_files"] = [{"file": f, "problem": p} for f, p in rows.invalid_files]
 
     def trajectory_dir(i: int) -> str | None:
         return str(store.trajectory_dir(keys[i])) if spec.save_trajectories else None
 
     tasks = [(i, freeze(points[i].experiment), trajectory_dir(i)) for i in todo]
-    bar = _progress(len(points), len(points) - len(todo))
+    bar = _progress(len(seen), len(seen) - len(todo))
 
     def finish(i: int, result: dict[str, Any]) -> None:
         # the table uses the stored (JSON) form, so a fresh and a resumed sweep write the same table
-        results[i] = store.save(keys[i], points[i], code, plugins[points[i].experiment.governor.kind], result)
+        results[keys[i]] = store.save(keys[i], points[i], code, plugins[points[i].experiment.governor.kind],
+                                      result)
         rows.computed.append(keys[i])
         bar.update(1)
         if on_result is not None:
@@ -394,7 +413,7 @@ def _run_locked(spec: SweepSpec, out: Path, jobs: int | None, executor: str, sch
     finally:
         bar.close()
         close()
-    rows.extend(build_rows(spec, keys, [results[i] for i in range(len(points))]))
+    rows.extend(build_rows(spec, keys, [results[key] for key in keys]))
     write_table(rows, out)
     manifest.update({"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "computed": len(rows.computed),
                      "reused": rows.reused, "failed": rows.failed})
