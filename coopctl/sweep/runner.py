@@ -193,12 +193,21 @@ def execute(tasks: list[Task], backend: _Backend, version: Mapping[str, Any],
     docstring.
     """
     pending: deque[Task] = deque(tasks)
+    idle_pools = 0
     while pending:
+        before = len(pending)
         suspects = _run_pool(pending, backend, version, finish)
         for task in suspects:  # alone in a pool of one: a death now is this point's
             lone: deque[Task] = deque([task])
             if _run_pool(lone, backend, version, finish, workers=1):
                 finish(task[0], {"metrics": {}, "error": WORKER_LOST})
+            elif lone:  # that pool broke before the point started: it goes back in the queue
+                pending.appendleft(task)
+        # a pool that breaks before running anything (e.g. no process can start) must not loop forever
+        idle_pools = idle_pools + 1 if len(pending) >= before else 0
+        if idle_pools >= 3:
+            raise RuntimeError(f"the worker pool broke three times before running a point; {len(pending)} "
+                               "points not run (re-run the sweep to resume)")
 
 
 def _run_pool(pending: deque[Task], backend: _Backend, version: Mapping[str, Any],
