@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -51,6 +52,9 @@ class Plugin(NoGovernor):
         if alpha_d in {fail!r} and os.path.exists({flag!r}):
             raise RuntimeError("planned failure")
         time.sleep({sleep!r})
+        deadline = time.time() + 30
+        while {gate!r} and not os.path.exists({gate!r}) and time.time() < deadline:
+            time.sleep(0.01)   # held until the test opens the gate
         return super().reset(t0, s0, r)
 '''
 
@@ -63,9 +67,9 @@ def plugin(tmp_path, monkeypatch, request):
     name = f"sweep_plugin_{request.node.name.replace('[', '_').replace(']', '_').replace('-', '_')}"
     flag = tmp_path / "fail.flag"
 
-    def write(version=1, kill=(), fail=(), sleep=0.0):
+    def write(version=1, kill=(), fail=(), sleep=0.0, gate=""):
         (folder / f"{name}.py").write_text(PLUGIN.format(version=version, kill=set(kill), fail=set(fail),
-                                                         flag=str(flag), sleep=sleep))
+                                                         flag=str(flag), sleep=sleep, gate=str(gate)))
 
     write()
     monkeypatch.syspath_prepend(str(folder))
@@ -375,7 +379,8 @@ def test_lock_refuses_or_waits(tmp_path):
 
 def test_two_concurrent_sweeps_into_one_folder(tmp_path, plugin):
     kind, write, _, _ = plugin
-    write(sleep=0.4)  # slow points, so that the second sweep starts while the first computes
+    gate = tmp_path / "gate"
+    write(gate=gate)  # the first sweep's points wait at the gate: the second surely starts while it runs
     exp = write_toml(tmp_path / "s.toml", sweep_data({"reference.alpha": [1.2, 1.6, 2.0, 2.4]},
                                                      base={**BASE, "governor": {"kind": kind}}))
     out = tmp_path / "out"
@@ -385,12 +390,17 @@ def test_two_concurrent_sweeps_into_one_folder(tmp_path, plugin):
     while time.time() < deadline and not (out / "manifest.json").exists():
         time.sleep(0.01)
     second = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    waited = ""
+    while time.time() < deadline and select.select([second.stderr], [], [], deadline - time.time())[0]:
+        waited = second.stderr.readline()   # the second sweep's first word: it waits for the lock
+        break
+    gate.touch()
     outs = [p.communicate(timeout=120) for p in (first, second)]
     assert [p.returncode for p in (first, second)] == [0, 0], outs
-    summaries = sorted(o[0] for o in outs)
-    # every point computed once in all: one sweep computed them, the other reused them
-    assert "4 points (0 computed, 4 reused, 0 failed)" in summaries[0]
-    assert "4 points (4 computed, 0 reused, 0 failed)" in summaries[1]
+    assert waited == f"coopctl: {out} is in use by another sweep (pid {first.pid}); waiting for it to finish\n"
+    # every point computed once in all: the first sweep computed them, the second reused them
+    assert "4 points (4 computed, 0 reused, 0 failed)" in outs[0][0]
+    assert "4 points (0 computed, 4 reused, 0 failed)" in outs[1][0]
     table = read_csv(out / "table.csv")
     assert len(table) == 4 and all(r["status"] == "ok" for r in table)
     assert len(list((out / "points").glob("*.json"))) == 4

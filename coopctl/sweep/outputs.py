@@ -71,8 +71,6 @@ def write_table(rows: Sequence[Mapping[str, Any]], out: Path) -> None:
 
 def write_outputs(spec: SweepSpec, rows: Sequence[Mapping[str, Any]], out: str | Path, title: str = "") -> int:
     """Write the sweep's figure (as ``[sweep.plot]`` asks) and ``sweep.json``; return the failed count."""
-    from ..config import parse_experiment
-    from ..equilibria import attainable_interval
     from ..plotting import plot_overlay, plot_sweep, save_figure
 
     out = Path(out)
@@ -86,8 +84,8 @@ def write_outputs(spec: SweepSpec, rows: Sequence[Mapping[str, Any]], out: str |
                 path = out / "points" / r["point"] / "trajectory.csv"
                 if path.exists():
                     runs.append((str(r[series]), np.loadtxt(path, delimiter=",", skiprows=1)))
-            first = spec.point_data(tuple(v[0] for v in spec.values))
-            a_max = attainable_interval(parse_experiment(first).model)[1]
+            # the first point's attainable alpha_max, as its metrics recorded it (no experiment to re-parse)
+            a_max = float(ok[0]["alpha_max"]) if "alpha_max" in ok[0] else None
             save_figure(plot_overlay(runs, a_max, title), out / "figure")
         else:
             save_figure(plot_sweep(ok, spec.plot, title), out / "figure")
