@@ -89,6 +89,9 @@ def _known_version(info: Mapping[str, Any]) -> Iterator[None]:
     global _version_depth, _version_saved
     from .. import metrics
 
+    if not hasattr(metrics, "version_info"):  # metrics no longer asks git: nothing to stand in for
+        yield
+        return
     with _version_lock:
         if _version_depth == 0:
             _version_saved = metrics.version_info
@@ -344,11 +347,11 @@ def run_sweep(spec: SweepSpec, out: str | Path, jobs: int | None = None, executo
 
 def _run_locked(spec: SweepSpec, out: Path, jobs: int | None, executor: str, scheduler: Any, retry_failed: bool,
                 on_result: Callable[[str], None] | None, report: Callable[[str], None]) -> SweepRows:
-    from .. import __version__
-    from ..metrics import version_info
+    from .. import __version__, metrics
 
     store = PointStore(out)
-    version = version_info()  # the sweep's single git call; points reuse it
+    # the sweep's single git call; its points reuse the answer
+    version = metrics.version_info() if hasattr(metrics, "version_info") else {"git_commit": None}
     code = code_fingerprint()
     points: list[Point] = []
     keys: list[str] = []
