@@ -18,8 +18,8 @@ from coopctl.config import read_toml
 from coopctl.spec import ConfigError
 from coopctl.sweep import METRIC_NAMES, TIMING_COLUMNS, SweepBusyError, parse_sweep, run_sweep
 from coopctl.sweep.outputs import _flat
-from coopctl.sweep.runner import freeze, run_point
 from coopctl.sweep.store import folder_lock
+from coopctl.sweep.worker import freeze, run_point
 
 BASE = {"model": {"T_max": 0.85}, "governor": {"kind": "bisection"}, "simulation": {"duration": 1.0}}
 ROOT = Path(__file__).resolve().parent.parent

@@ -30,13 +30,15 @@ The modules, by job:
 - :mod:`.keys`: cache keys (resolved config + fingerprint of the code that computes a point);
 - :mod:`.store`: the validated point files and the folder lock;
 - :mod:`.runner`: :func:`run_sweep` and the one executor code path;
+- :mod:`.worker`: what a worker receives and runs (:func:`run_point`);
 - :mod:`.outputs`: the table, the figure and ``sweep.json``.
 """
 
 from .outputs import write_outputs
-from .runner import EXECUTORS, SweepRows, run_point, run_sweep
+from .runner import EXECUTORS, SweepRows, run_sweep
 from .spec import METRIC_NAMES, TIMING_COLUMNS, PlotSpec, SweepOptions, SweepSpec, parse_sweep
 from .store import SweepBusyError
+from .worker import run_point
 
 __all__ = ["SweepSpec", "SweepOptions", "PlotSpec", "SweepRows", "SweepBusyError", "parse_sweep", "run_sweep",
            "run_point", "write_outputs", "TIMING_COLUMNS", "METRIC_NAMES", "EXECUTORS"]

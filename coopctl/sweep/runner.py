@@ -4,7 +4,7 @@ Every executor is a :class:`concurrent.futures.Executor`: :class:`InlineExecutor
 (``"serial"``), :class:`concurrent.futures.ProcessPoolExecutor` (``"process"``)
 or a Dask client's ``get_executor()`` (``"dask"``).  Workers receive the
 frozen :class:`coopctl.config.Experiment` (pickled once in the parent), never
-experiment data to parse again.
+experiment data to parse again (:mod:`.worker`).
 
 A worker process that dies (SIGKILL, out of memory) breaks a process pool
 and every point in flight with it.  The pool is recreated; the points that
@@ -16,126 +16,31 @@ complete normally.
 from __future__ import annotations
 
 import concurrent.futures
-import contextlib
-import copyreg
-import io
 import json
 import os
-import pickle
 import sys
-import threading
 import time
-import traceback
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
-from ..config import Experiment
 from ..spec import ConfigError
 from .grid import Point, invalid_point_key, resolve_point
 from .keys import code_fingerprint, plugin_fingerprint, point_key
 from .outputs import build_rows, write_table
 from .spec import SweepSpec
 from .store import PointStore, atomic_write, folder_lock
+from .worker import freeze, run_point
 
-__all__ = ["run_sweep", "run_point", "SweepRows", "InlineExecutor", "EXECUTORS", "WORKER_LOST"]
+__all__ = ["run_sweep", "execute", "SweepRows", "InlineExecutor", "EXECUTORS", "WORKER_LOST"]
 
 EXECUTORS = ("process", "serial", "dask")
 MAX_NOTICES = 20
 """Unusable point files named one line each on stderr; beyond, one summary line (all are in the manifest)."""
 WORKER_LOST = "WorkerLost: the worker process died while running this point (killed by a signal, or out of memory)"
-
-
-# --- the frozen experiment, shipped to workers ------------------------------------------------------------
-
-def _mappingproxy(data: dict[str, Any]) -> MappingProxyType:
-    return MappingProxyType(data)
-
-
-def freeze(exp: Experiment) -> bytes:
-    """Pickle a resolved experiment for a worker.
-
-    ``Experiment`` holds read-only ``MappingProxyType`` tables, which pickle
-    cannot handle; this pickler writes them as a call rebuilding the proxy,
-    so the worker gets the same frozen records without parsing anything, and
-    no process-wide pickle registration is needed.
-    """
-    buf = io.BytesIO()
-    pickler = pickle.Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL)
-    pickler.dispatch_table = copyreg.dispatch_table.copy()
-    pickler.dispatch_table[MappingProxyType] = lambda m: (_mappingproxy, (dict(m),))
-    pickler.dump(exp)
-    return buf.getvalue()
-
-
-_version_lock = threading.Lock()
-_version_depth = 0
-_version_saved: Any = None
-
-
-@contextlib.contextmanager
-def _known_version(info: Mapping[str, Any]) -> Iterator[None]:
-    """Serve ``coopctl.metrics.version_info`` from the sweep's manifest while a point runs.
-
-    ``compute_metrics`` asks git for the commit on every call; the sweep has
-    already recorded it once, so a point must not start a git subprocess.
-    Reference-counted under a lock: Dask may run several points per process
-    on threads.
-    """
-    global _version_depth, _version_saved
-    from .. import metrics
-
-    if not hasattr(metrics, "version_info"):  # metrics no longer asks git: nothing to stand in for
-        yield
-        return
-    with _version_lock:
-        if _version_depth == 0:
-            _version_saved = metrics.version_info
-            metrics.version_info = lambda: dict(info)
-        _version_depth += 1
-    try:
-        yield
-    finally:
-        with _version_lock:
-            _version_depth -= 1
-            if _version_depth == 0:
-                metrics.version_info = _version_saved
-
-
-def run_point(frozen: bytes, trajectory_dir: str | None, version: Mapping[str, Any]) -> dict[str, Any]:
-    """Run one point; never raises: an error is returned as ``{"metrics": {}, "error": ...}``.
-
-    Top level so that process pools and Dask workers can pickle it.
-
-    Parameters
-    ----------
-    frozen
-        The resolved experiment from :func:`freeze`.
-    trajectory_dir
-        Folder for trajectory.csv, metrics.json and config.toml, or ``None``.
-    version
-        ``coopctl_version`` / ``git_commit`` of the sweep's manifest.
-    """
-    from ..metrics import compute_metrics
-    from ..results import write_run
-    from ..simulation import simulate
-
-    try:
-        exp = pickle.loads(frozen)
-        with _known_version(version):
-            traj = simulate(exp)
-            if trajectory_dir is not None:
-                metrics = write_run(traj, trajectory_dir, figure=False)
-            else:
-                metrics = compute_metrics(traj)
-        return {"metrics": metrics, "error": None}
-    except Exception as exc:  # a failed point is recorded, the sweep goes on
-        return {"metrics": {}, "error": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc(limit=3)}
 
 
 # --- executors ----------------------------------------------------------------------------------------------
