@@ -406,8 +406,20 @@ def _initial_at_equilibrium(initial: InitialState, table: Mapping[str, Any], mod
     if given:
         raise ConfigError(f"initial.{given[0]} cannot be given with initial.at_equilibrium = true "
                           "(it is derived from the equilibrium)")
-    s = equilibrium_state(np.array([initial.x, initial.alpha]), model, controller, estimate)
-    return dataclasses.replace(initial, beta=float(s[4]), x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
+    v = np.array([initial.x, initial.alpha])
+    if estimate == model:
+        beta = float(equilibrium_state(v, model, controller, estimate)[4])
+    else:
+        # under a mismatched controller the rest point of v = (x, alpha) lies elsewhere
+        # (equilibria.equilibrium_alpha); the run starts at alpha at rest with the attitude
+        # loop settled (beta = beta_d, u2 = 0), and the rod moves towards that rest point
+        from .control_laws import controller_vector
+        from .equilibria import _beta_d_function, check_attainable
+
+        check_attainable(initial.alpha, model, "initial.alpha")
+        s = np.array([initial.x, 0.0, initial.alpha, 0.0, 0.0, 0.0, 0.0])
+        beta = float(_beta_d_function()(s, v, model.vector(), controller_vector(controller, estimate)))
+    return dataclasses.replace(initial, beta=beta, x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
 
 
 def parse_set(assignment: str) -> tuple[list[str], Any]:

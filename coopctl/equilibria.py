@@ -302,48 +302,53 @@ def steady_reference_intervals(PM: np.ndarray, PK: np.ndarray, ctrl: ControllerP
     return out
 
 
-@functools.lru_cache(maxsize=8)
-def _mapped_rest(n: int) -> tuple[ca.Function, ca.Function, ca.Function]:
-    from .constraints import margin_function
+@functools.lru_cache(maxsize=1)
+def rest_batch_function() -> ca.Function:
+    """``(alpha, z, v, pm, pc, pk) -> (alpha_dd, d/dv_alpha, d/dz, thrust_ratio, margins[8])`` at rest.
+
+    One point of :func:`rest_function` with its constraint margins; compiled
+    into the native library (``coop_rest_batch`` evaluates it over arrays).
+    """
+    from .constraints import N_PK, margin_function
 
     y = symbols()
     alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
-    from .constraints import N_PK
-
     pk = ca.SX.sym("pk", N_PK)
     acc, dacc, ratio, s_rest = rest_function()(alpha, z, y.v, y.pm, y.pc)
     g = margin_function()(s_rest, y.v, y.pm, y.pc, pk)
     dz = _rest_integral_function()(alpha, z, y.v, y.pm, y.pc)
-    full = ca.Function("rest_full", [alpha, z, y.v, y.pm, y.pc, pk], [acc, dacc, dz, ratio, g])
-    return full.map(n, "serial"), None, None
+    outs = ca.cse([acc, dacc, dz, ratio, g])
+    return ca.Function("coop_rest", [alpha, z, y.v, y.pm, y.pc, pk], outs)
+
+
+def _eval_rest(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray, pc: np.ndarray,
+               PK: np.ndarray) -> tuple[np.ndarray, ...]:
+    from .integrator import rest_batch
+
+    return rest_batch(alphas, Z, V, PM, pc, PK)
 
 
 def _rest_references(alphas: np.ndarray, PM: np.ndarray, PK: np.ndarray, pc: np.ndarray,
                      ctrl: ControllerParams) -> tuple[np.ndarray, np.ndarray]:
     """Reference v_alpha making each alpha a rest point of plant PM[i], and whether it is admissible."""
     n = alphas.size
-    f = _mapped_rest(n)[0]
     V = np.vstack([np.zeros(n), alphas])
     Z = np.zeros(n)
     integral = ctrl.k_i > 0
     for _ in range(8):
-        acc, dacc, dz, _, _ = f(alphas, Z, V, PM.T, pc, PK.T)
-        acc = np.asarray(acc).ravel()
+        acc, dacc, dz, _, _ = _eval_rest(alphas, Z, V, PM, pc, PK)
         if np.all(np.abs(acc) < 1e-13):
             break
         if integral:
-            dz = np.asarray(dz).ravel()
             Z = Z - acc / np.where(dz == 0, 1.0, dz)
         else:
-            dacc = np.asarray(dacc).ravel()
             V[1] = V[1] - acc / np.where(dacc == 0, 1.0, dacc)
-    acc, _, _, ratio, g = f(alphas, Z, V, PM.T, pc, PK.T)
-    ratio = np.asarray(ratio).ravel()
-    ok = (np.abs(np.asarray(acc).ravel()) < 1e-9) & np.isfinite(V[1])
+    acc, _, _, ratio, g = _eval_rest(alphas, Z, V, PM, pc, PK)
+    ok = (np.abs(acc) < 1e-9) & np.isfinite(V[1])
     ok &= (ratio >= -1e-12) & (ratio <= 1.0 + 1e-12) & (alphas > 0) & (alphas < math.pi)
     if integral:
         ok &= np.abs(ctrl.k_i * Z) <= ctrl.integral_limit
-    ok &= np.all(np.asarray(g) >= 0.0, axis=0)
+    ok &= np.all(g >= 0.0, axis=1)
     return V[1], ok
 
 

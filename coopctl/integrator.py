@@ -251,6 +251,25 @@ int coop_ensemble(const double* S0, const double* v, const double* PM, const dou
   return -1;
 }
 
+static __thread casadi_real coop_w5[COOP_SZ_W5];
+static __thread casadi_int coop_iw5[COOP_SZ_IW5 + 1];
+
+/* The rest-point residual and margins (coop_rest) at n points: alpha[i], z[i],
+   V[2i..], PM row i, PK row i, the controller pc shared; outputs by point. */
+void coop_rest_batch(int n, const double* alpha, const double* z, const double* V, const double* PM,
+                     const double* pc, const double* PK, double* acc, double* dacc, double* dz,
+                     double* ratio, double* G) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  int i;
+  for (i = 0; i < n; ++i) {
+    arg[0] = alpha + i; arg[1] = z + i; arg[2] = V + 2 * (size_t)i; arg[3] = PM + (size_t)i * COOP_NPM;
+    arg[4] = pc; arg[5] = PK + (size_t)i * COOP_NPK;
+    res[0] = acc + i; res[1] = dacc + i; res[2] = dz + i; res[3] = ratio + i; res[4] = G + (size_t)i * COOP_NG;
+    coop_rest(arg, res, coop_iw5, coop_w5, 0);
+  }
+}
+
 static __thread casadi_real coop_w4[COOP_SZ_W4];
 static __thread casadi_int coop_iw4[COOP_SZ_IW4 + 1];
 
@@ -319,16 +338,20 @@ def _cache_dir() -> Path:
 
 
 def _generate_source() -> str:
+    from .equilibria import rest_batch_function
+
     fun = step_function()
     ctrl, _ = sampled_functions()
     pstep = plant_step_function()
     lin = linearization_function()
+    rest = rest_batch_function()
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
         cg.add(fun)
         cg.add(ctrl)
         cg.add(pstep)
         cg.add(lin)
+        cg.add(rest)
         cwd = os.getcwd()
         os.chdir(tmp)
         try:
@@ -345,8 +368,9 @@ def _generate_source() -> str:
                f"#define COOP_SZ_W2 {max(ctrl.sz_w(), 1)}\n#define COOP_SZ_IW2 {ctrl.sz_iw()}\n"
                f"#define COOP_SZ_W3 {max(pstep.sz_w(), 1)}\n#define COOP_SZ_IW3 {pstep.sz_iw()}\n"
                f"#define COOP_SZ_W4 {max(lin.sz_w(), 1)}\n#define COOP_SZ_IW4 {lin.sz_iw()}\n"
-               f"#define COOP_SZ_ARG_MAX {max(ctrl.sz_arg(), pstep.sz_arg(), lin.sz_arg(), 8)}\n"
-               f"#define COOP_SZ_RES_MAX {max(ctrl.sz_res(), pstep.sz_res(), lin.sz_res(), 8)}\n")
+               f"#define COOP_SZ_W5 {max(rest.sz_w(), 1)}\n#define COOP_SZ_IW5 {rest.sz_iw()}\n"
+               f"#define COOP_SZ_ARG_MAX {max(ctrl.sz_arg(), pstep.sz_arg(), lin.sz_arg(), rest.sz_arg(), 8)}\n"
+               f"#define COOP_SZ_RES_MAX {max(ctrl.sz_res(), pstep.sz_res(), lin.sz_res(), rest.sz_res(), 8)}\n")
     return source + "\n" + defines + _DRIVER
 
 
@@ -382,6 +406,7 @@ class _Native:
     sampled: object
     linearize: object
     ensemble: object
+    rest: object
 
 
 @functools.lru_cache(maxsize=1)
@@ -407,7 +432,10 @@ def _native() -> _Native | None:
     ens = lib.coop_ensemble
     ens.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int]
     ens.restype = ctypes.c_int
-    return _Native(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens)
+    rest = lib.coop_rest_batch
+    rest.argtypes = [ctypes.c_int] + [dp] * 11
+    rest.restype = None
+    return _Native(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest)
 
 
 def compiled_backend() -> str:
@@ -423,6 +451,48 @@ def warm_up() -> float:
     _native()
     step_function()
     return time.perf_counter() - t0
+
+
+def rest_batch(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray, pc: np.ndarray,
+               PK: np.ndarray) -> tuple[np.ndarray, ...]:
+    """:func:`coopctl.equilibria.rest_batch_function` at n points, compiled (CasADi's VM without a compiler).
+
+    Parameters
+    ----------
+    alphas, Z
+        Rest inclinations [rad] and integral states, shape (n,).
+    V
+        Applied references, shape (2, n).
+    PM, PK
+        Plant and constraint vectors per point, shapes (n, 15) and (n, 13).
+    pc
+        Controller vector, shape (14,).
+
+    Returns
+    -------
+    acc, dacc, dz, ratio, G
+        alpha_dd [rad/s^2], its derivatives by v_alpha and z, the thrust ratio (each (n,)) and the
+        margins, shape (n, 8).
+    """
+    n = alphas.size
+    native = _native()
+    if native is None:
+        from .equilibria import rest_batch_function
+
+        out = rest_batch_function().map(n)(alphas, Z, V, PM.T, pc, PK.T)
+        acc, dacc, dz, ratio, g = (np.asarray(o) for o in out)
+        return acc.ravel(), dacc.ravel(), dz.ravel(), ratio.ravel(), g.T
+    a = np.ascontiguousarray(alphas, dtype=float)
+    z = np.ascontiguousarray(Z, dtype=float)
+    v = np.ascontiguousarray(np.asarray(V, dtype=float).T)
+    pm = np.ascontiguousarray(PM, dtype=float)
+    pk = np.ascontiguousarray(PK, dtype=float)
+    pcv = np.ascontiguousarray(pc, dtype=float)
+    acc, dacc, dz, ratio = (np.empty(n) for _ in range(4))
+    G = np.empty((n, N_CONSTRAINTS))
+    native.rest(n, _ptr(a), _ptr(z), _ptr(v), _ptr(pm), _ptr(pcv), _ptr(pk), _ptr(acc), _ptr(dacc), _ptr(dz),
+                _ptr(ratio), _ptr(G))
+    return acc, dacc, dz, ratio, G
 
 
 @dataclass

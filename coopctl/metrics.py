@@ -128,7 +128,8 @@ def compute_metrics(traj) -> dict[str, Any]:
     }
     if exp.uncertainty is not None:
         m.update({
-            "robust_target": [float(target[0]), float(target[1])],
+            "robust_target_x": float(target[0]),
+            "robust_target_alpha": float(target[1]),
             "settled_on_robust_target": on_target and at_rest,
             "scenarios": exp.uncertainty.count(),
             "scenario_steps": int(traj.scenario_steps),

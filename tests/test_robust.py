@@ -325,7 +325,7 @@ def _assert_robust_success(traj, m):
     assert margins.min() >= 0.0
     assert true_plant_checks(traj) >= -1e-9
     assert not m["fell"] and not m["violated"]
-    assert m["settled_on_robust_target"], (traj.applied[-1], m["robust_target"])
+    assert m["settled_on_robust_target"], (traj.applied[-1], m["robust_target_alpha"])
     assert abs(m["final_x"] - 0.5) < 1e-3
 
 
