@@ -29,6 +29,24 @@ def _progress_bar(desc: str):
     return bar, update
 
 
+def _warn_unstable_sampling(exp) -> None:
+    """One warning line when the sampled controller is linearly unstable; the run still goes on."""
+    from .analysis import sampled_loop_check
+
+    check = sampled_loop_check(exp)
+    if check is None or check["stable"]:
+        return
+    lim = check["max_stable_sample_time_s"]
+
+    def ms(t: float | None) -> str:
+        return "none" if t is None else f"{1e3 * t:.3g} ms"
+
+    print(f"coopctl: warning: the sampled loop is linearly unstable ({check['loop']}, spectral radius "
+          f"{check['spectral_radius']:.3g} at controller_sample_time = {ms(check['sample_time_s'])} with "
+          f"{check['delay_samples']} samples of delay); largest stable sample time {ms(lim['no_delay'])} "
+          f"without delay, {ms(lim['one_sample_delay'])} with one sample of delay", file=sys.stderr)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from governors import GovernorError
 
@@ -37,6 +55,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .simulation import simulate
 
     exp = load_experiment(args.experiment, args.set or ())
+    _warn_unstable_sampling(exp)
     bar, update = _progress_bar(exp.title or str(args.experiment))
     try:
         traj = simulate(exp, progress=update)
@@ -61,6 +80,16 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
           f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "
           f"linearized {r['small_gain_holds_linearized']}, bound {r['small_gain_holds_bound']}")
+    lim, dm = r["max_stable_sample_time_s"], r["delay_margin_s"]
+
+    def ms(t: float | None) -> str:
+        return "null" if t is None else f"{1e3 * t:.3g} ms"
+
+    cl = r["sampled"]["closed_loop"]
+    here = ("continuous controller" if cl["stable"] is None else
+            f"at the experiment's sampling: spectral radius {cl['spectral_radius']:.4g}, stable {cl['stable']}")
+    print(f"sampled loop: largest stable sample time {ms(lim['no_delay'])} ({ms(lim['one_sample_delay'])} with one "
+          f"sample of delay), delay margin inner {ms(dm['inner'])}, outer {ms(dm['outer'])}; {here}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Writing a run's results: metrics.json, trajectory.csv, config.toml and a figure."""
+"""Writing a run's results (metrics.json, trajectory.csv, config.toml, a figure) and an analysis's."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from .metrics import compute_metrics
 from .model import II
 from .simulation import SIGNAL_NAMES, signals_at
 
-__all__ = ["write_run", "write_analysis", "json_safe", "TRAJECTORY_COLUMNS"]
+__all__ = ["write_run", "write_analysis", "write_sampled_map", "sampled_loop_stable", "json_safe",
+           "TRAJECTORY_COLUMNS", "SAMPLED_MAP_COLUMNS"]
 
 TRAJECTORY_COLUMNS = ("t", "x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "x_applied",
                       "alpha_applied", "u1", "u2", "u3", "alpha_integral")
@@ -49,6 +50,7 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     exp = traj.experiment
     metrics = compute_metrics(traj)
+    metrics["sampled_loop_stable"] = sampled_loop_stable(exp)
     (out / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2) + "\n")
     (out / "config.toml").write_text(dump_experiment(exp))
     stride = int(round(exp.simulation.output_step / exp.fine_step))
@@ -63,8 +65,136 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     return metrics
 
 
+def sampled_loop_stable(exp) -> bool | None:
+    """``sampled_loop_stable`` of metrics.json: the sampled loop's linear verdict, ``None`` if continuous.
+
+    See :func:`coopctl.analysis.sampled_loop_check`.
+    """
+    from .analysis import sampled_loop_check
+
+    try:
+        check = sampled_loop_check(exp, limits=False)
+    except (FloatingPointError, np.linalg.LinAlgError):
+        # no linearization there: the run's own metrics still get written
+        return None
+    return None if check is None else check["stable"]
+
+
+SAMPLED_MAP_COLUMNS = ("sample_time_s", "delay_samples", "delay_s", "spectral_radius", "stable")
+SAMPLED_MAP_DELAYS = np.arange(0, 9)
+"""Delays [samples] of the sampled-stability map."""
+
+
+def _sampled_map_grid(report: dict[str, Any], loop) -> np.ndarray:
+    """Sample times [s] of the map: up to twice the no-delay limit, and past the experiment's own."""
+    limit = report["max_stable_sample_time_s"]["no_delay"]
+    if limit is None:
+        # no limit (unstable or stable everywhere): span a few fastest time constants
+        limit = 2.0 / float(np.max(np.abs(np.linalg.eigvals(loop.continuous))))
+    hi = 2.0 * limit
+    ts = report["sampled"]["sample_time_s"]
+    if ts is not None:
+        hi = max(hi, 1.25 * ts)
+    return np.linspace(hi / 120, hi, 120)
+
+
+def write_sampled_map(exp, report: dict[str, Any], out: str | Path, figure: bool = True) -> np.ndarray:
+    """Write ``sampled_stability.csv`` (and ``.png``): the closed loop's spectral radius over (T, delay).
+
+    Parameters
+    ----------
+    exp
+        The experiment (its operating point and controller model).
+    report
+        Its :func:`coopctl.analysis.analyze` report (the limits and the experiment's point).
+    out
+        Output folder.
+
+    Returns
+    -------
+    np.ndarray
+        The table, shape (n, 5), columns :data:`SAMPLED_MAP_COLUMNS`.
+    """
+    from .analysis import sampled_loops, sampled_stability_map
+
+    out = Path(out)
+    loop = sampled_loops(exp.reference.vector(), exp.model, exp.controller, exp.controller_estimate)["closed_loop"]
+    T = _sampled_map_grid(report, loop)
+    rho = sampled_stability_map(loop, T, SAMPLED_MAP_DELAYS)
+    TT, DD = np.meshgrid(T, SAMPLED_MAP_DELAYS)
+    table = np.column_stack([TT.ravel(), DD.ravel(), (TT * DD).ravel(), rho.ravel(), (rho < 1).ravel()])
+    np.savetxt(out / "sampled_stability.csv", table, delimiter=",", header=",".join(SAMPLED_MAP_COLUMNS),
+               comments="", fmt=["%.6g", "%d", "%.6g", "%.8g", "%d"])
+    if figure:
+        from .plotting import save_figure
+
+        save_figure(_plot_sampled_map(T, rho, _row_limits(loop, T, rho), report, exp), out / "sampled_stability")
+    return table
+
+
+def _row_limits(loop, T: np.ndarray, rho: np.ndarray) -> list[tuple[float, int]]:
+    """Per delay row, the first unstable sample time [s], bisected between the map's cells."""
+    out = []
+    for i, d in enumerate(SAMPLED_MAP_DELAYS):
+        bad = np.flatnonzero(rho[i] >= 1.0)
+        if bad.size == 0 or bad[0] == 0:
+            continue
+        lo, hi = float(T[bad[0] - 1]), float(T[bad[0]])
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if loop.spectral_radius(mid, int(d)) < 1.0 else (lo, mid)
+        out.append((0.5 * (lo + hi), int(d)))
+    return out
+
+
+def _plot_sampled_map(T: np.ndarray, rho: np.ndarray, limits: list[tuple[float, int]], report: dict[str, Any],
+                      exp):
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    from .plotting import plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ms = 1e3 * T
+    # the slow rod modes keep a stable loop's spectral radius within 1e-3 of 1, so colour
+    # the verdict, and the growth per sample where unstable
+    levels = [0.0, 1.0, 1.05, 1.2, 1.5, 2.0, max(3.0, 1.01 * float(np.max(rho)))]
+    cmap = ListedColormap(["#cfe3f0", "#fddbc7", "#f4a582", "#d6604d", "#b2182b", "#67001f"])
+    mesh = ax.pcolormesh(ms, SAMPLED_MAP_DELAYS, rho, shading="nearest", cmap=cmap,
+                         norm=BoundaryNorm(levels, cmap.N))
+    cb = fig.colorbar(mesh, ax=ax, ticks=[0.5 * (a + b) for a, b in zip(levels[:-1], levels[1:], strict=True)],
+                      label="spectral radius")
+    cb.ax.set_yticklabels(["< 1 (stable)", "1-1.05", "1.05-1.2", "1.2-1.5", "1.5-2", "> 2"], fontsize=7)
+    if limits:
+        ax.plot([1e3 * t for t, _ in limits], [d for _, d in limits], "k|", ms=14, mew=2,
+                label="first unstable T per delay")
+    dm = report["delay_margin_s"]["inner"]
+    if dm is not None:
+        # a ZOH acts roughly as half a sample of delay: (d + 1/2) T = delay margin
+        d = np.linspace(0, SAMPLED_MAP_DELAYS[-1], 200)
+        ax.plot(1e3 * dm / (d + 0.5), d, "k--", lw=1,
+                label=f"(d + 1/2) T = inner delay margin {1e3 * dm:.3g} ms")
+    ts = report["sampled"]["sample_time_s"]
+    if ts is not None:
+        ax.plot(1e3 * ts, report["sampled"]["delay_samples"], "*", color="gold", ms=15, mec="k",
+                label=f"experiment: T = {1e3 * ts:.3g} ms, {report['sampled']['delay_samples']} samples of delay")
+    lim = report["max_stable_sample_time_s"]
+    head = "linearized closed loop, ZOH, delay in whole samples"
+    if lim["no_delay"] is not None:
+        one = lim["one_sample_delay"]
+        head += (f"\nlargest stable T: {1e3 * lim['no_delay']:.3g} ms without delay"
+                 + (f", {1e3 * one:.3g} ms with one sample" if one is not None else ""))
+    ax.set_xlim(0, ms[-1] + 0.5 * (ms[1] - ms[0]))
+    ax.set_ylim(-0.5, SAMPLED_MAP_DELAYS[-1] + 0.5)
+    ax.set_xlabel("controller sample time T [ms]")
+    ax.set_ylabel("actuator delay d [samples]")
+    ax.set_title((exp.title + "\n" if exp.title else "") + head, fontsize=8)
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
+    fig.tight_layout()
+    return fig
+
+
 def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
-    """Write analysis.json, config.toml and the gain-map figure of an experiment into ``out``."""
+    """Write analysis.json, config.toml, the gain-map figure and the sampled-stability map into ``out``."""
     from .analysis import analyze, gain_sweep, gamma_out_linearized
     from .plotting import plot_gain_map, save_figure
 
@@ -79,6 +209,7 @@ def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
                             "fraction_small_gain_holds_linearized": fraction}
     (out / "analysis.json").write_text(json.dumps(json_safe(report), indent=2) + "\n")
     (out / "config.toml").write_text(dump_experiment(exp))
+    write_sampled_map(exp, report, out, figure)
     if figure:
         g_out = gamma_out_linearized(exp.reference.vector(), exp.model, exp.controller)
         fig = plot_gain_map(k_p, k_v, sweep, g_out, (exp.controller.k_pbeta, exp.controller.k_vbeta),
