@@ -195,8 +195,11 @@ def _outer_functions() -> tuple[ca.Function, ca.Function]:
     x_dd, a_dd, _ = accelerations(s0, force_x0, torque, u20, y.pm)
     zdot_open = ca.vertcat(z[1], x_dd, z[3], a_dd, rhs[II])
     zdot_open = ca.substitute(zdot_open, b_err, 0)
-    lin_ft = ca.Function("outer_ft", [z, torque, y.v, y.pm, y.pc],
-                         [ca.jacobian(zdot_open, z), ca.jacobian(zdot_open, torque), ca.jacobian(f_t0, z)])
+    # linearize the open loop where the closed loop sits: at the torque the controller
+    # applies there (with torque = 0 instead, M(alpha)^-1 times the unbalanced gravity
+    # torque would leak into d zdot / d alpha)
+    jac_z, jac_torque = (ca.substitute(ca.jacobian(zdot_open, arg), torque, f_t0) for arg in (z, torque))
+    lin_ft = ca.Function("outer_ft", [z, torque, y.v, y.pm, y.pc], [jac_z, jac_torque, ca.jacobian(f_t0, z)])
     return lin_beta, lin_ft
 
 
@@ -345,10 +348,8 @@ class SampledLoop:
 
         One ``scipy.linalg.expm`` of ``[[A, B], [0, 0]] T``.
         """
-        n, m = self.B.shape
-        M = np.zeros((n + m, n + m))
-        M[:n, :n], M[:n, n:] = self.A, self.B
-        E = expm(M * sample_time)
+        n = self.A.shape[0]
+        E = _augmented_expm(self, sample_time)
         return E[:n, :n], E[:n, n:]
 
     def closed_loop_matrix(self, sample_time: float, delay_samples: int = 0,
@@ -471,8 +472,8 @@ def sampled_loops(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
 
 MAX_SEARCH_SAMPLE_TIME = 1.0
 """[s]: the sample-time search stops here."""
-SEARCH_RATIO = 1.01
-"""Ratio between successive sample times of the upward search."""
+SEARCH_STEPS_PER_OCTAVE = 100
+"""Resolution of the upward search: between 1/200 and 1/100 of the sample time."""
 MAX_DELAY_SAMPLES = 64
 """Largest delay [samples] tried by :func:`unstable_delay_samples`."""
 
@@ -481,12 +482,13 @@ def max_stable_sample_time(loop: SampledLoop, delay_samples: int = 0, rtol: floa
                                                                                                     str | None]:
     """The first sample time [s] at which the sampled loop becomes unstable, searching up from 0.
 
-    Stability need not be monotone in the sample time: the search climbs a
-    geometric grid (ratio :data:`SEARCH_RATIO`) from a thousandth of the
-    fastest closed-loop time constant and stops at the first unstable
-    point, then bisects between it and the last stable one to ``rtol``.
-    A window of instability narrower than 1 % of the sample time could be
-    stepped over.
+    Stability need not be monotone in the sample time, so the search climbs
+    from ``h = 0.01 / max|eig(A + B K)|`` in steps of ``h`` up to ``200 h``,
+    then octave by octave in steps that double with each octave (between
+    1/200 and 1/100 of the sample time), stops at the first unstable point
+    and bisects between it and the last stable one to ``rtol``.  A window of
+    instability narrower than the step could be stepped over.  On this grid
+    the ZOH needs no new exponential: ``expm(M k h) = expm(M h)^k``.
 
     Parameters
     ----------
@@ -494,6 +496,8 @@ def max_stable_sample_time(loop: SampledLoop, delay_samples: int = 0, rtol: floa
         From :func:`sampled_loops`.
     delay_samples
         Actuator delay, in whole samples (so the delay in seconds scales with the sample time).
+    rtol
+        Relative tolerance of the bisection.
 
     Returns
     -------
@@ -504,21 +508,35 @@ def max_stable_sample_time(loop: SampledLoop, delay_samples: int = 0, rtol: floa
     ev = np.linalg.eigvals(loop.continuous)
     if np.any(ev.real >= 0):
         return None, "the continuous closed loop is already unstable: no sample time is stable"
-    ts = 1e-3 / float(np.max(np.abs(ev)))
-    stable_at = None
-    while ts <= MAX_SEARCH_SAMPLE_TIME:
-        if loop.spectral_radius(ts, delay_samples) >= 1.0:
+    n = loop.A.shape[0]
+    h = 0.01 / float(np.max(np.abs(ev)))
+    step = _augmented_expm(loop, h)
+    E = np.eye(step.shape[0])
+    T, stable_at, k, size = 0.0, 0.0, 0, h
+    while T < MAX_SEARCH_SAMPLE_TIME:
+        E, T, k = E @ step, T + size, k + 1
+        if loop.spectral_radius(T, delay_samples, (E[:n, :n], E[:n, n:])) >= 1.0:
             break
-        stable_at, ts = ts, ts * SEARCH_RATIO
+        stable_at = T
+        if k >= 2 * SEARCH_STEPS_PER_OCTAVE and k % SEARCH_STEPS_PER_OCTAVE == 0:
+            # one octave done: double the step (expm(2 M h) = expm(M h)^2)
+            step, size = step @ step, 2 * size
     else:
         return None, f"stable at every sample time tried up to {MAX_SEARCH_SAMPLE_TIME:g} s"
-    if stable_at is None:
+    if stable_at == 0.0:
         return None, "unstable even at the smallest sample time tried"
-    lo, hi = stable_at, ts
+    lo, hi = stable_at, T
     while hi - lo > rtol * lo:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if loop.spectral_radius(mid, delay_samples) < 1.0 else (lo, mid)
     return 0.5 * (lo + hi), None
+
+
+def _augmented_expm(loop: SampledLoop, sample_time: float) -> np.ndarray:
+    n, m = loop.B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = loop.A, loop.B
+    return expm(M * sample_time)
 
 
 def unstable_delay_samples(loop: SampledLoop, sample_time: float,
