@@ -659,7 +659,7 @@ def sampled_loop_check(exp: Experiment, limits: bool = True) -> dict[str, Any] |
     try:
         loops = sampled_loops(exp.reference.vector(), exp.model, exp.controller, exp.controller_estimate)
         name = "closed_loop"
-    except ConfigError:
+    except (ConfigError, np.linalg.LinAlgError):
         # the inner loop's matrices do not depend on where it is linearized
         lo, hi = attainable_interval(exp.model)
         loops = sampled_loops(np.array([exp.reference.x, 0.5 * (lo + hi)]), exp.model, exp.controller)

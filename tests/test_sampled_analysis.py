@@ -23,6 +23,7 @@ from coopctl.analysis import (
     loop_transfer_functions,
     max_stable_sample_time,
     sampled_analysis,
+    sampled_loop_check,
     sampled_loops,
 )
 from coopctl.cli import main
@@ -231,28 +232,44 @@ def test_analyze_writes_the_map(tmp_path):
     assert stable_T.max() < report["max_stable_sample_time_s"]["no_delay"] < no_delay[no_delay[:, 4] == 0, 0].min()
 
 
-def test_controller_model_moves_equilibrium_and_outer_gain():
-    """With a heavier plant than the controller believes, alpha settles where
-    k_palpha (alpha_a - alpha) = (M_a - M_a_hat) L g cos(alpha), and the outer loop's
-    DC gain uses the controller's M_a_hat in its gravity compensation."""
-    heavy = {"m_a": 0.12, "m_b": 0.036, "m_s": 1.2}
-    exp = parse_experiment({"model": heavy, "controller_model": {"m_a": 0.1, "m_b": 0.03, "m_s": 1.0}})
-    plant, believed = exp.model, exp.controller_model
-    L, g, k_p = plant.L, plant.g, exp.controller.k_palpha
+@pytest.mark.parametrize(("plant", "side"), [
+    ({"m_a": 0.12, "m_b": 0.036, "m_s": 1.2}, +1),  # heavier than believed: alpha sits above alpha_a
+    ({"m_a": 0.08, "m_b": 0.024, "m_s": 0.8, "T_max": 0.85}, -1),  # lighter (study 4's case): below
+])
+def test_controller_model_moves_equilibrium_and_outer_gain(plant, side):
+    """With a plant other than the controller believes, alpha settles where
+    k_palpha (alpha_a - alpha) = (M_a - M_a_hat) L g cos(alpha) (feedforward law, unsaturated),
+    and the outer loop's DC gain uses the controller's M_a_hat in its gravity compensation."""
+    believed_masses = {"m_a": 0.1, "m_b": 0.03, "m_s": 1.0, "T_max": plant.get("T_max", 5.0)}
+    exp = parse_experiment({"model": plant, "controller_model": believed_masses})
+    true, believed = exp.model, exp.controller_model
+    L, g, k_p = true.L, true.g, exp.controller.k_palpha
     alpha_a = exp.reference.alpha
-    alpha = brentq(lambda a: k_p * (alpha_a - a) - (plant.M_a - believed.M_a) * L * g * math.cos(a), 2.0, 2.6)
+    alpha = brentq(lambda a: k_p * (alpha_a - a) - (true.M_a - believed.M_a) * L * g * math.cos(a), 1.9, 2.7)
     r = analyze(exp)
     assert r["equilibrium"]["alpha"] == pytest.approx(alpha, abs=1e-9)
-    assert r["equilibrium"]["alpha"] - alpha_a > 0.02  # heavier plant, alpha > pi/2: it sits above alpha_a
+    assert side * (r["equilibrium"]["alpha"] - alpha_a) > 0.05
     # outer loop broken at the rod torque: at DC the rod gives d alpha = -d torque / (M_a L g sin alpha)
     # and the controller feeds back d torque = -(k_palpha + M_a_hat L g sin alpha) d alpha
-    dc = -(k_p + believed.M_a * L * g * math.sin(alpha)) / (plant.M_a * L * g * math.sin(alpha))
-    L_out = loop_transfer_functions(exp.reference.vector(), plant, exp.controller, believed)["outer_f_t"]
+    dc = -(k_p + believed.M_a * L * g * math.sin(alpha)) / (true.M_a * L * g * math.sin(alpha))
+    L_out = loop_transfer_functions(exp.reference.vector(), true, exp.controller, believed)["outer_f_t"]
     assert float(np.real(L_out.dcgain())) == pytest.approx(dc, rel=1e-6)
     assert r["margins"]["outer_f_t"]["gain_margin"] == pytest.approx(1 / abs(dc), rel=1e-4)
-    # the controller that knew the heavy plant would give a different gain margin
-    known = analyze(parse_experiment({"model": heavy}))
+    # a controller that knew the plant would have another equilibrium and gain margin
+    known = analyze(parse_experiment({"model": plant}))
+    assert known["equilibrium"]["alpha"] == pytest.approx(alpha_a, abs=1e-12)
     assert abs(known["margins"]["outer_f_t"]["gain_margin"] - 1 / abs(dc)) > 1e-3
+
+
+def test_run_check_falls_back_to_the_inner_loop():
+    """A governed run towards an unreachable reference: the inner loop (the same everywhere) decides."""
+    exp = parse_experiment({"model": {"T_max": 0.85}, "reference": {"alpha": 2.6},
+                            "disturbances": {"controller_sample_time": 0.001}})
+    check = sampled_loop_check(exp)
+    assert check["loop"] == "inner" and not check["stable"]
+    assert check["spectral_radius"] == pytest.approx(rho_inner(1e-3), rel=1e-6)
+    assert check["max_stable_sample_time_s"]["no_delay"] == pytest.approx(independent_limit(0), rel=1e-4)
+    assert sampled_loop_check(parse_experiment({})) is None
 
 
 def test_search_respects_a_loop_unstable_at_once():
