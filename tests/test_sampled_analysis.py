@@ -178,7 +178,7 @@ def _sampled_run(T: float, delay: int) -> np.ndarray:
         "governor": {"kind": "none"},
         "initial": {"x": float(s[0]), "alpha": float(s[2]), "beta": float(s[4]) + 0.02},
         "disturbances": {"controller_sample_time": T, "actuator_delay": delay * T},
-        "simulation": {"step": T, "output_step": 10 * T, "duration": 400 * T},
+        "simulation": {"step": T, "output_step": 10 * T, "duration": 1000 * T},
     })
     assert exp.fine_step == pytest.approx(T)
     return simulate(exp).states[:, 5]
@@ -191,9 +191,9 @@ def test_simulator_agrees_with_the_limit(delay):
     limit = sampled_analysis(parse_experiment({}))["max_stable_sample_time_s"][key]
     for factor, settles in ((0.95, True), (1.05, False)):
         beta_dot = _sampled_run(factor * limit, delay)
-        # the sampled loop's fast mode alternates in sign from sample to sample; the slow
-        # (1 rad/s) attitude mode barely changes over one sample
-        jump = np.abs(np.diff(beta_dot))
+        # the sampled loop's fast mode alternates in sign from sample to sample; the second
+        # difference keeps it and removes the slow (1 rad/s) attitude mode
+        jump = np.abs(np.diff(beta_dot, 2))
         first, last = np.max(jump[:20]), np.max(jump[-100:])
         if settles:
             assert last < 1e-3 * first, (factor, first, last)
