@@ -242,6 +242,11 @@ class Experiment:
                             self.governor.prediction_step)
 
     @property
+    def robust(self) -> UncertaintyConfig | None:
+        """The ``[uncertainty]`` box the governor predicts over, or ``None`` (absent or ``enabled = false``)."""
+        return self.uncertainty if self.uncertainty is not None and self.uncertainty.enabled else None
+
+    @property
     def fine_step(self) -> float:
         """The plant's integrator step [s]: ``simulation.step``, or with a sampled controller the
         largest divisor of its sample time not above ``simulation.step``."""

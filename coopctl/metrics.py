@@ -122,16 +122,16 @@ def compute_metrics(traj) -> dict[str, Any]:
         "min_margins": per,
         "fine_step_s": float(t[1] - t[0]) if len(t) > 1 else None,
         "governor": exp.governor.kind,
-        "success": bool((on_target and at_rest if exp.uncertainty is not None else settled)
+        "success": bool((on_target and at_rest if exp.robust is not None else settled)
                         and max_violation == 0.0 and not fell and not (min_margin is not None and min_margin < 0.0)),
         "wall_s": traj.wall_s,
     }
-    if exp.uncertainty is not None:
+    if exp.robust is not None:
         m.update({
             "robust_target_x": float(target[0]),
             "robust_target_alpha": float(target[1]),
             "settled_on_robust_target": on_target and at_rest,
-            "scenarios": exp.uncertainty.count(),
+            "scenarios": exp.robust.count(),
             "scenario_steps": int(traj.scenario_steps),
         })
     if exp.governor.kind != "none":

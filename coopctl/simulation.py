@@ -137,22 +137,23 @@ def build_context(exp: Experiment):
     cset = ConstraintSet.build(exp.constraints, pred).tightened(delta)
     estimate = exp.controller_estimate
     scenarios: tuple = ()
-    if exp.uncertainty is not None:
+    unc = exp.robust
+    if unc is not None:
         scenarios = tuple((m, ConstraintSet.build(exp.constraints, m).tightened(delta))
-                          for m in scenario_models(exp.uncertainty, pred))
-        inset = exp.uncertainty.inset
-        if exp.uncertainty.noise:
+                          for m in scenario_models(unc, pred))
+        inset = unc.inset
+        if unc.noise:
             from .robust import noise_tightening, tighten
 
             dn = noise_tightening(pred, exp.controller, estimate, cset, cset.steady_alpha,
-                                  dict(exp.uncertainty.noise), gov.prediction_step,
+                                  dict(unc.noise), gov.prediction_step,
                                   int(round(gov.horizon / gov.prediction_step)),
                                   noisy_controller=exp.disturbances.sampled)
             cset = tighten(cset, dn)
             scenarios = tuple((m, tighten(c, dn)) for m, c in scenarios)
     else:
         inset = gov.projection_inset
-    if scenarios or estimate != pred or exp.uncertainty is not None:
+    if scenarios or estimate != pred or unc is not None:
         sets = [(pred, cset), *scenarios]
         iv = steady_reference_intervals(np.array([m.vector() for m, _ in sets]),
                                         np.array([c.vector() for _, c in sets]), exp.controller, estimate)
@@ -266,7 +267,9 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         if progress is not None:
             progress(k / n_total)
     ctx = getattr(governor, "context", None)
-    target = ctx.project(r) if ctx is not None and exp.governor.kind != "none" else None
+    # the governor's own target: a governor that keeps v inside its repulsion zone says how far
+    target = (ctx.project(r, inset=float(getattr(governor, "target_inset", 0.0)))
+              if ctx is not None and exp.governor.kind != "none" else None)
     return Trajectory(t=np.arange(n_total + 1) * h, states=np.vstack(S), applied=np.vstack(V),
                       margins=np.vstack(G), desired=r, updates=updates, switch_margins=np.array(switch),
                       wall_s=time.perf_counter() - wall0, experiment=exp, target=target,

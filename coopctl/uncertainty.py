@@ -50,6 +50,8 @@ class UncertaintyConfig:
         ``{key: (lo, hi)}``: absolute intervals on ``[model]`` keys, in each key's unit.
     """
 
+    enabled: bool = param(True, "the governor predicts over the box; false keeps the box declared (e.g. for "
+                                "a study's plants) and runs the nominal governor")
     scenarios: str = param("vertices", "which points of the box the governor predicts with",
                            choices=SCENARIO_MODES)
     samples: int = param(0, "number of seeded uniform draws inside the box (scenarios 'samples', "
@@ -138,7 +140,7 @@ class UncertaintyConfig:
 
     def to_table(self) -> dict[str, Any]:
         """The section as plain TOML-able data."""
-        out = {"scenarios": self.scenarios, "samples": self.samples, "seed": self.seed,
+        out = {"enabled": self.enabled, "scenarios": self.scenarios, "samples": self.samples, "seed": self.seed,
                "max_scenarios": self.max_scenarios, "inset": self.inset,
                "model": {k: [lo, hi] for k, (lo, hi) in self.model.items()}}
         if self.disturbance_torque:
