@@ -267,9 +267,9 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         if progress is not None:
             progress(k / n_total)
     ctx = getattr(governor, "context", None)
-    # the governor's own target: a governor that keeps v inside its repulsion zone says how far
-    target = (ctx.project(r, inset=float(getattr(governor, "target_inset", 0.0)))
-              if ctx is not None and exp.governor.kind != "none" else None)
+    # the governor's own target (the ERG keeps v inside its repulsion zone)
+    target = (np.asarray(governor.target(r), float) if ctx is not None and exp.governor.kind != "none"
+              and hasattr(governor, "target") else None)
     return Trajectory(t=np.arange(n_total + 1) * h, states=np.vstack(S), applied=np.vstack(V),
                       margins=np.vstack(G), desired=r, updates=updates, switch_margins=np.array(switch),
                       wall_s=time.perf_counter() - wall0, experiment=exp, target=target,

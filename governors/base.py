@@ -167,6 +167,14 @@ class Governor(ABC):
     def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
         """New applied reference (shape (2,)) from time t [s], state s (7,) and desired r (2,)."""
 
+    def target(self, r: np.ndarray) -> np.ndarray:
+        """Where the governor leads the applied reference for the desired ``r``, shape (2,).
+
+        The projection of ``r`` on the (robust) steady-state admissible set; a
+        governor that keeps v further inside (the ERG's repulsion) overrides it.
+        """
+        return self.context.project(r)
+
     def timed_update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
         """:meth:`update`, with its wall time recorded in the info."""
         t0 = time.perf_counter()

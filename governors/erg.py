@@ -119,6 +119,10 @@ class ExplicitRG(Governor):
         """How far inside the steady-state admissible bounds a projected reference is placed [rad]."""
         return self.options.influence
 
+    def target(self, r: np.ndarray) -> np.ndarray:
+        """The projection of ``r`` inside the repulsion zone (``influence`` rad from the bounds), shape (2,)."""
+        return self._target(r)[0]
+
     def _target(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
         key = (float(r[0]), float(r[1]))
         if getattr(self, "_target_key", None) != key:  # the desired reference rarely changes

@@ -387,34 +387,36 @@ def test_geometric_bracket_removes_the_edge_stall(paper_dir):
 
 KEYS = ("m_a", "m_b", "m_s", "T_max", "I_b", "zeta_alpha")
 NOMINAL = ModelParams(T_max=0.85)
-MOVES: list[float] = []
+MOVES: dict[str, list[float]] = {}
+ROBUST_KINDS = ("bisection", "erg", "mpc")
 
 
 @st.composite
 def robust_cases(draw):
-    keys = draw(st.lists(st.sampled_from(KEYS), min_size=2, max_size=3, unique=True))
+    keys = draw(st.lists(st.sampled_from(KEYS), min_size=2, max_size=2, unique=True))
     box, plant = {}, {}
     for k in keys:
-        nom = getattr(NOMINAL, k) or 0.1
-        half = nom * draw(st.floats(0.05, 0.2))
+        half = getattr(NOMINAL, k) * draw(st.floats(0.05, 0.2))
         lo, hi = getattr(NOMINAL, k) - half, getattr(NOMINAL, k) + half
         box[k] = [lo, hi]
         plant[k] = draw(st.floats(lo, hi))
+    noise = draw(st.sampled_from([{}, {"alpha": 0.005}, {"x": 0.002, "alpha": 0.005, "beta": 0.005}]))
+    if noise:
+        noise = {k: v * draw(st.floats(0.2, 1.0)) for k, v in noise.items()}
     start = draw(st.floats(0.0, 1.0))
     reach = draw(st.floats(0.1, 1.5))
-    return box, plant, start, reach
+    seed = draw(st.integers(0, 2**16))
+    return box, plant, noise, start, reach, seed
 
 
-@settings(max_examples=20, deadline=None)
-@given(robust_cases())
-def test_property_robust_bisection_never_violates_on_the_true_plant(case):
-    """Random box (each half-width 5-20 % of the nominal value), random true plant inside, random
-    admissible start at rest, a desired alpha towards the far side of the robust set (possibly
-    beyond it).  Budget: 20 examples, about 1 s each on 2 cores (15 s runs, at most 8 scenarios)."""
-    box, plant, start, reach = case
+def _property_case(kind, case):
+    box, plant, noise, start, reach, seed = case
     data = {"nominal_model": {"T_max": 0.85}, "model": plant, "controller": {"thrust_law": "feedforward"},
-            "governor": {"kind": "bisection"}, "uncertainty": {"model": box},
-            "simulation": {"duration": 15.0}}
+            "governor": {"kind": kind}, "uncertainty": {"model": box, "noise": noise},
+            "simulation": {"duration": 10.0}}
+    if noise:
+        # the noise reaches the controller too: sampled at 0.25 ms (linearly stable, see the README)
+        data["disturbances"] = {"noise_bound": noise, "noise_seed": seed, "controller_sample_time": 0.00025}
     probe = parse_experiment({**data, "initial": {}})
     lo, hi = build_context(probe).constraints.admissible_reference_alpha()
     v0 = lo + start * (hi - lo)
@@ -422,27 +424,124 @@ def test_property_robust_bisection_never_violates_on_the_true_plant(case):
     r = float(np.clip(v0 + math.copysign(reach, far - v0), 0.0, math.pi))
     data["initial"] = {"alpha": v0, "at_equilibrium": True}
     data["reference"] = {"x": 0.3, "alpha": r}
-    try:
-        exp = parse_experiment(data)
-        traj = simulate(exp)
-    except Exception as exc:  # an inadmissible start is the only refusal allowed
-        from governors import GovernorError
+    return parse_experiment(data)
 
-        assume(not isinstance(exc, GovernorError))
-        raise
+
+@pytest.mark.parametrize("kind", ROBUST_KINDS)
+@settings(max_examples=20, deadline=None)
+@given(case=robust_cases())
+def test_property_robust_governors_never_violate_on_the_true_plant(kind, case):
+    """Random box (two keys, each half-width 5-20 % of the nominal value), a random true plant
+    inside, bounded noise (none, on alpha, or on x, alpha and beta, up to the study's bounds) read by
+    the governor and by a controller sampled at 0.25 ms, a random start at rest in the robust set and
+    a desired alpha towards its far side (possibly beyond it).  Judged on the true plant.  Budget:
+    20 examples per governor at about 0.3-1 s each on 2 cores (10 s runs, 4 scenarios)."""
+    from governors import GovernorError
+
+    exp = _property_case(kind, case)
+    try:
+        traj = simulate(exp)
+    except GovernorError:  # an inadmissible start is the only refusal allowed
+        assume(False)
     margins = np.vstack([traj.margins, traj.switch_margins])
     assert margins.min() >= 0.0
     assert true_plant_checks(traj) >= -1e-9
     m = compute_metrics(traj)
     assert not m["fell"] and not m["violated"]
-    MOVES.append(abs(traj.applied[-1, 1] - traj.applied[0, 1]))
+    MOVES.setdefault(kind, []).append(abs(traj.applied[-1, 1] - traj.applied[0, 1]))
 
 
-def test_property_examples_moved_the_reference():
-    """At least half of the property test's examples moved the reference by more than 0.1 rad."""
-    if not MOVES:
+@pytest.mark.parametrize("kind", ROBUST_KINDS)
+def test_property_examples_moved_the_reference(kind):
+    """At least half of each property test's examples moved the reference by more than 0.1 rad."""
+    if kind not in MOVES:
         pytest.skip("the property test did not run in this session")
-    assert np.mean(np.array(MOVES) > 0.1) >= 0.5, MOVES
+    assert np.mean(np.array(MOVES[kind]) > 0.1) >= 0.5, MOVES[kind]
+
+
+# --- part 2: bad input, ERG and MPC over the box, noise, rod torque ------------------------------
+
+@pytest.mark.parametrize("change, match", [
+    ({"uncertainty": {"noise": {"alpha": -0.1}}}, r"uncertainty\.noise\.alpha = -0\.1: out of range"),
+    ({"uncertainty": {"noise": {"gamma": 0.1}}}, r"unknown key uncertainty\.noise\.gamma"),
+    ({"uncertainty": {"noise": 0.1}}, r"uncertainty\.noise: expected a table"),
+    ({"disturbances": {"noise_bound": {"alpha": -0.01}}}, r"disturbances\.noise_bound\.alpha = -0\.01"),
+    ({"disturbances": {"noise_bound": {"theta": 0.01}}}, r"unknown key disturbances\.noise_bound\.theta"),
+    ({"disturbances": {"noise_bound": {"alpha": 0.01}, "noise_states": ["alpha"], "noise_std": [0.01]}},
+     r"disturbances\.noise_bound\.alpha: the state already has Gaussian noise"),
+    ({"uncertainty": {"disturbance_torque": [0.01, -0.01]}}, r"uncertainty\.disturbance_torque .*lo > hi"),
+    ({"uncertainty": {"disturbance_torque": [0.01]}}, r"uncertainty\.disturbance_torque: expected an interval"),
+    ({"uncertainty": {"model": {"rod_torque": [0, 1]}}}, r"uncertainty\.model\.rod_torque"),
+    ({"model": {"rod_torque": 0.01}}, r"model\.rod_torque: set the plant's rod torque with disturbances"),
+    ({"uncertainty": {"enabled": "yes"}}, r"uncertainty\.enabled: expected true or false"),
+])
+def test_bad_part2_input_is_named(change, match):
+    data = robust_file()
+    for section, table in change.items():
+        if section == "uncertainty":
+            data["uncertainty"] = {**data["uncertainty"], **table}
+        else:
+            data[section] = table
+    with pytest.raises(ConfigError, match=match):
+        parse_experiment(data)
+
+
+def test_lyapunov_erg_refuses_uncertainty():
+    data = robust_file(governor={"kind": "erg", "erg": {"dsm": "lyapunov"}})
+    with pytest.raises(ConfigError, match="does not support \\[uncertainty\\]"):
+        build_governor(parse_experiment(data))
+
+
+@pytest.mark.parametrize("kind", ["erg", "mpc"])
+def test_robust_erg_and_mpc_keep_the_rod_up_on_the_worst_plant(kind):
+    """The heavy, weak plant with the rod torque pushing it over: the nominal governor drops it or
+    breaks a bound, the robust one (same plant, box of the study) does not."""
+    plant = {**EXTREMES[0]}
+    extra = {"governor": {"kind": kind}, "disturbances": {"rod_torque": 0.01}}
+    data = robust_file(model=plant, **extra)
+    data["uncertainty"]["disturbance_torque"] = [-0.01, 0.01]
+    traj = simulate(parse_experiment(data))
+    _assert_robust_success(traj, compute_metrics(traj))
+    data["uncertainty"]["enabled"] = False
+    m = compute_metrics(simulate(parse_experiment(data)))
+    assert m["fell"] or m["constraint_violated"]
+
+
+def test_rod_torque_moves_the_rest_point_as_the_torque_balance_says():
+    """Feedforward law, controller model = plant, torque tau_d on the joint: at rest
+    k_palpha (v - alpha) + tau_d = 0, so alpha = v + tau_d / k_palpha (hand-derived)."""
+    data = {"model": {"T_max": 5.0}, "disturbances": {"rod_torque": 0.05}, "reference": {"alpha": 1.2},
+            "simulation": {"duration": 30.0}}
+    traj = simulate(parse_experiment(data))
+    assert abs(traj.states[-1, 2] - (1.2 + 0.05)) < 1e-4
+
+
+def test_uniform_noise_statistics_and_bounds():
+    """Uniform within +-bound: never outside, mean about 0, variance about bound^2 / 3."""
+    from coopctl.simulation import MeasurementNoise
+
+    exp = parse_experiment({"disturbances": {"noise_bound": {"alpha": 0.004, "x": 0.001}, "noise_seed": 3}})
+    d = MeasurementNoise(exp).draw(20000)
+    assert np.all(np.abs(d[:, 2]) <= 0.004) and np.all(np.abs(d[:, 0]) <= 0.001)
+    assert np.all(d[:, [1, 3, 4, 5, 6]] == 0)
+    assert abs(d[:, 2].mean()) < 3 * 0.004 / math.sqrt(3 * 20000)
+    assert abs(d[:, 2].var() / (0.004**2 / 3) - 1) < 0.05
+    assert np.array_equal(MeasurementNoise(exp).draw(5), MeasurementNoise(exp).draw(5))
+
+
+def test_noise_tightening_covers_the_direct_effect_on_f_t():
+    """The f_t tightening is at least the first-order direct effect of the alpha noise on f_t
+    worked by hand: (k_palpha + M_a L g |sin alpha|) b / (0.98 T_max L), at its smallest alpha."""
+    data = robust_file(disturbances={"controller_sample_time": 0.00025})
+    data["uncertainty"]["noise"] = {"alpha": 0.005}
+    exp = parse_experiment(data)
+    ctx = build_context(exp)
+    nominal = build_context(parse_experiment(robust_file(disturbances={"controller_sample_time": 0.00025})))
+    ratio = ctx.constraints.f_t_limit / nominal.constraints.f_t_limit
+    direct = 1.0 * 0.005 / (0.98 * 0.85 * L)  # k_palpha b at sin(alpha) -> 0, the least it can be
+    assert 1 - ratio >= direct
+    assert 1 - ratio < 0.1  # and not absurdly conservative
+    assert ctx.constraints.alpha_hi <= nominal.constraints.alpha_hi - 0.005
 
 
 def test_robust_update_cost_is_reported():
