@@ -111,6 +111,12 @@ class GovernorConfig:
     projection_inset: float = param(0.005, "how far inside the steady-state admissible set an unreachable "
                                            "desired reference is projected (without [uncertainty]; with it, "
                                            "uncertainty.inset)", unit="rad", ge=0, lt=0.5)
+    predict_sampled: bool = param(False, "predict the controller as sampled and its commands as delayed "
+                                         "(disturbances.controller_sample_time, actuator_delay), from the "
+                                         "actuator FIFO's current contents")
+    sampled_horizon: float = param(1.0, "with predict_sampled: the sampled part of each prediction, the rest "
+                                        "of the horizon continuous; 0 = the whole horizon sampled", unit="s",
+                                   ge=0)
     options: Mapping[str, Any] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
     prediction_model: ModelParams | None = None
 
@@ -236,6 +242,19 @@ class Experiment:
             if self.governor.kind != "none":
                 _check_multiple("governor.period", self.governor.period, "disturbances.controller_sample_time",
                                 self.disturbances.controller_sample_time)
+        gov = self.governor
+        if gov.predict_sampled:
+            if not self.disturbances.sampled:
+                raise ConfigError("governor.predict_sampled = true needs a sampled controller: set "
+                                  "disturbances.controller_sample_time > 0 s")
+            if gov.sampled_horizon > gov.horizon:
+                raise ConfigError(f"governor.sampled_horizon = {gov.sampled_horizon!r} s: out of range, allowed "
+                                  f"[0, governor.horizon = {gov.horizon!r}] s")
+            if gov.sampled_horizon > 0:
+                _check_multiple("governor.sampled_horizon", gov.sampled_horizon, "governor.prediction_step",
+                                gov.prediction_step)
+                _check_multiple("governor.sampled_horizon", gov.sampled_horizon,
+                                "disturbances.controller_sample_time", self.disturbances.controller_sample_time)
         if self.governor.kind != "none":
             _check_multiple("governor.period", self.governor.period, "simulation.step", self.simulation.step)
             _check_multiple("governor.period", self.governor.period, "governor.prediction_step",
@@ -276,7 +295,8 @@ class Experiment:
         gov = self.governor
         governor = {"kind": gov.kind, "period": gov.period, "horizon": gov.horizon,
                     "prediction_step": gov.prediction_step, "prediction_margin": gov.prediction_margin,
-                    "projection_inset": gov.projection_inset}
+                    "projection_inset": gov.projection_inset, "predict_sampled": gov.predict_sampled,
+                    "sampled_horizon": gov.sampled_horizon}
         for kind, opts in gov.options.items():
             governor[kind] = to_mapping(opts)
         if gov.prediction_model is not None:

@@ -41,7 +41,8 @@ from .closed_loop import N_PC, N_PM, N_REF, N_STATE, sampled_functions, symbols
 from .constraints import N_CONSTRAINTS, N_PK, margins_expr
 from .model import IA, IAD, IB, IBD
 
-__all__ = ["step_function", "Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "Linearizer",
+__all__ = ["step_function", "Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble",
+           "Linearizer",
            "DelayLine", "compiled_backend"]
 
 
@@ -251,6 +252,77 @@ int coop_ensemble(const double* S0, const double* v, const double* PM, const dou
   return -1;
 }
 
+static __thread casadi_real coop_w2[COOP_SZ_W2];
+static __thread casadi_int coop_iw2[COOP_SZ_IW2 + 1];
+static __thread casadi_real coop_w3[COOP_SZ_W3];
+static __thread casadi_int coop_iw3[COOP_SZ_IW3 + 1];
+
+#define COOP_MAX_DELAY 256
+
+/* Sampled, delayed ensemble prediction: for each scenario (in the given
+   order), n_samples controller samples of n_sub plant steps of length h from
+   S0 row j, starting from a copy of the actuator FIFO (wbuf0, 4 * (delay + 1)
+   values, head at wpos0; delay <= COOP_MAX_DELAY), then n_cont continuous
+   closed-loop steps of length h_cont (coop_rollout) from where it ended.
+   Running margin minima into GMIN rows, steps (plant steps + continuous
+   steps) and last states; with stop_on_violation the call stops at the first
+   violation in any scenario.  Returns the violating scenario or -1. */
+int coop_ensemble_sampled(const double* S0, const double* v, const double* PM, const double* pc,
+                          const double* PK, const int* order, int n_scen, double h, int n_sub, int n_samples,
+                          const double* wbuf0, int wpos0, int delay, double h_cont, int n_cont,
+                          double* GMIN, int* steps, double* S_END, int stop_on_violation) {
+  double s[COOP_NS], sn[COOP_NS], g[COOP_NG], w[4], buf[4 * (COOP_MAX_DELAY + 1)], gc[COOP_NG];
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  int o, j, k, q, i, pos, slot, taken, violated;
+  const double *pm, *pk;
+  double* gmin;
+  if (delay > COOP_MAX_DELAY) return -2;
+  for (o = 0; o < n_scen; ++o) {
+    j = order[o];
+    pm = PM + (size_t)j * COOP_NPM;
+    pk = PK + (size_t)j * COOP_NPK;
+    gmin = GMIN + (size_t)j * COOP_NG;
+    memcpy(s, S0 + (size_t)j * COOP_NS, sizeof(s));
+    memcpy(buf, wbuf0, sizeof(double) * 4 * (size_t)(delay + 1));
+    pos = wpos0;
+    for (i = 0; i < COOP_NG; ++i) gmin[i] = 1e300;
+    taken = 0;
+    violated = 0;
+    for (k = 0; k < n_samples && !violated; ++k) {
+      arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; res[0] = w;
+      coop_ctrl(arg, res, coop_iw2, coop_w2, 0);
+      slot = pos;
+      memcpy(buf + 4 * slot, w, sizeof(w));
+      pos = (slot + 1) % (delay + 1);
+      memcpy(w, buf + 4 * pos, sizeof(w));
+      for (q = 0; q < n_sub; ++q) {
+        arg[0] = s; arg[1] = w; arg[2] = v; arg[3] = pm; arg[4] = pc; arg[5] = pk; arg[6] = &h;
+        res[0] = sn; res[1] = g;
+        coop_plant_step(arg, res, coop_iw3, coop_w3, 0);
+        memcpy(s, sn, sizeof(s));
+        ++taken;
+        for (i = 0; i < COOP_NG; ++i) {
+          if (g[i] < gmin[i]) gmin[i] = g[i];
+          if (g[i] < 0) violated = 1;
+        }
+        if (violated && stop_on_violation) break;
+      }
+      if (!stop_on_violation) violated = 0;
+    }
+    if (!(violated && stop_on_violation) && n_cont > 0) {
+      taken += coop_rollout(s, v, pm, pc, pk, h_cont, n_cont, 0, 0, gc, sn, stop_on_violation);
+      memcpy(s, sn, sizeof(s));
+      for (i = 0; i < COOP_NG; ++i) if (gc[i] < gmin[i]) gmin[i] = gc[i];
+    }
+    steps[j] = taken;
+    memcpy(S_END + (size_t)j * COOP_NS, s, sizeof(s));
+    if (stop_on_violation)
+      for (i = 0; i < COOP_NG; ++i) if (gmin[i] < 0) return j;
+  }
+  return -1;
+}
+
 static __thread casadi_real coop_w5[COOP_SZ_W5];
 static __thread casadi_int coop_iw5[COOP_SZ_IW5 + 1];
 
@@ -283,10 +355,6 @@ int coop_linearize(const double* s, const double* v, const double* pm, const dou
   return coop_lin(arg, res, coop_iw4, coop_w4, 0);
 }
 
-static __thread casadi_real coop_w2[COOP_SZ_W2];
-static __thread casadi_int coop_iw2[COOP_SZ_IW2 + 1];
-static __thread casadi_real coop_w3[COOP_SZ_W3];
-static __thread casadi_int coop_iw3[COOP_SZ_IW3 + 1];
 
 /* Sampled-data controller: n_samples samples; at each, the controller reads
    s + noise[k] (noise may be NULL), its command enters a FIFO of length
@@ -407,6 +475,7 @@ class _Native:
     linearize: object
     ensemble: object
     rest: object
+    ensemble_sampled: object
 
 
 @functools.lru_cache(maxsize=1)
@@ -432,10 +501,15 @@ def _native() -> _Native | None:
     ens = lib.coop_ensemble
     ens.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int]
     ens.restype = ctypes.c_int
+    ens_s = lib.coop_ensemble_sampled
+    ens_s.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, ctypes.c_int, dp,
+                      ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int]
+    ens_s.restype = ctypes.c_int
     rest = lib.coop_rest_batch
     rest.argtypes = [ctypes.c_int] + [dp] * 11
     rest.restype = None
-    return _Native(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest)
+    return _Native(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
+                   ensemble_sampled=ens_s)
 
 
 def compiled_backend() -> str:
@@ -813,6 +887,9 @@ class EnsembleRollout:
                 if stop_on_violation and not res.admissible:
                     bad = int(j)
                     break
+        return self._finish(bad)
+
+    def _finish(self, bad: int) -> EnsembleResult:
         ran = self._steps > 0
         if bad >= 0:
             # move to front: the scenario that violated is the likeliest to violate next time
@@ -822,6 +899,52 @@ class EnsembleRollout:
         return EnsembleResult(admissible=bool(bad < 0 and np.all(self._gmin[ran] >= 0.0)), violator=int(bad),
                               ran=ran.copy(), steps=self._steps.astype(int), min_margins_per_scenario=self._gmin.copy(),
                               s_end=self._s_end.copy())
+
+
+class SampledEnsemble:
+    """Sampled, delayed prediction over the scenarios (``[governor] predict_sampled``), one C call.
+
+    Every scenario starts from the same state and a copy of the actuator
+    FIFO's current contents, runs the sampled controller (zero-order hold,
+    ``delay`` samples of delay) for ``n_samples`` samples of ``n_sub`` plant
+    steps of ``h``, then the continuous closed loop for ``n_cont`` steps of
+    ``h_cont`` (the hybrid horizon, see :class:`coopctl.config.GovernorConfig`).
+
+    Parameters
+    ----------
+    ensemble
+        The continuous ensemble (parameter arrays and the scenario order are shared).
+    h, n_sub, n_samples
+        Plant step [s], plant steps per sample and sampled samples.
+    h_cont, n_cont
+        Continuous step [s] and steps after the sampled part.
+    """
+
+    def __init__(self, ensemble: EnsembleRollout, h: float, n_sub: int, n_samples: int, h_cont: float,
+                 n_cont: int) -> None:
+        self.e = ensemble
+        self.h, self.n_sub, self.n_samples = float(h), int(n_sub), int(n_samples)
+        self.h_cont, self.n_cont = float(h_cont), int(n_cont)
+
+    def run(self, s0: np.ndarray, v: np.ndarray, delay: DelayLine, stop_on_violation: bool = True) -> EnsembleResult:
+        """Every scenario's sampled prediction from ``s0`` with ``v`` held and the FIFO ``delay`` (not modified)."""
+        e = self.e
+        e._S0[:] = np.asarray(s0, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        e._gmin.fill(np.inf)
+        e._steps.fill(0)
+        if e._native is None:
+            raise RuntimeError("sampled prediction needs the compiled backend (a C compiler)")
+        ip = ctypes.POINTER(ctypes.c_int)
+        buf = np.ascontiguousarray(delay.buffer, dtype=float)
+        bad = e._native.ensemble_sampled(_ptr(e._S0), _ptr(v), e._fixed[0], e._fixed[1], e._fixed[2],
+                                         e.order.ctypes.data_as(ip), e.n, self.h, self.n_sub, self.n_samples,
+                                         _ptr(buf), int(delay.pos), int(delay.samples), self.h_cont, self.n_cont,
+                                         _ptr(e._gmin), e._steps.ctypes.data_as(ip), _ptr(e._s_end),
+                                         int(stop_on_violation))
+        if bad == -2:
+            raise ValueError(f"actuator delay of {delay.samples} samples exceeds the sampled prediction's limit of 256")
+        return e._finish(bad)
 
 
 class Linearizer:

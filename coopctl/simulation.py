@@ -166,9 +166,15 @@ def build_context(exp: Experiment):
                           f"([{lo:.4g}, {hi:.4g}] rad before the inset of {inset:g} rad): narrow "
                           "[uncertainty.model] or lower uncertainty.inset / governor.projection_inset")
     cset = dataclasses.replace(cset, steady_alpha=(lo + inset, hi - inset))
-    return GovernorContext(model=pred, controller=exp.controller, controller_estimate=estimate,
-                           constraints=cset, period=gov.period, horizon=gov.horizon,
-                           prediction_step=gov.prediction_step, scenarios=scenarios)
+    ctx = GovernorContext(model=pred, controller=exp.controller, controller_estimate=estimate,
+                          constraints=cset, period=gov.period, horizon=gov.horizon,
+                          prediction_step=gov.prediction_step, scenarios=scenarios)
+    if gov.predict_sampled:
+        dist = exp.disturbances
+        ctx.use_sampled_prediction(dist.controller_sample_time,
+                                   int(round(dist.actuator_delay / dist.controller_sample_time)),
+                                   gov.sampled_horizon)
+    return ctx
 
 
 def build_governor(exp: Experiment):
@@ -245,8 +251,11 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     updates = []
     switch = []
     k = 0
+    ctx = getattr(governor, "context", None)
     while k < n_total:
         if k > 0:
+            if dist.sampled and ctx is not None:
+                ctx.delay_line = delay  # the controller's own command history: the governor may predict it
             v, info = governor.timed_update(k * h, noise.measure(s), r)
             updates.append((k * h, info.time_s, info.rollouts, info.status, info.events))
         n = min(chunk, n_total - k)
@@ -266,7 +275,6 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         k += n
         if progress is not None:
             progress(k / n_total)
-    ctx = getattr(governor, "context", None)
     # the governor's own target (the ERG keeps v inside its repulsion zone)
     target = (np.asarray(governor.target(r), float) if ctx is not None and exp.governor.kind != "none"
               and hasattr(governor, "target") else None)

@@ -10,6 +10,7 @@ the constraint set and a compiled rollout built once.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
@@ -102,11 +103,36 @@ class GovernorContext:
                          if self.scenarios else None)
         self.scenario_steps = 0
         """Integrator steps run by the ensemble so far (its cost, summed over scenarios)."""
+        self.sampled = None
+        """:class:`coopctl.integrator.SampledEnsemble` when the governor predicts the sampled controller."""
+        self.delay_line = None
+        """The actuator FIFO of the sampled controller, set by the simulator before each update."""
+
+    def use_sampled_prediction(self, sample_time: float, delay_samples: int, sampled_horizon: float) -> None:
+        """Predict the controller as sampled at ``sample_time`` [s] with ``delay_samples`` of delay.
+
+        The first ``sampled_horizon`` [s] of each prediction (0: all of it) run the
+        sampled controller from the actuator FIFO's contents (:attr:`delay_line`),
+        the rest the continuous closed loop; until the simulator provides the FIFO
+        (at the start check), predictions are continuous.
+        """
+        from coopctl.integrator import SampledEnsemble
+
+        if self.ensemble is None:  # a nominal governor: an ensemble of one
+            self.ensemble = EnsembleRollout(self.rollout.pm[None], self.rollout.pc, self.rollout.pk[None],
+                                            self.prediction_step)
+        n_sub = max(1, int(math.ceil(sample_time / self.prediction_step - 1e-9)))
+        span = sampled_horizon if sampled_horizon > 0 else self.horizon
+        n_samples = int(round(span / sample_time))
+        n_cont = self.horizon_steps - int(round(span / self.prediction_step))
+        self.sampled = SampledEnsemble(self.ensemble, sample_time / n_sub, n_sub, n_samples, self.prediction_step,
+                                       max(n_cont, 0))
+        self.delay_samples = int(delay_samples)
 
     @property
     def robust(self) -> bool:
         """True when predictions run over the ``[uncertainty]`` scenarios."""
-        return self.ensemble is not None
+        return bool(self.scenarios)
 
     def predict(self, s: np.ndarray, v: np.ndarray, record: bool = False,
                 stop_on_violation: bool = True, steps: int | None = None) -> RolloutResult:
@@ -117,7 +143,11 @@ class GovernorContext:
     def predict_robust(self, s: np.ndarray, v: np.ndarray, stop_on_violation: bool = True,
                        steps: int | None = None) -> EnsembleResult | RolloutResult:
         """Every scenario's prediction (robust), else the nominal one; both have ``admissible`` and ``min_margins``."""
-        if self.ensemble is None:
+        if self.sampled is not None and self.delay_line is not None and steps is None:
+            res = self.sampled.run(s, v, self.delay_line, stop_on_violation)
+            self.scenario_steps += res.total_steps
+            return res
+        if self.ensemble is None or (self.sampled is not None and len(self.scenarios) == 0):
             return self.predict(s, v, stop_on_violation=stop_on_violation, steps=steps)
         res = self.ensemble.run(s, v, self.horizon_steps if steps is None else steps, stop_on_violation)
         self.scenario_steps += res.total_steps
