@@ -1,0 +1,83 @@
+/* main.c -- example: replay a recorded trajectory.csv through the exported governor.
+ *
+ *   coopgov_replay [trajectory.csv [x_d alpha_d]]
+ *
+ * trajectory.csv is what `coopctl run` writes (columns t, x, x_dot, alpha,
+ * alpha_dot, beta, beta_dot, x_applied, alpha_applied, u1, u2, u3,
+ * alpha_integral).  At every governor period the recorded state is passed to
+ * coopgov_update as the measurement, with the desired reference given on the
+ * command line (default: the exported experiment's).  Each update prints the
+ * governor's applied reference beside the recorded one of the next row.  The
+ * CSV holds 10 significant digits, so small differences from the recorded run
+ * are expected; bit identity is tested on full-precision states (coopctl's
+ * tests/test_export.py).  This file is an example: it uses stdio, the library
+ * does not.
+ */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+
+#include "coopgov.h"
+
+#define NCOL 13
+
+static int read_row(FILE* f, double* row) {
+  int i;
+  for (i = 0; i < NCOL; ++i) {
+    if (fscanf(f, i + 1 < NCOL ? "%lf," : "%lf", &row[i]) != 1) return 0;
+  }
+  return 1;
+}
+
+static void state_of(const double* row, double* s) {
+  int i;
+  for (i = 0; i < 6; ++i) s[i] = row[1 + i];
+  s[6] = row[12];
+}
+
+int main(int argc, char** argv) {
+  const char* path = argc > 1 ? argv[1] : "trajectory.csv";
+  double r[COOPGOV_NREF], row[NCOL], s[COOPGOV_NS], v[COOPGOV_NREF], next_t, dev = 0.0;
+  coopgov_state st;
+  coopgov_info info;
+  int status, pending = 0, updates = 0, k = 1;
+  char line[512];
+  FILE* f = fopen(path, "r");
+  if (!f) {
+    fprintf(stderr, "cannot open %s\n", path);
+    return 1;
+  }
+  r[0] = argc > 3 ? strtod(argv[2], 0) : coopgov_params.r_example[0];
+  r[1] = argc > 3 ? strtod(argv[3], 0) : coopgov_params.r_example[1];
+  if (!fgets(line, sizeof(line), f) || !read_row(f, row)) {
+    fprintf(stderr, "%s: no header or no data\n", path);
+    fclose(f);
+    return 1;
+  }
+  state_of(row, s);
+  status = coopgov_init(&st, NULL, s, v);
+  printf("t,x_applied,alpha_applied,status,rollouts,recorded_x_applied,recorded_alpha_applied\n");
+  if (status != COOPGOV_OK) fprintf(stderr, "warning: the initial state is not admissible (status %d)\n", status);
+  next_t = k * coopgov_params.period;
+  while (read_row(f, row)) {
+    if (pending) {
+      /* the recorded applied reference of the period that starts at the update */
+      printf(",%.10g,%.10g\n", row[7], row[8]);
+      if (fabs(row[7] - v[0]) > dev) dev = fabs(row[7] - v[0]);
+      if (fabs(row[8] - v[1]) > dev) dev = fabs(row[8] - v[1]);
+      pending = 0;
+    }
+    if (fabs(row[0] - next_t) < 1e-9) {
+      state_of(row, s);
+      status = coopgov_update(&st, row[0], s, r, v, &info);
+      printf("%.10g,%.17g,%.17g,%d,%d", row[0], v[0], v[1], status, info.rollouts);
+      pending = 1;
+      ++updates;
+      next_t = ++k * coopgov_params.period;
+    }
+  }
+  if (pending) printf(",,\n");
+  fclose(f);
+  fprintf(stderr, "%d updates; largest difference from the recorded applied reference: %.3g\n", updates, dev);
+  return 0;
+}
