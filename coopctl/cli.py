@@ -3,7 +3,8 @@
 ``coopctl run EXPERIMENT.toml --out DIR [--set section.key=value ...]`` simulates;
 ``coopctl analyze EXPERIMENT.toml --out DIR`` writes the stability analysis;
 ``coopctl sweep EXPERIMENT.toml --out DIR [--jobs N] [--executor dask --scheduler ADDR]`` runs a grid;
-``coopctl animate DIR`` writes an animated GIF of a run.
+``coopctl animate DIR`` writes an animated GIF of a run;
+``coopctl export EXPERIMENT.toml --out DIR`` writes the bisection governor as a standalone C99 library.
 """
 
 from __future__ import annotations
@@ -86,6 +87,20 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .config import load_experiment
+    from .export import export_experiment
+
+    exp = load_experiment(args.experiment, args.set or ())
+    res = export_experiment(exp, args.out, source=str(args.experiment))
+    w = res.worst
+    print(f"wrote {args.out}: {len(res.files)} files (coopgov.h, coopgov.c, coopgov_model.c, coopgov_table.c, "
+          f"main.c, Makefile, README.md, simulink/sfun_coopgov.c, the S-function not compiled); worst case per "
+          f"update {w.rollouts} rollouts x {w.horizon_steps} steps x {w.evals_per_step} step evaluations "
+          f"= {w.step_evals}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``coopctl`` command."""
     parser = argparse.ArgumentParser(prog="coopctl", description=__doc__)
@@ -115,6 +130,11 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--fps", type=int, default=20)
     an.add_argument("--speed", type=float, default=2.0, help="simulated seconds per wall second")
     an.set_defaults(func=_cmd_animate)
+    ex = sub.add_parser("export", help="write the experiment's bisection governor as a standalone C99 library")
+    ex.add_argument("experiment", help="experiment TOML file (governor.kind = 'bisection')")
+    ex.add_argument("--out", required=True, help="output folder")
+    ex.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
+    ex.set_defaults(func=_cmd_export)
     return parser
 
 

@@ -78,15 +78,15 @@ def check_exportable(exp: Experiment) -> None:
 
     kind = exp.governor.kind
     if kind != "bisection" or resolve_kind(kind) is not REGISTRY.get("bisection"):
-        raise ConfigError(f"coopctl export: governor.kind = {kind!r} cannot be exported: only the bisection "
+        raise ConfigError(f"export: governor.kind = {kind!r} cannot be exported: only the bisection "
                           "reference governor (kind = 'bisection') is exported to C")
     if exp.uncertainty is not None:
-        raise ConfigError("coopctl export: [uncertainty] makes a robust governor whose scenario ensemble is not "
+        raise ConfigError("export: [uncertainty] makes a robust governor whose scenario ensemble is not "
                           "exported; remove [uncertainty] to export the nominal bisection governor")
     for f in dataclasses.fields(exp.governor):
         value = getattr(exp.governor, f.name)
         if "sampled" in f.name and value:
-            raise ConfigError(f"coopctl export: governor.{f.name} = {value!r}: sampled prediction is not exported "
+            raise ConfigError(f"export: governor.{f.name} = {value!r}: sampled prediction is not exported "
                               "(the exported prediction is the continuous closed loop)")
     opts = exp.governor.options.get("bisection")
     if opts is not None:
@@ -95,7 +95,7 @@ def check_exportable(exp: Experiment) -> None:
                 continue
             default = f.default if f.default is not dataclasses.MISSING else None
             if getattr(opts, f.name) != default:
-                raise ConfigError(f"coopctl export: governor.bisection.{f.name} is not exported "
+                raise ConfigError(f"export: governor.bisection.{f.name} is not exported "
                                   f"(known keys: {', '.join(_BISECTION_KEYS)})")
 
 
@@ -165,7 +165,7 @@ def worst_case(tolerance: float, min_step: float, span: float, horizon_steps: in
 def _c_double(value: float) -> str:
     value = float(value)
     if not math.isfinite(value):
-        raise ConfigError(f"coopctl export: a parameter is not finite ({value!r}); cannot export it")
+        raise ConfigError(f"export: a parameter is not finite ({value!r}); cannot export it")
     text = repr(value)  # shortest round-trip form: the C compiler reads back the same double
     return text if any(ch in text for ch in ".en") else text + ".0"
 
@@ -249,7 +249,6 @@ const coopgov_table coopgov_params = {{
 
 
 _F0 = "static int casadi_f0("
-_WRAPPER = "CASADI_SYMBOL_EXPORT int coop_step("
 
 
 def casadi_step_body(source: str) -> str:
@@ -259,8 +258,8 @@ def casadi_step_body(source: str) -> str:
     and in the export means the same floating-point operations.
     """
     start = source.index(_F0)
-    end = source.index(_WRAPPER, start)
-    return source[start:end].rstrip() + "\n"
+    end = source.index("\n}\n", start) + 3  # the first closing brace in column 0 ends the function
+    return source[start:end]
 
 
 def _generate_casadi() -> str:
@@ -289,7 +288,7 @@ def model_source() -> tuple[str, dict[str, int]]:
     fun = step_function()
     text = _generate_casadi()
     if text.count("static int casadi_f") != 1:
-        raise RuntimeError("coopctl export: expected one generated CasADi function body")
+        raise RuntimeError("export: expected one generated CasADi function body")
     prelude = text[text.index("/* How to prefix internal symbols */"):text.index("/* Symbol visibility in DLLs */")]
     visibility = text.index("/* Symbol visibility in DLLs */")
     helpers_start = text.index("#endif\n#endif\n", visibility) + len("#endif\n#endif\n")

@@ -7,7 +7,8 @@
  * alpha_integral).  At every governor period the recorded state is passed to
  * coopgov_update as the measurement, with the desired reference given on the
  * command line (default: the exported experiment's).  Each update prints the
- * governor's applied reference beside the recorded one of the next row.  The
+ * governor's applied reference beside the recorded one of the next row (the
+ * period the update starts); the last row starts no period and is not updated.  The
  * CSV holds 10 significant digits, so small differences from the recorded run
  * are expected; bit identity is tested on full-precision states (coopctl's
  * tests/test_export.py).  This file is an example: it uses stdio, the library
@@ -37,10 +38,10 @@ static void state_of(const double* row, double* s) {
 
 int main(int argc, char** argv) {
   const char* path = argc > 1 ? argv[1] : "trajectory.csv";
-  double r[COOPGOV_NREF], row[NCOL], s[COOPGOV_NS], v[COOPGOV_NREF], next_t, dev = 0.0;
+  double r[COOPGOV_NREF], row[NCOL], prev[NCOL], s[COOPGOV_NS], v[COOPGOV_NREF], next_t, dev = 0.0;
   coopgov_state st;
   coopgov_info info;
-  int status, pending = 0, updates = 0, k = 1;
+  int status, i, updates = 0, k = 1;
   char line[512];
   FILE* f = fopen(path, "r");
   if (!f) {
@@ -59,24 +60,20 @@ int main(int argc, char** argv) {
   printf("t,x_applied,alpha_applied,status,rollouts,recorded_x_applied,recorded_alpha_applied\n");
   if (status != COOPGOV_OK) fprintf(stderr, "warning: the initial state is not admissible (status %d)\n", status);
   next_t = k * coopgov_params.period;
+  /* an update at a row is run when a next row follows (the period it starts is recorded) */
+  for (i = 0; i < NCOL; ++i) prev[i] = row[i];
   while (read_row(f, row)) {
-    if (pending) {
-      /* the recorded applied reference of the period that starts at the update */
-      printf(",%.10g,%.10g\n", row[7], row[8]);
+    if (fabs(prev[0] - next_t) < 1e-9) {
+      state_of(prev, s);
+      status = coopgov_update(&st, prev[0], s, r, v, &info);
+      printf("%.10g,%.17g,%.17g,%d,%d,%.10g,%.10g\n", prev[0], v[0], v[1], status, info.rollouts, row[7], row[8]);
       if (fabs(row[7] - v[0]) > dev) dev = fabs(row[7] - v[0]);
       if (fabs(row[8] - v[1]) > dev) dev = fabs(row[8] - v[1]);
-      pending = 0;
-    }
-    if (fabs(row[0] - next_t) < 1e-9) {
-      state_of(row, s);
-      status = coopgov_update(&st, row[0], s, r, v, &info);
-      printf("%.10g,%.17g,%.17g,%d,%d", row[0], v[0], v[1], status, info.rollouts);
-      pending = 1;
       ++updates;
       next_t = ++k * coopgov_params.period;
     }
+    for (i = 0; i < NCOL; ++i) prev[i] = row[i];
   }
-  if (pending) printf(",,\n");
   fclose(f);
   fprintf(stderr, "%d updates; largest difference from the recorded applied reference: %.3g\n", updates, dev);
   return 0;

@@ -1,0 +1,178 @@
+"""``coopctl export``: the C library compiles strictly, allocates nothing, matches the Python governor bit for bit."""
+
+import math
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from coopctl import integrator
+from coopctl.cli import main
+from coopctl.config import load_experiment
+from coopctl.export import (
+    LIBRARY_SOURCES,
+    STRICT_CFLAGS,
+    ExportedGovernor,
+    casadi_step_body,
+    compile_export,
+    export_experiment,
+    model_source,
+    table_values,
+)
+from coopctl.results import write_run
+from coopctl.simulation import build_context, simulate
+
+CC = shutil.which("cc") or shutil.which("gcc")
+pytestmark = pytest.mark.skipif(CC is None, reason="needs a C compiler")
+
+FORBIDDEN = {"malloc", "calloc", "realloc", "free", "printf", "puts", "fprintf", "fopen"}
+
+# the paper's RG case and the governor suite's scenarios (tests/test_governors.py), both thrust laws,
+# plus a mismatched prediction model (hold branch) and a mismatched controller model
+SCENARIOS = {
+    "rg": (),
+    "alpha_pi_4": ("reference.alpha=0.7853981633974483", "simulation.duration=60.0"),
+    "x_5": ("reference.x=5.0", "simulation.duration=60.0"),
+    "x_-3": ("reference.x=-3.0", "reference.alpha=1.0", "simulation.duration=60.0"),
+    "unreachable_2.6": ("reference.alpha=2.6",),
+    "unreachable_0.3": ("reference.alpha=0.3",),
+}
+CASES = [pytest.param(law, sets, id=f"{law}-{name}") for law in ("feedforward", "nominal")
+         for name, sets in SCENARIOS.items()]
+CASES += [pytest.param("feedforward", ("governor.prediction_model.T_max=0.95",), id="feedforward-mismatch_hold"),
+          pytest.param("feedforward", ("controller_model.m_a=0.12", "simulation.duration=20.0"),
+                       id="feedforward-controller_model")]
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory, paper_dir):
+    """The paper's RG case exported and compiled with the strict flags."""
+    folder = tmp_path_factory.mktemp("export_rg")
+    exp = load_experiment(paper_dir / "rg.toml")
+    res = export_experiment(exp, folder, "rg.toml")
+    return res, compile_export(folder)
+
+
+def _library_for(exp, base, tmp_path):
+    """Export ``exp``; compile its own table, reusing the base build's objects for the shared sources."""
+    res, built = base
+    folder = tmp_path / "export"
+    export_experiment(exp, folder)
+    for name in ("coopgov.c", "coopgov_model.c"):  # the same for every experiment: reuse their objects
+        assert (folder / name).read_text() == (res.out / name).read_text()
+    table = tmp_path / "coopgov_table.o"
+    subprocess.run([CC, *STRICT_CFLAGS, "-fPIC", "-c", str(folder / "coopgov_table.c"), "-o", str(table)],
+                   check=True, capture_output=True)
+    lib = tmp_path / "libcoopgov.so"
+    objs = [o for o in built.objects if o.stem != "coopgov_table"]
+    subprocess.run([CC, "-shared", "-o", str(lib), *map(str, objs), str(table), "-lm"], check=True)
+    return lib
+
+
+def test_compiles_strictly_without_warnings(base):
+    res, built = base
+    assert built.diagnostics == ""  # -Werror: any warning would have failed the build anyway
+    for path in res.files:
+        text = path.read_text()
+        assert "#pragma" not in text and "-Wno-" not in text, path.name
+    assert {p.name for p in res.files} >= {*LIBRARY_SOURCES, "coopgov.h", "main.c", "README.md", "Makefile"}
+    assert "NOT COMPILED" in (res.out / "simulink" / "sfun_coopgov.c").read_text()
+
+
+def test_objects_allocate_nothing_and_prefix_every_symbol(base):
+    _, built = base
+    undefined, defined = set(), set()
+    for obj in built.objects:
+        out = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True, check=True).stdout
+        undefined |= {line.split()[-1] for line in out.splitlines() if line.strip()}
+        out = subprocess.run(["nm", "-g", "--defined-only", str(obj)], capture_output=True, text=True,
+                             check=True).stdout
+        defined |= {line.split()[-1] for line in out.splitlines() if line.strip()}
+    assert not undefined & FORBIDDEN, undefined & FORBIDDEN
+    assert undefined - {"_GLOBAL_OFFSET_TABLE_"} <= {"atan", "cos", "sin", "sincos", "exp", "fmax", "fmin", "fabs",
+                                                      "memcpy", "memset", "coopgov_model_step", "coopgov_params"}
+    assert defined and all(s.startswith("coopgov_") for s in defined), defined
+    # CasADi's work arrays live in the caller's struct: no writable data in the objects
+    for obj in built.objects:
+        out = subprocess.run(["nm", str(obj)], capture_output=True, text=True, check=True).stdout
+        assert not re.search(r" [bBdD] ", out), out
+
+
+def test_step_is_the_backends_step():
+    """The generated step body is CasADi's text for the same function the Python backend compiles."""
+    assert casadi_step_body(model_source()[0]).replace("  (void)iw; (void)w; (void)mem;\n", "") == \
+        casadi_step_body(integrator._generate_source())
+
+
+@pytest.mark.parametrize("law,sets", CASES)
+def test_bit_identical_applied_references(paper_dir, base, tmp_path, law, sets):
+    exp = load_experiment(paper_dir / "rg.toml", [f"controller.thrust_law={law!r}", *sets])
+    lib = _library_for(exp, base, tmp_path)
+    py = simulate(exp)
+    gov = ExportedGovernor(lib, build_context(exp))
+    c = simulate(exp, governor=gov)
+    assert len(py.updates) == len(c.updates) > 0
+    # every update's applied reference, compared exactly (the fine grid holds v over each period)
+    assert np.array_equal(py.applied, c.applied)
+    assert [u[2:] for u in py.updates] == [u[2:] for u in c.updates]  # rollouts, status, events
+    res, _ = base
+    max_rollouts = int(re.search(r"#define COOPGOV_MAX_ROLLOUTS (\d+)", (res.out / "coopgov.h").read_text())[1])
+    assert max(u[2] for u in c.updates) <= max_rollouts
+
+
+def test_table_matches_the_python_context(paper_dir, base):
+    res, _ = base
+    exp = load_experiment(paper_dir / "rg.toml")
+    values = table_values(exp)
+    text = (res.out / "coopgov_table.c").read_text()
+    numbers = [float(x) for x in re.findall(r"^\s+\{?([-+0-9.e]+)[,}]", text, flags=re.M)]
+    flat = [*values["pm"], *values["pc"], *values["pk"], values["h"], values["horizon_steps"], values["period"],
+            values["tolerance"], values["min_step"], values["alpha_lo"], values["alpha_hi"], values["x_bounds"],
+            values["x_lo"], values["x_hi"], values["r_example"][0]]
+    assert numbers == flat
+
+
+def test_bad_input_holds_and_reports(paper_dir, base):
+    exp = load_experiment(paper_dir / "rg.toml")
+    gov = ExportedGovernor(base[1].library, build_context(exp))
+    s0 = exp.initial.vector()
+    v0 = gov.reset(0.0, s0, exp.reference.vector())
+    s = s0.copy()
+    s[2] = math.nan
+    v, info = gov.update(0.2, s, exp.reference.vector())
+    assert info.status == "bad_input" and info.rollouts == 0 and np.array_equal(v, v0)
+
+
+def test_replay_example(paper_dir, base, tmp_path):
+    exp = load_experiment(paper_dir / "rg.toml")
+    write_run(simulate(exp), tmp_path, figure=False)
+    out = subprocess.run([str(base[1].library.parent / "coopgov_replay"), str(tmp_path / "trajectory.csv")],
+                         capture_output=True, text=True, check=True)
+    rows = out.stdout.strip().splitlines()
+    assert rows[0].startswith("t,x_applied") and len(rows) == 1 + 149
+    assert "149 updates" in out.stderr
+
+
+@pytest.mark.parametrize("sets,match", [
+    (["governor.kind='mpc'"], "governor.kind = 'mpc' cannot be exported"),
+    (["governor.kind='erg'"], "governor.kind = 'erg' cannot be exported"),
+    (["governor.kind='none'"], "cannot be exported"),
+    (["uncertainty.model.T_max=[0.8, 0.9]"], r"\[uncertainty\]"),
+])
+def test_refuses_what_it_cannot_export(paper_dir, tmp_path, capsys, sets, match):
+    argv = ["export", str(paper_dir / "rg.toml"), "--out", str(tmp_path / "out")]
+    for s in sets:
+        argv += ["--set", s]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and re.search(match, err), err
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_export(paper_dir, tmp_path, capsys):
+    assert main(["export", str(paper_dir / "rg.toml"), "--out", str(tmp_path / "out")]) == 0
+    assert "worst case per update 19 rollouts x 1500 steps x 17" in capsys.readouterr().out
+    header = (tmp_path / "out" / "coopgov.h").read_text()
+    assert "#define COOPGOV_MAX_STEP_EVALS 484500L" in header
