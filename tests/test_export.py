@@ -1,5 +1,6 @@
 """``coopctl export``: the C library compiles strictly, allocates nothing, matches the Python governor bit for bit."""
 
+import ctypes
 import math
 import re
 import shutil
@@ -120,6 +121,44 @@ def test_bit_identical_applied_references(paper_dir, base, tmp_path, law, sets):
     res, _ = base
     max_rollouts = int(re.search(r"#define COOPGOV_MAX_ROLLOUTS (\d+)", (res.out / "coopgov.h").read_text())[1])
     assert max(u[2] for u in c.updates) <= max_rollouts
+
+
+def test_prediction_margins_bit_identical(paper_dir, base):
+    """The rollout itself: running margin minima, steps and verdicts equal to the Python backend's, bit for bit.
+
+    Applied references only move when a verdict flips; the margins show every last bit of the
+    arithmetic (a -ffast-math or FMA-contracted build fails here while its references may still agree).
+    """
+    exp = load_experiment(paper_dir / "rg.toml")
+    ctx = build_context(exp)
+    traj = simulate(exp)
+    lib = ctypes.CDLL(str(base[1].library))
+    dp = ctypes.POINTER(ctypes.c_double)
+    lib.coopgov_state_size.restype = ctypes.c_size_t
+    lib.coopgov_init.argtypes = [ctypes.c_void_p, ctypes.c_void_p, dp, dp]
+    lib.coopgov_admissible.argtypes = [ctypes.c_void_p, dp, dp, dp, ctypes.POINTER(ctypes.c_long)]
+    st = ctypes.create_string_buffer(int(lib.coopgov_state_size()))
+    s0, v0 = np.ascontiguousarray(exp.initial.vector()), np.empty(2)
+    assert lib.coopgov_init(st, None, s0.ctypes.data_as(dp), v0.ctypes.data_as(dp)) == 0
+    checked = 0
+    for k in range(0, len(traj.t), 40):
+        s = np.ascontiguousarray(traj.states[k])
+        for v in (traj.applied[k], exp.reference.vector(), np.array([0.4, 2.2])):
+            v = np.ascontiguousarray(v, dtype=float)
+            ref = ctx.predict(s, v)
+            g, n = np.empty(8), ctypes.c_long()
+            ok = lib.coopgov_admissible(st, s.ctypes.data_as(dp), v.ctypes.data_as(dp), g.ctypes.data_as(dp),
+                                        ctypes.byref(n))
+            assert np.array_equal(g, ref.min_margins) and n.value == ref.steps and bool(ok) == ref.admissible
+            checked += 1
+    assert checked > 400
+
+
+def test_runtime_table(paper_dir, base):
+    """coopgov_init with a table built at run time (the library's code is the same for every experiment)."""
+    exp = load_experiment(paper_dir / "rg.toml", ["controller.thrust_law='nominal'"])
+    gov = ExportedGovernor(base[1].library, build_context(exp), table=table_values(exp))
+    assert np.array_equal(simulate(exp).applied, simulate(exp, governor=gov).applied)
 
 
 def test_table_matches_the_python_context(paper_dir, base):
