@@ -15,7 +15,8 @@
  *   output 3 rollouts (1): predictions run in the last update
  * The first sample calls coopgov_init with the state read then (v0 = (x, alpha));
  * every later sample calls coopgov_update.  The governor state is kept in a
- * DWork vector of bytes (no malloc), one per block instance.
+ * DWork vector of bytes (no malloc), one per block instance; coopgov_state
+ * holds doubles, so the DWork buffer must be 8-byte aligned (Simulink's are).
  */
 #define S_FUNCTION_NAME sfun_coopgov
 #define S_FUNCTION_LEVEL 2
@@ -73,7 +74,7 @@ static void mdlOutputs(SimStruct* S, int_T tid) {
   coopgov_info info;
   int status;
   (void)tid;
-  if (ssIsSampleHit(S, 0, tid)) {
+  if (ssIsMajorTimeStep(S) && ssIsSampleHit(S, 0, tid)) {
     if (out[COOPGOV_NREF + 2] == 0.0) {
       status = coopgov_init(st, NULL, s, vv);
       info.rollouts = 1;
