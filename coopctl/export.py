@@ -57,7 +57,9 @@ LIBRARY_SOURCES = ("coopgov.c", "coopgov_model.c", "coopgov_table.c")
 """The library's translation units (``main.c`` is the example, ``simulink/`` the wrapper)."""
 DESIGN_SPAN_X = 20.0
 """Largest x step [m] the header's worst-case bound assumes when x is not bounded."""
-_BISECTION_KEYS = ("tolerance", "min_step")
+_KNOWN_KEYS = {"bisection": ("tolerance", "min_step"),
+               "erg": ("dsm", "kappa", "attraction_smoothing", "influence", "static_margin", "trajectory_horizon")}
+_IGNORED_KEYS = {"erg": ("lyapunov_weights", "grid_points", "threshold_scale")}  # Lyapunov DSM only
 
 STATUS_NAMES = {0: "ok", 1: "at_target", 2: "hold", -1: "inadmissible_start", -2: "bad_input",
                 -3: "not_initialized"}
@@ -67,36 +69,43 @@ STATUS_NAMES = {0: "ok", 1: "at_target", 2: "hold", -1: "inadmissible_start", -2
 def check_exportable(exp: Experiment) -> None:
     """Raise a :class:`~coopctl.spec.ConfigError` if the experiment's governor cannot be exported.
 
-    Exported: the bisection RG (``governor.kind = "bisection"``) with its
-    nominal prediction model, any controller model (the steady-state interval
-    is computed here, at export time) and any constraint set.  Refused: the
-    other governors (ERG, MPC, user classes), robust governors
-    (``[uncertainty]``: the scenario ensemble is not exported), sampled
-    prediction and bisection options this exporter does not know.
+    Exported: the bisection RG (``governor.kind = "bisection"``) and the ERG
+    with the trajectory DSM (``kind = "erg"``, ``dsm = "trajectory"``), each
+    with its nominal prediction model, any controller model (the steady-state
+    interval is computed here, at export time) and any constraint set.
+    Refused: the MPC, the Lyapunov ERG (its update sums with numpy's BLAS,
+    whose order C cannot reproduce bit for bit), user classes, robust
+    governors (``[uncertainty]``: the scenario ensemble is not exported),
+    sampled prediction, and options this exporter does not know.
     """
     from governors import REGISTRY, resolve_kind
 
     kind = exp.governor.kind
-    if kind != "bisection" or resolve_kind(kind) is not REGISTRY.get("bisection"):
-        raise ConfigError(f"export: governor.kind = {kind!r} cannot be exported: only the bisection "
-                          "reference governor (kind = 'bisection') is exported to C")
+    if kind not in _KNOWN_KEYS or resolve_kind(kind) is not REGISTRY.get(kind):
+        raise ConfigError(f"export: governor.kind = {kind!r} cannot be exported: only the bisection reference "
+                          "governor (kind = 'bisection') and the trajectory ERG (kind = 'erg', dsm = 'trajectory') "
+                          "are exported to C")
     if exp.uncertainty is not None:
         raise ConfigError("export: [uncertainty] makes a robust governor whose scenario ensemble is not "
-                          "exported; remove [uncertainty] to export the nominal bisection governor")
+                          "exported; remove [uncertainty] to export the nominal governor")
     for f in dataclasses.fields(exp.governor):
         value = getattr(exp.governor, f.name)
         if "sampled" in f.name and value:
             raise ConfigError(f"export: governor.{f.name} = {value!r}: sampled prediction is not exported "
                               "(the exported prediction is the continuous closed loop)")
-    opts = exp.governor.options.get("bisection")
-    if opts is not None:
-        for f in dataclasses.fields(opts):
-            if f.name in _BISECTION_KEYS:
-                continue
-            default = f.default if f.default is not dataclasses.MISSING else None
-            if getattr(opts, f.name) != default:
-                raise ConfigError(f"export: governor.bisection.{f.name} is not exported "
-                                  f"(known keys: {', '.join(_BISECTION_KEYS)})")
+    opts = exp.governor.options.get(kind)
+    if opts is None:
+        return
+    if kind == "erg" and opts.dsm != "trajectory":
+        raise ConfigError(f"export: governor.erg.dsm = {opts.dsm!r} cannot be exported: only the trajectory DSM "
+                          "is (the Lyapunov DSM's update sums with numpy's BLAS, not reproducible bit for bit)")
+    for f in dataclasses.fields(opts):
+        if f.name in _KNOWN_KEYS[kind] or f.name in _IGNORED_KEYS.get(kind, ()):
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else None
+        if getattr(opts, f.name) != default:
+            raise ConfigError(f"export: governor.{kind}.{f.name} is not exported "
+                              f"(known keys: {', '.join(_KNOWN_KEYS[kind])})")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,10 +131,14 @@ class WorstCase:
     design_span: float
     horizon_steps: int
     substeps: int
+    kind: str = "bisection"
+    """``"bisection"`` or ``"erg"`` (the trajectory ERG: one rollout per update)."""
 
     @property
     def rollouts(self) -> int:
-        """Most rollouts in one update (c = 1, the bisection, the bracket, the hold check)."""
+        """Most rollouts in one update (bisection: c = 1, the bisection, the bracket, the hold check; ERG: 1)."""
+        if self.kind == "erg":
+            return 1
         return 1 + self.bisection_steps + self.geometric_steps + 1
 
     @property
@@ -175,6 +188,35 @@ def _c_array(values: np.ndarray, names: tuple[str, ...]) -> str:
     return "{\n" + "\n".join(rows) + "\n  }"
 
 
+TABLE_FIELDS: tuple[tuple[str, Any, str], ...] = (
+    ("kind", "int", "COOPGOV_BISECTION (0) or COOPGOV_ERG_TRAJECTORY (1)"),
+    ("pm", 14, "prediction model"),
+    ("pc", 14, "controller and the model it uses"),
+    ("pk", 13, "constraint set, tightened by governor.prediction_margin"),
+    ("h", "double", "prediction step [s]"),
+    ("horizon_steps", "int", "steps per rollout"),
+    ("period", "double", "governor period [s]"),
+    ("tolerance", "double", "bisection tolerance on c"),
+    ("min_step", "double", "bisection: smallest step of the geometric bracket [rad or m]"),
+    ("target_alpha_lo", "double", "projection of alpha_d [rad]"),
+    ("target_alpha_hi", "double", ""),
+    ("x_bounds", "int", "x bounds enabled"),
+    ("target_x_lo", "double", "projection of x_d [m]"),
+    ("target_x_hi", "double", ""),
+    ("alpha_lo", "double", "steady-state admissible applied inclinations [rad], inset"),
+    ("alpha_hi", "double", ""),
+    ("x_lo", "double", "x bounds [m], tightened"),
+    ("x_hi", "double", ""),
+    ("kappa", "double", "ERG: DSM gain [1/s]"),
+    ("eta", "double", "ERG: attraction smoothing [rad]"),
+    ("influence", "double", "ERG: repulsion zone [rad]"),
+    ("static_margin", "double", "ERG: static margin [rad]"),
+    ("r_example", 2, "the experiment's desired reference (x_d, alpha_d), for main.c"),
+)
+"""The fields of ``coopgov_table`` in declaration order: (name, ``"int"``, ``"double"`` or an array length, comment)."""
+KIND_CODES = {"bisection": 0, "erg": 1}
+
+
 def table_values(exp: Experiment) -> dict[str, Any]:
     """The constant table of an experiment, as the Python governor sees it (:func:`~coopctl.simulation.build_context`).
 
@@ -189,26 +231,45 @@ def table_values(exp: Experiment) -> dict[str, Any]:
     from .simulation import build_context
 
     check_exportable(exp)
+    kind = exp.governor.kind
     ctx = build_context(exp)
-    opts = options_for(resolve_kind("bisection"), dict(exp.governor.options))
+    opts = options_for(resolve_kind(kind), dict(exp.governor.options))
     cset = ctx.constraints
     lo, hi = cset.steady_alpha
-    # ConstraintSet.project_reference with inset = 0.0: the bounds are lo + 0.0 and hi - 0.0
+    if kind == "erg":
+        # ExplicitRG: the target is projected inside the repulsion zone; its rollouts span trajectory_horizon
+        inset = float(opts.influence)
+        steps = int(round((opts.trajectory_horizon or ctx.horizon) / ctx.prediction_step))
+        erg = (float(opts.kappa), float(opts.attraction_smoothing), inset, float(opts.static_margin))
+        bis = (0.0, 0.0)
+    else:
+        inset, steps, erg = 0.0, int(ctx.horizon_steps), (0.0, 0.0, 0.0, 0.0)
+        bis = (float(opts.tolerance), float(opts.min_step))
     x_bounds = bool(cset.config.x_bounds)
     return {
+        "kind": KIND_CODES[kind],
         "pm": ctx.model.vector(),
         "pc": controller_vector(ctx.controller, ctx.controller_estimate),
         "pk": cset.vector(),
         "h": float(ctx.prediction_step),
-        "horizon_steps": int(ctx.horizon_steps),
+        "horizon_steps": steps,
         "period": float(ctx.period),
-        "tolerance": float(opts.tolerance),
-        "min_step": float(opts.min_step),
-        "alpha_lo": lo + 0.0,
-        "alpha_hi": hi - 0.0,
-        "x_bounds": x_bounds,
-        "x_lo": cset.x_lo + 0.0,
-        "x_hi": cset.x_hi - 0.0,
+        "tolerance": bis[0],
+        "min_step": bis[1],
+        # ConstraintSet.project_reference(r, inset): the bounds are lo + inset and hi - inset
+        "target_alpha_lo": lo + inset,
+        "target_alpha_hi": hi - inset,
+        "x_bounds": int(x_bounds),
+        "target_x_lo": cset.x_lo + inset,
+        "target_x_hi": cset.x_hi - inset,
+        "alpha_lo": lo,
+        "alpha_hi": hi,
+        "x_lo": cset.x_lo,
+        "x_hi": cset.x_hi,
+        "kappa": erg[0],
+        "eta": erg[1],
+        "influence": erg[2],
+        "static_margin": erg[3],
         "r_example": exp.reference.vector(),
     }
 
@@ -218,7 +279,19 @@ def _table_source(values: dict[str, Any], title: str) -> str:
     from .control_laws import CONTROLLER_PARAM_NAMES
     from .model import MODEL_PARAM_NAMES
 
-    pk_names = ("alpha_lo", "alpha_hi", "f_t_limit", "x_lo", "x_hi", *(f"enabled: {n}" for n in CONSTRAINT_NAMES))
+    names = {"pm": MODEL_PARAM_NAMES, "pc": CONTROLLER_PARAM_NAMES, "r_example": ("x_d", "alpha_d"),
+             "pk": ("alpha_lo", "alpha_hi", "f_t_limit", "x_lo", "x_hi", *(f"enabled: {n}" for n in CONSTRAINT_NAMES))}
+    lines = []
+    for name, typ, comment in TABLE_FIELDS:
+        value = values[name]
+        note = f"  /* {comment} */" if comment else ""
+        if typ == "int":
+            lines.append(f"  .{name} = {int(value)},{note}")
+        elif typ == "double":
+            lines.append(f"  .{name} = {_c_double(value)},{note}")
+        else:
+            lines.append(f"  .{name} = {_c_array(np.asarray(value, dtype=float), names[name])},{note}")
+    body = "\n".join(lines)
     return f"""/* coopgov_table.c -- the parameters of the exported experiment (generated by `coopctl export`).
  * {title}
  * Every value is printed in its shortest round-trip form: the compiler reads back the same doubles
@@ -227,25 +300,46 @@ def _table_source(values: dict[str, Any], title: str) -> str:
 #include "coopgov.h"
 
 const coopgov_table coopgov_params = {{
-  /* pm: prediction model */
-  {_c_array(values["pm"], MODEL_PARAM_NAMES)},
-  /* pc: controller and the model it uses */
-  {_c_array(values["pc"], CONTROLLER_PARAM_NAMES)},
-  /* pk: constraint set, tightened by governor.prediction_margin */
-  {_c_array(values["pk"], pk_names)},
-  {_c_double(values["h"])},  /* h: prediction step [s] */
-  {int(values["horizon_steps"])},  /* horizon_steps */
-  {_c_double(values["period"])},  /* period [s] */
-  {_c_double(values["tolerance"])},  /* tolerance */
-  {_c_double(values["min_step"])},  /* min_step [rad or m] */
-  {_c_double(values["alpha_lo"])},  /* alpha_lo [rad]: steady-state admissible, inset */
-  {_c_double(values["alpha_hi"])},  /* alpha_hi [rad] */
-  {int(values["x_bounds"])},  /* x_bounds */
-  {_c_double(values["x_lo"])},  /* x_lo [m] */
-  {_c_double(values["x_hi"])},  /* x_hi [m] */
-  {{{_c_double(values["r_example"][0])}, {_c_double(values["r_example"][1])}}}  /* r_example: (x_d, alpha_d) */
+{body}
 }};
 """
+
+
+_COMMON_TEXT = """\
+ * Every governor period the caller passes the measured state s (7 values, in
+ * coopctl's order x, x_dot, alpha, alpha_dot, beta, beta_dot, alpha_integral)
+ * and the desired reference r = (x_d [m], alpha_d [rad]); coopgov_update returns
+ * the applied reference v = (x_a, alpha_a) for the next period.
+"""
+_ADMISSIBLE_TEXT = """\
+ * A candidate is admissible when the predicted closed loop from s, with the
+ * candidate held, keeps every constraint margin >= 0 at the start and after
+ * every step of the horizon (stopping at the first violation).
+"""
+_BISECTION_TEXT = _COMMON_TEXT + """\
+ * The algorithm and its floating-point operations are those of coopctl's
+ * Python governor (governors/bisection.py), so the applied references are
+ * bit-identical:
+ *   1. r is projected on the steady-state admissible set (the interval of
+ *      applied inclinations, already inset, and the x bounds if enabled);
+ *   2. c = 1 is tried first (one rollout);
+ *   3. otherwise c is bisected on [0, 1] down to the tolerance;
+ *   4. if no c >= tolerance is admissible, c = hi/2, hi/4, ... is tried while
+ *      c * max|target - v| >= min_step;
+ *   5. if still no c > 0 is admissible, the current v is checked and held
+ *      (status COOPGOV_HOLD when it is no longer admissible either).
+""" + _ADMISSIBLE_TEXT
+_ERG_TEXT = _COMMON_TEXT + """\
+ * The algorithm and its floating-point operations are those of coopctl's
+ * Python ERG with the trajectory DSM (governors/erg.py), so the applied
+ * references are bit-identical:
+ *   1. r is projected on the steady-state admissible set, inset by influence;
+ *   2. the candidate is v + t_s b Delta rho(target, v) (rho: attraction plus
+ *      repulsion from the bounds; b: the back-off; Delta = kappa x the smallest
+ *      margin of the last accepted rollout), clipped to the target;
+ *   3. one rollout: if admissible, v moves there, Delta is renewed and b
+ *      doubles back towards 1; else v is held (COOPGOV_HOLD) and b halves.
+""" + _ADMISSIBLE_TEXT
 
 
 _F0 = "static int casadi_f0("
@@ -353,19 +447,66 @@ def export_experiment(exp: Experiment, out: str | Path, source: str = "") -> Exp
 
     values = table_values(exp)
     model, sizes = model_source()
-    span = max(math.pi, (values["x_hi"] - values["x_lo"]) if values["x_bounds"] else DESIGN_SPAN_X)
-    wc = worst_case(values["tolerance"], values["min_step"], span, values["horizon_steps"], SUBSTEPS)
+    kind = exp.governor.kind
     title = (exp.title or "untitled experiment").replace("*/", "* /")
     where = (source or "an experiment").replace("*/", "* /")
+    h, n = values["h"], values["horizon_steps"]
+    if kind == "erg":
+        wc = WorstCase(0, 0, 0.0, n, SUBSTEPS, kind="erg")
+        algorithm = _ERG_TEXT
+        worst_c = (f" *   rollouts per update   = COOPGOV_MAX_ROLLOUTS = 1 (the candidate v + t_s b Delta rho)\n"
+                   f" *   steps per rollout     <= COOPGOV_HORIZON_STEPS = {n} (trajectory horizon "
+                   f"{n * h:g} s / step {h:g} s)\n"
+                   f" *   step evaluations per step <= 1 + COOPGOV_SUBSTEPS = {wc.evals_per_step} (a step whose "
+                   f"torque regime\n *       changes, or in which the rod reaches the ground, is redone in "
+                   f"{SUBSTEPS} substeps)\n"
+                   f" *   => at most COOPGOV_MAX_STEP_EVALS = 1 x {n} x {wc.evals_per_step} = {wc.step_evals}\n"
+                   " *      evaluations of coopgov_model_step per update (a rejected candidate stops at its\n"
+                   " *      first violation).\n")
+        worst_md = (f"Exactly one rollout per update, of at most {n} steps, each step at most "
+                    f"{wc.evals_per_step} evaluations of the CasADi step (1, plus {SUBSTEPS} when the step is "
+                    f"redone in substeps): at most {wc.step_evals} step evaluations (`COOPGOV_MAX_STEP_EVALS`).")
+        name = "explicit reference governor (trajectory DSM)"
+    else:
+        span = max(math.pi, (values["x_hi"] - values["x_lo"]) if values["x_bounds"] else DESIGN_SPAN_X)
+        wc = worst_case(values["tolerance"], values["min_step"], span, n, SUBSTEPS)
+        algorithm = _BISECTION_TEXT
+        note = (" (min_step = 0: the bracket halves c until it underflows)" if values["min_step"] == 0
+                else f" (min_step = {values['min_step']!r})")
+        worst_c = (f" *   rollouts per update   <= COOPGOV_MAX_ROLLOUTS = {wc.rollouts}\n"
+                   f" *       = 1 (c = 1) + {wc.bisection_steps} (bisection to tolerance {values['tolerance']!r})\n"
+                   f" *         + {wc.geometric_steps} (geometric bracket, for max|target - v| <= "
+                   f"COOPGOV_DESIGN_SPAN = {span:g})\n"
+                   " *         + 1 (the hold check)\n"
+                   f" *   steps per rollout     <= COOPGOV_HORIZON_STEPS = {n} (horizon "
+                   f"{exp.governor.horizon:g} s / step {h:g} s)\n"
+                   f" *   step evaluations per step <= 1 + COOPGOV_SUBSTEPS = {wc.evals_per_step} (a step whose "
+                   f"torque regime\n *       changes, or in which the rod reaches the ground, is redone in "
+                   f"{SUBSTEPS} substeps)\n"
+                   f" *   => at most COOPGOV_MAX_STEP_EVALS = {wc.rollouts} x {n} x {wc.evals_per_step} = "
+                   f"{wc.step_evals}\n"
+                   " *      evaluations of coopgov_model_step per update.\n"
+                   " * The geometric bracket's length grows with the span: for a span S it runs at most\n"
+                   f" * the number of k >= 1 with 2^-({wc.bisection_steps} + k) S >= min_step rollouts, i.e. one more "
+                   "rollout\n"
+                   f" * per doubling of S beyond COOPGOV_DESIGN_SPAN{note}.\n"
+                   " * A typical update does far less: 0 rollouts when v is at the target, 1 when the\n"
+                   " * target is admissible; rejected rollouts stop at the first violation.\n")
+        worst_md = (f"At most {wc.rollouts} rollouts (1 for c = 1, {wc.bisection_steps} for the bisection to "
+                    f"tolerance {values['tolerance']!r}, {wc.geometric_steps} for the geometric bracket when "
+                    f"max|target - v| <= {span:g}, 1 hold check) of at most {n} steps, each step at most "
+                    f"{wc.evals_per_step} evaluations of the CasADi step (1, plus {SUBSTEPS} when the step is "
+                    f"redone in substeps): at most {wc.step_evals} step evaluations (`COOPGOV_MAX_STEP_EVALS`). "
+                    "Larger spans add one rollout per doubling. Typical updates are far cheaper: none when v is "
+                    "at the target, one when the target is admissible at once.")
+        name = "bisection reference governor"
     fields = {
         "EXPERIMENT": f"{where}: {title}", "COOPCTL_VERSION": __version__, "CASADI_VERSION": ca.__version__,
+        "GOVERNOR_NAME": name, "KIND": values["kind"], "ALGORITHM_TEXT": algorithm, "WORST_CASE_TEXT": worst_c,
+        "WORST_CASE_MD": worst_md,
         "MAX_ROLLOUTS": wc.rollouts, "BISECTION_STEPS": wc.bisection_steps, "GEOMETRIC_STEPS": wc.geometric_steps,
-        "TOLERANCE": repr(values["tolerance"]), "DESIGN_SPAN": _c_double(span),
-        "HORIZON_STEPS": wc.horizon_steps, "HORIZON": f"{exp.governor.horizon:g}", "STEP": f"{values['h']:g}",
-        "EVALS_PER_STEP": wc.evals_per_step, "SUBSTEPS": wc.substeps, "MAX_EVALS": wc.step_evals,
-        "MIN_STEP_NOTE": (" (min_step = 0: the bracket halves c until it underflows)"
-                          if values["min_step"] == 0 else f" (min_step = {values['min_step']!r})"),
-        "PERIOD": repr(values["period"]),
+        "DESIGN_SPAN": _c_double(wc.design_span), "HORIZON_STEPS": n, "SUBSTEPS": SUBSTEPS,
+        "MAX_EVALS": wc.step_evals, "PERIOD": repr(values["period"]),
         **sizes,
     }
     out = Path(out)
@@ -453,15 +594,15 @@ def compile_export(folder: str | Path, build: str | Path | None = None, cc: str 
 
 class _Info(ctypes.Structure):
     _fields_ = [("rollouts", ctypes.c_int), ("steps", ctypes.c_long), ("redone_steps", ctypes.c_long),
-                ("projected", ctypes.c_int), ("c", ctypes.c_double)]
+                ("projected", ctypes.c_int), ("c", ctypes.c_double), ("delta", ctypes.c_double)]
+
+
+def _ctype(typ: Any) -> Any:
+    return ctypes.c_int if typ == "int" else ctypes.c_double if typ == "double" else ctypes.c_double * typ
 
 
 class _Table(ctypes.Structure):
-    _fields_ = [("pm", ctypes.c_double * 14), ("pc", ctypes.c_double * 14), ("pk", ctypes.c_double * 13),
-                ("h", ctypes.c_double), ("horizon_steps", ctypes.c_int), ("period", ctypes.c_double),
-                ("tolerance", ctypes.c_double), ("min_step", ctypes.c_double), ("alpha_lo", ctypes.c_double),
-                ("alpha_hi", ctypes.c_double), ("x_bounds", ctypes.c_int), ("x_lo", ctypes.c_double),
-                ("x_hi", ctypes.c_double), ("r_example", ctypes.c_double * 2)]
+    _fields_ = [(name, _ctype(typ)) for name, typ, _ in TABLE_FIELDS]
 
 
 def _dp(a: np.ndarray) -> Any:
@@ -506,6 +647,8 @@ class ExportedGovernor(Governor):
                 else:
                     setattr(t, key, value)
             self._table = t
+        self.kind = (self._table if self._table is not None else _Table.in_dll(self.lib, "coopgov_params")).kind
+        """0: bisection, 1: trajectory ERG (:data:`KIND_CODES`)."""
         self._info = _Info()
         self._v = np.empty(2)
         self.statuses: list[int] = []
@@ -531,6 +674,7 @@ class ExportedGovernor(Governor):
         info = self._info
         events = ("projected_reference",) if info.projected else ()
         if status == 2:
-            events += ("inadmissible_hold",)
+            events += ("rejected_reference",) if self.kind == KIND_CODES["erg"] else ("inadmissible_hold",)
+        extra = {"delta": info.delta} if self.kind == KIND_CODES["erg"] else {"c": info.c}
         return self._v.copy(), UpdateInfo(rollouts=info.rollouts, status=STATUS_NAMES.get(status, str(status)),
-                                          events=events, extra={"c": info.c, "steps": float(info.steps)})
+                                          events=events, extra={**extra, "steps": float(info.steps)})

@@ -15,7 +15,9 @@ from coopctl.config import load_experiment
 from coopctl.export import (
     LIBRARY_SOURCES,
     STRICT_CFLAGS,
+    TABLE_FIELDS,
     ExportedGovernor,
+    _Table,
     casadi_step_body,
     compile_export,
     export_experiment,
@@ -40,11 +42,14 @@ SCENARIOS = {
     "unreachable_2.6": ("reference.alpha=2.6",),
     "unreachable_0.3": ("reference.alpha=0.3",),
 }
+ERG = ("governor.kind='erg'", "governor.erg.dsm='trajectory'")
 CASES = [pytest.param(law, sets, id=f"{law}-{name}") for law in ("feedforward", "nominal")
          for name, sets in SCENARIOS.items()]
 CASES += [pytest.param("feedforward", ("governor.prediction_model.T_max=0.95",), id="feedforward-mismatch_hold"),
           pytest.param("feedforward", ("controller_model.m_a=0.12", "simulation.duration=20.0"),
                        id="feedforward-controller_model")]
+CASES += [pytest.param(law, (*ERG, *sets), id=f"erg-{law}-{name}") for law in ("feedforward", "nominal")
+          for name, sets in SCENARIOS.items()]
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +98,7 @@ def test_objects_allocate_nothing_and_prefix_every_symbol(base):
         defined |= {line.split()[-1] for line in out.splitlines() if line.strip()}
     assert not undefined & FORBIDDEN, undefined & FORBIDDEN
     assert undefined - {"_GLOBAL_OFFSET_TABLE_"} <= {"atan", "cos", "sin", "sincos", "exp", "fmax", "fmin", "fabs",
+                                                      "sqrt", "frexp", "ldexp",
                                                       "memcpy", "memset", "coopgov_model_step", "coopgov_params"}
     assert defined and all(s.startswith("coopgov_") for s in defined), defined
     # CasADi's work arrays live in the caller's struct: no writable data in the objects
@@ -161,16 +167,32 @@ def test_runtime_table(paper_dir, base):
     assert np.array_equal(simulate(exp).applied, simulate(exp, governor=gov).applied)
 
 
-def test_table_matches_the_python_context(paper_dir, base):
-    res, _ = base
-    exp = load_experiment(paper_dir / "rg.toml")
+@pytest.mark.parametrize("sets", [(), ERG], ids=["bisection", "erg"])
+def test_compiled_table_is_the_python_context(paper_dir, base, tmp_path, sets):
+    """Every value of the compiled coopgov_params equals the Python governor's, bit for bit."""
+    exp = load_experiment(paper_dir / "rg.toml", list(sets))
+    lib = ctypes.CDLL(str(_library_for(exp, base, tmp_path)))
+    table = _Table.in_dll(lib, "coopgov_params")
     values = table_values(exp)
-    text = (res.out / "coopgov_table.c").read_text()
-    numbers = [float(x) for x in re.findall(r"^\s+\{?([-+0-9.e]+)[,}]", text, flags=re.M)]
-    flat = [*values["pm"], *values["pc"], *values["pk"], values["h"], values["horizon_steps"], values["period"],
-            values["tolerance"], values["min_step"], values["alpha_lo"], values["alpha_hi"], values["x_bounds"],
-            values["x_lo"], values["x_hi"], values["r_example"][0]]
-    assert numbers == flat
+    for name, typ, _ in TABLE_FIELDS:
+        got = list(getattr(table, name)) if isinstance(typ, int) else getattr(table, name)
+        want = [float(x) for x in values[name]] if isinstance(typ, int) else values[name]
+        assert got == want, name
+    lib.coopgov_state_size.restype = ctypes.c_size_t
+    assert lib.coopgov_state_size() > 0
+
+
+def test_hypot_is_pythons(base):
+    """The ERG's norms: the C port equals math.hypot (the C library's hypot does not, in the last bit)."""
+    lib = ctypes.CDLL(str(base[1].library))
+    lib.coopgov_py_hypot.argtypes = [ctypes.c_double, ctypes.c_double]
+    lib.coopgov_py_hypot.restype = ctypes.c_double
+    rng = np.random.default_rng(7)
+    n = 100_000
+    a = rng.uniform(-20, 20, n) * 10.0 ** rng.uniform(-8, 0, n)
+    b = rng.uniform(-3.2, 3.2, n) * 10.0 ** rng.uniform(-8, 0, n)
+    pairs = [*zip(a.tolist(), b.tolist(), strict=True), (0.0, 0.0), (3.0, 4.0), (-0.0, 1e-310), (5e-324, 5e-324)]
+    assert all(lib.coopgov_py_hypot(x, y) == math.hypot(x, y) for x, y in pairs)
 
 
 def test_bad_input_holds_and_reports(paper_dir, base):
@@ -196,7 +218,7 @@ def test_replay_example(paper_dir, base, tmp_path):
 
 @pytest.mark.parametrize("sets,match", [
     (["governor.kind='mpc'"], "governor.kind = 'mpc' cannot be exported"),
-    (["governor.kind='erg'"], "governor.kind = 'erg' cannot be exported"),
+    (["governor.kind='erg'", "governor.erg.dsm='lyapunov'"], "governor.erg.dsm = 'lyapunov' cannot be exported"),
     (["governor.kind='none'"], "cannot be exported"),
     (["uncertainty.model.T_max=[0.8, 0.9]"], r"\[uncertainty\]"),
 ])
@@ -210,8 +232,10 @@ def test_refuses_what_it_cannot_export(paper_dir, tmp_path, capsys, sets, match)
     assert not (tmp_path / "out").exists()
 
 
-def test_cli_export(paper_dir, tmp_path, capsys):
-    assert main(["export", str(paper_dir / "rg.toml"), "--out", str(tmp_path / "out")]) == 0
-    assert "worst case per update 19 rollouts x 1500 steps x 17" in capsys.readouterr().out
+@pytest.mark.parametrize("case,bound", [("rg", "19 rollouts x 1500 steps x 17 step evaluations = 484500"),
+                                        ("erg_trajectory", "1 rollouts x 1500 steps x 17 step evaluations = 25500")])
+def test_cli_export(paper_dir, tmp_path, capsys, case, bound):
+    assert main(["export", str(paper_dir / f"{case}.toml"), "--out", str(tmp_path / "out")]) == 0
+    assert f"worst case per update {bound}" in capsys.readouterr().out
     header = (tmp_path / "out" / "coopgov.h").read_text()
-    assert "#define COOPGOV_MAX_STEP_EVALS 484500L" in header
+    assert f"#define COOPGOV_MAX_STEP_EVALS {bound.split()[-1]}L" in header

@@ -1,16 +1,18 @@
-/* coopgov.c -- the bisection reference governor (see coopgov.h).
+/* coopgov.c -- the bisection reference governor and the trajectory ERG (see coopgov.h).
  *
  * Part of the folder written by `coopctl export`; the same file for every
  * experiment (the experiment lives in coopgov_table.c, the model in
  * coopgov_model.c).  Every floating-point operation mirrors coopctl's Python
- * governor (governors/bisection.py) and its compiled rollout driver
- * (coopctl/integrator.py: coop_advance, coop_rollout), in the same order, so
- * that the results are bit-identical: do not reorder them.  Compile without
+ * governors (governors/bisection.py, governors/erg.py; Python's math.hypot is
+ * ported below) and its compiled rollout driver (coopctl/integrator.py:
+ * coop_advance, coop_rollout), in the same order, so that the results are
+ * bit-identical: do not reorder them.  Compile without
  * -ffast-math and without FMA contraction (-std=c99 implies -ffp-contract=off
  * in GCC).
  */
 #include "coopgov.h"
 
+#include <float.h>
 #include <math.h>
 #include <string.h>
 
@@ -79,16 +81,129 @@ int coopgov_admissible(coopgov_state* st, const double s[COOPGOV_NS], const doub
 }
 
 void coopgov_project(const coopgov_table* p, const double r[COOPGOV_NREF], double target[COOPGOV_NREF]) {
-  /* ConstraintSet.project_reference: min(max(r, lo), hi) as Python's min and max */
+  /* ConstraintSet.project_reference: min(max(r, lo + inset), hi - inset) as Python's min and max */
   double a = r[1], x = r[0];
-  if (p->alpha_lo > a) a = p->alpha_lo;
-  if (p->alpha_hi < a) a = p->alpha_hi;
+  if (p->target_alpha_lo > a) a = p->target_alpha_lo;
+  if (p->target_alpha_hi < a) a = p->target_alpha_hi;
   if (p->x_bounds) {
-    if (p->x_lo > x) x = p->x_lo;
-    if (p->x_hi < x) x = p->x_hi;
+    if (p->target_x_lo > x) x = p->target_x_lo;
+    if (p->target_x_hi < x) x = p->target_x_hi;
   }
   target[0] = x;
   target[1] = a;
+}
+
+/* Python's max(a, b) and min(a, b): the first argument unless the second is strictly beyond it */
+static double coopgov_pymax(double a, double b) { return b > a ? b : a; }
+static double coopgov_pymin(double a, double b) { return b < a ? b : a; }
+
+/* CPython 3.11's math.hypot for two finite arguments (Modules/mathmodule.c, vector_norm):
+   lossless scaling, Veltkamp-Dekker squaring, Neumaier summation and a differential
+   correction of the square root.  The C library's hypot differs from it in the last bit
+   for about 0.2 % of arguments, which would break bit identity. */
+static double coopgov_vector_norm(double* vec, double max) {
+  const double T27 = 134217729.0;  /* ldexp(1.0, 27) + 1.0 */
+  double x, scale, oldcsum, csum = 1.0, frac = 0.0, t, hi, lo, h;
+  int max_e, i;
+  if (max == 0.0) return max;
+  frexp(max, &max_e);
+  if (max_e < -1023) {  /* subnormals: ldexp(1.0, -max_e) would overflow */
+    for (i = 0; i < 2; ++i) vec[i] /= DBL_MIN;
+    return DBL_MIN * coopgov_vector_norm(vec, max / DBL_MIN);
+  }
+  scale = ldexp(1.0, -max_e);
+  for (i = 0; i < 2; ++i) {
+    x = vec[i];
+    x *= scale;
+    t = x * T27;
+    hi = t - (t - x);
+    lo = x - hi;
+    x = hi * hi;
+    oldcsum = csum; csum += x; frac += (oldcsum - csum) + x;
+    x = 2.0 * hi * lo;
+    oldcsum = csum; csum += x; frac += (oldcsum - csum) + x;
+    frac += lo * lo;
+  }
+  h = sqrt(csum - 1.0 + frac);
+  x = h;
+  t = x * T27;
+  hi = t - (t - x);
+  lo = x - hi;
+  x = -hi * hi;
+  oldcsum = csum; csum += x; frac += (oldcsum - csum) + x;
+  x = -2.0 * hi * lo;
+  oldcsum = csum; csum += x; frac += (oldcsum - csum) + x;
+  x = -lo * lo;
+  oldcsum = csum; csum += x; frac += (oldcsum - csum) + x;
+  x = csum - 1.0 + frac;
+  return (h + x / (2.0 * h)) / scale;
+}
+
+static double coopgov_hypot(double a, double b) {
+  double vec[2], max;
+  vec[0] = fabs(a);
+  vec[1] = fabs(b);
+  max = vec[0] > vec[1] ? vec[0] : vec[1];
+  if (isinf(vec[0]) || isinf(vec[1])) return HUGE_VAL;
+  if (isnan(vec[0]) || isnan(vec[1])) return vec[0] + vec[1];
+  return coopgov_vector_norm(vec, max);
+}
+
+/* exported for tests: coopgov_hypot(a, b) == math.hypot(a, b) */
+double coopgov_py_hypot(double a, double b) { return coopgov_hypot(a, b); }
+
+/* ExplicitRG.navigation: rho(r, v) */
+static void coopgov_navigation(const coopgov_table* p, const double* r, const double* v, double* rho) {
+  double vx = v[0], va = v[1], dx = r[0] - vx, da = r[1] - va, scale, rx, ra, span;
+  scale = coopgov_pymax(coopgov_hypot(dx, da), p->eta);
+  rx = dx / scale;
+  ra = da / scale;
+  span = p->influence - p->static_margin;
+  ra += coopgov_pymax((p->influence - (va - p->alpha_lo)) / span, 0.0)
+        - coopgov_pymax((p->influence - (p->alpha_hi - va)) / span, 0.0);
+  if (p->x_bounds)
+    rx += coopgov_pymax((p->influence - (vx - p->x_lo)) / span, 0.0)
+          - coopgov_pymax((p->influence - (p->x_hi - vx)) / span, 0.0);
+  rho[0] = rx;
+  rho[1] = ra;
+}
+
+static double coopgov_min_margin(const double* gmin) {
+  double m = gmin[0];
+  int i;
+  for (i = 1; i < COOPGOV_NG; ++i) if (gmin[i] < m) m = gmin[i];
+  return m;
+}
+
+/* ExplicitRG.update with dsm = "trajectory" */
+static int coopgov_erg_update(coopgov_state* st, const double* s, const double* target, coopgov_info* info) {
+  const coopgov_table* p = st->table;
+  double rho[COOPGOV_NREF], step[COOPGOV_NREF], cand[COOPGOV_NREF], gmin[COOPGOV_NG];
+  double k, dx, da, dist;
+  int i;
+  coopgov_navigation(p, target, st->v, rho);
+  k = p->period * st->backoff * st->delta;
+  for (i = 0; i < COOPGOV_NREF; ++i) step[i] = k * rho[i];
+  /* _clip_step: never overshoot the target along the attraction direction */
+  dx = target[0] - st->v[0];
+  da = target[1] - st->v[1];
+  dist = coopgov_hypot(dx, da);
+  if (coopgov_hypot(step[0], step[1]) > dist && dist > 0 && step[0] * dx + step[1] * da > 0) {
+    cand[0] = target[0]; cand[1] = target[1];
+  } else {
+    for (i = 0; i < COOPGOV_NREF; ++i) cand[i] = st->v[i] + step[i];
+  }
+  ++info->rollouts;
+  if (coopgov_rollout(st, s, cand, gmin, &info->steps, &info->redone_steps)) {
+    st->v[0] = cand[0]; st->v[1] = cand[1];
+    st->delta = p->kappa * coopgov_min_margin(gmin);
+    st->backoff = coopgov_pymin(1.0, 2.0 * st->backoff);
+    info->delta = st->delta;
+    return COOPGOV_OK;
+  }
+  st->backoff *= 0.5;
+  info->delta = st->delta;
+  return COOPGOV_HOLD;
 }
 
 size_t coopgov_state_size(void) { return sizeof(coopgov_state); }
@@ -101,6 +216,7 @@ static int coopgov_finite(const double* a, int n) {
 
 int coopgov_init(coopgov_state* st, const coopgov_table* table, const double s0[COOPGOV_NS],
                  double v_out[COOPGOV_NREF]) {
+  double gmin[COOPGOV_NG];
   if (!st || !s0) return COOPGOV_ERR_BAD_INPUT;
   memset(st, 0, sizeof(*st));
   st->table = table ? table : &coopgov_params;
@@ -108,8 +224,10 @@ int coopgov_init(coopgov_state* st, const coopgov_table* table, const double s0[
   st->v[0] = s0[0];
   st->v[1] = s0[2];
   st->initialized = 1;
+  st->backoff = 1.0;
   if (v_out) { v_out[0] = st->v[0]; v_out[1] = st->v[1]; }
-  if (!coopgov_admissible(st, s0, st->v, 0, 0)) return COOPGOV_ERR_INADMISSIBLE_START;
+  if (!coopgov_admissible(st, s0, st->v, gmin, 0)) return COOPGOV_ERR_INADMISSIBLE_START;
+  st->delta = st->table->kind == COOPGOV_ERG_TRAJECTORY ? st->table->kappa * coopgov_min_margin(gmin) : 0.0;
   return COOPGOV_OK;
 }
 
@@ -123,12 +241,19 @@ int coopgov_update(coopgov_state* st, double t, const double s[COOPGOV_NS], cons
   (void)t;
   if (!info) info = &local;
   info->rollouts = 0; info->steps = 0; info->redone_steps = 0; info->projected = 0; info->c = 0.0;
+  info->delta = 0.0;
   if (!st || !v_out) return COOPGOV_ERR_BAD_INPUT;
   if (!st->initialized || !st->table) return COOPGOV_ERR_NOT_INITIALIZED;
   v_out[0] = st->v[0]; v_out[1] = st->v[1];
   if (!s || !r || !coopgov_finite(s, COOPGOV_NS) || !coopgov_finite(r, COOPGOV_NREF)) return COOPGOV_ERR_BAD_INPUT;
   p = st->table;
   coopgov_project(p, r, target);
+  if (p->kind == COOPGOV_ERG_TRAJECTORY) {
+    info->projected = target[0] != r[0] || target[1] != r[1];
+    status = coopgov_erg_update(st, s, target, info);
+    v_out[0] = st->v[0]; v_out[1] = st->v[1];
+    return status;
+  }
   for (i = 0; i < COOPGOV_NREF; ++i)  /* numpy.allclose(target, r) */
     if (!(fabs(target[i] - r[i]) <= 1e-08 + 1e-05 * fabs(r[i]))) info->projected = 1;
   for (i = 0; i < COOPGOV_NREF; ++i) dir[i] = target[i] - st->v[i];
