@@ -1,6 +1,8 @@
-"""The exported C governor beside the Python governor, in one run (``coopctl export``).
+"""The exported C governors beside the Python governors, in one run (``coopctl export``).
 
-1. Exports ``experiments/paper/rg.toml`` and compiles it with the strict flags.
+For ``experiments/paper/rg.toml`` (bisection) and ``erg_trajectory.toml`` (trajectory ERG):
+
+1. Exports the case and compiles it with the strict flags.
 2. Simulates the case ``REPEAT`` times with each governor, alternating, and
    prints the mean and worst update time, the mean per active update (at least
    one rollout) and the rollouts; the C governor is called through ctypes, so
@@ -10,7 +12,7 @@
    evaluation, and from it the header's worst case (``COOPGOV_MAX_STEP_EVALS``)
    in time.
 
-Run: ``python benchmarks/bench_export.py``.
+Run: ``python benchmarks/bench_export.py`` (``PYTHONPATH=.`` first when another checkout is installed).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 
 from coopctl.config import load_experiment
 from coopctl.export import ExportedGovernor, compile_export, export_experiment
+from coopctl.integrator import SUBSTEPS
 from coopctl.simulation import build_context, build_governor, simulate
 from paper_repro import experiments_dir
 
@@ -40,25 +43,28 @@ def _stats(updates: list[tuple]) -> dict[str, float]:
             "rollouts": sum(u[2] for u in updates)}
 
 
-def main() -> None:
-    exp = load_experiment(experiments_dir() / "paper" / "rg.toml")
+def bench_case(case: str) -> None:
+    """Print the side-by-side timings of one paper case."""
+    exp = load_experiment(experiments_dir() / "paper" / f"{case}.toml")
     with tempfile.TemporaryDirectory() as tmp:
-        res = export_experiment(exp, Path(tmp) / "rg", "experiments/paper/rg.toml")
+        res = export_experiment(exp, Path(tmp) / case, f"experiments/paper/{case}.toml")
         built = compile_export(res.out)
-        py_updates, c_updates, same = [], [], True
+        py_updates, c_updates, same, evals = [], [], True, []
         for _ in range(REPEAT):
             py = simulate(exp, governor=build_governor(exp))
-            c = simulate(exp, governor=ExportedGovernor(built.library, build_context(exp)))
+            gov = ExportedGovernor(built.library, build_context(exp))
+            c = simulate(exp, governor=gov)
+            evals += [steps + SUBSTEPS * redone for _, steps, redone in gov.work]
             py_updates += py.updates
             c_updates += c.updates
             same &= bool(np.array_equal(py.applied, c.applied))
         p, q = _stats(py_updates), _stats(c_updates)
-        print(f"rg.toml, {REPEAT} runs x {p['n'] // REPEAT} updates each ({p['n_active'] // REPEAT} active); "
-              f"applied references bit-identical: {same}")
+        print(f"\n{case}.toml ({exp.governor.kind}), {REPEAT} runs x {p['n'] // REPEAT} updates each "
+              f"({p['n_active'] // REPEAT} active); applied references bit-identical: {same}")
         print(f"{'':10s} {'mean':>10s} {'worst':>10s} {'active':>10s} {'idle':>10s} {'rollouts/run':>13s}")
-        for name, s in (("Python", p), ("C (ctypes)", q)):
-            print(f"{name:10s} {s['mean'] * 1e3:8.4f}ms {s['max'] * 1e3:8.4f}ms {s['active'] * 1e3:8.4f}ms "
-                  f"{s['idle'] * 1e6:8.2f}us {s['rollouts'] / REPEAT:13.1f}")
+        for name, st in (("Python", p), ("C (ctypes)", q)):
+            print(f"{name:10s} {st['mean'] * 1e3:8.4f}ms {st['max'] * 1e3:8.4f}ms {st['active'] * 1e3:8.4f}ms "
+                  f"{st['idle'] * 1e6:8.2f}us {st['rollouts'] / REPEAT:13.1f}")
         print(f"speed-up C / Python: mean {p['mean'] / q['mean']:.2f}x, active {p['active'] / q['active']:.2f}x, "
               f"worst {p['max'] / q['max']:.2f}x")
 
@@ -67,24 +73,31 @@ def main() -> None:
         dp = ctypes.POINTER(ctypes.c_double)
         lib.coopgov_state_size.restype = ctypes.c_size_t
         lib.coopgov_admissible.argtypes = [ctypes.c_void_p, dp, dp, dp, ctypes.POINTER(ctypes.c_long)]
-        st = ctypes.create_string_buffer(int(lib.coopgov_state_size()))
-        s0 = np.ascontiguousarray(exp.initial.vector())
-        v0 = np.array([s0[0], s0[2]])
         lib.coopgov_init.argtypes = [ctypes.c_void_p, ctypes.c_void_p, dp, dp]
-        lib.coopgov_init(st, None, s0.ctypes.data_as(dp), v0.ctypes.data_as(dp))
+        state = ctypes.create_string_buffer(int(lib.coopgov_state_size()))
+        s0 = np.ascontiguousarray(exp.initial.vector())
+        v0 = np.empty(2)
+        lib.coopgov_init(state, None, s0.ctypes.data_as(dp), v0.ctypes.data_as(dp))
         steps = ctypes.c_long()
         times = []
         for _ in range(20):
             t0 = time.perf_counter()
-            lib.coopgov_admissible(st, s0.ctypes.data_as(dp), v0.ctypes.data_as(dp), None, ctypes.byref(steps))
+            lib.coopgov_admissible(state, s0.ctypes.data_as(dp), v0.ctypes.data_as(dp), None, ctypes.byref(steps))
             times.append(time.perf_counter() - t0)
         per_step = statistics.median(times) / steps.value
         w = res.worst
         print(f"one rollout: {steps.value} steps in {statistics.median(times) * 1e3:.3f} ms "
               f"({per_step * 1e6:.3f} us per step, no substep redo)")
         print(f"header worst case: {w.rollouts} rollouts x {w.horizon_steps} steps x {w.evals_per_step} evaluations "
-              f"= {w.step_evals} step evaluations, about {w.step_evals * per_step * 1e3:.0f} ms here "
-              f"(governor period {exp.governor.period:g} s)")
+              f"= {w.step_evals} step evaluations, about {w.step_evals * per_step * 1e3:.1f} ms at that rate "
+              f"(governor period {exp.governor.period:g} s); most evaluations in one update observed: "
+              f"{max(evals)} ({max(evals) / w.step_evals:.1%} of the bound)")
+
+
+def main() -> None:
+    """Both exported paper cases."""
+    for case in ("rg", "erg_trajectory"):
+        bench_case(case)
 
 
 if __name__ == "__main__":

@@ -653,6 +653,8 @@ class ExportedGovernor(Governor):
         self._v = np.empty(2)
         self.statuses: list[int] = []
         """Every update's status code."""
+        self.work: list[tuple[int, int, int]] = []
+        """Every update's (rollouts, prediction steps, steps redone in substeps)."""
 
     def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
         s0 = np.ascontiguousarray(s0, dtype=float)
@@ -672,6 +674,7 @@ class ExportedGovernor(Governor):
                                          ctypes.byref(self._info))
         self.statuses.append(status)
         info = self._info
+        self.work.append((info.rollouts, info.steps, info.redone_steps))
         events = ("projected_reference",) if info.projected else ()
         if status == 2:
             events += ("rejected_reference",) if self.kind == KIND_CODES["erg"] else ("inadmissible_hold",)
