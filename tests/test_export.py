@@ -50,6 +50,8 @@ CASES += [pytest.param("feedforward", ("governor.prediction_model.T_max=0.95",),
                        id="feedforward-controller_model")]
 CASES += [pytest.param(law, (*ERG, *sets), id=f"erg-{law}-{name}") for law in ("feedforward", "nominal")
           for name, sets in SCENARIOS.items()]
+CASES += [pytest.param("feedforward", (*ERG, "governor.erg.kappa=50.0"), id="erg-feedforward-rejections"),
+          pytest.param("feedforward", (*ERG, "governor.prediction_model.T_max=0.95"), id="erg-feedforward-mismatch")]
 
 
 @pytest.fixture(scope="module")
