@@ -52,6 +52,9 @@ CASES += [pytest.param(law, (*ERG, *sets), id=f"erg-{law}-{name}") for law in ("
           for name, sets in SCENARIOS.items()]
 CASES += [pytest.param("feedforward", (*ERG, "governor.erg.kappa=50.0"), id="erg-feedforward-rejections"),
           pytest.param("feedforward", (*ERG, "governor.prediction_model.T_max=0.95"), id="erg-feedforward-mismatch")]
+X_BOUNDS = ("constraints.x_bounds=true", "constraints.x_max=1.0", "reference.x=5.0")
+CASES += [pytest.param("feedforward", X_BOUNDS, id="feedforward-x_bounds"),
+          pytest.param("feedforward", (*ERG, *X_BOUNDS), id="erg-feedforward-x_bounds")]
 
 
 @pytest.fixture(scope="module")
