@@ -45,7 +45,9 @@ import numpy as np
 
 from governors import Governor, GovernorError, NoOptions, UpdateInfo
 
+from .closed_loop import N_PC, N_PM
 from .config import Experiment
+from .constraints import N_PK
 from .spec import ConfigError
 
 __all__ = ["check_exportable", "export_experiment", "ExportResult", "WorstCase", "worst_case", "model_source",
@@ -85,14 +87,12 @@ def check_exportable(exp: Experiment) -> None:
         raise ConfigError(f"export: governor.kind = {kind!r} cannot be exported: only the bisection reference "
                           "governor (kind = 'bisection') and the trajectory ERG (kind = 'erg', dsm = 'trajectory') "
                           "are exported to C")
-    if exp.uncertainty is not None:
+    if exp.robust is not None:
         raise ConfigError("export: [uncertainty] makes a robust governor whose scenario ensemble is not "
                           "exported; remove [uncertainty] to export the nominal governor")
-    for f in dataclasses.fields(exp.governor):
-        value = getattr(exp.governor, f.name)
-        if "sampled" in f.name and value:
-            raise ConfigError(f"export: governor.{f.name} = {value!r}: sampled prediction is not exported "
-                              "(the exported prediction is the continuous closed loop)")
+    if exp.governor.predict_sampled:
+        raise ConfigError("export: governor.predict_sampled = true: sampled prediction is not exported "
+                          "(the exported prediction is the continuous closed loop)")
     opts = exp.governor.options.get(kind)
     if opts is None:
         return
@@ -190,9 +190,9 @@ def _c_array(values: np.ndarray, names: tuple[str, ...]) -> str:
 
 TABLE_FIELDS: tuple[tuple[str, Any, str], ...] = (
     ("kind", "int", "COOPGOV_BISECTION (0) or COOPGOV_ERG_TRAJECTORY (1)"),
-    ("pm", 14, "prediction model"),
-    ("pc", 14, "controller and the model it uses"),
-    ("pk", 13, "constraint set, tightened by governor.prediction_margin"),
+    ("pm", N_PM, "prediction model"),
+    ("pc", N_PC, "controller and the model it uses"),
+    ("pk", N_PK, "constraint set, tightened by governor.prediction_margin"),
     ("h", "double", "prediction step [s]"),
     ("horizon_steps", "int", "steps per rollout"),
     ("period", "double", "governor period [s]"),
@@ -507,6 +507,7 @@ def export_experiment(exp: Experiment, out: str | Path, source: str = "") -> Exp
         "MAX_ROLLOUTS": wc.rollouts, "BISECTION_STEPS": wc.bisection_steps, "GEOMETRIC_STEPS": wc.geometric_steps,
         "DESIGN_SPAN": _c_double(wc.design_span), "HORIZON_STEPS": n, "SUBSTEPS": SUBSTEPS,
         "MAX_EVALS": wc.step_evals, "PERIOD": repr(values["period"]),
+        "NPM": N_PM, "NPC": N_PC, "NPK": N_PK,
         **sizes,
     }
     out = Path(out)
