@@ -551,3 +551,57 @@ def test_robust_update_cost_is_reported():
     assert m["scenario_steps"] == traj.scenario_steps > 0
     # every update's rollouts ran at most 16 scenarios of 1500 steps (plus the ones stopped early)
     assert m["scenario_steps"] <= sum(u[2] for u in traj.updates) * 16 * 1500 + 16 * 1500
+
+
+# --- sampled, delayed prediction ------------------------------------------------------------------
+
+@pytest.mark.parametrize("governor, disturbances, match", [
+    ({"predict_sampled": True}, {}, r"governor\.predict_sampled = true needs a sampled controller"),
+    ({"predict_sampled": True, "sampled_horizon": 20.0}, {"controller_sample_time": 0.00025},
+     r"governor\.sampled_horizon = 20\.0 s: out of range"),
+    ({"predict_sampled": True, "sampled_horizon": 0.0123}, {"controller_sample_time": 0.00025},
+     r"governor\.sampled_horizon .* whole multiple"),
+])
+def test_bad_sampled_prediction_input(governor, disturbances, match):
+    data = {"governor": {"kind": "bisection", **governor}, "disturbances": disturbances}
+    with pytest.raises(ConfigError, match=match):
+        parse_experiment(data)
+
+
+def test_sampled_prediction_matches_the_sampled_plant():
+    """The governor's sampled prediction from the actuator FIFO's contents is the simulator's own
+    sampled loop (same functions, same step): identical end state and margins."""
+    from coopctl.closed_loop import sampled_functions
+    from coopctl.integrator import DelayLine
+
+    data = {"model": {"T_max": 0.85}, "governor": {"kind": "bisection", "predict_sampled": True,
+                                                   "sampled_horizon": 0.0, "horizon": 2.0},
+            "disturbances": {"controller_sample_time": 0.00025, "actuator_delay": 0.0005}}
+    exp = parse_experiment(data)
+    ctx = build_context(exp)
+    s0 = np.array([0.0, 0.0, 1.6, 0.1, 1.5, 0.2, 0.0])
+    v_old, v = np.array([0.0, 1.6]), np.array([0.3, 2.0])
+    pm = exp.model.vector()
+    pc = controller_vector(exp.controller, exp.controller_estimate)
+    ctrl, _ = sampled_functions()
+    delay = DelayLine(2, np.asarray(ctrl(s0, v_old, pm, pc)).ravel())
+    ctx.delay_line = delay
+    res = ctx.predict_robust(s0, v, stop_on_violation=False)
+    assert delay.pos == 0  # the prediction does not touch the controller's FIFO
+    plant = Rollout(pm, pc, ctx.constraints.vector(), 0.00025)
+    ref = plant.run_sampled(s0, v, 8000, 1, DelayLine(2, np.asarray(ctrl(s0, v_old, pm, pc)).ravel()))
+    assert res.steps[0] == 8000
+    assert np.array_equal(res.s_end[0], ref.s_end)
+    np.testing.assert_array_equal(res.min_margins, ref.min_margins)
+
+
+def test_sampled_prediction_run_is_safe_and_reports_its_cost():
+    data = robust_file(governor={"predict_sampled": True},
+                       disturbances={"controller_sample_time": 0.00025, "actuator_delay": 0.00025},
+                       model=EXTREMES[0], simulation={"duration": 8.0})
+    traj = simulate(parse_experiment(data))
+    m = compute_metrics(traj)
+    assert np.vstack([traj.margins, traj.switch_margins]).min() >= 0 and not m["fell"]
+    # sampled part: 1 s = 4000 plant steps per scenario, then 1400 continuous steps
+    active = [u for u in traj.updates if u[2] > 0]
+    assert active and m["scenario_steps"] > 0
