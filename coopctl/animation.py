@@ -78,33 +78,100 @@ def _frame_limits(xs: np.ndarray, L: float) -> tuple[tuple[float, float], tuple[
     return (float(xs.min()) - L - 0.4, float(xs.max()) + L + 0.4), (-0.25, L + 0.6)
 
 
-def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str | Path | None = None) -> Path:
+MAX_FRAMES = 5000
+"""Most frames of a GIF (250 s of GIF at 20 fps): every frame is held in memory until the GIF is
+written (about 0.3 MB each as a palette image), so a larger count is refused."""
+NEEDED = ("t", "x", "alpha", "beta", "u1", "u3")
+
+
+def read_trajectory(path: Path) -> dict[str, np.ndarray]:
+    """The columns of a ``trajectory.csv``, checked: a header naming the needed columns, then at
+    least one row, every row complete and numeric, times increasing.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file and what is wrong (a truncated last row, a missing column, ...).
+    """
+    from .spec import ConfigError
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read it ({getattr(exc, 'strerror', None) or type(exc).__name__})") from None
+    lines = text.splitlines()
+    if not lines:
+        raise ConfigError(f"{path} is empty: animate a folder written by 'coopctl run'")
+    header = [h.strip() for h in lines[0].split(",")]
+    missing = [c for c in NEEDED if c not in header]
+    if missing:
+        raise ConfigError(f"{path}: no column {missing[0]!r} in its header; needed {', '.join(NEEDED)}")
+    rows = [line for line in lines[1:] if line.strip()]
+    if not rows:
+        raise ConfigError(f"{path} has a header and no rows: animate a finished run")
+    for i, line in enumerate(rows, start=2):
+        if line.count(",") != len(header) - 1:
+            raise ConfigError(f"{path}: line {i} has {line.count(',') + 1} values, the header {len(header)} "
+                              "(a truncated or edited file; re-run 'coopctl run')")
+    try:
+        data = np.loadtxt(rows, delimiter=",", ndmin=2)
+    except ValueError as exc:
+        raise ConfigError(f"{path}: not numeric ({' '.join(str(exc).split())}); re-run 'coopctl run'") from None
+    col = {name: data[:, i] for i, name in enumerate(header)}
+    if not np.all(np.isfinite(col["t"])) or np.any(np.diff(col["t"]) <= 0):
+        raise ConfigError(f"{path}: the t column is not increasing; re-run 'coopctl run'")
+    return col
+
+
+def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str | Path | None = None,
+                progress: bool = False) -> Path:
     """Write ``animation.gif`` of a run folder (``trajectory.csv`` and ``config.toml``).
+
+    The GIF is written to a temporary file and renamed into place, and recorded in the folder's
+    coopctl marker, so that a re-run of ``coopctl run`` into the folder replaces it.
 
     Parameters
     ----------
     run_dir
         A folder written by ``coopctl run``.
     fps
-        Frames per second of the GIF.
+        Frames per second of the GIF, 1 to 100.
     speed
-        Simulated seconds per second of the GIF.
+        Simulated seconds per second of the GIF, > 0.
+    out
+        The GIF's path (default ``run_dir / "animation.gif"``).
+    progress
+        Show a progress bar on a terminal.
+
+    Raises
+    ------
+    ConfigError
+        For a bad ``fps`` or ``speed``, more than :data:`MAX_FRAMES` frames, or a missing,
+        truncated or malformed ``trajectory.csv`` / ``config.toml``.
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     from .config import load_experiment
+    from .outdir import record_file
+    from .results import atomic_path
     from .spec import ConfigError
 
+    if isinstance(fps, bool) or not isinstance(fps, int) or not 1 <= fps <= 100:
+        raise ConfigError(f"fps = {fps!r}: allowed a whole number from 1 to 100")
+    if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+        raise ConfigError(f"speed = {speed!r}: allowed a finite number > 0")
     run_dir = Path(run_dir)
     table_path = run_dir / "trajectory.csv"
-    if not table_path.exists():
+    if not table_path.is_file():
         raise ConfigError(f"{table_path} not found: animate a folder written by 'coopctl run'")
     exp = load_experiment(run_dir / "config.toml")
-    header = table_path.read_text().splitlines()[0].split(",")
-    data = np.loadtxt(table_path, delimiter=",", skiprows=1)
-    col = {name: data[:, i] for i, name in enumerate(header)}
+    col = read_trajectory(table_path)
     t = col["t"]
-    frame_times = np.arange(t[0], t[-1] + 1e-9, speed / fps)
+    n_frames = math.floor((t[-1] - t[0]) * fps / speed + 1e-9) + 1
+    if n_frames > MAX_FRAMES:
+        raise ConfigError(f"the GIF would have {n_frames} frames ({t[-1] - t[0]:g} s x --fps {fps} / --speed "
+                          f"{speed:g}), above {MAX_FRAMES}: raise --speed or lower --fps")
+    frame_times = t[0] + np.arange(n_frames) * (speed / fps)
     idx = np.searchsorted(t, frame_times).clip(0, len(t) - 1)
     fig, ax = plt.subplots(figsize=(7, 4))
     xlim, ylim = _frame_limits(col["x"], exp.model.L)
@@ -123,6 +190,21 @@ def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str
 
     anim = FuncAnimation(fig, frame, frames=len(idx), blit=False)
     target = Path(out) if out else run_dir / "animation.gif"
-    anim.save(target, writer=PillowWriter(fps=fps))
-    plt.close(fig)
+    bar = None
+    if progress:
+        import sys
+
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(idx), desc="animation", unit="frame", leave=False, disable=not sys.stderr.isatty())
+    try:
+        with atomic_path(target) as tmp:
+            anim.save(tmp, writer=PillowWriter(fps=fps),
+                      progress_callback=(lambda i, n: bar.update(1)) if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+        plt.close(fig)
+    if target.parent == run_dir:
+        record_file(run_dir, target.name)
     return target

@@ -10,11 +10,69 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import NoReturn
 
 from .spec import ConfigError
 
 __all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``coopctl: error: ...``), exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        where = self.prog.partition(" ")[2]  # the subcommand, if any
+        prefix = f"{where}: " if where else ""
+        self.exit(2, f"coopctl: error: {prefix}{' '.join(message.split())}\n")
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1 (its message follows ``argument --flag:``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number; allowed >= 1") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is out of range; allowed a whole number >= 1")
+    return value
+
+
+def _speed(text: str) -> float:
+    """An argparse type: a finite number in (0, MAX_SPEED]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number; allowed (0, {MAX_SPEED:g}]") from None
+    if not (0 < value <= MAX_SPEED):  # also false for nan
+        raise argparse.ArgumentTypeError(f"{value:g} is out of range; allowed (0, {MAX_SPEED:g}]")
+    return value
+
+
+def _fps(text: str) -> int:
+    """An argparse type: whole frames per second in [1, MAX_FPS]."""
+    value = _positive_int(text)
+    if value > MAX_FPS:
+        raise argparse.ArgumentTypeError(f"{value} is out of range; allowed 1 to {MAX_FPS} "
+                                         "(a GIF's frame delay is counted in hundredths of a second)")
+    return value
+
+
+MAX_FPS = 100
+MAX_SPEED = 1000.0
+
+
+def _warn(text: str) -> None:
+    print(f"coopctl: warning: {text}", file=sys.stderr)
+
+
+def _warn_ignored_sweep(path: str, command: str) -> None:
+    """A ``[sweep]`` section is ignored by ``run`` and ``analyze`` (they use the base experiment): say so."""
+    from .config import read_toml
+
+    if "sweep" in read_toml(path):
+        _warn(f"{path} has a [sweep] section: '{command}' ignores it and uses the base experiment "
+              "(use 'coopctl sweep' to run the grid)")
 
 
 def _progress_bar(desc: str):
@@ -33,45 +91,145 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from governors import GovernorError
 
     from .config import load_experiment
+    from .outdir import OutputFolder, staged_output
+
+    exp = load_experiment(args.experiment, args.set or ())
+    _warn_ignored_sweep(args.experiment, "run")
+    out = OutputFolder(args.out, "run")
+    out.check()  # before the simulation: a bad --out must not cost a run
     from .results import write_run
     from .simulation import simulate
 
-    exp = load_experiment(args.experiment, args.set or ())
-    bar, update = _progress_bar(exp.title or str(args.experiment))
-    try:
-        traj = simulate(exp, progress=update)
-    except GovernorError as exc:
-        bar.close()
-        print(f"coopctl: governor error: {exc}", file=sys.stderr)
-        return 2
-    bar.close()
-    m = write_run(traj, args.out)
+    with staged_output(out, "run") as stage:
+        bar, update = _progress_bar(exp.title or str(args.experiment))
+        try:
+            traj = simulate(exp, progress=update)
+        except GovernorError as exc:
+            raise ConfigError(f"governor error: {' '.join(str(exc).split())}") from None
+        finally:
+            bar.close()
+        m = write_run(traj, stage)
+    _warn_if_governor_held(traj)
     print(f"wrote {args.out}: ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, "
           f"max alpha = {m['max_alpha']:.4f} rad, fell = {m['fell']}, violated = {m['violated']}, "
           f"constraint_violated = {m['constraint_violated']}")
     return 0
 
 
+def _warn_if_governor_held(traj) -> None:
+    """A governor that never moves the applied reference toward a different desired one ran
+    correctly but did nothing: say so, since exit 0 alone reads as success."""
+    import numpy as np
+
+    exp = traj.experiment
+    v0 = traj.applied[0]
+    if exp.governor.kind == "none" or not np.all(traj.applied == v0) or np.allclose(v0, traj.desired):
+        return
+    hint = ""
+    opts = exp.governor.options.get(exp.governor.kind)
+    if exp.governor.kind == "bisection" and opts is not None:
+        step = float(np.max(np.abs(traj.desired - v0))) * opts.tolerance
+        hint = (f"; its smallest step is governor.bisection.tolerance = {opts.tolerance:g} of the distance "
+                f"({step:.3g})")
+    _warn(f"governor.kind = {exp.governor.kind!r} held the applied reference at its start "
+          f"(x, alpha) = ({v0[0]:.4g}, {v0[1]:.4g}) for the whole run: no step toward reference "
+          f"({traj.desired[0]:.4g}, {traj.desired[1]:.4g}) was admissible{hint}; bring reference.x / "
+          "reference.alpha closer to the initial state")
+
+
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from .config import load_experiment
-    from .results import write_analysis
+    from .outdir import OutputFolder, staged_output
 
     exp = load_experiment(args.experiment, args.set or ())
-    r = write_analysis(exp, args.out)
+    _warn_ignored_sweep(args.experiment, "analyze")
+    out = OutputFolder(args.out, "analyze")
+    out.check()
+    from .results import write_analysis
+
+    with staged_output(out, "analyze") as stage:
+        r = write_analysis(exp, stage)
     print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
           f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "
           f"linearized {r['small_gain_holds_linearized']}, bound {r['small_gain_holds_bound']}")
     return 0
 
 
+MAX_SWEEP_POINTS = 100_000
+"""Most points of any sweep, even with --yes: the sweep holds every point's data in memory."""
+
+
+def sweep_size(data: Mapping[str, object]) -> int:
+    """The number of points of a ``[sweep]`` section, counted from the raw table (no value list
+    and no cartesian product is built), so that a huge grid is refused before it takes memory.
+
+    Entries this count cannot read are counted as one point and left to
+    :func:`coopctl.sweep.parse_sweep` to reject with its own message.
+
+    Raises
+    ------
+    ConfigError
+        A ``linspace`` whose count is not a whole number >= 1.
+    """
+    table = data.get("sweep")
+    if not isinstance(table, dict):
+        return 0
+    total = 1
+    grid = table.get("grid", {})
+    for key, spec in (grid.items() if isinstance(grid, dict) else ()):
+        n = 1
+        if isinstance(spec, list):
+            n = len(spec)
+        elif isinstance(spec, dict) and isinstance(spec.get("linspace"), list) and len(spec["linspace"]) == 3:
+            n = spec["linspace"][2]
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise ConfigError(f"sweep.grid.{key}.linspace = {spec['linspace']!r}: the count n must be "
+                                  "a whole number >= 1")
+        total *= max(n, 1)
+    cases = table.get("cases")
+    if isinstance(cases, list):
+        total *= max(len(cases), 1)
+    return total
+
+
+def _check_sweep_size(data: Mapping[str, object], yes: bool) -> None:
+    n = sweep_size(data)
+    table = data.get("sweep")
+    limit = table.get("max_points", 5000) if isinstance(table, dict) else 5000
+    if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
+        raise ConfigError(f"sweep.max_points = {limit!r}: must be a positive integer")
+    if n > MAX_SWEEP_POINTS:
+        raise ConfigError(f"the sweep grid has {n} points (product of the sweep.grid sizes and sweep.cases), "
+                          f"above the {MAX_SWEEP_POINTS} any sweep may have, even with --yes; split it")
+    if n > limit and not yes:
+        raise ConfigError(f"the sweep has {n} points, more than sweep.max_points = {limit}; "
+                          "pass --yes to run it anyway")
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    import shutil
+    from pathlib import Path
+
     from .config import apply_overrides, read_toml
+    from .outdir import check_writable_folder
     from .sweep import parse_sweep, run_sweep, write_outputs
 
     data = apply_overrides(read_toml(args.experiment), args.set or ())
-    spec = parse_sweep(data)
-    rows = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler,
-                     yes=args.yes)
+    _check_sweep_size(data, args.yes)  # before parse_sweep builds the value lists and their product
+    if args.executor != "dask" and args.scheduler is not None:
+        raise ConfigError("--scheduler: allowed only with --executor dask")
+    check_writable_folder(args.out)
+    out = Path(args.out)
+    created = not out.exists()
+    try:
+        spec = parse_sweep(data)
+        rows = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler,
+                         yes=args.yes)
+    except ConfigError:
+        # a refused sweep leaves no folder behind, unless points already ran (a resumable cache)
+        if created and out.is_dir() and not any(out.glob("points/*.json")):
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     failed = write_outputs(spec, rows, args.out, data.get("title", ""))
     print(f"wrote {args.out}: {len(rows)} points ({failed} failed), table.csv"
           + (", figure.png" if spec.plot else ""))
@@ -81,14 +239,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def _cmd_animate(args: argparse.Namespace) -> int:
     from .animation import animate_run
 
-    path = animate_run(args.run, fps=args.fps, speed=args.speed)
+    path = animate_run(args.run, fps=args.fps, speed=args.speed, progress=True)
     print(f"wrote {path}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``coopctl`` command."""
-    parser = argparse.ArgumentParser(prog="coopctl", description=__doc__)
+    parser = _Parser(prog="coopctl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="simulate one experiment file")
     run.add_argument("experiment", help="experiment TOML file")
@@ -104,7 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("sweep", help="run the [sweep] grid of an experiment file (parallel, resumable)")
     sw.add_argument("experiment", help="experiment TOML file with a [sweep] section")
     sw.add_argument("--out", required=True, help="output folder (re-running it resumes)")
-    sw.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
+    sw.add_argument("--jobs", type=_positive_int, default=None,
+                    help="worker processes, >= 1 (default: all CPUs)")
     sw.add_argument("--executor", default="process", choices=("process", "serial", "dask"))
     sw.add_argument("--scheduler", default=None, help="Dask scheduler address, with --executor dask")
     sw.add_argument("--yes", action="store_true", help="allow a grid larger than sweep.max_points")
@@ -112,20 +271,36 @@ def build_parser() -> argparse.ArgumentParser:
     sw.set_defaults(func=_cmd_sweep)
     an = sub.add_parser("animate", help="write animation.gif of a run folder (from trajectory.csv)")
     an.add_argument("run", help="a folder written by 'coopctl run'")
-    an.add_argument("--fps", type=int, default=20)
-    an.add_argument("--speed", type=float, default=2.0, help="simulated seconds per wall second")
+    an.add_argument("--fps", type=_fps, default=20, help=f"frames per second, 1 to {MAX_FPS}")
+    an.add_argument("--speed", type=_speed, default=2.0,
+                    help=f"simulated seconds per wall second, in (0, {MAX_SPEED:g}]")
     an.set_defaults(func=_cmd_animate)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit code (2 for bad input, printed without a traceback)."""
+    """Entry point; returns the exit code.
+
+    Bad input (a configuration value, a flag, an output folder, an experiment file) is one line
+    on stderr, ``coopctl: error: ...``, naming the key or flag and what is allowed, and exit code
+    2; nothing is written then.  An interrupt is exit code 130, an operating-system failure
+    (a full disk) one line and exit code 1.
+    """
     args = build_parser().parse_args(argv)
     try:
+        from .integrator import check_backend
+
+        check_backend()
         return args.func(args)
     except ConfigError as exc:
-        print(f"coopctl: error: {exc}", file=sys.stderr)
+        print(f"coopctl: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("coopctl: interrupted", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        print(f"coopctl: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -111,25 +111,95 @@ class GovernorConfig:
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
 
+MIN_STEP = 1e-5
+"""Smallest integrator step [s]: below it a run's step count (and the float grid) stops making sense."""
+FINE_STEP_BYTES = 360
+"""Estimated peak memory per fine-grid step [bytes]: the recorded states, applied reference and
+margins (18 doubles), their stacking copy and the metrics' temporaries (measured: 310 B)."""
+OUTPUT_ROW_BYTES = 900
+"""Estimated peak memory per trajectory.csv row [bytes]: the controller signals, the table and its
+text (measured: about 860 B)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class SimulationConfig:
-    """The ``[simulation]`` section."""
+    """The ``[simulation]`` section.
+
+    ``max_steps`` and ``max_memory_gib`` are guards, not physics: a run of more fine steps, or
+    whose recorded trajectory is estimated above that memory, is refused before it starts
+    (raise them explicitly to run it anyway).
+    """
 
     duration: float = param(30.0, "simulated time", unit="s", gt=0)
     output_step: float = param(0.01, "time step of trajectory.csv", unit="s", gt=0)
     step: float = param(0.005, "integrator step (the fine grid of constraint checks and metrics)",
-                        unit="s", gt=0, le=0.02)
+                        unit="s", ge=MIN_STEP, le=0.02)
+    max_steps: int = param(20_000_000, "most fine steps (duration / step) a run may take", ge=1)
+    max_memory_gib: float = param(2.0, "most memory the recorded trajectory may take (estimated)",
+                                  unit="GiB", gt=0)
 
     def __post_init__(self) -> None:
         validate(self, "simulation")
         _check_multiple("simulation.output_step", self.output_step, "simulation.step", self.step)
         _check_multiple("simulation.duration", self.duration, "simulation.output_step", self.output_step)
+        check_run_size(self, self.step)
+
+
+def check_run_size(sim: SimulationConfig, fine_step: float, what: str = "simulation.step") -> None:
+    """Refuse a run whose step count or recorded-trajectory memory is above the guards.
+
+    Parameters
+    ----------
+    sim
+        The ``[simulation]`` section (duration, output step and the guards).
+    fine_step
+        The plant's integrator step [s] (``simulation.step``, or smaller with a sampled controller).
+    what
+        The key that sets ``fine_step``, named in the message.
+
+    Raises
+    ------
+    ConfigError
+        Naming the keys and the largest duration allowed, before any array is allocated.
+    """
+    steps = sim.duration / fine_step
+    if steps > sim.max_steps:
+        raise ConfigError(
+            f"simulation.duration = {sim.duration!r} s / {what} = {fine_step!r} s is {steps:.3g} steps, "
+            f"above simulation.max_steps = {sim.max_steps}: allowed duration <= {sim.max_steps * fine_step:.6g} s "
+            "(or set simulation.max_steps explicitly)")
+    gib = (steps * FINE_STEP_BYTES + sim.duration / sim.output_step * OUTPUT_ROW_BYTES) / 2**30
+    if gib > sim.max_memory_gib:
+        per_s = (FINE_STEP_BYTES / fine_step + OUTPUT_ROW_BYTES / sim.output_step) / 2**30
+        raise ConfigError(
+            f"simulation.duration = {sim.duration!r} s would record about {gib:.3g} GiB "
+            f"(at {what} = {fine_step!r} s, simulation.output_step = {sim.output_step!r} s), above "
+            f"simulation.max_memory_gib = {sim.max_memory_gib!r}: allowed duration <= "
+            f"{sim.max_memory_gib / per_s:.6g} s (or a larger output_step, or set simulation.max_memory_gib)")
 
 
 def _check_multiple(name: str, value: float, base_name: str, base: float) -> None:
     ratio = value / base
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
         raise ConfigError(f"{name} = {value!r} s must be a whole multiple of {base_name} = {base!r} s")
+
+
+def _check_experiment_size(exp: Experiment) -> None:
+    """The size guards that need more than ``[simulation]``: a sampled controller's finer plant
+    step, and the governor's predictions (about one horizon per update)."""
+    sim = exp.simulation
+    if exp.fine_step < sim.step:
+        check_run_size(sim, exp.fine_step, "the plant step set by disturbances.controller_sample_time")
+    gov = exp.governor
+    if gov.kind != "none":
+        predicted = sim.duration / gov.period * gov.horizon / gov.prediction_step
+        if predicted > sim.max_steps:
+            raise ConfigError(
+                f"the governor would predict about {predicted:.3g} steps (simulation.duration / governor.period "
+                f"updates x governor.horizon / governor.prediction_step), above simulation.max_steps = "
+                f"{sim.max_steps}: allowed governor.horizon <= "
+                f"{sim.max_steps * gov.prediction_step * gov.period / sim.duration:.6g} s at these values "
+                "(or set simulation.max_steps explicitly)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,6 +226,9 @@ class DisturbanceConfig:
         for v in self.noise_std:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or not math.isfinite(v):
                 raise ConfigError(f"disturbances.noise_std: {v!r} must be a finite number >= 0")
+        if 0 < self.controller_sample_time < MIN_STEP:
+            raise ConfigError(f"disturbances.controller_sample_time = {self.controller_sample_time!r} s: "
+                              f"out of range, allowed 0 (continuous) or [{MIN_STEP:g}, inf) s")
         if self.actuator_delay > 0 and self.controller_sample_time == 0:
             raise ConfigError("disturbances.actuator_delay > 0 needs disturbances.controller_sample_time > 0 "
                               "(the delay is a whole number of controller samples)")
@@ -200,6 +273,7 @@ class Experiment:
             _check_multiple("governor.period", self.governor.period, "simulation.step", self.simulation.step)
             _check_multiple("governor.period", self.governor.period, "governor.prediction_step",
                             self.governor.prediction_step)
+        _check_experiment_size(self)
 
     @property
     def fine_step(self) -> float:
@@ -323,12 +397,14 @@ def _initial_at_equilibrium(initial: InitialState, table: Mapping[str, Any], mod
                             controller: ControllerParams, estimate: ModelParams) -> InitialState:
     import numpy as np
 
-    from .equilibria import equilibrium_state
+    from .equilibria import check_attainable, equilibrium_state
 
     given = sorted(set(table) & {"beta", "x_dot", "alpha_dot", "beta_dot"})
     if given:
         raise ConfigError(f"initial.{given[0]} cannot be given with initial.at_equilibrium = true "
                           "(it is derived from the equilibrium)")
+    # checked here so that the message names initial.alpha, not the reference
+    check_attainable(initial.alpha, model, "initial.alpha (with initial.at_equilibrium = true)")
     s = equilibrium_state(np.array([initial.x, initial.alpha]), model, controller, estimate)
     return dataclasses.replace(initial, beta=float(s[4]), x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
 
@@ -349,7 +425,7 @@ def parse_set(assignment: str) -> tuple[list[str], Any]:
         raise ConfigError(f"--set {assignment!r}: the key must be section.key (e.g. model.T_max)")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):  # not a TOML value: the text itself
         value = raw.strip()
     return path, value
 
@@ -371,16 +447,58 @@ def apply_overrides(data: Mapping[str, Any], assignments: Sequence[str] | Mappin
     return out
 
 
+MAX_FILE_BYTES = 1 << 20
+"""Largest experiment file read [bytes]: experiment files are a few hundred bytes; a bigger one
+is a wrong path (an output, a device), not something to load into memory."""
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file, turning syntax errors into :class:`ConfigError`."""
+    """Read an experiment TOML file.
+
+    Raises
+    ------
+    ConfigError
+        A missing path, a directory or another non-regular file (a FIFO or a device would block
+        or never end), a file above 1 MiB, unreadable or non-UTF-8 bytes, or invalid TOML; each as
+        one line naming the path.
+    """
     path = Path(path)
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
+        info = path.stat()
     except FileNotFoundError:
         raise ConfigError(f"experiment file not found: {path}") from None
+    except OSError as exc:
+        raise ConfigError(f"experiment file {path}: cannot read it ({exc.strerror})") from None
+    if path.is_dir():
+        raise ConfigError(f"experiment file {path} is a directory: give a .toml file")
+    if not path.is_file():
+        raise ConfigError(f"experiment file {path} is not a regular file: give a .toml file")
+    if info.st_size > MAX_FILE_BYTES:
+        raise ConfigError(f"experiment file {path} is {info.st_size} bytes: allowed at most "
+                          f"{MAX_FILE_BYTES} bytes (an experiment file is a few hundred)")
+    try:
+        raw = path.read_bytes()[: MAX_FILE_BYTES + 1]
+    except OSError as exc:
+        raise ConfigError(f"experiment file {path}: cannot read it ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"experiment file {path} is not UTF-8 text (byte {exc.start}): "
+                          "an experiment file is TOML, UTF-8 encoded") from None
+    return _loads(text, str(path))
+
+
+def _loads(text: str, where: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+        raise ConfigError(f"{where}: invalid TOML: {_one_line(str(exc))}") from None
+    except RecursionError:  # arrays or inline tables nested thousands deep
+        raise ConfigError(f"{where}: invalid TOML: nested too deeply") from None
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
 
 
 def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experiment:

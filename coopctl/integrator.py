@@ -359,9 +359,25 @@ class _Native:
     linearize: object
 
 
+BACKENDS = ("auto", "native", "casadi")
+"""Values of ``COOPCTL_BACKEND`` (unset or empty means ``auto``)."""
+
+
+def check_backend() -> str:
+    """The backend ``COOPCTL_BACKEND`` asks for; an unknown value is a :class:`ConfigError`
+    (a typo must not silently pick the other backend)."""
+    from .spec import ConfigError
+
+    value = os.environ.get("COOPCTL_BACKEND", "").strip().lower() or "auto"
+    if value not in BACKENDS:
+        raise ConfigError(f"COOPCTL_BACKEND = {os.environ['COOPCTL_BACKEND']!r}: allowed "
+                          f"{', '.join(BACKENDS)} (or unset)")
+    return value
+
+
 @functools.lru_cache(maxsize=1)
 def _native() -> _Native | None:
-    if os.environ.get("COOPCTL_BACKEND", "").lower() == "casadi":
+    if check_backend() == "casadi":
         return None
     path = _compile(_generate_source())
     if path is None:

@@ -3,10 +3,11 @@
 ISE and IAE of the alpha error against the desired alpha_d (trapezoidal
 rule), extremes of alpha, violation of the physical limits
 [alpha_min, alpha_max] (no margin), fall, final errors, settling time, the
-governed run against the constraint set, and governor timing.  ``success``
-(used by the sweeps): the run ends within 0.01 rad / 0.01 m of the target
-(the desired reference projected on the steady-state admissible set), with
-no violation and no fall.
+governed run against the constraint set, and governor timing.  The target is
+the desired reference projected on the steady-state admissible set
+(``reference_projected`` says whether that moved it); ``settling_time`` is the
+time from which the run stays within 0.01 rad / 0.01 m of the target, and
+``success`` (used by the sweeps) needs one, with no violation and no fall.
 """
 
 from __future__ import annotations
@@ -86,7 +87,9 @@ def compute_metrics(traj) -> dict[str, Any]:
     from .constraints import ConstraintSet
 
     target = ConstraintSet.build(exp.constraints, exp.model).project_reference(traj.desired)
-    settled = bool(abs(alpha[-1] - target[1]) < SETTLE_ALPHA and abs(x[-1] - target[0]) < SETTLE_X)
+    # settled on the target means staying in its band from a settling time on (not just ending there)
+    settle_t = settling_time(t, alpha, x, float(target[1]), float(target[0]))
+    settled = settle_t is not None
     m: dict[str, Any] = {
         "ise_alpha": _trapz(err**2, t),
         "iae_alpha": _trapz(np.abs(err), t),
@@ -98,8 +101,10 @@ def compute_metrics(traj) -> dict[str, Any]:
         "final_alpha": float(alpha[-1]),
         "final_error_x": float(x[-1] - x_d),
         "final_error_alpha": float(alpha[-1] - alpha_d),
-        "settling_time": settling_time(t, alpha, x, alpha_d, x_d),
+        "settling_time": settle_t,
         "target_alpha": float(target[1]),
+        "target_x": float(target[0]),
+        "reference_projected": bool(np.any(np.abs(np.asarray(target) - traj.desired) > 1e-12)),
         "settled_on_target": settled,
         "fell": fell,
         "violated": max_violation > 0.0,

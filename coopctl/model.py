@@ -43,6 +43,9 @@ INPUTS = ("u1", "u2", "u3")
 
 IX, IXD, IA, IAD, IB, IBD, II = range(7)
 
+MIN_THRUST_RATIO = 1e-6
+"""Smallest T_max / (M_a g): below it the attainable alpha interval is narrower than 2e-6 rad."""
+
 
 @dataclasses.dataclass(frozen=True)
 class ModelParams:
@@ -70,9 +73,26 @@ class ModelParams:
                 f"model.d_G = {self.d_G!r}: out of range, allowed (0, L] = (0, {self.L:g}] m"
             )
         if not self.F_max > self.T_max:
+            # either key may be the one a user changed: name both, each with its allowed range
             raise ConfigError(
-                f"model.F_max = {self.F_max!r}: must exceed model.T_max = {self.T_max:g} N "
-                "(the paper's assumption F_max > T_max), allowed ({self.T_max:g}, inf) N"
+                f"model.T_max = {self.T_max:g} N is not below model.F_max = {self.F_max:g} N (the paper's "
+                f"assumption F_max > T_max): allowed model.T_max in (0, {self.F_max:g}) N, or "
+                f"model.F_max in ({self.T_max:g}, inf) N"
+            )
+        d = derived(self)
+        weight = d["M_a"] * self.g
+        if not all(np.isfinite(v) for v in (*d.values(), weight)):
+            raise ConfigError("model: the derived masses and inertias M_t, M_a, I_0 overflow "
+                              f"(M_a g = {weight:g} N, I_0 = {d['I_0']:g} kg m): allowed values whose products "
+                              "stay finite (check model.m_a, m_b, m_s, L, I_b, d_G, g)")
+        # the attainable inclinations are [acos(c), acos(-c)] with c = T_max / (M_a g): below
+        # MIN_THRUST_RATIO the interval is narrower than 2e-6 rad and no constraint margin fits
+        if self.T_max < MIN_THRUST_RATIO * weight:
+            raise ConfigError(
+                f"model.T_max = {self.T_max:g} N against the weight M_a g = {weight:g} N (M_a = m_b d_G / L + m_a, "
+                f"model.m_a = {self.m_a:g} kg): the UAV can hold the rod only upright; allowed "
+                f"model.T_max >= {MIN_THRUST_RATIO:g} M_a g = {MIN_THRUST_RATIO * weight:g} N, "
+                "or a lighter model.m_a / m_b"
             )
 
     def replace(self, **changes: Any) -> ModelParams:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +17,7 @@ from .metrics import compute_metrics
 from .model import II
 from .simulation import SIGNAL_NAMES, signals_at
 
-__all__ = ["write_run", "write_analysis", "json_safe", "TRAJECTORY_COLUMNS"]
+__all__ = ["write_run", "write_analysis", "json_safe", "atomic_path", "TRAJECTORY_COLUMNS"]
 
 TRAJECTORY_COLUMNS = ("t", "x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "x_applied",
                       "alpha_applied", "u1", "u2", "u3", "alpha_integral")
@@ -36,6 +39,28 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; when the block ends without error, rename it onto
+    ``path`` (one ``os.replace``), so that a reader never sees a half-written file.
+
+    The temporary name keeps the suffix, so that writers that pick a format by it (matplotlib,
+    Pillow) still do.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}-{os.getpid()}-tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _write_text(path: Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
 def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     """Write a trajectory's results into the folder ``out``; return the metrics.
 
@@ -49,17 +74,20 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     exp = traj.experiment
     metrics = compute_metrics(traj)
-    (out / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2) + "\n")
-    (out / "config.toml").write_text(dump_experiment(exp))
+    _write_text(out / "metrics.json", json.dumps(json_safe(metrics), indent=2) + "\n")
+    _write_text(out / "config.toml", dump_experiment(exp))
     stride = int(round(exp.simulation.output_step / exp.fine_step))
     S, V = traj.states[::stride], traj.applied[::stride]
     sig = signals_at(S, V, exp)
     u = sig[:, [SIGNAL_NAMES.index(n) for n in ("u1", "u2", "u3")]]
     table = np.column_stack([traj.t[::stride], S[:, :II], V, u, S[:, II]])
     header = ",".join(TRAJECTORY_COLUMNS)
-    np.savetxt(out / "trajectory.csv", table, delimiter=",", header=header, comments="", fmt="%.10g")
+    with atomic_path(out / "trajectory.csv") as tmp:
+        np.savetxt(tmp, table, delimiter=",", header=header, comments="", fmt="%.10g")
     if figure:
-        save_figure(plot_states([(exp.title or exp.governor.kind, traj)], exp.title), out / "states")
+        fig = plot_states([(exp.title or exp.governor.kind, traj)], exp.title)
+        with atomic_path(out / "states.png") as tmp:
+            save_figure(fig, tmp.with_suffix(""))
     return metrics
 
 
@@ -77,12 +105,13 @@ def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
     fraction = float(np.mean(sweep * report["gamma_out_linearized"] < 1))
     report["gain_sweep"] = {"k_pbeta": [k_p[0], k_p[-1], len(k_p)], "k_vbeta": [k_v[0], k_v[-1], len(k_v)],
                             "fraction_small_gain_holds_linearized": fraction}
-    (out / "analysis.json").write_text(json.dumps(json_safe(report), indent=2) + "\n")
-    (out / "config.toml").write_text(dump_experiment(exp))
+    _write_text(out / "analysis.json", json.dumps(json_safe(report), indent=2) + "\n")
+    _write_text(out / "config.toml", dump_experiment(exp))
     if figure:
         g_out = gamma_out_linearized(exp.reference.vector(), exp.model, exp.controller)
         fig = plot_gain_map(k_p, k_v, sweep, g_out, (exp.controller.k_pbeta, exp.controller.k_vbeta),
                             f"{exp.controller.thrust_law} law, T_max = {exp.model.T_max:g} N, "
                             f"alpha_d = {exp.reference.alpha:.4g} rad")
-        save_figure(fig, out / "small_gain_map")
+        with atomic_path(out / "small_gain_map.png") as tmp:
+            save_figure(fig, tmp.with_suffix(""))
     return report
