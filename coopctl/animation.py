@@ -123,6 +123,72 @@ def read_trajectory(path: Path) -> dict[str, np.ndarray]:
     return col
 
 
+SYSTEM_COLORS = ("tab:red", "tab:green", "tab:blue", "saddlebrown", "0.35", "k", "w")
+"""The colours draw_system uses: kept in the GIF palette even if the first frame hardly shows them."""
+
+
+def _palette(first):
+    """A palette image for every frame: the first frame's colours plus swatches of the system's."""
+    from matplotlib.colors import to_rgb
+    from PIL import Image
+
+    w, h = first.size
+    sample = Image.new("RGB", (w, h + 8 * len(SYSTEM_COLORS)), "white")
+    sample.paste(first, (0, 0))
+    for k, c in enumerate(SYSTEM_COLORS):
+        rgb = tuple(round(255 * v) for v in to_rgb(c))
+        sample.paste(Image.new("RGB", (w, 8), rgb), (0, h + 8 * k))
+    return sample.quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+
+
+def _render_frames(exp, col: dict[str, np.ndarray], idx: np.ndarray, title: str, progress: bool) -> list:
+    """The GIF's frames as palette images.
+
+    The axes, ticks and ground are drawn once; each frame restores that background and draws only
+    the moving system and the title on it (matplotlib's blitting), instead of clearing and redrawing
+    the whole figure twice per frame as FuncAnimation with PillowWriter does.  Frames are
+    quantized to the first frame's palette as they are made: a third of an RGB frame's memory, and
+    no colour flicker between frames.
+    """
+    import sys
+
+    from PIL import Image
+    from tqdm import tqdm
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    try:
+        xlim, ylim = _frame_limits(col["x"], exp.model.L)
+        ax.axhline(0, color="k", lw=1)
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*ylim)
+        ax.set_aspect("equal")
+        heading = ax.set_title(" ", fontsize=9)
+        fig.canvas.draw()
+        background = fig.canvas.copy_from_bbox(fig.bbox)
+        frames: list = []
+        palette = None
+        bar = tqdm(total=len(idx), desc="animation", unit="frame", leave=False,
+                   disable=not (progress and sys.stderr.isatty()))
+        with bar:
+            for i in idx:
+                fig.canvas.restore_region(background)
+                artists = draw_system(ax, col["x"][i], col["alpha"][i], col["beta"][i], col["u1"][i], col["u3"][i],
+                                      exp.model)
+                heading.set_text(f"{title}   t = {col['t'][i]:5.2f} s   alpha = {col['alpha'][i]:.3f} rad")
+                for artist in (*artists, heading):
+                    ax.draw_artist(artist)
+                rgb = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
+                if palette is None:
+                    palette = _palette(rgb)
+                frames.append(rgb.quantize(palette=palette, dither=Image.Dither.NONE))
+                for artist in artists:
+                    artist.remove()
+                bar.update(1)
+    finally:
+        plt.close(fig)
+    return frames
+
+
 def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str | Path | None = None,
                 progress: bool = False) -> Path:
     """Write ``animation.gif`` of a run folder (``trajectory.csv`` and ``config.toml``).
@@ -149,8 +215,6 @@ def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str
         For a bad ``fps`` or ``speed``, more than :data:`MAX_FRAMES` frames, or a missing,
         truncated or malformed ``trajectory.csv`` / ``config.toml``.
     """
-    from matplotlib.animation import FuncAnimation, PillowWriter
-
     from .config import load_experiment
     from .outdir import record_file
     from .results import atomic_path
@@ -173,38 +237,15 @@ def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str
                           f"{speed:g}), above {MAX_FRAMES}: raise --speed or lower --fps")
     frame_times = t[0] + np.arange(n_frames) * (speed / fps)
     idx = np.searchsorted(t, frame_times).clip(0, len(t) - 1)
-    fig, ax = plt.subplots(figsize=(7, 4))
-    xlim, ylim = _frame_limits(col["x"], exp.model.L)
-
-    def frame(k: int):
-        ax.clear()
-        i = idx[k]
-        ax.axhline(0, color="k", lw=1)
-        draw_system(ax, col["x"][i], col["alpha"][i], col["beta"][i], col["u1"][i], col["u3"][i], exp.model)
-        ax.set_xlim(*xlim)
-        ax.set_ylim(*ylim)
-        ax.set_aspect("equal")
-        ax.set_title(f"{exp.title or run_dir.name}   t = {t[i]:5.2f} s   alpha = {col['alpha'][i]:.3f} rad",
-                     fontsize=9)
-        return []
-
-    anim = FuncAnimation(fig, frame, frames=len(idx), blit=False)
     target = Path(out) if out else run_dir / "animation.gif"
-    bar = None
-    if progress:
-        import sys
-
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(idx), desc="animation", unit="frame", leave=False, disable=not sys.stderr.isatty())
+    frames = _render_frames(exp, col, idx, exp.title or run_dir.name, progress)
     try:
         with atomic_path(target) as tmp:
-            anim.save(tmp, writer=PillowWriter(fps=fps),
-                      progress_callback=(lambda i, n: bar.update(1)) if bar is not None else None)
-    finally:
-        if bar is not None:
-            bar.close()
-        plt.close(fig)
+            # GIF frame delays are in hundredths of a second (as matplotlib's PillowWriter writes them)
+            frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
+                           duration=int(1000 / fps), loop=0)
+    except OSError as exc:
+        raise ConfigError(f"{target}: cannot write the GIF ({exc.strerror or exc})") from None
     if target.parent == run_dir:
         record_file(run_dir, target.name)
     return target

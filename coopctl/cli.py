@@ -88,8 +88,6 @@ def _progress_bar(desc: str):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from governors import GovernorError
-
     from .config import load_experiment
     from .outdir import OutputFolder, staged_output
 
@@ -97,6 +95,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _warn_ignored_sweep(args.experiment, "run")
     out = OutputFolder(args.out, "run")
     out.check()  # before the simulation: a bad --out must not cost a run
+    from governors import GovernorError
+
     from .results import write_run
     from .simulation import simulate
 

@@ -370,6 +370,8 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
     title = data.get("title", "")
     if not isinstance(title, str):
         raise ConfigError(f"title: expected a string, got {title!r}")
+    # first: the size guards of [simulation] refuse a run before the governors (scipy) load
+    simulation = from_mapping(SimulationConfig, data.get("simulation"), "simulation")
     model = from_mapping(ModelParams, data.get("model"), "model")
     cm = data.get("controller_model")
     controller_model = (from_mapping(ModelParams, cm, "controller_model", **to_mapping(model))
@@ -389,7 +391,7 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
         governor=_governor_from_table(data.get("governor"), model),
         constraints=from_mapping(ConstraintConfig, data.get("constraints"), "constraints"),
         disturbances=from_mapping(DisturbanceConfig, data.get("disturbances"), "disturbances"),
-        simulation=from_mapping(SimulationConfig, data.get("simulation"), "simulation"),
+        simulation=simulation,
     )
 
 

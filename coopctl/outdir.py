@@ -84,7 +84,7 @@ def _why(exc: OSError) -> str:
 
 
 def check_writable_folder(out: str | Path, flag: str = "--out") -> None:
-    """Check, without writing anything that stays, that ``out`` can be (or is) a folder to write in.
+    """Check, without writing anything, that ``out`` can be (or is) a folder to write in.
 
     Used by commands that write into an existing folder on purpose (a resumable sweep).
     """
@@ -94,11 +94,10 @@ def check_writable_folder(out: str | Path, flag: str = "--out") -> None:
     base = _nearest_existing(path)
     if not base.is_dir():
         raise ConfigError(f"{flag} {out}: {base} is a file, so the folder cannot be made there")
-    try:
-        probe = tempfile.mkdtemp(prefix=".coopctl-probe-", dir=base)
-    except OSError as exc:
-        raise ConfigError(f"{flag} {out}: cannot write in {base} ({_why(exc)})") from None
-    os.rmdir(probe)
+    # access() rather than a probe file, which would change the folder's modification time;
+    # it also reports a read-only file system, even to root
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise ConfigError(f"{flag} {out}: cannot write in {base} (permission denied or read-only)")
 
 
 class OutputFolder:
