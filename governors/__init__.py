@@ -102,7 +102,7 @@ def _module_source(kind: str, module_name: str) -> str:
                 # the parent package to read its __path__
                 spec = importlib.machinery.PathFinder.find_spec(name, path)
             if spec is None:
-                raise ConfigError(f"governor.kind = {kind!r}: no module {name!r} on the import path")
+                raise ConfigError(f"governor.kind = {kind!r}: cannot load it (no module {name!r} on the import path)")
             path = spec.submodule_search_locations
             if i < len(parts) - 1 and path is None:
                 raise ConfigError(f"governor.kind = {kind!r}: {name!r} is a module, not a package")
