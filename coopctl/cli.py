@@ -92,7 +92,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .outdir import OutputFolder, staged_output
 
     exp = load_experiment(args.experiment, args.set or ())
-    _warn_ignored_sweep(args.experiment, "run")
     out = OutputFolder(args.out, "run")
     out.check()  # before the simulation: a bad --out must not cost a run
     from governors import GovernorError
@@ -109,6 +108,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         finally:
             bar.close()
         m = write_run(traj, stage)
+    # warnings only once the run succeeded: a failed command's stderr stays one line
+    _warn_ignored_sweep(args.experiment, "run")
     _warn_if_governor_held(traj)
     print(f"wrote {args.out}: ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, "
           f"max alpha = {m['max_alpha']:.4f} rad, fell = {m['fell']}, violated = {m['violated']}, "
@@ -142,13 +143,13 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from .outdir import OutputFolder, staged_output
 
     exp = load_experiment(args.experiment, args.set or ())
-    _warn_ignored_sweep(args.experiment, "analyze")
     out = OutputFolder(args.out, "analyze")
     out.check()
     from .results import write_analysis
 
     with staged_output(out, "analyze") as stage:
         r = write_analysis(exp, stage)
+    _warn_ignored_sweep(args.experiment, "analyze")
     print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
           f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "
           f"linearized {r['small_gain_holds_linearized']}, bound {r['small_gain_holds_bound']}")
@@ -218,6 +219,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     _check_sweep_size(data, args.yes)  # before parse_sweep builds the value lists and their product
     if args.executor != "dask" and args.scheduler is not None:
         raise ConfigError("--scheduler: allowed only with --executor dask")
+    if args.executor == "dask":
+        import importlib.util
+
+        if args.scheduler is None:
+            raise ConfigError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+        if importlib.util.find_spec("distributed") is None:
+            raise ConfigError("--executor dask needs the 'dask' extra: pip install 'coopctl[dask]'")
     check_writable_folder(args.out)
     out = Path(args.out)
     created = not out.exists()

@@ -79,7 +79,8 @@ def work(tmp_path, paper_dir):
     (tmp_path / "binary.toml").write_bytes(bytes(range(256)))
     (tmp_path / "syntax.toml").write_text("[model\nT_max = 1\n")
     (tmp_path / "deep.toml").write_text("v = " + "[" * 5000 + "]" * 5000 + "\n")
-    (tmp_path / "huge.toml").write_text("# padding\n" * 200_000)
+    with open(tmp_path / "huge.toml", "wb") as fh:
+        fh.truncate(2 << 20)  # 2 MiB (sparse: refused by its size, never read)
     (tmp_path / "unknown_section.toml").write_text("[modell]\nT_max = 1\n")
     (tmp_path / "kind_colon.toml").write_text(rg.replace('kind = "bisection"', 'kind = ":"'))
     (tmp_path / "kind_abstract.toml").write_text(rg.replace('kind = "bisection"', 'kind = "governors.base:Governor"'))
@@ -214,6 +215,8 @@ CASES = [
     ("sweep_linspace_zero", ["sweep", "{w}/sweep_zero.toml", "--out", "{out}"], None, "linspace"),
     ("sweep_scheduler_without_dask", ["sweep", "{w}/sweep_small.toml", "--out", "{out}", "--scheduler", "x"],
      None, "--scheduler"),
+    ("sweep_dask_without_scheduler", ["sweep", "{w}/sweep_small.toml", "--out", "{out}", "--executor", "dask"],
+     None, "dask"),
     ("sweep_executor_bogus", ["sweep", "{w}/sweep_small.toml", "--out", "{out}", "--executor", "x"], None,
      "--executor"),
     # --- more: animate ---
