@@ -235,8 +235,12 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("out_name", ["prev", "new"])
-@pytest.mark.parametrize(("argv", "env", "expected"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+# each case whose --out is the generic one runs twice: into an earlier run's folder and a new one
+PARAMS = [pytest.param(*c[1:], out, id=f"{c[0]}-{out}") for c in CASES
+          for out in (("prev", "new") if "{out}" in c[1] else ("prev",))]
+
+
+@pytest.mark.parametrize(("argv", "env", "expected", "out_name"), PARAMS)
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(work, capsys, monkeypatch, argv, env, expected,
                                                          out_name):
     for key, value in (env or {}).items():
@@ -404,3 +408,24 @@ def test_projected_reference_success_needs_its_settling_time(work):
     assert m["reference_projected"] is True and m["target_alpha"] < 3.13
     assert m["settled_on_target"] is m["success"] is True
     assert m["settling_time"] is not None and 0 < m["settling_time"] < 20
+
+
+@pytest.mark.parametrize("failure", [KeyboardInterrupt, RuntimeError])
+def test_a_run_that_fails_midway_leaves_the_earlier_folder(work, monkeypatch, capsys, failure):
+    """An interrupt (exit 130, one line) or a crash during the simulation: the earlier run's folder
+    is as it was and no temporary folder is left beside it."""
+    import coopctl.simulation
+
+    def boom(*args, **kwargs):
+        raise failure("stop")
+
+    monkeypatch.setattr(coopctl.simulation, "simulate", boom)
+    before = snapshot(work)
+    argv = ["run", str(work / "rg.toml"), "--out", str(work / "prev")]
+    if failure is KeyboardInterrupt:
+        assert call(argv) == 130
+        assert capsys.readouterr().err.splitlines() == ["coopctl: interrupted"]
+    else:
+        with pytest.raises(RuntimeError):
+            call(argv)
+    assert snapshot(work) == before
