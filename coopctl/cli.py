@@ -87,6 +87,24 @@ def _progress_bar(desc: str):
     return bar, update
 
 
+def _warn_unstable_sampling(exp) -> None:
+    """One warning line when the sampled controller is linearly unstable; the run still goes on."""
+    from .analysis import sampled_loop_check
+
+    check = sampled_loop_check(exp)
+    if check is None or check["stable"]:
+        return
+    lim = check["max_stable_sample_time_s"]
+
+    def ms(t: float | None) -> str:
+        return "none" if t is None else f"{1e3 * t:.3g} ms"
+
+    print(f"coopctl: warning: the sampled loop is linearly unstable ({check['loop']}, spectral radius "
+          f"{check['spectral_radius']:.3g} at controller_sample_time = {ms(check['sample_time_s'])} with "
+          f"{check['delay_samples']} samples of delay); largest stable sample time {ms(lim['no_delay'])} "
+          f"without delay, {ms(lim['one_sample_delay'])} with one sample of delay", file=sys.stderr)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .config import load_experiment
     from .outdir import OutputFolder, staged_output
@@ -109,6 +127,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             bar.close()
         m = write_run(traj, stage)
     # warnings only once the run succeeded: a failed command's stderr stays one line
+    _warn_unstable_sampling(exp)
     _warn_ignored_sweep(args.experiment, "run")
     _warn_if_governor_held(traj)
     print(f"wrote {args.out}: ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, "
@@ -153,6 +172,16 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
           f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "
           f"linearized {r['small_gain_holds_linearized']}, bound {r['small_gain_holds_bound']}")
+    lim, dm = r["max_stable_sample_time_s"], r["delay_margin_s"]
+
+    def ms(t: float | None) -> str:
+        return "null" if t is None else f"{1e3 * t:.3g} ms"
+
+    cl = r["sampled"]["closed_loop"]
+    here = ("continuous controller" if cl["stable"] is None else
+            f"at the experiment's sampling: spectral radius {cl['spectral_radius']:.4g}, stable {cl['stable']}")
+    print(f"sampled loop: largest stable sample time {ms(lim['no_delay'])} ({ms(lim['one_sample_delay'])} with one "
+          f"sample of delay), delay margin inner {ms(dm['inner'])}, outer {ms(dm['outer'])}; {here}")
     return 0
 
 
@@ -216,7 +245,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from .sweep import parse_sweep, run_sweep, write_outputs
 
     data = apply_overrides(read_toml(args.experiment), args.set or ())
-    _check_sweep_size(data, args.yes)  # before parse_sweep builds the value lists and their product
+    _check_sweep_size(data, args.yes)  # before parse_sweep builds the value lists
     if args.executor != "dask" and args.scheduler is not None:
         raise ConfigError("--scheduler: allowed only with --executor dask")
     if args.executor == "dask":
@@ -230,17 +259,21 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     out = Path(args.out)
     created = not out.exists()
     try:
-        spec = parse_sweep(data)
+        spec = parse_sweep(data)  # the whole [sweep] (plot included) is checked before any point runs
         rows = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler,
-                         yes=args.yes)
+                         yes=args.yes, retry_failed=args.retry_failed, wait=not args.no_wait)
     except ConfigError:
         # a refused sweep leaves no folder behind, unless points already ran (a resumable cache)
         if created and out.is_dir() and not any(out.glob("points/*.json")):
             shutil.rmtree(out, ignore_errors=True)
         raise
     failed = write_outputs(spec, rows, args.out, data.get("title", ""))
-    print(f"wrote {args.out}: {len(rows)} points ({failed} failed), table.csv"
-          + (", figure.png" if spec.plot else ""))
+    print(f"wrote {args.out}: {len(rows)} points ({len(rows.computed)} computed, {rows.reused} reused, "
+          f"{failed} failed), table.csv" + (", figure.png" if spec.plot else ""))
+    if failed:
+        print(f"coopctl: {failed} of {len(rows)} points failed (their errors are in table.csv); "
+              "--retry-failed recomputes them", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -275,6 +308,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--executor", default="process", choices=("process", "serial", "dask"))
     sw.add_argument("--scheduler", default=None, help="Dask scheduler address, with --executor dask")
     sw.add_argument("--yes", action="store_true", help="allow a grid larger than sweep.max_points")
+    sw.add_argument("--retry-failed", action="store_true", help="recompute the points that failed before")
+    sw.add_argument("--no-wait", action="store_true",
+                    help="if another sweep is writing into --out, stop (exit 2) instead of waiting for it")
     sw.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
     sw.set_defaults(func=_cmd_sweep)
     an = sub.add_parser("animate", help="write animation.gif of a run folder (from trajectory.csv)")

@@ -11,6 +11,13 @@ Sections and keys (defaults are the paper's):
   keys for the governor's prediction
 - ``[constraints]``: :class:`coopctl.constraints.ConstraintConfig`
 - ``[simulation]``: :class:`SimulationConfig`
+- ``[nominal_model]``: the model the controller and the governor believe in;
+  when present, ``[model]`` (the true plant), ``[controller_model]`` and
+  ``[governor.prediction_model]`` each start from it, so varying a ``[model]``
+  key changes the plant only.  When absent (older files), all three start from
+  ``[model]``: the beliefs then inherit every plant key they do not list.
+- ``[uncertainty]``: :class:`coopctl.uncertainty.UncertaintyConfig`, the box a
+  robust governor predicts over
 
 Unknown sections or keys, wrong types and out-of-range values raise
 :class:`coopctl.spec.ConfigError` naming the key and its allowed range.
@@ -33,14 +40,15 @@ from .constraints import ConstraintConfig
 from .control_laws import ControllerParams
 from .model import ModelParams
 from .spec import ConfigError, from_mapping, param, to_mapping, validate
+from .uncertainty import UncertaintyConfig, check_plant_in_box, scenario_models, uncertainty_from_table
 
 __all__ = [
     "Experiment", "InitialState", "Reference", "GovernorConfig", "SimulationConfig", "DisturbanceConfig",
     "load_experiment", "parse_experiment", "apply_overrides", "parse_set", "dump_experiment",
 ]
 
-SECTIONS = ("title", "model", "controller", "controller_model", "initial", "reference", "governor",
-            "constraints", "disturbances", "simulation", "sweep")
+SECTIONS = ("title", "model", "nominal_model", "controller", "controller_model", "initial", "reference", "governor",
+            "constraints", "disturbances", "uncertainty", "simulation", "sweep")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +108,9 @@ class GovernorConfig:
                                    unit="s", gt=0, le=0.05)
     prediction_margin: float = param(1e-4, "extra tightening of every constraint in the governor's "
                                            "predictions (rad, m, or relative)", ge=0, lt=0.1)
+    projection_inset: float = param(0.005, "how far inside the steady-state admissible set an unreachable "
+                                           "desired reference is projected (without [uncertainty]; with it, "
+                                           "uncertainty.inset)", unit="rad", ge=0, lt=0.5)
     options: Mapping[str, Any] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
     prediction_model: ModelParams | None = None
 
@@ -213,10 +224,20 @@ class DisturbanceConfig:
     actuator_delay: float = param(0.0, "delay of every actuator command; needs a sampled controller",
                                   unit="s", ge=0)
     controller_sample_time: float = param(0.0, "controller sample time; 0 = continuous", unit="s", ge=0)
+    rod_torque: float = param(0.0, "constant unmodelled torque on the rod joint of the simulated plant, "
+                                   "positive towards larger alpha", unit="N m")
+    noise_bound: Mapping[str, float] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
+    """``{state: bound}``: seeded uniform measurement noise within +-bound (the state's unit)."""
 
     def __post_init__(self) -> None:
         validate(self, "disturbances")
         names = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot")
+        object.__setattr__(self, "noise_bound", MappingProxyType(
+            _state_bounds(self.noise_bound, "disturbances.noise_bound")))
+        both = sorted(set(self.noise_bound) & set(self.noise_states))
+        if both:
+            raise ConfigError(f"disturbances.noise_bound.{both[0]}: the state already has Gaussian noise "
+                              "(disturbances.noise_states / noise_std); allowed one noise model per state")
         for n in self.noise_states:
             if n not in names:
                 raise ConfigError(f"disturbances.noise_states: unknown state {n!r}; allowed {', '.join(names)}")
@@ -244,7 +265,24 @@ class DisturbanceConfig:
     @property
     def noisy(self) -> bool:
         """True when any measurement noise is on."""
-        return any(v > 0 for v in self.noise_std)
+        return any(v > 0 for v in self.noise_std) or any(v > 0 for v in self.noise_bound.values())
+
+
+NOISE_STATES = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot")
+
+
+def _state_bounds(table: Any, key: str) -> dict[str, float]:
+    """Validate a ``{state: bound}`` table (bounds finite and >= 0, in the state's unit)."""
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{key}: expected a table of state = bound, e.g. {{ alpha = 0.005 }}, got {table!r}")
+    out = {}
+    for name, value in table.items():
+        if name not in NOISE_STATES:
+            raise ConfigError(f"unknown key {key}.{name}; allowed states: {', '.join(NOISE_STATES)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise ConfigError(f"{key}.{name} = {value!r}: out of range, allowed [0, inf) in the state's unit")
+        out[name] = float(value)
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -261,6 +299,8 @@ class Experiment:
     disturbances: DisturbanceConfig = dataclasses.field(default_factory=DisturbanceConfig)
     simulation: SimulationConfig = dataclasses.field(default_factory=SimulationConfig)
     controller_model: ModelParams | None = None
+    nominal_model: ModelParams | None = None
+    uncertainty: UncertaintyConfig | None = None
 
     def __post_init__(self) -> None:
         if self.disturbances.sampled:
@@ -274,6 +314,11 @@ class Experiment:
             _check_multiple("governor.period", self.governor.period, "governor.prediction_step",
                             self.governor.prediction_step)
         _check_experiment_size(self)
+
+    @property
+    def robust(self) -> UncertaintyConfig | None:
+        """The ``[uncertainty]`` box the governor predicts over, or ``None`` (absent or ``enabled = false``)."""
+        return self.uncertainty if self.uncertainty is not None and self.uncertainty.enabled else None
 
     @property
     def fine_step(self) -> float:
@@ -304,7 +349,8 @@ class Experiment:
         """The resolved experiment as plain TOML-able data."""
         gov = self.governor
         governor = {"kind": gov.kind, "period": gov.period, "horizon": gov.horizon,
-                    "prediction_step": gov.prediction_step, "prediction_margin": gov.prediction_margin}
+                    "prediction_step": gov.prediction_step, "prediction_margin": gov.prediction_margin,
+                    "projection_inset": gov.projection_inset}
         for kind, opts in gov.options.items():
             governor[kind] = to_mapping(opts)
         if gov.prediction_model is not None:
@@ -318,10 +364,20 @@ class Experiment:
             "model": to_mapping(self.model), "controller": to_mapping(self.controller),
             "initial": initial, "reference": to_mapping(self.reference),
             "governor": governor, "constraints": to_mapping(self.constraints),
-            "disturbances": to_mapping(self.disturbances), "simulation": to_mapping(self.simulation),
+            "disturbances": {**to_mapping(self.disturbances), "noise_bound": dict(self.disturbances.noise_bound)},
+            "simulation": to_mapping(self.simulation),
         })
+        # the rod torque is a disturbance of the plant, not a model key
+        for table in (out["model"], out["governor"].get("prediction_model"), out.get("controller_model")):
+            if table is not None:
+                table.pop("rod_torque", None)
         if self.controller_model is not None:
-            out["controller_model"] = to_mapping(self.controller_model)
+            out["controller_model"] = {k: v for k, v in to_mapping(self.controller_model).items()
+                                       if k != "rod_torque"}
+        if self.nominal_model is not None:
+            out["nominal_model"] = {k: v for k, v in to_mapping(self.nominal_model).items() if k != "rod_torque"}
+        if self.uncertainty is not None:
+            out["uncertainty"] = self.uncertainty.to_table()
         return out
 
 
@@ -372,25 +428,51 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
         raise ConfigError(f"title: expected a string, got {title!r}")
     # first: the size guards of [simulation] refuse a run before the governors (scipy) load
     simulation = from_mapping(SimulationConfig, data.get("simulation"), "simulation")
-    model = from_mapping(ModelParams, data.get("model"), "model")
+    for section in ("model", "nominal_model", "controller_model"):
+        if isinstance(data.get(section), dict) and "rod_torque" in data[section]:
+            raise ConfigError(f"{section}.rod_torque: set the plant's rod torque with disturbances.rod_torque "
+                              "and the governor's interval with uncertainty.disturbance_torque")
+    gtable = data.get("governor")
+    if isinstance(gtable, dict) and isinstance(gtable.get("prediction_model"), dict) \
+            and "rod_torque" in gtable["prediction_model"]:
+        raise ConfigError("governor.prediction_model.rod_torque: the governor's rod torque is the interval "
+                          "uncertainty.disturbance_torque")
+    nm = data.get("nominal_model")
+    nominal = from_mapping(ModelParams, nm, "nominal_model") if nm is not None else None
+    model = from_mapping(ModelParams, data.get("model"), "model", **(to_mapping(nominal) if nominal else {}))
+    # the beliefs start from the nominal model when there is one, else (older files) from the plant
+    belief = nominal or model
     cm = data.get("controller_model")
-    controller_model = (from_mapping(ModelParams, cm, "controller_model", **to_mapping(model))
-                        if cm is not None else None)
+    controller_model = (from_mapping(ModelParams, cm, "controller_model", **to_mapping(belief))
+                        if cm is not None else nominal)
     controller = from_mapping(ControllerParams, data.get("controller"), "controller")
     initial = from_mapping(InitialState, data.get("initial"), "initial")
     if initial.at_equilibrium:
         initial = _initial_at_equilibrium(initial, data.get("initial") or {}, model, controller,
                                           controller_model or model)
+    disturbances = from_mapping(DisturbanceConfig, data.get("disturbances"), "disturbances")
+    if disturbances.rod_torque != 0.0:
+        model = model.replace(rod_torque=disturbances.rod_torque)
+    governor = _governor_from_table(data.get("governor"), belief)
+    if nominal is not None and governor.prediction_model is None:
+        governor = dataclasses.replace(governor, prediction_model=nominal)
+    uncertainty = uncertainty_from_table(data["uncertainty"]) if "uncertainty" in data else None
+    if uncertainty is not None:
+        prediction = governor.prediction_model or model
+        scenario_models(uncertainty, prediction)  # every scenario must be a valid model
+        check_plant_in_box(uncertainty, model, prediction)
     return Experiment(
         title=title,
         model=model,
+        nominal_model=nominal,
+        uncertainty=uncertainty,
         controller=controller,
         controller_model=controller_model,
         initial=initial,
         reference=from_mapping(Reference, data.get("reference"), "reference"),
-        governor=_governor_from_table(data.get("governor"), model),
+        governor=governor,
         constraints=from_mapping(ConstraintConfig, data.get("constraints"), "constraints"),
-        disturbances=from_mapping(DisturbanceConfig, data.get("disturbances"), "disturbances"),
+        disturbances=disturbances,
         simulation=simulation,
     )
 
@@ -399,16 +481,29 @@ def _initial_at_equilibrium(initial: InitialState, table: Mapping[str, Any], mod
                             controller: ControllerParams, estimate: ModelParams) -> InitialState:
     import numpy as np
 
-    from .equilibria import check_attainable, equilibrium_state
+    from .equilibria import equilibrium_state
 
     given = sorted(set(table) & {"beta", "x_dot", "alpha_dot", "beta_dot"})
     if given:
         raise ConfigError(f"initial.{given[0]} cannot be given with initial.at_equilibrium = true "
                           "(it is derived from the equilibrium)")
-    # checked here so that the message names initial.alpha, not the reference
+    # checked first so that the message names initial.alpha, not the reference
+    from .equilibria import check_attainable
+
     check_attainable(initial.alpha, model, "initial.alpha (with initial.at_equilibrium = true)")
-    s = equilibrium_state(np.array([initial.x, initial.alpha]), model, controller, estimate)
-    return dataclasses.replace(initial, beta=float(s[4]), x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
+    v = np.array([initial.x, initial.alpha])
+    if estimate == model:
+        beta = float(equilibrium_state(v, model, controller, estimate)[4])
+    else:
+        # under a mismatched controller the rest point of v = (x, alpha) lies elsewhere
+        # (equilibria.equilibrium_alpha); the run starts at alpha at rest with the attitude
+        # loop settled (beta = beta_d, u2 = 0), and the rod moves towards that rest point
+        from .control_laws import controller_vector
+        from .equilibria import _beta_d_function
+
+        s = np.array([initial.x, 0.0, initial.alpha, 0.0, 0.0, 0.0, 0.0])
+        beta = float(_beta_d_function()(s, v, model.vector(), controller_vector(controller, estimate)))
+    return dataclasses.replace(initial, beta=beta, x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
 
 
 def parse_set(assignment: str) -> tuple[list[str], Any]:

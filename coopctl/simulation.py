@@ -24,6 +24,7 @@ from .config import Experiment
 from .constraints import ConstraintSet, margin_function
 from .integrator import DelayLine, Rollout
 from .model import IA, IAD
+from .spec import ConfigError
 
 __all__ = ["Trajectory", "simulate", "reference_solution", "build_governor", "signals_at"]
 
@@ -61,10 +62,20 @@ class Trajectory:
     switch_margins: np.ndarray
     wall_s: float
     experiment: Experiment
+    target: np.ndarray | None = None
+    """The governor's projection of the desired reference (robust with ``[uncertainty]``), shape (2,)."""
+    scenario_steps: int = 0
+    """Integrator steps the governor's ensemble ran (summed over scenarios and updates)."""
 
 
 class MeasurementNoise:
-    """Seeded Gaussian noise on the measured states (``[disturbances]``)."""
+    """Seeded measurement noise on the measured states (``[disturbances]``).
+
+    Gaussian with ``noise_std`` on ``noise_states``, and uniform within
+    ``+-noise_bound`` on the states of that table (a state has one or the
+    other).  The uniform draws come from a stream of their own, so adding a
+    bound on one state leaves the Gaussian draws of the others unchanged.
+    """
 
     def __init__(self, exp: Experiment, stream: int = 0) -> None:
         from .model import STATE
@@ -73,34 +84,99 @@ class MeasurementNoise:
         self.std = np.zeros(7)
         for name, sd in zip(d.noise_states, d.noise_std, strict=True):
             self.std[STATE.index(name)] = sd
+        self.bound = np.zeros(7)
+        for name, b in d.noise_bound.items():
+            self.bound[STATE.index(name)] = b
         # independent streams for the governor's and the controller's readings
         self.rng = np.random.default_rng([d.noise_seed, stream])
-        self.on = bool(np.any(self.std > 0))
+        self.rng_uniform = np.random.default_rng([d.noise_seed, stream, 1])
+        self.gaussian = bool(np.any(self.std > 0))
+        self.uniform = bool(np.any(self.bound > 0))
+        self.on = self.gaussian or self.uniform
 
     def draw(self, n: int) -> np.ndarray:
         """``n`` noise vectors, shape (n, 7)."""
-        return self.std * self.rng.standard_normal((n, 7))
+        out = self.std * self.rng.standard_normal((n, 7)) if self.gaussian else np.zeros((n, 7))
+        if self.uniform:
+            out += self.bound * self.rng_uniform.uniform(-1.0, 1.0, (n, 7))
+        return out
 
     def measure(self, s: np.ndarray) -> np.ndarray:
         """The measured state: ``s`` plus a fresh noise draw, shape (7,)."""
         if not self.on:
             return s.copy()
-        return s + self.std * self.rng.standard_normal(7)
+        out = s + self.std * self.rng.standard_normal(7) if self.gaussian else s.copy()
+        if self.uniform:
+            out += self.bound * self.rng_uniform.uniform(-1.0, 1.0, 7)
+        return out
+
+
+def build_context(exp: Experiment):
+    """The governor's :class:`governors.GovernorContext` for an experiment (built once per run).
+
+    The constraint set is resolved for the governor's prediction model and
+    tightened by ``governor.prediction_margin``.  Its steady-state interval of
+    applied inclinations is computed under the controller's model; with
+    ``[uncertainty]`` it is the intersection over the nominal model and every
+    scenario (each with its own constraint set), inset by ``uncertainty.inset``,
+    else inset by ``governor.projection_inset``.
+
+    Raises
+    ------
+    ConfigError
+        If the (robust) steady-state admissible set is empty.
+    """
+    from governors import GovernorContext
+
+    from .equilibria import steady_reference_intervals
+    from .uncertainty import scenario_models
+
+    pred = exp.prediction_model
+    gov = exp.governor
+    delta = gov.prediction_margin
+    cset = ConstraintSet.build(exp.constraints, pred).tightened(delta)
+    estimate = exp.controller_estimate
+    scenarios: tuple = ()
+    unc = exp.robust
+    if unc is not None:
+        scenarios = tuple((m, ConstraintSet.build(exp.constraints, m).tightened(delta))
+                          for m in scenario_models(unc, pred))
+        inset = unc.inset
+        if unc.noise:
+            from .robust import noise_tightening, tighten
+
+            dn = noise_tightening(pred, exp.controller, estimate, cset, cset.steady_alpha,
+                                  dict(unc.noise), gov.prediction_step,
+                                  int(round(gov.horizon / gov.prediction_step)),
+                                  noisy_controller=exp.disturbances.sampled)
+            cset = tighten(cset, dn)
+            scenarios = tuple((m, tighten(c, dn)) for m, c in scenarios)
+    else:
+        inset = gov.projection_inset
+    if scenarios or estimate != pred or unc is not None:
+        sets = [(pred, cset), *scenarios]
+        iv = steady_reference_intervals(np.array([m.vector() for m, _ in sets]),
+                                        np.array([c.vector() for _, c in sets]), exp.controller, estimate)
+        lo, hi = float(iv[:, 0].max()), float(iv[:, 1].min())
+    else:
+        lo, hi = cset.steady_alpha
+    if not lo + inset <= hi - inset:
+        what = "robust " if scenarios else ""
+        raise ConfigError(f"the {what}steady-state admissible set of applied inclinations is empty "
+                          f"([{lo:.4g}, {hi:.4g}] rad before the inset of {inset:g} rad): narrow "
+                          "[uncertainty.model] or lower uncertainty.inset / governor.projection_inset")
+    cset = dataclasses.replace(cset, steady_alpha=(lo + inset, hi - inset))
+    return GovernorContext(model=pred, controller=exp.controller, controller_estimate=estimate,
+                           constraints=cset, period=gov.period, horizon=gov.horizon,
+                           prediction_step=gov.prediction_step, scenarios=scenarios)
 
 
 def build_governor(exp: Experiment):
     """Instantiate the experiment's governor with its context (built once)."""
-    from governors import GovernorContext, options_for, resolve_kind
+    from governors import options_for, resolve_kind
 
     cls = resolve_kind(exp.governor.kind)
-    pred = exp.prediction_model
-    ctx = GovernorContext(
-        model=pred, controller=exp.controller, controller_estimate=exp.controller_estimate,
-        constraints=ConstraintSet.build(exp.constraints, pred).tightened(exp.governor.prediction_margin),
-        period=exp.governor.period, horizon=exp.governor.horizon,
-        prediction_step=exp.governor.prediction_step,
-    )
-    return cls(ctx, options_for(cls, dict(exp.governor.options)))
+    return cls(build_context(exp), options_for(cls, dict(exp.governor.options)))
 
 
 @functools.lru_cache(maxsize=1)
@@ -179,6 +255,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             reading_noise = ctrl_noise.draw(samples) if ctrl_noise.on else None
             res = plant.run_sampled(s, v, samples, n_sub, delay, reading_noise)
             n = samples * n_sub
+            _command_margins(res, s, v, n_sub, reading_noise, pm, pc, cset.vector())
         else:
             res = plant.run(s, v, n, record=True)
         switch.append(np.asarray(margin_function()(s, v, pm, pc, cset.vector())).ravel())
@@ -189,9 +266,42 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         k += n
         if progress is not None:
             progress(k / n_total)
+    ctx = getattr(governor, "context", None)
+    # the governor's own target: a governor that keeps v inside its repulsion zone says how far
+    target = (ctx.project(r, inset=float(getattr(governor, "target_inset", 0.0)))
+              if ctx is not None and exp.governor.kind != "none" else None)
     return Trajectory(t=np.arange(n_total + 1) * h, states=np.vstack(S), applied=np.vstack(V),
                       margins=np.vstack(G), desired=r, updates=updates, switch_margins=np.array(switch),
-                      wall_s=time.perf_counter() - wall0, experiment=exp)
+                      wall_s=time.perf_counter() - wall0, experiment=exp, target=target,
+                      scenario_steps=getattr(ctx, "scenario_steps", 0))
+
+
+COMMAND_ROWS = (2, 3, 4, 5)
+"""Margins of the commands (f_t and the input requests), in CONSTRAINT_NAMES order."""
+
+
+def _command_margins(res, s0: np.ndarray, v: np.ndarray, n_sub: int, reading_noise: np.ndarray | None,
+                     pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> None:
+    """Judge the command margins of a sampled run on the controller's actual commands.
+
+    A sampled controller computes f_t and its requests from its reading (the
+    true state at the sample plus the measurement noise) and holds them; the
+    rollout's margins are of the true state.  Each command row becomes the
+    smaller of the two, held over the sample (``res.margins`` in place).
+    """
+    n_samples = res.states.shape[0] // n_sub
+    at_sample = np.vstack([s0[None, :], res.states[n_sub - 1:-1:n_sub]])[:n_samples]
+    reading = at_sample if reading_noise is None else at_sample + reading_noise
+    f = _mapped_margins(n_samples)
+    g = np.asarray(f(reading.T, v, pm, pc, pk)).T
+    held = np.repeat(g[:, COMMAND_ROWS], n_sub, axis=0)
+    rows = list(COMMAND_ROWS)
+    res.margins[:, rows] = np.minimum(res.margins[:, rows], held)
+
+
+@functools.lru_cache(maxsize=4)
+def _mapped_margins(n: int) -> ca.Function:
+    return margin_function().map(n)
 
 
 def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,

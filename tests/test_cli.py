@@ -15,6 +15,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from coopctl.cli import main, sweep_size
@@ -391,11 +392,32 @@ def test_run_warns_that_it_ignores_the_sweep(work, capsys, paper_dir):
     assert len(err) == 1 and "warning" in err[0] and "[sweep]" in err[0] and "coopctl sweep" in err[0]
 
 
-def test_governor_that_never_moves_is_reported(work, capsys):
-    assert call(["run", str(work / "rg.toml"), "--out", str(work / "far"), "--set", "reference.x=1e6",
+def test_far_reference_moves_the_governor(work, capsys):
+    """reference.x = 1e6 with the bisection RG: the governor moves toward it (its geometric
+    bracket), so no warning; the run is a normal exit 0."""
+    out = work / "far"
+    assert call(["run", str(work / "rg.toml"), "--out", str(out), "--set", "reference.x=1e6",
                  "--set", "simulation.duration=0.6"]) == 0
+    assert capsys.readouterr().err == ""
+    x_applied = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)[:, 7]
+    assert x_applied[-1] > 1.0
+
+
+def test_governor_that_never_moves_is_reported(capsys):
+    """A governor that holds its start for the whole run gets one warning line naming the keys."""
+    from types import MappingProxyType, SimpleNamespace
+
+    from coopctl.cli import _warn_if_governor_held
+    from governors.bisection import BisectionRG
+
+    exp = SimpleNamespace(governor=SimpleNamespace(kind="bisection",
+                                                   options=MappingProxyType({"bisection": BisectionRG.Options()})))
+    applied = np.tile([0.0, 1.5708], (5, 1))
+    _warn_if_governor_held(SimpleNamespace(experiment=exp, applied=applied, desired=np.array([1e6, 2.356])))
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 1 and "warning" in err[0] and "governor.bisection.tolerance" in err[0]
+    assert len(err) == 1 and err[0].startswith("coopctl: warning:") and "governor.bisection.tolerance" in err[0]
+    _warn_if_governor_held(SimpleNamespace(experiment=exp, applied=applied, desired=applied[0]))
+    assert capsys.readouterr().err == ""  # at its reference already: nothing to say
 
 
 def test_projected_reference_success_needs_its_settling_time(work):
