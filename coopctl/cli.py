@@ -223,15 +223,17 @@ def sweep_size(data: Mapping[str, object]) -> int:
 
 
 def _check_sweep_size(data: Mapping[str, object], yes: bool) -> None:
+    """Refuse a sweep above the hard cap, or above ``sweep.max_points`` without ``--yes``, from the
+    raw counts (before :func:`coopctl.sweep.parse_sweep` builds any value list)."""
     n = sweep_size(data)
     table = data.get("sweep")
     limit = table.get("max_points", 5000) if isinstance(table, dict) else 5000
     if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
-        raise ConfigError(f"sweep.max_points = {limit!r}: must be a positive integer")
+        limit = None  # parse_sweep rejects it with its own message
     if n > MAX_SWEEP_POINTS:
         raise ConfigError(f"the sweep grid has {n} points (product of the sweep.grid sizes and sweep.cases), "
                           f"above the {MAX_SWEEP_POINTS} any sweep may have, even with --yes; split it")
-    if n > limit and not yes:
+    if limit is not None and n > limit and not yes:
         raise ConfigError(f"the sweep has {n} points, more than sweep.max_points = {limit}; "
                           "pass --yes to run it anyway")
 
