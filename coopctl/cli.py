@@ -291,8 +291,11 @@ def _cmd_animate(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from .config import load_experiment
     from .export import export_experiment
+    from .outdir import check_writable_folder
 
     exp = load_experiment(args.experiment, args.set or ())
+    # export writes into --out on purpose (e.g. a firmware tree): checked before the work, not staged
+    check_writable_folder(args.out)
     res = export_experiment(exp, args.out, source=str(args.experiment))
     w = res.worst
     print(f"wrote {args.out}: {len(res.files)} files (coopgov.h, coopgov.c, coopgov_model.c, coopgov_table.c, "

@@ -200,6 +200,7 @@ CASES = [
     ("out_foreign_folder", ["run", "{w}/rg.toml", "--out", "{w}/foreign"], None, "--out"),
     ("out_symlink", ["run", "{w}/rg.toml", "--out", "{w}/link"], None, "symbolic link"),
     ("analyze_out_is_file", ["analyze", "{w}/rg.toml", "--out", "{w}/afile"], None, "--out"),
+    ("export_out_is_file", ["export", "{w}/rg.toml", "--out", "{w}/afile"], None, "--out"),
     ("sweep_out_is_file", ["sweep", "{w}/sweep_small.toml", "--out", "{w}/afile"], None, "--out"),
     # --- more: arguments ---
     ("no_command", [], None, "command"),
