@@ -78,51 +78,174 @@ def _frame_limits(xs: np.ndarray, L: float) -> tuple[tuple[float, float], tuple[
     return (float(xs.min()) - L - 0.4, float(xs.max()) + L + 0.4), (-0.25, L + 0.6)
 
 
-def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str | Path | None = None) -> Path:
+MAX_FRAMES = 5000
+"""Most frames of a GIF (250 s of GIF at 20 fps): every frame is held in memory until the GIF is
+written (about 0.3 MB each as a palette image), so a larger count is refused."""
+NEEDED = ("t", "x", "alpha", "beta", "u1", "u3")
+
+
+def read_trajectory(path: Path) -> dict[str, np.ndarray]:
+    """The columns of a ``trajectory.csv``, checked: a header naming the needed columns, then at
+    least one row, every row complete and numeric, times increasing.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file and what is wrong (a truncated last row, a missing column, ...).
+    """
+    from .spec import ConfigError
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read it ({getattr(exc, 'strerror', None) or type(exc).__name__})") from None
+    lines = text.splitlines()
+    if not lines:
+        raise ConfigError(f"{path} is empty: animate a folder written by 'coopctl run'")
+    header = [h.strip() for h in lines[0].split(",")]
+    missing = [c for c in NEEDED if c not in header]
+    if missing:
+        raise ConfigError(f"{path}: no column {missing[0]!r} in its header; needed {', '.join(NEEDED)}")
+    rows = [line for line in lines[1:] if line.strip()]
+    if not rows:
+        raise ConfigError(f"{path} has a header and no rows: animate a finished run")
+    for i, line in enumerate(rows, start=2):
+        if line.count(",") != len(header) - 1:
+            raise ConfigError(f"{path}: line {i} has {line.count(',') + 1} values, the header {len(header)} "
+                              "(a truncated or edited file; re-run 'coopctl run')")
+    try:
+        data = np.loadtxt(rows, delimiter=",", ndmin=2)
+    except ValueError as exc:
+        raise ConfigError(f"{path}: not numeric ({' '.join(str(exc).split())}); re-run 'coopctl run'") from None
+    col = {name: data[:, i] for i, name in enumerate(header)}
+    if not np.all(np.isfinite(col["t"])) or np.any(np.diff(col["t"]) <= 0):
+        raise ConfigError(f"{path}: the t column is not increasing; re-run 'coopctl run'")
+    return col
+
+
+SYSTEM_COLORS = ("tab:red", "tab:green", "tab:blue", "saddlebrown", "0.35", "k", "w")
+"""The colours draw_system uses: kept in the GIF palette even if the first frame hardly shows them."""
+
+
+def _palette(first):
+    """A palette image for every frame: the first frame's colours plus swatches of the system's."""
+    from matplotlib.colors import to_rgb
+    from PIL import Image
+
+    w, h = first.size
+    sample = Image.new("RGB", (w, h + 8 * len(SYSTEM_COLORS)), "white")
+    sample.paste(first, (0, 0))
+    for k, c in enumerate(SYSTEM_COLORS):
+        rgb = tuple(round(255 * v) for v in to_rgb(c))
+        sample.paste(Image.new("RGB", (w, 8), rgb), (0, h + 8 * k))
+    return sample.quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+
+
+def _render_frames(exp, col: dict[str, np.ndarray], idx: np.ndarray, title: str, progress: bool) -> list:
+    """The GIF's frames as palette images.
+
+    The axes, ticks and ground are drawn once; each frame restores that background and draws only
+    the moving system and the title on it (matplotlib's blitting), instead of clearing and redrawing
+    the whole figure twice per frame as FuncAnimation with PillowWriter does.  Frames are
+    quantized to the first frame's palette as they are made: a third of an RGB frame's memory, and
+    no colour flicker between frames.
+    """
+    import sys
+
+    from PIL import Image
+    from tqdm import tqdm
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    try:
+        xlim, ylim = _frame_limits(col["x"], exp.model.L)
+        ax.axhline(0, color="k", lw=1)
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*ylim)
+        ax.set_aspect("equal")
+        heading = ax.set_title(" ", fontsize=9)
+        fig.canvas.draw()
+        background = fig.canvas.copy_from_bbox(fig.bbox)
+        frames: list = []
+        palette = None
+        bar = tqdm(total=len(idx), desc="animation", unit="frame", leave=False,
+                   disable=not (progress and sys.stderr.isatty()))
+        with bar:
+            for i in idx:
+                fig.canvas.restore_region(background)
+                artists = draw_system(ax, col["x"][i], col["alpha"][i], col["beta"][i], col["u1"][i], col["u3"][i],
+                                      exp.model)
+                heading.set_text(f"{title}   t = {col['t'][i]:5.2f} s   alpha = {col['alpha'][i]:.3f} rad")
+                for artist in (*artists, heading):
+                    ax.draw_artist(artist)
+                rgb = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
+                if palette is None:
+                    palette = _palette(rgb)
+                frames.append(rgb.quantize(palette=palette, dither=Image.Dither.NONE))
+                for artist in artists:
+                    artist.remove()
+                bar.update(1)
+    finally:
+        plt.close(fig)
+    return frames
+
+
+def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str | Path | None = None,
+                progress: bool = False) -> Path:
     """Write ``animation.gif`` of a run folder (``trajectory.csv`` and ``config.toml``).
+
+    The GIF is written to a temporary file and renamed into place, and recorded in the folder's
+    coopctl marker, so that a re-run of ``coopctl run`` into the folder replaces it.
 
     Parameters
     ----------
     run_dir
         A folder written by ``coopctl run``.
     fps
-        Frames per second of the GIF.
+        Frames per second of the GIF, 1 to 100.
     speed
-        Simulated seconds per second of the GIF.
-    """
-    from matplotlib.animation import FuncAnimation, PillowWriter
+        Simulated seconds per second of the GIF, > 0.
+    out
+        The GIF's path (default ``run_dir / "animation.gif"``).
+    progress
+        Show a progress bar on a terminal.
 
+    Raises
+    ------
+    ConfigError
+        For a bad ``fps`` or ``speed``, more than :data:`MAX_FRAMES` frames, or a missing,
+        truncated or malformed ``trajectory.csv`` / ``config.toml``.
+    """
     from .config import load_experiment
+    from .outdir import record_file
+    from .results import atomic_path
     from .spec import ConfigError
 
+    if isinstance(fps, bool) or not isinstance(fps, int) or not 1 <= fps <= 100:
+        raise ConfigError(f"fps = {fps!r}: allowed a whole number from 1 to 100")
+    if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+        raise ConfigError(f"speed = {speed!r}: allowed a finite number > 0")
     run_dir = Path(run_dir)
     table_path = run_dir / "trajectory.csv"
-    if not table_path.exists():
+    if not table_path.is_file():
         raise ConfigError(f"{table_path} not found: animate a folder written by 'coopctl run'")
     exp = load_experiment(run_dir / "config.toml")
-    header = table_path.read_text().splitlines()[0].split(",")
-    data = np.loadtxt(table_path, delimiter=",", skiprows=1)
-    col = {name: data[:, i] for i, name in enumerate(header)}
+    col = read_trajectory(table_path)
     t = col["t"]
-    frame_times = np.arange(t[0], t[-1] + 1e-9, speed / fps)
+    n_frames = math.floor((t[-1] - t[0]) * fps / speed + 1e-9) + 1
+    if n_frames > MAX_FRAMES:
+        raise ConfigError(f"the GIF would have {n_frames} frames ({t[-1] - t[0]:g} s x --fps {fps} / --speed "
+                          f"{speed:g}), above {MAX_FRAMES}: raise --speed or lower --fps")
+    frame_times = t[0] + np.arange(n_frames) * (speed / fps)
     idx = np.searchsorted(t, frame_times).clip(0, len(t) - 1)
-    fig, ax = plt.subplots(figsize=(7, 4))
-    xlim, ylim = _frame_limits(col["x"], exp.model.L)
-
-    def frame(k: int):
-        ax.clear()
-        i = idx[k]
-        ax.axhline(0, color="k", lw=1)
-        draw_system(ax, col["x"][i], col["alpha"][i], col["beta"][i], col["u1"][i], col["u3"][i], exp.model)
-        ax.set_xlim(*xlim)
-        ax.set_ylim(*ylim)
-        ax.set_aspect("equal")
-        ax.set_title(f"{exp.title or run_dir.name}   t = {t[i]:5.2f} s   alpha = {col['alpha'][i]:.3f} rad",
-                     fontsize=9)
-        return []
-
-    anim = FuncAnimation(fig, frame, frames=len(idx), blit=False)
     target = Path(out) if out else run_dir / "animation.gif"
-    anim.save(target, writer=PillowWriter(fps=fps))
-    plt.close(fig)
+    frames = _render_frames(exp, col, idx, exp.title or run_dir.name, progress)
+    try:
+        with atomic_path(target) as tmp:
+            # GIF frame delays are in hundredths of a second (as matplotlib's PillowWriter writes them)
+            frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
+                           duration=int(1000 / fps), loop=0)
+    except OSError as exc:
+        raise ConfigError(f"{target}: cannot write the GIF ({exc.strerror or exc})") from None
+    if target.parent == run_dir:
+        record_file(run_dir, target.name)
     return target

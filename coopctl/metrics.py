@@ -3,14 +3,16 @@
 ISE and IAE of the alpha error against the desired alpha_d (trapezoidal
 rule), extremes of alpha, violation of the physical limits
 [alpha_min, alpha_max] (no margin), fall, final errors, settling time, the
-governed run against the constraint set, and governor timing.  ``success``
-(used by the sweeps): the run ends within 0.01 rad / 0.01 m of the target
-(the governor's projection of the desired reference on the steady-state
-admissible set), with no violation and no fall; with ``[uncertainty]`` the rod
-rests at the true plant's equilibrium for the applied reference, not at it,
-so success is ``settled_on_robust_target`` (the applied reference within 1e-3
-of the robust target and |alpha_dot|, |x_dot| < 1e-3 at the end) with no
-violation and no fall.
+governed run against the constraint set, and governor timing.  The target is
+the governor's projection of the desired reference on the steady-state
+admissible set (``reference_projected`` says whether that moved it);
+``settling_time`` is the time from which the run stays within 0.01 rad / 0.01 m
+of the target, and ``success`` (used by the sweeps) needs one, with no
+violation and no fall; with ``[uncertainty]`` the rod rests at the true plant's
+equilibrium for the applied reference, not at it, so success is
+``settled_on_robust_target`` (the applied reference within 1e-3 of the robust
+target and |alpha_dot|, |x_dot| < 1e-3 at the end) with no violation and no
+fall.
 """
 
 from __future__ import annotations
@@ -95,7 +97,9 @@ def compute_metrics(traj) -> dict[str, Any]:
 
     target = traj.target if traj.target is not None else (
         ConstraintSet.build(exp.constraints, exp.model).project_reference(traj.desired))
-    settled = bool(abs(alpha[-1] - target[1]) < SETTLE_ALPHA and abs(x[-1] - target[0]) < SETTLE_X)
+    # settled on the target means staying in its band from a settling time on (not just ending there)
+    settle_t = settling_time(t, alpha, x, float(target[1]), float(target[0]))
+    settled = settle_t is not None
     # under mismatch the rod rests at the true plant's equilibrium for v, not at v:
     # judge the applied reference and the rest instead
     at_rest = bool(abs(S[-1, IAD]) < SETTLE_REST and abs(S[-1, IXD]) < SETTLE_REST)
@@ -111,8 +115,10 @@ def compute_metrics(traj) -> dict[str, Any]:
         "final_alpha": float(alpha[-1]),
         "final_error_x": float(x[-1] - x_d),
         "final_error_alpha": float(alpha[-1] - alpha_d),
-        "settling_time": settling_time(t, alpha, x, alpha_d, x_d),
+        "settling_time": settle_t,
         "target_alpha": float(target[1]),
+        "target_x": float(target[0]),
+        "reference_projected": bool(np.any(np.abs(np.asarray(target) - traj.desired) > 1e-12)),
         "settled_on_target": settled,
         "fell": fell,
         "violated": max_violation > 0.0,
