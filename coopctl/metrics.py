@@ -99,6 +99,8 @@ def compute_metrics(traj) -> dict[str, Any]:
         ConstraintSet.build(exp.constraints, exp.model).project_reference(traj.desired))
     # settled on the target means staying in its band from a settling time on (not just ending there)
     settle_t = settling_time(t, alpha, x, float(target[1]), float(target[0]))
+    # a robust governor's rod rests at the true plant's equilibrium for v (see SETTLE_REST)
+    robust = exp.robust is not None and exp.governor.kind != "none"
     settled = settle_t is not None
     # under mismatch the rod rests at the true plant's equilibrium for v, not at v:
     # judge the applied reference and the rest instead
@@ -128,11 +130,11 @@ def compute_metrics(traj) -> dict[str, Any]:
         "min_margins": per,
         "fine_step_s": float(t[1] - t[0]) if len(t) > 1 else None,
         "governor": exp.governor.kind,
-        "success": bool((on_target and at_rest if exp.robust is not None else settled)
+        "success": bool((on_target and at_rest if robust else settled)
                         and max_violation == 0.0 and not fell and not (min_margin is not None and min_margin < 0.0)),
         "wall_s": traj.wall_s,
     }
-    if exp.robust is not None:
+    if robust:
         m.update({
             "robust_target_x": float(target[0]),
             "robust_target_alpha": float(target[1]),
