@@ -428,7 +428,7 @@ def _property_case(kind, case):
 
 
 @pytest.mark.parametrize("kind", ROBUST_KINDS)
-@settings(max_examples=20, deadline=None)
+@settings(deadline=None)
 @given(case=robust_cases())
 def test_property_robust_governors_never_violate_on_the_true_plant(kind, case):
     """Random box (two keys, each half-width 5-20 % of the nominal value), a random true plant
