@@ -29,6 +29,7 @@ import copy
 import dataclasses
 import math
 import tomllib
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
@@ -40,7 +41,13 @@ from .constraints import ConstraintConfig
 from .control_laws import ControllerParams
 from .model import ModelParams
 from .spec import ConfigError, from_mapping, param, to_mapping, validate
-from .uncertainty import UncertaintyConfig, check_plant_in_box, scenario_models, uncertainty_from_table
+from .uncertainty import (
+    UncertaintyConfig,
+    check_noise_in_box,
+    check_plant_in_box,
+    scenario_models,
+    uncertainty_from_table,
+)
 
 __all__ = [
     "Experiment", "InitialState", "Reference", "GovernorConfig", "SimulationConfig", "DisturbanceConfig",
@@ -323,6 +330,10 @@ class Experiment:
             if gov.sampled_horizon > gov.horizon:
                 raise ConfigError(f"governor.sampled_horizon = {gov.sampled_horizon!r} s: out of range, allowed "
                                   f"[0, governor.horizon = {gov.horizon!r}] s")
+            delay = round(self.disturbances.actuator_delay / self.disturbances.controller_sample_time)
+            if delay > 256:
+                raise ConfigError(f"disturbances.actuator_delay = {self.disturbances.actuator_delay!r} s is "
+                                  f"{delay} samples; governor.predict_sampled allows at most 256")
             if gov.sampled_horizon > 0:
                 _check_multiple("governor.sampled_horizon", gov.sampled_horizon, "governor.prediction_step",
                                 gov.prediction_step)
@@ -471,16 +482,30 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
         initial = _initial_at_equilibrium(initial, data.get("initial") or {}, model, controller,
                                           controller_model or model)
     disturbances = from_mapping(DisturbanceConfig, data.get("disturbances"), "disturbances")
-    if disturbances.rod_torque != 0.0:
-        model = model.replace(rod_torque=disturbances.rod_torque)
     governor = _governor_from_table(data.get("governor"), belief)
     if nominal is not None and governor.prediction_model is None:
         governor = dataclasses.replace(governor, prediction_model=nominal)
+    if disturbances.rod_torque != 0.0:
+        # the torque is a disturbance of the plant only: the beliefs keep the model without it
+        if governor.prediction_model is None:
+            governor = dataclasses.replace(governor, prediction_model=belief)
+        if controller_model is None:
+            controller_model = belief
+        model = model.replace(rod_torque=disturbances.rod_torque)
     uncertainty = uncertainty_from_table(data["uncertainty"]) if "uncertainty" in data else None
+    if uncertainty is not None and nominal is None and governor.prediction_model is None:
+        raise ConfigError("[uncertainty] needs the governor's nominal model: add [nominal_model] (or "
+                          "[governor.prediction_model]); without it the true plant's [model] would be the "
+                          "governor's belief and the centre of its box")
     if uncertainty is not None:
         prediction = governor.prediction_model or model
         scenario_models(uncertainty, prediction)  # every scenario must be a valid model
-        check_plant_in_box(uncertainty, model, prediction)
+        if uncertainty.enabled:
+            gaussian = tuple(n for n, sd in zip(disturbances.noise_states, disturbances.noise_std, strict=True)
+                             if sd > 0)
+            for msg in (check_plant_in_box(uncertainty, model, prediction)
+                        + check_noise_in_box(uncertainty, disturbances.noise_bound, gaussian)):
+                warnings.warn(msg, UserWarning, stacklevel=2)
     return Experiment(
         title=title,
         model=model,

@@ -342,6 +342,23 @@ void coop_rest_batch(int n, const double* alpha, const double* z, const double* 
   }
 }
 
+static __thread casadi_real coop_w6[COOP_SZ_W6];
+static __thread casadi_int coop_iw6[COOP_SZ_IW6 + 1];
+
+/* The constraint margins at n states (rows of S) with one reference and parameter set. */
+void coop_margins_batch(int n, const double* S, const double* v, const double* pm, const double* pc,
+                        const double* pk, double* G) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  int i;
+  arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;
+  for (i = 0; i < n; ++i) {
+    arg[0] = S + (size_t)i * COOP_NS;
+    res[0] = G + (size_t)i * COOP_NG;
+    coop_margins(arg, res, coop_iw6, coop_w6, 0);
+  }
+}
+
 static __thread casadi_real coop_w4[COOP_SZ_W4];
 static __thread casadi_int coop_iw4[COOP_SZ_IW4 + 1];
 
@@ -413,6 +430,7 @@ def _generate_source() -> str:
     pstep = plant_step_function()
     lin = linearization_function()
     rest = rest_batch_function()
+    marg = _margins_function()
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
         cg.add(fun)
@@ -420,6 +438,7 @@ def _generate_source() -> str:
         cg.add(pstep)
         cg.add(lin)
         cg.add(rest)
+        cg.add(marg)
         cwd = os.getcwd()
         os.chdir(tmp)
         try:
@@ -428,6 +447,7 @@ def _generate_source() -> str:
             os.chdir(cwd)
         source = Path(tmp, "coop_step.c").read_text()
     sz_arg, sz_res, sz_iw, sz_w = fun.sz_arg(), fun.sz_res(), fun.sz_iw(), fun.sz_w()
+    funs = (ctrl, pstep, lin, rest, marg)
     defines = (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n"
                f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n"
                f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
@@ -437,8 +457,9 @@ def _generate_source() -> str:
                f"#define COOP_SZ_W3 {max(pstep.sz_w(), 1)}\n#define COOP_SZ_IW3 {pstep.sz_iw()}\n"
                f"#define COOP_SZ_W4 {max(lin.sz_w(), 1)}\n#define COOP_SZ_IW4 {lin.sz_iw()}\n"
                f"#define COOP_SZ_W5 {max(rest.sz_w(), 1)}\n#define COOP_SZ_IW5 {rest.sz_iw()}\n"
-               f"#define COOP_SZ_ARG_MAX {max(ctrl.sz_arg(), pstep.sz_arg(), lin.sz_arg(), rest.sz_arg(), 8)}\n"
-               f"#define COOP_SZ_RES_MAX {max(ctrl.sz_res(), pstep.sz_res(), lin.sz_res(), rest.sz_res(), 8)}\n")
+               f"#define COOP_SZ_W6 {max(marg.sz_w(), 1)}\n#define COOP_SZ_IW6 {marg.sz_iw()}\n"
+               f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in funs), 8)}\n"
+               f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in funs), 8)}\n")
     return source + "\n" + defines + _DRIVER
 
 
@@ -476,6 +497,7 @@ class _Native:
     ensemble: object
     rest: object
     ensemble_sampled: object
+    margins: object
 
 
 BACKENDS = ("auto", "native", "casadi")
@@ -521,11 +543,14 @@ def _native() -> _Native | None:
     ens_s.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, ctypes.c_int, dp,
                       ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int]
     ens_s.restype = ctypes.c_int
+    marg = lib.coop_margins_batch
+    marg.argtypes = [ctypes.c_int] + [dp] * 6
+    marg.restype = None
     rest = lib.coop_rest_batch
     rest.argtypes = [ctypes.c_int] + [dp] * 11
     rest.restype = None
     return _Native(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
-                   ensemble_sampled=ens_s)
+                   ensemble_sampled=ens_s, margins=marg)
 
 
 def compiled_backend() -> str:
@@ -541,6 +566,39 @@ def warm_up() -> float:
     _native()
     step_function()
     return time.perf_counter() - t0
+
+
+@functools.lru_cache(maxsize=1)
+def _margins_function() -> ca.Function:
+    from .constraints import margin_function
+
+    # the project's margin function under the name the native layer calls
+    args = _margin_inputs()
+    return ca.Function("coop_margins", list(args), [margin_function()(*args)])
+
+
+@functools.lru_cache(maxsize=1)
+def _margin_inputs() -> tuple:
+    y = symbols()
+    return (y.s, y.v, y.pm, y.pc, ca.SX.sym("pk", N_PK))
+
+
+def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> np.ndarray:
+    """Constraint margins at the states ``S`` (n, 7) with the reference ``v`` held, shape (n, 8).
+
+    Compiled (one C call for all states); CasADi's VM without a compiler.
+    """
+    S = np.ascontiguousarray(S, dtype=float)
+    n = S.shape[0]
+    native = _native()
+    if native is None:
+        from .constraints import margin_function
+
+        return np.asarray(margin_function().map(n)(S.T, v, pm, pc, pk)).T
+    G = np.empty((n, N_CONSTRAINTS))
+    vv, pmv, pcv, pkv = (np.ascontiguousarray(a, dtype=float) for a in (v, pm, pc, pk))
+    native.margins(n, _ptr(S), _ptr(vv), _ptr(pmv), _ptr(pcv), _ptr(pkv), _ptr(G))
+    return G
 
 
 def rest_batch(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray, pc: np.ndarray,

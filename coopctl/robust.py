@@ -15,11 +15,15 @@ reference governor (2005):
   its reading, so they also move by ``sum_i |d g / d s_i| b_i`` at every
   sample when the noise reaches the controller.
 
-Both are maximized over a grid of references across the steady-state set
-and starts at rest 0.15 rad on either side of each (the transients the
-governor makes; only the admissible ones, since the governor accepts no
-other), over the horizon, on the nominal prediction model, and the sum is
-multiplied by :data:`SAFETY` for the second-order remainder.
+Both are maximized over the horizon and over sampled transients: on the
+nominal prediction model, 5 references across the robust steady-state set
+(computed without the noise) from rest at the reference and 0.15 rad on
+either side, with x steps of +-0.3 m; and on every scenario of the box, its
+two edge references from rest there and 0.15 rad inside.  Only admissible
+transients count (the governor accepts no other; an inadmissible one's
+nonlinear spread is irrelevant).  The sum is multiplied by :data:`SAFETY` for
+the second-order remainder.  The input-request margins have no bound to
+move, so ``constraints.input_requests`` with noise is refused.
 
 What it certifies and what it does not: to first order in the noise bound,
 a reference accepted on the tightened set is admissible for every true state
@@ -53,7 +57,8 @@ COMMAND_ROWS = (2, 3, 4, 5)
 
 def noise_tightening(model: ModelParams, ctrl: ControllerParams, estimate: ModelParams, cset: ConstraintSet,
                      alpha_range: tuple[float, float], bounds: dict[str, float], h: float, n_steps: int,
-                     noisy_controller: bool = True) -> np.ndarray:
+                     noisy_controller: bool = True,
+                     scenarios: list[tuple[ModelParams, ConstraintSet]] | None = None) -> np.ndarray:
     """Tightening of each margin that covers the measurement-noise box, shape (8,).
 
     Parameters
@@ -63,7 +68,7 @@ def noise_tightening(model: ModelParams, ctrl: ControllerParams, estimate: Model
     cset
         The constraint set the governor checks (its margins are differenced).
     alpha_range
-        Steady-state interval of applied inclinations [rad] to sample references from.
+        The (robust) steady-state interval of applied inclinations [rad] the references are sampled from.
     bounds
         ``{state: bound}`` (the state's unit).
     h, n_steps
@@ -71,46 +76,73 @@ def noise_tightening(model: ModelParams, ctrl: ControllerParams, estimate: Model
     noisy_controller
         Whether the noise also reaches the controller (a sampled controller reads the
         measurement): adds the direct term on the command margins.
+    scenarios
+        The ``[uncertainty.model]`` scenarios with their constraint sets: each is also
+        sampled at both edges of ``alpha_range``, from rest there and 0.15 rad inside.
 
     Returns
     -------
     np.ndarray
         Tightening in each margin's unit (rad, relative, m), :data:`CONSTRAINT_NAMES` order.
     """
+    # a sweep's points share the box: compute once per process for the same inputs
+    key = (model, ctrl, estimate, cset, tuple(map(float, alpha_range)), tuple(sorted(bounds.items())), float(h),
+           int(n_steps), bool(noisy_controller), tuple(scenarios or ()))
+    return _noise_tightening_cached(key).copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _noise_tightening_cached(key: tuple) -> np.ndarray:
+    model, ctrl, estimate, cset, alpha_range, bounds, h, n_steps, noisy_controller, scenarios = key
+    bounds = dict(bounds)
     idx = [STATE.index(k) for k, b in bounds.items() if b > 0]
     b = np.array([bounds[STATE[i]] for i in idx])
     out = np.zeros(len(CONSTRAINT_NAMES))
     if not idx:
         return out
-    pm, pc, pk = model.vector(), controller_vector(ctrl, estimate), cset.vector()
-    roll = Rollout(pm, pc, pk, h)
+    pc = controller_vector(ctrl, estimate)
     lo, hi = alpha_range
     jac = _mapped_jacobian(n_steps)
-    for va in np.linspace(lo, hi, 5):
-        v = np.array([0.0, va])
+    # (plant, its constraint set, reference alpha, start alpha, start x)
+    cases = []
+    for i, va in enumerate(np.linspace(lo, hi, 5)):
         for start in (va - 0.15, va, va + 0.15):
-            s0 = equilibrium_state(np.array([-0.3, min(max(start, lo), hi)]), model, ctrl, estimate)
-            center = roll.run(s0, v, n_steps, record=True)
-            if not center.admissible:
-                # the governor never accepts such a move: its (nonlinear) spread is irrelevant
-                continue
-            prop = np.zeros_like(center.margins)
-            for i, bi in zip(idx, b, strict=True):
-                e = np.zeros(7)
-                e[i] = bi
-                up = roll.run(s0 + e, v, n_steps, record=True).margins
-                down = roll.run(s0 - e, v, n_steps, record=True).margins
-                prop += 0.5 * np.abs(up - down)
-            total = prop
-            if noisy_controller:
-                _, dg, _ = jac(center.states.T, v, pm, pc, pk)
-                # the mapped Jacobian is (8, 7 n): one 8 x 7 block per step, side by side
-                dg = np.asarray(dg).reshape(len(CONSTRAINT_NAMES), n_steps, 7)
-                direct = np.einsum("jki,i->kj", np.abs(dg[:, :, idx]), b)
-                direct[:, [j for j in range(len(CONSTRAINT_NAMES)) if j not in COMMAND_ROWS]] = 0.0
-                total = prop + direct
-            enabled = center.margins < 0.5 * DISABLED
-            out = np.maximum(out, np.where(enabled, total, 0.0).max(axis=0))
+            cases.append((model, cset, va, min(max(start, lo), hi), -0.3 if i % 2 else 0.3))
+    for m, c in scenarios or ():
+        cases += [(m, c, lo, lo + 0.15, -0.3), (m, c, lo, lo, 0.3), (m, c, hi, hi - 0.15, 0.3), (m, c, hi, hi, -0.3)]
+    used = 0
+    for m, c, va, start, x0 in cases:
+        pm, pk = m.vector(), c.vector()
+        roll = Rollout(pm, pc, pk, h)
+        v = np.array([0.0, va])
+        try:
+            s0 = equilibrium_state(np.array([x0, start]), m, ctrl, estimate)
+        except ValueError:  # no rest point there for this plant: nothing to sample
+            continue
+        center = roll.run(s0, v, n_steps, record=True)
+        if not center.admissible:
+            # the governor never accepts such a move: its (nonlinear) spread is irrelevant
+            continue
+        used += 1
+        prop = np.zeros_like(center.margins)
+        for i, bi in zip(idx, b, strict=True):
+            e = np.zeros(7)
+            e[i] = bi
+            up = roll.run(s0 + e, v, n_steps, record=True).margins
+            down = roll.run(s0 - e, v, n_steps, record=True).margins
+            prop += 0.5 * np.abs(up - down)
+        total = prop
+        if noisy_controller:
+            _, dg, _ = jac(center.states.T, v, pm, pc, pk)
+            # the mapped Jacobian is (8, 7 n): one 8 x 7 block per step, side by side
+            dg = np.asarray(dg).reshape(len(CONSTRAINT_NAMES), n_steps, 7)
+            direct = np.einsum("jki,i->kj", np.abs(dg[:, :, idx]), b)
+            direct[:, [j for j in range(len(CONSTRAINT_NAMES)) if j not in COMMAND_ROWS]] = 0.0
+            total = prop + direct
+        enabled = center.margins < 0.5 * DISABLED
+        out = np.maximum(out, np.where(enabled, total, 0.0).max(axis=0))
+    if used == 0:
+        raise ValueError("no admissible transient to sample the noise tightening from")
     return SAFETY * out
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from .closed_loop import closed_loop_rhs, sampled_functions, symbols
 from .config import Experiment
 from .constraints import ConstraintSet, margin_function
-from .integrator import DelayLine, Rollout
+from .integrator import DelayLine, Rollout, margins_batch
 from .model import IA, IAD
 from .spec import ConfigError
 
@@ -138,6 +138,12 @@ def build_context(exp: Experiment):
     estimate = exp.controller_estimate
     scenarios: tuple = ()
     unc = exp.robust
+
+    def steady(sets) -> tuple[float, float]:
+        iv = steady_reference_intervals(np.array([m.vector() for m, _ in sets]),
+                                        np.array([c.vector() for _, c in sets]), exp.controller, estimate)
+        return float(iv[:, 0].max()), float(iv[:, 1].min())
+
     if unc is not None:
         scenarios = tuple((m, ConstraintSet.build(exp.constraints, m).tightened(delta))
                           for m in scenario_models(unc, pred))
@@ -145,19 +151,21 @@ def build_context(exp: Experiment):
         if unc.noise:
             from .robust import noise_tightening, tighten
 
-            dn = noise_tightening(pred, exp.controller, estimate, cset, cset.steady_alpha,
-                                  dict(unc.noise), gov.prediction_step,
-                                  int(round(gov.horizon / gov.prediction_step)),
-                                  noisy_controller=exp.disturbances.sampled)
+            if exp.constraints.input_requests:
+                raise ConfigError("constraints.input_requests = true with [uncertainty.noise]: the request margins "
+                                  "have no bound to tighten for the noise; allowed false")
+            # sample the transients where the governor works: the robust set before the noise
+            lo0, hi0 = steady([(pred, cset), *scenarios])
+            dn = noise_tightening(pred, exp.controller, estimate, cset, (lo0, hi0), dict(unc.noise),
+                                  gov.prediction_step, int(round(gov.horizon / gov.prediction_step)),
+                                  noisy_controller=exp.disturbances.sampled,
+                                  scenarios=[(m, c) for m, c in scenarios])
             cset = tighten(cset, dn)
             scenarios = tuple((m, tighten(c, dn)) for m, c in scenarios)
     else:
         inset = gov.projection_inset
     if scenarios or estimate != pred or unc is not None:
-        sets = [(pred, cset), *scenarios]
-        iv = steady_reference_intervals(np.array([m.vector() for m, _ in sets]),
-                                        np.array([c.vector() for _, c in sets]), exp.controller, estimate)
-        lo, hi = float(iv[:, 0].max()), float(iv[:, 1].min())
+        lo, hi = steady([(pred, cset), *scenarios])
     else:
         lo, hi = cset.steady_alpha
     if not lo + inset <= hi - inset:
@@ -233,14 +241,29 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     r = exp.reference.vector()
     if governor is None:
         governor = build_governor(exp)
-    v = governor.reset(0.0, s.copy(), r)
+    ctx = getattr(governor, "context", None)
     dist = exp.disturbances
+    y0 = noise.measure(s)
     if dist.sampled:
         n_sub = int(round(dist.controller_sample_time / h))
         ctrl, _ = sampled_functions()
-        delay = DelayLine(int(round(dist.actuator_delay / dist.controller_sample_time)),
-                          np.asarray(ctrl(s, v, pm, pc)).ravel())
+        d_samples = int(round(dist.actuator_delay / dist.controller_sample_time))
+        # before the start the controller held (x(0), alpha(0)), the v0 of every governor
+        v_pre = np.array([y0[0], y0[2]])
+        delay = DelayLine(d_samples, np.asarray(ctrl(s, v_pre, pm, pc)).ravel())
         ctrl_noise = MeasurementNoise(exp, stream=1)
+        if ctx is not None:
+            ctx.delay_line = delay
+    v = governor.reset(0.0, y0, r)
+    if dist.sampled:
+        if not np.array_equal(v, v_pre):  # a pass-through governor starts at r
+            v_pre = v
+            delay = DelayLine(d_samples, np.asarray(ctrl(s, v, pm, pc)).ravel())
+            if ctx is not None:
+                ctx.delay_line = delay
+        # the command margins of what the FIFO holds at the start (applied during the first samples)
+        g_pre = np.asarray(margin_function()(s, v_pre, pm, pc, cset.vector())).ravel()
+        cmd_tail = np.repeat(g_pre[None, list(COMMAND_ROWS)], d_samples, axis=0)
     if exp.governor.kind == "none":
         chunk = n_total
     else:
@@ -251,7 +274,6 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     updates = []
     switch = []
     k = 0
-    ctx = getattr(governor, "context", None)
     while k < n_total:
         if k > 0:
             if dist.sampled and ctx is not None:
@@ -264,7 +286,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             reading_noise = ctrl_noise.draw(samples) if ctrl_noise.on else None
             res = plant.run_sampled(s, v, samples, n_sub, delay, reading_noise)
             n = samples * n_sub
-            _command_margins(res, s, v, n_sub, reading_noise, pm, pc, cset.vector())
+            cmd_tail = _command_margins(res, s, v, n_sub, reading_noise, pm, pc, cset.vector(), cmd_tail)
         else:
             res = plant.run(s, v, n, record=True)
         switch.append(np.asarray(margin_function()(s, v, pm, pc, cset.vector())).ravel())
@@ -289,27 +311,28 @@ COMMAND_ROWS = (2, 3, 4, 5)
 
 
 def _command_margins(res, s0: np.ndarray, v: np.ndarray, n_sub: int, reading_noise: np.ndarray | None,
-                     pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> None:
+                     pm: np.ndarray, pc: np.ndarray, pk: np.ndarray, tail: np.ndarray) -> np.ndarray:
     """Judge the command margins of a sampled run on the controller's actual commands.
 
     A sampled controller computes f_t and its requests from its reading (the
-    true state at the sample plus the measurement noise) and holds them; the
-    rollout's margins are of the true state.  Each command row becomes the
-    smaller of the two, held over the sample (``res.margins`` in place).
+    true state at the sample plus the measurement noise); with d samples of
+    delay the command applied during sample k is the one computed at k - d.
+    The rollout's margins are of the true state; each command row becomes the
+    smaller of the two, the command's held over the sample it is applied in
+    (``res.margins`` in place).  ``tail``, shape (d, 4), holds the margins of
+    the commands computed but not yet applied (carried across calls); the new
+    tail is returned.
     """
     n_samples = res.states.shape[0] // n_sub
     at_sample = np.vstack([s0[None, :], res.states[n_sub - 1:-1:n_sub]])[:n_samples]
     reading = at_sample if reading_noise is None else at_sample + reading_noise
-    f = _mapped_margins(n_samples)
-    g = np.asarray(f(reading.T, v, pm, pc, pk)).T
-    held = np.repeat(g[:, COMMAND_ROWS], n_sub, axis=0)
+    g = margins_batch(reading, v, pm, pc, pk)[:, COMMAND_ROWS]
+    queue = np.vstack([tail, g])
+    applied, tail = queue[:n_samples], queue[n_samples:]
+    held = np.repeat(applied, n_sub, axis=0)
     rows = list(COMMAND_ROWS)
     res.margins[:, rows] = np.minimum(res.margins[:, rows], held)
-
-
-@functools.lru_cache(maxsize=4)
-def _mapped_margins(n: int) -> ca.Function:
-    return margin_function().map(n)
+    return tail
 
 
 def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,

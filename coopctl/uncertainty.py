@@ -12,10 +12,11 @@ state.
 What the scenarios certify: a reference is accepted only when the prediction
 of *every* scenario keeps every margin >= 0 over the horizon.  Vertices are
 exact for the worst case only where the worst margin is reached at a vertex
-of the box; for the masses and T_max here the steady-state constraints are
-monotone in each parameter, so the extreme rest points are at vertices, and the
-transients in between are covered by the projection inset
-(:attr:`UncertaintyConfig.inset`).  The guarantee does not extend to a true
+of the box; for the masses and T_max the steady-state constraints appear
+monotone in each parameter (the extreme rest points are then at vertices; this
+is observed, not proved), and the transients in between are covered by the
+projection inset (:attr:`UncertaintyConfig.inset`).  With ``scenarios =
+"samples"`` no vertex need be in the set: the check is statistical.  The guarantee does not extend to a true
 plant outside the box (a warning says so).
 """
 
@@ -24,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import warnings
 from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
@@ -101,6 +101,9 @@ class UncertaintyConfig:
             raise ConfigError("uncertainty.model.rod_torque: give the rod torque's interval as "
                               "uncertainty.disturbance_torque")
         object.__setattr__(self, "model", MappingProxyType(box))
+        if self.scenarios == "vertices" and self.samples > 0:
+            raise ConfigError(f"uncertainty.samples = {self.samples!r} is used only with scenarios = 'samples' "
+                              "or 'vertices+samples'; allowed 0 with 'vertices'")
         if self.scenarios != "vertices" and self.samples < 1:
             raise ConfigError(f"uncertainty.samples = {self.samples!r}: scenarios = {self.scenarios!r} needs "
                               "samples >= 1")
@@ -225,10 +228,22 @@ def check_plant_in_box(unc: UncertaintyConfig, plant: ModelParams, nominal: Mode
                 plant_key = "disturbances.rod_torque" if key == "rod_torque" else f"model.{key}"
                 messages.append(f"{plant_key} = {value!r} lies outside uncertainty.{name} = [{lo!r}, {hi!r}]: "
                                 "the robust guarantee does not cover this plant")
-        elif value != getattr(nominal, key) and box:
-            messages.append(f"model.{key} = {value!r} differs from the governor's nominal value "
+        elif value != getattr(nominal, key):
+            plant_key = "disturbances.rod_torque" if key == "rod_torque" else f"model.{key}"
+            messages.append(f"{plant_key} = {value!r} differs from the governor's nominal value "
                             f"{getattr(nominal, key)!r} and is not in [uncertainty.model]: the robust guarantee "
                             "does not cover this plant")
-    for msg in messages:
-        warnings.warn(msg, UserWarning, stacklevel=3)
+    return messages
+
+
+def check_noise_in_box(unc: UncertaintyConfig, noise_bound: Mapping[str, float], gaussian: tuple) -> list[str]:
+    """Messages where the simulated measurement noise exceeds what the governor assumes."""
+    messages = []
+    for state, bound in noise_bound.items():
+        if bound > unc.noise.get(state, 0.0) + 1e-15:
+            messages.append(f"disturbances.noise_bound.{state} = {bound!r} exceeds uncertainty.noise.{state} = "
+                            f"{unc.noise.get(state, 0.0)!r}: the robust guarantee does not cover this noise")
+    for state in gaussian:
+        messages.append(f"disturbances.noise_states has Gaussian noise on {state!r}: unbounded, so the robust "
+                        "guarantee does not cover it (use disturbances.noise_bound)")
     return messages

@@ -143,7 +143,7 @@ class GovernorContext:
     def predict_robust(self, s: np.ndarray, v: np.ndarray, stop_on_violation: bool = True,
                        steps: int | None = None) -> EnsembleResult | RolloutResult:
         """Every scenario's prediction (robust), else the nominal one; both have ``admissible`` and ``min_margins``."""
-        if self.sampled is not None and self.delay_line is not None and steps is None:
+        if self.sampled is not None and self.delay_line is not None and steps in (None, self.horizon_steps):
             res = self.sampled.run(s, v, self.delay_line, stop_on_violation)
             self.scenario_steps += res.total_steps
             return res

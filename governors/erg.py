@@ -96,6 +96,9 @@ class ExplicitRG(Governor):
         else:
             steps = options.trajectory_horizon or context.horizon
             self.traj_steps = int(round(steps / context.prediction_step))
+            if context.sampled is not None and self.traj_steps != context.horizon_steps:
+                raise ConfigError("governor.erg.trajectory_horizon must be 0 (the governor horizon) with "
+                                  "governor.predict_sampled = true: the sampled prediction spans the horizon")
 
     # navigation field ----------------------------------------------------
     def navigation(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:

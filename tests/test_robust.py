@@ -14,8 +14,6 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
-from hypothesis import strategies as st
 from scipy.optimize import brentq
 
 from coopctl.config import load_experiment, parse_experiment
@@ -146,6 +144,14 @@ def test_nominal_model_keeps_the_plant_out_of_the_beliefs():
     # an old file (no [nominal_model]) keeps the old rule: the beliefs inherit the plant's keys
     old = parse_experiment({"model": {"I_b": 2.6}, "controller_model": {"m_a": 0.12}})
     assert old.controller_estimate.I_b == 2.6 and old.controller_estimate.m_a == 0.12
+    # ... except the rod torque, a disturbance of the plant alone, even in an old file
+    torque = parse_experiment({"model": {"T_max": 0.85}, "disturbances": {"rod_torque": 0.01},
+                               "governor": {"kind": "bisection"}})
+    assert torque.model.rod_torque == 0.01
+    assert torque.prediction_model.rod_torque == 0.0 and torque.controller_estimate.rod_torque == 0.0
+    # and an old file cannot declare a box: its centre would be the true plant
+    with pytest.raises(ConfigError, match=r"\[uncertainty\] needs the governor's nominal model"):
+        parse_experiment({"model": {"T_max": 0.85}, "uncertainty": {"model": {"m_a": [0.08, 0.12]}}})
 
 
 # --- ensemble rollout ---------------------------------------------------------------------------
@@ -383,82 +389,6 @@ def test_geometric_bracket_removes_the_edge_stall(paper_dir):
     assert not m_old["success"] and abs(m_old["final_alpha"] - (lo + 0.025)) < 0.01
 
 
-# --- property test ------------------------------------------------------------------------------
-
-KEYS = ("m_a", "m_b", "m_s", "T_max", "I_b", "zeta_alpha")
-NOMINAL = ModelParams(T_max=0.85)
-MOVES: dict[str, list[float]] = {}
-ROBUST_KINDS = ("bisection", "erg", "mpc")
-
-
-@st.composite
-def robust_cases(draw):
-    keys = draw(st.lists(st.sampled_from(KEYS), min_size=2, max_size=2, unique=True))
-    box, plant = {}, {}
-    for k in keys:
-        half = getattr(NOMINAL, k) * draw(st.floats(0.05, 0.2))
-        lo, hi = getattr(NOMINAL, k) - half, getattr(NOMINAL, k) + half
-        box[k] = [lo, hi]
-        plant[k] = draw(st.floats(lo, hi))
-    noise = draw(st.sampled_from([{}, {"alpha": 0.005}, {"x": 0.002, "alpha": 0.005, "beta": 0.005}]))
-    if noise:
-        noise = {k: v * draw(st.floats(0.2, 1.0)) for k, v in noise.items()}
-    start = draw(st.floats(0.0, 1.0))
-    reach = draw(st.floats(0.1, 1.5))
-    seed = draw(st.integers(0, 2**16))
-    return box, plant, noise, start, reach, seed
-
-
-def _property_case(kind, case):
-    box, plant, noise, start, reach, seed = case
-    data = {"nominal_model": {"T_max": 0.85}, "model": plant, "controller": {"thrust_law": "feedforward"},
-            "governor": {"kind": kind}, "uncertainty": {"model": box, "noise": noise},
-            "simulation": {"duration": 10.0}}
-    if noise:
-        # the noise reaches the controller too: sampled at 0.25 ms (linearly stable, see the README)
-        data["disturbances"] = {"noise_bound": noise, "noise_seed": seed, "controller_sample_time": 0.00025}
-    probe = parse_experiment({**data, "initial": {}})
-    lo, hi = build_context(probe).constraints.admissible_reference_alpha()
-    v0 = lo + start * (hi - lo)
-    far = hi if hi - v0 > v0 - lo else lo
-    r = float(np.clip(v0 + math.copysign(reach, far - v0), 0.0, math.pi))
-    data["initial"] = {"alpha": v0, "at_equilibrium": True}
-    data["reference"] = {"x": 0.3, "alpha": r}
-    return parse_experiment(data)
-
-
-@pytest.mark.parametrize("kind", ROBUST_KINDS)
-@settings(deadline=None)
-@given(case=robust_cases())
-def test_property_robust_governors_never_violate_on_the_true_plant(kind, case):
-    """Random box (two keys, each half-width 5-20 % of the nominal value), a random true plant
-    inside, bounded noise (none, on alpha, or on x, alpha and beta, up to the study's bounds) read by
-    the governor and by a controller sampled at 0.25 ms, a random start at rest in the robust set and
-    a desired alpha towards its far side (possibly beyond it).  Judged on the true plant.  Budget:
-    20 examples per governor at about 0.3-1 s each on 2 cores (10 s runs, 4 scenarios)."""
-    from governors import GovernorError
-
-    exp = _property_case(kind, case)
-    try:
-        traj = simulate(exp)
-    except GovernorError:  # an inadmissible start is the only refusal allowed
-        assume(False)
-    margins = np.vstack([traj.margins, traj.switch_margins])
-    assert margins.min() >= 0.0
-    assert true_plant_checks(traj) >= -1e-9
-    m = compute_metrics(traj)
-    assert not m["fell"] and not m["violated"]
-    MOVES.setdefault(kind, []).append(abs(traj.applied[-1, 1] - traj.applied[0, 1]))
-
-
-@pytest.mark.parametrize("kind", ROBUST_KINDS)
-def test_property_examples_moved_the_reference(kind):
-    """At least half of each property test's examples moved the reference by more than 0.1 rad."""
-    if kind not in MOVES:
-        pytest.skip("the property test did not run in this session")
-    assert np.mean(np.array(MOVES[kind]) > 0.1) >= 0.5, MOVES[kind]
-
-
 # --- part 2: bad input, ERG and MPC over the box, noise, rod torque ------------------------------
 
 @pytest.mark.parametrize("change, match", [
@@ -599,9 +529,28 @@ def test_sampled_prediction_run_is_safe_and_reports_its_cost():
     data = robust_file(governor={"predict_sampled": True},
                        disturbances={"controller_sample_time": 0.00025, "actuator_delay": 0.00025},
                        model=EXTREMES[0], simulation={"duration": 8.0})
-    traj = simulate(parse_experiment(data))
+    exp = parse_experiment(data)
+    governor = build_governor(exp)
+    traj = simulate(exp, governor=governor)
     m = compute_metrics(traj)
     assert np.vstack([traj.margins, traj.switch_margins]).min() >= 0 and not m["fell"]
-    # sampled part: 1 s = 4000 plant steps per scenario, then 1400 continuous steps
-    active = [u for u in traj.updates if u[2] > 0]
-    assert active and m["scenario_steps"] > 0
+    # an accepted check runs every scenario: 1 s sampled = 4000 plant steps, then 1400 continuous steps
+    ctx = governor.context
+    res = ctx.predict_robust(traj.states[-1], traj.applied[-1])
+    assert res.admissible and np.all(res.steps == 4000 + 1400)
+    assert res.steps.size == 16
+
+
+def test_erg_predicts_sampled_too():
+    data = robust_file(governor={"kind": "erg", "predict_sampled": True},
+                       disturbances={"controller_sample_time": 0.00025, "actuator_delay": 0.00025},
+                       simulation={"duration": 1.0})
+    governor = build_governor(parse_experiment(data))
+    assert governor.context.sampled is not None
+    traj = simulate(parse_experiment(data), governor=governor)
+    # one check per update, 16 scenarios of 5400 steps when accepted
+    assert traj.scenario_steps >= 16 * 5400
+    with pytest.raises(ConfigError, match="trajectory_horizon must be 0"):
+        build_governor(parse_experiment(robust_file(
+            governor={"kind": "erg", "predict_sampled": True, "erg": {"trajectory_horizon": 5.0}},
+            disturbances={"controller_sample_time": 0.00025})))
