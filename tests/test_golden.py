@@ -1,0 +1,127 @@
+"""Golden check of the governors: applied references, smallest margins and every update's decision.
+
+The fixture ``tests/data/golden_governors.npz`` was recorded from the code before the governor
+redesign (issue 11; branch point 7eca3df) with ``python tests/test_golden.py --write``.  The
+redesign moved code, not arithmetic, so the bisection RG and the ERGs must reproduce it to 1e-12;
+the MPC (OSQP, whose iterates are not bit-stable across builds) must take the same decisions with
+trajectories within 1e-5.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+HERE = Path(__file__).resolve().parent
+FIXTURE = HERE / "data" / "golden_governors.npz"
+PAPER = HERE.parent / "experiments" / "paper"
+SAMPLE_EVERY = 40
+"""Applied references are recorded every 40 fine steps (0.2 s: one governor period at 5 ms)."""
+
+BOX = {"m_a": [0.08, 0.12], "m_b": [0.024, 0.036], "m_s": [0.8, 1.2], "T_max": [0.68, 1.02]}
+"""The acceptance box of tests/test_robust.py."""
+ROBUST = {
+    "nominal_model": {"T_max": 0.85},
+    "controller": {"thrust_law": "feedforward"},
+    "reference": {"x": 0.5, "alpha": 3 * np.pi / 4},
+    "governor": {"kind": "bisection", "period": 0.2, "horizon": 15.0},
+    "uncertainty": {"model": BOX},
+    "simulation": {"duration": 30.0},
+}
+
+
+def _cases() -> dict[str, tuple[str | dict, list[str]]]:
+    """name -> (paper file stem, or a robust data table; --set overrides)."""
+    out: dict[str, tuple[str | dict, list[str]]] = {}
+    for law in ("feedforward", "nominal"):
+        for stem in ("rg", "erg_trajectory", "erg_lyapunov", "mpc", "no_rg"):
+            out[f"paper-{stem}-{law}"] = (stem, [f"controller.thrust_law='{law}'"])
+        # the governor suite's scenarios (tests/test_governors.py::GOVERNED), spelled out so that the
+        # fixture does not depend on the registry's variants
+        for kind, variant in (("bisection", {}), ("erg", {"dsm": "lyapunov"}), ("erg", {"dsm": "trajectory"}),
+                              ("mpc", {"decision": "constant"}),
+                              ("mpc", {"decision": "sequence", "linearize_at": "state"})):
+            sets = [f"governor.kind='{kind}'"] + [f"governor.{kind}.{k}='{v}'" for k, v in variant.items()]
+            sets.append(f"controller.thrust_law='{law}'")
+            out["suite-" + "-".join([kind, *variant.values(), law])] = ("rg", sets)
+        out[f"suite-bisection-pi4-{law}"] = ("rg", ["reference.alpha=0.7853981633974483", "reference.x=-0.3",
+                                                    f"controller.thrust_law='{law}'"])
+    for kind in ("bisection", "erg", "mpc"):
+        out[f"robust-{kind}"] = (ROBUST, [f"governor.kind='{kind}'"])
+    # sampled, delayed prediction with measurement noise: the delay line the simulator hands over
+    out["sampled-robust-bisection"] = (ROBUST, ["governor.predict_sampled=true", "simulation.duration=6.0",
+                                                "disturbances.controller_sample_time=0.005",
+                                                "disturbances.actuator_delay=0.005",
+                                                "disturbances.noise_states=['alpha']",
+                                                "disturbances.noise_std=[0.001]"])
+    return out
+
+
+CASES = _cases()
+
+
+def _experiment(source: str | dict, sets: list[str]):
+    from coopctl.config import apply_overrides, load_experiment, parse_experiment
+
+    if isinstance(source, str):
+        return load_experiment(PAPER / f"{source}.toml", sets)
+    return parse_experiment(apply_overrides(source, sets))
+
+
+def record(name: str) -> dict[str, np.ndarray]:
+    """What the fixture keeps of one case (arrays prefixed by the case's name)."""
+    from coopctl.simulation import simulate
+    from governors import GovernorError
+
+    source, sets = CASES[name]
+    try:
+        traj = simulate(_experiment(source, sets))
+    except GovernorError as exc:
+        return {f"{name}/error": np.array(str(exc).split(":")[0])}
+    decisions = [f"{u[3]}|{','.join(map(str, u[4]))}|{u[2]}" for u in traj.updates]
+    return {
+        f"{name}/applied": traj.applied[::SAMPLE_EVERY].copy(),
+        f"{name}/min_margins": traj.margins.min(axis=0),
+        f"{name}/switch_min": (traj.switch_margins.min(axis=0) if len(traj.switch_margins) else np.zeros(0)),
+        f"{name}/decisions": np.array(decisions, dtype=str),
+        f"{name}/target": (np.zeros(0) if traj.target is None else np.asarray(traj.target, float)),
+    }
+
+
+@pytest.fixture(scope="module")
+def golden():
+    with np.load(FIXTURE) as data:
+        return {k: data[k] for k in data.files}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_golden(golden, name):
+    got = record(name)
+    want = {k: v for k, v in golden.items() if k.startswith(f"{name}/")}
+    assert sorted(got) == sorted(want), "a case that failed before must fail now, and the reverse"
+    if f"{name}/error" in want:
+        assert str(got[f"{name}/error"]) == str(want[f"{name}/error"])
+        return
+    assert list(got[f"{name}/decisions"]) == list(want[f"{name}/decisions"])  # same status, events, rollouts
+    tol = 1e-5 if "mpc" in name else 1e-12
+    for key in ("applied", "min_margins", "switch_min", "target"):
+        np.testing.assert_allclose(got[f"{name}/{key}"], want[f"{name}/{key}"], rtol=0, atol=tol, err_msg=key)
+
+
+def test_golden_covers_every_case(golden):
+    """The fixture holds every case (a case added here must be recorded from the old code)."""
+    stored = {k.split("/")[0] for k in golden}
+    assert stored == set(CASES)
+
+
+if __name__ == "__main__" and "--write" in sys.argv:
+    sys.path.insert(0, str(HERE.parent))
+    out: dict[str, np.ndarray] = {}
+    for case in CASES:
+        out.update(record(case))
+        print(case, "error" if f"{case}/error" in out else len(out[f"{case}/decisions"]))
+    np.savez_compressed(FIXTURE, **out)
+    print(f"wrote {FIXTURE} ({FIXTURE.stat().st_size} bytes)")
