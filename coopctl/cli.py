@@ -106,11 +106,43 @@ def _warn_unstable_sampling(exp) -> None:
           f"without delay, {ms(lim['one_sample_delay'])} with one sample of delay", file=sys.stderr)
 
 
+def _experiment_data(args: argparse.Namespace) -> dict:
+    """The experiment file's data with its ``--set`` overrides and ``--plugin-path`` folders.
+
+    ``--plugin-path`` folders (relative: to the current directory) come after the file's own
+    ``governor.plugin_path`` (relative: to the file's folder).
+    """
+    import os
+
+    from .config import apply_overrides, read_experiment_data
+
+    data = apply_overrides(read_experiment_data(args.experiment), args.set or ())
+    folders = getattr(args, "plugin_path", None) or ()
+    for folder in folders:
+        if not os.path.isdir(folder):
+            raise ConfigError(f"--plugin-path {folder}: not a folder; allowed an existing folder of plug-in modules")
+    if folders:
+        gov = data.setdefault("governor", {})
+        if not isinstance(gov, dict):
+            raise ConfigError("[governor] must be a table")
+        given = gov.get("plugin_path", [])
+        if not isinstance(given, list):
+            raise ConfigError(f"governor.plugin_path = {given!r}: expected a list of folders")
+        gov["plugin_path"] = [*given, *(os.path.abspath(f) for f in folders)]
+    return data
+
+
+def _load(args: argparse.Namespace):
+    """The experiment of a command's arguments (see :func:`_experiment_data`)."""
+    from .config import parse_experiment
+
+    return parse_experiment(_experiment_data(args))
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .config import load_experiment
     from .outdir import OutputFolder, staged_output
 
-    exp = load_experiment(args.experiment, args.set or ())
+    exp = _load(args)
     out = OutputFolder(args.out, "run")
     out.check()  # before the simulation: a bad --out must not cost a run
     from governors import GovernorError
@@ -159,10 +191,9 @@ def _warn_if_governor_held(traj) -> None:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from .config import load_experiment
     from .outdir import OutputFolder, staged_output
 
-    exp = load_experiment(args.experiment, args.set or ())
+    exp = _load(args)
     out = OutputFolder(args.out, "analyze")
     out.check()
     from .results import write_analysis
@@ -243,11 +274,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     import shutil
     from pathlib import Path
 
-    from .config import apply_overrides, read_toml
     from .outdir import check_writable_folder
     from .sweep import parse_sweep, run_sweep, write_outputs
 
-    data = apply_overrides(read_toml(args.experiment), args.set or ())
+    data = _experiment_data(args)
     _check_sweep_size(data, args.yes)  # before parse_sweep builds the value lists
     if args.executor != "dask" and args.scheduler is not None:
         raise ConfigError("--scheduler: allowed only with --executor dask")
@@ -289,11 +319,10 @@ def _cmd_animate(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from .config import load_experiment
     from .export import export_experiment
     from .outdir import check_writable_folder
 
-    exp = load_experiment(args.experiment, args.set or ())
+    exp = _load(args)
     # export writes into --out on purpose (e.g. a firmware tree): checked before the work, not staged
     check_writable_folder(args.out)
     res = export_experiment(exp, args.out, source=str(args.experiment))
@@ -314,11 +343,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", required=True, help="output folder")
     run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                      help="override a key (value parsed as TOML, else a string); repeatable")
+    run.add_argument("--plugin-path", action="append", metavar="DIR",
+                     help="folder searched for a 'module:Class' governor.kind (never the current directory "
+                          "implicitly); repeatable")
     run.set_defaults(func=_cmd_run)
     ana = sub.add_parser("analyze", help="stability analysis at the experiment's reference")
     ana.add_argument("experiment", help="experiment TOML file")
     ana.add_argument("--out", required=True, help="output folder")
     ana.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
+    ana.add_argument("--plugin-path", action="append", metavar="DIR",
+                     help="folder searched for a 'module:Class' governor.kind (never the current directory "
+                          "implicitly); repeatable")
     ana.set_defaults(func=_cmd_analyze)
     sw = sub.add_parser("sweep", help="run the [sweep] grid of an experiment file (parallel, resumable)")
     sw.add_argument("experiment", help="experiment TOML file with a [sweep] section")
@@ -332,6 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-wait", action="store_true",
                     help="if another sweep is writing into --out, stop (exit 2) instead of waiting for it")
     sw.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
+    sw.add_argument("--plugin-path", action="append", metavar="DIR",
+                     help="folder searched for a 'module:Class' governor.kind (never the current directory "
+                          "implicitly); repeatable")
     sw.set_defaults(func=_cmd_sweep)
     an = sub.add_parser("animate", help="write animation.gif of a run folder (from trajectory.csv)")
     an.add_argument("run", help="a folder written by 'coopctl run'")
@@ -343,6 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("experiment", help="experiment TOML file (governor.kind = 'bisection')")
     ex.add_argument("--out", required=True, help="output folder")
     ex.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
+    ex.add_argument("--plugin-path", action="append", metavar="DIR",
+                     help="folder searched for a 'module:Class' governor.kind (never the current directory "
+                          "implicitly); repeatable")
     ex.set_defaults(func=_cmd_export)
     return parser
 

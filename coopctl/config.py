@@ -28,6 +28,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import os
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -117,11 +118,19 @@ class GovernorConfig:
     sampled_horizon: float = param(1.0, "with predict_sampled: the sampled part of each prediction, the rest "
                                         "of the horizon continuous; 0 = the whole horizon sampled", unit="s",
                                    ge=0)
+    plugin_path: tuple = param((), "folders searched for a 'module:Class' kind's module before the installed "
+                                   "import path (relative: to the experiment file's folder); the current "
+                                   "directory is never searched unless listed here")
     options: Mapping[str, Any] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
     prediction_model: ModelParams | None = None
 
     def __post_init__(self) -> None:
         validate(self, "governor")
+        for p in self.plugin_path:
+            if not isinstance(p, str) or not p:
+                raise ConfigError(f"governor.plugin_path: {p!r} is not a folder name; allowed a list of folder paths")
+        # absolute from here on: a sweep worker or a dumped experiment finds the same folders
+        object.__setattr__(self, "plugin_path", tuple(os.path.abspath(p) for p in self.plugin_path))
         if self.horizon < self.period:
             raise ConfigError(f"governor.horizon = {self.horizon!r} s is shorter than governor.period = "
                               f"{self.period!r} s; allowed [period, inf) s")
@@ -371,6 +380,8 @@ class Experiment:
                     "prediction_step": gov.prediction_step, "prediction_margin": gov.prediction_margin,
                     "projection_inset": gov.projection_inset, "predict_sampled": gov.predict_sampled,
                     "sampled_horizon": gov.sampled_horizon}
+        if gov.plugin_path:  # only when given, so that older experiments keep their sweep keys
+            governor["plugin_path"] = list(gov.plugin_path)
         for kind, opts in gov.options.items():
             governor[kind] = to_mapping(opts)
         if gov.prediction_model is not None:
@@ -420,12 +431,24 @@ def _governor_from_table(table: Mapping[str, Any] | None, model: ModelParams) ->
     kind = flat.get("kind", "none")
     if not isinstance(kind, str):
         raise ConfigError(f"governor.kind: expected a string, got {kind!r}")
-    resolve_kind(kind)  # raises, listing the known kinds
+    plugin_path = flat.get("plugin_path", ())
+    if isinstance(plugin_path, str):
+        raise ConfigError(f"governor.plugin_path = {plugin_path!r}: expected a list of folders, e.g. [{plugin_path!r}]")
+    config = GovernorConfig(**flat, prediction_model=prediction_model)  # the keys' own checks first
+    kind_class = resolve_kind(kind, config.plugin_path)  # raises, listing the known kinds
     options = {}
     for name, opts in sub.items():
-        cls = options_class(name)
+        cls = options_class(name, kind_class)
         options[name] = from_mapping(cls, opts, f"governor.{name}")
-    return GovernorConfig(**flat, options=options, prediction_model=prediction_model)
+    return dataclasses.replace(config, options=options)
+
+
+def _check_governor_options(governor: GovernorConfig, robust: bool) -> None:
+    """The experiment's governor checks its options against the rest of the file (parse time)."""
+    from governors import options_for, resolve_kind
+
+    cls = resolve_kind(governor.kind, governor.plugin_path)
+    cls.check_options(options_for(cls, dict(governor.options)), governor, robust)
 
 
 def parse_experiment(data: Mapping[str, Any]) -> Experiment:
@@ -481,6 +504,7 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
         prediction = governor.prediction_model or model
         scenario_models(uncertainty, prediction)  # every scenario must be a valid model
         check_plant_in_box(uncertainty, model, prediction)
+    _check_governor_options(governor, uncertainty is not None and uncertainty.enabled)
     return Experiment(
         title=title,
         model=model,
@@ -619,8 +643,23 @@ def _one_line(text: str) -> str:
 
 
 def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experiment:
-    """Load and validate an experiment file, with optional ``section.key=value`` overrides."""
-    return parse_experiment(apply_overrides(read_toml(path), overrides))
+    """Load and validate an experiment file, with optional ``section.key=value`` overrides.
+
+    A relative ``governor.plugin_path`` folder in the file is relative to the file's folder; one
+    given by an override, to the current directory.
+    """
+    return parse_experiment(apply_overrides(read_experiment_data(path), overrides))
+
+
+def read_experiment_data(path: str | Path) -> dict[str, Any]:
+    """:func:`read_toml`, with the file's relative ``governor.plugin_path`` folders made absolute."""
+    data = read_toml(path)
+    gov = data.get("governor")
+    if isinstance(gov, dict) and isinstance(gov.get("plugin_path"), list):
+        base = Path(path).resolve().parent
+        gov["plugin_path"] = [str(base / p) if isinstance(p, str) and p and not os.path.isabs(p) else p
+                              for p in gov["plugin_path"]]
+    return data
 
 
 def dump_experiment(exp: Experiment) -> str:

@@ -43,7 +43,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from governors import Governor, GovernorError, NoOptions, UpdateInfo
+from governors import Event, Governor, GovernorError, NoOptions, Status, UpdateInfo
 
 from .closed_loop import N_PC, N_PM
 from .config import Experiment
@@ -63,8 +63,8 @@ _KNOWN_KEYS = {"bisection": ("tolerance", "min_step"),
                "erg": ("dsm", "kappa", "attraction_smoothing", "influence", "static_margin", "trajectory_horizon")}
 _IGNORED_KEYS = {"erg": ("lyapunov_weights", "grid_points", "threshold_scale")}  # Lyapunov DSM only
 
-STATUS_NAMES = {0: "ok", 1: "at_target", 2: "hold", -1: "inadmissible_start", -2: "bad_input",
-                -3: "not_initialized"}
+STATUS_NAMES = {0: Status.OK, 1: Status.AT_TARGET, 2: Status.HOLD, -1: Status.INADMISSIBLE_START,
+                -2: Status.BAD_INPUT, -3: Status.NOT_INITIALIZED}
 """Status codes of ``coopgov_update`` and their :class:`governors.UpdateInfo` names."""
 
 
@@ -657,6 +657,14 @@ class ExportedGovernor(Governor):
         self.work: list[tuple[int, int, int]] = []
         """Every update's (rollouts, prediction steps, steps redone in substeps)."""
 
+    @property
+    def period(self) -> float:
+        """The period the library was exported with (its table's ``period``) [s]."""
+        table = self._table if self._table is not None else _Table.in_dll(self.lib, "coopgov_params")
+        return float(table.period)
+
+    # the C library does v0, the start check and the projection itself: reset and update bypass
+    # the template of governors.base.Governor
     def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
         s0 = np.ascontiguousarray(s0, dtype=float)
         table = ctypes.byref(self._table) if self._table is not None else None
@@ -676,9 +684,10 @@ class ExportedGovernor(Governor):
         self.statuses.append(status)
         info = self._info
         self.work.append((info.rollouts, info.steps, info.redone_steps))
-        events = ("projected_reference",) if info.projected else ()
+        events: tuple[Event, ...] = (Event.PROJECTED_REFERENCE,) if info.projected else ()
         if status == 2:
-            events += ("rejected_reference",) if self.kind == KIND_CODES["erg"] else ("inadmissible_hold",)
+            events += (Event.REJECTED_REFERENCE,) if self.kind == KIND_CODES["erg"] else (Event.INADMISSIBLE_HOLD,)
         extra = {"delta": info.delta} if self.kind == KIND_CODES["erg"] else {"c": info.c}
-        return self._v.copy(), UpdateInfo(rollouts=info.rollouts, status=STATUS_NAMES.get(status, str(status)),
+        return self._v.copy(), UpdateInfo(rollouts=info.rollouts, status=STATUS_NAMES.get(status, Status.HOLD),
+                                          detail="" if status in STATUS_NAMES else f"status {status}",
                                           events=events, extra={**extra, "steps": float(info.steps)})

@@ -17,6 +17,7 @@ fall.
 
 from __future__ import annotations
 
+import collections
 import math
 import subprocess
 from pathlib import Path
@@ -143,19 +144,22 @@ def compute_metrics(traj) -> dict[str, Any]:
             "scenario_steps": int(traj.scenario_steps),
         })
     if exp.governor.kind != "none":
-        times = np.array([u[1] for u in traj.updates]) if traj.updates else np.zeros(1)
-        rollouts = np.array([u[2] for u in traj.updates]) if traj.updates else np.zeros(1)
-        events = [e for u in traj.updates for e in u[4]]
+        from governors import Event
+
+        times = np.array([u.time_s for u in traj.updates]) if traj.updates else np.zeros(1)
+        rollouts = np.array([u.rollouts for u in traj.updates]) if traj.updates else np.zeros(1)
+        # counted by value: a plug-in may report plain strings or the enum (a str subclass)
+        events = collections.Counter(str(e) for u in traj.updates for e in u.events)
         m.update({
             "governor_updates": len(traj.updates),
             "governor_update_mean_s": float(times.mean()),
             "governor_update_max_s": float(times.max()),
             "governor_rollouts_mean": float(rollouts.mean()),
             "governor_rollouts_max": int(rollouts.max()),
-            "inadmissible_events": events.count("inadmissible_hold"),
-            "projected_reference_events": events.count("projected_reference"),
-            "rejected_references": events.count("rejected_reference"),
-            "qp_unsolved_events": events.count("qp_unsolved"),
+            "inadmissible_events": events[Event.INADMISSIBLE_HOLD.value],
+            "projected_reference_events": events[Event.PROJECTED_REFERENCE.value],
+            "rejected_references": events[Event.REJECTED_REFERENCE.value],
+            "qp_unsolved_events": events[Event.QP_UNSOLVED.value],
         })
     m.update(version_info())
     return m

@@ -15,6 +15,7 @@ import functools
 import math
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -26,7 +27,28 @@ from .integrator import DelayLine, Rollout
 from .model import IA, IAD
 from .spec import ConfigError
 
-__all__ = ["Trajectory", "simulate", "reference_solution", "build_governor", "signals_at"]
+__all__ = ["Trajectory", "Update", "simulate", "reference_solution", "build_governor", "signals_at"]
+
+
+class Update(NamedTuple):
+    """One governor update of a run (a named tuple: ``u.rollouts`` or, as before, ``u[2]``).
+
+    ``status`` and ``events`` are :class:`governors.Status` / :class:`governors.Event`
+    (str-valued enums, so they compare with and print as their strings).
+    """
+
+    t: float
+    """Time of the update [s]."""
+    time_s: float
+    """Wall time of the update [s]."""
+    rollouts: int
+    """Nonlinear rollouts it ran."""
+    status: str
+    """What it did (:class:`governors.Status`)."""
+    events: tuple[str, ...]
+    """Its events (:class:`governors.Event`)."""
+    detail: str = ""
+    """Specifics of the status (e.g. the QP solver's status of an MPC hold)."""
 
 
 @dataclasses.dataclass
@@ -50,7 +72,7 @@ class Trajectory:
         Margins at the start of each reference period with the new reference
         applied (signals such as f_t jump there), shape (n_periods, 8).
     updates
-        Per governor update: (t, wall time [s], rollouts, status, events).
+        One :class:`Update` per governor update (t, wall time [s], rollouts, status, events, detail).
     """
 
     t: np.ndarray
@@ -58,7 +80,7 @@ class Trajectory:
     applied: np.ndarray
     margins: np.ndarray
     desired: np.ndarray
-    updates: list[tuple[float, float, int, str, tuple[str, ...]]]
+    updates: list[Update]
     switch_margins: np.ndarray
     wall_s: float
     experiment: Experiment
@@ -181,8 +203,35 @@ def build_governor(exp: Experiment):
     """Instantiate the experiment's governor with its context (built once)."""
     from governors import options_for, resolve_kind
 
-    cls = resolve_kind(exp.governor.kind)
+    cls = resolve_kind(exp.governor.kind, exp.governor.plugin_path)
     return cls(build_context(exp), options_for(cls, dict(exp.governor.options)))
+
+
+def governor_chunk(governor, exp: Experiment, h: float, n_total: int) -> int:
+    """Fine steps between two calls of the governor: its period (asked of it) over the fine step ``h``.
+
+    A governor without a period (the pass-through) is never called: one chunk of ``n_total``.
+
+    Raises
+    ------
+    ConfigError
+        If the governor's period differs from the experiment's ``governor.period`` (a governor built
+        for another experiment would run out of step with the predictions it was built for), or is
+        not a whole multiple of the fine step.
+    """
+    period = governor.period
+    if period is None:
+        return n_total
+    expected = exp.governor.period
+    if not math.isclose(period, expected, rel_tol=1e-12, abs_tol=0.0):
+        raise ConfigError(f"the governor's period ({period!r} s) does not match the simulation's schedule "
+                          f"governor.period = {expected!r} s: build the governor from this experiment "
+                          "(simulation.build_governor) or set governor.period to its period")
+    ratio = period / h
+    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+        raise ConfigError(f"the governor's period ({period!r} s) is not a whole multiple of the plant step "
+                          f"({h!r} s: simulation.step, or the sampled controller's)")
+    return int(round(ratio))
 
 
 @functools.lru_cache(maxsize=1)
@@ -233,6 +282,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     r = exp.reference.vector()
     if governor is None:
         governor = build_governor(exp)
+    chunk = governor_chunk(governor, exp, h, n_total)  # before reset: a mismatch costs nothing
     v = governor.reset(0.0, s.copy(), r)
     dist = exp.disturbances
     if dist.sampled:
@@ -241,10 +291,6 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         delay = DelayLine(int(round(dist.actuator_delay / dist.controller_sample_time)),
                           np.asarray(ctrl(s, v, pm, pc)).ravel())
         ctrl_noise = MeasurementNoise(exp, stream=1)
-    if exp.governor.kind == "none":
-        chunk = n_total
-    else:
-        chunk = int(round(exp.governor.period / h))
     S = [s[None, :]]
     V = [v[None, :]]
     G = [np.asarray(margin_function()(s, v, pm, pc, cset.vector())).reshape(1, -1)]
@@ -257,7 +303,8 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             if dist.sampled and ctx is not None:
                 ctx.delay_line = delay  # the controller's own command history: the governor may predict it
             v, info = governor.timed_update(k * h, noise.measure(s), r)
-            updates.append((k * h, info.time_s, info.rollouts, info.status, info.events))
+            updates.append(Update(k * h, info.time_s, info.rollouts, info.status, info.events,
+                                  getattr(info, "detail", "")))
         n = min(chunk, n_total - k)
         if dist.sampled:
             samples = n // n_sub
@@ -276,8 +323,8 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         if progress is not None:
             progress(k / n_total)
     # the governor's own target (the ERG keeps v inside its repulsion zone)
-    target = (np.asarray(governor.target(r), float) if ctx is not None and exp.governor.kind != "none"
-              and hasattr(governor, "target") else None)
+    target = (np.asarray(governor.target(r), float) if ctx is not None and governor.period is not None
+              else None)
     return Trajectory(t=np.arange(n_total + 1) * h, states=np.vstack(S), applied=np.vstack(V),
                       margins=np.vstack(G), desired=r, updates=updates, switch_margins=np.array(switch),
                       wall_s=time.perf_counter() - wall0, experiment=exp, target=target,

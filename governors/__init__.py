@@ -1,9 +1,21 @@
 """Governors behind one interface, with a registry by name.
 
 ``REGISTRY`` maps a kind (the ``[governor] kind`` key) to its class, like
-scipy's ``solve_ivp`` methods.  A user's governor loads by
-``kind = "package.module:ClassName"`` when it subclasses
-:class:`governors.base.Governor`.
+scipy's ``solve_ivp`` methods.  A plug-in governor (a subclass of
+:class:`governors.base.Governor`) is selected in one of three ways:
+
+- ``kind = "mygov"``: an entry point named ``mygov`` in the group
+  ``coopctl.governors`` of an installed distribution (as pytest finds its
+  plug-ins), e.g. ``[project.entry-points."coopctl.governors"] mygov =
+  "mypkg.gov:MyGovernor"``;
+- ``kind = "package.module:ClassName"``: a module found on the installed
+  import path (``sys.path`` without the current directory) or in a folder
+  named explicitly (``governor.plugin_path``, ``--plugin-path``);
+- :func:`register` from Python.
+
+The plug-in's ``[governor.<name>]`` table, keyed by the class's ``name``, holds
+its options (its ``Options`` dataclass).  A plug-in's name must differ from the
+built-in kinds (:data:`BUILTIN`).
 """
 
 from __future__ import annotations
@@ -11,87 +23,191 @@ from __future__ import annotations
 import ast
 import importlib
 import importlib.machinery
+import importlib.metadata
+import importlib.util
 import inspect
 import keyword
+import os
+import re
 import sys
+from collections.abc import Iterable, Sequence
+from pathlib import Path
 from typing import Any
 
 from coopctl.spec import ConfigError
 
-from .base import Governor, GovernorContext, GovernorError, NoOptions, UpdateInfo
+from .base import Event, Governor, GovernorContext, GovernorError, NoOptions, Status, UpdateInfo
 from .bisection import BisectionRG
-from .erg import ExplicitRG
+from .erg import ExplicitRG, LyapunovERG, TrajectoryERG
 from .mpc import MpcGovernor
 from .none import NoGovernor
 
-__all__ = ["REGISTRY", "Governor", "GovernorContext", "GovernorError", "NoOptions", "UpdateInfo", "resolve_kind",
-           "options_class", "options_for", "register"]
+__all__ = ["REGISTRY", "BUILTIN", "ENTRY_POINT_GROUP", "Governor", "GovernorContext", "GovernorError", "NoOptions",
+           "UpdateInfo", "Status", "Event", "ExplicitRG", "LyapunovERG", "TrajectoryERG", "resolve_kind",
+           "options_class", "options_for", "register", "locate_kind", "plugin_search_path"]
 
-REGISTRY: dict[str, type[Governor]] = {
+BUILTIN: dict[str, type[Governor]] = {
     "none": NoGovernor,
     "bisection": BisectionRG,
     "erg": ExplicitRG,
     "mpc": MpcGovernor,
 }
+"""The built-in kinds; no plug-in may take one of these names."""
+
+REGISTRY: dict[str, type[Governor]] = dict(BUILTIN)
+"""Every kind known by name in this process: the built-ins and those added by :func:`register`."""
+
+ENTRY_POINT_GROUP = "coopctl.governors"
+"""The entry-point group of installed governor plug-ins."""
+
+_ENTRY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*\Z")
 
 
 def register(cls: type[Governor]) -> type[Governor]:
-    """Add a governor class to :data:`REGISTRY` under ``cls.name`` (usable as a decorator)."""
+    """Add a governor class to :data:`REGISTRY` under ``cls.name`` (usable as a decorator).
+
+    Raises
+    ------
+    TypeError
+        If ``cls`` is not a named :class:`~governors.base.Governor` subclass.
+    ValueError
+        If ``cls.name`` is a built-in kind of another class.
+    """
     if not (isinstance(cls, type) and issubclass(cls, Governor)) or not cls.name:
         raise TypeError("a governor must subclass governors.base.Governor and set a name")
+    if cls.name in BUILTIN and BUILTIN[cls.name] is not cls:
+        raise ValueError(f"governor name {cls.name!r} is a built-in kind; allowed any other name "
+                         f"(built-in: {', '.join(sorted(BUILTIN))})")
     REGISTRY[cls.name] = cls
     return cls
 
 
-def resolve_kind(kind: str) -> type[Governor]:
-    """The governor class of a kind: a registry name or ``"package.module:ClassName"``.
+def plugin_search_path(plugin_path: Iterable[str] = ()) -> list[str]:
+    """Where a ``module:Class`` kind's top-level module is looked for, in order.
 
-    A ``module:Class`` kind is checked before anything is imported: the string's form, the
-    module's location (found without executing it or its parent packages) and, in its source, a
-    top-level ``class ClassName``.  Only then is the module imported, so that a wrong kind such as
-    ``"this:x"`` never runs a module merely to be rejected.
+    The folders of ``plugin_path``, then ``sys.path`` without the current directory (``""``, ``"."``
+    or any entry that is the current directory: ``python -m`` and ``python -c`` put it there, a
+    console script does not; leaving it out makes both behave the same).
+    """
+    cwd = os.path.realpath(os.getcwd())
+    explicit = [os.path.abspath(p) for p in plugin_path]
+    installed = [p for p in sys.path if isinstance(p, str) and p not in ("", ".")
+                 and os.path.realpath(p) != cwd]
+    return [*explicit, *(p for p in installed if p not in explicit)]
+
+
+def resolve_kind(kind: str, plugin_path: Sequence[str] = ()) -> type[Governor]:
+    """The governor class of a kind: a registry name, an entry point, or ``"package.module:ClassName"``.
+
+    Everything that can be checked without importing is checked first: the string's form; for a bare
+    name, that an entry point of that name exists in :data:`ENTRY_POINT_GROUP`; for ``module:Class``,
+    the module's location (found without executing it or its parent packages, on
+    :func:`plugin_search_path`: ``plugin_path`` and the installed import path, never the current
+    directory) and, in its source, a top-level ``class ClassName``.  Only then is the module imported,
+    so that a wrong kind such as ``"this:x"`` never runs a module merely to be rejected.
+
+    Parameters
+    ----------
+    kind
+        The ``governor.kind`` value.
+    plugin_path
+        Folders searched first for a ``module:Class`` kind (``governor.plugin_path``, ``--plugin-path``).
 
     Raises
     ------
     ConfigError
-        For an unknown kind (listing the known ones), a malformed ``module:Class`` string, a module
-        that cannot be found or has no Python source, a source without that class, a module that
-        fails to import, or a class that does not implement the interface (or is abstract).
+        For an unknown kind (listing the known ones), a malformed string, a module that cannot be found
+        or has no Python source, a source without that class, a module that fails to import, a class
+        that does not implement the interface (or is abstract), or a plug-in whose name is a built-in
+        kind.
     """
     if kind in REGISTRY:
         return REGISTRY[kind]
     if ":" not in kind:
-        raise ConfigError(f"unknown governor.kind = {kind!r}; known kinds: {', '.join(sorted(REGISTRY))}, "
-                          "or 'package.module:ClassName'")
+        return _from_entry_point(kind)
     module_name, _, attr = kind.partition(":")
     parts = module_name.split(".")
     if not (all(p.isidentifier() and not keyword.iskeyword(p) for p in parts)
             and attr.isidentifier() and not keyword.iskeyword(attr)):
         raise ConfigError(f"governor.kind = {kind!r}: allowed a registry name ({', '.join(sorted(REGISTRY))}) or "
                           "'package.module:ClassName' (dotted Python names, one colon, a class name)")
-    source = _module_source(kind, module_name)
+    search = plugin_search_path(plugin_path)
+    spec, source = _module_source(kind, module_name, search)
     if not _defines_class(source, attr):
         raise ConfigError(f"governor.kind = {kind!r}: module {module_name!r} defines no top-level class {attr!r}")
     try:
-        cls: Any = getattr(importlib.import_module(module_name), attr)
+        cls: Any = getattr(_import(module_name, spec, search), attr)
     except Exception as exc:  # any failure of the plug-in's own code is a configuration error here
         raise ConfigError(f"governor.kind = {kind!r}: cannot load it ({type(exc).__name__}: "
                           f"{' '.join(str(exc).split())})") from None
+    return _check_plugin(kind, cls)
+
+
+def _known_text() -> str:
+    return (f"known kinds: {', '.join(sorted(REGISTRY))}, an installed plug-in (entry-point group "
+            f"{ENTRY_POINT_GROUP!r}), or 'package.module:ClassName'")
+
+
+def _from_entry_point(kind: str) -> type[Governor]:
+    if not _ENTRY_NAME.match(kind):
+        raise ConfigError(f"unknown governor.kind = {kind!r}; {_known_text()}")
+    found = [ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP) if ep.name == kind]
+    if not found:
+        raise ConfigError(f"unknown governor.kind = {kind!r}; {_known_text()}")
+    if len({ep.value for ep in found}) > 1:
+        raise ConfigError(f"governor.kind = {kind!r}: {len(found)} installed entry points of that name in "
+                          f"{ENTRY_POINT_GROUP!r} ({', '.join(sorted({ep.value for ep in found}))}); allowed one")
+    ep = found[0]
+    if not re.fullmatch(r"[\w.]+:[\w]+", ep.value.replace(" ", "")):
+        raise ConfigError(f"governor.kind = {kind!r}: its entry point {ep.value!r} is not 'package.module:Class'")
+    try:
+        cls = ep.load()
+    except Exception as exc:  # the plug-in's own failure, reported as configuration
+        raise ConfigError(f"governor.kind = {kind!r}: cannot load its entry point {ep.value!r} "
+                          f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+    cls = _check_plugin(kind, cls)
+    if cls.name != kind:
+        raise ConfigError(f"governor.kind = {kind!r}: the entry point's class {ep.value!r} is named {cls.name!r}; "
+                          "allowed an entry point named as its class's `name` (its [governor.<name>] table)")
+    return cls
+
+
+def _check_plugin(kind: str, cls: Any) -> type[Governor]:
     if not (isinstance(cls, type) and issubclass(cls, Governor)):
         raise ConfigError(f"governor.kind = {kind!r} does not subclass governors.base.Governor")
     if inspect.isabstract(cls):
         missing = ", ".join(sorted(getattr(cls, "__abstractmethods__", ())))
         raise ConfigError(f"governor.kind = {kind!r} is an abstract class (does not implement {missing}): "
                           "allowed a concrete subclass of governors.base.Governor")
+    builtin = BUILTIN.get(cls.name)
+    # a subclass that inherits a built-in's name and options (a variant of it) is no clash: its
+    # [governor.<name>] table means the same; one that names itself like a built-in is
+    if builtin is not None and cls is not builtin and ("name" in vars(cls) or cls.Options is not builtin.Options):
+        raise ConfigError(f"governor.kind = {kind!r}: its name {cls.name!r} is a built-in kind; allowed any "
+                          f"other name (built-in: {', '.join(sorted(BUILTIN))})")
     return cls
 
 
-def _module_source(kind: str, module_name: str) -> str:
-    """The source text of ``module_name``, located without executing it or its parent packages."""
-    if module_name in sys.modules:  # already imported: nothing new runs
+def locate_kind(kind: str, plugin_path: Sequence[str] = ()) -> Path | None:
+    """The source file of a ``module:Class`` kind's module, located as :func:`resolve_kind` does
+    (nothing imported); ``None`` for a registry name, an entry point or a module not found."""
+    if ":" not in kind:
+        return None
+    module_name = kind.partition(":")[0]
+    try:
+        spec, _ = _module_source(kind, module_name, plugin_search_path(plugin_path))
+    except ConfigError:
+        return None
+    return Path(spec.origin) if spec is not None and spec.origin else None
+
+
+def _module_source(kind: str, module_name: str, search: list[str]) -> tuple[Any, str]:
+    """The spec and source text of ``module_name``, located on ``search`` without executing it or its
+    parent packages (already imported ones are taken as they are: nothing new runs)."""
+    if module_name in sys.modules:
         spec = getattr(sys.modules[module_name], "__spec__", None)
     else:
-        spec, path = None, None
+        spec, path = None, search
         parts = module_name.split(".")
         for i in range(len(parts)):
             name = ".".join(parts[: i + 1])
@@ -102,7 +218,10 @@ def _module_source(kind: str, module_name: str) -> str:
                 # the parent package to read its __path__
                 spec = importlib.machinery.PathFinder.find_spec(name, path)
             if spec is None:
-                raise ConfigError(f"governor.kind = {kind!r}: cannot load it (no module {name!r} on the import path)")
+                where = "the plug-in path or the installed import path" if i == 0 else f"package {parts[i - 1]!r}"
+                raise ConfigError(f"governor.kind = {kind!r}: cannot load it (no module {name!r} on {where}; "
+                                  "the current directory is not searched: give its folder with "
+                                  "--plugin-path DIR or governor.plugin_path)")
             path = spec.submodule_search_locations
             if i < len(parts) - 1 and path is None:
                 raise ConfigError(f"governor.kind = {kind!r}: {name!r} is a module, not a package")
@@ -112,9 +231,31 @@ def _module_source(kind: str, module_name: str) -> str:
                           "a governor plug-in is a .py module")
     try:
         with open(origin, "rb") as fh:
-            return fh.read().decode("utf-8", errors="replace")
+            return spec, fh.read().decode("utf-8", errors="replace")
     except OSError as exc:
         raise ConfigError(f"governor.kind = {kind!r}: cannot read {origin} ({exc.strerror})") from None
+
+
+def _import(module_name: str, spec: Any, search: list[str]) -> Any:
+    """Import ``module_name`` from where :func:`_module_source` found it.
+
+    Its top-level package is loaded from the spec found on ``search`` (so a plug-in folder need not be
+    on ``sys.path``, and the current directory is never consulted); the rest of the dotted name then
+    imports through that package's ``__path__`` as usual.
+    """
+    if module_name in sys.modules:
+        return sys.modules[module_name]
+    top = module_name.split(".")[0]
+    if top not in sys.modules:
+        top_spec = spec if top == module_name else importlib.machinery.PathFinder.find_spec(top, search)
+        module = importlib.util.module_from_spec(top_spec)
+        sys.modules[top] = module
+        try:
+            top_spec.loader.exec_module(module)
+        except BaseException:
+            sys.modules.pop(top, None)
+            raise
+    return importlib.import_module(module_name)
 
 
 def _defines_class(source: str, name: str) -> bool:
@@ -125,18 +266,21 @@ def _defines_class(source: str, name: str) -> bool:
     return any(isinstance(node, ast.ClassDef) and node.name == name for node in tree.body)
 
 
-def options_class(name: str) -> type:
-    """Options dataclass of the ``[governor.<name>]`` sub-table."""
+def options_class(name: str, kind_class: type[Governor] | None = None) -> type:
+    """Options dataclass of the ``[governor.<name>]`` sub-table.
+
+    ``name`` is a registered kind, or the ``name`` of ``kind_class`` (the experiment's plug-in).
+    """
     cls = REGISTRY.get(name)
+    if cls is None and kind_class is not None and kind_class.name == name:
+        cls = kind_class
     if cls is None:
-        raise ConfigError(f"unknown section [governor.{name}]; known: "
-                          f"{', '.join(sorted(REGISTRY))}, prediction_model")
+        known = sorted({*REGISTRY, *([kind_class.name] if kind_class is not None and kind_class.name else [])})
+        raise ConfigError(f"unknown section [governor.{name}]; known: {', '.join(known)}, prediction_model "
+                          "(a plug-in's table is named by its class's `name`)")
     return cls.Options
 
 
 def options_for(cls: type[Governor], options: dict[str, Any]) -> Any:
     """The validated options of ``cls`` from the experiment's sub-tables (defaults if absent)."""
     return options.get(cls.name) or cls.Options()
-
-
-

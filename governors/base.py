@@ -4,12 +4,26 @@ A governor sits between the desired reference r = (x_d, alpha_d) and the
 pre-stabilized loop: at each period it maps (time, measured state, r) to the
 applied reference v = (x_a, alpha_a).  Every governor implements
 :class:`Governor`; :class:`GovernorContext` gives it the prediction model,
-the constraint set and a compiled rollout built once.
+the constraint set, a compiled rollout built once, and the linearizations it
+may need.  The context is the governors' only door into the core: the
+governor modules import from :mod:`coopctl` nothing but :mod:`coopctl.spec`
+(tests/test_governor_api.py checks it), so the core's layout (parameter
+vectors, the constraint vector, the compiled functions) can change behind it.
+
+:class:`Governor` is a template method, in the spirit of scipy's
+``OdeSolver.step()`` / ``_step_impl()``: :meth:`Governor.reset` sets v0 from
+the initial state and checks that holding it is admissible (one message for
+every governor), :meth:`Governor.update` projects the desired reference and
+records the ``projected_reference`` event, and :meth:`Governor.timed_update`
+times the call; a subclass implements :meth:`Governor._update` (and, if it
+keeps state, :meth:`Governor._reset`).
 """
 
 from __future__ import annotations
 
+import abc
 import dataclasses
+import enum
 import math
 import time
 from abc import ABC, abstractmethod
@@ -17,13 +31,50 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from coopctl.constraints import ConstraintSet
+from coopctl.constraints import DISABLED, ConstraintSet, margin_jacobian_function
 from coopctl.control_laws import ControllerParams, controller_vector
-from coopctl.equilibria import equilibrium_state
-from coopctl.integrator import EnsembleResult, EnsembleRollout, Rollout, RolloutResult
+from coopctl.equilibria import equilibrium_state, jacobians
+from coopctl.integrator import EnsembleResult, EnsembleRollout, Linearizer, Rollout, RolloutResult
 from coopctl.model import ModelParams
 
-__all__ = ["Governor", "GovernorContext", "UpdateInfo", "GovernorError", "NoOptions"]
+__all__ = ["Governor", "GovernorContext", "UpdateInfo", "GovernorError", "NoOptions", "Status", "Event"]
+
+
+class Status(enum.StrEnum):
+    """What an update did, in one word (str-valued: JSON and CSV output read as before).
+
+    ``UpdateInfo.detail`` carries the specifics (the QP solver's status, "halfway").
+    """
+
+    OK = "ok"
+    """The applied reference moved (or, for the pass-through, was the desired one)."""
+    AT_TARGET = "at_target"
+    """The applied reference is already the (projected) target: nothing ran."""
+    AT_OPTIMUM = "at_optimum"
+    """The MPC's decision is the current reference: nothing to certify."""
+    HOLD = "hold"
+    """The applied reference was held (no admissible move, an unsolved QP, a failed certification)."""
+    PASS_THROUGH = "pass-through"
+    """``kind = "none"``."""
+    INADMISSIBLE_START = "inadmissible_start"
+    """The exported C governor refused its initial state."""
+    BAD_INPUT = "bad_input"
+    """The exported C governor refused its arguments (e.g. a NaN)."""
+    NOT_INITIALIZED = "not_initialized"
+    """The exported C governor was updated before it was initialized."""
+
+
+class Event(enum.StrEnum):
+    """Notable events of an update, counted by :func:`coopctl.metrics.compute_metrics`."""
+
+    PROJECTED_REFERENCE = "projected_reference"
+    """The desired reference lies outside the (robust) steady-state admissible set: it was projected."""
+    INADMISSIBLE_HOLD = "inadmissible_hold"
+    """No step was admissible and the current reference no longer is either (model mismatch, noise)."""
+    REJECTED_REFERENCE = "rejected_reference"
+    """A candidate reference failed its rollout check."""
+    QP_UNSOLVED = "qp_unsolved"
+    """The MPC's QP was infeasible or stopped unsolved."""
 
 
 class GovernorError(RuntimeError):
@@ -44,20 +95,23 @@ class UpdateInfo:
     rollouts
         Nonlinear rollouts run.
     status
-        Short solver status (``"ok"``, ``"hold"``, ``"infeasible"``, ...).
+        What the update did (:class:`Status`).
     events
-        Notable events (``"projected_reference"``, ``"inadmissible_hold"``, ...).
+        Notable events (:class:`Event`), in the order they happened.
     time_s
         Wall time of the update [s] (filled in by :meth:`Governor.timed_update`).
     extra
         Governor-specific numbers (e.g. the bisection's c).
+    detail
+        Specifics of the status, e.g. the QP solver's status of an MPC hold; empty if none.
     """
 
     rollouts: int = 0
-    status: str = "ok"
-    events: tuple[str, ...] = ()
+    status: Status = Status.OK
+    events: tuple[Event, ...] = ()
     time_s: float = 0.0
     extra: dict[str, float] = dataclasses.field(default_factory=dict)
+    detail: str = ""
 
 
 class GovernorContext:
@@ -107,6 +161,8 @@ class GovernorContext:
         """:class:`coopctl.integrator.SampledEnsemble` when the governor predicts the sampled controller."""
         self.delay_line = None
         """The actuator FIFO of the sampled controller, set by the simulator before each update."""
+        self._linearizer: Linearizer | None = None
+        self._margin_jacobian: Any = None
 
     def use_sampled_prediction(self, sample_time: float, delay_samples: int, sampled_horizon: float) -> None:
         """Predict the controller as sampled at ``sample_time`` [s] with ``delay_samples`` of delay.
@@ -165,45 +221,189 @@ class GovernorContext:
         """The desired reference projected on the (robust) steady-state admissible set, shape (2,)."""
         return self.constraints.project_reference(r, inset=inset)
 
+    # linearizations -------------------------------------------------------
+    @property
+    def integral_action(self) -> bool:
+        """True when the controller has an integral state (k_i > 0): the loop then has 7 states, else 6."""
+        return self.controller.k_i > 0
 
-class Governor(ABC):
-    """Base class of every governor.
+    @property
+    def enabled_constraints(self) -> np.ndarray:
+        """Indices of the enabled constraints, in :data:`coopctl.constraints.CONSTRAINT_NAMES` order."""
+        return np.flatnonzero(np.asarray(self.constraints.enabled, dtype=bool))
+
+    @property
+    def linearizer(self) -> Linearizer:
+        """Compiled ``(s, v) -> (A, B, f, g, Gs, Gv)`` of the prediction model (built once, on first use).
+
+        ``A, B, f``: closed-loop Jacobians and right-hand side, shapes (7,7), (7,2), (7,); ``g, Gs, Gv``:
+        every margin (8,) and its Jacobians in s (8,7) and v (8,2).
+        """
+        if self._linearizer is None:
+            self._linearizer = Linearizer(self.rollout.pm, self.rollout.pc, self.rollout.pk)
+        return self._linearizer
+
+    def linearize(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(A, B, f, g, Gs, Gv)`` at (s, v), see :attr:`linearizer`."""
+        return self.linearizer(s, v)
+
+    def state_jacobian(self, v: np.ndarray) -> np.ndarray:
+        """The closed loop's Jacobian in the state at the equilibrium of ``v``, shape (n, n).
+
+        n is 7 with integral action, else 6 (the integral state dropped).
+        """
+        A, _ = jacobians(v, self.model, self.controller, self.controller_estimate,
+                         include_integral=self.integral_action)
+        return A
+
+    def active_margins(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The enabled margins at (s, v) and their Jacobian in the state: shapes (m,) and (m, 7)."""
+        if self._margin_jacobian is None:
+            self._margin_jacobian = margin_jacobian_function()
+        g, dg, _ = self._margin_jacobian(s, v, self.rollout.pm, self.rollout.pc, self.rollout.pk)
+        g, dg = np.asarray(g).ravel(), np.asarray(dg)
+        # a disabled margin is a large constant (DISABLED), not a constraint
+        active = g < DISABLED * 0.5
+        return g[active], dg[active]
+
+
+class _GovernorMeta(abc.ABCMeta):
+    """Lets a governor written against the older interface (overriding :meth:`Governor.update`
+    itself, not :meth:`Governor._update`) stay concrete."""
+
+    def __new__(mcls, name: str, bases: tuple[type, ...], ns: dict[str, Any], **kw: Any) -> type:
+        cls = super().__new__(mcls, name, bases, ns, **kw)
+        base = next((b for b in cls.__mro__ if b.__dict__.get("_template_root")), None)
+        if base is not None and cls is not base and cls.update is not base.update:
+            cls.__abstractmethods__ = frozenset(cls.__abstractmethods__ - {"_update"})
+        return cls
+
+
+class Governor(ABC, metaclass=_GovernorMeta):
+    """Base class of every governor (a template method).
 
     Subclasses set :attr:`name` and :attr:`Options` (a frozen dataclass of
-    their ``[governor.<name>]`` keys) and implement :meth:`reset` and
-    :meth:`update`.
+    their ``[governor.<name>]`` keys, validated when the experiment file is
+    parsed) and implement :meth:`_update`; a governor that keeps state besides
+    the applied reference :attr:`v` initializes it in :meth:`_reset`.
+
+    The base class does what every governor shares:
+
+    - :meth:`reset`: v0 = (x(0), alpha(0)), the start admissibility check
+      (:class:`GovernorError`, one message) and :attr:`v`;
+    - :meth:`update`: the projection of the desired reference on the (robust)
+      steady-state admissible set, :attr:`projection_inset` inside it, and the
+      ``projected_reference`` event; :meth:`_update` gets the projection;
+    - :meth:`timed_update`: the update's wall time;
+    - :attr:`period`: when the simulator calls :meth:`update` (``None``: never,
+      a pass-through).
+
+    A class that overrides :meth:`reset` and :meth:`update` themselves (older
+    plug-ins, :class:`governors.none.NoGovernor`, the exported C governor)
+    bypasses the template and does all of that itself.
     """
 
+    _template_root: ClassVar[bool] = True
     name: ClassVar[str] = ""
     Options: ClassVar[type] = NoOptions
     variants: ClassVar[tuple[dict[str, Any], ...]] = ({},)
     """Option sets under which the shared governor test suite runs this governor."""
+    prediction_steps: int | None = None
+    """Steps of the start check's prediction (``None``: the governor horizon)."""
 
     def __init__(self, context: GovernorContext, options: Any) -> None:
         self.context = context
         self.options = options
+        self.v = np.full(2, np.nan)
+        """The applied reference (x_a [m], alpha_a [rad]); set by :meth:`reset`."""
+        self._projection: tuple[tuple[float, float], np.ndarray, bool] | None = None
 
-    @abstractmethod
+    @classmethod
+    def check_options(cls, options: Any, governor: Any, robust: bool) -> None:
+        """Check options against the rest of the experiment, when the file is parsed.
+
+        Parameters
+        ----------
+        options
+            This governor's validated :attr:`Options` (defaults when the file has no table).
+        governor
+            The ``[governor]`` section (:class:`coopctl.config.GovernorConfig`: ``period``,
+            ``horizon``, ``prediction_step``, ...).
+        robust
+            True when the experiment has an enabled ``[uncertainty]`` section.
+
+        Raises
+        ------
+        coopctl.spec.ConfigError
+            Naming the key and its allowed range.  The default checks nothing.
+        """
+
+    @property
+    def period(self) -> float | None:
+        """The governor period [s]: the simulator calls :meth:`update` every period; ``None``: never."""
+        return self.context.period
+
+    @property
+    def projection_inset(self) -> float:
+        """How far inside the steady-state admissible bounds the desired reference is projected [rad]."""
+        return 0.0
+
+    # the template ------------------------------------------------------------
     def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """Start a run; return the initial applied reference, shape (2,).
+        """Start a run from v0 = (x(0), alpha(0)); return it, shape (2,).
 
         Raises
         ------
         GovernorError
-            If the governor cannot start from ``s0``.
+            If holding v0 from ``s0`` is not admissible over the prediction (every scenario, if robust).
         """
+        s0 = np.asarray(s0, dtype=float)
+        v0 = np.array([s0[0], s0[2]], dtype=float)
+        res = self.context.predict_robust(s0, v0, steps=self.prediction_steps)
+        if not res.admissible:
+            lo, hi = self.context.constraints.admissible_reference_alpha()
+            raise GovernorError(
+                "the initial state is not admissible for v0 = (x(0), alpha(0)) = "
+                f"({v0[0]:.4g} m, {v0[1]:.4g} rad): the prediction from it violates a constraint "
+                f"(tightened alpha interval [{lo:.4g}, {hi:.4g}] rad); start from an admissible equilibrium"
+            )
+        self.v = v0
+        self._reset(t0, s0, r, res)
+        return self.v.copy()
 
-    @abstractmethod
+    def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: EnsembleResult | RolloutResult) -> None:
+        """Initialize the governor's own state; :attr:`v` is v0, ``start`` the start check's prediction."""
+
     def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
         """New applied reference (shape (2,)) from time t [s], state s (7,) and desired r (2,)."""
+        target, projected = self._project(r)
+        info = self._update(t, s, target)
+        if projected:
+            info.events = (Event.PROJECTED_REFERENCE, *info.events)
+        return self.v.copy(), info
+
+    @abstractmethod
+    def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
+        """Move :attr:`v` towards ``target`` (the projected desired reference, shape (2,)) from state s.
+
+        ``target`` is the governor's own copy; return what the update did.
+        """
 
     def target(self, r: np.ndarray) -> np.ndarray:
         """Where the governor leads the applied reference for the desired ``r``, shape (2,).
 
-        The projection of ``r`` on the (robust) steady-state admissible set; a
-        governor that keeps v further inside (the ERG's repulsion) overrides it.
+        The projection of ``r`` on the (robust) steady-state admissible set,
+        :attr:`projection_inset` inside it.
         """
-        return self.context.project(r)
+        return self._project(r)[0]
+
+    def _project(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(the projection of ``r``, whether it moved r); cached, since the desired reference rarely changes."""
+        key = (float(r[0]), float(r[1]))
+        if self._projection is None or self._projection[0] != key:
+            target = self.context.project(r, inset=self.projection_inset)
+            self._projection = (key, target, bool(target[0] != key[0] or target[1] != key[1]))
+        return self._projection[1].copy(), self._projection[2]
 
     def timed_update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
         """:meth:`update`, with its wall time recorded in the info."""

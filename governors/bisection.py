@@ -13,7 +13,7 @@ import numpy as np
 
 from coopctl.spec import param, validate
 
-from .base import Governor, GovernorError, UpdateInfo
+from .base import Event, Governor, Status, UpdateInfo
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,32 +50,15 @@ class BisectionRG(Governor):
     name = "bisection"
     Options = BisectionOptions
 
-    def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
-        v0 = np.array([s0[0], s0[2]], dtype=float)
-        self.v = v0
-        if not self.context.admissible(s0, v0):
-            lo, hi = self.context.constraints.admissible_reference_alpha()
-            raise GovernorError(
-                "the initial state is not admissible for v0 = (x(0), alpha(0)) = "
-                f"({v0[0]:.4g} m, {v0[1]:.4g} rad): the prediction from it violates a constraint "
-                f"(tightened alpha interval [{lo:.4g}, {hi:.4g}] rad); start from an admissible equilibrium"
-            )
-        return v0.copy()
-
-    def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
+    def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
         ctx = self.context
-        events: list[str] = []
-        target = ctx.project(r)
-        if not np.allclose(target, r):
-            events.append("projected_reference")
         direction = target - self.v
         if not np.any(direction):
-            return self.v.copy(), UpdateInfo(rollouts=0, status="at_target", events=tuple(events),
-                                             extra={"c": 1.0})
+            return UpdateInfo(rollouts=0, status=Status.AT_TARGET, extra={"c": 1.0})
         rollouts = 1
         if ctx.admissible(s, target):
             self.v = target
-            return self.v.copy(), UpdateInfo(rollouts=1, events=tuple(events), extra={"c": 1.0})
+            return UpdateInfo(rollouts=1, extra={"c": 1.0})
         lo, hi = 0.0, 1.0
         tol = self.options.tolerance
         while hi - lo > tol:
@@ -95,12 +78,11 @@ class BisectionRG(Governor):
                     lo = c
                     break
                 c *= 0.5
-        status = "ok"
+        status, events = Status.OK, ()
         if lo == 0.0:
             rollouts += 1
             if not ctx.admissible(s, self.v):
-                events.append("inadmissible_hold")
-                status = "hold"
+                events = (Event.INADMISSIBLE_HOLD,)
+                status = Status.HOLD
         self.v = self.v + lo * direction
-        return self.v.copy(), UpdateInfo(rollouts=rollouts, status=status, events=tuple(events),
-                                         extra={"c": lo})
+        return UpdateInfo(rollouts=rollouts, status=status, events=events, extra={"c": lo})

@@ -28,6 +28,10 @@ rolls the candidate ``v+ = v + b t_s Delta_prev rho`` out once: accepted if
 admissible (its smallest margin gives the next Delta, and the back-off b
 doubles back towards 1), else v is held and b is halved.  So no applied reference is ever unchecked,
 and each update costs at most one rollout.
+
+The two DSMs are two classes, :class:`LyapunovERG` and :class:`TrajectoryERG`,
+sharing the navigation field of :class:`ExplicitRG`; ``kind = "erg"`` with
+``governor.erg.dsm`` picks one.
 """
 
 from __future__ import annotations
@@ -35,17 +39,16 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.linalg
 
-from coopctl.constraints import DISABLED, margin_jacobian_function
-from coopctl.control_laws import controller_vector
-from coopctl.equilibria import jacobians
 from coopctl.spec import ConfigError, param, validate
 
-from .base import Governor, GovernorError, UpdateInfo
+from .base import Event, Governor, GovernorError, Status, UpdateInfo
+
+__all__ = ["ErgOptions", "ExplicitRG", "LyapunovERG", "TrajectoryERG"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,14 +75,30 @@ class ErgOptions:
         if not self.influence > self.static_margin:
             raise ConfigError(f"governor.erg.influence = {self.influence!r} rad must exceed "
                               f"governor.erg.static_margin = {self.static_margin!r} rad")
+        q = self.lyapunov_weights
+        if len(q) != 6 or not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0
+                                  and math.isfinite(w) for w in q):
+            raise ConfigError(f"governor.erg.lyapunov_weights = {list(q)!r}: allowed 6 finite numbers > 0, one "
+                              "per state x, x_dot, alpha, alpha_dot, beta, beta_dot (Q must be positive definite)")
+        object.__setattr__(self, "lyapunov_weights", tuple(float(w) for w in q))
 
 
 class ExplicitRG(Governor):
-    """Explicit Reference Governor with a Lyapunov or trajectory-based dynamic safety margin."""
+    """Explicit Reference Governor: the navigation field shared by both dynamic safety margins.
+
+    ``ExplicitRG(context, options)`` builds the class that ``options.dsm`` names:
+    :class:`LyapunovERG` or :class:`TrajectoryERG`.
+    """
 
     name = "erg"
     Options = ErgOptions
     variants = ({"dsm": "lyapunov"}, {"dsm": "trajectory"})
+    _by_dsm: ClassVar[dict[str, type[ExplicitRG]]] = {}
+
+    def __new__(cls, context: Any = None, options: ErgOptions | None = None) -> ExplicitRG:
+        if cls is ExplicitRG:
+            cls = ExplicitRG._by_dsm[(options or ErgOptions()).dsm]
+        return super().__new__(cls)
 
     def __init__(self, context: Any, options: ErgOptions) -> None:
         super().__init__(context, options)
@@ -87,15 +106,13 @@ class ExplicitRG(Governor):
         lo, hi = cs.admissible_reference_alpha()
         self.alpha_range = (lo, hi)
         self._x_bounds = cs.x_vector_bounds()
-        if options.dsm == "lyapunov":
-            if context.robust:
-                raise ConfigError("governor.erg.dsm = 'lyapunov' does not support [uncertainty]: its P and "
-                                  "threshold come from one linearization; use dsm = 'trajectory' (robust over "
-                                  "the scenarios) or remove [uncertainty]")
-            self._tabulate()
-        else:
-            steps = options.trajectory_horizon or context.horizon
-            self.traj_steps = int(round(steps / context.prediction_step))
+        self.backoff = 1.0
+        """Fraction of the full step tried (halved on a failed check, doubled back on success)."""
+
+    @classmethod
+    def check_options(cls, options: ErgOptions, governor: Any, robust: bool) -> None:
+        if options.dsm == "lyapunov" and robust:
+            raise ConfigError(_LYAPUNOV_ROBUST)
 
     # navigation field ----------------------------------------------------
     def navigation(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -115,22 +132,14 @@ class ExplicitRG(Governor):
         return np.array([rx, ra])
 
     @property
+    def projection_inset(self) -> float:
+        """The desired reference is projected inside the repulsion zone, so attraction alone brings v there."""
+        return self.options.influence
+
+    @property
     def target_inset(self) -> float:
         """How far inside the steady-state admissible bounds a projected reference is placed [rad]."""
         return self.options.influence
-
-    def target(self, r: np.ndarray) -> np.ndarray:
-        """The projection of ``r`` inside the repulsion zone (``influence`` rad from the bounds), shape (2,)."""
-        return self._target(r)[0]
-
-    def _target(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
-        key = (float(r[0]), float(r[1]))
-        if getattr(self, "_target_key", None) != key:  # the desired reference rarely changes
-            # project inside the repulsion zone, so attraction alone brings v there
-            target = self.context.project(r, inset=self.options.influence)
-            self._target_key = key
-            self._target_value = (target, bool(target[0] != key[0] or target[1] != key[1]))
-        return self._target_value[0].copy(), self._target_value[1]
 
     @staticmethod
     def _clip_step(v: np.ndarray, step: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -141,18 +150,28 @@ class ExplicitRG(Governor):
             return target.copy()
         return v + step
 
-    # Lyapunov DSM --------------------------------------------------------
+
+_LYAPUNOV_ROBUST = ("governor.erg.dsm = 'lyapunov' does not support [uncertainty]: its P and "
+                    "threshold come from one linearization; use dsm = 'trajectory' (robust over "
+                    "the scenarios) or remove [uncertainty]")
+
+
+class LyapunovERG(ExplicitRG):
+    """The ERG with the Lyapunov DSM (no rollout per update; P tabulated over alpha_v, see the module)."""
+
+    def __init__(self, context: Any, options: ErgOptions) -> None:
+        super().__init__(context, options)
+        if context.robust:  # also refused at parse time (check_options); here for a context built by hand
+            raise ConfigError(_LYAPUNOV_ROBUST)
+        self._tabulate()
+
     def _tabulate(self) -> None:
         ctx = self.context
         lo, hi = self.alpha_range
         # the bounds themselves have zero margin; the field keeps v inside by static_margin
         inset = max(self.options.static_margin, 1e-3)
         grid = np.linspace(lo + inset, hi - inset, self.options.grid_points)
-        pm = ctx.model.vector()
-        pc = controller_vector(ctx.controller, ctx.controller_estimate)
-        pk = ctx.constraints.vector()
-        mj = margin_jacobian_function()
-        keep = 7 if ctx.controller.k_i > 0 else 6
+        keep = 7 if ctx.integral_action else 6
         self.n = keep
         self.grid = grid
         self.s_bar = np.empty((len(grid), 7))
@@ -162,20 +181,18 @@ class ExplicitRG(Governor):
         for i, a in enumerate(grid):
             v = np.array([0.0, a])
             s_bar = ctx.equilibrium(v)
-            A, _ = jacobians(v, ctx.model, ctx.controller, ctx.controller_estimate, include_integral=keep == 7)
-            g, dg, _ = mj(s_bar, v, pm, pc, pk)
-            g, dg = np.asarray(g).ravel(), np.asarray(dg)[:, :keep]
-            active = g < DISABLED * 0.5
-            if np.any(g[active] <= 0):
+            A = ctx.state_jacobian(v)
+            g, dg = ctx.active_margins(s_bar, v)
+            dg = dg[:, :keep]
+            if np.any(g <= 0):
                 raise GovernorError(f"the equilibrium of alpha_v = {a:.4g} rad is not strictly admissible")
             P = self._solve_P(A)
             self.s_bar[i] = s_bar
             self.P[i] = P
             Pinv = np.linalg.inv(P)
-            levels = [gi**2 / float(ci @ Pinv @ ci) for gi, ci in zip(g[active], dg[active], strict=True)
-                      if np.any(ci)]
+            levels = [gi**2 / float(ci @ Pinv @ ci) for gi, ci in zip(g, dg, strict=True) if np.any(ci)]
             self.Gamma[i] = self.options.threshold_scale * min(levels)
-            self.g_bar[i] = float(g[active].min())
+            self.g_bar[i] = float(g.min())
         # slopes for the linear interpolation in alpha_v
         self.ds_bar = np.diff(self.s_bar[:, :keep], axis=0)
         self.dP = np.diff(self.P, axis=0)
@@ -185,9 +202,7 @@ class ExplicitRG(Governor):
 
     def _solve_P(self, A: np.ndarray) -> np.ndarray:
         n = A.shape[0]
-        q = np.array(self.options.lyapunov_weights, dtype=float)
-        if q.shape != (6,) or np.any(q <= 0):
-            raise ConfigError("governor.erg.lyapunov_weights must be 6 positive numbers (Q must be positive definite)")
+        q = np.array(self.options.lyapunov_weights, dtype=float)  # 6 positive numbers (ErgOptions)
         Q = np.diag(np.append(q, 1.0)[:n])
         P = scipy.linalg.solve_continuous_lyapunov(A.T, -Q)
         P = 0.5 * (P + P.T)
@@ -212,46 +227,54 @@ class ExplicitRG(Governor):
         g_bar = gb[j] + w * (gb[j + 1] - gb[j])
         return self.options.kappa * g_bar * max(Gamma - V, 0.0) / Gamma
 
-    # interface -----------------------------------------------------------
-    def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
-        self.v = np.array([s0[0], s0[2]], dtype=float)
-        res = self.context.predict_robust(s0, self.v, steps=getattr(self, "traj_steps", None))
-        if not res.admissible:
-            raise GovernorError("the initial state is not admissible for v0 = (x(0), alpha(0)) = "
-                                f"({self.v[0]:.4g} m, {self.v[1]:.4g} rad); start from an admissible equilibrium")
-        self.delta = self.options.kappa * float(res.min_margins.min()) if self.options.dsm == "trajectory" else 0.0
+    def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: Any) -> None:
         self.backoff = 1.0
-        return self.v.copy()
 
-    def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
-        target, projected = self._target(r)
-        events = ("projected_reference",) if projected else ()
-        ts = self.context.period
-        if self.options.dsm == "lyapunov":
-            delta = self._lyapunov_delta(s, self.v)
-            # start from the fraction of the full step that worked last time (halved
-            # on every failed check, doubled back on success), so one check usually suffices
-            step = ts * delta * self.backoff * self.navigation(target, self.v)
-            for _ in range(12):
-                cand = self._clip_step(self.v, step, target)
-                if self._lyapunov_delta(s, cand) > 0:
-                    self.v = cand
-                    self.backoff = min(1.0, 2.0 * self.backoff)
-                    return self.v.copy(), UpdateInfo(rollouts=0, events=events, extra={"delta": delta})
-                step = 0.5 * step
-                self.backoff = max(0.5 * self.backoff, 1e-4)
-            return self.v.copy(), UpdateInfo(rollouts=0, status="hold", events=events, extra={"delta": delta})
-        step = ts * self.backoff * self.delta * self.navigation(target, self.v)
+    def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
+        delta = self._lyapunov_delta(s, self.v)
+        # start from the fraction of the full step that worked last time (halved
+        # on every failed check, doubled back on success), so one check usually suffices
+        step = self.context.period * delta * self.backoff * self.navigation(target, self.v)
+        for _ in range(12):
+            cand = self._clip_step(self.v, step, target)
+            if self._lyapunov_delta(s, cand) > 0:
+                self.v = cand
+                self.backoff = min(1.0, 2.0 * self.backoff)
+                return UpdateInfo(rollouts=0, extra={"delta": delta})
+            step = 0.5 * step
+            self.backoff = max(0.5 * self.backoff, 1e-4)
+        return UpdateInfo(rollouts=0, status=Status.HOLD, extra={"delta": delta})
+
+
+class TrajectoryERG(ExplicitRG):
+    """The ERG with the trajectory DSM: one rollout per update (every scenario's, if robust)."""
+
+    def __init__(self, context: Any, options: ErgOptions) -> None:
+        super().__init__(context, options)
+        steps = options.trajectory_horizon or context.horizon
+        self.prediction_steps = int(round(steps / context.prediction_step))
+        self.delta = 0.0
+        """The DSM: kappa times the smallest margin of the last accepted rollout [1/s]."""
+
+    def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: Any) -> None:
+        self.delta = self.options.kappa * float(start.min_margins.min())
+        self.backoff = 1.0
+
+    def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
+        step = self.context.period * self.backoff * self.delta * self.navigation(target, self.v)
         cand = self._clip_step(self.v, step, target)
         # with [uncertainty], every scenario: the DSM is the worst margin over them
-        res = self.context.predict_robust(s, cand, steps=self.traj_steps)
+        res = self.context.predict_robust(s, cand, steps=self.prediction_steps)
         if res.admissible:
             self.v = cand
             self.delta = self.options.kappa * float(res.min_margins.min())
             self.backoff = min(1.0, 2.0 * self.backoff)
-            return self.v.copy(), UpdateInfo(rollouts=1, events=events, extra={"delta": self.delta})
+            return UpdateInfo(rollouts=1, extra={"delta": self.delta})
         # the rollout found the candidate inadmissible: hold v (admissible by
         # induction) and try a shorter step next period
         self.backoff *= 0.5
-        return self.v.copy(), UpdateInfo(rollouts=1, status="hold", events=(*events, "rejected_reference"),
-                                         extra={"delta": self.delta, "backoff": self.backoff})
+        return UpdateInfo(rollouts=1, status=Status.HOLD, events=(Event.REJECTED_REFERENCE,),
+                          extra={"delta": self.delta, "backoff": self.backoff})
+
+
+ExplicitRG._by_dsm.update(lyapunov=LyapunovERG, trajectory=TrajectoryERG)

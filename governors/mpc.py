@@ -37,11 +37,9 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
-from coopctl.control_laws import controller_vector
-from coopctl.integrator import Linearizer
 from coopctl.spec import ConfigError, param, validate
 
-from .base import Governor, GovernorError, UpdateInfo
+from .base import Event, Governor, Status, UpdateInfo
 
 __all__ = ["MpcGovernor", "MpcOptions", "qp_reference_solution"]
 
@@ -79,20 +77,23 @@ class MpcGovernor(Governor):
 
     def __init__(self, context: Any, options: MpcOptions) -> None:
         super().__init__(context, options)
-        if options.horizon < context.period:
-            raise ConfigError(f"governor.mpc.horizon = {options.horizon!r} s is shorter than one governor "
-                              f"period ({context.period!r} s); allowed [period, inf) s")
+        self.check_options(options, context, context.robust)  # also at parse time; here for a hand-built context
         self.N = int(round(options.horizon / context.period))
         self.m = options.constraint_substeps
         self.M = self.N * self.m
-        self.n = 7 if context.controller.k_i > 0 else 6
+        self.n = 7 if context.integral_action else 6
         self.nv = 2 if options.decision == "constant" else 2 * self.N
-        self.pm = context.model.vector()
-        self.pc = controller_vector(context.controller, context.controller_estimate)
-        self.pk = context.constraints.vector()
-        self._linearize = Linearizer(self.pm, self.pc, self.pk)  # compiled once, with the rollout
-        self.active = np.flatnonzero(np.asarray(self.pk[5:]) > 0.5)
+        self._linearize = context.linearizer  # compiled once, with the rollout
+        self.active = context.enabled_constraints
+        self.trust = options.trust_region
+        """Largest change of the reference in this update's QP (inf-norm)."""
         self._setup_qp()
+
+    @classmethod
+    def check_options(cls, options: MpcOptions, governor: Any, robust: bool) -> None:
+        if options.horizon < governor.period:
+            raise ConfigError(f"governor.mpc.horizon = {options.horizon!r} s is shorter than one governor "
+                              f"period (governor.period = {governor.period!r} s); allowed [period, inf) s")
 
     @property
     def target_inset(self) -> float:
@@ -229,37 +230,29 @@ class MpcGovernor(Governor):
         return "solved", np.asarray(res.x[:2], float)
 
     # interface ---------------------------------------------------------------
-    def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
-        self.v = np.array([s0[0], s0[2]], dtype=float)
+    def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: Any) -> None:
         self.trust = self.options.trust_region
-        if not self.context.admissible(s0, self.v):
-            raise GovernorError("the initial state is not admissible for v0 = (x(0), alpha(0)) = "
-                                f"({self.v[0]:.4g} m, {self.v[1]:.4g} rad); start from an admissible equilibrium")
-        return self.v.copy()
 
-    def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
-        target = self.context.project(r)
-        events = ["projected_reference"] if not np.array_equal(target, r) else []
+    def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
         status, cand = self.solve_qp(s, target)
         if cand is None:
-            events.append("qp_unsolved")
             self.trust = max(0.5 * self.trust, 1e-3)
-            return self.v.copy(), UpdateInfo(rollouts=0, status=f"hold ({status})", events=tuple(events))
+            return UpdateInfo(rollouts=0, status=Status.HOLD, events=(Event.QP_UNSOLVED,), detail=status)
         if np.max(np.abs(cand - self.v)) < 1e-9:
             # nothing to move: the current reference is admissible by induction
-            return self.v.copy(), UpdateInfo(rollouts=0, status="at_optimum", events=tuple(events))
+            return UpdateInfo(rollouts=0, status=Status.AT_OPTIMUM)
         if self.context.admissible(s, cand):
             self.v = cand
             self.trust = min(self.options.trust_region, 1.5 * self.trust)
-            return self.v.copy(), UpdateInfo(rollouts=1, events=tuple(events))
-        events.append("rejected_reference")
+            return UpdateInfo(rollouts=1)
         self.trust = max(0.5 * self.trust, 1e-3)
         # one more certified try, halfway: the linear model is better for the shorter move
         half = 0.5 * (self.v + cand)
         if self.context.admissible(s, half):
             self.v = half
-            return self.v.copy(), UpdateInfo(rollouts=2, status="ok (halfway)", events=tuple(events))
-        return self.v.copy(), UpdateInfo(rollouts=2, status="hold (certification failed)", events=tuple(events))
+            return UpdateInfo(rollouts=2, events=(Event.REJECTED_REFERENCE,), detail="halfway")
+        return UpdateInfo(rollouts=2, status=Status.HOLD, events=(Event.REJECTED_REFERENCE,),
+                          detail="certification failed")
 
 
 def _matrix_powers(A: np.ndarray, m: int) -> np.ndarray:

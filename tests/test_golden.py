@@ -71,6 +71,13 @@ def _experiment(source: str | dict, sets: list[str]):
     return parse_experiment(apply_overrides(source, sets))
 
 
+def _status(update) -> str:
+    """An update's status as the code before the redesign wrote it: free text such as
+    ``"hold (certification failed)"``, now ``Status.HOLD`` with ``detail = "certification failed"``."""
+    detail = getattr(update, "detail", "")
+    return f"{update[3]} ({detail})" if detail else str(update[3])
+
+
 def record(name: str) -> dict[str, np.ndarray]:
     """What the fixture keeps of one case (arrays prefixed by the case's name)."""
     from coopctl.simulation import simulate
@@ -81,7 +88,7 @@ def record(name: str) -> dict[str, np.ndarray]:
         traj = simulate(_experiment(source, sets))
     except GovernorError as exc:
         return {f"{name}/error": np.array(str(exc).split(":")[0])}
-    decisions = [f"{u[3]}|{','.join(map(str, u[4]))}|{u[2]}" for u in traj.updates]
+    decisions = [f"{_status(u)}|{','.join(map(str, u[4]))}|{u[2]}" for u in traj.updates]
     return {
         f"{name}/applied": traj.applied[::SAMPLE_EVERY].copy(),
         f"{name}/min_margins": traj.margins.min(axis=0),

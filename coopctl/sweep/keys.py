@@ -14,7 +14,7 @@ import hashlib
 import importlib
 import importlib.util
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -52,10 +52,11 @@ def code_fingerprint() -> str:
     return digest.hexdigest()[:16]
 
 
-def plugin_fingerprint(kind: str) -> str | None:
-    """Hash of a plug-in governor's module source, or ``None`` for a registry kind.
+def plugin_fingerprint(kind: str, plugin_path: Sequence[str] = ()) -> str | None:
+    """Hash of a plug-in governor's module source, or ``None`` for a registry kind (or an entry point).
 
-    The module file is located with :func:`importlib.util.find_spec`.  When the
+    The module file is located as :func:`governors.resolve_kind` locates it
+    (:func:`governors.locate_kind`: ``plugin_path``, then the installed import path).  When the
     module is already imported in this process from another version of the
     source (edited since), it is reloaded, so that the serial executor and
     forked workers run the code whose hash keys their results.  Only the
@@ -63,13 +64,11 @@ def plugin_fingerprint(kind: str) -> str | None:
     """
     if ":" not in kind:
         return None
+    from governors import locate_kind
+
     module = kind.partition(":")[0]
-    try:
-        spec = importlib.util.find_spec(module)
-    except (ImportError, ValueError):
-        spec = None
-    origin = getattr(spec, "origin", None)
-    if spec is None or not origin or not Path(origin).is_file():
+    origin = locate_kind(kind, plugin_path)
+    if origin is None or not Path(origin).is_file():
         # nothing to hash: the point resolves (and fails) in the worker with the loader's message
         return hashlib.sha256(f"unlocated:{module}".encode()).hexdigest()[:16]
     source_hash = hashlib.sha256(Path(origin).read_bytes()).hexdigest()[:16]

@@ -268,9 +268,10 @@ def _run_locked(spec: SweepSpec, out: Path, jobs: int | None, executor: str, sch
         if point.experiment is None:
             keys.append(invalid_point_key(data))
             continue
-        kind = point.experiment.governor.kind
+        gov = point.experiment.governor
+        kind = gov.kind
         if kind not in plugins:
-            plugins[kind] = plugin_fingerprint(kind)
+            plugins[kind] = plugin_fingerprint(kind, gov.plugin_path)
         keys.append(point_key(point.config, code, plugins[kind]))
     manifest = {"coopctl_version": __version__, "git_commit": version.get("git_commit"),
                 "code_fingerprint": code, "plugin_fingerprints": {k: v for k, v in plugins.items() if v},
