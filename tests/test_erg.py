@@ -25,9 +25,8 @@ def test_bad_options(table, pattern):
 
 
 def test_non_positive_definite_weights_are_an_error(paper_dir):
-    exp = load_experiment(paper_dir / "erg_lyapunov.toml", ["governor.erg.lyapunov_weights=[1,1,-1,1,1,1]"])
-    with pytest.raises(ConfigError, match="positive definite"):
-        build_governor(exp)
+    with pytest.raises(ConfigError, match="positive definite"):  # at parse time (issue 11)
+        load_experiment(paper_dir / "erg_lyapunov.toml", ["governor.erg.lyapunov_weights=[1,1,-1,1,1,1]"])
 
 
 @pytest.mark.parametrize(("case", "rollouts"), [("erg_trajectory", 1.0), ("erg_lyapunov", 0.0)])

@@ -145,10 +145,11 @@ class HalfwayGovernor(Governor):
 
 
 def test_user_governor_by_import_path(paper_dir):
-    cls = resolve_kind("tests.test_governors:HalfwayGovernor")
+    repo = str(paper_dir.parent.parent)  # explicit: the current directory is never searched (issue 11)
+    cls = resolve_kind("tests.test_governors:HalfwayGovernor", [repo])
     assert cls.__name__ == "HalfwayGovernor"
     exp = load_experiment(paper_dir / "rg.toml", ["governor.kind='tests.test_governors:HalfwayGovernor'",
-                                                  "model.T_max=5.0"])
+                                                  f"governor.plugin_path=[{repo!r}]", "model.T_max=5.0"])
     gov = build_governor(exp)
     assert type(gov).__name__ == "HalfwayGovernor" and gov.context.horizon == 15.0
     m = compute_metrics(simulate(exp))

@@ -25,9 +25,8 @@ def test_bad_options(table, pattern):
 
 
 def test_horizon_shorter_than_one_period(paper_dir):
-    exp = load_experiment(paper_dir / "mpc.toml", ["governor.mpc.horizon=0.1"])
-    with pytest.raises(ConfigError, match="shorter than one governor period"):
-        build_governor(exp)
+    with pytest.raises(ConfigError, match="shorter than one governor period"):  # at parse time (issue 11)
+        load_experiment(paper_dir / "mpc.toml", ["governor.mpc.horizon=0.1"])
 
 
 def test_paper_case(paper_dir):
