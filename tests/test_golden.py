@@ -1,7 +1,7 @@
 """Golden check of the governors: applied references, smallest margins and every update's decision.
 
 The fixture ``tests/data/golden_governors.npz`` was recorded from the code before the governor
-redesign was merged (issue 11; main at d0c8f5e, the robust governors' review fixes included) with
+redesign was merged (issue 11; main at df952f9, the robust governors' review fixes included) with
 ``python tests/test_golden.py --write``.  The
 redesign moved code, not arithmetic, so the bisection RG and the ERGs must reproduce it to 1e-12;
 the MPC (OSQP, whose iterates are not bit-stable across builds) must take the same decisions with
