@@ -128,6 +128,9 @@ def compute_metrics(traj) -> dict[str, Any]:
         "max_violation": max_violation,
         "constraint_violated": bool(min_margin is not None and min_margin < 0.0),
         "min_constraint_margin": min_margin,
+        # fine-grid steps with an enabled margin below zero, times the step
+        "time_in_violation_s": float(np.sum(np.any(np.where(traj.margins < DISABLED * 0.5, traj.margins, 1.0) < 0.0,
+                                                   axis=1)) * (t[1] - t[0])) if len(t) > 1 else 0.0,
         "min_margins": per,
         "fine_step_s": float(t[1] - t[0]) if len(t) > 1 else None,
         "governor": exp.governor.kind,

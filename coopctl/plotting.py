@@ -113,6 +113,12 @@ def _as_float(v) -> float:
         return float("nan")
 
 
+def _axis_values(values: list) -> list:
+    """Distinct values of a heatmap axis: in first-seen order for labels, sorted for numbers."""
+    distinct = list(dict.fromkeys(values))
+    return distinct if any(isinstance(v, str) for v in distinct) else sorted(distinct)
+
+
 def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
     """Figure of a sweep table as ``[sweep.plot]`` asks: ``kind = "heatmap"`` or ``"lines"``.
 
@@ -128,7 +134,9 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
     values = list(plot.get("values", ["success"]))
     facet = plot.get("facet")
     facets = list(dict.fromkeys(r[facet] for r in rows)) if facet else [None]
-    fig, axes = plt.subplots(len(facets), len(values), figsize=(4.2 * len(values), 3.6 * len(facets)),
+    n_y = len(set(r[plot["y"]] for r in rows)) if kind == "heatmap" and plot.get("y") else 0
+    height = max(3.6, 0.075 * min(n_y, 30) + 1.5)
+    fig, axes = plt.subplots(len(facets), len(values), figsize=(4.6 * len(values), height * len(facets)),
                              squeeze=False)
     x = plot["x"]
     for i, fv in enumerate(facets):
@@ -137,8 +145,9 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
             ax = axes[i, j]
             if kind == "heatmap":
                 y = plot["y"]
-                xs = sorted(set(r[x] for r in sub))
-                ys = sorted(set(r[y] for r in sub))
+                # labelled axes (cases, kinds) keep the file's order; numbers are sorted
+                xs = _axis_values([r[x] for r in sub])
+                ys = _axis_values([r[y] for r in sub])
                 Z = np.full((len(ys), len(xs)), np.nan)
                 boolean = all(isinstance(r.get(metric), bool) for r in sub)
                 for r in sub:
@@ -159,7 +168,9 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
                 if isinstance(xs[0], str):
                     ax.set_xticks(range(len(xs)), xs, rotation=30, fontsize=7)
                 if isinstance(ys[0], str):
-                    ax.set_yticks(range(len(ys)), ys, fontsize=7)
+                    # at most about 30 labels, so that long case lists stay legible
+                    every = max(1, -(-len(ys) // 30))
+                    ax.set_yticks(range(0, len(ys), every), ys[::every], fontsize=7 if every == 1 else 6)
                 ax.set_ylabel(y)
             else:
                 series = plot.get("series")

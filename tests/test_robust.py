@@ -554,3 +554,16 @@ def test_erg_predicts_sampled_too():
         build_governor(parse_experiment(robust_file(
             governor={"kind": "erg", "predict_sampled": True, "erg": {"trajectory_horizon": 5.0}},
             disturbances={"controller_sample_time": 0.00025})))
+
+
+def test_time_in_violation_matches_the_fall(paper_dir):
+    """Ungoverned at T_max = 0.85 N the rod passes alpha_max - 0.02 (closed form) and stays fallen:
+    the time in violation is at least the time from that crossing to the end."""
+    traj = simulate(load_experiment(paper_dir / "no_rg.toml"))
+    m = compute_metrics(traj)
+    Ma = apparent_mass(0.1, 0.03)
+    a_hi = math.acos(-0.85 / (Ma * G)) - 0.02
+    t_cross = traj.t[np.argmax(traj.states[:, 2] > a_hi)]
+    h = traj.t[1] - traj.t[0]
+    assert traj.t[-1] - t_cross - h <= m["time_in_violation_s"] <= traj.t[-1]
+    assert m["time_in_violation_s"] > 20.0  # the fall happens at 5.9 s of 30 s

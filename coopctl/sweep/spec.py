@@ -34,7 +34,8 @@ METRIC_NAMES = (
     "success", "wall_s", "governor_updates", "governor_update_mean_s", "governor_update_max_s",
     "governor_rollouts_mean", "governor_rollouts_max", "inadmissible_events", "projected_reference_events",
     "rejected_references", "qp_unsolved_events", "coopctl_version", "git_commit",
-    "robust_target_x", "robust_target_alpha", "settled_on_robust_target", "scenarios", "scenario_steps",
+    "time_in_violation_s", "robust_target_x", "robust_target_alpha", "settled_on_robust_target", "scenarios",
+    "scenario_steps",
 ) + tuple(f"min_margins.{name}" for name in CONSTRAINT_NAMES)
 
 PLOT_KINDS = ("heatmap", "lines", "overlay")
