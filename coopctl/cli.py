@@ -334,6 +334,12 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plugin_path_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--plugin-path", action="append", metavar="DIR",
+                        help="folder searched for a 'module:Class' governor.kind (never the current directory "
+                             "implicitly); repeatable")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``coopctl`` command."""
     parser = _Parser(prog="coopctl", description=__doc__)
@@ -343,17 +349,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", required=True, help="output folder")
     run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                      help="override a key (value parsed as TOML, else a string); repeatable")
-    run.add_argument("--plugin-path", action="append", metavar="DIR",
-                     help="folder searched for a 'module:Class' governor.kind (never the current directory "
-                          "implicitly); repeatable")
+    _plugin_path_argument(run)
     run.set_defaults(func=_cmd_run)
     ana = sub.add_parser("analyze", help="stability analysis at the experiment's reference")
     ana.add_argument("experiment", help="experiment TOML file")
     ana.add_argument("--out", required=True, help="output folder")
     ana.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
-    ana.add_argument("--plugin-path", action="append", metavar="DIR",
-                     help="folder searched for a 'module:Class' governor.kind (never the current directory "
-                          "implicitly); repeatable")
+    _plugin_path_argument(ana)
     ana.set_defaults(func=_cmd_analyze)
     sw = sub.add_parser("sweep", help="run the [sweep] grid of an experiment file (parallel, resumable)")
     sw.add_argument("experiment", help="experiment TOML file with a [sweep] section")
@@ -367,9 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-wait", action="store_true",
                     help="if another sweep is writing into --out, stop (exit 2) instead of waiting for it")
     sw.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
-    sw.add_argument("--plugin-path", action="append", metavar="DIR",
-                     help="folder searched for a 'module:Class' governor.kind (never the current directory "
-                          "implicitly); repeatable")
+    _plugin_path_argument(sw)
     sw.set_defaults(func=_cmd_sweep)
     an = sub.add_parser("animate", help="write animation.gif of a run folder (from trajectory.csv)")
     an.add_argument("run", help="a folder written by 'coopctl run'")
@@ -381,9 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("experiment", help="experiment TOML file (governor.kind = 'bisection')")
     ex.add_argument("--out", required=True, help="output folder")
     ex.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
-    ex.add_argument("--plugin-path", action="append", metavar="DIR",
-                     help="folder searched for a 'module:Class' governor.kind (never the current directory "
-                          "implicitly); repeatable")
+    _plugin_path_argument(ex)
     ex.set_defaults(func=_cmd_export)
     return parser
 
