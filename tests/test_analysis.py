@@ -19,7 +19,7 @@ from coopctl.analysis import (
 from coopctl.cli import main
 from coopctl.config import parse_experiment
 from coopctl.control_laws import ControllerParams
-from coopctl.model import ModelParams
+from coopctl.model import ModelParams, mass_matrix
 from coopctl.spec import ConfigError
 
 ALPHA_D = 3 * math.pi / 4
@@ -47,16 +47,43 @@ def test_gamma_in_small_only_if_k_p_outgrows_k_v():
     assert gamma_in_closed_form(model, only_p) < 0.01
 
 
-@pytest.mark.parametrize(("T_max", "law", "slow"), [(5.0, "feedforward", -1.03), (0.85, "feedforward", -1.03),
-                                                    (5.0, "nominal", -0.85)])
-def test_eigenvalues_control_vs_casadi(T_max, law, slow):
-    model, ctrl = ModelParams(T_max=T_max), ControllerParams(thrust_law=law)
+def _feedforward_poles_by_hand(v, model, ctrl):
+    """Closed-loop poles of the feedforward law at rest, from the matrices (PAPER_NOTES: unsaturated, the
+    torque on the rod is exactly f_t and force_x = u_ff, so beta decouples): the attitude loop's
+    I_a s^2 + (k_vbeta + zeta_beta) s + k_pbeta, and det(M s^2 + (K_v + Z) s + K_p) = 0 for (x, alpha)
+    (the gravity compensation cancels gravity's derivative when the controller's model is the plant)."""
+    att = np.roots([model.I_a, ctrl.k_vbeta + model.zeta_beta, ctrl.k_pbeta])
+    M = mass_matrix(v[1], model)
+    K = np.diag([ctrl.k_px, ctrl.k_palpha])
+    D = np.diag([ctrl.k_vx + model.zeta_x, ctrl.k_valpha + model.zeta_alpha])
+    A = np.block([[np.zeros((2, 2)), np.eye(2)], [-np.linalg.solve(M, K), -np.linalg.solve(M, D)]])
+    return np.concatenate([att, np.linalg.eigvals(A)])
+
+
+@pytest.mark.parametrize("T_max", [5.0, 0.85])
+def test_feedforward_eigenvalues_match_the_closed_form(T_max):
+    model, ctrl = ModelParams(T_max=T_max), ControllerParams(thrust_law="feedforward")
+    check = eigenvalue_check(V, model, ctrl)
+    assert check["max_relative_difference"] < 1e-5  # python-control against CasADi's Jacobian
+    ev = np.sort_complex(check["eigenvalues"])
+    hand = np.sort_complex(_feedforward_poles_by_hand(V, model, ctrl))
+    assert ev.shape == hand.shape and np.allclose(ev, hand, rtol=1e-8, atol=1e-9)
+    # the attitude loop's two poles: -2859 rad/s and -1.03 rad/s (~ -k_pbeta / (k_vbeta + zeta_beta))
+    assert np.any(np.isclose(ev.real, -2858.93, rtol=1e-5))
+    assert np.any(np.isclose(ev.real, -3 / 2.9, rtol=5e-4))
+
+
+def test_nominal_eigenvalues_pinned():
+    """REGRESSION PIN: the nominal law couples beta into the rod loop, no closed form here; the slow real
+    pole -0.85 was read from eigenvalue_check's own output (commit 09c3125) and is cross-checked only
+    against CasADi's Jacobian (max_relative_difference)."""
+    model, ctrl = ModelParams(T_max=5.0), ControllerParams(thrust_law="nominal")
     check = eigenvalue_check(V, model, ctrl)
     assert check["max_relative_difference"] < 1e-5
     ev = check["eigenvalues"]
     assert np.any(np.isclose(ev.real, -2859, rtol=2e-3))
     real = ev[np.abs(ev.imag) < 1e-9].real
-    assert np.min(np.abs(real - slow)) < 0.01
+    assert np.min(np.abs(real + 0.85)) < 0.01
 
 
 def test_singular_point_uses_regular_branch():
@@ -73,7 +100,10 @@ def test_feedforward_gamma_out_is_trivial():
 
 
 def test_small_gain_verdicts_pinned():
-    """Nominal law (gamma_out not trivially 0): the paper's gains satisfy it, a soft k_pbeta does not."""
+    """Nominal law (gamma_out not trivially 0): the paper's gains satisfy it, a soft k_pbeta does not.
+
+    REGRESSION PIN: the product 0.108 was read from the code's own output (gamma_in 0.967 is checked
+    against its closed form above; gamma_out_linearized has no independent value here)."""
     model = ModelParams()
     paper = ControllerParams(thrust_law="nominal")
     g = gamma_in(V, model, paper) * gamma_out_linearized(V, model, paper)
@@ -86,14 +116,46 @@ def test_small_gain_verdicts_pinned():
     assert not r["small_gain_holds_linearized"] and not r["closed_loop_stable"]
 
 
-def test_analytic_bounds_follow_the_rule():
-    b = analytic_bounds(ModelParams(), ControllerParams())
-    assert b["gamma_p"] == pytest.approx(0.5 * b["gamma_p_max"])
-    assert b["mu"] == pytest.approx(0.5 * b["mu_max"])
-    assert b["valid"] and b["q_tilde_max"] > 0 and b["theta_tilde_max"] > 0
-    assert b["rho"] == pytest.approx(b["gamma_p"] * math.sqrt(1 + b["mu"] ** 2)
-                                     * (2 / math.pi + 2 * ModelParams().M_a * 1.25 * 9.81) / b["mu"])
-    assert b["gamma_out_bound"] > 1  # the paper's bound is far too conservative to close the loop
+def test_analytic_bound_worked_by_hand():
+    """gamma_out of eq. gammaout at the paper's parameters, worked by hand from Appendix outerloopISSproof.
+
+    Derived quantities (section "Problem Statement"): M_t = 1.13 kg, M_a = 0.03 * 0.625 / 1.25 + 0.1
+    = 0.115 kg, I_0 = (0.03 * 0.625^2 + 2) / 1.25 + 0.1 * 1.25 = 1.734375 kg m, so
+    M(alpha) = [[1.13, -0.14375 sin(alpha)], [-0.14375 sin(alpha), 2.16796875]].  Its extreme eigenvalues
+    over alpha are at |sin alpha| = 1: trace 3.29796875, det 1.13 * 2.16796875 - 0.14375^2 = 2.429140625,
+    lambda_M = 2.18750907, lambda_m = 1.11045968.  k_c = M_a L = 0.14375 (||C q_dot|| <= M_a L ||q_dot||^2).
+    xi = 0.1: lambda_m{K_v} = min(k_vx, k_valpha sin xi) = 1.5 sin 0.1 = 0.14975012, lambda_M{K_v} = 8.5,
+    lambda_M{K_p} = 20, b = k_palpha / 2 = 0.5, b' = k_palpha sin xi = 0.09983342.
+    Eq. alpha: gamma_p < min(sqrt(2 b / lambda_M) = 0.67612, 2 b' / 8.5 = 0.02349,
+    0.14975 / (2 (0.14375 + 2 * 2.18751)) = 0.016570) = 0.016570; half of it: gamma_p = 0.0082849.
+    Eq. mucond: mu < min(0.14975 / 2 - 2 gamma_p lambda_M - gamma_p k_c = 0.037438,
+    20 gamma_p - 8.5 gamma_p^2 / 2 = 0.16541, gamma_p - 1.5 gamma_p^2 / 2 = 0.0082334); half: mu = 0.0041167.
+    rho = gamma_p sqrt(1 + mu^2) (2/pi + 2 M_a L g) / mu with M_a L g = 1.4101875: 2/pi + 2.820375 = 3.456995,
+    rho = 6.95728.  lambda_qdot = eps (k_palpha + M_a L g) + 1 + eps k_valpha (k_c + 8.5) / lambda_m = 34.80663,
+    lambda_qtilde = eps k_valpha 20 / lambda_m = 64.83801, lambda_delta = eps k_valpha / lambda_m = 3.241901.
+    gamma_out = (34.80663 + 64.83801) * 6.95728 + 3.241901 * 3.456995 = 693.2553 + 11.2074 = 704.463.
+    """
+    b = analytic_bounds(ModelParams(), ControllerParams())  # xi = 0.1, both fractions 0.5
+    assert b["lambda_M_M"] == pytest.approx(2.18750907, rel=1e-7)
+    assert b["lambda_m_M"] == pytest.approx(1.11045968, rel=1e-7)
+    assert b["gamma_p"] == pytest.approx(0.0082849, rel=1e-4)
+    assert b["mu"] == pytest.approx(0.0041167, rel=1e-4)
+    assert b["rho"] == pytest.approx(6.95728, rel=1e-5)
+    assert b["lambda_qdot"] == pytest.approx(34.80663, rel=1e-6)
+    assert b["lambda_qtilde"] == pytest.approx(64.83801, rel=1e-6)
+    assert b["lambda_delta"] == pytest.approx(3.241901, rel=1e-6)
+    assert b["gamma_out_bound"] == pytest.approx(704.463, rel=1e-5)
+    assert b["valid"]
+    # q_tilde_max of eqs. condqmax1, condqmax2 and theta_tilde_max of eq. thetamax1 (q at half of
+    # q_tilde_max,2), by hand from gamma_p and mu above
+    gp, mu = 0.00828489759, 0.00411670897
+    q1 = 2 * gp * 20 / (2 * mu + gp**2 * 8.5) - 1
+    q2 = 2 * gp * 1 / (2 * mu + gp**2 * 1.5) - 1
+    assert b["q_tilde_max"] == pytest.approx(min(q1, q2), rel=1e-6)
+    th1 = math.acos((1 + mu) / (gp / (1 + 0.5 * q2) - gp**2 * 1.5 / 2 + 1))
+    assert b["theta_tilde_max"] == pytest.approx(min(th1, math.pi / 2 - 0.1), rel=1e-6)
+    # the paper's bound is far too conservative to close the loop with gamma_in = 0.967
+    assert b["gamma_out_bound"] * gamma_in_closed_form(ModelParams(), ControllerParams()) > 600
 
 
 def test_margins_report_inf_as_string():

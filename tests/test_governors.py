@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from judge import alpha_bounds, apparent_mass, assert_independently_safe, independent_margins
 
 from coopctl.config import load_experiment
 from coopctl.constraints import ConstraintSet
@@ -35,11 +36,14 @@ def run(paper_dir, config, *sets):
 
 
 def assert_safe(traj, m):
-    """No constraint of the set violated on any fine-grid step, no fall, alpha within [alpha_min, alpha_max]."""
+    """No constraint of the set violated on any fine-grid step or at a switch, no fall: judged twice, by
+    the library's margins and metrics and by the test's own arithmetic from the recorded signals
+    (tests/judge.py: closed-form alpha bounds, f_t recomputed from the outer-loop law, saturations)."""
     margins = np.vstack([traj.margins, traj.switch_margins])
     enabled = margins < 500
     assert np.all(margins[enabled] >= 0.0), margins[enabled].min()
     assert not m["fell"] and not m["violated"] and not m["constraint_violated"]
+    assert_independently_safe(traj)
 
 
 @pytest.mark.parametrize("kind", GOVERNED)
@@ -60,6 +64,8 @@ def test_paper_rg_case(paper_dir, kind, law):
 def test_none_fails_the_rg_case(paper_dir):
     traj, m = run(paper_dir, ["governor.kind='none'"])
     assert m["fell"] and m["constraint_violated"]
+    judged = independent_margins(traj)
+    assert judged["alpha_upper"] < 0 and judged["tangential_force"] < 0
 
 
 @pytest.mark.parametrize("kind", GOVERNED)
@@ -81,10 +87,26 @@ def test_unreachable_reference_is_projected(paper_dir, kind, alpha_d):
     traj, m = run(paper_dir, kind, f"reference.alpha={alpha_d}")
     assert_safe(traj, m)
     exp = traj.experiment
-    target = ConstraintSet.build(exp.constraints, exp.model).project_reference(exp.reference.vector())
-    inset = getattr(build_governor(exp), "target_inset", 0.0)  # e.g. the ERG's repulsion zone
-    assert abs(m["final_alpha"] - target[1]) < 0.01 + inset
-    assert m["projected_reference_events"] > 0
+    # the steady-state admissible interval from its closed forms: alpha within the tightened attainable
+    # interval and the equilibrium f_t = M_a L g cos(alpha) within (1 - tangential_margin) T_max L
+    p, cfg = exp.model, exp.constraints
+    lo, hi = alpha_bounds(p, cfg.alpha_margin)
+    c = min(1.0, (1 - cfg.tangential_margin) * p.T_max * p.L / (apparent_mass(p) * p.L * p.g))
+    lo, hi = max(lo, math.acos(c)), min(hi, math.acos(-c))
+    edge = hi if alpha_d > hi else lo
+    # each governor's documented inset of a projected reference (an option, not a derived value):
+    # none for the bisection, the ERG's repulsion zone ``influence``; the MPC's QP tightening
+    # ``qp_margin`` leaves v "about" 2 qp_margin inside, so for it only a band [edge - 2 qp_margin, edge]
+    opts = build_governor(exp).options
+    final_inset = (hi - m["final_alpha"]) if edge == hi else (m["final_alpha"] - lo)
+    assert final_inset >= 0  # never outside the steady-state admissible set ...
+    if exp.governor.kind == "mpc":
+        assert final_inset < 2 * opts.qp_margin + 0.01  # ... and at its edge
+    else:
+        inset = opts.influence if exp.governor.kind == "erg" else 0.0
+        assert abs(final_inset - inset) < 0.01  # ... and at its edge, less the inset
+    # the desired reference lies outside the set: every update projects it
+    assert m["projected_reference_events"] == m["governor_updates"] == len(traj.updates)
 
 
 @pytest.mark.parametrize("kind", GOVERNED)
@@ -117,11 +139,50 @@ def test_inadmissible_start_is_refused(paper_dir):
         simulate(exp)
 
 
+def test_update_times_follow_the_period(paper_dir):
+    """One update per period after the start: t = 0.2 k for k = 1 .. 30 / 0.2 - 1 (from the setup)."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"])
+    times = np.array([u[0] for u in traj.updates])
+    assert np.allclose(times, 0.2 * np.arange(1, 150), rtol=0, atol=1e-9)
+    assert m["governor_updates"] == len(times)
+
+
+def test_forced_hold_count_is_known_from_the_setup(paper_dir):
+    """The prediction finds nothing admissible (not even the current v) during updates 10 .. 19 only:
+    exactly 10 holds, the applied reference frozen over them, and the metric counts exactly those."""
+    exp = load_experiment(paper_dir / "rg.toml")
+    gov = build_governor(exp)
+    calls = {"n": 0}
+    real_update, real_admissible = gov.update, gov.context.admissible
+
+    def update(t, s, r):
+        calls["n"] += 1
+        return real_update(t, s, r)
+
+    gov.update = update
+    gov.context.admissible = lambda s, v: False if 10 <= calls["n"] <= 19 else real_admissible(s, v)
+    traj = simulate(exp, governor=gov)
+    m = compute_metrics(traj)
+    holds = [i for i, u in enumerate(traj.updates, start=1) if "inadmissible_hold" in u[4]]
+    assert holds == list(range(10, 20))
+    assert m["inadmissible_events"] == 10
+    # v held from the update before the window to its end
+    h = exp.fine_step
+    k0, k1 = int(round(traj.updates[8][0] / h)), int(round(traj.updates[19][0] / h))
+    assert np.all(traj.applied[k0 + 1:k1 + 1] == traj.applied[k0 + 1])
+
+
 def test_mismatch_hold_is_recorded(paper_dir):
-    """A prediction model lighter than the plant: the governor may find v inadmissible, holds it and counts it."""
-    traj, m = run(paper_dir, ["governor.kind='bisection'"], "governor.prediction_model.T_max=0.95")
-    assert "inadmissible_events" in m and m["inadmissible_events"] >= 0
-    assert m["governor_updates"] == 149
+    """A prediction model lighter than the plant (m_a 0.08 kg for 0.1 kg): the governor leads the rod
+    past what the plant can hold and it falls to pi; from then on no reference, not even the current one,
+    is admissible (a rod on the ground is outside the alpha bounds), so every later update holds."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "governor.prediction_model.m_a=0.08")
+    assert m["fell"]
+    t_fall = traj.t[np.argmax(traj.states[:, 2] >= math.pi)]
+    after = [u for u in traj.updates if u[0] > t_fall]
+    assert after and all("inadmissible_hold" in u[4] for u in after)
+    assert m["inadmissible_events"] >= len(after)
+    assert independent_margins(traj)["alpha_upper"] < 0  # and the judge sees the violation too
 
 
 def test_info_records_rollouts(paper_dir):
