@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from judge import alpha_bounds, recompute_signals
 
 from coopctl.config import load_experiment, parse_experiment
 from coopctl.metrics import compute_metrics
@@ -43,7 +44,30 @@ def test_lyapunov_tables_are_sound(paper_dir):
     gov = build_governor(load_experiment(paper_dir / "erg_lyapunov.toml"))
     for P in gov.P:
         assert np.all(np.linalg.eigvalsh(P) > 0)
-    assert np.all(gov.Gamma > 0)
+    # Gamma(v) = threshold_scale * the largest level of V tangent to a linearized constraint:
+    # g^2 / (c' P^-1 c) with the margin g and its gradient c recomputed here (tests/judge.py arithmetic,
+    # central differences in the state), for the alpha bounds and the tangential force, each tightened
+    # by the documented governor.prediction_margin
+    run_exp = load_experiment(paper_dir / "erg_lyapunov.toml")
+    p, cfg, delta = run_exp.model, run_exp.constraints, run_exp.governor.prediction_margin
+    lo, hi = alpha_bounds(p, cfg.alpha_margin + delta)
+    limit = (1 - cfg.tangential_margin) * p.T_max * p.L * (1 - delta)
+
+    def own(s, v):  # alpha margins and the signed f_t (|f_t| is not differentiable at f_t = 0)
+        f_t = recompute_signals(run_exp, s[None, :], v[None, :])["f_t"][0]
+        return np.array([s[2] - lo, hi - s[2], f_t])
+
+    for i in (0, len(gov.grid) // 2, len(gov.grid) - 1):
+        v = np.array([0.0, gov.grid[i]])
+        s_bar = gov.s_bar[i]
+        a_lo, a_hi, f_t = own(s_bar, v)
+        g = np.array([a_lo, a_hi, limit - abs(f_t)])
+        assert np.all(g > 0)
+        c = np.array([(own(s_bar + d, v) - own(s_bar - d, v)) / 2e-7 for d in np.eye(7)[:6] * 1e-7]).T
+        c[2] *= -np.sign(f_t)  # gradient of limit - |f_t| (either side at f_t = 0: same level)
+        Pinv = np.linalg.inv(gov.P[i])
+        levels = g**2 / np.einsum("ij,jk,ik->i", c, Pinv, c)
+        assert gov.Gamma[i] == pytest.approx(gov.options.threshold_scale * levels.min(), rel=1e-5)
     # at the equilibrium of v the DSM is kappa times the equilibrium margin (up to the table's
     # linear interpolation of the equilibrium attitude)
     v = np.array([0.5, 2.0])

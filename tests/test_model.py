@@ -2,13 +2,14 @@
 
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from coopctl.closed_loop import closed_loop_rhs
-from coopctl.control_laws import ControllerParams, controller_vector, gamma_of
+from coopctl.closed_loop import closed_loop_rhs, dynamics
+from coopctl.control_laws import ControllerParams, controller_vector, gamma_of, theta_d_of
 from coopctl.equilibria import (
     attainable_interval,
     equilibrium_state,
@@ -17,7 +18,7 @@ from coopctl.equilibria import (
     steady_state_inputs,
     theta_interval,
 )
-from coopctl.model import ModelParams, coriolis_matrix, derived, mass_matrix
+from coopctl.model import ModelParams, accelerations, coriolis_matrix, derived, gravity_vector, mass_matrix
 from coopctl.spec import ConfigError
 
 PAPER = ModelParams()
@@ -41,6 +42,56 @@ def test_mass_matrix_spd_and_skew_symmetry(alpha, alpha_dot):
     Mdot = (mass_matrix(alpha + da, PAPER) - mass_matrix(alpha - da, PAPER)) / (2 * da) * alpha_dot
     N = Mdot - 2 * coriolis_matrix(alpha, alpha_dot, PAPER)
     assert np.allclose(N, -N.T, atol=1e-6 * (1 + abs(alpha_dot)))
+
+
+def test_matrices_by_hand():
+    """M, C and g of eq. roboticsystem1 at hand-computed points (M_a L = 0.14375, I_0 L = 2.16796875)."""
+    assert np.allclose(mass_matrix(math.pi / 2, PAPER), [[1.13, -0.14375], [-0.14375, 2.16796875]])
+    assert np.allclose(mass_matrix(0.0, PAPER), [[1.13, 0.0], [0.0, 2.16796875]])
+    assert np.allclose(coriolis_matrix(0.0, 2.0, PAPER), [[0.0, -0.2875], [0.0, 0.0]])
+    assert np.allclose(gravity_vector(0.0, PAPER), [0.0, 0.14375 * 9.81])
+    assert np.allclose(gravity_vector(math.pi, PAPER), [0.0, -0.14375 * 9.81])
+
+
+@given(st.floats(0.0, math.pi), st.floats(-5, 5), st.floats(-3, 3), st.floats(-20, 20), st.floats(-3, 3),
+       st.floats(-0.2, 0.2), st.floats(-0.1, 0.1))
+def test_accelerations_solve_the_euler_lagrange_equations(alpha, x_dot, alpha_dot, force_x, torque, u2, rod):
+    """accelerations (written in closed form) against M^-1 (tau - C q_dot - g - friction) from the matrices,
+    and I_a beta_dd = u2 - zeta_beta beta_dot."""
+    p = PAPER.replace(rod_torque=rod)
+    s = np.array([0.3, x_dot, alpha, alpha_dot, 1.0, 0.7, 0.0])
+    x_dd, a_dd, b_dd = accelerations(s, force_x, torque, u2, p)
+    qd = np.array([x_dot, alpha_dot])
+    tau = np.array([force_x - p.zeta_x * x_dot, torque - p.zeta_alpha * alpha_dot + rod])
+    want = np.linalg.solve(mass_matrix(alpha, p), tau - coriolis_matrix(alpha, alpha_dot, p) @ qd
+                           - gravity_vector(alpha, p))
+    assert np.allclose([x_dd, a_dd], want, rtol=1e-10, atol=1e-10)
+    assert b_dd == pytest.approx((u2 - p.zeta_beta * 0.7) / p.I_a, rel=1e-12)
+
+
+def _rhs(s, force_x, torque, p=PAPER):
+    return np.asarray(dynamics(ca.DM(s), force_x, torque, 0.0, 0.0, ca.DM(p.vector()))).ravel()
+
+
+@pytest.mark.parametrize(("alpha", "push"), [(math.pi, 1.0), (0.0, -1.0)])
+def test_ground_contact_holds_or_lifts(alpha, push):
+    """Resting on the ground (alpha = pi or 0): a torque pressing the rod further into the ground leaves
+    alpha_dot = alpha_dd = 0 and x_dd = (force_x - zeta_x x_dot) / M_t (the normal force does no work on
+    x); a torque turning it away lifts it off with the free accelerations."""
+    s = np.array([0.0, 0.4, alpha, 0.0, alpha, 0.0, 0.0])
+    # pressing: gravity alone already presses (M_a L g cos alpha has the sign of -push); add to it
+    rest = _rhs(s, 2.0, push * 0.5)
+    assert rest[2] == 0.0 and rest[3] == 0.0
+    assert rest[1] == pytest.approx((2.0 - 1.5 * 0.4) / 1.13, rel=1e-12)
+    # lifting: a torque larger than gravity's 1.41 N m, away from the ground
+    lift = _rhs(s, 2.0, -push * 3.0)
+    free = accelerations(s, 2.0, -push * 3.0, 0.0, PAPER)
+    assert lift[3] == pytest.approx(free[1]) and np.sign(lift[3]) == -push
+    assert lift[1] == pytest.approx(free[0])
+    # moving away from the ground with alpha_dot: alpha_rate is kept
+    s_up = s.copy()
+    s_up[3] = -push * 0.1
+    assert _rhs(s_up, 0.0, -push * 3.0)[2] == pytest.approx(-push * 0.1)
 
 
 def test_attainable_interval_published():
@@ -94,8 +145,17 @@ def test_mapping_lemma_epsilontuning(eps, alpha, T_max):
     assert 0.0 <= u1 <= T_max * (1 + 1e-9)
 
 
-def test_gamma_formula():
-    assert gamma_of(2.4, 5.0, 1.25) == pytest.approx(math.pi / (2 * math.atan(2.4 * 5.0 * 1.25)))
+@given(st.floats(0.1, 10.0), st.floats(0.3, 10.0))
+def test_gamma_maps_the_largest_force_to_a_right_angle(eps, T_max):
+    """Eq. gamma's purpose: theta_d = gamma atan(eps f_t) reaches pi/2 exactly at f_t = T_max L (the
+    largest tangential force the thrust can make), is below it for smaller forces and odd in f_t."""
+    g = gamma_of(eps, T_max, 1.25)
+    U = T_max * 1.25
+    assert gamma_of(2.4, 5.0, 1.25) == pytest.approx(1.04425, abs=1e-5)  # by hand: pi / (2 atan 15)
+    assert g * math.atan(eps * U) == pytest.approx(math.pi / 2, rel=1e-12)
+    assert theta_d_of(0.99 * U, eps, g) < math.pi / 2
+    assert theta_d_of(-0.5 * U, eps, g) == pytest.approx(-theta_d_of(0.5 * U, eps, g))
+    assert theta_d_of(3 * U, eps, g) == math.pi / 2  # saturated beyond
 
 
 @pytest.mark.parametrize(("law", "alpha"), [("nominal", 1.0), ("nominal", math.pi / 2), ("nominal", 2.3),
@@ -131,7 +191,9 @@ def test_jacobian_regular_branch_at_theta_zero():
     M = mass_matrix(math.pi / 2, PAPER)
     Minv = np.linalg.inv(M)
     assert A[3, 2] == pytest.approx(Minv[1, 1] * (-ctrl.k_palpha) + Minv[1, 0] * 0.0, rel=1e-6)
-    assert I0L > 0
+    # by hand: (M^-1)_22 = M_t / det M = 1.13 / (1.13 I_0 L - (M_a L)^2) = 1.13 / 2.429140625 at sin = 1
+    assert A[3, 2] == pytest.approx(-1.13 / 2.429140625, rel=1e-9)
+    assert I0L == pytest.approx(2.16796875)
 
 
 def test_closed_loop_poles_of_attitude_loop():

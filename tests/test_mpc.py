@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from judge import assert_independently_safe
 
 from coopctl.config import load_experiment, parse_experiment
 from coopctl.metrics import compute_metrics
@@ -31,11 +32,40 @@ def test_horizon_shorter_than_one_period(paper_dir):
 
 
 def test_paper_case(paper_dir):
-    m = compute_metrics(simulate(load_experiment(paper_dir / "mpc.toml")))
+    traj = simulate(load_experiment(paper_dir / "mpc.toml"))
+    m = compute_metrics(traj)
     assert not m["constraint_violated"] and not m["fell"]
+    assert_independently_safe(traj)
     assert abs(m["final_alpha"] - 3 * np.pi / 4) < 0.01 and abs(m["final_x"] - 0.5) < 0.01
     assert m["governor_rollouts_max"] <= 2  # the certification, and one halfway retry after a rejection
-    assert "rejected_references" in m and "qp_unsolved_events" in m
+    # the counts against the update records: a rejection is exactly an update that needed the second
+    # (halfway) rollout; the QP solves at every update of the paper case
+    assert m["rejected_references"] == sum(1 for u in traj.updates if u[2] == 2)
+    assert m["qp_unsolved_events"] == 0 == sum(1 for u in traj.updates if u[2] == 0 and u[3].startswith("hold"))
+    # a reference the governor applies changes only at updates, and only to a certified one
+    moved = np.flatnonzero(np.any(np.diff(traj.applied, axis=0) != 0, axis=1)) + 1
+    switches = {round(u[0], 9) for u in traj.updates if u[2] > 0}
+    assert {round(t, 9) for t in traj.t[moved - 1]} <= switches
+
+
+def test_every_rejection_is_counted(paper_dir, monkeypatch):
+    """Certification rejects everything: v0 held throughout, and every update that reached the
+    certification (all but QP holds and 'at optimum') counts one rejected reference."""
+    exp = load_experiment(paper_dir / "mpc.toml", ["simulation.duration=2.0"])
+    gov = build_governor(exp)
+    real_reset = gov.reset
+
+    def reset(t0, s0, r):
+        v0 = real_reset(t0, s0, r)  # the start is admissible; from then on nothing is
+        monkeypatch.setattr(gov.context, "admissible", lambda s, v: False)
+        return v0
+
+    gov.reset = reset
+    traj = simulate(exp, governor=gov)
+    m = compute_metrics(traj)
+    assert np.all(traj.applied == traj.applied[0])
+    certified = [u for u in traj.updates if u[2] > 0]
+    assert len(certified) == m["rejected_references"] == m["governor_updates"] == 9
 
 
 @pytest.mark.parametrize("sets", [[], ["governor.mpc.decision='sequence'", "governor.mpc.linearize_at='state'"]])

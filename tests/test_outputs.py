@@ -1,9 +1,32 @@
 """Figures and files a user looks at: the animation, the system drawing, paper_repro's outputs."""
 
 import json
+import math
+
+import numpy as np
+import pytest
 
 from coopctl.cli import main
 from paper_repro.figures import system_figure
+
+ALPHA_D = 3 * math.pi / 4
+
+
+def recompute_from_csv(path, x_d, alpha_d):
+    """ISE, IAE (trapezoid rule) and the settling time (0.01 rad and 0.01 m bands) from trajectory.csv."""
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    t, alpha, x = data["t"], data["alpha"], data["x"]
+    e = alpha - alpha_d
+    ise = float(sum(0.5 * (e[i] ** 2 + e[i + 1] ** 2) * (t[i + 1] - t[i]) for i in range(len(t) - 1)))
+    iae = float(sum(0.5 * (abs(e[i]) + abs(e[i + 1])) * (t[i + 1] - t[i]) for i in range(len(t) - 1)))
+    settle = None
+    for i in range(len(t) - 1, -1, -1):  # walk back while inside both bands
+        if abs(alpha[i] - alpha_d) >= 0.01 or abs(x[i] - x_d) >= 0.01:
+            settle = t[i + 1] if i + 1 < len(t) else None
+            break
+    else:
+        settle = t[0]
+    return {"ise_alpha": ise, "iae_alpha": iae, "settling_time": settle, "max_alpha": float(alpha.max())}
 
 
 def test_animate_writes_a_gif(paper_dir, tmp_path):
@@ -37,7 +60,24 @@ def test_paper_repro_quick_run(tmp_path):
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert set(metrics["cases"]) >= {"no_feedforward", "feedforward", "no_rg", "rg", "erg_lyapunov",
                                       "erg_trajectory", "mpc"}
-    assert metrics["cases"]["no_feedforward"]["published"] == {"ise_alpha": 1.18, "iae_alpha": 2.47}
+    cases = metrics["cases"]
+    # the paper's numbers (section "Simulations", typed here from the paper, not from PUBLISHED)
+    for case, ise, iae in (("no_feedforward", 1.18, 2.47), ("feedforward", 0.91, 1.93)):
+        assert cases[case]["ise_alpha"] == pytest.approx(ise, rel=0.02)
+        assert cases[case]["iae_alpha"] == pytest.approx(iae, rel=0.02)
+    assert cases["no_rg"]["violated"] and cases["no_rg"]["fell"]
+    assert not cases["rg"]["violated"] and not cases["rg"]["fell"]
+    # every figure a user reads, recomputed from the trajectory.csv written beside it
+    for case in ("no_feedforward", "feedforward", "rg", "mpc"):
+        ours = recompute_from_csv(tmp_path / case / "trajectory.csv", x_d=0.5, alpha_d=ALPHA_D)
+        written = json.loads((tmp_path / case / "metrics.json").read_text())
+        # the csv is every 0.01 s, the metrics' fine grid every 0.005 s: trapezoid error well below 1e-3
+        assert written["ise_alpha"] == pytest.approx(ours["ise_alpha"], rel=1e-3)
+        assert written["iae_alpha"] == pytest.approx(ours["iae_alpha"], rel=1e-3)
+        assert written["max_alpha"] == pytest.approx(ours["max_alpha"], abs=1e-3)
+        assert written["settling_time"] is not None
+        assert abs(written["settling_time"] - ours["settling_time"]) <= 0.01 + 1e-9
+        assert cases[case]["ise_alpha"] == written["ise_alpha"]
     assert len(metrics["analysis"]) == 4
     for name in ("fig_simulations.png", "fig_simulations.pdf", "fig_ft_cot_theta.png", "fig_governors.png",
                  "fig_system.png", "table.txt"):
