@@ -388,6 +388,8 @@ def test_geometric_bracket_removes_the_edge_stall(paper_dir):
 KEYS = ("m_a", "m_b", "m_s", "T_max", "I_b", "zeta_alpha")
 NOMINAL = ModelParams(T_max=0.85)
 MOVES: dict[str, list[float]] = {}
+"""Filled by the property test, read by the test after it: both run on one xdist worker, in order
+(their xdist_group; the default run uses --dist loadgroup)."""
 ROBUST_KINDS = ("bisection", "erg", "mpc")
 
 
@@ -427,6 +429,7 @@ def _property_case(kind, case):
     return parse_experiment(data)
 
 
+@pytest.mark.xdist_group("robust_moves")
 @pytest.mark.parametrize("kind", ROBUST_KINDS)
 @settings(max_examples=20, deadline=None)
 @given(case=robust_cases())
@@ -451,6 +454,7 @@ def test_property_robust_governors_never_violate_on_the_true_plant(kind, case):
     MOVES.setdefault(kind, []).append(abs(traj.applied[-1, 1] - traj.applied[0, 1]))
 
 
+@pytest.mark.xdist_group("robust_moves")
 @pytest.mark.parametrize("kind", ROBUST_KINDS)
 def test_property_examples_moved_the_reference(kind):
     """At least half of each property test's examples moved the reference by more than 0.1 rad."""
