@@ -91,3 +91,22 @@ def test_fine_grid_no_coarser_than_step(paper_dir):
     traj = simulate(load_experiment(paper_dir / "rg.toml"))
     assert np.allclose(np.diff(traj.t), traj.experiment.simulation.step)
     assert traj.margins.shape[0] == traj.t.shape[0]
+
+
+@pytest.mark.parametrize("case", ["no_feedforward", "feedforward"])
+def test_metrics_recomputed_on_the_fine_grid(case, runs):
+    """ISE, IAE (trapezoid), extremes and the settling time (last exit from the 0.01 rad / 0.01 m bands,
+    plus one step) recomputed here from the recorded states, to the last bit of the definition."""
+    traj = runs[case]
+    m = compute_metrics(traj)
+    t, x, alpha = traj.t, traj.states[:, 0], traj.states[:, IA]
+    e = alpha - 3 * math.pi / 4
+    h = np.diff(t)
+    assert m["ise_alpha"] == pytest.approx(float(np.sum(h * (e[1:] ** 2 + e[:-1] ** 2) / 2)), rel=1e-12)
+    assert m["iae_alpha"] == pytest.approx(float(np.sum(h * (abs(e[1:]) + abs(e[:-1])) / 2)), rel=1e-12)
+    assert m["max_alpha"] == alpha.max() and m["min_alpha"] == alpha.min()
+    outside = [i for i in range(len(t)) if abs(e[i]) >= 0.01 or abs(x[i] - 0.5) >= 0.01]
+    assert outside[-1] < len(t) - 1  # it settles
+    assert m["settling_time"] == t[outside[-1] + 1]
+    assert 1.0 < m["settling_time"] < 30.0
+    assert m["final_error_alpha"] == e[-1] and m["final_error_x"] == x[-1] - 0.5
