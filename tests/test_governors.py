@@ -123,6 +123,18 @@ def test_property_admissible_equilibria(paper_dir, kind, alpha0, alpha_d, x_d):
     assert_safe(traj, compute_metrics(traj))
 
 
+@pytest.mark.parametrize("alpha_d", [2.6, 0.3])
+def test_alpha_margin_alone_is_enforced(paper_dir, alpha_d):
+    """With the tangential bound off, the alpha bounds bind: the rod stays alpha_margin = 0.02 rad inside
+    the attainable interval (closed form, judged independently) and ends at that edge."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "constraints.tangential_force=false",
+                  f"reference.alpha={alpha_d}")
+    assert_safe(traj, m)
+    lo, hi = alpha_bounds(traj.experiment.model, 0.02)
+    edge = hi if alpha_d > hi else lo
+    assert abs(m["final_alpha"] - edge) < 0.01
+
+
 def test_margin_prevents_creep_and_stall(paper_dir):
     """Without margins the loop creeps to alpha_max and stalls there; the default margins prevent it."""
     bisection = ["governor.kind='bisection'"]
