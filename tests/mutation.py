@@ -77,14 +77,19 @@ def run_module(name: str, work: Path, out: Path, sample: int, seed: int) -> dict
     t0 = time.perf_counter()
     subprocess.run(["cosmic-ray", "exec", str(cfg), str(db)], cwd=work, check=True)
     wall = time.perf_counter() - t0
+    return {**summarize(name, db, out), "mutants_total": total, "wall_s": round(wall, 1)}
+
+
+def summarize(name: str, db: Path, out: Path) -> dict:
+    """Killed / survived counts of a session, and the survivors' diffs written to ``out``."""
+    con = sqlite3.connect(db)
     res = con.execute("SELECT r.test_outcome, r.worker_outcome, r.diff, s.start_pos_row, s.operator_name "
                       "FROM work_results r JOIN mutation_specs s USING (job_id)").fetchall()
-    killed = sum(1 for r in res if r[0] == "killed")
-    survivors = [r for r in res if r[0] != "killed"]
+    killed = sum(1 for r in res if str(r[0]).lower().endswith("killed"))
+    survivors = [r for r in res if not str(r[0]).lower().endswith("killed")]
     (out / f"survivors_{name}.diff").write_text(
         "\n".join(f"# line {r[3]} {r[4]} ({r[0]}, {r[1]})\n{r[2]}" for r in survivors))
-    return {"module": path, "mutants_total": total, "sampled": len(res), "killed": killed,
-            "survived": len(survivors), "wall_s": round(wall, 1)}
+    return {"module": MODULES[name][0], "sampled": len(res), "killed": killed, "survived": len(survivors)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,9 +99,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("/tmp/coopctl-mutation"))
     ap.add_argument("--tests-from", default=None, help="git revision whose tests/ to use (a 'before' score)")
     ap.add_argument("--module", action="append", choices=sorted(MODULES), help="default: all")
+    ap.add_argument("--report", action="store_true", help="only summarize the sessions already in --out")
     args = ap.parse_args(argv)
     out = args.out
     work = out / "tree"
+    if args.report:
+        for name in args.module or list(MODULES):
+            db = work / f"cr_{name}.sqlite"
+            if db.exists():
+                print(json.dumps(summarize(name, db, out)))
+        return 0
     scratch_copy(work, args.tests_from)
     results = []
     for name in args.module or list(MODULES):
