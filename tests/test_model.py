@@ -51,6 +51,24 @@ def test_matrices_by_hand():
     assert np.allclose(coriolis_matrix(0.0, 2.0, PAPER), [[0.0, -0.2875], [0.0, 0.0]])
     assert np.allclose(gravity_vector(0.0, PAPER), [0.0, 0.14375 * 9.81])
     assert np.allclose(gravity_vector(math.pi, PAPER), [0.0, -0.14375 * 9.81])
+    # the CasADi branches (symbolic use) agree with the numpy ones
+    for a in (0.3, math.pi / 2, 2.8):
+        assert np.allclose(np.array(mass_matrix(ca.DM(a), PAPER)), mass_matrix(a, PAPER), rtol=1e-14)
+        assert np.allclose(np.array(coriolis_matrix(ca.DM(a), ca.DM(1.7), PAPER)), coriolis_matrix(a, 1.7, PAPER))
+        assert np.allclose(np.array(gravity_vector(ca.DM(a), PAPER)).ravel(), gravity_vector(a, PAPER))
+
+
+# physical quantities that must be positive (typed here from their meaning, not read from the metadata)
+POSITIVE = [(ModelParams, n) for n in ("m_a", "I_a", "m_s", "m_b", "L", "I_b", "d_G", "g", "T_max", "tau_max")] + [
+    (ControllerParams, n) for n in ("k_px", "k_vx", "k_palpha", "k_valpha", "k_pbeta", "k_vbeta", "epsilon",
+                                    "integral_limit")]
+
+
+@pytest.mark.parametrize(("cls", "name"), POSITIVE, ids=[n for _, n in POSITIVE])
+def test_non_positive_physical_parameters_are_refused(cls, name):
+    for bad in (0.0, -1e-3):
+        with pytest.raises(ConfigError, match=name):
+            cls(**{name: bad})
 
 
 @given(st.floats(0.0, math.pi), st.floats(-5, 5), st.floats(-3, 3), st.floats(-20, 20), st.floats(-3, 3),
