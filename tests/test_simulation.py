@@ -110,3 +110,16 @@ def test_metrics_recomputed_on_the_fine_grid(case, runs):
     assert m["settling_time"] == t[outside[-1] + 1]
     assert 1.0 < m["settling_time"] < 30.0
     assert m["final_error_alpha"] == e[-1] and m["final_error_x"] == x[-1] - 0.5
+
+
+def test_version_info_records_the_source_commit():
+    """metrics.json's git_commit is the source tree's HEAD (None outside a git checkout)."""
+    import subprocess
+    from pathlib import Path
+
+    from coopctl.metrics import version_info
+
+    root = Path(__file__).resolve().parent.parent
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True)
+    info = version_info()
+    assert info["git_commit"] == (head.stdout.strip() if head.returncode == 0 else None)
