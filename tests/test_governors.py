@@ -157,6 +157,15 @@ def test_update_times_follow_the_period(paper_dir):
     times = np.array([u[0] for u in traj.updates])
     assert np.allclose(times, 0.2 * np.arange(1, 150), rtol=0, atol=1e-9)
     assert m["governor_updates"] == len(times)
+    # the smallest margins metrics.json reports: exactly the enabled constraints, each equal to the
+    # judge's own (alpha margins in rad; the f_t margin relative to its bound)
+    own = independent_margins(traj)
+    assert set(m["min_margins"]) == {"alpha_upper", "alpha_lower", "tangential_force"} == set(own)
+    p = traj.experiment.model
+    assert m["min_margins"]["alpha_upper"] == pytest.approx(own["alpha_upper"], abs=1e-9)
+    assert m["min_margins"]["alpha_lower"] == pytest.approx(own["alpha_lower"], abs=1e-9)
+    assert m["min_margins"]["tangential_force"] == pytest.approx(own["tangential_force"] / (0.98 * p.T_max * p.L),
+                                                               abs=1e-9)
 
 
 def test_forced_hold_count_is_known_from_the_setup(paper_dir):
