@@ -240,3 +240,14 @@ def test_user_governor_by_import_path(paper_dir):
 def test_register_rejects_non_governors():
     with pytest.raises(TypeError):
         register(object)
+
+
+@pytest.mark.parametrize("kind", sorted(REGISTRY))
+def test_default_options_are_valid(kind):
+    """Each governor builds from its defaults alone (the paper files set some options explicitly)."""
+    from coopctl.config import parse_experiment
+
+    gov = build_governor(parse_experiment({"model": {"T_max": 0.85}, "governor": {"kind": kind}}))
+    assert type(gov).name == kind
+    if kind == "bisection":
+        assert gov.options.tolerance == 0.01  # the paper's RG case uses this tolerance too
