@@ -57,6 +57,7 @@ def test_paper_rg_case(paper_dir, kind, law):
     traj, m = run(paper_dir, kind, f"controller.thrust_law={law!r}")
     assert_safe(traj, m)
     assert m["max_alpha"] < m["alpha_max"]
+    assert m["projected_reference_events"] == 0  # 3 pi / 4 is admissible: nothing to project
     assert abs(m["final_alpha"] - 3 * math.pi / 4) < 0.01
     assert abs(m["final_x"] - 0.5) < 0.01
 
