@@ -57,7 +57,7 @@ def run_module(name: str, work: Path, out: Path, sample: int, seed: int) -> dict
     cfg.write_text(
         "[cosmic-ray]\n"
         f'module-path = "{path}"\n'
-        "timeout = 600.0\n"
+        "timeout = 300.0\n"
         "excluded-modules = []\n"
         f'test-command = "env COOPCTL_CACHE={work}/.cache python -m pytest -x -q -n 0 -p no:randomly {tests}"\n'
         "\n[cosmic-ray.distributor]\nname = \"local\"\n"
