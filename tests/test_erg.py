@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from judge import alpha_bounds, recompute_signals
+from judge import alpha_bounds, assert_independently_safe, recompute_signals
 
 from coopctl.config import load_experiment, parse_experiment
 from coopctl.metrics import compute_metrics
@@ -74,3 +74,14 @@ def test_lyapunov_tables_are_sound(paper_dir):
     s = gov.context.equilibrium(v)
     assert gov._lyapunov_delta(s, v) == pytest.approx(gov.options.kappa * np.interp(2.0, gov.grid, gov.g_bar),
                                                       rel=1e-3)
+
+
+def test_lyapunov_tables_with_an_integral_term(paper_dir):
+    """With k_i > 0 (section "Experimental Results") the integral state joins the Lyapunov function: 7 x 7
+    tables, still positive definite, and a short governed run stays admissible (judged independently)."""
+    exp = load_experiment(paper_dir / "erg_lyapunov.toml", ["controller.k_i=0.001", "simulation.duration=4.0"])
+    gov = build_governor(exp)
+    assert gov.P.shape[1:] == (7, 7)
+    assert all(np.all(np.linalg.eigvalsh(P) > 0) for P in gov.P)
+    traj = simulate(exp)
+    assert_independently_safe(traj)
