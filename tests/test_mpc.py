@@ -98,3 +98,20 @@ def test_rejected_reference_keeps_previous(paper_dir, monkeypatch):
     monkeypatch.setattr(gov.context, "admissible", lambda s, v: False)  # certification rejects everything
     v, info = gov.update(0.2, s, exp.reference.vector())
     assert np.array_equal(v, v0) and "rejected_reference" in info.events
+
+
+def test_linear_prediction_follows_the_nonlinear_rollout(paper_dir):
+    """The QP's prediction (linearized at the moving state, drift included, exact ZOH) against the nonlinear
+    rollout of the same loop over the first sample (0.1 s): x, x_dot, alpha, alpha_dot agree to 3e-3 (beta
+    is left out, and later samples drift apart: the nonlinear torque saturates at tau_max, the linear model
+    does not)."""
+    exp = load_experiment(paper_dir / "mpc.toml", ["governor.mpc.decision='sequence'",
+                                                   "governor.mpc.linearize_at='state'"])
+    gov = build_governor(exp)
+    s = exp.initial.vector().copy()
+    gov.reset(0.0, s, exp.reference.vector())
+    s[1], s[3] = 0.1, 0.2  # moving: x_dot = 0.1 m/s, alpha_dot = 0.2 rad/s
+    _, _, _, free, _ = gov._prediction(s)
+    steps = int(round(exp.governor.period / gov.m / gov.context.prediction_step))
+    res = gov.context.predict(s, gov.v, record=True, stop_on_violation=False, steps=steps)
+    assert np.allclose(s[:4] + free[0][:4], res.states[steps - 1][:4], atol=3e-3)
