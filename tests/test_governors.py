@@ -136,6 +136,35 @@ def test_alpha_margin_alone_is_enforced(paper_dir, alpha_d):
     assert abs(m["final_alpha"] - edge) < 0.01
 
 
+def test_tangential_bound_alone_is_enforced(paper_dir):
+    """With the alpha bounds off, the f_t bound alone binds: |f_t| <= 0.98 T_max L judged independently, and
+    the rod ends where the equilibrium f_t = M_a L g cos(alpha) meets it."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "constraints.alpha_bounds=false", "reference.alpha=2.6")
+    assert_safe(traj, m)
+    p = traj.experiment.model
+    edge = math.acos(-0.98 * p.T_max * p.L / (apparent_mass(p) * p.L * p.g))
+    assert abs(m["final_alpha"] - edge) < 0.01
+
+
+def test_x_bounds_are_enforced(paper_dir):
+    """x bounds on, a desired x beyond x_max: x never above it (judged independently) and ends at it."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "constraints.x_bounds=true", "constraints.x_max=1.0",
+                  "reference.x=3.0", "simulation.duration=20.0")
+    assert_safe(traj, m)
+    assert "x_upper" in independent_margins(traj)
+    assert abs(m["final_x"] - 1.0) < 0.01
+
+
+def test_input_requests_are_enforced(paper_dir):
+    """The unsaturated requests kept within the saturations (1), from an equilibrium start: the torque and
+    force requests recomputed by the judge stay within tau_max and F_max, and the reference is reached."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "constraints.input_requests=true",
+                  "initial.alpha=2.0", "initial.at_equilibrium=true", "reference.alpha=2.2", "reference.x=0.5")
+    assert_safe(traj, m)
+    assert {"torque_request", "force_request"} <= set(independent_margins(traj))
+    assert abs(m["final_alpha"] - 2.2) < 0.01 and abs(m["final_x"] - 0.5) < 0.01
+
+
 def test_margin_prevents_creep_and_stall(paper_dir):
     """Without margins the loop creeps to alpha_max and stalls there; the default margins prevent it."""
     bisection = ["governor.kind='bisection'"]
