@@ -67,6 +67,7 @@ def test_none_fails_the_rg_case(paper_dir):
     assert m["fell"] and m["constraint_violated"]
     judged = independent_margins(traj)
     assert judged["alpha_upper"] < 0 and judged["tangential_force"] < 0
+    assert not m["success"]
 
 
 @pytest.mark.parametrize("kind", GOVERNED)
@@ -187,6 +188,7 @@ def test_update_times_follow_the_period(paper_dir):
     times = np.array([u[0] for u in traj.updates])
     assert np.allclose(times, 0.2 * np.arange(1, 150), rtol=0, atol=1e-9)
     assert m["governor_updates"] == len(times)
+    assert m["success"] and m["settled_on_target"]  # safe and at the target: what the sweeps count
     # the smallest margins metrics.json reports: exactly the enabled constraints, each equal to the
     # judge's own (alpha margins in rad; the f_t margin relative to its bound)
     own = independent_margins(traj)
