@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from judge import alpha_bounds, apparent_mass, assert_independently_safe, independent_margins
 
 from coopctl.config import load_experiment
 from coopctl.constraints import ConstraintSet
@@ -35,11 +36,14 @@ def run(paper_dir, config, *sets):
 
 
 def assert_safe(traj, m):
-    """No constraint of the set violated on any fine-grid step, no fall, alpha within [alpha_min, alpha_max]."""
+    """No constraint of the set violated on any fine-grid step or at a switch, no fall: judged twice, by
+    the library's margins and metrics and by the test's own arithmetic from the recorded signals
+    (tests/judge.py: closed-form alpha bounds, f_t recomputed from the outer-loop law, saturations)."""
     margins = np.vstack([traj.margins, traj.switch_margins])
     enabled = margins < 500
     assert np.all(margins[enabled] >= 0.0), margins[enabled].min()
     assert not m["fell"] and not m["violated"] and not m["constraint_violated"]
+    assert_independently_safe(traj)
 
 
 @pytest.mark.parametrize("kind", GOVERNED)
@@ -53,6 +57,7 @@ def test_paper_rg_case(paper_dir, kind, law):
     traj, m = run(paper_dir, kind, f"controller.thrust_law={law!r}")
     assert_safe(traj, m)
     assert m["max_alpha"] < m["alpha_max"]
+    assert m["projected_reference_events"] == 0  # 3 pi / 4 is admissible: nothing to project
     assert abs(m["final_alpha"] - 3 * math.pi / 4) < 0.01
     assert abs(m["final_x"] - 0.5) < 0.01
 
@@ -60,6 +65,9 @@ def test_paper_rg_case(paper_dir, kind, law):
 def test_none_fails_the_rg_case(paper_dir):
     traj, m = run(paper_dir, ["governor.kind='none'"])
     assert m["fell"] and m["constraint_violated"]
+    judged = independent_margins(traj)
+    assert judged["alpha_upper"] < 0 and judged["tangential_force"] < 0
+    assert not m["success"]
 
 
 @pytest.mark.parametrize("kind", GOVERNED)
@@ -81,10 +89,26 @@ def test_unreachable_reference_is_projected(paper_dir, kind, alpha_d):
     traj, m = run(paper_dir, kind, f"reference.alpha={alpha_d}")
     assert_safe(traj, m)
     exp = traj.experiment
-    target = ConstraintSet.build(exp.constraints, exp.model).project_reference(exp.reference.vector())
-    inset = getattr(build_governor(exp), "target_inset", 0.0)  # e.g. the ERG's repulsion zone
-    assert abs(m["final_alpha"] - target[1]) < 0.01 + inset
-    assert m["projected_reference_events"] > 0
+    # the steady-state admissible interval from its closed forms: alpha within the tightened attainable
+    # interval and the equilibrium f_t = M_a L g cos(alpha) within (1 - tangential_margin) T_max L
+    p, cfg = exp.model, exp.constraints
+    lo, hi = alpha_bounds(p, cfg.alpha_margin)
+    c = min(1.0, (1 - cfg.tangential_margin) * p.T_max * p.L / (apparent_mass(p) * p.L * p.g))
+    lo, hi = max(lo, math.acos(c)), min(hi, math.acos(-c))
+    edge = hi if alpha_d > hi else lo
+    # each governor's documented inset of a projected reference (an option, not a derived value):
+    # none for the bisection, the ERG's repulsion zone ``influence``; the MPC's QP tightening
+    # ``qp_margin`` leaves v "about" 2 qp_margin inside, so for it only a band [edge - 2 qp_margin, edge]
+    opts = build_governor(exp).options
+    final_inset = (hi - m["final_alpha"]) if edge == hi else (m["final_alpha"] - lo)
+    assert final_inset >= 0  # never outside the steady-state admissible set ...
+    if exp.governor.kind == "mpc":
+        assert final_inset < 2 * opts.qp_margin + 0.01  # ... and at its edge
+    else:
+        inset = opts.influence if exp.governor.kind == "erg" else 0.0
+        assert abs(final_inset - inset) < 0.01  # ... and at its edge, less the inset
+    # the desired reference lies outside the set: every update projects it
+    assert m["projected_reference_events"] == m["governor_updates"] == len(traj.updates)
 
 
 @pytest.mark.parametrize("kind", GOVERNED)
@@ -99,6 +123,47 @@ def test_property_admissible_equilibria(paper_dir, kind, alpha0, alpha_d, x_d):
             f"reference.alpha={alpha_d}", f"reference.x={x_d}", "simulation.duration=12.0"]
     traj = simulate(load_experiment(paper_dir / "rg.toml", sets))
     assert_safe(traj, compute_metrics(traj))
+
+
+@pytest.mark.parametrize("alpha_d", [2.6, 0.3])
+def test_alpha_margin_alone_is_enforced(paper_dir, alpha_d):
+    """With the tangential bound off, the alpha bounds bind: the rod stays alpha_margin = 0.02 rad inside
+    the attainable interval (closed form, judged independently) and ends at that edge."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "constraints.tangential_force=false",
+                  f"reference.alpha={alpha_d}")
+    assert_safe(traj, m)
+    lo, hi = alpha_bounds(traj.experiment.model, 0.02)
+    edge = hi if alpha_d > hi else lo
+    assert abs(m["final_alpha"] - edge) < 0.01
+
+
+def test_tangential_bound_alone_is_enforced(paper_dir):
+    """With the alpha bounds off, the f_t bound alone binds: |f_t| <= 0.98 T_max L judged independently, and
+    the rod ends where the equilibrium f_t = M_a L g cos(alpha) meets it."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "constraints.alpha_bounds=false", "reference.alpha=2.6")
+    assert_safe(traj, m)
+    p = traj.experiment.model
+    edge = math.acos(-0.98 * p.T_max * p.L / (apparent_mass(p) * p.L * p.g))
+    assert abs(m["final_alpha"] - edge) < 0.01
+
+
+def test_x_bounds_are_enforced(paper_dir):
+    """x bounds on, a desired x beyond x_max: x never above it (judged independently) and ends at it."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "constraints.x_bounds=true", "constraints.x_max=1.0",
+                  "reference.x=3.0", "simulation.duration=20.0")
+    assert_safe(traj, m)
+    assert "x_upper" in independent_margins(traj)
+    assert abs(m["final_x"] - 1.0) < 0.01
+
+
+def test_input_requests_are_enforced(paper_dir):
+    """The unsaturated requests kept within the saturations (1), from an equilibrium start: the torque and
+    force requests recomputed by the judge stay within tau_max and F_max, and the reference is reached."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "constraints.input_requests=true",
+                  "initial.alpha=2.0", "initial.at_equilibrium=true", "reference.alpha=2.2", "reference.x=0.5")
+    assert_safe(traj, m)
+    assert {"torque_request", "force_request"} <= set(independent_margins(traj))
+    assert abs(m["final_alpha"] - 2.2) < 0.01 and abs(m["final_x"] - 0.5) < 0.01
 
 
 def test_margin_prevents_creep_and_stall(paper_dir):
@@ -117,11 +182,60 @@ def test_inadmissible_start_is_refused(paper_dir):
         simulate(exp)
 
 
+def test_update_times_follow_the_period(paper_dir):
+    """One update per period after the start: t = 0.2 k for k = 1 .. 30 / 0.2 - 1 (from the setup)."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"])
+    times = np.array([u[0] for u in traj.updates])
+    assert np.allclose(times, 0.2 * np.arange(1, 150), rtol=0, atol=1e-9)
+    assert m["governor_updates"] == len(times)
+    assert m["success"] and m["settled_on_target"]  # safe and at the target: what the sweeps count
+    # the smallest margins metrics.json reports: exactly the enabled constraints, each equal to the
+    # judge's own (alpha margins in rad; the f_t margin relative to its bound)
+    own = independent_margins(traj)
+    assert set(m["min_margins"]) == {"alpha_upper", "alpha_lower", "tangential_force"} == set(own)
+    p = traj.experiment.model
+    assert m["min_margins"]["alpha_upper"] == pytest.approx(own["alpha_upper"], abs=1e-9)
+    assert m["min_margins"]["alpha_lower"] == pytest.approx(own["alpha_lower"], abs=1e-9)
+    assert m["min_margins"]["tangential_force"] == pytest.approx(own["tangential_force"] / (0.98 * p.T_max * p.L),
+                                                               abs=1e-9)
+
+
+def test_forced_hold_count_is_known_from_the_setup(paper_dir):
+    """The prediction finds nothing admissible (not even the current v) during updates 10 .. 19 only:
+    exactly 10 holds, the applied reference frozen over them, and the metric counts exactly those."""
+    exp = load_experiment(paper_dir / "rg.toml")
+    gov = build_governor(exp)
+    calls = {"n": 0}
+    real_update, real_admissible = gov.update, gov.context.admissible
+
+    def update(t, s, r):
+        calls["n"] += 1
+        return real_update(t, s, r)
+
+    gov.update = update
+    gov.context.admissible = lambda s, v: False if 10 <= calls["n"] <= 19 else real_admissible(s, v)
+    traj = simulate(exp, governor=gov)
+    m = compute_metrics(traj)
+    holds = [i for i, u in enumerate(traj.updates, start=1) if "inadmissible_hold" in u[4]]
+    assert holds == list(range(10, 20))
+    assert m["inadmissible_events"] == 10
+    # v held from the update before the window to its end
+    h = exp.fine_step
+    k0, k1 = int(round(traj.updates[8][0] / h)), int(round(traj.updates[19][0] / h))
+    assert np.all(traj.applied[k0 + 1:k1 + 1] == traj.applied[k0 + 1])
+
+
 def test_mismatch_hold_is_recorded(paper_dir):
-    """A prediction model lighter than the plant: the governor may find v inadmissible, holds it and counts it."""
-    traj, m = run(paper_dir, ["governor.kind='bisection'"], "governor.prediction_model.T_max=0.95")
-    assert "inadmissible_events" in m and m["inadmissible_events"] >= 0
-    assert m["governor_updates"] == 149
+    """A prediction model lighter than the plant (m_a 0.08 kg for 0.1 kg): the governor leads the rod
+    past what the plant can hold and it falls to pi; from then on no reference, not even the current one,
+    is admissible (a rod on the ground is outside the alpha bounds), so every later update holds."""
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "governor.prediction_model.m_a=0.08")
+    assert m["fell"]
+    t_fall = traj.t[np.argmax(traj.states[:, 2] >= math.pi)]
+    after = [u for u in traj.updates if u[0] > t_fall]
+    assert after and all("inadmissible_hold" in u[4] for u in after)
+    assert m["inadmissible_events"] >= len(after)
+    assert independent_margins(traj)["alpha_upper"] < 0  # and the judge sees the violation too
 
 
 def test_info_records_rollouts(paper_dir):
@@ -159,3 +273,14 @@ def test_user_governor_by_import_path(paper_dir):
 def test_register_rejects_non_governors():
     with pytest.raises(TypeError):
         register(object)
+
+
+@pytest.mark.parametrize("kind", sorted(REGISTRY))
+def test_default_options_are_valid(kind):
+    """Each governor builds from its defaults alone (the paper files set some options explicitly)."""
+    from coopctl.config import parse_experiment
+
+    gov = build_governor(parse_experiment({"model": {"T_max": 0.85}, "governor": {"kind": kind}}))
+    assert type(gov).name == kind
+    if kind == "bisection":
+        assert gov.options.tolerance == 0.01  # the paper's RG case uses this tolerance too
