@@ -16,6 +16,7 @@ Run: ``python benchmarks/bench_robust.py [repeats]``.
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 
@@ -32,8 +33,10 @@ def cases() -> dict[str, object]:
     """The experiments compared: name -> Experiment."""
     base = read_toml(experiments_dir() / "paper" / "rg.toml")
     robust = apply_overrides(base, {})
+    robust["nominal_model"] = {"T_max": 0.85}  # the governor's belief; the plant stays rg.toml's
     robust["uncertainty"] = {"model": BOX}
-    out = {"bisection (nominal)": parse_experiment(base), "bisection (robust, 16)": parse_experiment(robust)}
+    out = {"bisection (nominal)": parse_experiment(base), "bisection (robust, 16)": parse_experiment(robust),
+           "bisection (robust, 16, 2 threads)": parse_experiment(robust)}
     sampled = apply_overrides(base, {"disturbances.controller_sample_time": 0.00025,
                                      "disturbances.actuator_delay": 0.00025})
     out["bisection (nominal), sampled plant"] = parse_experiment(sampled)
@@ -44,6 +47,7 @@ def cases() -> dict[str, object]:
     for kind in ("erg", "mpc"):
         nominal = apply_overrides(base, {"governor.kind": kind})
         out[f"{kind} (nominal)"] = parse_experiment(nominal)
+        nominal["nominal_model"] = {"T_max": 0.85}
         nominal["uncertainty"] = {"model": BOX}
         try:
             out[f"{kind} (robust, 16)"] = parse_experiment(nominal)
@@ -58,6 +62,8 @@ def main(repeats: int = 5) -> None:
     results: dict[str, list[dict]] = {name: [] for name in exps}
     for _ in range(repeats):
         for name, exp in exps.items():
+            # the ensemble's threads (COOPCTL_THREADS) are read when the governor is built
+            os.environ["COOPCTL_THREADS"] = "2" if "2 threads" in name else "1"
             traj = simulate(exp)
             m = compute_metrics(traj)
             m["_steps_per_update"] = traj.scenario_steps / max(len(traj.updates), 1)
@@ -80,7 +86,7 @@ def main(repeats: int = 5) -> None:
             ratios = [a / b for a, b in zip(mean, base["sampled"], strict=True)]
             ratio = (f"  ratio to continuous prediction {statistics.median(ratios):.2f} "
                      f"[{min(ratios):.2f}, {max(ratios):.2f}]")
-        elif "robust" in name and kind in base:
+        elif "robust" in name and kind in base and "bisection" in base:
             ratios = [a / b for a, b in zip(mean, base[kind], strict=True)]
             ratio = f"  ratio robust/nominal {statistics.median(ratios):.2f} [{min(ratios):.2f}, {max(ratios):.2f}]"
         st = runs[0]["settling_time"]

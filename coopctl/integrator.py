@@ -176,6 +176,7 @@ def linearization_function() -> ca.Function:
 _DRIVER = r"""
 #include <stdlib.h>
 #include <string.h>
+#include <pthread.h>
 
 static __thread casadi_real coop_w[COOP_SZ_W];
 static __thread casadi_int coop_iw[COOP_SZ_IW + 1];
@@ -256,6 +257,72 @@ static __thread casadi_real coop_w2[COOP_SZ_W2];
 static __thread casadi_int coop_iw2[COOP_SZ_IW2 + 1];
 static __thread casadi_real coop_w3[COOP_SZ_W3];
 static __thread casadi_int coop_iw3[COOP_SZ_IW3 + 1];
+
+/* Threads over the scenarios: each worker takes every n_threads-th scenario
+   of the order; a shared flag stops every worker at the first violation.
+   The verdict does not depend on the threads (admissible iff no scenario
+   violates); which violator is reported, and how far the others ran, can. */
+typedef struct {
+  const double *S0, *v, *PM, *pc, *PK;
+  const int* order;
+  int n_scen, first, stride, n_steps, stop_on_violation, violator;
+  double h;
+  double *GMIN, *S_END;
+  int* steps;
+  int* stop;
+} coop_job;
+
+static void* coop_ensemble_worker(void* arg) {
+  coop_job* job = (coop_job*)arg;
+  int o, j, i;
+  for (o = job->first; o < job->n_scen; o += job->stride) {
+    if (job->stop_on_violation && __atomic_load_n(job->stop, __ATOMIC_RELAXED)) break;
+    j = job->order[o];
+    job->steps[j] = coop_rollout(job->S0 + (size_t)j * COOP_NS, job->v, job->PM + (size_t)j * COOP_NPM, job->pc,
+                                 job->PK + (size_t)j * COOP_NPK, job->h, job->n_steps, 0, 0,
+                                 job->GMIN + (size_t)j * COOP_NG, job->S_END + (size_t)j * COOP_NS,
+                                 job->stop_on_violation);
+    if (job->stop_on_violation)
+      for (i = 0; i < COOP_NG; ++i)
+        if (job->GMIN[(size_t)j * COOP_NG + i] < 0) {
+          job->violator = j;
+          __atomic_store_n(job->stop, 1, __ATOMIC_RELAXED);
+          return 0;
+        }
+  }
+  return 0;
+}
+
+/* coop_ensemble on n_threads threads (at most 8); returns a violating scenario or -1. */
+int coop_ensemble_mt(const double* S0, const double* v, const double* PM, const double* pc, const double* PK,
+                     const int* order, int n_scen, double h, int n_steps, double* GMIN, int* steps,
+                     double* S_END, int stop_on_violation, int n_threads) {
+  pthread_t th[8];
+  coop_job jobs[8];
+  int t, stop = 0, best = -1, best_pos = n_scen, o, started[8];
+  if (n_threads > 8) n_threads = 8;
+  if (n_threads < 2 || n_scen < 2)
+    return coop_ensemble(S0, v, PM, pc, PK, order, n_scen, h, n_steps, GMIN, steps, S_END, stop_on_violation);
+  for (t = 0; t < n_threads; ++t) {
+    jobs[t].S0 = S0; jobs[t].v = v; jobs[t].PM = PM; jobs[t].pc = pc; jobs[t].PK = PK; jobs[t].order = order;
+    jobs[t].n_scen = n_scen; jobs[t].first = t; jobs[t].stride = n_threads; jobs[t].n_steps = n_steps;
+    jobs[t].stop_on_violation = stop_on_violation; jobs[t].violator = -1; jobs[t].h = h;
+    jobs[t].GMIN = GMIN; jobs[t].S_END = S_END; jobs[t].steps = steps; jobs[t].stop = &stop;
+  }
+  for (t = 1; t < n_threads; ++t) started[t] = pthread_create(&th[t], 0, coop_ensemble_worker, &jobs[t]) == 0;
+  coop_ensemble_worker(&jobs[0]);
+  for (t = 1; t < n_threads; ++t) {
+    if (started[t]) pthread_join(th[t], 0);
+    else coop_ensemble_worker(&jobs[t]);  /* no thread to be had: run its share here */
+  }
+  /* report the violator earliest in the order (the one move-to-front promotes) */
+  for (t = 0; t < n_threads; ++t) {
+    if (jobs[t].violator < 0) continue;
+    for (o = 0; o < n_scen; ++o) if (order[o] == jobs[t].violator) break;
+    if (o < best_pos) { best_pos = o; best = jobs[t].violator; }
+  }
+  return best;
+}
 
 #define COOP_MAX_DELAY 256
 
@@ -412,7 +479,7 @@ int coop_sampled_rollout(const double* s0, const double* v, const double* pm, co
 """
 
 
-_CFLAGS = ("-O2", "-fPIC", "-shared")
+_CFLAGS = ("-O2", "-fPIC", "-shared", "-pthread")
 
 
 def _cache_dir() -> Path:
@@ -498,6 +565,7 @@ class _Native:
     rest: object
     ensemble_sampled: object
     margins: object
+    ensemble_mt: object
 
 
 BACKENDS = ("auto", "native", "casadi")
@@ -539,6 +607,9 @@ def _native() -> _Native | None:
     ens = lib.coop_ensemble
     ens.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int]
     ens.restype = ctypes.c_int
+    ens_mt = lib.coop_ensemble_mt
+    ens_mt.argtypes = [*ens.argtypes, ctypes.c_int]
+    ens_mt.restype = ctypes.c_int
     ens_s = lib.coop_ensemble_sampled
     ens_s.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, ctypes.c_int, dp,
                       ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int]
@@ -550,7 +621,7 @@ def _native() -> _Native | None:
     rest.argtypes = [ctypes.c_int] + [dp] * 11
     rest.restype = None
     return _Native(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
-                   ensemble_sampled=ens_s, margins=marg)
+                   ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt)
 
 
 def compiled_backend() -> str:
@@ -836,6 +907,25 @@ class Rollout:
                              np.array(G).reshape(-1, N_CONSTRAINTS) if record else None)
 
 
+def ensemble_threads() -> int:
+    """Threads an ensemble call may use: ``$COOPCTL_THREADS`` (1 to 8), default 1.
+
+    One thread by default because the sweeps already run one process per core;
+    a single interactive run on 2 cores gains almost 2x from ``COOPCTL_THREADS=2``.
+
+    Raises
+    ------
+    ValueError
+        If the variable is set to anything but a whole number from 1 to 8.
+    """
+    raw = os.environ.get("COOPCTL_THREADS", "").strip()
+    if not raw:
+        return 1
+    if not raw.isdigit() or not 1 <= int(raw) <= 8:
+        raise ValueError(f"COOPCTL_THREADS = {raw!r}: allowed a whole number from 1 to 8")
+    return int(raw)
+
+
 @dataclass
 class EnsembleResult:
     """Result of one ensemble rollout (every scenario from the same reference).
@@ -910,6 +1000,8 @@ class EnsembleRollout:
         self.n = n
         self.h = float(h)
         self._native = _native()
+        self.threads = ensemble_threads()
+        """Threads over the scenarios (``COOPCTL_THREADS``, default 1; sweeps run processes instead)."""
         self.order = np.arange(n, dtype=np.intc)
         self._steps = np.zeros(n, dtype=np.intc)
         self._gmin = np.empty((n, N_CONSTRAINTS))
@@ -949,10 +1041,10 @@ class EnsembleRollout:
         self._steps.fill(0)
         if self._native is not None:
             ip = ctypes.POINTER(ctypes.c_int)
-            bad = self._native.ensemble(_ptr(self._S0), _ptr(v), self._fixed[0], self._fixed[1], self._fixed[2],
-                                        self.order.ctypes.data_as(ip), self.n, self.h, int(n_steps),
-                                        _ptr(self._gmin), self._steps.ctypes.data_as(ip), _ptr(self._s_end),
-                                        int(stop_on_violation))
+            bad = self._native.ensemble_mt(_ptr(self._S0), _ptr(v), self._fixed[0], self._fixed[1], self._fixed[2],
+                                           self.order.ctypes.data_as(ip), self.n, self.h, int(n_steps),
+                                           _ptr(self._gmin), self._steps.ctypes.data_as(ip), _ptr(self._s_end),
+                                           int(stop_on_violation), self.threads)
         else:
             bad = -1
             for j in self.order:

@@ -182,6 +182,7 @@ def test_ensemble_matches_one_rollout_per_scenario():
 def test_ensemble_stops_at_the_first_violation_and_moves_it_to_front():
     PM, PK, pc = _ensemble_case()
     ens = EnsembleRollout(PM, pc, PK, 0.01)
+    ens.threads = 1  # the order of the scenarios tried is the point here
     s0 = np.array([0.0, 0.0, math.pi / 2, 0.0, math.pi / 2, 0.0, 0.0])
     v = np.array([0.5, 2.2])  # admissible for the light, strong plants; not for the heavy, weak ones
     res = ens.run(s0, v, 1500)
@@ -201,9 +202,38 @@ def test_ensemble_stops_at_the_first_violation_and_moves_it_to_front():
     assert not one.admissible and one.steps == res.steps[j]
 
 
+@pytest.mark.parametrize("threads", [2, 3])
+def test_threads_give_the_same_verdicts(threads):
+    """Threads change which scenarios a rejected call ran, never the verdict; an admissible call
+    runs every scenario to the end, so its margins are the single thread's bit for bit."""
+    PM, PK, pc = _ensemble_case()
+    one, many = EnsembleRollout(PM, pc, PK, 0.01), EnsembleRollout(PM, pc, PK, 0.01)
+    one.threads, many.threads = 1, threads
+    s0 = np.array([0.0, 0.0, math.pi / 2, 0.0, math.pi / 2, 0.0, 0.0])
+    for va in np.linspace(1.6, 2.4, 9):
+        v = np.array([0.5, va])
+        a, b = one.run(s0, v, 1500), many.run(s0, v, 1500)
+        assert a.admissible == b.admissible
+        if a.admissible:
+            assert np.array_equal(a.min_margins_per_scenario, b.min_margins_per_scenario)
+        else:
+            assert b.min_margins_per_scenario[b.violator].min() < 0
+
+
+def test_threads_setting_is_checked(monkeypatch):
+    from coopctl.integrator import ensemble_threads
+
+    monkeypatch.setenv("COOPCTL_THREADS", "0")
+    with pytest.raises(ValueError, match="COOPCTL_THREADS = '0': allowed a whole number from 1 to 8"):
+        ensemble_threads()
+    monkeypatch.setenv("COOPCTL_THREADS", "2")
+    assert ensemble_threads() == 2
+
+
 def test_ensemble_fallback_matches_compiled():
     PM, PK, pc = _ensemble_case()
     compiled = EnsembleRollout(PM[:3], pc, PK[:3], 0.01)
+    compiled.threads = 1
     fallback = EnsembleRollout(PM[:3], pc, PK[:3], 0.01)
     fallback._native = None
     fallback._rollouts = [Rollout(PM[j], pc, PK[j], 0.01) for j in range(3)]
