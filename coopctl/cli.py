@@ -340,6 +340,16 @@ def _plugin_path_argument(parser: argparse.ArgumentParser) -> None:
                              "implicitly); repeatable")
 
 
+def _experiment_command(sub: argparse._SubParsersAction, name: str, help_text: str, experiment_help: str) -> argparse.ArgumentParser:
+    """A subcommand taking an experiment file, ``--out``, ``--set`` and ``--plugin-path``."""
+    cmd = sub.add_parser(name, help=help_text)
+    cmd.add_argument("experiment", help=experiment_help)
+    cmd.add_argument("--out", required=True, help="output folder")
+    cmd.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
+    _plugin_path_argument(cmd)
+    return cmd
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``coopctl`` command."""
     parser = _Parser(prog="coopctl", description=__doc__)
@@ -351,11 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="override a key (value parsed as TOML, else a string); repeatable")
     _plugin_path_argument(run)
     run.set_defaults(func=_cmd_run)
-    ana = sub.add_parser("analyze", help="stability analysis at the experiment's reference")
-    ana.add_argument("experiment", help="experiment TOML file")
-    ana.add_argument("--out", required=True, help="output folder")
-    ana.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
-    _plugin_path_argument(ana)
+    ana = _experiment_command(sub, "analyze", "stability analysis at the experiment's reference",
+                              "experiment TOML file")
     ana.set_defaults(func=_cmd_analyze)
     sw = sub.add_parser("sweep", help="run the [sweep] grid of an experiment file (parallel, resumable)")
     sw.add_argument("experiment", help="experiment TOML file with a [sweep] section")
@@ -377,11 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--speed", type=_speed, default=2.0,
                     help=f"simulated seconds per wall second, in (0, {MAX_SPEED:g}]")
     an.set_defaults(func=_cmd_animate)
-    ex = sub.add_parser("export", help="write the experiment's bisection governor as a standalone C99 library")
-    ex.add_argument("experiment", help="experiment TOML file (governor.kind = 'bisection')")
-    ex.add_argument("--out", required=True, help="output folder")
-    ex.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
-    _plugin_path_argument(ex)
+    ex = _experiment_command(sub, "export", "write the experiment's bisection governor as a standalone C99 library",
+                             "experiment TOML file (governor.kind = 'bisection')")
     ex.set_defaults(func=_cmd_export)
     return parser
 
