@@ -340,7 +340,8 @@ def _plugin_path_argument(parser: argparse.ArgumentParser) -> None:
                              "implicitly); repeatable")
 
 
-def _experiment_command(sub: argparse._SubParsersAction, name: str, help_text: str, experiment_help: str) -> argparse.ArgumentParser:
+def _experiment_command(sub: argparse._SubParsersAction, name: str, help_text: str,
+                        experiment_help: str) -> argparse.ArgumentParser:
     """A subcommand taking an experiment file, ``--out``, ``--set`` and ``--plugin-path``."""
     cmd = sub.add_parser(name, help=help_text)
     cmd.add_argument("experiment", help=experiment_help)
