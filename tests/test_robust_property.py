@@ -59,7 +59,7 @@ def _property_case(kind, case):
         data["uncertainty"]["disturbance_torque"] = torque_box
     if noise:
         # the noise reaches the controller too: sampled at 0.25 ms with one sample of delay
-        # (linearly stable, see the README), predicted as such
+        # (linearly stable, see the README); the governor predicts it as continuous
         data["disturbances"].update({"noise_bound": noise, "noise_seed": seed, "controller_sample_time": 0.00025,
                                      "actuator_delay": 0.00025})
     probe = parse_experiment({**data, "initial": {}})
