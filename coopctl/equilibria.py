@@ -186,10 +186,17 @@ def equilibrium_alpha(v_alpha: float, x_a: float, pm: np.ndarray, pc: np.ndarray
     """
     from scipy.optimize import brentq
 
+    from .constraints import N_PK
+
     v = np.array([x_a, v_alpha])
     grid = np.linspace(0.0, math.pi, 721)
-    f = rest_function().map(grid.size)
-    acc = np.asarray(f(grid, 0.0, v, pm, pc)[0]).ravel()
+    n = grid.size
+    # the compiled rest batch; its margins are not needed here: constraints disabled
+    # (f_t limit 1, so that no unselected branch divides by zero)
+    pk = np.zeros(N_PK)
+    pk[2] = 1.0
+    acc = _eval_rest(grid, np.zeros(n), np.tile(v[:, None], (1, n)), np.tile(pm, (n, 1)),
+                     pc, np.tile(pk, (n, 1)))[0]
     # stable roots: alpha_dd goes from + to - as alpha increases
     idx = np.flatnonzero((acc[:-1] > 0) & (acc[1:] <= 0))
     roots = []

@@ -641,17 +641,11 @@ def warm_up() -> float:
 
 @functools.lru_cache(maxsize=1)
 def _margins_function() -> ca.Function:
+    """The project's margin function under the name the native layer calls (``coop_margins``)."""
     from .constraints import margin_function
 
-    # the project's margin function under the name the native layer calls
-    args = _margin_inputs()
-    return ca.Function("coop_margins", list(args), [margin_function()(*args)])
-
-
-@functools.lru_cache(maxsize=1)
-def _margin_inputs() -> tuple:
-    y = symbols()
-    return (y.s, y.v, y.pm, y.pc, ca.SX.sym("pk", N_PK))
+    f = margin_function()
+    return ca.Function("coop_margins", f.sx_in(), f.call(f.sx_in()))
 
 
 def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> np.ndarray:
