@@ -27,7 +27,7 @@ import numpy as np
 
 from coopctl.config import load_experiment
 from coopctl.export import ExportedGovernor, compile_export, export_experiment
-from coopctl.integrator import SUBSTEPS
+from coopctl.kernel import SUBSTEPS
 from coopctl.simulation import build_context, build_governor, simulate
 from paper_repro import experiments_dir
 

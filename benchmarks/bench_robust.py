@@ -21,8 +21,8 @@ import statistics
 import sys
 
 from coopctl.config import apply_overrides, parse_experiment, read_toml
-from coopctl.integrator import warm_up
 from coopctl.metrics import compute_metrics
+from coopctl.native import warm_up
 from coopctl.simulation import simulate
 from paper_repro import experiments_dir
 

@@ -25,9 +25,10 @@ from coopctl.closed_loop import closed_loop_rhs
 from coopctl.config import load_experiment
 from coopctl.constraints import ConstraintSet
 from coopctl.control_laws import controller_vector
-from coopctl.integrator import Rollout, compiled_backend, warm_up
 from coopctl.metrics import compute_metrics
 from coopctl.model import IA
+from coopctl.native import compiled_backend, warm_up
+from coopctl.rollout import Rollout
 from coopctl.simulation import reference_solution, simulate
 from paper_repro import GOVERNOR_CASES, experiments_dir
 

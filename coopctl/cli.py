@@ -401,7 +401,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = build_parser().parse_args(argv)
     try:
-        from .integrator import check_backend
+        from .native import check_backend
 
         check_backend()
         return args.func(args)

@@ -330,7 +330,7 @@ def rest_batch_function() -> ca.Function:
 
 def _eval_rest(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray, pc: np.ndarray,
                PK: np.ndarray) -> tuple[np.ndarray, ...]:
-    from .integrator import rest_batch
+    from .rollout import rest_batch
 
     return rest_batch(alphas, Z, V, PM, pc, PK)
 

@@ -45,8 +45,8 @@ import numpy as np
 from .constraints import CONSTRAINT_NAMES, DISABLED, ConstraintSet, margin_jacobian_function
 from .control_laws import ControllerParams, controller_vector
 from .equilibria import equilibrium_state
-from .integrator import Rollout
 from .model import STATE, ModelParams
+from .rollout import Rollout
 
 __all__ = ["noise_tightening", "tighten", "SAFETY"]
 

@@ -2,7 +2,7 @@
 
 The applied reference is piecewise constant: a governor changes it at its
 period; without one it is the desired reference.  The plant runs on the
-compiled stiff-aware rollout (:mod:`coopctl.integrator`), whose steps are the
+compiled stiff-aware rollout (:mod:`coopctl.rollout`), whose steps are the
 fine grid on which constraints and metrics are evaluated.
 :func:`reference_solution` integrates the same closed loop with scipy's Radau
 at tight tolerance, with the ground contact as an event, for accuracy checks.
@@ -23,8 +23,8 @@ import numpy as np
 from .closed_loop import closed_loop_rhs, sampled_functions, symbols
 from .config import Experiment
 from .constraints import ConstraintSet, margin_function
-from .integrator import DelayLine, Rollout, margins_batch
 from .model import IA, IAD
+from .rollout import DelayLine, Rollout, margins_batch
 from .spec import ConfigError
 
 __all__ = ["Trajectory", "Update", "simulate", "reference_solution", "build_governor", "signals_at"]

@@ -34,8 +34,8 @@ import numpy as np
 from coopctl.constraints import DISABLED, ConstraintSet, margin_jacobian_function
 from coopctl.control_laws import ControllerParams, controller_vector
 from coopctl.equilibria import equilibrium_state, jacobians
-from coopctl.integrator import EnsembleResult, EnsembleRollout, Linearizer, Rollout, RolloutResult
 from coopctl.model import ModelParams
+from coopctl.rollout import EnsembleResult, EnsembleRollout, Linearizer, Rollout, RolloutResult
 
 __all__ = ["Governor", "GovernorContext", "UpdateInfo", "GovernorError", "NoOptions", "Status", "Event"]
 
@@ -135,7 +135,7 @@ class GovernorContext:
         Robust governors: the scenario plants of ``[uncertainty]`` with their
         constraint sets (same tightening as ``constraints``).  When given,
         :meth:`admissible` and :meth:`predict_robust` check every scenario in one
-        compiled call (:class:`coopctl.integrator.EnsembleRollout`).
+        compiled call (:class:`coopctl.rollout.EnsembleRollout`).
     """
 
     def __init__(self, model: ModelParams, controller: ControllerParams, controller_estimate: ModelParams,
@@ -158,7 +158,7 @@ class GovernorContext:
         self.scenario_steps = 0
         """Integrator steps run by the ensemble so far (its cost, summed over scenarios)."""
         self.sampled = None
-        """:class:`coopctl.integrator.SampledEnsemble` when the governor predicts the sampled controller."""
+        """:class:`coopctl.rollout.SampledEnsemble` when the governor predicts the sampled controller."""
         self.delay_line = None
         """The actuator FIFO of the sampled controller, set by the simulator before each update."""
         self._linearizer: Linearizer | None = None
@@ -172,7 +172,7 @@ class GovernorContext:
         the rest the continuous closed loop; until the simulator provides the FIFO
         (at the start check), predictions are continuous.
         """
-        from coopctl.integrator import SampledEnsemble
+        from coopctl.rollout import SampledEnsemble
 
         if self.ensemble is None:  # a nominal governor: an ensemble of one
             self.ensemble = EnsembleRollout(self.rollout.pm[None], self.rollout.pc, self.rollout.pk[None],

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from coopctl.config import load_experiment, parse_experiment
-from coopctl.integrator import DelayLine
 from coopctl.metrics import compute_metrics
+from coopctl.rollout import DelayLine
 from coopctl.simulation import simulate
 from coopctl.spec import ConfigError
 

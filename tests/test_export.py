@@ -9,7 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from coopctl import integrator
+from coopctl import native
 from coopctl.cli import main
 from coopctl.config import load_experiment
 from coopctl.export import (
@@ -115,7 +115,7 @@ def test_objects_allocate_nothing_and_prefix_every_symbol(base):
 def test_step_is_the_backends_step():
     """The generated step body is CasADi's text for the same function the Python backend compiles."""
     assert casadi_step_body(model_source()[0]).replace("  (void)iw; (void)w; (void)mem;\n", "") == \
-        casadi_step_body(integrator._generate_source())
+        casadi_step_body(native.generated_source())
 
 
 @pytest.mark.parametrize("law,sets", CASES)

@@ -20,9 +20,9 @@ from coopctl.config import load_experiment, parse_experiment
 from coopctl.constraints import ConstraintConfig, ConstraintSet
 from coopctl.control_laws import ControllerParams, controller_vector
 from coopctl.equilibria import equilibrium_state
-from coopctl.integrator import EnsembleRollout, Rollout
 from coopctl.metrics import compute_metrics
 from coopctl.model import ModelParams
+from coopctl.rollout import EnsembleRollout, Rollout
 from coopctl.simulation import build_context, build_governor, simulate
 from coopctl.spec import ConfigError
 
@@ -221,7 +221,7 @@ def test_threads_give_the_same_verdicts(threads):
 
 
 def test_threads_setting_is_checked(monkeypatch):
-    from coopctl.integrator import ensemble_threads
+    from coopctl.rollout import ensemble_threads
 
     monkeypatch.setenv("COOPCTL_THREADS", "0")
     with pytest.raises(ValueError, match="COOPCTL_THREADS = '0': allowed a whole number from 1 to 8"):
@@ -532,7 +532,7 @@ def test_sampled_prediction_matches_the_sampled_plant():
     """The governor's sampled prediction from the actuator FIFO's contents is the simulator's own
     sampled loop (same functions, same step): identical end state and margins."""
     from coopctl.closed_loop import sampled_functions
-    from coopctl.integrator import DelayLine
+    from coopctl.rollout import DelayLine
 
     data = {"model": {"T_max": 0.85}, "governor": {"kind": "bisection", "predict_sampled": True,
                                                    "sampled_horizon": 0.0, "horizon": 2.0},

@@ -8,9 +8,9 @@ import pytest
 from coopctl.config import load_experiment
 from coopctl.constraints import ConstraintSet
 from coopctl.control_laws import controller_vector
-from coopctl.integrator import Rollout
 from coopctl.metrics import compute_metrics
 from coopctl.model import IA
+from coopctl.rollout import Rollout
 from coopctl.simulation import reference_solution, simulate
 
 UNGOVERNED = ["no_feedforward", "feedforward", "no_rg"]

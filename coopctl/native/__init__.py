@@ -1,0 +1,187 @@
+"""The native layer: the rollout driver in C, compiled once per machine with the generated step.
+
+``driver.c`` (package data) loops over the CasADi-generated functions of
+:mod:`coopctl.kernel`: whole rollouts, scenario ensembles (optionally on
+threads), sampled-data rollouts, batches of margins and rest points, the
+linearization.  The shared library is compiled once and cached under
+``$COOPCTL_CACHE`` or the user cache folder (``platformdirs``), named by a
+hash of its source, the CasADi version and the flags; parameters are
+inputs, so new parameter values never recompile.  Without a C compiler, or
+with ``COOPCTL_BACKEND=casadi``, :func:`library` returns ``None`` and
+:mod:`coopctl.rollout` runs the same functions on CasADi's virtual machine.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import casadi as ca
+import platformdirs
+
+from ..closed_loop import N_PM, N_STATE
+from ..constraints import N_CONSTRAINTS, N_PK
+from ..kernel import SUBSTEPS, native_functions
+
+__all__ = ["BACKENDS", "Library", "cache_dir", "check_backend", "compiled_backend", "generated_source", "library",
+           "warm_up"]
+
+
+_CFLAGS = ("-O2", "-fPIC", "-shared", "-pthread")
+
+
+def cache_dir() -> Path:
+    """Where compiled libraries are kept: ``$COOPCTL_CACHE``, else the user cache folder of ``platformdirs``."""
+    root = os.environ.get("COOPCTL_CACHE") or platformdirs.user_cache_dir("coopctl", appauthor=False)
+    path = Path(root)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def generated_source() -> str:
+    """The C source of the native layer: CasADi's code for :func:`coopctl.kernel.native_functions`,
+    the size macros, and ``driver.c``."""
+    funs = native_functions()
+    fun, ctrl, pstep, lin, rest, marg = funs
+    cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
+    for f in funs:
+        cg.add(f)
+    with tempfile.TemporaryDirectory() as tmp:
+        # a prefix, not a chdir: the working directory is process-wide state
+        source = Path(cg.generate(tmp + os.sep)).read_text()
+    sz_arg, sz_res, sz_iw, sz_w = fun.sz_arg(), fun.sz_res(), fun.sz_iw(), fun.sz_w()
+    others = funs[1:]
+    defines = (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n"
+               f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n"
+               f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
+               f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"
+               f"#define COOP_SUB {SUBSTEPS}\n"
+               f"#define COOP_SZ_W2 {max(ctrl.sz_w(), 1)}\n#define COOP_SZ_IW2 {ctrl.sz_iw()}\n"
+               f"#define COOP_SZ_W3 {max(pstep.sz_w(), 1)}\n#define COOP_SZ_IW3 {pstep.sz_iw()}\n"
+               f"#define COOP_SZ_W4 {max(lin.sz_w(), 1)}\n#define COOP_SZ_IW4 {lin.sz_iw()}\n"
+               f"#define COOP_SZ_W5 {max(rest.sz_w(), 1)}\n#define COOP_SZ_IW5 {rest.sz_iw()}\n"
+               f"#define COOP_SZ_W6 {max(marg.sz_w(), 1)}\n#define COOP_SZ_IW6 {marg.sz_iw()}\n"
+               f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in others), 8)}\n"
+               f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in others), 8)}\n")
+    driver = resources.files(__package__).joinpath("driver.c").read_text()
+    return source + "\n" + defines + driver
+
+
+def _compile(source: str) -> Path | None:
+    digest = hashlib.sha256((source + ca.__version__ + " ".join(_CFLAGS)).encode()).hexdigest()[:16]
+    target = cache_dir() / f"coop_step_{digest}.so"
+    if target.exists():
+        return target
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp, "coop_step.c")
+        src.write_text(source)
+        out = Path(tmp, target.name)
+        cmd = [cc, *_CFLAGS, "-o", str(out), str(src), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            warnings.warn(f"compiling the rollout failed, using CasADi's VM: {proc.stderr[:500]}",
+                          RuntimeWarning, stacklevel=3)
+            return None
+        # atomic publish, so that parallel processes never load a half-written file
+        tmp_target = target.with_suffix(f".{os.getpid()}.tmp")
+        shutil.copyfile(out, tmp_target)
+        os.replace(tmp_target, target)
+    return target
+
+
+@dataclass
+class Library:
+    """The loaded shared library and its typed entry points."""
+
+    lib: ctypes.CDLL
+    fn: object
+    sampled: object
+    linearize: object
+    ensemble: object
+    rest: object
+    ensemble_sampled: object
+    margins: object
+    ensemble_mt: object
+
+
+BACKENDS = ("auto", "native", "casadi")
+"""Values of ``COOPCTL_BACKEND`` (unset or empty means ``auto``)."""
+
+
+def check_backend() -> str:
+    """The backend ``COOPCTL_BACKEND`` asks for; an unknown value is a :class:`ConfigError`
+    (a typo must not silently pick the other backend)."""
+    from ..spec import ConfigError
+
+    value = os.environ.get("COOPCTL_BACKEND", "").strip().lower() or "auto"
+    if value not in BACKENDS:
+        raise ConfigError(f"COOPCTL_BACKEND = {os.environ['COOPCTL_BACKEND']!r}: allowed "
+                          f"{', '.join(BACKENDS)} (or unset)")
+    return value
+
+
+@functools.lru_cache(maxsize=1)
+def library() -> Library | None:
+    if check_backend() == "casadi":
+        return None
+    path = _compile(generated_source())
+    if path is None:
+        return None
+    lib = ctypes.CDLL(str(path))
+    fn = lib.coop_rollout
+    dp = ctypes.POINTER(ctypes.c_double)
+    fn.argtypes = [dp, dp, dp, dp, dp, ctypes.c_double, ctypes.c_int, dp, dp, dp, dp, ctypes.c_int]
+    fn.restype = ctypes.c_int
+    sampled = lib.coop_sampled_rollout
+    ip = ctypes.POINTER(ctypes.c_int)
+    sampled.argtypes = [dp, dp, dp, dp, dp, ctypes.c_double, ctypes.c_int, ctypes.c_int, dp, ctypes.c_int, dp,
+                        ip, dp, dp, dp, dp]
+    sampled.restype = ctypes.c_int
+    lin = lib.coop_linearize
+    lin.argtypes = [dp] * 11
+    lin.restype = ctypes.c_int
+    ens = lib.coop_ensemble
+    ens.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int]
+    ens.restype = ctypes.c_int
+    ens_mt = lib.coop_ensemble_mt
+    ens_mt.argtypes = [*ens.argtypes, ctypes.c_int]
+    ens_mt.restype = ctypes.c_int
+    ens_s = lib.coop_ensemble_sampled
+    ens_s.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, ctypes.c_int, dp,
+                      ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int]
+    ens_s.restype = ctypes.c_int
+    marg = lib.coop_margins_batch
+    marg.argtypes = [ctypes.c_int] + [dp] * 6
+    marg.restype = None
+    rest = lib.coop_rest_batch
+    rest.argtypes = [ctypes.c_int] + [dp] * 11
+    rest.restype = None
+    return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
+                   ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt)
+
+
+def compiled_backend() -> str:
+    """``"native"`` when the compiled C rollout is in use, else ``"casadi"``."""
+    return "native" if library() is not None else "casadi"
+
+
+def warm_up() -> float:
+    """Build (or load from cache) the compiled rollout; return the seconds it took."""
+    import time
+
+    t0 = time.perf_counter()
+    library()
+    return time.perf_counter() - t0
+

@@ -1,0 +1,305 @@
+/* coopctl's rollout driver: loops over the CasADi-generated step, compiled with it.
+ * The generated functions (coop_step, coop_ctrl, coop_plant_step, coop_lin, coop_rest,
+ * coop_margins) and the COOP_* size macros are prepended by coopctl.native at build time. */
+#include <stdlib.h>
+#include <string.h>
+#include <pthread.h>
+
+static __thread casadi_real coop_w[COOP_SZ_W];
+static __thread casadi_int coop_iw[COOP_SZ_IW + 1];
+
+/* one step of length h; redone in COOP_SUB substeps when the torque
+   saturation regime changes inside it */
+static void coop_advance(const double* s, const double* v, const double* pm, const double* pc,
+                         const double* pk, double h, double* sn, double* g, double* g0) {
+  const casadi_real* arg[COOP_SZ_ARG];
+  casadi_real* res[COOP_SZ_RES];
+  double sw, hs = h / COOP_SUB, tmp[COOP_NS];
+  int j;
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk; arg[5] = &h;
+  res[0] = sn; res[1] = g; res[2] = &sw; res[3] = g0;
+  coop_step(arg, res, coop_iw, coop_w, 0);
+  if (sw == 0.0) return;
+  memcpy(tmp, s, sizeof(tmp));
+  arg[0] = tmp; arg[5] = &hs; res[3] = 0;
+  for (j = 0; j < COOP_SUB; ++j) {
+    coop_step(arg, res, coop_iw, coop_w, 0);
+    memcpy(tmp, sn, sizeof(tmp));
+  }
+}
+
+/* Runs n_steps steps from s0 with the reference v held.  Writes the states
+   and margins of every step when S_out / G_out are not NULL, the running
+   minimum of the margins (the start included) into gmin, the last state
+   into s_end.  With
+   stop_on_violation, stops after the first step with a negative margin.
+   Returns the number of steps taken. */
+int coop_rollout(const double* s0, const double* v, const double* pm, const double* pc,
+                 const double* pk, double h, int n_steps, double* S_out, double* G_out,
+                 double* gmin, double* s_end, int stop_on_violation) {
+  double s[COOP_NS], sn[COOP_NS], g[COOP_NG], g0[COOP_NG];
+  int k, i, violated;
+  memcpy(s, s0, sizeof(s));
+  for (i = 0; i < COOP_NG; ++i) gmin[i] = 1e300;
+  for (k = 0; k < n_steps; ++k) {
+    coop_advance(s, v, pm, pc, pk, h, sn, g, k == 0 ? g0 : 0);
+    if (k == 0) for (i = 0; i < COOP_NG; ++i) if (g0[i] < gmin[i]) gmin[i] = g0[i];
+    memcpy(s, sn, sizeof(s));
+    violated = 0;
+    for (i = 0; i < COOP_NG; ++i) {
+      if (g[i] < gmin[i]) gmin[i] = g[i];
+      if (g[i] < 0) violated = 1;
+    }
+    if (S_out) memcpy(S_out + (size_t)k * COOP_NS, s, sizeof(s));
+    if (G_out) memcpy(G_out + (size_t)k * COOP_NG, g, sizeof(g));
+    if (violated && stop_on_violation) { ++k; break; }
+  }
+  memcpy(s_end, s, sizeof(s));
+  return k;
+}
+
+/* Ensemble: n_scen scenarios, each with its own initial state (row of S0),
+   plant and constraint vectors (rows of PM, PK), the controller pc shared,
+   rolled out with v held, one after the other in the given order.  With
+   stop_on_violation the whole call stops at the first violation in any
+   scenario.  Writes each run scenario's running margin minimum (GMIN row),
+   steps and last state (S_END row); rows of scenarios not run are left as
+   they were.  Returns the index of the violating scenario, or -1. */
+int coop_ensemble(const double* S0, const double* v, const double* PM, const double* pc, const double* PK,
+                  const int* order, int n_scen, double h, int n_steps, double* GMIN, int* steps,
+                  double* S_END, int stop_on_violation) {
+  int o, j, i;
+  for (o = 0; o < n_scen; ++o) {
+    j = order[o];
+    steps[j] = coop_rollout(S0 + (size_t)j * COOP_NS, v, PM + (size_t)j * COOP_NPM, pc,
+                            PK + (size_t)j * COOP_NPK, h, n_steps, 0, 0, GMIN + (size_t)j * COOP_NG,
+                            S_END + (size_t)j * COOP_NS, stop_on_violation);
+    if (stop_on_violation)
+      for (i = 0; i < COOP_NG; ++i) if (GMIN[(size_t)j * COOP_NG + i] < 0) return j;
+  }
+  return -1;
+}
+
+static __thread casadi_real coop_w2[COOP_SZ_W2];
+static __thread casadi_int coop_iw2[COOP_SZ_IW2 + 1];
+static __thread casadi_real coop_w3[COOP_SZ_W3];
+static __thread casadi_int coop_iw3[COOP_SZ_IW3 + 1];
+
+/* Threads over the scenarios: each worker takes every n_threads-th scenario
+   of the order; a shared flag stops every worker at the first violation.
+   The verdict does not depend on the threads (admissible iff no scenario
+   violates); which violator is reported, and how far the others ran, can. */
+typedef struct {
+  const double *S0, *v, *PM, *pc, *PK;
+  const int* order;
+  int n_scen, first, stride, n_steps, stop_on_violation, violator;
+  double h;
+  double *GMIN, *S_END;
+  int* steps;
+  int* stop;
+} coop_job;
+
+static void* coop_ensemble_worker(void* arg) {
+  coop_job* job = (coop_job*)arg;
+  int o, j, i;
+  for (o = job->first; o < job->n_scen; o += job->stride) {
+    if (job->stop_on_violation && __atomic_load_n(job->stop, __ATOMIC_RELAXED)) break;
+    j = job->order[o];
+    job->steps[j] = coop_rollout(job->S0 + (size_t)j * COOP_NS, job->v, job->PM + (size_t)j * COOP_NPM, job->pc,
+                                 job->PK + (size_t)j * COOP_NPK, job->h, job->n_steps, 0, 0,
+                                 job->GMIN + (size_t)j * COOP_NG, job->S_END + (size_t)j * COOP_NS,
+                                 job->stop_on_violation);
+    if (job->stop_on_violation)
+      for (i = 0; i < COOP_NG; ++i)
+        if (job->GMIN[(size_t)j * COOP_NG + i] < 0) {
+          job->violator = j;
+          __atomic_store_n(job->stop, 1, __ATOMIC_RELAXED);
+          return 0;
+        }
+  }
+  return 0;
+}
+
+/* coop_ensemble on n_threads threads (at most 8); returns a violating scenario or -1. */
+int coop_ensemble_mt(const double* S0, const double* v, const double* PM, const double* pc, const double* PK,
+                     const int* order, int n_scen, double h, int n_steps, double* GMIN, int* steps,
+                     double* S_END, int stop_on_violation, int n_threads) {
+  pthread_t th[8];
+  coop_job jobs[8];
+  int t, stop = 0, best = -1, best_pos = n_scen, o, started[8];
+  if (n_threads > 8) n_threads = 8;
+  if (n_threads < 2 || n_scen < 2)
+    return coop_ensemble(S0, v, PM, pc, PK, order, n_scen, h, n_steps, GMIN, steps, S_END, stop_on_violation);
+  for (t = 0; t < n_threads; ++t) {
+    jobs[t].S0 = S0; jobs[t].v = v; jobs[t].PM = PM; jobs[t].pc = pc; jobs[t].PK = PK; jobs[t].order = order;
+    jobs[t].n_scen = n_scen; jobs[t].first = t; jobs[t].stride = n_threads; jobs[t].n_steps = n_steps;
+    jobs[t].stop_on_violation = stop_on_violation; jobs[t].violator = -1; jobs[t].h = h;
+    jobs[t].GMIN = GMIN; jobs[t].S_END = S_END; jobs[t].steps = steps; jobs[t].stop = &stop;
+  }
+  for (t = 1; t < n_threads; ++t) started[t] = pthread_create(&th[t], 0, coop_ensemble_worker, &jobs[t]) == 0;
+  coop_ensemble_worker(&jobs[0]);
+  for (t = 1; t < n_threads; ++t) {
+    if (started[t]) pthread_join(th[t], 0);
+    else coop_ensemble_worker(&jobs[t]);  /* no thread to be had: run its share here */
+  }
+  /* report the violator earliest in the order (the one move-to-front promotes) */
+  for (t = 0; t < n_threads; ++t) {
+    if (jobs[t].violator < 0) continue;
+    for (o = 0; o < n_scen; ++o) if (order[o] == jobs[t].violator) break;
+    if (o < best_pos) { best_pos = o; best = jobs[t].violator; }
+  }
+  return best;
+}
+
+#define COOP_MAX_DELAY 256
+
+/* Sampled, delayed ensemble prediction: for each scenario (in the given
+   order), n_samples controller samples of n_sub plant steps of length h from
+   S0 row j, starting from a copy of the actuator FIFO (wbuf0, 4 * (delay + 1)
+   values, head at wpos0; delay <= COOP_MAX_DELAY), then n_cont continuous
+   closed-loop steps of length h_cont (coop_rollout) from where it ended.
+   Running margin minima into GMIN rows, steps (plant steps + continuous
+   steps) and last states; with stop_on_violation the call stops at the first
+   violation in any scenario.  Returns the violating scenario or -1. */
+int coop_ensemble_sampled(const double* S0, const double* v, const double* PM, const double* pc,
+                          const double* PK, const int* order, int n_scen, double h, int n_sub, int n_samples,
+                          const double* wbuf0, int wpos0, int delay, double h_cont, int n_cont,
+                          double* GMIN, int* steps, double* S_END, int stop_on_violation) {
+  double s[COOP_NS], sn[COOP_NS], g[COOP_NG], w[4], buf[4 * (COOP_MAX_DELAY + 1)], gc[COOP_NG];
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  int o, j, k, q, i, pos, slot, taken, violated;
+  const double *pm, *pk;
+  double* gmin;
+  if (delay > COOP_MAX_DELAY) return -2;
+  for (o = 0; o < n_scen; ++o) {
+    j = order[o];
+    pm = PM + (size_t)j * COOP_NPM;
+    pk = PK + (size_t)j * COOP_NPK;
+    gmin = GMIN + (size_t)j * COOP_NG;
+    memcpy(s, S0 + (size_t)j * COOP_NS, sizeof(s));
+    memcpy(buf, wbuf0, sizeof(double) * 4 * (size_t)(delay + 1));
+    pos = wpos0;
+    for (i = 0; i < COOP_NG; ++i) gmin[i] = 1e300;
+    taken = 0;
+    violated = 0;
+    for (k = 0; k < n_samples && !violated; ++k) {
+      arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; res[0] = w;
+      coop_ctrl(arg, res, coop_iw2, coop_w2, 0);
+      slot = pos;
+      memcpy(buf + 4 * slot, w, sizeof(w));
+      pos = (slot + 1) % (delay + 1);
+      memcpy(w, buf + 4 * pos, sizeof(w));
+      for (q = 0; q < n_sub; ++q) {
+        arg[0] = s; arg[1] = w; arg[2] = v; arg[3] = pm; arg[4] = pc; arg[5] = pk; arg[6] = &h;
+        res[0] = sn; res[1] = g;
+        coop_plant_step(arg, res, coop_iw3, coop_w3, 0);
+        memcpy(s, sn, sizeof(s));
+        ++taken;
+        for (i = 0; i < COOP_NG; ++i) {
+          if (g[i] < gmin[i]) gmin[i] = g[i];
+          if (g[i] < 0) violated = 1;
+        }
+        if (violated && stop_on_violation) break;
+      }
+      if (!stop_on_violation) violated = 0;
+    }
+    if (!(violated && stop_on_violation) && n_cont > 0) {
+      taken += coop_rollout(s, v, pm, pc, pk, h_cont, n_cont, 0, 0, gc, sn, stop_on_violation);
+      memcpy(s, sn, sizeof(s));
+      for (i = 0; i < COOP_NG; ++i) if (gc[i] < gmin[i]) gmin[i] = gc[i];
+    }
+    steps[j] = taken;
+    memcpy(S_END + (size_t)j * COOP_NS, s, sizeof(s));
+    if (stop_on_violation)
+      for (i = 0; i < COOP_NG; ++i) if (gmin[i] < 0) return j;
+  }
+  return -1;
+}
+
+static __thread casadi_real coop_w5[COOP_SZ_W5];
+static __thread casadi_int coop_iw5[COOP_SZ_IW5 + 1];
+
+/* The rest-point residual and margins (coop_rest) at n points: alpha[i], z[i],
+   V[2i..], PM row i, PK row i, the controller pc shared; outputs by point. */
+void coop_rest_batch(int n, const double* alpha, const double* z, const double* V, const double* PM,
+                     const double* pc, const double* PK, double* acc, double* dacc, double* dz,
+                     double* ratio, double* G) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  int i;
+  for (i = 0; i < n; ++i) {
+    arg[0] = alpha + i; arg[1] = z + i; arg[2] = V + 2 * (size_t)i; arg[3] = PM + (size_t)i * COOP_NPM;
+    arg[4] = pc; arg[5] = PK + (size_t)i * COOP_NPK;
+    res[0] = acc + i; res[1] = dacc + i; res[2] = dz + i; res[3] = ratio + i; res[4] = G + (size_t)i * COOP_NG;
+    coop_rest(arg, res, coop_iw5, coop_w5, 0);
+  }
+}
+
+static __thread casadi_real coop_w6[COOP_SZ_W6];
+static __thread casadi_int coop_iw6[COOP_SZ_IW6 + 1];
+
+/* The constraint margins at n states (rows of S) with one reference and parameter set. */
+void coop_margins_batch(int n, const double* S, const double* v, const double* pm, const double* pc,
+                        const double* pk, double* G) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  int i;
+  arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;
+  for (i = 0; i < n; ++i) {
+    arg[0] = S + (size_t)i * COOP_NS;
+    res[0] = G + (size_t)i * COOP_NG;
+    coop_margins(arg, res, coop_iw6, coop_w6, 0);
+  }
+}
+
+static __thread casadi_real coop_w4[COOP_SZ_W4];
+static __thread casadi_int coop_iw4[COOP_SZ_IW4 + 1];
+
+/* the dense linearization of coop_lin into caller arrays (column-major) */
+int coop_linearize(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
+                   double* A, double* B, double* f, double* g, double* Gs, double* Gv) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;
+  res[0] = A; res[1] = B; res[2] = f; res[3] = g; res[4] = Gs; res[5] = Gv;
+  return coop_lin(arg, res, coop_iw4, coop_w4, 0);
+}
+
+
+/* Sampled-data controller: n_samples samples; at each, the controller reads
+   s + noise[k] (noise may be NULL), its command enters a FIFO of length
+   delay + 1 (wbuf, 4 * (delay + 1) values, carried across calls; head at
+   *wpos), the oldest command is held over n_sub plant steps of length h. */
+int coop_sampled_rollout(const double* s0, const double* v, const double* pm, const double* pc,
+                         const double* pk, double h, int n_sub, int n_samples, const double* noise,
+                         int delay, double* wbuf, int* wpos, double* S_out, double* G_out,
+                         double* gmin, double* s_end) {
+  double s[COOP_NS], sn[COOP_NS], y[COOP_NS], g[COOP_NG], w[4];
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  int k, j, i, step = 0, slot;
+  memcpy(s, s0, sizeof(s));
+  for (i = 0; i < COOP_NG; ++i) gmin[i] = 1e300;
+  for (k = 0; k < n_samples; ++k) {
+    for (i = 0; i < COOP_NS; ++i) y[i] = s[i] + (noise ? noise[(size_t)k * COOP_NS + i] : 0.0);
+    arg[0] = y; arg[1] = v; arg[2] = pm; arg[3] = pc; res[0] = w;
+    coop_ctrl(arg, res, coop_iw2, coop_w2, 0);
+    slot = *wpos;
+    memcpy(wbuf + 4 * slot, w, sizeof(w));           /* newest command */
+    *wpos = (slot + 1) % (delay + 1);
+    memcpy(w, wbuf + 4 * (*wpos), sizeof(w));        /* oldest one is applied */
+    for (j = 0; j < n_sub; ++j) {
+      arg[0] = s; arg[1] = w; arg[2] = v; arg[3] = pm; arg[4] = pc; arg[5] = pk; arg[6] = &h;
+      res[0] = sn; res[1] = g;
+      coop_plant_step(arg, res, coop_iw3, coop_w3, 0);
+      memcpy(s, sn, sizeof(s));
+      for (i = 0; i < COOP_NG; ++i) if (g[i] < gmin[i]) gmin[i] = g[i];
+      if (S_out) memcpy(S_out + (size_t)step * COOP_NS, s, sizeof(s));
+      if (G_out) memcpy(G_out + (size_t)step * COOP_NG, g, sizeof(g));
+      ++step;
+    }
+  }
+  memcpy(s_end, s, sizeof(s));
+  return step;
+}

@@ -1,0 +1,523 @@
+"""Rollouts of the closed loop: the Python API over the native layer.
+
+:class:`Rollout` integrates one plant from one state with a held reference
+(:mod:`coopctl.kernel`'s step, whole rollouts in one C call), optionally
+sampled with an actuator FIFO (:class:`DelayLine`); :class:`EnsembleRollout`
+and :class:`SampledEnsemble` run many scenario plants in one call (the
+robust governors); :class:`Linearizer` gives the compiled Jacobians;
+:func:`margins_batch` and :func:`rest_batch` evaluate many points at once.
+Without the compiled library every class runs the same CasADi functions on
+CasADi's virtual machine.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .closed_loop import N_PC, N_PM, N_REF, N_STATE, sampled_functions
+from .constraints import N_CONSTRAINTS, N_PK
+from .kernel import SUBSTEPS, linearization_function, plant_step_function, step_function
+from .native import library
+
+__all__ = ["Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble", "Linearizer",
+           "DelayLine", "ensemble_threads", "margins_batch", "rest_batch"]
+
+
+def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> np.ndarray:
+    """Constraint margins at the states ``S`` (n, 7) with the reference ``v`` held, shape (n, 8).
+
+    Compiled (one C call for all states); CasADi's VM without a compiler.
+    """
+    S = np.ascontiguousarray(S, dtype=float)
+    n = S.shape[0]
+    native = library()
+    if native is None:
+        from .constraints import margin_function
+
+        return np.asarray(margin_function().map(n)(S.T, v, pm, pc, pk)).T
+    G = np.empty((n, N_CONSTRAINTS))
+    vv, pmv, pcv, pkv = (np.ascontiguousarray(a, dtype=float) for a in (v, pm, pc, pk))
+    native.margins(n, _ptr(S), _ptr(vv), _ptr(pmv), _ptr(pcv), _ptr(pkv), _ptr(G))
+    return G
+
+
+def rest_batch(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray, pc: np.ndarray,
+               PK: np.ndarray) -> tuple[np.ndarray, ...]:
+    """:func:`coopctl.equilibria.rest_batch_function` at n points, compiled (CasADi's VM without a compiler).
+
+    Parameters
+    ----------
+    alphas, Z
+        Rest inclinations [rad] and integral states, shape (n,).
+    V
+        Applied references, shape (2, n).
+    PM, PK
+        Plant and constraint vectors per point, shapes (n, 15) and (n, 13).
+    pc
+        Controller vector, shape (14,).
+
+    Returns
+    -------
+    acc, dacc, dz, ratio, G
+        alpha_dd [rad/s^2], its derivatives by v_alpha and z, the thrust ratio (each (n,)) and the
+        margins, shape (n, 8).
+    """
+    n = alphas.size
+    native = library()
+    if native is None:
+        from .equilibria import rest_batch_function
+
+        out = rest_batch_function().map(n)(alphas, Z, V, PM.T, pc, PK.T)
+        acc, dacc, dz, ratio, g = (np.asarray(o) for o in out)
+        return acc.ravel(), dacc.ravel(), dz.ravel(), ratio.ravel(), g.T
+    a = np.ascontiguousarray(alphas, dtype=float)
+    z = np.ascontiguousarray(Z, dtype=float)
+    v = np.ascontiguousarray(np.asarray(V, dtype=float).T)
+    pm = np.ascontiguousarray(PM, dtype=float)
+    pk = np.ascontiguousarray(PK, dtype=float)
+    pcv = np.ascontiguousarray(pc, dtype=float)
+    acc, dacc, dz, ratio = (np.empty(n) for _ in range(4))
+    G = np.empty((n, N_CONSTRAINTS))
+    native.rest(n, _ptr(a), _ptr(z), _ptr(v), _ptr(pm), _ptr(pcv), _ptr(pk), _ptr(acc), _ptr(dacc), _ptr(dz),
+                _ptr(ratio), _ptr(G))
+    return acc, dacc, dz, ratio, G
+
+
+
+
+@dataclass
+class RolloutResult:
+    """Result of one rollout.
+
+    Attributes
+    ----------
+    steps
+        Steps taken (fewer than asked when stopped at a violation).
+    s_end
+        Last state, shape (7,).
+    min_margins
+        Running minimum of each margin over the start and every step, shape (8,).
+    states, margins
+        Per-step states (steps, 7) and margins (steps, 8) when recorded.
+    """
+
+    steps: int
+    s_end: np.ndarray
+    min_margins: np.ndarray
+    states: np.ndarray | None = None
+    margins: np.ndarray | None = None
+
+    @property
+    def admissible(self) -> bool:
+        """True when no margin went negative."""
+        return bool(np.all(self.min_margins >= 0.0))
+
+
+class DelayLine:
+    """FIFO of actuator commands for a delay of ``samples`` controller samples.
+
+    Parameters
+    ----------
+    samples
+        The delay in samples (0: the command is applied at once).
+    initial
+        The command assumed before the start, shape (4,) (u1, u2, u3, integral rate).
+    """
+
+    def __init__(self, samples: int, initial: np.ndarray) -> None:
+        self.samples = int(samples)
+        self.buffer = np.ascontiguousarray(np.tile(np.asarray(initial, float), self.samples + 1))
+        self.pos = 0
+
+    def push(self, w: np.ndarray) -> np.ndarray:
+        """Store the newest command; return the one applied now (the oldest)."""
+        self.buffer[4 * self.pos: 4 * self.pos + 4] = w
+        self.pos = (self.pos + 1) % (self.samples + 1)
+        return self.buffer[4 * self.pos: 4 * self.pos + 4].copy()
+
+
+def _ptr(a: np.ndarray) -> ctypes._Pointer:
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+class Rollout:
+    """A compiled closed-loop rollout for fixed parameter vectors.
+
+    Parameters
+    ----------
+    pm, pc, pk
+        Plant (15,), controller (14,) and constraint (13,) parameter vectors.
+    h
+        Integrator step [s].
+    """
+
+    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray, h: float) -> None:
+        self.pm = np.ascontiguousarray(pm, dtype=float)
+        self.pc = np.ascontiguousarray(pc, dtype=float)
+        self.pk = np.ascontiguousarray(pk, dtype=float)
+        if self.pm.shape != (N_PM,) or self.pc.shape != (N_PC,) or self.pk.shape != (N_PK,):
+            raise ValueError("parameter vectors have the wrong shapes")
+        if not h > 0:
+            raise ValueError(f"integrator step h = {h!r} s must be > 0")
+        self.h = float(h)
+        self._native = library()
+        self._step = step_function()
+        self._gmin = np.empty(N_CONSTRAINTS)
+        self._s_end = np.empty(N_STATE)
+
+    def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, record: bool = False,
+            stop_on_violation: bool = False) -> RolloutResult:
+        """Integrate ``n_steps`` steps from ``s0`` with the applied reference ``v`` held.
+
+        Parameters
+        ----------
+        s0
+            Initial state, shape (7,).
+        v
+            Applied reference (x_a [m], alpha_a [rad]), shape (2,).
+        n_steps
+            Number of steps of length ``h``.
+        record
+            Return the per-step states and margins.
+        stop_on_violation
+            Stop after the first step with a negative margin.
+        """
+        s0 = np.ascontiguousarray(s0, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        if s0.shape != (N_STATE,) or v.shape != (N_REF,):
+            raise ValueError(f"s0 must have shape (7,) and v shape (2,), got {s0.shape}, {v.shape}")
+        n_steps = int(n_steps)
+        if self._native is not None:
+            S = np.empty((n_steps, N_STATE)) if record else None
+            G = np.empty((n_steps, N_CONSTRAINTS)) if record else None
+            null = ctypes.POINTER(ctypes.c_double)()
+            k = self._native.fn(_ptr(s0), _ptr(v), _ptr(self.pm), _ptr(self.pc), _ptr(self.pk),
+                                self.h, n_steps, _ptr(S) if record else null,
+                                _ptr(G) if record else null, _ptr(self._gmin), _ptr(self._s_end),
+                                int(stop_on_violation))
+            if record:
+                S, G = S[:k], G[:k]
+            return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
+        return self._run_vm(s0, v, n_steps, record, stop_on_violation)
+
+    def run_sampled(self, s0: np.ndarray, v: np.ndarray, n_samples: int, n_sub: int, delay: DelayLine,
+                    noise: np.ndarray | None = None) -> RolloutResult:
+        """Sampled-data controller: ``n_samples`` samples of ``n_sub`` plant steps each, states recorded.
+
+        Parameters
+        ----------
+        s0, v
+            Initial state (7,) and applied reference (2,).
+        n_samples, n_sub
+            Controller samples, and plant steps of length ``h`` per sample.
+        delay
+            The actuator FIFO (:class:`DelayLine`), carried across calls.
+        noise
+            Measurement noise added to the controller's reading, shape (n_samples, 7), or ``None``.
+        """
+        s0 = np.ascontiguousarray(s0, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        n = n_samples * n_sub
+        S = np.empty((n, N_STATE))
+        G = np.empty((n, N_CONSTRAINTS))
+        if noise is not None:
+            noise = np.ascontiguousarray(noise, dtype=float)
+            if noise.shape != (n_samples, N_STATE):
+                raise ValueError(f"noise must have shape ({n_samples}, 7)")
+        if self._native is None:
+            return self._run_sampled_vm(s0, v, n_samples, n_sub, delay, noise, S, G)
+        null = ctypes.POINTER(ctypes.c_double)()
+        pos = ctypes.c_int(delay.pos)
+        k = self._native.sampled(_ptr(s0), _ptr(v), _ptr(self.pm), _ptr(self.pc), _ptr(self.pk), self.h, n_sub,
+                                 n_samples, _ptr(noise) if noise is not None else null, delay.samples,
+                                 _ptr(delay.buffer), ctypes.byref(pos), _ptr(S), _ptr(G), _ptr(self._gmin),
+                                 _ptr(self._s_end))
+        delay.pos = pos.value
+        return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
+
+    def _run_sampled_vm(self, s, v, n_samples, n_sub, delay, noise, S, G) -> RolloutResult:
+        ctrl, _ = sampled_functions()
+        pstep = plant_step_function()
+        step = 0
+        for k in range(n_samples):
+            y = s if noise is None else s + noise[k]
+            w = np.asarray(ctrl(y, v, self.pm, self.pc)).ravel()
+            w = delay.push(w)
+            for _ in range(n_sub):
+                s_next, g = pstep(s, w, v, self.pm, self.pc, self.pk, self.h)
+                s = np.asarray(s_next).ravel()
+                S[step], G[step] = s, np.asarray(g).ravel()
+                step += 1
+        return RolloutResult(step, s.copy(), G.min(axis=0), S, G)
+
+    def _run_vm(self, s0: np.ndarray, v: np.ndarray, n_steps: int, record: bool,
+                stop_on_violation: bool) -> RolloutResult:
+        s = s0
+        gmin = np.full(N_CONSTRAINTS, 1e300)
+        S, G = [], []
+        done = 0
+        for _ in range(n_steps):
+            done += 1
+            s_next, g, switched, g0 = self._step(s, v, self.pm, self.pc, self.pk, self.h)
+            if done == 1:
+                gmin = np.minimum(gmin, np.asarray(g0).ravel())
+            if float(switched):
+                s_next = s
+                for _ in range(SUBSTEPS):
+                    s_next, g, _, _ = self._step(s_next, v, self.pm, self.pc, self.pk, self.h / SUBSTEPS)
+            s = np.asarray(s_next).ravel()
+            g = np.asarray(g).ravel()
+            gmin = np.minimum(gmin, g)
+            if record:
+                S.append(s)
+                G.append(g)
+            if stop_on_violation and np.any(g < 0):
+                break
+        return RolloutResult(done, s.copy(), gmin,
+                             np.array(S).reshape(-1, N_STATE) if record else None,
+                             np.array(G).reshape(-1, N_CONSTRAINTS) if record else None)
+
+
+def ensemble_threads() -> int:
+    """Threads an ensemble call may use: ``$COOPCTL_THREADS`` (1 to 8), default 1.
+
+    One thread by default because the sweeps already run one process per core;
+    a single interactive run on 2 cores gains almost 2x from ``COOPCTL_THREADS=2``.
+
+    Raises
+    ------
+    ValueError
+        If the variable is set to anything but a whole number from 1 to 8.
+    """
+    raw = os.environ.get("COOPCTL_THREADS", "").strip()
+    if not raw:
+        return 1
+    if not raw.isdigit() or not 1 <= int(raw) <= 8:
+        raise ValueError(f"COOPCTL_THREADS = {raw!r}: allowed a whole number from 1 to 8")
+    return int(raw)
+
+
+@dataclass
+class EnsembleResult:
+    """Result of one ensemble rollout (every scenario from the same reference).
+
+    Attributes
+    ----------
+    admissible
+        True when every scenario kept every margin >= 0 over the horizon.
+    violator
+        Index of the scenario that violated first (the call stopped there), or -1.
+    ran
+        Which scenarios were rolled out, shape (N,) bool (those after the violator in the
+        order tried were not).
+    steps
+        Steps taken by each scenario, shape (N,) (0 if not run).
+    min_margins_per_scenario
+        Running margin minimum of each run scenario, shape (N, 8) (``inf`` rows if not run).
+    s_end
+        Last state of each scenario, shape (N, 7).
+    """
+
+    admissible: bool
+    violator: int
+    ran: np.ndarray
+    steps: np.ndarray
+    min_margins_per_scenario: np.ndarray
+    s_end: np.ndarray
+
+    @property
+    def min_margins(self) -> np.ndarray:
+        """Smallest margin over the scenarios run, shape (8,)."""
+        return self.min_margins_per_scenario[self.ran].min(axis=0)
+
+    @property
+    def total_steps(self) -> int:
+        """Integrator steps over all scenarios (the cost of the call)."""
+        return int(self.steps.sum())
+
+
+class EnsembleRollout:
+    """N scenario rollouts from one state and reference in one compiled call.
+
+    Each scenario has its own plant vector and constraint vector (the
+    constraint bounds depend on the plant: alpha_max and T_max L); the
+    controller vector is shared (the controller's belief does not change with
+    the plant).  The scenarios run one after the other and the call stops at
+    the first violation; the last scenario that violated is tried first on the
+    next call (move to front), so a rejected candidate usually costs one
+    scenario's rollout up to its violation.
+
+    Parameters
+    ----------
+    PM
+        Plant parameter vectors, shape (N, 15).
+    pc
+        Controller parameter vector, shape (14,).
+    PK
+        Constraint vectors, shape (N, 13).
+    h
+        Integrator step [s].
+    """
+
+    def __init__(self, PM: np.ndarray, pc: np.ndarray, PK: np.ndarray, h: float) -> None:
+        self.PM = np.ascontiguousarray(np.atleast_2d(PM), dtype=float)
+        self.PK = np.ascontiguousarray(np.atleast_2d(PK), dtype=float)
+        self.pc = np.ascontiguousarray(pc, dtype=float)
+        n = self.PM.shape[0]
+        if self.PM.shape != (n, N_PM) or self.PK.shape != (n, N_PK) or self.pc.shape != (N_PC,) or n < 1:
+            raise ValueError("ensemble parameter arrays have the wrong shapes")
+        if not h > 0:
+            raise ValueError(f"integrator step h = {h!r} s must be > 0")
+        self.n = n
+        self.h = float(h)
+        self._native = library()
+        self.threads = ensemble_threads()
+        """Threads over the scenarios (``COOPCTL_THREADS``, default 1; sweeps run processes instead)."""
+        self.order = np.arange(n, dtype=np.intc)
+        self._steps = np.zeros(n, dtype=np.intc)
+        self._gmin = np.empty((n, N_CONSTRAINTS))
+        self._s_end = np.empty((n, N_STATE))
+        self._S0 = np.empty((n, N_STATE))
+        self._fixed = [_ptr(self.PM), _ptr(self.pc), _ptr(self.PK)]
+        self._rollouts = None if self._native is not None else [
+            Rollout(self.PM[j], self.pc, self.PK[j], h) for j in range(n)]
+
+    def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, stop_on_violation: bool = True) -> EnsembleResult:
+        """Roll every scenario out ``n_steps`` steps from ``s0`` with ``v`` held.
+
+        Parameters
+        ----------
+        s0
+            Initial state, shape (7,) (shared), or one per scenario, shape (N, 7).
+        v
+            Applied reference (x_a [m], alpha_a [rad]), shape (2,).
+        n_steps
+            Steps of length ``h``.
+        stop_on_violation
+            Stop the whole call at the first violation in any scenario.
+        """
+        s0 = np.asarray(s0, dtype=float)
+        if s0.shape == (N_STATE,):
+            self._S0[:] = s0
+        elif s0.shape == (self.n, N_STATE):
+            self._S0[:] = s0
+        else:
+            raise ValueError(f"s0 must have shape (7,) or ({self.n}, 7), got {s0.shape}")
+        v = np.ascontiguousarray(v, dtype=float)
+        if v.shape != (N_REF,):
+            raise ValueError(f"v must have shape (2,), got {v.shape}")
+        if int(n_steps) < 1:
+            raise ValueError(f"n_steps = {n_steps!r} must be >= 1")
+        self._gmin.fill(np.inf)
+        self._steps.fill(0)
+        if self._native is not None:
+            ip = ctypes.POINTER(ctypes.c_int)
+            bad = self._native.ensemble_mt(_ptr(self._S0), _ptr(v), self._fixed[0], self._fixed[1], self._fixed[2],
+                                           self.order.ctypes.data_as(ip), self.n, self.h, int(n_steps),
+                                           _ptr(self._gmin), self._steps.ctypes.data_as(ip), _ptr(self._s_end),
+                                           int(stop_on_violation), self.threads)
+        else:
+            bad = -1
+            for j in self.order:
+                res = self._rollouts[j].run(self._S0[j], v, n_steps, stop_on_violation=stop_on_violation)
+                self._gmin[j], self._steps[j], self._s_end[j] = res.min_margins, res.steps, res.s_end
+                if stop_on_violation and not res.admissible:
+                    bad = int(j)
+                    break
+        return self._finish(bad)
+
+    def _finish(self, bad: int) -> EnsembleResult:
+        ran = self._steps > 0
+        if bad >= 0:
+            # move to front: the scenario that violated is the likeliest to violate next time
+            pos = int(np.flatnonzero(self.order == bad)[0])
+            self.order[1:pos + 1] = self.order[:pos].copy()
+            self.order[0] = bad
+        return EnsembleResult(admissible=bool(bad < 0 and np.all(self._gmin[ran] >= 0.0)), violator=int(bad),
+                              ran=ran.copy(), steps=self._steps.astype(int), min_margins_per_scenario=self._gmin.copy(),
+                              s_end=self._s_end.copy())
+
+
+class SampledEnsemble:
+    """Sampled, delayed prediction over the scenarios (``[governor] predict_sampled``), one C call.
+
+    Every scenario starts from the same state and a copy of the actuator
+    FIFO's current contents, runs the sampled controller (zero-order hold,
+    ``delay`` samples of delay) for ``n_samples`` samples of ``n_sub`` plant
+    steps of ``h``, then the continuous closed loop for ``n_cont`` steps of
+    ``h_cont`` (the hybrid horizon, see :class:`coopctl.config.GovernorConfig`).
+
+    Parameters
+    ----------
+    ensemble
+        The continuous ensemble (parameter arrays and the scenario order are shared).
+    h, n_sub, n_samples
+        Plant step [s], plant steps per sample and sampled samples.
+    h_cont, n_cont
+        Continuous step [s] and steps after the sampled part.
+    """
+
+    def __init__(self, ensemble: EnsembleRollout, h: float, n_sub: int, n_samples: int, h_cont: float,
+                 n_cont: int) -> None:
+        self.e = ensemble
+        self.h, self.n_sub, self.n_samples = float(h), int(n_sub), int(n_samples)
+        self.h_cont, self.n_cont = float(h_cont), int(n_cont)
+
+    def run(self, s0: np.ndarray, v: np.ndarray, delay: DelayLine, stop_on_violation: bool = True) -> EnsembleResult:
+        """Every scenario's sampled prediction from ``s0`` with ``v`` held and the FIFO ``delay`` (not modified)."""
+        e = self.e
+        e._S0[:] = np.asarray(s0, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        e._gmin.fill(np.inf)
+        e._steps.fill(0)
+        if e._native is None:
+            raise RuntimeError("sampled prediction needs the compiled backend (a C compiler)")
+        ip = ctypes.POINTER(ctypes.c_int)
+        buf = np.ascontiguousarray(delay.buffer, dtype=float)
+        bad = e._native.ensemble_sampled(_ptr(e._S0), _ptr(v), e._fixed[0], e._fixed[1], e._fixed[2],
+                                         e.order.ctypes.data_as(ip), e.n, self.h, self.n_sub, self.n_samples,
+                                         _ptr(buf), int(delay.pos), int(delay.samples), self.h_cont, self.n_cont,
+                                         _ptr(e._gmin), e._steps.ctypes.data_as(ip), _ptr(e._s_end),
+                                         int(stop_on_violation))
+        if bad == -2:
+            raise ValueError(f"actuator delay of {delay.samples} samples exceeds the sampled prediction's limit of 256")
+        return e._finish(bad)
+
+
+class Linearizer:
+    """Dense closed-loop and margin Jacobians at any (s, v), compiled (see :func:`linearization_function`).
+
+    Parameters
+    ----------
+    pm, pc, pk
+        Plant (15,), controller (14,) and constraint (13,) parameter vectors.
+    """
+
+    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> None:
+        self.pm = np.ascontiguousarray(pm, dtype=float)
+        self.pc = np.ascontiguousarray(pc, dtype=float)
+        self.pk = np.ascontiguousarray(pk, dtype=float)
+        self._native = library()
+        self._fun = linearization_function()
+        # casadi's dense outputs are column-major: Fortran-ordered buffers read them as is
+        self._bufs = [np.empty((N_STATE, N_STATE), order="F"), np.empty((N_STATE, N_REF), order="F"),
+                      np.empty(N_STATE), np.empty(N_CONSTRAINTS), np.empty((N_CONSTRAINTS, N_STATE), order="F"),
+                      np.empty((N_CONSTRAINTS, N_REF), order="F")]
+        # pointers of the fixed arrays, made once (ctypes conversions cost about 1 us each)
+        self._fixed = [_ptr(self.pm), _ptr(self.pc), _ptr(self.pk)]
+        self._outs = [_ptr(b) for b in self._bufs]
+
+    def __call__(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(A, B, f, g, Gs, Gv)`` at (s, v); copies, shapes (7,7), (7,2), (7,), (8,), (8,7), (8,2)."""
+        s = np.ascontiguousarray(s, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        if self._native is None:
+            return tuple(np.asarray(o).reshape(b.shape) if b.ndim > 1 else np.asarray(o).ravel()
+                         for o, b in zip(self._fun(s, v, self.pm, self.pc, self.pk), self._bufs, strict=True))
+        self._native.linearize(_ptr(s), _ptr(v), *self._fixed, *self._outs)
+        return tuple(b.copy() for b in self._bufs)
+

@@ -1,0 +1,64 @@
+"""The compiled rollout against CasADi's virtual machine (the fallback without a C compiler).
+
+Both run the same CasADi functions of :mod:`coopctl.kernel`; the C driver and
+the Python fallback loop over them separately, so these tests pin the loops:
+continuous, sampled (zero-order hold) and delayed rollouts must agree to
+1e-10 in every recorded state and margin.
+"""
+
+import numpy as np
+import pytest
+
+from coopctl.config import load_experiment
+from coopctl.constraints import ConstraintSet
+from coopctl.control_laws import controller_vector
+from coopctl.rollout import DelayLine, Rollout
+
+
+def _rollout(paper_dir, name, h):
+    exp = load_experiment(paper_dir / name)
+    cset = ConstraintSet.build(exp.constraints, exp.model)
+    pc = controller_vector(exp.controller, exp.model)
+    r = Rollout(exp.model.vector(), pc, cset.vector(), h)
+    if r._native is None:
+        pytest.skip("no C compiler: nothing to compare the fallback against")
+    return exp, r
+
+
+def _vm(r: Rollout) -> Rollout:
+    vm = Rollout(r.pm, r.pc, r.pk, r.h)
+    vm._native = None
+    return vm
+
+
+@pytest.mark.parametrize("case", ["feedforward.toml", "rg.toml", "no_rg.toml"])
+def test_continuous_rollout_compiled_equals_fallback(paper_dir, case):
+    # no_rg.toml reaches the ground: the substep and contact branches run too
+    exp, r = _rollout(paper_dir, case, 0.01)
+    s0, v = exp.initial.vector(), exp.reference.vector()
+    fast = r.run(s0, v, 700, record=True)
+    slow = _vm(r).run(s0, v, 700, record=True)
+    assert fast.steps == slow.steps == 700
+    np.testing.assert_allclose(fast.states, slow.states, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(fast.margins, slow.margins, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(fast.min_margins, slow.min_margins, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3])
+@pytest.mark.parametrize("noisy", [False, True])
+def test_sampled_delayed_rollout_compiled_equals_fallback(paper_dir, delay, noisy):
+    exp, r = _rollout(paper_dir, "feedforward.toml", 0.00025)
+    s0, v = exp.initial.vector(), exp.reference.vector()
+    n_samples, n_sub = 400, 2
+    noise = np.random.default_rng(3).normal(0.0, 1e-3, (n_samples, 7)) if noisy else None
+    w0 = np.array([0.5, 0.0, 0.0, 0.0])
+    fast_line, slow_line = DelayLine(delay, w0), DelayLine(delay, w0)
+    fast = r.run_sampled(s0, v, n_samples, n_sub, fast_line, noise)
+    slow = _vm(r).run_sampled(s0, v, n_samples, n_sub, slow_line, noise)
+    assert fast.steps == slow.steps == n_samples * n_sub
+    np.testing.assert_allclose(fast.states, slow.states, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(fast.margins, slow.margins, rtol=1e-10, atol=1e-10)
+    # the FIFO is carried across calls identically (head and contents)
+    assert fast_line.pos == slow_line.pos
+    np.testing.assert_allclose(fast_line.buffer, slow_line.buffer, rtol=1e-10, atol=1e-10)
+
