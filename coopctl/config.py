@@ -125,6 +125,9 @@ class GovernorConfig:
     sampled_horizon: float = param(1.0, "with predict_sampled: the sampled part of each prediction, the rest "
                                         "of the horizon continuous; 0 = the whole horizon sampled", unit="s",
                                    ge=0)
+    early_termination: bool = param(True, "stop a prediction of an admissibility check once the rest of it is "
+                                          "certified admissible (the equilibrium's Lyapunov ellipsoid; loops "
+                                          "without integral action); the verdicts are the full horizon's")
     plugin_path: tuple = param((), "folders searched for a 'module:Class' kind's module before the installed "
                                    "import path (relative: to the experiment file's folder); the current "
                                    "directory is never searched unless listed here")

@@ -27,7 +27,8 @@ from .closed_loop import N_STATE, sampled_functions, symbols
 from .constraints import N_PK, margins_expr
 from .model import IA, IAD, IB, IBD
 
-__all__ = ["SUBSTEPS", "step_function", "plant_step_function", "linearization_function",
+__all__ = ["SUBSTEPS", "step_function", "fsal_step_function", "first_stage_function", "plant_step_function",
+           "linearization_function",
            "margins_named_function", "native_functions"]
 
 
@@ -60,26 +61,20 @@ def _phi(x: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
 
 
 @functools.lru_cache(maxsize=1)
-def step_function() -> ca.Function:
-    """One ETD2RK step: ``(s, v, pm, pc, pk, h) -> (s_next[7], margins[8], switched, margins_start[8])``.
-
-    ``switched`` is 1 when the torque saturation regime at the end of the step
-    differs from the one the step assumed, or when the rod reached the ground
-    in the step; the driver then redoes that step in :data:`SUBSTEPS`
-    substeps, so the event is located to h / SUBSTEPS.
-    """
+def _scheme() -> tuple:
+    """The pieces of a step: symbols, ``h``, ``pk``, the regime, the modal right-hand side, the margins."""
     y = symbols()
     h = ca.SX.sym("h")
     pk = ca.SX.sym("pk", N_PK)
-    # the torque saturation regime is decided once per step, at its start, so
-    # that both stages share one linear part (a regime change between stages
-    # would put the stiff term on the explicit side)
     regime = ca.Function("regime", [y.s, y.v, y.pm, y.pc], [y.u2_regime])
     f = ca.Function("f", [y.s, y.v, y.pm, y.pc, y.mode], [y.rhs_modal, y.fast_rate_modal])
+    gfun = ca.Function("g", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])
+    return y, h, pk, regime, f, gfun
 
-    s0 = ca.SX.sym("s0", N_STATE)
-    mode = regime(s0, y.v, y.pm, y.pc)
-    f0, lam = f(s0, y.v, y.pm, y.pc, mode)
+
+def _advance(s0: ca.SX, mode: ca.SX, f0: ca.SX, lam: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """ETD2RK from s0 in the regime ``mode`` with ``f0, lam = f(s0, mode)``: (s1, margins, switched, regime(s1))."""
+    y, h, pk, regime, f, gfun = _scheme()
     phi1, phi2, phi3 = _phi(lam * h)
     n0 = f0[IBD] + lam * s0[IBD]
 
@@ -99,21 +94,72 @@ def step_function() -> ca.Function:
     s1[IB] = a[IB] + h**2 * phi3 * (n1 - n0)
     s1 = _project(s1)
 
-    margins = margins_expr(y.s, y.signals, y.pm, pk)
-    gfun = ca.Function("g", [y.s, y.v, y.pm, y.pc, pk], [margins])
     g = gfun(s1, y.v, y.pm, y.pc, pk)
-    # margins at the start: a new reference can make signals such as f_t jump
-    g0 = gfun(s0, y.v, y.pm, y.pc, pk)
     # redo in substeps where the torque regime changes or the rod hits the
     # ground inside the step, so both events are located to h / SUBSTEPS
     reach = ca.fmax(a_alpha, s1[IA])
     dip = ca.fmin(a_alpha, s1[IA])
     hit = ca.logic_or(ca.logic_and(s0[IA] < math.pi, reach >= math.pi),
                       ca.logic_and(s0[IA] > 0.0, dip <= 0.0))
-    switched = ca.logic_or(regime(s1, y.v, y.pm, y.pc) != mode, hit)
+    mode1 = regime(s1, y.v, y.pm, y.pc)
+    switched = ca.logic_or(mode1 != mode, hit)
+    return s1, g, switched, mode1
+
+
+@functools.lru_cache(maxsize=1)
+def step_function() -> ca.Function:
+    """One ETD2RK step: ``(s, v, pm, pc, pk, h) -> (s_next[7], margins[8], switched, margins_start[8])``.
+
+    ``switched`` is 1 when the torque saturation regime at the end of the step
+    differs from the one the step assumed, or when the rod reached the ground
+    in the step; the driver then redoes that step in :data:`SUBSTEPS`
+    substeps, so the event is located to h / SUBSTEPS.
+    """
+    y, h, pk, regime, f, gfun = _scheme()
+    # the torque saturation regime is decided once per step, at its start, so
+    # that both stages share one linear part (a regime change between stages
+    # would put the stiff term on the explicit side)
+    s0 = ca.SX.sym("s0", N_STATE)
+    mode = regime(s0, y.v, y.pm, y.pc)
+    f0, lam = f(s0, y.v, y.pm, y.pc, mode)
+    s1, g, switched, _ = _advance(s0, mode, f0, lam)
+    # margins at the start: a new reference can make signals such as f_t jump
+    g0 = gfun(s0, y.v, y.pm, y.pc, pk)
     s1, g, switched, g0 = ca.cse([s1, g, switched, g0])
     return ca.Function("coop_step", [s0, y.v, y.pm, y.pc, pk, h], [s1, g, switched, g0],
                        ["s", "v", "pm", "pc", "pk", "h"], ["s_next", "margins", "switched", "margins_start"])
+
+
+@functools.lru_cache(maxsize=1)
+def fsal_step_function() -> ca.Function:
+    """:func:`step_function` with its first stage passed in and the next step's handed out ("first same as last").
+
+    ``(s, v, pm, pc, pk, h, f0[7], lam, mode) -> (s_next[7], margins[8], switched, f_next[7], lam_next,
+    mode_next)``, where ``f0, lam, mode`` are the regime at ``s`` and the right-hand side and stiff
+    rate in it (:func:`first_stage_function`), and the outputs are the same at ``s_next``.  The
+    regime and the right-hand side at the end of a step are those the next step starts with, and
+    share the controller's signals (the trigonometry) with the margins there: a step costs two
+    evaluations of the closed loop instead of three.  The numbers are :func:`step_function`'s,
+    bit for bit: the same expressions of the same inputs.
+    """
+    y, h, pk, regime, f, gfun = _scheme()
+    s0 = ca.SX.sym("s0", N_STATE)
+    f0 = ca.SX.sym("f0", N_STATE)
+    lam = ca.SX.sym("lam")
+    mode = ca.SX.sym("mode")
+    s1, g, switched, mode1 = _advance(s0, mode, f0, lam)
+    f1, lam1 = f(s1, y.v, y.pm, y.pc, mode1)
+    outs = ca.cse([s1, g, switched, f1, lam1, mode1])
+    return ca.Function("coop_fsal", [s0, y.v, y.pm, y.pc, pk, h, f0, lam, mode], outs)
+
+
+@functools.lru_cache(maxsize=1)
+def first_stage_function() -> ca.Function:
+    """``(s, v, pm, pc) -> (f[7], lam, mode)``: the regime at ``s``, and the right-hand side and stiff rate in it."""
+    y, _, _, regime, f, _ = _scheme()
+    mode = regime(y.s, y.v, y.pm, y.pc)
+    f0, lam = f(y.s, y.v, y.pm, y.pc, mode)
+    return ca.Function("coop_first", [y.s, y.v, y.pm, y.pc], ca.cse([f0, lam, mode]))
 
 
 @functools.lru_cache(maxsize=1)
@@ -179,4 +225,4 @@ def native_functions() -> tuple[ca.Function, ...]:
 
     ctrl, _ = sampled_functions()
     return (step_function(), ctrl, plant_step_function(), linearization_function(), rest_batch_function(),
-            margins_named_function())
+            margins_named_function(), fsal_step_function(), first_stage_function())

@@ -140,8 +140,9 @@ class DelayLine:
         return self.buffer[4 * self.pos: 4 * self.pos + 4].copy()
 
 
-def _ptr(a: np.ndarray) -> ctypes._Pointer:
-    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+def _ptr(a: np.ndarray) -> int:
+    """The address of a contiguous array's data, as the native layer's ``c_void_p`` arguments take it."""
+    return a.ctypes.data
 
 
 class Rollout:
@@ -168,9 +169,15 @@ class Rollout:
         self._step = step_function()
         self._gmin = np.empty(N_CONSTRAINTS)
         self._s_end = np.empty(N_STATE)
+        # the inputs are copied into buffers whose addresses are taken once: a numpy array's
+        # ``ctypes`` attribute costs about a microsecond, the rollout of a rejected candidate ~100
+        self._s0 = np.empty(N_STATE)
+        self._v = np.empty(N_REF)
+        self._addr = tuple(_ptr(a) for a in (self._s0, self._v, self.pm, self.pc, self.pk))
+        self._out = (_ptr(self._gmin), _ptr(self._s_end))
 
     def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, record: bool = False,
-            stop_on_violation: bool = False) -> RolloutResult:
+            stop_on_violation: bool = False, certify: bool = False) -> RolloutResult:
         """Integrate ``n_steps`` steps from ``s0`` with the applied reference ``v`` held.
 
         Parameters
@@ -185,6 +192,11 @@ class Rollout:
             Return the per-step states and margins.
         stop_on_violation
             Stop after the first step with a negative margin.
+        certify
+            Stop once the rest of the rollout is certified admissible (the equilibrium's Lyapunov
+            ellipsoid, see ``native/driver.c``; compiled backend, no ``record``, loops without
+            integral action).  The verdict is the full rollout's; ``steps`` and ``min_margins`` then
+            cover the steps run only.
         """
         s0 = np.ascontiguousarray(s0, dtype=float)
         v = np.ascontiguousarray(v, dtype=float)
@@ -194,11 +206,11 @@ class Rollout:
         if self._native is not None:
             S = np.empty((n_steps, N_STATE)) if record else None
             G = np.empty((n_steps, N_CONSTRAINTS)) if record else None
-            null = ctypes.POINTER(ctypes.c_double)()
-            k = self._native.fn(_ptr(s0), _ptr(v), _ptr(self.pm), _ptr(self.pc), _ptr(self.pk),
-                                self.h, n_steps, _ptr(S) if record else null,
-                                _ptr(G) if record else null, _ptr(self._gmin), _ptr(self._s_end),
-                                int(stop_on_violation))
+            self._s0[:] = s0
+            self._v[:] = v
+            k = self._native.fn(*self._addr, self.h, n_steps, _ptr(S) if record else None,
+                                _ptr(G) if record else None, *self._out,
+                                int(stop_on_violation) | (2 if certify else 0))
             if record:
                 S, G = S[:k], G[:k]
             return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
@@ -230,7 +242,7 @@ class Rollout:
                 raise ValueError(f"noise must have shape ({n_samples}, 7)")
         if self._native is None:
             return self._run_sampled_vm(s0, v, n_samples, n_sub, delay, noise, S, G)
-        null = ctypes.POINTER(ctypes.c_double)()
+        null = None
         pos = ctypes.c_int(delay.pos)
         k = self._native.sampled(_ptr(s0), _ptr(v), _ptr(self.pm), _ptr(self.pc), _ptr(self.pk), self.h, n_sub,
                                  n_samples, _ptr(noise) if noise is not None else null, delay.samples,
@@ -382,11 +394,16 @@ class EnsembleRollout:
         self._gmin = np.empty((n, N_CONSTRAINTS))
         self._s_end = np.empty((n, N_STATE))
         self._S0 = np.empty((n, N_STATE))
+        self._v = np.empty(N_REF)
         self._fixed = [_ptr(self.PM), _ptr(self.pc), _ptr(self.PK)]
+        # addresses taken once (see Rollout): S0, v, PM, pc, PK, order / GMIN, steps, S_END
+        self._addr = (_ptr(self._S0), _ptr(self._v), *self._fixed, _ptr(self.order))
+        self._out = (_ptr(self._gmin), _ptr(self._steps), _ptr(self._s_end))
         self._rollouts = None if self._native is not None else [
             Rollout(self.PM[j], self.pc, self.PK[j], h) for j in range(n)]
 
-    def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, stop_on_violation: bool = True) -> EnsembleResult:
+    def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, stop_on_violation: bool = True,
+            certify: bool = False) -> EnsembleResult:
         """Roll every scenario out ``n_steps`` steps from ``s0`` with ``v`` held.
 
         Parameters
@@ -399,6 +416,8 @@ class EnsembleRollout:
             Steps of length ``h``.
         stop_on_violation
             Stop the whole call at the first violation in any scenario.
+        certify
+            Stop each scenario once the rest of its rollout is certified admissible (see :meth:`Rollout.run`).
         """
         s0 = np.asarray(s0, dtype=float)
         if s0.shape == (N_STATE,):
@@ -415,11 +434,9 @@ class EnsembleRollout:
         self._gmin.fill(np.inf)
         self._steps.fill(0)
         if self._native is not None:
-            ip = ctypes.POINTER(ctypes.c_int)
-            bad = self._native.ensemble_mt(_ptr(self._S0), _ptr(v), self._fixed[0], self._fixed[1], self._fixed[2],
-                                           self.order.ctypes.data_as(ip), self.n, self.h, int(n_steps),
-                                           _ptr(self._gmin), self._steps.ctypes.data_as(ip), _ptr(self._s_end),
-                                           int(stop_on_violation), self.threads)
+            self._v[:] = v
+            bad = self._native.ensemble_mt(*self._addr, self.n, self.h, int(n_steps), *self._out,
+                                           int(stop_on_violation) | (2 if certify else 0), self.threads)
         else:
             bad = -1
             for j in self.order:
@@ -476,12 +493,11 @@ class SampledEnsemble:
         e._steps.fill(0)
         if e._native is None:
             raise RuntimeError("sampled prediction needs the compiled backend (a C compiler)")
-        ip = ctypes.POINTER(ctypes.c_int)
         buf = np.ascontiguousarray(delay.buffer, dtype=float)
         bad = e._native.ensemble_sampled(_ptr(e._S0), _ptr(v), e._fixed[0], e._fixed[1], e._fixed[2],
-                                         e.order.ctypes.data_as(ip), e.n, self.h, self.n_sub, self.n_samples,
+                                         e.order.ctypes.data, e.n, self.h, self.n_sub, self.n_samples,
                                          _ptr(buf), int(delay.pos), int(delay.samples), self.h_cont, self.n_cont,
-                                         _ptr(e._gmin), e._steps.ctypes.data_as(ip), _ptr(e._s_end),
+                                         _ptr(e._gmin), e._steps.ctypes.data, _ptr(e._s_end),
                                          int(stop_on_violation))
         if bad == -2:
             raise ValueError(f"actuator delay of {delay.samples} samples exceeds the sampled prediction's limit of 256")

@@ -198,7 +198,8 @@ def build_context(exp: Experiment):
     cset = dataclasses.replace(cset, steady_alpha=(lo + inset, hi - inset))
     ctx = GovernorContext(model=pred, controller=exp.controller, controller_estimate=estimate,
                           constraints=cset, period=gov.period, horizon=gov.horizon,
-                          prediction_step=gov.prediction_step, scenarios=scenarios)
+                          prediction_step=gov.prediction_step, scenarios=scenarios,
+                          early_termination=gov.early_termination)
     if gov.predict_sampled:
         dist = exp.disturbances
         ctx.use_sampled_prediction(dist.controller_sample_time,

@@ -136,11 +136,14 @@ class GovernorContext:
         constraint sets (same tightening as ``constraints``).  When given,
         :meth:`admissible` and :meth:`predict_robust` check every scenario in one
         compiled call (:class:`coopctl.rollout.EnsembleRollout`).
+    early_termination
+        Let :meth:`admissible` stop predictions once certified admissible (see ``native/driver.c``).
     """
 
     def __init__(self, model: ModelParams, controller: ControllerParams, controller_estimate: ModelParams,
                  constraints: ConstraintSet, period: float, horizon: float, prediction_step: float,
-                 scenarios: tuple[tuple[ModelParams, ConstraintSet], ...] = ()) -> None:
+                 scenarios: tuple[tuple[ModelParams, ConstraintSet], ...] = (),
+                 early_termination: bool = True) -> None:
         self.model = model
         self.controller = controller
         self.controller_estimate = controller_estimate
@@ -163,6 +166,10 @@ class GovernorContext:
         """The actuator FIFO of the sampled controller, set by the simulator before each update."""
         self._linearizer: Linearizer | None = None
         self._margin_jacobian: Any = None
+        self.early_termination = bool(early_termination) and controller.k_i == 0
+        """Whether :meth:`admissible` stops a prediction once the rest of it is certified admissible:
+        the ``[governor] early_termination`` key, for loops without integral action (the certificate
+        leaves the integral state out)."""
 
     def use_sampled_prediction(self, sample_time: float, delay_samples: int, sampled_horizon: float) -> None:
         """Predict the controller as sampled at ``sample_time`` [s] with ``delay_samples`` of delay.
@@ -197,21 +204,32 @@ class GovernorContext:
                                 record=record, stop_on_violation=stop_on_violation)
 
     def predict_robust(self, s: np.ndarray, v: np.ndarray, stop_on_violation: bool = True,
-                       steps: int | None = None) -> EnsembleResult | RolloutResult:
-        """Every scenario's prediction (robust), else the nominal one; both have ``admissible`` and ``min_margins``."""
+                       steps: int | None = None, certify: bool = False) -> EnsembleResult | RolloutResult:
+        """Every scenario's prediction (robust), else the nominal one; both have ``admissible`` and ``min_margins``.
+
+        ``certify`` lets each prediction stop once its rest is certified admissible
+        (:attr:`early_termination`): the verdict stays the full horizon's, the margins and steps
+        then cover the part run.
+        """
+        certify = certify and self.early_termination
         if self.sampled is not None and self.delay_line is not None and steps in (None, self.horizon_steps):
             res = self.sampled.run(s, v, self.delay_line, stop_on_violation)
             self.scenario_steps += res.total_steps
             return res
         if self.ensemble is None or (self.sampled is not None and len(self.scenarios) == 0):
-            return self.predict(s, v, stop_on_violation=stop_on_violation, steps=steps)
-        res = self.ensemble.run(s, v, self.horizon_steps if steps is None else steps, stop_on_violation)
+            n = self.horizon_steps if steps is None else steps
+            return self.rollout.run(s, v, n, stop_on_violation=stop_on_violation, certify=certify)
+        res = self.ensemble.run(s, v, self.horizon_steps if steps is None else steps, stop_on_violation,
+                                certify=certify)
         self.scenario_steps += res.total_steps
         return res
 
     def admissible(self, s: np.ndarray, v: np.ndarray) -> bool:
-        """True if holding ``v`` from ``s`` keeps every margin >= 0 over the horizon (every scenario, if robust)."""
-        return self.predict_robust(s, v).admissible
+        """True if holding ``v`` from ``s`` keeps every margin >= 0 over the horizon (every scenario, if robust).
+
+        Predictions stop early once certified admissible (:attr:`early_termination`).
+        """
+        return self.predict_robust(s, v, certify=True).admissible
 
     def equilibrium(self, v: np.ndarray) -> np.ndarray:
         """Equilibrium state of the prediction model for the reference ``v``, shape (7,)."""

@@ -24,6 +24,10 @@ class BisectionOptions:
     min_step: float = param(1e-4, "smallest reference step tried when no c >= tolerance is admissible: "
                                   "c keeps halving while c * max|r - v| >= min_step", unit="rad or m",
                             ge=0)
+    warm_start: bool = param(True, "after an update whose search found no grid point of c admissible "
+                                   "(c < tolerance), try the smallest grid point first and gallop up from "
+                                   "it: the same c as the plain bisection when admissibility is monotone "
+                                   "in c, in 1 rollout instead of 7 while the reference is held")
 
     def __post_init__(self) -> None:
         validate(self, "governor.bisection")
@@ -50,6 +54,63 @@ class BisectionRG(Governor):
     name = "bisection"
     Options = BisectionOptions
 
+    def _reset(self, t0, s0, r, start) -> None:
+        # whether the last update that searched found no grid point of c admissible (a hold or a
+        # step of the geometric bracket); the next one then tries the smallest grid point first
+        self._last_small = False
+
+    def _grid(self) -> int:
+        """Points of the bisection's grid of c: 2**n, n the halvings of [0, 1] that reach the tolerance."""
+        n, width = 0, 1.0
+        while width > self.options.tolerance:
+            width *= 0.5
+            n += 1
+        return 2**n
+
+    def _warm_search(self, s: np.ndarray, direction: np.ndarray, grid: int, guess: float) -> tuple[int, int]:
+        """The largest admissible k / grid of c near ``guess`` (c = 1 is known inadmissible).
+
+        Gallops from k0 = floor(guess * grid) up (when k0 is admissible) or down
+        (when not) with doubling strides until the outcome changes, then bisects
+        the bracket.  When admissibility is monotone in c this is the plain
+        bisection's answer (the largest admissible grid point); it tries about
+        3 candidates when the guess is right.  Returns (k, candidates tried).
+        """
+        ctx = self.context
+        tried = 0
+
+        def ok(k: int) -> bool:
+            nonlocal tried
+            tried += 1
+            return ctx.admissible(s, self.v + (k / grid) * direction)
+
+        k0 = min(max(int(guess * grid), 1), grid - 1)
+        lo, hi = 0, grid
+        if ok(k0):
+            lo, stride = k0, 1
+            while lo + stride < hi:
+                if ok(lo + stride):
+                    lo += stride
+                    stride *= 2
+                else:
+                    hi = lo + stride
+                    break
+        else:
+            hi, stride = k0, 1
+            while hi - stride > lo:
+                if ok(hi - stride):
+                    lo = hi - stride
+                    break
+                hi -= stride
+                stride *= 2
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if ok(mid):
+                lo = mid
+            else:
+                hi = mid
+        return lo, tried
+
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
         ctx = self.context
         direction = target - self.v
@@ -59,18 +120,24 @@ class BisectionRG(Governor):
         if ctx.admissible(s, target):
             self.v = target
             return UpdateInfo(rollouts=1, extra={"c": 1.0})
-        lo, hi = 0.0, 1.0
-        tol = self.options.tolerance
-        while hi - lo > tol:
-            mid = 0.5 * (lo + hi)
-            rollouts += 1
-            if ctx.admissible(s, self.v + mid * direction):
-                lo = mid
-            else:
-                hi = mid
+        span = float(np.max(np.abs(direction)))
+        grid = self._grid()
+        if self.options.warm_start and self._last_small:
+            k, tried = self._warm_search(s, direction, grid, 0.0)
+            rollouts += tried
+            lo, hi = k / grid, (k + 1) / grid
+        else:
+            lo, hi = 0.0, 1.0
+            tol = self.options.tolerance
+            while hi - lo > tol:
+                mid = 0.5 * (lo + hi)
+                rollouts += 1
+                if ctx.admissible(s, self.v + mid * direction):
+                    lo = mid
+                else:
+                    hi = mid
         if lo == 0.0:
             # geometric bracket towards 0, see the class docstring
-            span = float(np.max(np.abs(direction)))
             c = 0.5 * hi
             while c * span >= self.options.min_step and c > 0.0:
                 rollouts += 1
@@ -85,4 +152,5 @@ class BisectionRG(Governor):
                 events = (Event.INADMISSIBLE_HOLD,)
                 status = Status.HOLD
         self.v = self.v + lo * direction
+        self._last_small = lo * grid < 1.0
         return UpdateInfo(rollouts=rollouts, status=status, events=events, extra={"c": lo})

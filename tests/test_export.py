@@ -122,12 +122,17 @@ def test_step_is_the_backends_step():
 def test_bit_identical_applied_references(paper_dir, base, tmp_path, law, sets):
     exp = load_experiment(paper_dir / "rg.toml", [f"controller.thrust_law={law!r}", *sets])
     lib = _library_for(exp, base, tmp_path)
-    py = simulate(exp)
+    # the export runs the plain bisection (its rollout bound is the plain search's): the Python
+    # governor with warm_start = false takes the same rollouts, the default one the same decisions
+    plain = load_experiment(paper_dir / "rg.toml", [f"controller.thrust_law={law!r}", *sets,
+                                                    "governor.bisection.warm_start=false"])
+    py = simulate(plain)
     gov = ExportedGovernor(lib, build_context(exp))
     c = simulate(exp, governor=gov)
     assert len(py.updates) == len(c.updates) > 0
     # every update's applied reference, compared exactly (the fine grid holds v over each period)
     assert np.array_equal(py.applied, c.applied)
+    assert np.array_equal(simulate(exp).applied, c.applied)
     assert [u[2:] for u in py.updates] == [u[2:] for u in c.updates]  # rollouts, status, events
     res, _ = base
     max_rollouts = int(re.search(r"#define COOPGOV_MAX_ROLLOUTS (\d+)", (res.out / "coopgov.h").read_text())[1])

@@ -79,12 +79,13 @@ def _status(update) -> str:
     return f"{update[3]} ({detail})" if detail else str(update[3])
 
 
-def record(name: str) -> dict[str, np.ndarray]:
-    """What the fixture keeps of one case (arrays prefixed by the case's name)."""
+def record(name: str, extra: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """What the fixture keeps of one case (arrays prefixed by the case's name); ``extra``: more --set overrides."""
     from coopctl.simulation import simulate
     from governors import GovernorError
 
     source, sets = CASES[name]
+    sets = [*sets, *extra]
     try:
         traj = simulate(_experiment(source, sets))
     except GovernorError as exc:
@@ -113,10 +114,48 @@ def test_golden(golden, name):
     if f"{name}/error" in want:
         assert str(got[f"{name}/error"]) == str(want[f"{name}/error"])
         return
-    assert list(got[f"{name}/decisions"]) == list(want[f"{name}/decisions"])  # same status, events, rollouts
+    got_d, want_d = list(got[f"{name}/decisions"]), list(want[f"{name}/decisions"])
+    if _is_bisection(name):
+        # the warm-started search (governor.bisection.warm_start, the default) takes the same decisions
+        # with fewer rollouts in all; test_golden_plain_bisection pins the counts of the plain search
+        assert [d.rsplit("|", 1)[0] for d in got_d] == [d.rsplit("|", 1)[0] for d in want_d]  # status, events
+        assert _rollouts(got_d) <= _rollouts(want_d)
+    else:
+        assert got_d == want_d  # same status, events, rollouts
+    _compare(got, want, name)
+
+
+def _is_bisection(name: str) -> bool:
+    source, sets = CASES[name]
+    kind = source["governor"]["kind"] if isinstance(source, dict) else {"rg": "bisection"}.get(source, source)
+    for s in sets:
+        if s.startswith("governor.kind="):
+            kind = s.split("=", 1)[1].strip("'")
+    return kind == "bisection"
+
+
+def _rollouts(decisions: list[str]) -> int:
+    return sum(int(d.rsplit("|", 1)[1]) for d in decisions)
+
+
+def _compare(got: dict, want: dict, name: str) -> None:
     tol = 1e-5 if "mpc" in name else 1e-12
     for key in ("applied", "min_margins", "switch_min", "target"):
         np.testing.assert_allclose(got[f"{name}/{key}"], want[f"{name}/{key}"], rtol=0, atol=tol, err_msg=key)
+
+
+@pytest.mark.parametrize("name", sorted(n for n in CASES if _is_bisection(n)))
+def test_golden_plain_bisection(golden, name):
+    """With ``warm_start = false`` the bisection RG is the recorded one to the rollout: every update's
+    status, events and rollout count, and the trajectories to 1e-12 (early termination of the
+    admissibility checks changes no verdict)."""
+    got = record(name, ("governor.bisection.warm_start=false",))
+    want = {k: v for k, v in golden.items() if k.startswith(f"{name}/")}
+    assert sorted(got) == sorted(want)
+    if f"{name}/error" in want:
+        return
+    assert list(got[f"{name}/decisions"]) == list(want[f"{name}/decisions"])
+    _compare(got, want, name)
 
 
 def test_golden_covers_every_case(golden):

@@ -51,7 +51,7 @@ def generated_source() -> str:
     """The C source of the native layer: CasADi's code for :func:`coopctl.kernel.native_functions`,
     the size macros, and ``driver.c``."""
     funs = native_functions()
-    fun, ctrl, pstep, lin, rest, marg = funs
+    fun, ctrl, pstep, lin, rest, marg, fsal, first = funs
     cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
     for f in funs:
         cg.add(f)
@@ -70,6 +70,8 @@ def generated_source() -> str:
                f"#define COOP_SZ_W4 {max(lin.sz_w(), 1)}\n#define COOP_SZ_IW4 {lin.sz_iw()}\n"
                f"#define COOP_SZ_W5 {max(rest.sz_w(), 1)}\n#define COOP_SZ_IW5 {rest.sz_iw()}\n"
                f"#define COOP_SZ_W6 {max(marg.sz_w(), 1)}\n#define COOP_SZ_IW6 {marg.sz_iw()}\n"
+               f"#define COOP_SZ_W7 {max(fsal.sz_w(), 1)}\n#define COOP_SZ_IW7 {fsal.sz_iw()}\n"
+               f"#define COOP_SZ_W8 {max(first.sz_w(), 1)}\n#define COOP_SZ_IW8 {first.sz_iw()}\n"
                f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in others), 8)}\n"
                f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in others), 8)}\n")
     driver = resources.files(__package__).joinpath("driver.c").read_text()
@@ -141,13 +143,14 @@ def library() -> Library | None:
         return None
     lib = ctypes.CDLL(str(path))
     fn = lib.coop_rollout
-    dp = ctypes.POINTER(ctypes.c_double)
+    # pointers pass as integer addresses (a.ctypes.data): data_as() costs microseconds a call
+    dp = ctypes.c_void_p
     fn.argtypes = [dp, dp, dp, dp, dp, ctypes.c_double, ctypes.c_int, dp, dp, dp, dp, ctypes.c_int]
     fn.restype = ctypes.c_int
     sampled = lib.coop_sampled_rollout
-    ip = ctypes.POINTER(ctypes.c_int)
+    ip = ctypes.c_void_p
     sampled.argtypes = [dp, dp, dp, dp, dp, ctypes.c_double, ctypes.c_int, ctypes.c_int, dp, ctypes.c_int, dp,
-                        ip, dp, dp, dp, dp]
+                        ctypes.POINTER(ctypes.c_int), dp, dp, dp, dp]
     sampled.restype = ctypes.c_int
     lin = lib.coop_linearize
     lin.argtypes = [dp] * 11

@@ -4,6 +4,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <pthread.h>
+#include <math.h>
 
 static __thread casadi_real coop_w[COOP_SZ_W];
 static __thread casadi_int coop_iw[COOP_SZ_IW + 1];
@@ -28,22 +29,247 @@ static void coop_advance(const double* s, const double* v, const double* pm, con
   }
 }
 
+static __thread casadi_real coop_w7[COOP_SZ_W7];
+static __thread casadi_int coop_iw7[COOP_SZ_IW7 + 1];
+static __thread casadi_real coop_w8[COOP_SZ_W8];
+static __thread casadi_int coop_iw8[COOP_SZ_IW8 + 1];
+
+/* the first stage at s (coop_first): the right-hand side f, stiff rate and regime a step from s starts with;
+   fst holds f (COOP_NS values), then lambda, then the regime */
+static void coop_first_stage(const double* s, const double* v, const double* pm, const double* pc, double* fst) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc;
+  res[0] = fst; res[1] = fst + COOP_NS; res[2] = fst + COOP_NS + 1;
+  coop_first(arg, res, coop_iw8, coop_w8, 0);
+}
+
+/* coop_advance with the first stage carried from the previous step (coop_fsal, same numbers): fst is
+   the first stage at s on entry and at sn on return */
+static void coop_advance_fsal(const double* s, const double* v, const double* pm, const double* pc,
+                              const double* pk, double h, double* sn, double* g, double* fst) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  double sw, next[COOP_NS + 2];
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk; arg[5] = &h;
+  arg[6] = fst; arg[7] = fst + COOP_NS; arg[8] = fst + COOP_NS + 1;
+  res[0] = sn; res[1] = g; res[2] = &sw; res[3] = next; res[4] = next + COOP_NS; res[5] = next + COOP_NS + 1;
+  coop_fsal(arg, res, coop_iw7, coop_w7, 0);
+  if (sw == 0.0) { memcpy(fst, next, sizeof(next)); return; }
+  coop_advance(s, v, pm, pc, pk, h, sn, g, 0);   /* the substeps, as without the carried stage */
+  coop_first_stage(sn, v, pm, pc, fst);
+}
+
+static __thread casadi_real coop_w9[COOP_SZ_W6];
+static __thread casadi_int coop_iw9[COOP_SZ_IW6 + 1];
+
+/* the constraint margins at s (coop_margins) */
+static void coop_margins_at(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
+                            double* g) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;
+  res[0] = g;
+  coop_margins(arg, res, coop_iw9, coop_w9, 0);
+}
+
+/* ---- certified early termination of an admissible prediction ---------------------------------
+
+   With the reference v held, once the predicted state is close enough to the equilibrium xbar(v)
+   the rest of the prediction is known to stay admissible, so the rollout may stop there.  The
+   argument (for the 6 mechanical and attitude states; the integral state is excluded, so this is
+   used only when k_i = 0 and the integral feeds nothing back):
+
+   1. xbar solves f(xbar, v) = 0 (Newton from the current predicted state on the closed loop without
+      ground contact) and is regular: the linearization A = df/ds(xbar) is Hurwitz, which holds iff
+      A' P + P A = -I has a positive definite solution P (checked by Cholesky).
+   2. V(e) = e' P e, e = s - xbar, decreases along the linearized flow, so the linearized tail from a
+      state with V(e) <= c stays in the ellipsoid E_c = {V <= c} for all later times.
+   3. On E_c each margin g_i is at least g_i(xbar) - sqrt(c G_i' P^-1 G_i) (G_i its gradient at
+      xbar) to first order.  The rollout stops at the first step after which V(e) <= c*, where c*
+      keeps that first-order bound at or above half of g_i(xbar) for every margin (a factor 2 left
+      for the nonlinear remainder), and E_c* inside a box of half-widths COOP_CERT_BOX around xbar
+      (where the linearization is accurate; the box is small against the margins' curvature).
+   The verdict (admissible) is then the full prediction's: steps 1-2 are exact for the linearized
+   loop, step 3 leaves half of every equilibrium margin for the nonlinear and discretization
+   remainder; the acceptance test compares the truncated against the full 15 s prediction over
+   10,000 random (state, reference) pairs.  Equilibria with a margin at or below COOP_CERT_GMIN are
+   never certified. */
+
+#define COOP_CN 6
+#define COOP_CERT_GMIN 1e-3
+static const double COOP_CERT_BOX[COOP_CN] = {0.05, 0.1, 0.05, 0.2, 0.05, 5.0};
+
+static __thread casadi_real coop_wc[COOP_SZ_W4];
+static __thread casadi_int coop_iwc[COOP_SZ_IW4 + 1];
+
+typedef struct {
+  int ready, tried_at;
+  double xbar[COOP_NS], P[COOP_CN * COOP_CN], c_star;
+} coop_cert;
+
+static void coop_lin_at(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
+                        double* A, double* f, double* g, double* Gs) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  double B[COOP_NS * 2], Gv[COOP_NG * 2];
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;
+  res[0] = A; res[1] = B; res[2] = f; res[3] = g; res[4] = Gs; res[5] = Gv;
+  coop_lin(arg, res, coop_iwc, coop_wc, 0);
+}
+
+/* Solves M x = b in place (n x n, row-major, partial pivoting); returns 0 if singular. */
+static int coop_solve(double* M, double* b, int n) {
+  int i, j, k, p;
+  double t, m;
+  for (k = 0; k < n; ++k) {
+    p = k;
+    for (i = k + 1; i < n; ++i) if (fabs(M[i * n + k]) > fabs(M[p * n + k])) p = i;
+    if (!(fabs(M[p * n + k]) > 1e-300)) return 0;
+    if (p != k) {
+      for (j = 0; j < n; ++j) { t = M[k * n + j]; M[k * n + j] = M[p * n + j]; M[p * n + j] = t; }
+      t = b[k]; b[k] = b[p]; b[p] = t;
+    }
+    for (i = k + 1; i < n; ++i) {
+      m = M[i * n + k] / M[k * n + k];
+      if (m == 0.0) continue;
+      for (j = k; j < n; ++j) M[i * n + j] -= m * M[k * n + j];
+      b[i] -= m * b[k];
+    }
+  }
+  for (k = n - 1; k >= 0; --k) {
+    t = b[k];
+    for (j = k + 1; j < n; ++j) t -= M[k * n + j] * b[j];
+    b[k] = t / M[k * n + k];
+  }
+  return 1;
+}
+
+static int coop_sym(int i, int j) {  /* index of P[i][j] among the 21 unknowns of a symmetric 6 x 6 */
+  int a = i < j ? i : j, b = i < j ? j : i;
+  return a * COOP_CN - a * (a - 1) / 2 + (b - a);
+}
+
+/* Sets up the certificate at the equilibrium reached from s: 1 on success, 0 when Newton did not
+   converge from s (worth a retry later), -1 when the equilibrium cannot be certified. */
+static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const double* pm, const double* pc,
+                           const double* pk) {
+  enum { NU = COOP_CN * (COOP_CN + 1) / 2 };
+  double x[COOP_NS], A[COOP_NS * COOP_NS], f[COOP_NS], g[COOP_NG], Gs[COOP_NG * COOP_NS];
+  double M[COOP_CN * COOP_CN], d[COOP_CN], L[COOP_CN * COOP_CN], y[COOP_CN], Ls[NU * NU], q[NU];
+  double cstar = 1e300, w, t;
+  int it, i, j, k, conv = 0;
+  memcpy(x, s, sizeof(x));
+  for (it = 0; it < 8; ++it) {
+    coop_lin_at(x, v, pm, pc, pk, A, f, g, Gs);
+    for (i = 0; i < COOP_CN; ++i) {
+      d[i] = -f[i];
+      for (j = 0; j < COOP_CN; ++j) M[i * COOP_CN + j] = A[i + COOP_NS * j];  /* A is column-major */
+    }
+    if (!coop_solve(M, d, COOP_CN)) return 0;
+    t = 0.0;
+    for (i = 0; i < COOP_CN; ++i) { x[i] += d[i]; t = fmax(t, fabs(d[i])); }
+    if (t < 1e-12) { conv = 1; break; }
+  }
+  if (!conv) return 0;
+  /* from here on a failure is a property of the equilibrium: never retried */
+  coop_lin_at(x, v, pm, pc, pk, A, f, g, Gs);
+  if (!(x[2] > 0.0 && x[2] < 3.141592653589793)) return -1;
+  /* A' P + P A = -I in the 21 unknowns of the symmetric P */
+  memset(Ls, 0, sizeof(Ls));
+  for (i = 0; i < COOP_CN; ++i)
+    for (j = i; j < COOP_CN; ++j) {
+      int r = coop_sym(i, j);
+      for (k = 0; k < COOP_CN; ++k) {
+        Ls[r * NU + coop_sym(k, j)] += A[k + COOP_NS * i];   /* (A')_{ik} P_{kj} */
+        Ls[r * NU + coop_sym(i, k)] += A[k + COOP_NS * j];   /* P_{ik} A_{kj} */
+      }
+      q[r] = i == j ? -1.0 : 0.0;
+    }
+  if (!coop_solve(Ls, q, NU)) return -1;
+  for (i = 0; i < COOP_CN; ++i)
+    for (j = 0; j < COOP_CN; ++j) c->P[i * COOP_CN + j] = q[coop_sym(i, j)];
+  /* Cholesky P = L L' (fails unless P > 0, i.e. unless A is Hurwitz) */
+  memset(L, 0, sizeof(L));
+  for (j = 0; j < COOP_CN; ++j) {
+    t = c->P[j * COOP_CN + j];
+    for (k = 0; k < j; ++k) t -= L[j * COOP_CN + k] * L[j * COOP_CN + k];
+    if (!(t > 0.0)) return -1;
+    L[j * COOP_CN + j] = sqrt(t);
+    for (i = j + 1; i < COOP_CN; ++i) {
+      t = c->P[i * COOP_CN + j];
+      for (k = 0; k < j; ++k) t -= L[i * COOP_CN + k] * L[j * COOP_CN + k];
+      L[i * COOP_CN + j] = t / L[j * COOP_CN + j];
+    }
+  }
+  /* u' P^-1 u = |L^-1 u|^2 */
+#define COOP_QUAD(u, out) do { \
+    for (i = 0; i < COOP_CN; ++i) { \
+      t = (u)[i]; for (k = 0; k < i; ++k) t -= L[i * COOP_CN + k] * y[k]; y[i] = t / L[i * COOP_CN + i]; } \
+    out = 0.0; for (i = 0; i < COOP_CN; ++i) out += y[i] * y[i]; } while (0)
+  for (j = 0; j < COOP_NG; ++j) {
+    double gj[COOP_CN];
+    if (g[j] >= 0.5 * 1e3) continue;            /* disabled (DISABLED = 1e3) */
+    if (!(g[j] > COOP_CERT_GMIN)) return -1;
+    for (i = 0; i < COOP_CN; ++i) gj[i] = Gs[j + COOP_NG * i];
+    COOP_QUAD(gj, w);
+    if (w > 0.0) cstar = fmin(cstar, 0.25 * g[j] * g[j] / w);
+  }
+  for (j = 0; j < COOP_CN; ++j) {
+    double e[COOP_CN] = {0};
+    e[j] = 1.0;
+    COOP_QUAD(e, w);                             /* (P^-1)_jj: the ellipsoid's half-width in e_j is sqrt(c w) */
+    cstar = fmin(cstar, COOP_CERT_BOX[j] * COOP_CERT_BOX[j] / w);
+  }
+#undef COOP_QUAD
+  memcpy(c->xbar, x, sizeof(x));
+  c->c_star = cstar;
+  c->ready = 1;
+  return 1;
+}
+
+/* V(s - xbar) <= c*: the rest of the prediction is certified admissible. */
+static int coop_cert_holds(const coop_cert* c, const double* s) {
+  double e[COOP_CN], V = 0.0, r;
+  int i, j;
+  for (i = 0; i < COOP_CN; ++i) e[i] = s[i] - c->xbar[i];
+  for (i = 0; i < COOP_CN; ++i) {
+    r = 0.0;
+    for (j = 0; j < COOP_CN; ++j) r += c->P[i * COOP_CN + j] * e[j];
+    V += e[i] * r;
+  }
+  return V <= c->c_star;
+}
+
+#define COOP_CERT_FIRST 100   /* first step at which the certificate is set up */
+#define COOP_CERT_RETRY 100   /* steps between set-up attempts after a failure */
+
 /* Runs n_steps steps from s0 with the reference v held.  Writes the states
    and margins of every step when S_out / G_out are not NULL, the running
    minimum of the margins (the start included) into gmin, the last state
-   into s_end.  With
-   stop_on_violation, stops after the first step with a negative margin.
-   Returns the number of steps taken. */
+   into s_end.  flags: bit 0 (stop on violation) stops after the first step
+   with a negative margin; bit 1 (certify) stops once the rest of the
+   prediction is certified admissible (see above; the margins of the steps not
+   run are then not in gmin).  Returns the number of steps taken. */
 int coop_rollout(const double* s0, const double* v, const double* pm, const double* pc,
                  const double* pk, double h, int n_steps, double* S_out, double* G_out,
-                 double* gmin, double* s_end, int stop_on_violation) {
+                 double* gmin, double* s_end, int flags) {
   double s[COOP_NS], sn[COOP_NS], g[COOP_NG], g0[COOP_NG];
-  int k, i, violated;
+  int k, i, violated, stop_on_violation = flags & 1, certify = (flags & 2) && !S_out;
+  coop_cert cert;
+  cert.ready = 0;
+  cert.tried_at = -COOP_CERT_RETRY;
+  double fst[COOP_NS + 2];
   memcpy(s, s0, sizeof(s));
   for (i = 0; i < COOP_NG; ++i) gmin[i] = 1e300;
+  if (n_steps > 0) {
+    /* margins at the start: a new reference can make signals such as f_t jump */
+    coop_margins_at(s, v, pm, pc, pk, g0);
+    for (i = 0; i < COOP_NG; ++i) if (g0[i] < gmin[i]) gmin[i] = g0[i];
+    coop_first_stage(s, v, pm, pc, fst);
+  }
   for (k = 0; k < n_steps; ++k) {
-    coop_advance(s, v, pm, pc, pk, h, sn, g, k == 0 ? g0 : 0);
-    if (k == 0) for (i = 0; i < COOP_NG; ++i) if (g0[i] < gmin[i]) gmin[i] = g0[i];
+    coop_advance_fsal(s, v, pm, pc, pk, h, sn, g, fst);
     memcpy(s, sn, sizeof(s));
     violated = 0;
     for (i = 0; i < COOP_NG; ++i) {
@@ -53,6 +279,12 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
     if (S_out) memcpy(S_out + (size_t)k * COOP_NS, s, sizeof(s));
     if (G_out) memcpy(G_out + (size_t)k * COOP_NG, g, sizeof(g));
     if (violated && stop_on_violation) { ++k; break; }
+    if (certify && !violated && k + 1 >= COOP_CERT_FIRST && k + 1 < n_steps) {
+      if (!cert.ready && k - cert.tried_at >= COOP_CERT_RETRY) {
+        cert.tried_at = coop_cert_setup(&cert, s, v, pm, pc, pk) < 0 ? n_steps : k;
+      }
+      if (cert.ready && coop_cert_holds(&cert, s)) { ++k; break; }
+    }
   }
   memcpy(s_end, s, sizeof(s));
   return k;
@@ -74,7 +306,7 @@ int coop_ensemble(const double* S0, const double* v, const double* PM, const dou
     steps[j] = coop_rollout(S0 + (size_t)j * COOP_NS, v, PM + (size_t)j * COOP_NPM, pc,
                             PK + (size_t)j * COOP_NPK, h, n_steps, 0, 0, GMIN + (size_t)j * COOP_NG,
                             S_END + (size_t)j * COOP_NS, stop_on_violation);
-    if (stop_on_violation)
+    if (stop_on_violation & 1)
       for (i = 0; i < COOP_NG; ++i) if (GMIN[(size_t)j * COOP_NG + i] < 0) return j;
   }
   return -1;
@@ -103,13 +335,13 @@ static void* coop_ensemble_worker(void* arg) {
   coop_job* job = (coop_job*)arg;
   int o, j, i;
   for (o = job->first; o < job->n_scen; o += job->stride) {
-    if (job->stop_on_violation && __atomic_load_n(job->stop, __ATOMIC_RELAXED)) break;
+    if ((job->stop_on_violation & 1) && __atomic_load_n(job->stop, __ATOMIC_RELAXED)) break;
     j = job->order[o];
     job->steps[j] = coop_rollout(job->S0 + (size_t)j * COOP_NS, job->v, job->PM + (size_t)j * COOP_NPM, job->pc,
                                  job->PK + (size_t)j * COOP_NPK, job->h, job->n_steps, 0, 0,
                                  job->GMIN + (size_t)j * COOP_NG, job->S_END + (size_t)j * COOP_NS,
                                  job->stop_on_violation);
-    if (job->stop_on_violation)
+    if (job->stop_on_violation & 1)
       for (i = 0; i < COOP_NG; ++i)
         if (job->GMIN[(size_t)j * COOP_NG + i] < 0) {
           job->violator = j;
