@@ -30,6 +30,7 @@ import platformdirs
 
 from ..closed_loop import N_PM, N_STATE
 from ..constraints import N_CONSTRAINTS, N_PK
+from ..control_laws import CONTROLLER_PARAM_NAMES
 from ..kernel import SUBSTEPS, native_functions
 
 __all__ = ["BACKENDS", "Library", "cache_dir", "check_backend", "compiled_backend", "generated_source", "library",
@@ -61,6 +62,7 @@ def generated_source() -> str:
     sz_arg, sz_res, sz_iw, sz_w = fun.sz_arg(), fun.sz_res(), fun.sz_iw(), fun.sz_w()
     others = funs[1:]
     defines = (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n"
+               f"#define COOP_PC_KI {CONTROLLER_PARAM_NAMES.index('k_i')}\n"
                f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n"
                f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
                f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"

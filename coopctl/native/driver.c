@@ -255,7 +255,8 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
                  const double* pk, double h, int n_steps, double* S_out, double* G_out,
                  double* gmin, double* s_end, int flags) {
   double s[COOP_NS], sn[COOP_NS], g[COOP_NG], g0[COOP_NG];
-  int k, i, violated, stop_on_violation = flags & 1, certify = (flags & 2) && !S_out;
+  int k, i, violated, stop_on_violation = flags & 1, certify = (flags & 2) && !S_out && pc[COOP_PC_KI] == 0.0;
+  /* (the certificate leaves the integral state out: only for loops without integral action) */
   coop_cert cert;
   cert.ready = 0;
   cert.tried_at = -COOP_CERT_RETRY;
@@ -265,7 +266,10 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
   if (n_steps > 0) {
     /* margins at the start: a new reference can make signals such as f_t jump */
     coop_margins_at(s, v, pm, pc, pk, g0);
-    for (i = 0; i < COOP_NG; ++i) if (g0[i] < gmin[i]) gmin[i] = g0[i];
+    for (i = 0; i < COOP_NG; ++i) {
+      if (g0[i] < gmin[i]) gmin[i] = g0[i];
+      if (g0[i] < 0) certify = 0;  /* rejected already: run as without the certificate */
+    }
     coop_first_stage(s, v, pm, pc, fst);
   }
   for (k = 0; k < n_steps; ++k) {

@@ -1,0 +1,131 @@
+"""Certified early termination of the admissibility checks never accepts what the full prediction rejects.
+
+``GovernorContext.admissible`` lets a prediction stop once the rest of it is certified admissible
+(the equilibrium's Lyapunov ellipsoid, ``coopctl/native/driver.c``).  Here random (state,
+reference) pairs of the governor property tests' distribution are checked twice: the full
+15 s prediction, and the truncated one.  The truncated verdict must never be "admissible" where the
+full one is not.  The pairs: the prediction model of ``rg.toml`` (either thrust law) with its
+masses and T_max drawn from the robust box (and from T_max up to 5 N); the state an admissible
+rest equilibrium (the property tests' start) moved by a transient (velocities, attitude error,
+inclination offset); the reference a candidate of the bisection, ``v0 + c (r - v0)`` with the desired
+``r`` from the property tests (alpha in [0, pi], x in [-2, 2]) and c in [0, 1].  500 pairs run by
+default; ``pytest -m slow`` runs 10,000.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from coopctl.config import load_experiment
+from coopctl.constraints import ConstraintSet
+from coopctl.control_laws import controller_vector
+from coopctl.equilibria import equilibrium_state
+from coopctl.rollout import Rollout
+
+HORIZON_STEPS = 1500
+"""15 s at the governors' 10 ms prediction step."""
+
+
+def _pairs(paper_dir, n: int, seed: int):
+    """Yield (rollout, s, v) for n random pairs (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    bases = {law: load_experiment(paper_dir / "rg.toml", [f"controller.thrust_law='{law}'"])
+             for law in ("feedforward", "nominal")}
+    cache: dict[tuple, tuple] = {}
+    for i in range(n):
+        law = ("feedforward", "nominal")[i % 2]
+        base = bases[law]
+        # a handful of plants per law, reused (each new plant builds its constraint set and equilibria)
+        key = (law, int(rng.integers(0, 12)))
+        if key not in cache:
+            prng = np.random.default_rng(hash(key) % 2**32)
+            T_max = float(prng.uniform(0.68, 1.02)) if key[1] < 9 else float(prng.uniform(1.02, 5.0))
+            scale = prng.uniform(0.8, 1.2, 3)
+            m = base.model
+            model = dataclasses.replace(m, T_max=T_max, m_a=m.m_a * scale[0], m_b=m.m_b * scale[1],
+                                        m_s=m.m_s * scale[2])
+            cset = ConstraintSet.build(base.constraints, model)
+            pc = controller_vector(base.controller, model)
+            cache[key] = (model, cset, Rollout(model.vector(), pc, cset.vector(), 0.01))
+        model, cset, rollout = cache[key]
+        lo, hi = cset.admissible_reference_alpha()
+        a0 = lo + 2e-3 + rng.uniform() * (hi - lo - 4e-3)
+        x0 = rng.uniform(-1.0, 1.0)
+        s = equilibrium_state(np.array([x0, a0]), model, base.controller).copy()
+        # a transient: the states a governor sees between its updates
+        s[1] += rng.normal(0.0, 0.2)
+        s[2] += rng.normal(0.0, 0.03)
+        s[3] += rng.normal(0.0, 0.2)
+        s[4] += rng.normal(0.0, 0.05)
+        s[5] += rng.normal(0.0, 0.5)
+        s[2] = min(max(s[2], 1e-3), math.pi - 1e-3)
+        r = np.array([rng.uniform(-2.0, 2.0), rng.uniform(0.0, math.pi)])
+        v0 = np.array([x0, a0])
+        c = rng.choice([rng.uniform(), rng.uniform() * 0.05, 1.0])
+        yield rollout, s, v0 + c * (r - v0)
+
+
+def _check(paper_dir, n: int, seed: int) -> dict[str, int]:
+    counts = {"pairs": 0, "admissible": 0, "certified_early": 0, "wrongly_accepted": 0}
+    for rollout, s, v in _pairs(paper_dir, n, seed):
+        full = rollout.run(s, v, HORIZON_STEPS, stop_on_violation=True)
+        cut = rollout.run(s, v, HORIZON_STEPS, stop_on_violation=True, certify=True)
+        counts["pairs"] += 1
+        counts["admissible"] += full.admissible
+        counts["certified_early"] += cut.admissible and cut.steps < HORIZON_STEPS
+        if cut.admissible and not full.admissible:
+            counts["wrongly_accepted"] += 1
+        # a rejection is the full prediction's rejection, at the same step
+        if not full.admissible:
+            assert not cut.admissible and cut.steps == full.steps
+    return counts
+
+
+def _skip_without_compiler(paper_dir):
+    exp = load_experiment(paper_dir / "rg.toml")
+    r = Rollout(exp.model.vector(), controller_vector(exp.controller, exp.model),
+                ConstraintSet.build(exp.constraints, exp.model).vector(), 0.01)
+    if r._native is None:
+        pytest.skip("early termination is a feature of the compiled backend")
+
+
+def test_truncated_prediction_never_accepts_what_the_full_one_rejects(paper_dir):
+    _skip_without_compiler(paper_dir)
+    counts = _check(paper_dir, 500, seed=1)
+    assert counts["wrongly_accepted"] == 0, counts
+    # the sample exercises both verdicts and the certificate (else it would prove nothing)
+    assert counts["admissible"] > 100 and counts["pairs"] - counts["admissible"] > 100, counts
+    assert counts["certified_early"] > 0.5 * counts["admissible"], counts
+
+
+@pytest.mark.slow
+def test_truncated_prediction_never_accepts_what_the_full_one_rejects_10000(paper_dir):
+    _skip_without_compiler(paper_dir)
+    counts = _check(paper_dir, 10_000, seed=2)
+    print(counts)
+    assert counts["wrongly_accepted"] == 0, counts
+
+
+def test_certificate_stops_an_admissible_prediction_early_and_keeps_its_verdict(paper_dir):
+    """At a reachable reference from rest, the certified rollout stops well before the horizon, and
+    the state where it stopped is close to where the full prediction ends."""
+    _skip_without_compiler(paper_dir)
+    exp = load_experiment(paper_dir / "rg.toml")
+    cset = ConstraintSet.build(exp.constraints, exp.model)
+    r = Rollout(exp.model.vector(), controller_vector(exp.controller, exp.model), cset.vector(), 0.01)
+    s0 = exp.initial.vector()
+    v = np.array([0.2, 1.9])
+    full = r.run(s0, v, HORIZON_STEPS, stop_on_violation=True)
+    cut = r.run(s0, v, HORIZON_STEPS, stop_on_violation=True, certify=True)
+    assert full.admissible and cut.admissible
+    assert cut.steps < HORIZON_STEPS
+    # stopped inside the certified ellipsoid: near the equilibrium, not merely early
+    assert abs(cut.s_end[2] - full.s_end[2]) < 0.05 and abs(cut.s_end[0] - full.s_end[0]) < 0.05
+    # with integral action the certificate is off (it leaves the integral state out)
+    pc = controller_vector(dataclasses.replace(exp.controller, k_i=0.5), exp.model)
+    ri = Rollout(exp.model.vector(), pc, cset.vector(), 0.01)
+    assert ri.run(s0, v, HORIZON_STEPS, stop_on_violation=True, certify=True).steps == HORIZON_STEPS
