@@ -74,6 +74,8 @@ class MpcGovernor(Governor):
     name = "mpc"
     Options = MpcOptions
     variants = ({"decision": "constant"}, {"decision": "sequence", "linearize_at": "state"})
+    AT_OPTIMUM_TOL: float = 1e-9
+    """A QP decision this close to the current reference (inf-norm) leaves it in place."""
 
     def __init__(self, context: Any, options: MpcOptions) -> None:
         super().__init__(context, options)
@@ -115,6 +117,8 @@ class MpcGovernor(Governor):
             P = P + 2 * o.weight_rate * np.eye(2)
         self.W = W
         self.P = sp.csc_matrix(np.triu(P))
+        # the unconstrained minimizer -P^-1 q, for the closed-form check of an update at its optimum
+        self._P_inv = np.linalg.inv(P)
         n_rows = self.M * len(self.active)
         # dense constraint block (every entry stored, so new values never change the pattern)
         # followed by the box rows of each decision value
@@ -130,6 +134,14 @@ class MpcGovernor(Governor):
                           warm_starting=True)
         self.last_qp: dict[str, Any] | None = None
         self._cache: tuple | None = None
+        self._rows_cache: tuple | None = None
+        self._bounds: tuple[float, float, float, float] | None = None
+        """(linear-model cache entry, L, L @ hold, [L; I], its values in OSQP's order), reused with the entry."""
+        # sequence rows, gathered per (sample i, period j) from the per-lag products (see _margin_rows)
+        self._lag_offset = (N - 1) * self.m
+        samples = np.arange(1, self.M + 1)
+        self._lag_index = self._lag_offset + samples[:, None] - self.m * np.arange(N)[None, :]
+        self._period_of = np.minimum((samples - 1) // self.m, N - 1)
 
     def _prediction(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """Linearize, discretize and build the constraint rows L z >= b."""
@@ -168,62 +180,107 @@ class MpcGovernor(Governor):
 
     def _constraints(self, g, Gs, Gv, free, C) -> tuple[np.ndarray, np.ndarray]:
         """Rows (M * n_c, nv) and right-hand sides of ``g + Gs x_i + Gv (v_i - v) >= qp_margin``."""
-        M, m, N = self.M, self.m, self.N
-        nc = len(g)
+        L = self._margin_rows(Gs, Gv, C)
         base = g[None, :] + free @ Gs.T             # (M, nc)
-        i = np.arange(1, M + 1)
-        if self.options.decision == "constant":
-            rows = np.einsum("cn,inv->icv", Gs, C[1:, :, :2]) + Gv[None]   # (M, nc, 2)
-            L = rows.reshape(M * nc, 2)
-            rhs = (self.options.qp_margin - base).reshape(-1) + L @ self.v
-        else:
-            L = np.zeros((M, nc, N, 2))
-            for j in range(N):
-                start = j * m
-                hi = np.clip(i - start, 0, None)
-                lo = np.clip(i - start - m, 0, None)
-                block = C[hi, :, :2] - C[lo, :, :2]     # (M, n, 2)
-                L[:, :, j, :] = np.einsum("cn,inv->icv", Gs, block)
-            # the margin's direct dependence on the reference applied at sample i
-            period_of = np.minimum((i - 1) // m, N - 1)
-            for j in range(N):
-                L[period_of == j, :, j, :] += Gv[None]
-            L = L.reshape(M * nc, 2 * N)
-            rhs = (self.options.qp_margin - base).reshape(-1) + L @ np.tile(self.v, N)
+        rhs = (self.options.qp_margin - base).reshape(-1) + L @ self._hold()
         return L, rhs
 
+    def _hold(self) -> np.ndarray:
+        """The decision that holds the current reference over the horizon, shape (nv,)."""
+        return self.v if self.options.decision == "constant" else np.tile(self.v, self.N)
+
+    def _margin_rows(self, Gs: np.ndarray, Gv: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """The margin rows L (M * n_c, nv): the linearized margins' dependence on the decision."""
+        M, nc = self.M, len(Gs)
+        if self.options.decision == "constant":
+            rows = np.einsum("cn,inv->icv", Gs, C[1:, :, :2]) + Gv[None]   # (M, nc, 2)
+            return rows.reshape(M * nc, 2)
+        # the response at sample i to the reference of period j depends on i - j m only
+        # (C[k] - C[k - m], clipped at 0): one product per lag k = 1..M, gathered per (i, j)
+        k = np.arange(1, M + 1)
+        lagged = C[k, :, :2] - C[np.clip(k - self.m, 0, None), :, :2]      # (M, n, 2)
+        per_lag = np.concatenate([np.zeros((self._lag_offset + 1, nc, 2)),
+                                  np.einsum("cn,inv->icv", Gs, lagged)])
+        L = per_lag[self._lag_index].transpose(0, 2, 1, 3)                  # (M, nc, N, 2)
+        # the margin's direct dependence on the reference applied at sample i
+        L[np.arange(M), :, self._period_of, :] += Gv[None]
+        return L.reshape(M * nc, 2 * self.N)
+
     def _box(self) -> tuple[np.ndarray, np.ndarray]:
-        cs = self.context.constraints
-        lo_a, hi_a = cs.admissible_reference_alpha()
-        lo_x, hi_x = cs.x_vector_bounds()
+        if self._bounds is None:  # the constraint set is fixed for the governor's life
+            cs = self.context.constraints
+            self._bounds = (*cs.x_vector_bounds(), *cs.admissible_reference_alpha())
+        lo_x, hi_x, lo_a, hi_a = self._bounds
         t = self.trust
-        lo = np.array([max(lo_x, self.v[0] - t), max(lo_a, self.v[1] - t)])
-        hi = np.array([min(hi_x, self.v[0] + t), min(hi_a, self.v[1] + t)])
+        vx, va = float(self.v[0]), float(self.v[1])
+        lo = [max(lo_x, vx - t), max(lo_a, va - t)]
+        hi = [min(hi_x, vx + t), min(hi_a, va + t)]
         reps = self.nv // 2
-        return np.tile(lo, reps), np.tile(hi, reps)
+        return np.array(lo * reps), np.array(hi * reps)
 
     def solve_qp(self, s: np.ndarray, target: np.ndarray) -> tuple[str, np.ndarray | None]:
-        """Set up the values of this period's QP and solve it; returns (status, decision)."""
-        L, rhs = self._constraints(*self._prediction(s))
-        # keep holding the current reference feasible: rows that the linearized prediction
-        # already breaks at the current reference are dropped (pinning v there would deadlock
-        # the governor; the rollout certification, not the linear model, guards safety)
-        hold = self.v if self.options.decision == "constant" else np.tile(self.v, self.N)
-        rhs = np.where(L @ hold < rhs, -np.inf, rhs)
-        full = np.vstack([L, np.eye(self.nv)])
-        Ax = full[self._A_order[0], self._A_order[1]]
-        box_lo, box_hi = self._box()
-        l = np.concatenate([rhs, box_lo])
-        u = np.concatenate([np.full(len(rhs), np.inf), box_hi])
+        """Set up the values of this period's QP and solve it; returns (status, decision).
+
+        Parameters
+        ----------
+        s
+            The measured state, shape (7,).
+        target
+            The projected desired reference, shape (2,).
+
+        Returns
+        -------
+        status : str
+            OSQP's status (``"solved"`` when it, or the closed form below, found the optimum).
+        decision : numpy.ndarray or None
+            The first applied reference of the optimum, shape (2,); ``None`` unless solved.
+
+        Notes
+        -----
+        When the unconstrained minimizer ``-P^-1 q`` satisfies every kept row and the box, it is
+        the QP's unique optimum (the cost is strictly convex).  If, moreover, its first reference
+        is within :attr:`AT_OPTIMUM_TOL` of the current one (the governor would not move), it is
+        returned without calling OSQP: the update's decision (``at_optimum``) is the one OSQP's
+        solution gives, without its iterations.
+        """
         o = self.options
         if o.decision == "constant":
             q = -2 * self.W @ target - 2 * o.weight_rate * self.v
         else:
             q = -2 * np.tile(self.W @ target, self.N)
             q[:2] -= 2 * o.weight_rate * self.v
+        z = -(self._P_inv @ q)
+        at_optimum = float(np.max(np.abs(z[:2] - self.v))) < self.AT_OPTIMUM_TOL
+        g, Gs, Gv, free, C = self._prediction(s)
+        entry = self._cache
+        if self._rows_cache is not None and self._rows_cache[0] is entry:
+            # same linear model and same reference: the rows and OSQP's matrix values are unchanged
+            _, L, L_hold, full, Ax = self._rows_cache
+        else:
+            L = self._margin_rows(Gs, Gv, C)
+            L_hold = L @ self._hold()
+            full = np.vstack([L, np.eye(self.nv)])
+            Ax = full[self._A_order[0], self._A_order[1]]
+            self._rows_cache = (entry, L, L_hold, full, Ax)
+        base = g[None, :] + free @ Gs.T             # (M, nc)
+        rhs = (o.qp_margin - base).reshape(-1) + L_hold
+        # keep holding the current reference feasible: rows that the linearized prediction
+        # already breaks at the current reference are dropped (pinning v there would deadlock
+        # the governor; the rollout certification, not the linear model, guards safety)
+        rhs = np.where(L_hold < rhs, -np.inf, rhs)
+        box_lo, box_hi = self._box()
+        l = np.concatenate([rhs, box_lo])
+        u = np.concatenate([np.full(len(rhs), np.inf), box_hi])
+        if (at_optimum and (z >= box_lo).all() and (z <= box_hi).all() and (L @ z >= rhs).all()):
+            self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": z, "status": "solved",
+                            "closed_form": True}
+            return "solved", z[:2].copy()
+        # the matrix values are sent every time, even unchanged: OSQP re-scales the problem on a
+        # matrix update, so skipping one would move its iterates (by up to 1e-9 in the golden runs)
         self.solver.update(q=q, l=l, u=u, Ax=Ax)
         res = self.solver.solve(raise_error=False)
-        self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": res.x, "status": res.info.status}
+        self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": res.x,
+                        "status": res.info.status}
         if res.info.status != "solved" or res.x is None or not np.all(np.isfinite(res.x)):
             return res.info.status, None
         self.solver.warm_start(x=res.x)
@@ -238,7 +295,7 @@ class MpcGovernor(Governor):
         if cand is None:
             self.trust = max(0.5 * self.trust, 1e-3)
             return UpdateInfo(rollouts=0, status=Status.HOLD, events=(Event.QP_UNSOLVED,), detail=status)
-        if np.max(np.abs(cand - self.v)) < 1e-9:
+        if np.max(np.abs(cand - self.v)) < self.AT_OPTIMUM_TOL:
             # nothing to move: the current reference is admissible by induction
             return UpdateInfo(rollouts=0, status=Status.AT_OPTIMUM)
         if self.context.admissible(s, cand):
