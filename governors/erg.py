@@ -39,6 +39,7 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import math
+import operator
 from typing import Any, ClassVar
 
 import numpy as np
@@ -117,10 +118,12 @@ class ExplicitRG(Governor):
     # navigation field ----------------------------------------------------
     def navigation(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
         """rho(r, v) in reference space (x [m], alpha [rad]), shape (2,)."""
+        return np.array(self._navigation(float(r[0]), float(r[1]), float(v[0]), float(v[1])))
+
+    def _navigation(self, r_x: float, r_alpha: float, vx: float, va: float) -> tuple[float, float]:
         # plain floats: two components do not pay for numpy's per-call overhead
         o = self.options
-        vx, va = float(v[0]), float(v[1])
-        dx, da = float(r[0]) - vx, float(r[1]) - va
+        dx, da = r_x - vx, r_alpha - va
         scale = max(math.hypot(dx, da), o.attraction_smoothing)
         rx, ra = dx / scale, da / scale
         lo, hi = self.alpha_range
@@ -129,7 +132,7 @@ class ExplicitRG(Governor):
         xlo, xhi = self._x_bounds
         if math.isfinite(xlo):
             rx += max((o.influence - (vx - xlo)) / span, 0.0) - max((o.influence - (xhi - vx)) / span, 0.0)
-        return np.array([rx, ra])
+        return rx, ra
 
     @property
     def projection_inset(self) -> float:
@@ -199,6 +202,15 @@ class LyapunovERG(ExplicitRG):
         self._grid_list = [float(a) for a in grid]
         self._Gamma_list = [float(g) for g in self.Gamma]
         self._g_bar_list = [float(g) for g in self.g_bar]
+        # per cell j, what the hot path reads: s_bar_j, P_j over dP_j, and the constants of the
+        # quadratic forms in the slope d_j (see _cell_forms); d_j[0] is 0 since e_0 = x - x_v
+        self._cells = []
+        for j in range(len(grid) - 1):
+            d = self.ds_bar[j].copy()
+            d[0] = 0.0
+            consts = [(float(d @ M @ d), float(M[0, 0]), float((M @ d)[0])) for M in (self.P[j], self.dP[j])]
+            self._cells.append((self.s_bar[j, :keep].copy(), np.concatenate([self.P[j], self.dP[j]]),
+                                d.tolist(), consts))
 
     def _solve_P(self, A: np.ndarray) -> np.ndarray:
         n = A.shape[0]
@@ -214,14 +226,45 @@ class LyapunovERG(ExplicitRG):
         return P
 
     def _lyapunov_delta(self, s: np.ndarray, v: np.ndarray) -> float:
-        # the hot path of this governor: plain floats where numpy would only add overhead
+        """Delta(s, v) of the Lyapunov DSM (see the module docstring)."""
+        return self._delta(np.asarray(s, dtype=float)[: self.n], float(v[0]), float(v[1]), {})
+
+    def _cell_forms(self, s_n: np.ndarray, j: int) -> tuple[float, ...]:
+        """The parts of V in cell j that depend on the state only, for every v in that cell.
+
+        With ``f = s - s_bar_j`` (``f_0 = 0``), slope ``d`` (``d_0 = 0``) and ``e_0 = x - x_v``,
+        the error is ``e = f - w d + e_0 u_0`` and, for M = P_j and M = dP_j (symmetric),
+        ``e'Me = f'Mf - 2 w f'Md + w^2 d'Md + 2 e_0 ((Mf)_0 - w (Md)_0) + e_0^2 M_00``.
+        One matrix product per update and cell gives ``f'Mf``, ``f'Md`` and ``(Mf)_0``; each
+        candidate v then costs a few float operations.  e_0 is formed directly (no cancellation
+        of x against x_v); the other terms carry rounding of the order of the original's.
+        """
+        s_bar, PdP, d, consts = self._cells[j]
+        f = s_n - s_bar
+        f[0] = 0.0
+        y = (PdP @ f).tolist()
+        fl = f.tolist()
+        n = self.n
+        out = []
+        for yM, (dd, m00, md0) in ((y[:n], consts[0]), (y[n:], consts[1])):
+            out += [sum(map(operator.mul, yM, fl)), sum(map(operator.mul, yM, d)), yM[0], dd, m00, md0]
+        return tuple(out)
+
+    def _delta(self, s_n: np.ndarray, vx: float, va: float, forms: dict[int, tuple[float, ...]]) -> float:
+        # the hot path of this governor: plain floats where numpy would only add overhead; s_n
+        # (the state's first n entries) and the per-cell forms are shared by one update's checks
         grid = self._grid_list
-        a = min(max(float(v[1]), grid[0]), grid[-1])
+        a = min(max(va, grid[0]), grid[-1])
         j = min(max(bisect.bisect_right(grid, a) - 1, 0), len(grid) - 2)
         w = (a - grid[j]) / (grid[j + 1] - grid[j])
-        e = s[: self.n] - self.s_bar[j, : self.n] - w * self.ds_bar[j]
-        e[0] = s[0] - v[0]
-        V = float(e @ self.P[j] @ e) + w * float(e @ self.dP[j] @ e)
+        c = forms.get(j)
+        if c is None:
+            c = forms[j] = self._cell_forms(s_n, j)
+        e0 = float(s_n[0]) - vx
+        ww = w * w
+        VP = c[0] - 2.0 * w * c[1] + ww * c[3] + 2.0 * e0 * (c[2] - w * c[5]) + e0 * e0 * c[4]
+        VdP = c[6] - 2.0 * w * c[7] + ww * c[9] + 2.0 * e0 * (c[8] - w * c[11]) + e0 * e0 * c[10]
+        V = VP + w * VdP
         G, gb = self._Gamma_list, self._g_bar_list
         Gamma = G[j] + w * (G[j + 1] - G[j])
         g_bar = gb[j] + w * (gb[j + 1] - gb[j])
@@ -231,17 +274,30 @@ class LyapunovERG(ExplicitRG):
         self.backoff = 1.0
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
-        delta = self._lyapunov_delta(s, self.v)
+        s_n = np.asarray(s, dtype=float)[: self.n]
+        forms: dict[int, tuple[float, ...]] = {}
+        vx, va = float(self.v[0]), float(self.v[1])
+        delta = self._delta(s_n, vx, va, forms)
         # start from the fraction of the full step that worked last time (halved
         # on every failed check, doubled back on success), so one check usually suffices
-        step = self.context.period * delta * self.backoff * self.navigation(target, self.v)
+        # (plain floats: the same arithmetic as v + step on arrays, without their overhead)
+        rx, ra = self._navigation(float(target[0]), float(target[1]), vx, va)
+        k = self.context.period * delta * self.backoff
+        sx, sa = k * rx, k * ra
+        tx, ta = float(target[0]), float(target[1])
+        dx, da = tx - vx, ta - va
+        dist = math.hypot(dx, da)
         for _ in range(12):
-            cand = self._clip_step(self.v, step, target)
-            if self._lyapunov_delta(s, cand) > 0:
-                self.v = cand
+            # never overshoot the target along the attraction direction (ExplicitRG._clip_step)
+            if math.hypot(sx, sa) > dist > 0 and sx * dx + sa * da > 0:
+                cx, ca = tx, ta
+            else:
+                cx, ca = vx + sx, va + sa
+            if self._delta(s_n, cx, ca, forms) > 0:
+                self.v = np.array([cx, ca])
                 self.backoff = min(1.0, 2.0 * self.backoff)
                 return UpdateInfo(rollouts=0, extra={"delta": delta})
-            step = 0.5 * step
+            sx, sa = 0.5 * sx, 0.5 * sa
             self.backoff = max(0.5 * self.backoff, 1e-4)
         return UpdateInfo(rollouts=0, status=Status.HOLD, extra={"delta": delta})
 
