@@ -141,6 +141,47 @@ def _palette(first):
     return sample.quantize(colors=255, method=Image.Quantize.MEDIANCUT)
 
 
+class _Progress:
+    """Frames drawn so far: a tqdm bar on a terminal, else a line on stderr at every tenth.
+
+    Parameters
+    ----------
+    total
+        The number of frames.
+    enabled
+        False: show nothing.
+    """
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        import sys
+
+        self.total, self.done, self.shown = total, 0, 0
+        self.bar = None
+        self.lines = enabled and not sys.stderr.isatty()
+        if enabled and not self.lines:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc="animation", unit="frame", leave=False)
+
+    def __enter__(self) -> _Progress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+    def update(self) -> None:
+        """Count one frame."""
+        import sys
+
+        self.done += 1
+        if self.bar is not None:
+            self.bar.update(1)
+        elif self.lines and (10 * self.done // self.total > self.shown or self.done == self.total):
+            self.shown = 10 * self.done // self.total
+            print(f"animation: {self.done}/{self.total} frames", file=sys.stderr, flush=True)
+
+
 def _render_frames(exp, col: dict[str, np.ndarray], idx: np.ndarray, title: str, progress: bool) -> list:
     """The GIF's frames as palette images.
 
@@ -150,10 +191,7 @@ def _render_frames(exp, col: dict[str, np.ndarray], idx: np.ndarray, title: str,
     quantized to the first frame's palette as they are made: a third of an RGB frame's memory, and
     no colour flicker between frames.
     """
-    import sys
-
     from PIL import Image
-    from tqdm import tqdm
 
     fig, ax = plt.subplots(figsize=(7, 4))
     try:
@@ -162,28 +200,32 @@ def _render_frames(exp, col: dict[str, np.ndarray], idx: np.ndarray, title: str,
         ax.set_xlim(*xlim)
         ax.set_ylim(*ylim)
         ax.set_aspect("equal")
-        heading = ax.set_title(" ", fontsize=9)
+        # the run's title is drawn once, into the background; only the short time / alpha line
+        # changes per frame (text layout and glyph rendering were half of a frame's cost)
+        # (two lines: the title above, the time / alpha line below it, so neither is cut)
+        ax.set_title(title, fontsize=9, pad=16)
+        heading = ax.text(0.5, 1.01, " ", fontsize=9, ha="center", va="bottom", transform=ax.transAxes)
         fig.canvas.draw()
         background = fig.canvas.copy_from_bbox(fig.bbox)
+        size = fig.canvas.get_width_height()
         frames: list = []
         palette = None
-        bar = tqdm(total=len(idx), desc="animation", unit="frame", leave=False,
-                   disable=not (progress and sys.stderr.isatty()))
-        with bar:
+        with _Progress(len(idx), progress) as bar:
             for i in idx:
                 fig.canvas.restore_region(background)
                 artists = draw_system(ax, col["x"][i], col["alpha"][i], col["beta"][i], col["u1"][i], col["u3"][i],
                                       exp.model)
-                heading.set_text(f"{title}   t = {col['t'][i]:5.2f} s   alpha = {col['alpha'][i]:.3f} rad")
+                heading.set_text(f"t = {col['t'][i]:5.2f} s   alpha = {col['alpha'][i]:.3f} rad")
                 for artist in (*artists, heading):
                     ax.draw_artist(artist)
-                rgb = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
+                # the canvas' RGBA buffer as is (no strided copy of its RGB channels), converted in PIL
+                rgb = Image.frombuffer("RGBA", size, fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
                 if palette is None:
                     palette = _palette(rgb)
                 frames.append(rgb.quantize(palette=palette, dither=Image.Dither.NONE))
                 for artist in artists:
                     artist.remove()
-                bar.update(1)
+                bar.update()
     finally:
         plt.close(fig)
     return frames
@@ -207,7 +249,7 @@ def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str
     out
         The GIF's path (default ``run_dir / "animation.gif"``).
     progress
-        Show a progress bar on a terminal.
+        Show progress on stderr: a tqdm bar on a terminal, else a line at every tenth of the frames.
 
     Raises
     ------
