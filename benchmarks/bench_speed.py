@@ -1,8 +1,11 @@
-"""Governor update times of this tree against a baseline commit, and a fixed LSODA yardstick.
+"""The speed issue's table: this tree against a baseline commit, and a fixed LSODA yardstick, in one run.
 
 The paper's RG case (``experiments/paper/rg.toml``: T_max = 0.85 N, feedforward
 law, 30 s, 149 updates) run with
 
+- the bisection RG as is (mean update, and mean per active update: the updates that ran a rollout);
+- the robust bisection RG over the 16 vertices of the acceptance box (m_a, m_b, m_s +-20 %,
+  T_max in [0.68, 1.02] N; the governor's nominal T_max 0.85 N), one thread;
 - the MPC governor, ``decision = "constant"``, ``linearize_at = "reference"``;
 - the MPC governor, ``decision = "sequence"``, ``linearize_at = "state"``;
 - the Lyapunov ERG (``dsm = "lyapunov"``),
@@ -17,7 +20,12 @@ closed loop.  The yardstick never changes, so ``update / LSODA-30s`` compares
 runs made on different days or machines.  Each figure is the median over the
 repetitions, with the range; ratios are baseline / current per repetition.
 
-Run: ``python benchmarks/bench_governors_speed.py [repeats] [--baseline COMMIT] [--baseline-dir DIR]``.
+With ``--long`` it also times, once per tree and repetition, the whole 41 x 41 basin study
+(``coopctl sweep experiments/studies/basin.toml --jobs 2``), ``python -m paper_repro --full``
+(with ``--only-paper`` the studies added since the baseline are left out of both trees' runs, see
+``paper_repro``) and ``coopctl animate`` of a 30 s run.
+
+Run: ``python benchmarks/bench_speed.py [repeats] [--long] [--baseline COMMIT] [--baseline-dir DIR]``.
 """
 
 from __future__ import annotations
@@ -33,7 +41,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = "5a52850"
+BOX = {"m_a": [0.08, 0.12], "m_b": [0.024, 0.036], "m_s": [0.8, 1.2], "T_max": [0.68, 1.02]}
 CASES: dict[str, dict[str, object]] = {
+    "bisection": {},
+    "bisection (robust, 16)": {"nominal_model": {"T_max": 0.85}, "uncertainty": {"model": BOX}},
     "mpc (constant, reference)": {"governor.kind": "mpc"},
     "mpc (sequence, state)": {"governor.kind": "mpc", "governor.mpc.decision": "sequence",
                               "governor.mpc.linearize_at": "state"},
@@ -46,19 +57,59 @@ def child() -> None:
     """One repetition of every case in this process's tree; prints {case: mean update [s]} as JSON."""
     import coopctl
     from coopctl.config import apply_overrides, parse_experiment, read_toml
-    from coopctl.integrator import warm_up
     from coopctl.metrics import compute_metrics
     from coopctl.simulation import simulate
 
+    try:
+        from coopctl.native import warm_up
+    except ImportError:  # the trees before the integrator split
+        from coopctl.integrator import warm_up
+
+    os.environ["COOPCTL_THREADS"] = "1"
     warm_up()
     base = read_toml(Path(os.environ["BENCH_TREE"]) / "experiments" / "paper" / "rg.toml")
     out: dict[str, object] = {"tree": str(Path(coopctl.__file__).resolve().parents[1])}
     for name, sets in CASES.items():
-        exp = parse_experiment(apply_overrides(base, sets))
+        data = apply_overrides(base, {k: v for k, v in sets.items() if "." in k})
+        data.update({k: v for k, v in sets.items() if "." not in k})
+        exp = parse_experiment(data)
         simulate(exp)  # first run: lazy builds (linearizer, OSQP, tables) stay out of the figure
-        m = compute_metrics(simulate(exp))
+        traj = simulate(exp)
+        m = compute_metrics(traj)
         out[name] = m["governor_update_mean_s"]
+        if name.startswith("bisection"):
+            active = [u.time_s for u in traj.updates if u.rollouts > 0]
+            out[name + " per active update"] = sum(active) / max(len(active), 1)
     print(json.dumps(out))
+
+
+def _timed(cmd: list[str], cwd: Path, env: dict[str, str]) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, cwd=cwd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def run_long(tree: Path, only_paper: bool) -> dict[str, float]:
+    """The whole-study rows with ``tree`` on the path: basin sweep, paper_repro --full, animate [s]."""
+    import shutil
+    import tempfile
+
+    env = dict(os.environ, PYTHONPATH=str(tree), COOPCTL_THREADS="1")
+    py = sys.executable
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        out["basin study (2 jobs)"] = _timed(
+            [py, "-m", "coopctl", "sweep", "experiments/studies/basin.toml", "--out", f"{tmp}/basin", "--jobs", "2"],
+            tree, env)
+        full = [py, "-m", "paper_repro", "--full", "--out", f"{tmp}/repro"]
+        if only_paper:
+            full += ["--only-paper"]
+        out["paper_repro --full"] = _timed(full, tree, env)
+        subprocess.run([py, "-m", "coopctl", "run", "experiments/paper/rg.toml", "--out", f"{tmp}/run"], cwd=tree,
+                       env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        out["coopctl animate (30 s run)"] = _timed([py, "-m", "coopctl", "animate", f"{tmp}/run"], tree, env)
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
 
 
 def lsoda_yardstick() -> float:
@@ -110,27 +161,35 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("repeats", nargs="?", type=int, default=3)
     ap.add_argument("--baseline", default=BASELINE)
     ap.add_argument("--baseline-dir", type=Path, default=Path("/tmp/coopctl_base"))
+    ap.add_argument("--long", action="store_true", help="also the basin study, paper_repro --full and animate")
+    ap.add_argument("--only-paper", action="store_true", help="paper_repro --full without the newer studies")
     args = ap.parse_args(argv)
     base = baseline_tree(args.baseline, args.baseline_dir)
     runs: dict[str, list[dict[str, float]]] = {"baseline": [], "current": []}
     yard: list[float] = []
     lsoda_yardstick()  # first call: CasADi and scipy warm-up
     for _ in range(args.repeats):
-        runs["baseline"].append(run_tree(base))
-        runs["current"].append(run_tree(ROOT))
+        for label, tree in (("baseline", base), ("current", ROOT)):
+            r = run_tree(tree)
+            if args.long:
+                r.update(run_long(tree, args.only_paper))
+            runs[label].append(r)
         yard.append(lsoda_yardstick())
-    print(f"rg.toml, 30 s, mean governor update; median [min, max] over {args.repeats} alternating runs")
+    print(f"rg.toml, 30 s; median [min, max] over {args.repeats} alternating runs")
     print(f"baseline {args.baseline} at {base}; current {ROOT}")
     print(f"yardstick LSODA-30s (feedforward, T_max = 5 N, rtol 1e-6): {_fmt(yard, 1e3, 'ms')}")
-    print(f"  {'governor':<28}{'baseline':>28}{'current':>28}{'baseline/current':>26}{'LSODA-30s / current':>24}")
-    for name in CASES:
+    print(f"  {'row':<44}{'baseline':>30}{'current':>30}{'baseline/current':>22}{'LSODA-30s / current':>24}")
+    for name in runs["current"][0]:
         b = [r[name] for r in runs["baseline"]]
         c = [r[name] for r in runs["current"]]
+        long_row = not name.startswith(tuple(CASES))
+        scale, unit = (1.0, "s") if long_row else (1e6, "us")
         ratio = [x / y for x, y in zip(b, c, strict=True)]
         yard_ratio = [x / y for x, y in zip(yard, c, strict=True)]
-        print(f"  {name:<28}{_fmt(b, 1e6, 'us'):>28}{_fmt(c, 1e6, 'us'):>28}"
-              f"{statistics.median(ratio):>11.2f} [{min(ratio):.2f}, {max(ratio):.2f}]"
-              f"{statistics.median(yard_ratio):>13.0f} [{min(yard_ratio):.0f}, {max(yard_ratio):.0f}]")
+        yard_txt = (f"LSODA x {statistics.median(c) / statistics.median(yard):.0f}" if long_row else
+                    f"{statistics.median(yard_ratio):.0f} [{min(yard_ratio):.0f}, {max(yard_ratio):.0f}]")
+        print(f"  {name:<44}{_fmt(b, scale, unit):>30}{_fmt(c, scale, unit):>30}"
+              f"{statistics.median(ratio):>11.2f} [{min(ratio):.2f}, {max(ratio):.2f}]{yard_txt:>24}")
 
 
 if __name__ == "__main__":
