@@ -295,10 +295,12 @@ class Rollout:
 
 
 def ensemble_threads() -> int:
-    """Threads an ensemble call may use: ``$COOPCTL_THREADS`` (1 to 8), default 1.
+    """Threads an ensemble call may use: ``$COOPCTL_THREADS`` (1 to 8); unset, up to 2 of this process's cores.
 
-    One thread by default because the sweeps already run one process per core;
-    a single interactive run on 2 cores gains almost 2x from ``COOPCTL_THREADS=2``.
+    A single run owns the machine, so by default its robust checks spread their
+    scenarios over two threads (min(2, usable cores)); sweep workers run one
+    process per core and set ``COOPCTL_THREADS=1`` for themselves (as does the
+    test suite, which runs on two processes).  The verdicts never depend on it.
 
     Raises
     ------
@@ -307,7 +309,11 @@ def ensemble_threads() -> int:
     """
     raw = os.environ.get("COOPCTL_THREADS", "").strip()
     if not raw:
-        return 1
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cores = os.cpu_count() or 1
+        return max(1, min(2, cores))
     if not raw.isdigit() or not 1 <= int(raw) <= 8:
         raise ValueError(f"COOPCTL_THREADS = {raw!r}: allowed a whole number from 1 to 8")
     return int(raw)
@@ -388,7 +394,7 @@ class EnsembleRollout:
         self.h = float(h)
         self._native = library()
         self.threads = ensemble_threads()
-        """Threads over the scenarios (``COOPCTL_THREADS``, default 1; sweeps run processes instead)."""
+        """Threads over the scenarios (:func:`ensemble_threads`)."""
         self.order = np.arange(n, dtype=np.intc)
         self._steps = np.zeros(n, dtype=np.intc)
         self._gmin = np.empty((n, N_CONSTRAINTS))

@@ -24,10 +24,11 @@ class BisectionOptions:
     min_step: float = param(1e-4, "smallest reference step tried when no c >= tolerance is admissible: "
                                   "c keeps halving while c * max|r - v| >= min_step", unit="rad or m",
                             ge=0)
-    warm_start: bool = param(True, "after an update whose search found no grid point of c admissible "
-                                   "(c < tolerance), try the smallest grid point first and gallop up from "
-                                   "it: the same c as the plain bisection when admissibility is monotone "
-                                   "in c, in 1 rollout instead of 7 while the reference is held")
+    warm_start: bool = param(True, "order the search by the last update: after one that stopped short of "
+                                   "c = 1, try c = 1 last (only when every grid point below is admissible); "
+                                   "after one that found no grid point admissible, try the smallest grid "
+                                   "point first and gallop up.  The same c as the plain bisection when "
+                                   "admissibility is monotone in c, in fewer rollouts")
 
     def __post_init__(self) -> None:
         validate(self, "governor.bisection")
@@ -58,6 +59,8 @@ class BisectionRG(Governor):
         # whether the last update that searched found no grid point of c admissible (a hold or a
         # step of the geometric bracket); the next one then tries the smallest grid point first
         self._last_small = False
+        # whether the last update that searched stopped short of c = 1
+        self._last_partial = False
 
     def _grid(self) -> int:
         """Points of the bisection's grid of c: 2**n, n the halvings of [0, 1] that reach the tolerance."""
@@ -113,15 +116,21 @@ class BisectionRG(Governor):
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
         ctx = self.context
+        self._target = target
         direction = target - self.v
         if not np.any(direction):
             return UpdateInfo(rollouts=0, status=Status.AT_TARGET, extra={"c": 1.0})
-        rollouts = 1
-        if ctx.admissible(s, target):
-            self.v = target
-            return UpdateInfo(rollouts=1, extra={"c": 1.0})
         span = float(np.max(np.abs(direction)))
         grid = self._grid()
+        # while the reference is being led (the last search stopped short of c = 1), c = 1 is
+        # tried last, and only if every grid point below it is admissible: the same answer when
+        # admissibility is monotone in c, one rejected rollout fewer per update
+        full_last = self.options.warm_start and self._last_partial
+        rollouts = 0
+        if not full_last:
+            rollouts += 1
+            if ctx.admissible(s, target):
+                return self._moved(1.0, grid, rollouts)
         if self.options.warm_start and self._last_small:
             k, tried = self._warm_search(s, direction, grid, 0.0)
             rollouts += tried
@@ -136,6 +145,10 @@ class BisectionRG(Governor):
                     lo = mid
                 else:
                     hi = mid
+        if full_last and lo == (grid - 1) / grid:
+            rollouts += 1
+            if ctx.admissible(s, target):
+                return self._moved(1.0, grid, rollouts)
         if lo == 0.0:
             # geometric bracket towards 0, see the class docstring
             c = 0.5 * hi
@@ -151,6 +164,12 @@ class BisectionRG(Governor):
             if not ctx.admissible(s, self.v):
                 events = (Event.INADMISSIBLE_HOLD,)
                 status = Status.HOLD
-        self.v = self.v + lo * direction
-        self._last_small = lo * grid < 1.0
-        return UpdateInfo(rollouts=rollouts, status=status, events=events, extra={"c": lo})
+        return self._moved(lo, grid, rollouts, status, events)
+
+    def _moved(self, c: float, grid: int, rollouts: int, status: Status = Status.OK,
+               events: tuple[Event, ...] = ()) -> UpdateInfo:
+        """Apply v + c (target - v) (c = 1: the target itself) and record what the next search starts from."""
+        self.v = self._target if c == 1.0 else self.v + c * (self._target - self.v)
+        self._last_small = c * grid < 1.0
+        self._last_partial = c < 1.0
+        return UpdateInfo(rollouts=rollouts, status=status, events=events, extra={"c": c})

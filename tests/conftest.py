@@ -13,6 +13,8 @@ settings.register_profile("ci", max_examples=20, deadline=None, derandomize=True
 settings.register_profile("thorough", max_examples=500, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+# the suite runs on two xdist workers: one thread per robust ensemble (a test that needs more sets it)
+os.environ.setdefault("COOPCTL_THREADS", "1")
 
 ALPHA_D = 3 * math.pi / 4
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import copyreg
 import io
+import os
 import pickle
 import threading
 import traceback
@@ -94,6 +95,8 @@ def run_point(frozen: bytes, trajectory_dir: str | None, version: Mapping[str, A
     from ..results import write_run
     from ..simulation import simulate
 
+    # the sweep runs one worker per core: a robust point's ensemble stays on one thread
+    os.environ.setdefault("COOPCTL_THREADS", "1")
     try:
         exp = pickle.loads(frozen)
         with _known_version(version):
