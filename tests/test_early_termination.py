@@ -42,7 +42,7 @@ def _pairs(paper_dir, n: int, seed: int):
         # a handful of plants per law, reused (each new plant builds its constraint set and equilibria)
         key = (law, int(rng.integers(0, 12)))
         if key not in cache:
-            prng = np.random.default_rng(hash(key) % 2**32)
+            prng = np.random.default_rng([seed, i % 2, key[1]])  # str hashes vary by process
             T_max = float(prng.uniform(0.68, 1.02)) if key[1] < 9 else float(prng.uniform(1.02, 5.0))
             scale = prng.uniform(0.8, 1.2, 3)
             m = base.model

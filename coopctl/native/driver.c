@@ -86,19 +86,26 @@ static void coop_margins_at(const double* s, const double* v, const double* pm, 
    2. V(e) = e' P e, e = s - xbar, decreases along the linearized flow, so the linearized tail from a
       state with V(e) <= c stays in the ellipsoid E_c = {V <= c} for all later times.
    3. On E_c each margin g_i is at least g_i(xbar) - sqrt(c G_i' P^-1 G_i) (G_i its gradient at
-      xbar) to first order.  The rollout stops at the first step after which V(e) <= c*, where c*
-      keeps that first-order bound at or above half of g_i(xbar) for every margin (a factor 2 left
-      for the nonlinear remainder), and E_c* inside a box of half-widths COOP_CERT_BOX around xbar
-      (where the linearization is accurate; the box is small against the margins' curvature).
-   The verdict (admissible) is then the full prediction's: steps 1-2 are exact for the linearized
-   loop, step 3 leaves half of every equilibrium margin for the nonlinear and discretization
-   remainder; the acceptance test compares the truncated against the full 15 s prediction over
-   10,000 random (state, reference) pairs.  Equilibria with a margin at or below COOP_CERT_GMIN are
-   never certified. */
+      xbar) to first order.  c* is the largest level at which that first-order drop is at most
+      1/COOP_CERT_FACTOR (80 %) of every equilibrium margin, with E_c* inside a box of half-widths
+      COOP_CERT_BOX around xbar.
+   4. The nonlinear loop is then checked at the points of the boundary of E_c* where each margin's
+      first-order bound is attained, and at the 12 ends of the ellipsoid's axes: every margin must be
+      >= 0 there (the critical margin at least half its first-order bound) and V must decrease there
+      along the nonlinear closed loop; where a check fails the level is quartered (at most
+      COOP_CERT_SHRINK times).
+   5. The rollout stops at the first step after which V(e) <= c*.
+   Steps 1-3 are exact for the linearized loop; step 4 checks the nonlinear remainder at the points
+   where it matters most, which is evidence, not proof: the acceptance test compares the truncated
+   against the full 15 s prediction over 10,000 random (state, reference) pairs of the property
+   tests' distribution (none accepted what the full prediction rejects).  Equilibria with a margin
+   at or below COOP_CERT_GMIN are never certified. */
 
 #define COOP_CN 6
 #define COOP_CERT_GMIN 1e-3
-static const double COOP_CERT_BOX[COOP_CN] = {0.05, 0.1, 0.05, 0.2, 0.05, 5.0};
+#define COOP_CERT_FACTOR 1.25  /* the first-order drop may take 1 / 1.25 = 80 % of a margin */
+#define COOP_CERT_SHRINK 5     /* nonlinear checks failed: the level is quartered, at most 5 times */
+static const double COOP_CERT_BOX[COOP_CN] = {0.1, 0.3, 0.1, 0.5, 0.1, 10.0};
 
 static __thread casadi_real coop_wc[COOP_SZ_W4];
 static __thread casadi_int coop_iwc[COOP_SZ_IW4 + 1];
@@ -150,15 +157,82 @@ static int coop_sym(int i, int j) {  /* index of P[i][j] among the 21 unknowns o
   return a * COOP_CN - a * (a - 1) / 2 + (b - a);
 }
 
+/* u <- P^-1 u with P = L L' (L lower triangular, row-major) */
+static void coop_chol_solve(const double* L, double* u) {
+  int i, k;
+  double t;
+  for (i = 0; i < COOP_CN; ++i) {
+    t = u[i];
+    for (k = 0; k < i; ++k) t -= L[i * COOP_CN + k] * u[k];
+    u[i] = t / L[i * COOP_CN + i];
+  }
+  for (i = COOP_CN - 1; i >= 0; --i) {
+    t = u[i];
+    for (k = i + 1; k < COOP_CN; ++k) t -= L[k * COOP_CN + i] * u[k];
+    u[i] = t / L[i * COOP_CN + i];
+  }
+}
+
+/* One test point xbar + e of the level-c ellipsoid: every margin >= 0 there (the one whose
+   critical point it is, index crit, at least half its first-order bound), and V decreasing there
+   along the nonlinear closed loop. */
+static int coop_cert_point(const double* xbar, const double* e, const double* P, const double* g, const int* active,
+                           int crit, double bound, const double* v, const double* pm, const double* pc,
+                           const double* pk) {
+  double x[COOP_NS], gx[COOP_NG], fst[COOP_NS + 2], Vdot = 0.0, r;
+  int i, j;
+  memcpy(x, xbar, sizeof(x));
+  for (i = 0; i < COOP_CN; ++i) x[i] += e[i];
+  if (!(x[2] > 0.0 && x[2] < 3.141592653589793)) return 0;
+  coop_margins_at(x, v, pm, pc, pk, gx);
+  for (j = 0; j < COOP_NG; ++j) if (active[j] && !(gx[j] >= 0.0)) return 0;
+  if (crit >= 0 && !(gx[crit] >= 0.5 * bound)) return 0;
+  coop_first_stage(x, v, pm, pc, fst);
+  for (i = 0; i < COOP_CN; ++i) {
+    r = 0.0;
+    for (j = 0; j < COOP_CN; ++j) r += P[i * COOP_CN + j] * fst[j];
+    Vdot += 2.0 * e[i] * r;
+  }
+  return Vdot < 0.0;
+}
+
+/* The nonlinear checks of level c: at each margin's critical point (where its first-order bound
+   is attained) and at the 12 ends of the ellipsoid's axes in the coordinates of L. */
+static int coop_cert_check(const double* xbar, const double* L, const double* P, const double* g, const int* active,
+                           const double* wz, double z[][COOP_CN], double c, const double* v, const double* pm,
+                           const double* pc, const double* pk) {
+  double e[COOP_CN], s;
+  int i, j, k, sign;
+  for (j = 0; j < COOP_NG; ++j) {
+    if (!active[j] || !(wz[j] > 0.0)) continue;
+    s = sqrt(c / wz[j]);
+    for (i = 0; i < COOP_CN; ++i) e[i] = -s * z[j][i];
+    if (!coop_cert_point(xbar, e, P, g, active, j, g[j] - sqrt(c * wz[j]), v, pm, pc, pk)) return 0;
+  }
+  for (k = 0; k < COOP_CN; ++k)
+    for (sign = -1; sign <= 1; sign += 2) {
+      /* e = sqrt(c) L^-T u_k: back substitution with L' */
+      for (i = 0; i < COOP_CN; ++i) e[i] = 0.0;
+      e[k] = sign * sqrt(c);
+      for (i = COOP_CN - 1; i >= 0; --i) {
+        s = e[i];
+        for (j = i + 1; j < COOP_CN; ++j) s -= L[j * COOP_CN + i] * e[j];
+        e[i] = s / L[i * COOP_CN + i];
+      }
+      if (!coop_cert_point(xbar, e, P, g, active, -1, 0.0, v, pm, pc, pk)) return 0;
+    }
+  return 1;
+}
+
 /* Sets up the certificate at the equilibrium reached from s: 1 on success, 0 when Newton did not
    converge from s (worth a retry later), -1 when the equilibrium cannot be certified. */
 static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const double* pm, const double* pc,
                            const double* pk) {
   enum { NU = COOP_CN * (COOP_CN + 1) / 2 };
   double x[COOP_NS], A[COOP_NS * COOP_NS], f[COOP_NS], g[COOP_NG], Gs[COOP_NG * COOP_NS];
-  double M[COOP_CN * COOP_CN], d[COOP_CN], L[COOP_CN * COOP_CN], y[COOP_CN], Ls[NU * NU], q[NU];
-  double cstar = 1e300, w, t;
-  int it, i, j, k, conv = 0;
+  double M[COOP_CN * COOP_CN], d[COOP_CN], L[COOP_CN * COOP_CN], Ls[NU * NU], q[NU];
+  double cstar = 1e300, t, wz[COOP_NG], z[COOP_NG][COOP_CN];
+  int it, i, j, k, conv = 0, active[COOP_NG];
   memcpy(x, s, sizeof(x));
   for (it = 0; it < 8; ++it) {
     coop_lin_at(x, v, pm, pc, pk, A, f, g, Gs);
@@ -202,26 +276,27 @@ static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const
       L[i * COOP_CN + j] = t / L[j * COOP_CN + j];
     }
   }
-  /* u' P^-1 u = |L^-1 u|^2 */
-#define COOP_QUAD(u, out) do { \
-    for (i = 0; i < COOP_CN; ++i) { \
-      t = (u)[i]; for (k = 0; k < i; ++k) t -= L[i * COOP_CN + k] * y[k]; y[i] = t / L[i * COOP_CN + i]; } \
-    out = 0.0; for (i = 0; i < COOP_CN; ++i) out += y[i] * y[i]; } while (0)
+  /* the largest level c* whose first-order margin drop is at most 1 / COOP_CERT_FACTOR of every
+     equilibrium margin, inside the box; then the nonlinear checks at the ellipsoid's critical points */
   for (j = 0; j < COOP_NG; ++j) {
-    double gj[COOP_CN];
-    if (g[j] >= 0.5 * 1e3) continue;            /* disabled (DISABLED = 1e3) */
+    active[j] = g[j] < 0.5 * 1e3;                /* disabled margins are DISABLED = 1e3 */
+    wz[j] = 0.0;
+    if (!active[j]) continue;
     if (!(g[j] > COOP_CERT_GMIN)) return -1;
-    for (i = 0; i < COOP_CN; ++i) gj[i] = Gs[j + COOP_NG * i];
-    COOP_QUAD(gj, w);
-    if (w > 0.0) cstar = fmin(cstar, 0.25 * g[j] * g[j] / w);
+    for (i = 0; i < COOP_CN; ++i) z[j][i] = Gs[j + COOP_NG * i];
+    coop_chol_solve(L, z[j]);                     /* z_j = P^-1 G_j */
+    for (i = 0; i < COOP_CN; ++i) wz[j] += Gs[j + COOP_NG * i] * z[j][i];   /* G_j' P^-1 G_j */
+    if (wz[j] > 0.0) cstar = fmin(cstar, g[j] * g[j] / (COOP_CERT_FACTOR * COOP_CERT_FACTOR * wz[j]));
   }
   for (j = 0; j < COOP_CN; ++j) {
-    double e[COOP_CN] = {0};
-    e[j] = 1.0;
-    COOP_QUAD(e, w);                             /* (P^-1)_jj: the ellipsoid's half-width in e_j is sqrt(c w) */
-    cstar = fmin(cstar, COOP_CERT_BOX[j] * COOP_CERT_BOX[j] / w);
+    double u[COOP_CN] = {0};
+    u[j] = 1.0;
+    coop_chol_solve(L, u);                        /* (P^-1)_jj = u_j: the half-width in e_j is sqrt(c u_j) */
+    cstar = fmin(cstar, COOP_CERT_BOX[j] * COOP_CERT_BOX[j] / u[j]);
   }
-#undef COOP_QUAD
+  for (it = 0; it < COOP_CERT_SHRINK; ++it, cstar *= 0.25)
+    if (coop_cert_check(x, L, c->P, g, active, wz, z, cstar, v, pm, pc, pk)) break;
+  if (it == COOP_CERT_SHRINK) return -1;
   memcpy(c->xbar, x, sizeof(x));
   c->c_star = cstar;
   c->ready = 1;
