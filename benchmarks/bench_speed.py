@@ -18,12 +18,13 @@ and after each pair the yardstick runs in this process: scipy's
 (T_max = 5 N, no governor) on a numpy right-hand side frozen from the CasADi
 closed loop.  The yardstick never changes, so ``update / LSODA-30s`` compares
 runs made on different days or machines.  Each figure is the median over the
-repetitions, with the range; ratios are baseline / current per repetition.
+repetitions (each the fastest of three runs in its process), with the range; ratios are
+baseline / current per repetition.
 
 With ``--long`` it also times, once per tree and repetition, the whole 41 x 41 basin study
 (``coopctl sweep experiments/studies/basin.toml --jobs 2``), ``python -m paper_repro --full``
-(with ``--only-paper`` the studies added since the baseline are left out of both trees' runs, see
-``paper_repro``) and ``coopctl animate`` of a 30 s run.
+without study 4 (robustness, added after the speed issue; see :func:`run_long`) and
+``coopctl animate`` of a 30 s run.
 
 Run: ``python benchmarks/bench_speed.py [repeats] [--long] [--baseline COMMIT] [--baseline-dir DIR]``.
 """
@@ -74,12 +75,15 @@ def child() -> None:
         data.update({k: v for k, v in sets.items() if "." not in k})
         exp = parse_experiment(data)
         simulate(exp)  # first run: lazy builds (linearizer, OSQP, tables) stay out of the figure
-        traj = simulate(exp)
-        m = compute_metrics(traj)
-        out[name] = m["governor_update_mean_s"]
+        # the fastest of three runs: the machine's other load only ever adds time
+        runs = [simulate(exp) for _ in range(3)]
+        out[name] = min(compute_metrics(traj)["governor_update_mean_s"] for traj in runs)
         if name.startswith("bisection"):
-            active = [u.time_s for u in traj.updates if u.rollouts > 0]
-            out[name + " per active update"] = sum(active) / max(len(active), 1)
+            per_active = []
+            for traj in runs:
+                active = [u.time_s for u in traj.updates if u.rollouts > 0]
+                per_active.append(sum(active) / max(len(active), 1))
+            out[name + " per active update"] = min(per_active)
     print(json.dumps(out))
 
 
@@ -89,26 +93,32 @@ def _timed(cmd: list[str], cwd: Path, env: dict[str, str]) -> float:
     return time.perf_counter() - t0
 
 
-def run_long(tree: Path, only_paper: bool) -> dict[str, float]:
-    """The whole-study rows with ``tree`` on the path: basin sweep, paper_repro --full, animate [s]."""
-    import shutil
+def run_long(tree: Path) -> dict[str, float]:
+    """The whole-study rows with ``tree`` on the path [s].
+
+    ``paper_repro --full`` without the studies added after the speed issue was filed (study 4,
+    robustness): the paper run, the governor comparison, T_max and basin sweeps (2 jobs) and the
+    experimental-testbed run, each as its command-line call; the basin sweep is also its own row.
+    """
     import tempfile
 
     env = dict(os.environ, PYTHONPATH=str(tree), COOPCTL_THREADS="1")
     py = sys.executable
-    out = {}
+    out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        out["basin study (2 jobs)"] = _timed(
-            [py, "-m", "coopctl", "sweep", "experiments/studies/basin.toml", "--out", f"{tmp}/basin", "--jobs", "2"],
-            tree, env)
-        full = [py, "-m", "paper_repro", "--full", "--out", f"{tmp}/repro"]
-        if only_paper:
-            full += ["--only-paper"]
-        out["paper_repro --full"] = _timed(full, tree, env)
+        total = _timed([py, "-m", "paper_repro", "--out", f"{tmp}/repro"], tree, env)
+        for study in ("governor_comparison", "tmax_sweep", "basin"):
+            dt = _timed([py, "-m", "coopctl", "sweep", f"experiments/studies/{study}.toml", "--out",
+                         f"{tmp}/{study}", "--jobs", "2", "--yes"], tree, env)
+            total += dt
+            if study == "basin":
+                out["basin study, 41 x 41 x 2 (2 jobs)"] = dt
+        total += _timed([py, "-m", "coopctl", "run", "experiments/studies/experimental.toml", "--out",
+                         f"{tmp}/experimental"], tree, env)
+        out["paper_repro --full without study 4"] = total
         subprocess.run([py, "-m", "coopctl", "run", "experiments/paper/rg.toml", "--out", f"{tmp}/run"], cwd=tree,
                        env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         out["coopctl animate (30 s run)"] = _timed([py, "-m", "coopctl", "animate", f"{tmp}/run"], tree, env)
-        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 
@@ -162,7 +172,6 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--baseline", default=BASELINE)
     ap.add_argument("--baseline-dir", type=Path, default=Path("/tmp/coopctl_base"))
     ap.add_argument("--long", action="store_true", help="also the basin study, paper_repro --full and animate")
-    ap.add_argument("--only-paper", action="store_true", help="paper_repro --full without the newer studies")
     args = ap.parse_args(argv)
     base = baseline_tree(args.baseline, args.baseline_dir)
     runs: dict[str, list[dict[str, float]]] = {"baseline": [], "current": []}
@@ -172,7 +181,7 @@ def main(argv: list[str] | None = None) -> None:
         for label, tree in (("baseline", base), ("current", ROOT)):
             r = run_tree(tree)
             if args.long:
-                r.update(run_long(tree, args.only_paper))
+                r.update(run_long(tree))
             runs[label].append(r)
         yard.append(lsoda_yardstick())
     print(f"rg.toml, 30 s; median [min, max] over {args.repeats} alternating runs")
