@@ -178,13 +178,6 @@ class MpcGovernor(Governor):
         self._cache = (key, s_lin, g, Gs, Gv, powers, C)
         return g, Gs, Gv, free, C
 
-    def _constraints(self, g, Gs, Gv, free, C) -> tuple[np.ndarray, np.ndarray]:
-        """Rows (M * n_c, nv) and right-hand sides of ``g + Gs x_i + Gv (v_i - v) >= qp_margin``."""
-        L = self._margin_rows(Gs, Gv, C)
-        base = g[None, :] + free @ Gs.T             # (M, nc)
-        rhs = (self.options.qp_margin - base).reshape(-1) + L @ self._hold()
-        return L, rhs
-
     def _hold(self) -> np.ndarray:
         """The decision that holds the current reference over the horizon, shape (nv,)."""
         return self.v if self.options.decision == "constant" else np.tile(self.v, self.N)

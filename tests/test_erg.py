@@ -84,3 +84,21 @@ def test_lyapunov_tables_with_an_integral_term(paper_dir):
     assert all(np.all(np.linalg.eigvalsh(P) > 0) for P in gov.P)
     traj = simulate(exp)
     assert_independently_safe(traj)
+
+
+@pytest.mark.parametrize(("step", "expected"), [
+    ((0.3, 0.4), "target"),        # longer than the distance (0.25) and towards the target: stop there
+    ((0.15, 0.2), "step"),         # exactly the distance: v + step is the target anyway
+    ((0.06, 0.08), "step"),        # shorter: taken as is
+    ((-0.3, -0.4), "step"),        # long but away from the target (repulsion): taken as is
+    ((0.4, -0.31), "step"),        # long and (just) away from the target sideways: taken as is
+])
+def test_clip_step_never_overshoots_the_target(step, expected):
+    from governors.erg import ExplicitRG
+
+    v, target = np.array([0.1, 1.0]), np.array([0.25, 1.2])
+    out = ExplicitRG._clip_step(v, np.array(step), target)
+    want = target if expected == "target" else v + np.array(step)
+    np.testing.assert_allclose(out, want, rtol=0, atol=1e-15)
+    # at the target already (distance 0) any step is taken as is
+    np.testing.assert_allclose(ExplicitRG._clip_step(target, np.array(step), target), target + np.array(step))

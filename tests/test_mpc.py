@@ -114,3 +114,46 @@ def test_linear_prediction_follows_the_nonlinear_rollout(paper_dir):
     steps = int(round(exp.governor.period / gov.m / gov.context.prediction_step))
     res = gov.context.predict(s, gov.v, record=True, stop_on_violation=False, steps=steps)
     assert np.allclose(s[:4] + free[0][:4], res.states[steps - 1][:4], atol=3e-3)
+
+
+@pytest.mark.parametrize("decision", ["constant", "sequence"])
+def test_qp_rows_at_the_held_reference_are_the_equilibrium_margins(paper_dir, decision):
+    """At rest at the equilibrium of the current reference the linearized loop stays there, so each
+    margin row of the QP, evaluated at the decision that holds v, is that margin at the state (from
+    the compiled margins, not the QP's code) less qp_margin, at every constraint point."""
+    exp = load_experiment(paper_dir / "mpc.toml", [f"governor.mpc.decision='{decision}'"])
+    gov = build_governor(exp)
+    s = exp.initial.vector()
+    v0 = gov.reset(0.0, s, exp.reference.vector())
+    gov.solve_qp(s, exp.reference.vector())
+    qp = gov.last_qp
+    n_rows = len(qp["l"]) - gov.nv
+    hold = v0 if decision == "constant" else np.tile(v0, gov.N)
+    got = np.asarray(qp["A"])[:n_rows] @ hold - qp["l"][:n_rows]
+    g = gov.context.linearize(s, v0)[3][gov.active]
+    want = np.tile(g - gov.options.qp_margin, gov.M)
+    kept = np.isfinite(qp["l"][:n_rows])
+    assert kept.all()  # nothing is dropped at an admissible rest
+    np.testing.assert_allclose(got[kept], want[kept], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("answer", ["nan_in_part", "unsolved_but_finite"])
+def test_qp_answer_is_applied_only_if_solved_and_finite(paper_dir, monkeypatch, answer):
+    """OSQP reporting "solved" with a partly non-finite answer, or another status with a finite one:
+    the reference is held and the event recorded."""
+    from types import SimpleNamespace
+
+    exp = load_experiment(paper_dir / "mpc.toml", ["simulation.duration=2.0"])
+    gov = build_governor(exp)
+    s = exp.initial.vector()
+    v0 = gov.reset(0.0, s, exp.reference.vector())
+    x = np.tile(v0 + 0.01, gov.nv // 2)
+    status = "solved"
+    if answer == "nan_in_part":
+        x[1] = np.nan  # every entry must be checked, not just one
+    else:
+        status = "primal infeasible"
+    monkeypatch.setattr(gov.solver, "solve",
+                        lambda raise_error=False: SimpleNamespace(info=SimpleNamespace(status=status), x=x))
+    v, info = gov.update(0.2, s, exp.reference.vector())
+    assert np.array_equal(v, v0) and "qp_unsolved" in info.events and info.status == "hold"
