@@ -315,9 +315,15 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         # the command margins of what the FIFO holds at the start (applied during the first samples)
         g_pre = np.asarray(margin_function()(s, v_pre, pm, pc, cset.vector())).ravel()
         cmd_tail = np.repeat(g_pre[None, list(COMMAND_ROWS)], d_samples, axis=0)
+    pk = cset.vector()
+
+    def margins_at(state: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        # the compiled margins (one C call): the VM's call costs about 150 us, once per period
+        return margins_batch(state[None, :], ref, pm, pc, pk)[0]
+
     S = [s[None, :]]
     V = [v[None, :]]
-    G = [np.asarray(margin_function()(s, v, pm, pc, cset.vector())).reshape(1, -1)]
+    G = [margins_at(s, v).reshape(1, -1)]
     updates = []
     switch = []
     k = 0
@@ -334,10 +340,10 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             reading_noise = ctrl_noise.draw(samples) if ctrl_noise.on else None
             res = plant.run_sampled(s, v, samples, n_sub, delay, reading_noise)
             n = samples * n_sub
-            cmd_tail = _command_margins(res, s, v, n_sub, reading_noise, pm, pc, cset.vector(), cmd_tail)
+            cmd_tail = _command_margins(res, s, v, n_sub, reading_noise, pm, pc, pk, cmd_tail)
         else:
             res = plant.run(s, v, n, record=True)
-        switch.append(np.asarray(margin_function()(s, v, pm, pc, cset.vector())).ravel())
+        switch.append(margins_at(s, v))
         S.append(res.states)
         G.append(res.margins)
         V.append(np.repeat(v[None, :], n, axis=0))
