@@ -14,17 +14,17 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .control_laws import CONTROLLER_PARAM_NAMES, control_signals
+from .control_laws import CONTROLLER_PARAM_INDEX, CONTROLLER_PARAM_NAMES, control_signals
 from .model import (
     IA,
     IAD,
-    IB,
     IBD,
     IXD,
     MODEL_PARAM_NAMES,
     STATE,
     accelerations,
     as_named,
+    input_map,
     resting_x_acceleration,
 )
 
@@ -106,7 +106,7 @@ def attitude_relaxation_rate(mode: ca.SX, pm: ca.SX, pc: ca.SX) -> ca.SX:
     2860 1/s with the paper's values); saturated: ``zeta_beta / I_a``.
     """
     p = as_named(pm)
-    k_vbeta = pc[CONTROLLER_PARAM_NAMES.index("k_vbeta")]
+    k_vbeta = pc[CONTROLLER_PARAM_INDEX["k_vbeta"]]
     return ca.if_else(mode == 0, k_vbeta + p.zeta_beta, p.zeta_beta) / p.I_a
 
 
@@ -120,10 +120,8 @@ def sampled_functions() -> tuple[ca.Function, ca.Function]:
     y = symbols()
     sig = y.signals
     w = ca.SX.sym("w", 4)
-    p = as_named(y.pm)
-    theta = y.s[IB] - y.s[IA]
-    force_x = w[2] + w[0] * ca.cos(y.s[IB])
-    torque = w[0] * p.L * ca.sin(theta)
+    # the held inputs act through the same input map as the continuous controller's
+    force_x, torque = input_map(y.s, w[0], w[2], y.pm)
     ctrl = ca.Function("coop_ctrl", [y.s, y.v, y.pm, y.pc],
                        [ca.vertcat(sig["u1"], sig["u2"], sig["u3"], sig["integral_rate"])])
     plant = ca.Function("coop_plant", [y.s, w, y.pm], [dynamics(y.s, force_x, torque, w[1], w[3], y.pm)])

@@ -25,10 +25,11 @@ import casadi as ca
 import numpy as np
 
 from .equilibria import attainable_interval
-from .model import IA, IX, ModelParams, derived
+from .model import IA, IX, ModelParams, Named, derived
 from .spec import ConfigError, param, validate
 
-__all__ = ["ConstraintConfig", "ConstraintSet", "CONSTRAINT_NAMES", "DISABLED", "margins_expr"]
+__all__ = ["ConstraintConfig", "ConstraintSet", "CONSTRAINT_NAMES", "CONSTRAINT_PARAM_NAMES", "CONSTRAINT_PARAM_INDEX",
+           "DISABLED", "margins_expr"]
 
 CONSTRAINT_NAMES = (
     "alpha_upper", "alpha_lower", "tangential_force", "thrust_request",
@@ -38,7 +39,6 @@ CONSTRAINT_NAMES = (
 DISABLED = 1.0e3
 """Value a disabled margin takes."""
 N_CONSTRAINTS = len(CONSTRAINT_NAMES)
-N_PK = 5 + N_CONSTRAINTS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,15 +87,19 @@ class ConstraintSet:
     steady_alpha: tuple[float, float]
 
     @classmethod
-    def build(cls, config: ConstraintConfig, model: ModelParams) -> ConstraintSet:
+    def build(cls, config: ConstraintConfig, model: ModelParams,
+              attainable: tuple[float, float] | None = None) -> ConstraintSet:
         """Resolve ``config`` for the plant ``model``.
+
+        ``attainable`` is the plant's attainable interval [rad] when the caller has it
+        (:class:`coopctl.params.ClosedLoopParams`); computed here otherwise.
 
         Raises
         ------
         ConfigError
             If the margin leaves an empty alpha interval.
         """
-        lo, hi = attainable_interval(model)
+        lo, hi = attainable_interval(model) if attainable is None else attainable
         m = config.alpha_margin
         if lo + m >= hi - m:
             raise ConfigError(f"constraints.alpha_margin = {m!r} rad leaves no admissible alpha: "
@@ -112,6 +116,12 @@ class ConstraintSet:
             ss_lo, ss_hi = max(ss_lo, math.acos(c)), min(ss_hi, math.acos(-c))
         return cls(config=config, alpha_lo=lo + m, alpha_hi=hi - m, f_t_limit=f_t_limit,
                    x_lo=config.x_min, x_hi=config.x_max, enabled=enabled, steady_alpha=(ss_lo, ss_hi))
+
+    @classmethod
+    def vector_names(cls) -> tuple[str, ...]:
+        """Names of the constraint vector's entries: the numeric bounds (the float fields), then the enable flags."""
+        bounds = tuple(f.name for f in dataclasses.fields(cls) if f.type in ("float", float))
+        return (*bounds, *(f"enabled_{n}" for n in CONSTRAINT_NAMES))
 
     def tightened(self, delta: float) -> ConstraintSet:
         """A copy with every bound tightened by ``delta`` (rad, m, or relative for forces).
@@ -130,9 +140,11 @@ class ConstraintSet:
             steady_alpha=(lo + delta, hi - delta))
 
     def vector(self) -> np.ndarray:
-        """Constraint parameter vector passed to the compiled rollouts, shape (13,)."""
-        return np.array([self.alpha_lo, self.alpha_hi, self.f_t_limit, self.x_lo, self.x_hi,
-                         *map(float, self.enabled)])
+        """Constraint vector of the compiled rollouts, shape (13,), in :data:`CONSTRAINT_PARAM_NAMES` order.
+
+        Built once per run, by :class:`coopctl.params.ClosedLoopParams`: take it from there.
+        """
+        return np.array([*(getattr(self, n) for n in CONSTRAINT_PARAM_NAMES[:N_BOUNDS]), *map(float, self.enabled)])
 
     def admissible_reference_alpha(self) -> tuple[float, float]:
         """Steady-state admissible interval for the reference inclination [rad].
@@ -162,6 +174,14 @@ class ConstraintSet:
         return -np.inf, np.inf
 
 
+CONSTRAINT_PARAM_NAMES = ConstraintSet.vector_names()
+"""Names of the constraint vector's entries, in order (generated from :class:`ConstraintSet`'s fields)."""
+CONSTRAINT_PARAM_INDEX = {n: i for i, n in enumerate(CONSTRAINT_PARAM_NAMES)}
+"""Position of each entry in the constraint vector (``pk[CONSTRAINT_PARAM_INDEX["f_t_limit"]]``)."""
+N_BOUNDS = len(CONSTRAINT_PARAM_NAMES) - N_CONSTRAINTS
+N_PK = len(CONSTRAINT_PARAM_NAMES)
+
+
 def margins_expr(s: ca.SX, signals: dict, pm: ca.SX, pk: ca.SX) -> ca.SX:
     """Symbolic margin vector, shape (8,), in :data:`CONSTRAINT_NAMES` order.
 
@@ -179,18 +199,19 @@ def margins_expr(s: ca.SX, signals: dict, pm: ca.SX, pk: ca.SX) -> ca.SX:
     from .model import as_named
 
     p = as_named(pm)
+    k = Named(CONSTRAINT_PARAM_INDEX, pk)
     ratio = signals["thrust_ratio"]
-    raw = [
-        pk[1] - s[IA],
-        s[IA] - pk[0],
-        1.0 - ca.fabs(signals["f_t"]) / pk[2],
-        ca.fmin(ratio, 1.0 - ratio),
-        1.0 - ca.fabs(signals["u2_request"]) / p.tau_max,
-        1.0 - ca.fabs(signals["u3_request"]) / p.F_max,
-        pk[4] - s[IX],
-        s[IX] - pk[3],
-    ]
-    return ca.vertcat(*[ca.if_else(pk[5 + i] > 0.5, g, DISABLED) for i, g in enumerate(raw)])
+    raw = {
+        "alpha_upper": k.alpha_hi - s[IA],
+        "alpha_lower": s[IA] - k.alpha_lo,
+        "tangential_force": 1.0 - ca.fabs(signals["f_t"]) / k.f_t_limit,
+        "thrust_request": ca.fmin(ratio, 1.0 - ratio),
+        "torque_request": 1.0 - ca.fabs(signals["u2_request"]) / p.tau_max,
+        "force_request": 1.0 - ca.fabs(signals["u3_request"]) / p.F_max,
+        "x_upper": k.x_hi - s[IX],
+        "x_lower": s[IX] - k.x_lo,
+    }
+    return ca.vertcat(*[ca.if_else(getattr(k, f"enabled_{n}") > 0.5, raw[n], DISABLED) for n in CONSTRAINT_NAMES])
 
 
 @functools.lru_cache(maxsize=1)

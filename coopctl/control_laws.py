@@ -22,11 +22,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .model import IA, IAD, IB, IBD, II, IX, IXD, ModelParams, as_named, derived
+from .model import IA, IAD, IB, IBD, II, IX, IXD, STATE, ModelParams, Named, as_named, derived, input_map
 from .spec import param, validate
 
-__all__ = ["ControllerParams", "controller_vector", "CONTROLLER_PARAM_NAMES", "gamma_of", "theta_d_of",
-           "control_signals"]
+__all__ = ["ControllerParams", "controller_vector", "CONTROLLER_PARAM_NAMES", "CONTROLLER_PARAM_INDEX",
+           "gamma_of", "theta_d_of", "control_signals"]
 
 THRUST_LAWS = ("nominal", "feedforward")
 
@@ -51,15 +51,33 @@ class ControllerParams:
     def __post_init__(self) -> None:
         validate(self, "controller")
 
+    @property
+    def integral_action(self) -> bool:
+        """True when the loop has an integral state that feeds back (``k_i > 0``)."""
+        return self.k_i > 0
 
-CONTROLLER_PARAM_NAMES = (
-    "k_px", "k_vx", "k_palpha", "k_valpha", "k_pbeta", "k_vbeta", "epsilon",
-    "k_i", "integral_limit", "feedforward", "M_a_hat", "L_hat", "g_hat", "T_max_hat",
-)
+    @property
+    def n_states(self) -> int:
+        """States of the closed loop that feed back: all of :data:`coopctl.model.STATE` with integral
+        action, else without ``alpha_integral`` (with ``k_i = 0`` a pure integrator that feeds nothing back)."""
+        return len(STATE) if self.integral_action else II
+
+
+GAIN_NAMES = tuple(f.name for f in dataclasses.fields(ControllerParams) if f.name != "thrust_law")
+"""The numeric fields of :class:`ControllerParams`, in field order (the thrust law enters as a flag)."""
+ESTIMATE_NAMES = {"M_a_hat": "M_a", "L_hat": "L", "g_hat": "g", "T_max_hat": "T_max"}
+"""Controller-vector entries taken from the controller's model, and the :class:`ModelParams` quantity each is."""
+CONTROLLER_PARAM_NAMES = (*GAIN_NAMES, "feedforward", *ESTIMATE_NAMES)
+"""Names of the controller parameter vector's entries, in order: the gains (the fields of
+:class:`ControllerParams`), the thrust-law flag, the controller's model estimates."""
+CONTROLLER_PARAM_INDEX = {n: i for i, n in enumerate(CONTROLLER_PARAM_NAMES)}
+"""Position of each controller parameter in the vector (``pc[CONTROLLER_PARAM_INDEX["k_i"]]``)."""
 
 
 def controller_vector(ctrl: ControllerParams, estimate: ModelParams) -> np.ndarray:
     """Controller parameter vector, shape (14,), in :data:`CONTROLLER_PARAM_NAMES` order.
+
+    Built once per run, by :class:`coopctl.params.ClosedLoopParams`: take it from there.
 
     Parameters
     ----------
@@ -70,18 +88,10 @@ def controller_vector(ctrl: ControllerParams, estimate: ModelParams) -> np.ndarr
         its M_a, L, g and T_max).
     """
     d = derived(estimate)
-    return np.array([
-        ctrl.k_px, ctrl.k_vx, ctrl.k_palpha, ctrl.k_valpha, ctrl.k_pbeta, ctrl.k_vbeta,
-        ctrl.epsilon, ctrl.k_i, ctrl.integral_limit,
-        1.0 if ctrl.thrust_law == "feedforward" else 0.0,
-        d["M_a"], estimate.L, estimate.g, estimate.T_max,
-    ], dtype=float)
-
-
-class _Named:
-    def __init__(self, values: Any) -> None:
-        for i, n in enumerate(CONTROLLER_PARAM_NAMES):
-            setattr(self, n, values[i])
+    believed = {n: d[q] if q in d else getattr(estimate, q) for n, q in ESTIMATE_NAMES.items()}
+    return np.array([*(getattr(ctrl, n) for n in GAIN_NAMES),
+                     1.0 if ctrl.thrust_law == "feedforward" else 0.0,
+                     *believed.values()], dtype=float)
 
 
 def gamma_of(epsilon: Any, T_max: Any, L: Any) -> Any:
@@ -142,7 +152,7 @@ def control_signals(state: ca.SX, ref: ca.SX, pm: ca.SX, pc: ca.SX,
         ``u3_request`` [N], the applied inputs ``u1``, ``u2``, ``u3``, the generalized
         forces ``force_x`` [N], ``torque_alpha`` [N m], and ``integral_rate`` [rad].
     """
-    c = _Named(pc)
+    c = Named(CONTROLLER_PARAM_INDEX, pc)
     P = as_named(pm)
     x, x_dot, alpha, alpha_dot = state[IX], state[IXD], state[IA], state[IAD]
     beta, beta_dot, integ = state[IB], state[IBD], state[II]
@@ -180,7 +190,7 @@ def control_signals(state: ca.SX, ref: ca.SX, pm: ca.SX, pc: ca.SX,
     un_nominal = ca.if_else(small, 1.0 / (gamma * c.epsilon), _safe_div(f_t, ca.sin(theta_d)))
     u1_nominal_req = un_nominal / c.L_hat
     u1_nominal = ca.fmin(ca.fmax(u1_nominal_req, 0.0), P.T_max)
-    torque_nominal = u1_nominal * L * sin_theta
+    _, torque_nominal = input_map(state, u1_nominal, 0.0, P)
 
     # feedforward law (eq. u1new): u_n = sat_{0, T L}(f_t / sin(theta)).  The
     # torque is written branch by branch, so that on the unsaturated branch it
@@ -207,7 +217,7 @@ def control_signals(state: ca.SX, ref: ca.SX, pm: ca.SX, pc: ca.SX,
 
     u3_request = u_ff - u1 * ca.cos(beta)
     u3 = ca.fmin(ca.fmax(u3_request, -P.F_max), P.F_max)
-    force_x = u3 + u1 * ca.cos(beta)
+    force_x, _ = input_map(state, u1, u3, P)
     return {
         "u_ff": u_ff, "f_t": f_t, "theta_d": theta_d, "beta_d": beta_d, "gamma": gamma,
         "u1": u1, "u2": u2, "u3": u3, "u2_request": u2_request, "u3_request": u3_request,

@@ -32,6 +32,7 @@ __all__ = [
     "coriolis_matrix",
     "gravity_vector",
     "accelerations",
+    "input_map",
 ]
 
 STATE = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "alpha_integral")
@@ -124,14 +125,40 @@ class ModelParams:
 
 ModelParams.SECTION = "model"
 MODEL_PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))
+"""Names of the model parameter vector's entries, in order: the fields of :class:`ModelParams`."""
+MODEL_PARAM_INDEX = {n: i for i, n in enumerate(MODEL_PARAM_NAMES)}
+"""Position of each model parameter in the vector (``pm[MODEL_PARAM_INDEX["L"]]``)."""
 
 
-class _Named:
-    """Attribute access to a parameter vector (numeric or symbolic)."""
+class Named:
+    """Read-only attribute access to a parameter vector (numpy or CasADi) through a name-to-index map.
 
-    def __init__(self, names: tuple[str, ...], values: Any) -> None:
-        for i, n in enumerate(names):
-            setattr(self, n, values[i])
+    Looked up on access rather than copied into attributes, so that one class
+    serves every vector (model, controller) and no name list is repeated.
+
+    Parameters
+    ----------
+    index
+        Name-to-position map of the vector (e.g. :data:`MODEL_PARAM_INDEX`).
+    values
+        The vector, indexable by position.
+    """
+
+    __slots__ = ("_index", "_values")
+
+    def __init__(self, index: dict[str, int], values: Any) -> None:
+        object.__setattr__(self, "_index", index)
+        object.__setattr__(self, "_values", values)
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            i = self._index[name]
+        except KeyError:
+            raise AttributeError(name) from None
+        return self._values[i]
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("a parameter vector view is read-only")
 
 
 def as_named(p: Any) -> Any:
@@ -140,9 +167,9 @@ def as_named(p: Any) -> Any:
     ``p`` may be a :class:`ModelParams`, or a vector (numpy or CasADi) in the
     order of :data:`MODEL_PARAM_NAMES`.
     """
-    if isinstance(p, ModelParams):
+    if isinstance(p, (ModelParams, Named)):
         return p
-    return _Named(MODEL_PARAM_NAMES, p)
+    return Named(MODEL_PARAM_INDEX, p)
 
 
 def derived(p: Any) -> dict[str, Any]:
@@ -237,6 +264,35 @@ def accelerations(state: Any, force_x: Any, torque_alpha: Any, u2: Any, p: Any) 
     alpha_dd = (m11 * r2 - m12 * r1) / det
     beta_dd = (u2 - pn.zeta_beta * state[IBD]) / pn.I_a
     return x_dd, alpha_dd, beta_dd
+
+
+def input_map(state: Any, u1: Any, u3: Any, p: Any) -> tuple[Any, Any]:
+    """Generalized forces of the plant's inputs, the one place the input map is written.
+
+    Both the continuous closed loop (:func:`coopctl.control_laws.control_signals`)
+    and the sampled plant with held inputs (:func:`coopctl.closed_loop.sampled_functions`)
+    go through it, so that they cannot drift apart.
+
+    Parameters
+    ----------
+    state
+        Closed-loop state, shape (7,) (only alpha and beta are read).
+    u1
+        UAV thrust [N].
+    u3
+        UGV force [N].
+    p
+        Model parameters (:class:`ModelParams` or vector): the plant's rod length L.
+
+    Returns
+    -------
+    force_x, torque_alpha
+        ``u3 + u1 cos(beta)`` [N] and ``u1 L sin(beta - alpha)`` [N m].
+    """
+    pn = as_named(p)
+    beta = state[IB]
+    m = _lib(beta) if not isinstance(state, np.ndarray) else np
+    return u3 + u1 * m.cos(beta), u1 * pn.L * m.sin(beta - state[IA])
 
 
 def resting_x_acceleration(state: Any, force_x: Any, p: Any) -> Any:
