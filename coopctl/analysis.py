@@ -28,7 +28,7 @@ from scipy.linalg import expm
 
 from .closed_loop import closed_loop_rhs, sampled_functions, symbols
 from .config import Experiment
-from .control_laws import CONTROLLER_PARAM_NAMES, ControllerParams, controller_vector
+from .control_laws import CONTROLLER_PARAM_NAMES, ControllerParams
 from .equilibria import attainable_interval, check_attainable, equilibrium_state, jacobians
 from .model import (
     IA,
@@ -44,6 +44,7 @@ from .model import (
     derived,
     mass_matrix,
 )
+from .params import loop_vectors
 from .spec import ConfigError
 
 __all__ = [
@@ -57,8 +58,9 @@ __all__ = [
 def _vectors(model: ModelParams, ctrl: ControllerParams,
              estimate: ModelParams | None = None) -> tuple[np.ndarray, np.ndarray]:
     # the plant's parameters for the physics, the controller's model (its
-    # belief: gravity compensation, gamma, the thrust law's L and T_max) for the controller
-    return model.vector(), controller_vector(ctrl, estimate or model)
+    # belief: gravity compensation, gamma, the thrust law's L and T_max) for the controller;
+    # shared by every function of a report (built once per loop)
+    return loop_vectors(model, ctrl, estimate or model)
 
 
 def closed_loop_system(model: ModelParams, ctrl: ControllerParams,
@@ -71,14 +73,14 @@ def closed_loop_system(model: ModelParams, ctrl: ControllerParams,
     """
     f = closed_loop_rhs()
     pm, pc = _vectors(model, ctrl, estimate)
-    n = 7 if ctrl.k_i > 0 else 6
+    n = ctrl.n_states
 
     def update(_t, x, u, _params):
         s = np.zeros(7)
         s[:n] = x
         return np.asarray(f(s, u, pm, pc)).ravel()[:n]
 
-    names = ["x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "alpha_integral"][:n]
+    names = list(_STATE_NAMES[:n])
     return control.nlsys(update, None, inputs=["x_a", "alpha_a"], outputs=names, states=names,
                          name="closed_loop")
 
@@ -167,12 +169,16 @@ def gamma_in_closed_form(model: ModelParams, ctrl: ControllerParams) -> float:
     return math.sqrt(max(mag2(w2) for w2 in candidates))
 
 
+_Z_STATES = ("x", "x_dot", "alpha", "alpha_dot", "alpha_integral")
+"""States of the outer loop (the ``z`` of :func:`_outer_functions`)."""
+
+
 @functools.lru_cache(maxsize=1)
 def _outer_functions() -> tuple[ca.Function, ca.Function]:
     """Outer loop with the attitude error as input, and the loop broken at f_t."""
     y = symbols()
     b_err = ca.SX.sym("beta_tilde")
-    z = ca.SX.sym("z", 5)  # x, x_dot, alpha, alpha_dot, alpha_integral
+    z = ca.SX.sym("z", len(_Z_STATES))
     beta_d = ca.substitute(y.signals["beta_d"], y.s, ca.vertcat(z[0], z[1], z[2], z[3], 0, 0, z[4]))
     s = ca.vertcat(z[0], z[1], z[2], z[3], beta_d + b_err, 0, z[4])
     sub = ca.Function("sub", [y.s, y.v, y.pm, y.pc], [y.rhs_free, y.signals["beta_d"]])
@@ -210,7 +216,8 @@ def _z_equilibrium(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
 
 
 def _keep(ctrl: ControllerParams) -> list[int]:
-    return [0, 1, 2, 3, 4] if ctrl.k_i > 0 else [0, 1, 2, 3]
+    # the integral state only when it feeds back
+    return [i for i, n in enumerate(_Z_STATES) if n != "alpha_integral" or ctrl.integral_action]
 
 
 def outer_loop(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
@@ -462,8 +469,9 @@ def sampled_loops(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
     K = np.asarray(K)
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(K))):
         raise FloatingPointError(f"non-finite sampled-loop Jacobian at state {s.tolist()}")
-    n = 7 if ctrl.k_i > 0 else 6
-    m = 4 if ctrl.k_i > 0 else 3
+    n = ctrl.n_states
+    # the integral state's rate is a held input only when the state feeds back
+    m = len(SAMPLED_INPUTS) if ctrl.integral_action else SAMPLED_INPUTS.index("integral_rate")
     whole = SampledLoop(A[:n, :n], B[:n, :m], K[:m, :n], _STATE_NAMES[:n], SAMPLED_INPUTS[:m])
     ib = [IB, IBD]
     inner = SampledLoop(A[np.ix_(ib, ib)], B[np.ix_(ib, [1])], K[np.ix_([1], ib)], ("beta", "beta_dot"), ("u2",))
@@ -744,7 +752,7 @@ def gain_sweep(model: ModelParams, ctrl: ControllerParams, k_pbeta: np.ndarray,
     out = np.empty((len(k_vbeta), len(k_pbeta)))
     for i, kv in enumerate(k_vbeta):
         for j, kp in enumerate(k_pbeta):
-            c = ControllerParams(**{**ctrl.__dict__, "k_pbeta": float(kp), "k_vbeta": float(kv)})
+            c = dataclasses.replace(ctrl, k_pbeta=float(kp), k_vbeta=float(kv))
             out[i, j] = gamma_in_closed_form(model, c)
     return out
 

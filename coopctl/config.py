@@ -377,10 +377,13 @@ class Experiment:
         return self.controller_model or self.model
 
     def controller_vector(self) -> Any:
-        """The controller parameter vector of the compiled closed loop, shape (14,)."""
-        from .control_laws import controller_vector
+        """The controller parameter vector of the compiled closed loop, shape (14,) (read-only).
 
-        return controller_vector(self.controller, self.controller_estimate)
+        A run takes it from its :class:`coopctl.params.ClosedLoopParams`; this is for scripts.
+        """
+        from .params import loop_vectors
+
+        return loop_vectors(self.model, self.controller, self.controller_estimate)[1]
 
     @property
     def prediction_model(self) -> ModelParams:
@@ -570,11 +573,11 @@ def _initial_at_equilibrium(initial: InitialState, table: Mapping[str, Any], mod
         # under a mismatched controller the rest point of v = (x, alpha) lies elsewhere
         # (equilibria.equilibrium_alpha); the run starts at alpha at rest with the attitude
         # loop settled (beta = beta_d, u2 = 0), and the rod moves towards that rest point
-        from .control_laws import controller_vector
         from .equilibria import _beta_d_function
+        from .params import loop_vectors
 
         s = np.array([initial.x, 0.0, initial.alpha, 0.0, 0.0, 0.0, 0.0])
-        beta = float(_beta_d_function()(s, v, model.vector(), controller_vector(controller, estimate)))
+        beta = float(_beta_d_function()(s, v, *loop_vectors(model, controller, estimate)))
     return dataclasses.replace(initial, beta=beta, x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
 
 

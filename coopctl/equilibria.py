@@ -97,7 +97,8 @@ def steady_state_inputs(alpha_bar: float, beta_bar: float, model: ModelParams,
 
 
 def equilibrium_state(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
-                      estimate: ModelParams | None = None) -> np.ndarray:
+                      estimate: ModelParams | None = None,
+                      vectors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Closed-loop equilibrium for the constant applied reference ``v``, shape (7,).
 
     Parameters
@@ -114,6 +115,9 @@ def equilibrium_state(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
         it solves the one-dimensional torque balance of
         :func:`equilibrium_alpha` (with integral action alpha = alpha_a and the
         integral state solves it).
+    vectors
+        ``(pm, pc)`` of these parameters when the caller holds them (from
+        :class:`coopctl.params.ClosedLoopParams`), so that they are not rebuilt.
 
     Raises
     ------
@@ -129,8 +133,8 @@ def equilibrium_state(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
         check_attainable(alpha_a, model, "reference alpha")
         s[IB] = alpha_a + equilibrium_theta(alpha_a, ctrl, estimate)
         return s
-    pm, pc = model.vector(), controller_vector(ctrl, estimate)
-    if ctrl.k_i > 0:
+    pm, pc = vectors if vectors is not None else (model.vector(), controller_vector(ctrl, estimate))
+    if ctrl.integral_action:
         s[II] = _integral_equilibrium(alpha_a, x_a, pm, pc, ctrl)
     else:
         s[IA] = equilibrium_alpha(alpha_a, x_a, pm, pc)
@@ -186,7 +190,7 @@ def equilibrium_alpha(v_alpha: float, x_a: float, pm: np.ndarray, pc: np.ndarray
     """
     from scipy.optimize import brentq
 
-    from .constraints import N_PK
+    from .constraints import CONSTRAINT_PARAM_INDEX, N_PK
 
     v = np.array([x_a, v_alpha])
     grid = np.linspace(0.0, math.pi, 721)
@@ -194,7 +198,7 @@ def equilibrium_alpha(v_alpha: float, x_a: float, pm: np.ndarray, pc: np.ndarray
     # the compiled rest batch; its margins are not needed here: constraints disabled
     # (f_t limit 1, so that no unselected branch divides by zero)
     pk = np.zeros(N_PK)
-    pk[2] = 1.0
+    pk[CONSTRAINT_PARAM_INDEX["f_t_limit"]] = 1.0
     acc = _eval_rest(grid, np.zeros(n), np.tile(v[:, None], (1, n)), np.tile(pm, (n, 1)),
                      pc, np.tile(pk, (n, 1)))[0]
     # stable roots: alpha_dd goes from + to - as alpha increases
@@ -227,7 +231,7 @@ def _integral_equilibrium(alpha_a: float, x_a: float, pm: np.ndarray, pc: np.nda
 
 
 def steady_reference_intervals(PM: np.ndarray, PK: np.ndarray, ctrl: ControllerParams,
-                               estimate: ModelParams, n_grid: int = 181) -> np.ndarray:
+                               estimate: ModelParams, n_grid: int = 181, pc: np.ndarray | None = None) -> np.ndarray:
     """Intervals of applied inclinations v_alpha [rad] whose rest point is admissible, per plant.
 
     For each plant (row of ``PM``) and each inclination alpha on a grid of
@@ -252,6 +256,8 @@ def steady_reference_intervals(PM: np.ndarray, PK: np.ndarray, ctrl: ControllerP
         The controller and the controller's model (shared by every plant).
     n_grid
         Grid points on [0, pi].
+    pc
+        The controller vector of ``ctrl`` and ``estimate``, shape (14,), when the caller holds it.
 
     Returns
     -------
@@ -266,7 +272,7 @@ def steady_reference_intervals(PM: np.ndarray, PK: np.ndarray, ctrl: ControllerP
         a unique rest point).
     """
     PM, PK = np.atleast_2d(PM), np.atleast_2d(PK)
-    pc = controller_vector(ctrl, estimate)
+    pc = controller_vector(ctrl, estimate) if pc is None else pc
     n_p = PM.shape[0]
     out = np.empty((n_p, 2))
     grid = np.linspace(0.0, math.pi, n_grid)
@@ -341,7 +347,7 @@ def _rest_references(alphas: np.ndarray, PM: np.ndarray, PK: np.ndarray, pc: np.
     n = alphas.size
     V = np.vstack([np.zeros(n), alphas])
     Z = np.zeros(n)
-    integral = ctrl.k_i > 0
+    integral = ctrl.integral_action
     for _ in range(8):
         acc, dacc, dz, _, _ = _eval_rest(alphas, Z, V, PM, pc, PK)
         if np.all(np.abs(acc) < 1e-13):
@@ -389,7 +395,8 @@ def linearize(s: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> t
 
 def jacobians(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
               estimate: ModelParams | None = None, state: np.ndarray | None = None,
-              include_integral: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+              include_integral: bool | None = None,
+              vectors: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Jacobians of the closed loop at an equilibrium (or at ``state``).
 
     The feedforward law is linearized on its regular, unsaturated branch
@@ -406,6 +413,8 @@ def jacobians(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
     include_integral
         Keep the integral state; default: only when ``k_i > 0`` (with
         ``k_i = 0`` it is a pure integrator that feeds nothing back).
+    vectors
+        ``(pm, pc)`` of these parameters when the caller holds them (see :func:`equilibrium_state`).
 
     Returns
     -------
@@ -413,13 +422,15 @@ def jacobians(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
         ``d s_dot / d s`` of shape (n, n) and ``d s_dot / d v`` of shape (n, 2),
         n = 7 with the integral state, else 6.
     """
+    if vectors is None:
+        vectors = model.vector(), controller_vector(ctrl, estimate or model)
     if state is None:
-        state = equilibrium_state(v, model, ctrl, estimate)
-    A, B, _ = linearize(state, v, model.vector(), controller_vector(ctrl, estimate or model))
+        state = equilibrium_state(v, model, ctrl, estimate, vectors)
+    A, B, _ = linearize(state, v, *vectors)
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise FloatingPointError(f"non-finite Jacobian at state {np.asarray(state).tolist()}")
     if include_integral is None:
-        include_integral = ctrl.k_i > 0
+        include_integral = ctrl.integral_action
     if not include_integral:
-        A, B = A[:6, :6], B[:6]
+        A, B = A[:II, :II], B[:II]  # the states before the integral state
     return A, B

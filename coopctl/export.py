@@ -227,7 +227,6 @@ def table_values(exp: Experiment) -> dict[str, Any]:
     """
     from governors import options_for, resolve_kind
 
-    from .control_laws import controller_vector
     from .simulation import build_context
 
     check_exportable(exp)
@@ -248,9 +247,10 @@ def table_values(exp: Experiment) -> dict[str, Any]:
     x_bounds = bool(cset.config.x_bounds)
     return {
         "kind": KIND_CODES[kind],
-        "pm": ctx.model.vector(),
-        "pc": controller_vector(ctx.controller, ctx.controller_estimate),
-        "pk": cset.vector(),
+        # the context's own vectors: what the Python governor predicts with
+        "pm": np.array(ctx.params.pm),
+        "pc": np.array(ctx.params.pc),
+        "pk": np.array(ctx.params.pk),
         "h": float(ctx.prediction_step),
         "horizon_steps": steps,
         "period": float(ctx.period),
@@ -275,12 +275,12 @@ def table_values(exp: Experiment) -> dict[str, Any]:
 
 
 def _table_source(values: dict[str, Any], title: str) -> str:
-    from .constraints import CONSTRAINT_NAMES
+    from .constraints import CONSTRAINT_NAMES, CONSTRAINT_PARAM_NAMES, N_BOUNDS
     from .control_laws import CONTROLLER_PARAM_NAMES
     from .model import MODEL_PARAM_NAMES
 
     names = {"pm": MODEL_PARAM_NAMES, "pc": CONTROLLER_PARAM_NAMES, "r_example": ("x_d", "alpha_d"),
-             "pk": ("alpha_lo", "alpha_hi", "f_t_limit", "x_lo", "x_hi", *(f"enabled: {n}" for n in CONSTRAINT_NAMES))}
+             "pk": (*CONSTRAINT_PARAM_NAMES[:N_BOUNDS], *(f"enabled: {n}" for n in CONSTRAINT_NAMES))}
     lines = []
     for name, typ, comment in TABLE_FIELDS:
         value = values[name]

@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 
 from .constraints import CONSTRAINT_NAMES, DISABLED
-from .equilibria import attainable_interval
 from .model import IA, IAD, IX, IXD
 
 __all__ = ["compute_metrics", "settling_time", "version_info"]
@@ -80,7 +79,8 @@ def compute_metrics(traj) -> dict[str, Any]:
     alpha, x = S[:, IA], S[:, IX]
     x_d, alpha_d = float(traj.desired[0]), float(traj.desired[1])
     err = alpha - alpha_d
-    a_min, a_max = attainable_interval(exp.model)
+    loop = traj.loop  # the run's parameters: attainable interval and constraint set, not recomputed
+    a_min, a_max = loop.attainable
     over = np.maximum(alpha - a_max, 0.0)
     under = np.maximum(a_min - alpha, 0.0)
     max_violation = float(max(over.max(), under.max()))
@@ -94,10 +94,7 @@ def compute_metrics(traj) -> dict[str, Any]:
     min_margin = min(per.values()) if per else None
     # the target: the governor's projection of the desired reference (robust with
     # [uncertainty]); ungoverned, the desired reference projected on the plant's set
-    from .constraints import ConstraintSet
-
-    target = traj.target if traj.target is not None else (
-        ConstraintSet.build(exp.constraints, exp.model).project_reference(traj.desired))
+    target = traj.target if traj.target is not None else loop.constraints.project_reference(traj.desired)
     # settled on the target means staying in its band from a settling time on (not just ending there)
     settle_t = settling_time(t, alpha, x, float(target[1]), float(target[0]))
     # a robust governor's rod rests at the true plant's equilibrium for v (see SETTLE_REST)

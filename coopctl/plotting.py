@@ -11,7 +11,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .equilibria import attainable_interval  # noqa: E402
 from .model import IA, IB, IX  # noqa: E402
 
 __all__ = ["plot_states", "save_figure"]
@@ -50,7 +49,7 @@ def plot_states(runs: Sequence[tuple[str, object]], title: str = "") -> plt.Figu
         axes[1].plot(t, S[:, IA], color=c, label=label)
         axes[1].plot(t, V[:, 1], color=c, ls="--", lw=1)
         axes[2].plot(t, S[:, IB], color=c, label=label)
-        _, a_max = attainable_interval(traj.experiment.model)
+        _, a_max = traj.loop.attainable
         if a_max < np.pi and a_max not in drawn_limits:
             drawn_limits.add(a_max)
             axes[1].axhline(a_max, color="red", ls="-.", lw=1.2,

@@ -43,9 +43,10 @@ import casadi as ca
 import numpy as np
 
 from .constraints import CONSTRAINT_NAMES, DISABLED, ConstraintSet, margin_jacobian_function
-from .control_laws import ControllerParams, controller_vector
+from .control_laws import ControllerParams
 from .equilibria import equilibrium_state
 from .model import STATE, ModelParams
+from .params import loop_vectors
 from .rollout import Rollout
 
 __all__ = ["noise_tightening", "tighten", "SAFETY"]
@@ -100,7 +101,7 @@ def _noise_tightening_cached(key: tuple) -> np.ndarray:
     out = np.zeros(len(CONSTRAINT_NAMES))
     if not idx:
         return out
-    pc = controller_vector(ctrl, estimate)
+    pc = loop_vectors(model, ctrl, estimate)[1]  # the controller vector does not depend on the plant
     lo, hi = alpha_range
     jac = _mapped_jacobian(n_steps)
     # (plant, its constraint set, reference alpha, start alpha, start x)
@@ -112,7 +113,7 @@ def _noise_tightening_cached(key: tuple) -> np.ndarray:
         cases += [(m, c, lo, lo + 0.15, -0.3), (m, c, lo, lo, 0.3), (m, c, hi, hi - 0.15, 0.3), (m, c, hi, hi, -0.3)]
     used = 0
     for m, c, va, start, x0 in cases:
-        pm, pk = m.vector(), c.vector()
+        pm, pk = loop_vectors(m, ctrl, estimate)[0], c.vector()
         roll = Rollout(pm, pc, pk, h)
         v = np.array([0.0, va])
         try:

@@ -22,8 +22,9 @@ import numpy as np
 
 from .closed_loop import closed_loop_rhs, sampled_functions, symbols
 from .config import Experiment
-from .constraints import ConstraintSet, margin_function
+from .constraints import margin_function
 from .model import IA, IAD
+from .params import ClosedLoopParams
 from .rollout import DelayLine, Rollout, margins_batch
 from .spec import ConfigError
 
@@ -88,6 +89,15 @@ class Trajectory:
     """The governor's projection of the desired reference (robust with ``[uncertainty]``), shape (2,)."""
     scenario_steps: int = 0
     """Integrator steps the governor's ensemble ran (summed over scenarios and updates)."""
+    params: ClosedLoopParams | None = None
+    """The run's closed-loop parameters (built once by :func:`simulate`); :attr:`loop` builds them if absent."""
+
+    @property
+    def loop(self) -> ClosedLoopParams:
+        """The run's :class:`coopctl.params.ClosedLoopParams` (those of :func:`simulate`, else built once here)."""
+        if self.params is None:
+            self.params = ClosedLoopParams.from_experiment(self.experiment)
+        return self.params
 
 
 class MeasurementNoise:
@@ -133,7 +143,7 @@ class MeasurementNoise:
         return out
 
 
-def build_context(exp: Experiment):
+def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
     """The governor's :class:`governors.GovernorContext` for an experiment (built once per run).
 
     The constraint set is resolved for the governor's prediction model and
@@ -142,6 +152,15 @@ def build_context(exp: Experiment):
     ``[uncertainty]`` it is the intersection over the nominal model and every
     scenario (each with its own constraint set), inset by ``uncertainty.inset``,
     else inset by ``governor.projection_inset``.
+
+    Parameters
+    ----------
+    exp
+        The experiment.
+    params
+        The run's closed-loop parameters (:meth:`ClosedLoopParams.from_experiment`); built here if
+        not given.  The context's loop derives from its prediction loop: same controller vector,
+        only the tightened constraint vector is new.
 
     Raises
     ------
@@ -153,21 +172,26 @@ def build_context(exp: Experiment):
     from .equilibria import steady_reference_intervals
     from .uncertainty import scenario_models
 
-    pred = exp.prediction_model
+    if params is None:
+        params = ClosedLoopParams.from_experiment(exp)
+    nominal = params.predicted
+    pred = nominal.model
     gov = exp.governor
     delta = gov.prediction_margin
-    cset = ConstraintSet.build(exp.constraints, pred).tightened(delta)
-    estimate = exp.controller_estimate
+    cset = nominal.constraints.tightened(delta)
+    estimate = nominal.estimate
     scenarios: tuple = ()
     unc = exp.robust
 
-    def steady(sets) -> tuple[float, float]:
-        iv = steady_reference_intervals(np.array([m.vector() for m, _ in sets]),
-                                        np.array([c.vector() for _, c in sets]), exp.controller, estimate)
+    def steady(loops) -> tuple[float, float]:
+        iv = steady_reference_intervals(np.array([p.pm for p in loops]), np.array([p.pk for p in loops]),
+                                        exp.controller, estimate, pc=nominal.pc)
         return float(iv[:, 0].max()), float(iv[:, 1].min())
 
     if unc is not None:
-        scenarios = tuple((m, ConstraintSet.build(exp.constraints, m).tightened(delta))
+        from .constraints import ConstraintSet
+
+        scenarios = tuple(nominal.with_model(m, ConstraintSet.build(exp.constraints, m).tightened(delta))
                           for m in scenario_models(unc, pred))
         inset = unc.inset
         if unc.noise:
@@ -177,17 +201,17 @@ def build_context(exp: Experiment):
                 raise ConfigError("constraints.input_requests = true with [uncertainty.noise]: the request margins "
                                   "have no bound to tighten for the noise; allowed false")
             # sample the transients where the governor works: the robust set before the noise
-            lo0, hi0 = steady([(pred, cset), *scenarios])
+            lo0, hi0 = steady([nominal.with_constraints(cset), *scenarios])
             dn = noise_tightening(pred, exp.controller, estimate, cset, (lo0, hi0), dict(unc.noise),
                                   gov.prediction_step, int(round(gov.horizon / gov.prediction_step)),
                                   noisy_controller=exp.disturbances.sampled,
-                                  scenarios=[(m, c) for m, c in scenarios])
+                                  scenarios=[(p.model, p.constraints) for p in scenarios])
             cset = tighten(cset, dn)
-            scenarios = tuple((m, tighten(c, dn)) for m, c in scenarios)
+            scenarios = tuple(p.with_constraints(tighten(p.constraints, dn)) for p in scenarios)
     else:
         inset = gov.projection_inset
     if scenarios or estimate != pred or unc is not None:
-        lo, hi = steady([(pred, cset), *scenarios])
+        lo, hi = steady([nominal.with_constraints(cset), *scenarios])
     else:
         lo, hi = cset.steady_alpha
     if not lo + inset <= hi - inset:
@@ -195,9 +219,9 @@ def build_context(exp: Experiment):
         raise ConfigError(f"the {what}steady-state admissible set of applied inclinations is empty "
                           f"([{lo:.4g}, {hi:.4g}] rad before the inset of {inset:g} rad): narrow "
                           "[uncertainty.model] or lower uncertainty.inset / governor.projection_inset")
+    # the steady interval does not enter the constraint vector: the vector of the tightened set is reused
     cset = dataclasses.replace(cset, steady_alpha=(lo + inset, hi - inset))
-    ctx = GovernorContext(model=pred, controller=exp.controller, controller_estimate=estimate,
-                          constraints=cset, period=gov.period, horizon=gov.horizon,
+    ctx = GovernorContext(nominal.with_constraints(cset), period=gov.period, horizon=gov.horizon,
                           prediction_step=gov.prediction_step, scenarios=scenarios,
                           early_termination=gov.early_termination)
     if gov.predict_sampled:
@@ -208,12 +232,12 @@ def build_context(exp: Experiment):
     return ctx
 
 
-def build_governor(exp: Experiment):
-    """Instantiate the experiment's governor with its context (built once)."""
+def build_governor(exp: Experiment, params: ClosedLoopParams | None = None):
+    """Instantiate the experiment's governor with its context (built once), from the run's ``params`` if given."""
     from governors import options_for, resolve_kind
 
     cls = resolve_kind(exp.governor.kind, exp.governor.plugin_path)
-    return cls(build_context(exp), options_for(cls, dict(exp.governor.options)))
+    return cls(build_context(exp, params), options_for(cls, dict(exp.governor.options)))
 
 
 def governor_chunk(governor, exp: Experiment, h: float, n_total: int) -> int:
@@ -253,10 +277,22 @@ def _signal_function() -> ca.Function:
 SIGNAL_NAMES = ("u1", "u2", "u3", "f_t", "beta_d", "theta_d")
 
 
-def signals_at(states: np.ndarray, applied: np.ndarray, exp: Experiment) -> np.ndarray:
-    """Controller signals at given states, shape (n, 6) in :data:`SIGNAL_NAMES` order."""
+def signals_at(states: np.ndarray, applied: np.ndarray, exp: Experiment | ClosedLoopParams) -> np.ndarray:
+    """Controller signals at given states, shape (n, 6) in :data:`SIGNAL_NAMES` order.
+
+    Parameters
+    ----------
+    states
+        States, shape (n, 7).
+    applied
+        Applied references, shape (n, 2).
+    exp
+        The run's :class:`ClosedLoopParams` (``Trajectory.loop``), or an experiment (its
+        parameters are then assembled here).
+    """
+    params = exp if isinstance(exp, ClosedLoopParams) else ClosedLoopParams.from_experiment(exp)
     f = _signal_function().map(states.shape[0])
-    out = f(states.T, applied.T, exp.model.vector(), exp.controller_vector())
+    out = f(states.T, applied.T, params.pm, params.pc)
     return np.asarray(out).T
 
 
@@ -282,15 +318,15 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     sim = exp.simulation
     h = exp.fine_step
     n_total = int(round(sim.duration / h))
-    pm = exp.model.vector()
-    pc = exp.controller_vector()
-    cset = ConstraintSet.build(exp.constraints, exp.model)
-    plant = Rollout(pm, pc, cset.vector(), h)
+    # the run's parameters, assembled once: the plant, the governor's context and the metrics share them
+    params = ClosedLoopParams.from_experiment(exp)
+    pm, pc, pk = params.pm, params.pc, params.pk
+    plant = Rollout(pm, pc, pk, h)
     noise = MeasurementNoise(exp)
     s = exp.initial.vector()
     r = exp.reference.vector()
     if governor is None:
-        governor = build_governor(exp)
+        governor = build_governor(exp, params)
     ctx = getattr(governor, "context", None)
     chunk = governor_chunk(governor, exp, h, n_total)  # before reset: a mismatch costs nothing
     dist = exp.disturbances
@@ -313,11 +349,11 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             if ctx is not None:
                 ctx.delay_line = delay
         # the command margins of what the FIFO holds at the start (applied during the first samples)
-        g_pre = np.asarray(margin_function()(s, v_pre, pm, pc, cset.vector())).ravel()
+        g_pre = np.asarray(margin_function()(s, v_pre, pm, pc, pk)).ravel()
         cmd_tail = np.repeat(g_pre[None, list(COMMAND_ROWS)], d_samples, axis=0)
     S = [s[None, :]]
     V = [v[None, :]]
-    G = [np.asarray(margin_function()(s, v, pm, pc, cset.vector())).reshape(1, -1)]
+    G = [np.asarray(margin_function()(s, v, pm, pc, pk)).reshape(1, -1)]
     updates = []
     switch = []
     k = 0
@@ -334,10 +370,10 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             reading_noise = ctrl_noise.draw(samples) if ctrl_noise.on else None
             res = plant.run_sampled(s, v, samples, n_sub, delay, reading_noise)
             n = samples * n_sub
-            cmd_tail = _command_margins(res, s, v, n_sub, reading_noise, pm, pc, cset.vector(), cmd_tail)
+            cmd_tail = _command_margins(res, s, v, n_sub, reading_noise, pm, pc, pk, cmd_tail)
         else:
             res = plant.run(s, v, n, record=True)
-        switch.append(np.asarray(margin_function()(s, v, pm, pc, cset.vector())).ravel())
+        switch.append(np.asarray(margin_function()(s, v, pm, pc, pk)).ravel())
         S.append(res.states)
         G.append(res.margins)
         V.append(np.repeat(v[None, :], n, axis=0))
@@ -351,7 +387,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     return Trajectory(t=np.arange(n_total + 1) * h, states=np.vstack(S), applied=np.vstack(V),
                       margins=np.vstack(G), desired=r, updates=updates, switch_margins=np.array(switch),
                       wall_s=time.perf_counter() - wall0, experiment=exp, target=target,
-                      scenario_steps=getattr(ctx, "scenario_steps", 0))
+                      scenario_steps=getattr(ctx, "scenario_steps", 0), params=params)
 
 
 COMMAND_ROWS = (2, 3, 4, 5)
@@ -407,8 +443,8 @@ def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,
     """
     from scipy.integrate import solve_ivp
 
-    pm = exp.model.vector()
-    pc = exp.controller_vector()
+    params = ClosedLoopParams.from_experiment(exp)
+    pm, pc = params.pm, params.pc
     v = exp.reference.vector() if v is None else v
     y = symbols()
     f = closed_loop_rhs()

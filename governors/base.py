@@ -31,10 +31,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from coopctl.constraints import DISABLED, ConstraintSet, margin_jacobian_function
-from coopctl.control_laws import ControllerParams, controller_vector
+from coopctl.constraints import DISABLED, margin_jacobian_function
 from coopctl.equilibria import equilibrium_state, jacobians
-from coopctl.model import ModelParams
+from coopctl.params import ClosedLoopParams
 from coopctl.rollout import EnsembleResult, EnsembleRollout, Linearizer, Rollout, RolloutResult
 
 __all__ = ["Governor", "GovernorContext", "UpdateInfo", "GovernorError", "NoOptions", "Status", "Event"]
@@ -119,44 +118,41 @@ class GovernorContext:
 
     Parameters
     ----------
-    model
-        The governor's nominal prediction model.
-    controller
-        The pre-stabilizing controller (known to the governor).
-    controller_estimate
-        The model the controller uses for gravity compensation and gamma.
-    constraints
-        The constraint set, resolved for the prediction model; its
-        steady-state interval is the (robust, when scenarios are given) set of
-        admissible applied inclinations, already inset.
+    params
+        The governor's nominal prediction loop (:class:`coopctl.params.ClosedLoopParams`): its
+        prediction model, the pre-stabilizing controller (known to the governor), the model the
+        controller uses for gravity compensation and gamma, and the constraint set resolved for
+        the prediction model, whose steady-state interval is the (robust, when scenarios are
+        given) set of admissible applied inclinations, already inset.  Its vectors feed the
+        rollout, the ensemble and the linearizer; none is rebuilt here.
     period, horizon, prediction_step
         Governor period t_s, horizon t_h and the predictions' integrator step [s].
     scenarios
-        Robust governors: the scenario plants of ``[uncertainty]`` with their
-        constraint sets (same tightening as ``constraints``).  When given,
-        :meth:`admissible` and :meth:`predict_robust` check every scenario in one
-        compiled call (:class:`coopctl.rollout.EnsembleRollout`).
+        Robust governors: the scenario loops of ``[uncertainty]`` (each the controller of
+        ``params`` on a scenario plant, with its constraint set, same tightening as
+        ``params.constraints``).  When given, :meth:`admissible` and :meth:`predict_robust`
+        check every scenario in one compiled call (:class:`coopctl.rollout.EnsembleRollout`);
+        :attr:`scenarios` lists them as (model, constraint set) pairs.
     early_termination
         Let :meth:`admissible` stop predictions once certified admissible (see ``native/driver.c``).
     """
 
-    def __init__(self, model: ModelParams, controller: ControllerParams, controller_estimate: ModelParams,
-                 constraints: ConstraintSet, period: float, horizon: float, prediction_step: float,
-                 scenarios: tuple[tuple[ModelParams, ConstraintSet], ...] = (),
-                 early_termination: bool = True) -> None:
-        self.model = model
-        self.controller = controller
-        self.controller_estimate = controller_estimate
-        self.constraints = constraints
+    def __init__(self, params: ClosedLoopParams, period: float, horizon: float, prediction_step: float,
+                 scenarios: tuple[ClosedLoopParams, ...] = (), early_termination: bool = True) -> None:
+        self.params = params
+        self.model = params.model
+        self.controller = params.controller
+        self.controller_estimate = params.estimate
+        self.constraints = params.constraints
         self.period = period
         self.horizon = horizon
         self.prediction_step = prediction_step
         self.horizon_steps = int(round(horizon / prediction_step))
-        pc = controller_vector(controller, controller_estimate)
-        self.rollout = Rollout(model.vector(), pc, constraints.vector(), prediction_step)
-        self.scenarios = tuple(scenarios)
-        self.ensemble = (EnsembleRollout(np.array([m.vector() for m, _ in self.scenarios]), pc,
-                                         np.array([c.vector() for _, c in self.scenarios]), prediction_step)
+        self.rollout = Rollout(params.pm, params.pc, params.pk, prediction_step)
+        self.scenario_params = tuple(scenarios)
+        self.scenarios = tuple((p.model, p.constraints) for p in self.scenario_params)
+        self.ensemble = (EnsembleRollout(np.array([p.pm for p in self.scenario_params]), params.pc,
+                                         np.array([p.pk for p in self.scenario_params]), prediction_step)
                          if self.scenarios else None)
         self.scenario_steps = 0
         """Integrator steps run by the ensemble so far (its cost, summed over scenarios)."""
@@ -166,7 +162,7 @@ class GovernorContext:
         """The actuator FIFO of the sampled controller, set by the simulator before each update."""
         self._linearizer: Linearizer | None = None
         self._margin_jacobian: Any = None
-        self.early_termination = bool(early_termination) and controller.k_i == 0
+        self.early_termination = bool(early_termination) and not self.controller.integral_action
         """Whether :meth:`admissible` stops a prediction once the rest of it is certified admissible:
         the ``[governor] early_termination`` key, for loops without integral action (the certificate
         leaves the integral state out)."""
@@ -233,7 +229,8 @@ class GovernorContext:
 
     def equilibrium(self, v: np.ndarray) -> np.ndarray:
         """Equilibrium state of the prediction model for the reference ``v``, shape (7,)."""
-        return equilibrium_state(v, self.model, self.controller, self.controller_estimate)
+        return equilibrium_state(v, self.model, self.controller, self.controller_estimate,
+                                 (self.params.pm, self.params.pc))
 
     def project(self, r: np.ndarray, inset: float = 0.0) -> np.ndarray:
         """The desired reference projected on the (robust) steady-state admissible set, shape (2,)."""
@@ -243,7 +240,12 @@ class GovernorContext:
     @property
     def integral_action(self) -> bool:
         """True when the controller has an integral state (k_i > 0): the loop then has 7 states, else 6."""
-        return self.controller.k_i > 0
+        return self.params.integral_action
+
+    @property
+    def n_states(self) -> int:
+        """States of the loop that feed back: 7 with integral action, else 6 (the integral state dropped)."""
+        return self.params.n_states
 
     @property
     def enabled_constraints(self) -> np.ndarray:
@@ -271,7 +273,7 @@ class GovernorContext:
         n is 7 with integral action, else 6 (the integral state dropped).
         """
         A, _ = jacobians(v, self.model, self.controller, self.controller_estimate,
-                         include_integral=self.integral_action)
+                         include_integral=self.integral_action, vectors=(self.params.pm, self.params.pc))
         return A
 
     def active_margins(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

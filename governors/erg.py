@@ -174,7 +174,7 @@ class LyapunovERG(ExplicitRG):
         # the bounds themselves have zero margin; the field keeps v inside by static_margin
         inset = max(self.options.static_margin, 1e-3)
         grid = np.linspace(lo + inset, hi - inset, self.options.grid_points)
-        keep = 7 if ctx.integral_action else 6
+        keep = ctx.n_states
         self.n = keep
         self.grid = grid
         self.s_bar = np.empty((len(grid), 7))

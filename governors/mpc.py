@@ -83,7 +83,7 @@ class MpcGovernor(Governor):
         self.N = int(round(options.horizon / context.period))
         self.m = options.constraint_substeps
         self.M = self.N * self.m
-        self.n = 7 if context.integral_action else 6
+        self.n = context.n_states
         self.nv = 2 if options.decision == "constant" else 2 * self.N
         self._linearize = context.linearizer  # compiled once, with the rollout
         self.active = context.enabled_constraints

@@ -45,7 +45,6 @@ def ft_cot_theta_figure(model: ModelParams, epsilons=(0.05, 0.5, 2.4, 10.0, 100.
 
 def governor_comparison_figure(runs: dict) -> plt.Figure:
     """Applied references (dashed) and alpha (solid) of the governed runs, with alpha_max."""
-    from coopctl.equilibria import attainable_interval
     from coopctl.model import IA, IX
 
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 6), sharex=True)
@@ -56,8 +55,9 @@ def governor_comparison_figure(runs: dict) -> plt.Figure:
         axes[0].plot(traj.t, traj.applied[:, 1], color=c, ls="--", lw=1)
         axes[1].plot(traj.t, traj.states[:, IX], color=c, label=label)
         axes[1].plot(traj.t, traj.applied[:, 0], color=c, ls="--", lw=1)
-    exp = next(iter(runs.values())).experiment
-    _, a_max = attainable_interval(exp.model)
+    first = next(iter(runs.values()))
+    exp = first.experiment
+    _, a_max = first.loop.attainable
     axes[0].axhline(a_max, color="red", ls="-.", lw=1.2, label=r"$\alpha_{max}$")
     axes[0].axhline(exp.reference.alpha, color="k", ls=":", lw=0.8)
     axes[0].set_ylabel(r"$\alpha$ [rad]")
