@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from .closed_loop import symbols
-from .control_laws import ControllerParams, controller_vector, gamma_of, theta_d_of
+from .control_laws import ControllerParams, gamma_of, theta_d_of
 from .model import IA, IAD, IB, II, IX, ModelParams, derived
 from .spec import ConfigError
 
@@ -31,6 +31,13 @@ __all__ = [
     "jacobians",
     "linearize",
 ]
+
+
+def _loop_vectors(model: ModelParams, ctrl: ControllerParams, estimate: ModelParams) -> tuple[np.ndarray, np.ndarray]:
+    # callers without a ClosedLoopParams (tests, scripts): the vectors cached per loop, built once per process
+    from .params import loop_vectors  # params builds on this module
+
+    return loop_vectors(model, ctrl, estimate)
 
 
 def attainable_interval(model: ModelParams) -> tuple[float, float]:
@@ -133,7 +140,7 @@ def equilibrium_state(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
         check_attainable(alpha_a, model, "reference alpha")
         s[IB] = alpha_a + equilibrium_theta(alpha_a, ctrl, estimate)
         return s
-    pm, pc = vectors if vectors is not None else (model.vector(), controller_vector(ctrl, estimate))
+    pm, pc = vectors if vectors is not None else _loop_vectors(model, ctrl, estimate)
     if ctrl.integral_action:
         s[II] = _integral_equilibrium(alpha_a, x_a, pm, pc, ctrl)
     else:
@@ -272,7 +279,7 @@ def steady_reference_intervals(PM: np.ndarray, PK: np.ndarray, ctrl: ControllerP
         a unique rest point).
     """
     PM, PK = np.atleast_2d(PM), np.atleast_2d(PK)
-    pc = controller_vector(ctrl, estimate) if pc is None else pc
+    pc = _loop_vectors(estimate, ctrl, estimate)[1] if pc is None else pc  # pc does not depend on the plant
     n_p = PM.shape[0]
     out = np.empty((n_p, 2))
     grid = np.linspace(0.0, math.pi, n_grid)
@@ -423,7 +430,7 @@ def jacobians(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
         n = 7 with the integral state, else 6.
     """
     if vectors is None:
-        vectors = model.vector(), controller_vector(ctrl, estimate or model)
+        vectors = _loop_vectors(model, ctrl, estimate or model)
     if state is None:
         state = equilibrium_state(v, model, ctrl, estimate, vectors)
     A, B, _ = linearize(state, v, *vectors)
