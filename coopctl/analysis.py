@@ -157,16 +157,28 @@ def gamma_in_closed_form(model: ModelParams, ctrl: ControllerParams) -> float:
     The peak is at w = 0, ``c / k_p``, unless the loop is underdamped enough
     to resonate; then at the stationary point of ``|G(jw)|^2``.
     """
-    Ia, kp, c = model.I_a, ctrl.k_pbeta, ctrl.k_vbeta + model.zeta_beta
+    return float(_gamma_in_closed_form(model.I_a, np.float64(ctrl.k_pbeta),
+                                       np.float64(ctrl.k_vbeta + model.zeta_beta)))
 
-    def mag2(w2: float) -> float:
+
+def _gamma_in_closed_form(Ia: float, kp: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """:func:`gamma_in_closed_form` at arrays of k_pbeta and c = k_vbeta + zeta_beta (broadcast)."""
+    def mag2(w2: np.ndarray) -> np.ndarray:
         return (c**2 + Ia**2 * w2) / ((kp - Ia * w2) ** 2 + c**2 * w2)
 
     # d/dw2 of mag2 = 0  <=>  Ia^2 ((kp - Ia w2)^2 + c^2 w2) = (c^2 + Ia^2 w2)(-2 Ia (kp - Ia w2) + c^2)
-    # a quadratic in w2: Ia^4 w2^2 + 2 Ia^2 c^2 w2 + (c^4 - 2 Ia kp c^2 - Ia^2 kp^2) = 0
-    roots = np.roots([Ia**4, 2 * Ia**2 * c**2, c**4 - 2 * Ia * kp * c**2 - Ia**2 * kp**2])
-    candidates = [0.0] + [float(r.real) for r in roots if abs(r.imag) < 1e-12 and r.real > 0]
-    return math.sqrt(max(mag2(w2) for w2 in candidates))
+    # a quadratic in w2: Ia^4 w2^2 + 2 Ia^2 c^2 w2 + (c^4 - 2 Ia kp c^2 - Ia^2 kp^2) = 0; its roots
+    # in the cancellation-free form (b >= 0), a stationary point where one is real and positive
+    a, b, cc = Ia**4, 2 * Ia**2 * c**2, c**4 - 2 * Ia * kp * c**2 - Ia**2 * kp**2
+    disc = b**2 - 4 * a * cc
+    q = -0.5 * (b + np.sqrt(np.maximum(disc, 0.0)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        roots = (q / a, np.where(q != 0, cc / q, 0.0))
+    best = mag2(np.zeros(np.broadcast(kp, c).shape))
+    for r in roots:
+        stationary = (disc >= 0) & (r > 0)
+        best = np.where(stationary, np.maximum(best, mag2(np.where(stationary, r, 0.0))), best)
+    return np.sqrt(best)
 
 
 _Z_STATES = ("x", "x_dot", "alpha", "alpha_dot", "alpha_integral")
@@ -749,12 +761,10 @@ def analytic_bounds(model: ModelParams, ctrl: ControllerParams, xi: float = 0.1,
 def gain_sweep(model: ModelParams, ctrl: ControllerParams, k_pbeta: np.ndarray,
                k_vbeta: np.ndarray) -> np.ndarray:
     """gamma_in over a grid of attitude gains, shape (len(k_vbeta), len(k_pbeta))."""
-    out = np.empty((len(k_vbeta), len(k_pbeta)))
-    for i, kv in enumerate(k_vbeta):
-        for j, kp in enumerate(k_pbeta):
-            c = dataclasses.replace(ctrl, k_pbeta=float(kp), k_vbeta=float(kv))
-            out[i, j] = gamma_in_closed_form(model, c)
-    return out
+    # the closed form on the whole grid at once (one call per point cost ~90 us in validation alone)
+    kp = np.asarray(k_pbeta, dtype=float)[None, :]
+    c = np.asarray(k_vbeta, dtype=float)[:, None] + model.zeta_beta
+    return _gamma_in_closed_form(model.I_a, kp, c)
 
 
 def _pairs(ev: np.ndarray) -> list[list[float]]:

@@ -98,6 +98,8 @@ def sampled_loop_stable(exp) -> bool | None:
 
     See :func:`coopctl.analysis.sampled_loop_check`.
     """
+    if not exp.disturbances.sampled:
+        return None  # without importing the analysis (python-control and scipy.signal: about 1 s)
     from .analysis import sampled_loop_check
 
     try:

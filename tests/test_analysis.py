@@ -180,3 +180,26 @@ def test_cli_analyze_writes_report(paper_dir, tmp_path):
         assert key in report
     assert all(len(pair) == 2 for pair in report["eigenvalues"])
     assert (out / "small_gain_map.png").exists()
+
+
+def test_gain_sweep_is_the_closed_form_pointwise_and_the_hinf_norm():
+    """The vectorized sweep equals the scalar closed form at every grid point, and python-control's
+    H-infinity norm of the attitude loop at an underdamped and an overdamped corner."""
+    import dataclasses
+
+    import control
+
+    from coopctl.analysis import gain_sweep
+
+    model, ctrl = ModelParams(), ControllerParams()
+    kp = np.array([0.2, 1.0, 5.0]) * ctrl.k_pbeta
+    kv = np.array([1e-4, 0.3, 3.0]) * ctrl.k_vbeta
+    G = gain_sweep(model, ctrl, kp, kv)
+    for i, v in enumerate(kv):
+        for j, p in enumerate(kp):
+            c = dataclasses.replace(ctrl, k_pbeta=float(p), k_vbeta=float(v))
+            assert G[i, j] == pytest.approx(gamma_in_closed_form(model, c), rel=1e-12)
+            if (i, j) in ((0, 2), (2, 0)):
+                cv = v + model.zeta_beta
+                tf = control.tf([model.I_a, cv], [model.I_a, cv, p])
+                assert G[i, j] == pytest.approx(control.norm(tf, p="inf", tol=1e-10), rel=1e-6)
