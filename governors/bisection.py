@@ -114,6 +114,29 @@ class BisectionRG(Governor):
                 hi = mid
         return lo, tried
 
+    def _largest_admissible(self, s: np.ndarray, direction: np.ndarray, steps: list[float]) -> tuple[int, int]:
+        """Index of the largest admissible c in ``steps`` (decreasing), -1 if none; and the candidates tried.
+
+        The smallest is tried first; if admissible, the boundary is bisected on the list: the
+        plain search's answer (the first admissible in decreasing order) when admissibility is
+        monotone in c.
+        """
+        if not steps:
+            return -1, 0
+        ctx = self.context
+        tried = 1
+        if not ctx.admissible(s, self.v + steps[-1] * direction):
+            return -1, tried
+        ok, bad = len(steps) - 1, -1  # steps[ok] admissible; steps[bad] (if >= 0) not
+        while ok - bad > 1:
+            mid = (ok + bad) // 2
+            tried += 1
+            if ctx.admissible(s, self.v + steps[mid] * direction):
+                ok = mid
+            else:
+                bad = mid
+        return ok, tried
+
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
         ctx = self.context
         self._target = target
@@ -151,13 +174,23 @@ class BisectionRG(Governor):
                 return self._moved(1.0, grid, rollouts)
         if lo == 0.0:
             # geometric bracket towards 0, see the class docstring
+            steps = []
             c = 0.5 * hi
             while c * span >= self.options.min_step and c > 0.0:
-                rollouts += 1
-                if ctx.admissible(s, self.v + c * direction):
-                    lo = c
-                    break
+                steps.append(c)
                 c *= 0.5
+            if self.options.warm_start:
+                # smallest first: when it is rejected (a hold) so is every larger one, under
+                # monotone admissibility; else the largest admissible by bisection on the list
+                j, tried = self._largest_admissible(s, direction, steps)
+                rollouts += tried
+                lo = steps[j] if j >= 0 else 0.0
+            else:
+                for c in steps:
+                    rollouts += 1
+                    if ctx.admissible(s, self.v + c * direction):
+                        lo = c
+                        break
         status, events = Status.OK, ()
         if lo == 0.0:
             rollouts += 1
