@@ -24,7 +24,7 @@ from .kernel import SUBSTEPS, linearization_function, plant_step_function, step_
 from .native import library
 
 __all__ = ["Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble", "Linearizer",
-           "DelayLine", "ensemble_threads", "margins_batch", "rest_batch"]
+           "DelayLine", "MarginsAt", "ensemble_threads", "margins_batch", "rest_batch"]
 
 
 def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> np.ndarray:
@@ -43,6 +43,34 @@ def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, 
     vv, pmv, pcv, pkv = (np.ascontiguousarray(a, dtype=float) for a in (v, pm, pc, pk))
     native.margins(n, _ptr(S), _ptr(vv), _ptr(pmv), _ptr(pcv), _ptr(pkv), _ptr(G))
     return G
+
+
+class MarginsAt:
+    """The constraint margins at one state for fixed parameter vectors, compiled (a callable).
+
+    :func:`margins_batch` for one state without its per-call conversions (the simulator asks
+    once per governor period).
+
+    Parameters
+    ----------
+    pm, pc, pk
+        Plant (15,), controller (14,) and constraint (13,) parameter vectors.
+    """
+
+    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> None:
+        self.pm, self.pc, self.pk = (np.ascontiguousarray(a, dtype=float) for a in (pm, pc, pk))
+        self._native = library()
+        self._s, self._v, self._g = np.empty(N_STATE), np.empty(N_REF), np.empty(N_CONSTRAINTS)
+        self._addr = tuple(_ptr(a) for a in (self._s, self._v, self.pm, self.pc, self.pk, self._g))
+
+    def __call__(self, s: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The margins at state ``s`` (7,) with reference ``v`` (2,) held, shape (8,)."""
+        if self._native is None:
+            return margins_batch(np.asarray(s, dtype=float)[None, :], v, self.pm, self.pc, self.pk)[0]
+        self._s[:] = s
+        self._v[:] = v
+        self._native.margins(1, *self._addr)
+        return self._g.copy()
 
 
 def rest_batch(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray, pc: np.ndarray,

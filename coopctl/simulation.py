@@ -24,7 +24,7 @@ from .closed_loop import closed_loop_rhs, sampled_functions, symbols
 from .config import Experiment
 from .model import IA, IAD
 from .params import ClosedLoopParams
-from .rollout import DelayLine, Rollout, margins_batch
+from .rollout import DelayLine, MarginsAt, Rollout, margins_batch
 from .spec import ConfigError
 
 __all__ = ["Trajectory", "Update", "simulate", "reference_solution", "build_governor", "signals_at"]
@@ -350,9 +350,8 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         # the command margins of what the FIFO holds at the start (applied during the first samples)
         g_pre = margins_batch(s[None, :], v_pre, pm, pc, pk)[0]
         cmd_tail = np.repeat(g_pre[None, list(COMMAND_ROWS)], d_samples, axis=0)
-    def margins_at(state: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        # the compiled margins (one C call): the VM's call costs about 150 us, once per period
-        return margins_batch(state[None, :], ref, pm, pc, pk)[0]
+    # the compiled margins (one C call): the VM's call costs about 150 us, once per period
+    margins_at = MarginsAt(pm, pc, pk)
 
     S = [s[None, :]]
     V = [v[None, :]]
