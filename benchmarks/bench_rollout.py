@@ -21,10 +21,10 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from coopctl.closed_loop import closed_loop_rhs
 from coopctl.config import load_experiment
 from coopctl.constraints import ConstraintSet
 from coopctl.control_laws import controller_vector
+from coopctl.kernel import closed_loop_rhs
 from coopctl.metrics import compute_metrics
 from coopctl.model import IA
 from coopctl.native import compiled_backend, warm_up

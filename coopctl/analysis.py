@@ -8,7 +8,13 @@ gamma_in * gamma_out < 1 closes the argument (Theorem smallgainproposition).
 
 Everything here derives from the single CasADi closed loop
 (:mod:`coopctl.closed_loop`): the ``control`` systems are built from its
-expressions and Jacobians, never from re-typed equations.  Two estimates of
+expressions and Jacobians, never from re-typed equations.  The closed loop's
+Jacobians are the project's one linearization
+(:func:`coopctl.kernel.linearization_function`, through
+:func:`coopctl.equilibria.jacobians`), the one the governors use; the outer-loop
+and sampled-data splits are other systems, linearized by their own kernel
+functions (:func:`coopctl.kernel.outer_loop_functions`,
+:func:`coopctl.kernel.sampled_jacobian_functions`).  Two estimates of
 gamma_out are given: the H-infinity norm of the outer loop linearized at the
 equilibrium, and the paper's analytic bound (eq. ``gammaout``) with its free
 choices made by the rule of :func:`analytic_bounds`.
@@ -17,19 +23,17 @@ choices made by the rule of :func:`analytic_bounds`.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from typing import Any
 
-import casadi as ca
 import control
 import numpy as np
 from scipy.linalg import expm
 
-from .closed_loop import closed_loop_rhs, sampled_functions, symbols
 from .config import Experiment
-from .control_laws import CONTROLLER_PARAM_NAMES, ControllerParams
+from .control_laws import ControllerParams
 from .equilibria import attainable_interval, check_attainable, equilibrium_state, jacobians
+from .kernel import OUTER_STATES, closed_loop_rhs, outer_loop_functions, sampled_jacobian_functions
 from .model import (
     IA,
     IAD,
@@ -38,9 +42,7 @@ from .model import (
     II,
     IX,
     IXD,
-    MODEL_PARAM_NAMES,
     ModelParams,
-    accelerations,
     derived,
     mass_matrix,
 )
@@ -181,46 +183,6 @@ def _gamma_in_closed_form(Ia: float, kp: np.ndarray, c: np.ndarray) -> np.ndarra
     return np.sqrt(best)
 
 
-_Z_STATES = ("x", "x_dot", "alpha", "alpha_dot", "alpha_integral")
-"""States of the outer loop (the ``z`` of :func:`_outer_functions`)."""
-
-
-@functools.lru_cache(maxsize=1)
-def _outer_functions() -> tuple[ca.Function, ca.Function]:
-    """Outer loop with the attitude error as input, and the loop broken at f_t."""
-    y = symbols()
-    b_err = ca.SX.sym("beta_tilde")
-    z = ca.SX.sym("z", len(_Z_STATES))
-    beta_d = ca.substitute(y.signals["beta_d"], y.s, ca.vertcat(z[0], z[1], z[2], z[3], 0, 0, z[4]))
-    s = ca.vertcat(z[0], z[1], z[2], z[3], beta_d + b_err, 0, z[4])
-    sub = ca.Function("sub", [y.s, y.v, y.pm, y.pc], [y.rhs_free, y.signals["beta_d"]])
-    rhs, bd = sub(s, y.v, y.pm, y.pc)
-    zdot = ca.vertcat(rhs[IX], rhs[IXD], rhs[IA], rhs[IAD], rhs[II])
-    # output beta_d_dot = d beta_d / dz * z_dot
-    bd_dot = ca.jtimes(bd, z, zdot)
-    lin_beta = ca.Function("outer_beta", [z, b_err, y.v, y.pm, y.pc],
-                           [ca.jacobian(zdot, z), ca.jacobian(zdot, b_err),
-                            ca.jacobian(bd_dot, z), ca.jacobian(bd_dot, b_err)])
-    # loop broken at f_t: the torque on the rod becomes an input, attitude perfect.  The
-    # feedback is the torque the controller commands on the rod at perfect attitude,
-    # (L / L_hat) f_t on the unsaturated branch of either thrust law: with the
-    # controller's own L_hat the loop gain then keeps the plant's L
-    torque = ca.SX.sym("torque")
-    s0 = ca.vertcat(z[0], z[1], z[2], z[3], beta_d, 0, z[4])
-    f_t0, force_x0, u20 = ca.Function("sig0", [y.s, y.v, y.pm, y.pc], [y.signals["torque_alpha"],
-                                                                        y.signals["force_x"],
-                                                                        y.signals["u2"]])(s0, y.v, y.pm, y.pc)
-    x_dd, a_dd, _ = accelerations(s0, force_x0, torque, u20, y.pm)
-    zdot_open = ca.vertcat(z[1], x_dd, z[3], a_dd, rhs[II])
-    zdot_open = ca.substitute(zdot_open, b_err, 0)
-    # linearize the open loop where the closed loop sits: at the torque the controller
-    # applies there (with torque = 0 instead, M(alpha)^-1 times the unbalanced gravity
-    # torque would leak into d zdot / d alpha)
-    jac_z, jac_torque = (ca.substitute(ca.jacobian(zdot_open, arg), torque, f_t0) for arg in (z, torque))
-    lin_ft = ca.Function("outer_ft", [z, torque, y.v, y.pm, y.pc], [jac_z, jac_torque, ca.jacobian(f_t0, z)])
-    return lin_beta, lin_ft
-
-
 def _z_equilibrium(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
                    estimate: ModelParams | None = None) -> np.ndarray:
     s = equilibrium_state(np.asarray(v, float), model, ctrl, estimate)
@@ -229,7 +191,7 @@ def _z_equilibrium(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
 
 def _keep(ctrl: ControllerParams) -> list[int]:
     # the integral state only when it feeds back
-    return [i for i, n in enumerate(_Z_STATES) if n != "alpha_integral" or ctrl.integral_action]
+    return [i for i, n in enumerate(OUTER_STATES) if n != "alpha_integral" or ctrl.integral_action]
 
 
 def outer_loop(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
@@ -239,7 +201,7 @@ def outer_loop(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
     With the feedforward law (unsaturated) the rod dynamics do not depend on
     beta, so B = 0 and D = 0: gamma_out is trivially 0 there.
     """
-    lin_beta, _ = _outer_functions()
+    lin_beta, _ = outer_loop_functions()
     pm, pc = _vectors(model, ctrl, estimate)
     A, B, C, D = (np.asarray(m) for m in lin_beta(_z_equilibrium(v, model, ctrl, estimate), 0.0, v, pm, pc))
     k = _keep(ctrl)
@@ -269,7 +231,7 @@ def loop_transfer_functions(v: np.ndarray, model: ModelParams, ctrl: ControllerP
     inner = loops["inner"]
     L_in = control.ss(inner.A, inner.B, -inner.K, np.zeros((1, 1)), name="inner_u2")
     pm, pc = _vectors(model, ctrl, estimate)
-    _, lin_ft = _outer_functions()
+    _, lin_ft = outer_loop_functions()
     Ao, Bo, Ko = (np.asarray(m) for m in lin_ft(_z_equilibrium(v, model, ctrl, estimate), 0.0, v, pm, pc))
     k = _keep(ctrl)
     L_out = control.ss(Ao[np.ix_(k, k)], Bo[k], -Ko[:, k], [[0.0]], name="outer_f_t")
@@ -326,7 +288,7 @@ def delay_margin(L: control.StateSpace) -> tuple[float | None, str | None]:
 # -- sampled-data loop ----------------------------------------------------------------------------
 
 SAMPLED_INPUTS = ("u1", "u2", "u3", "integral_rate")
-"""The controller outputs held by the zero-order hold, in :func:`coopctl.closed_loop.sampled_functions` order."""
+"""The controller outputs held by the zero-order hold, in :func:`coopctl.kernel.sampled_functions` order."""
 _STATE_NAMES = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "alpha_integral")
 
 
@@ -422,21 +384,6 @@ class SampledLoop:
         return control.feedback(plant, gain, sign=1)
 
 
-@functools.lru_cache(maxsize=1)
-def _sampled_jacobian_functions() -> tuple[ca.Function, ca.Function]:
-    """``(s, w, pm) -> (d plant/d s, d plant/d w)`` and ``(s, v, pm, pc) -> (w, d w/d s)``.
-
-    From the simulator's own split (:func:`coopctl.closed_loop.sampled_functions`).
-    """
-    ctrl, plant = sampled_functions()
-    s, w = ca.SX.sym("s", 7), ca.SX.sym("w", 4)
-    v, pm, pc = ca.SX.sym("v", 2), ca.SX.sym("pm", len(MODEL_PARAM_NAMES)), ca.SX.sym("pc", len(CONTROLLER_PARAM_NAMES))
-    f = plant(s, w, pm)
-    u = ctrl(s, v, pm, pc)
-    return (ca.Function("plant_jac", [s, w, pm], [ca.jacobian(f, s), ca.jacobian(f, w)]),
-            ca.Function("ctrl_jac", [s, v, pm, pc], [u, ca.jacobian(u, s)]))
-
-
 _SINGULAR_NUDGE = 1e-5
 """[rad]: distance from alpha = pi/2 at which the feedforward law's sampled split is linearized."""
 
@@ -475,7 +422,7 @@ def sampled_loops(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
         v[1] += _SINGULAR_NUDGE if v[1] + _SINGULAR_NUDGE <= hi else -_SINGULAR_NUDGE
         s = equilibrium_state(v, model, ctrl, estimate)
     pm, pc = _vectors(model, ctrl, estimate)
-    plant_jac, ctrl_jac = _sampled_jacobian_functions()
+    plant_jac, ctrl_jac = sampled_jacobian_functions()
     w, K = ctrl_jac(s, v, pm, pc)
     A, B = (np.asarray(m) for m in plant_jac(s, w, pm))
     K = np.asarray(K)

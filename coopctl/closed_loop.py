@@ -3,7 +3,8 @@
 Assembles :mod:`coopctl.model` and :mod:`coopctl.control_laws` into one
 right-hand side ``s_dot = f(s, v, p_model, p_ctrl)`` with ground contact, and
 exposes the symbols so that the integrator, the Jacobians, the constraint set
-and the ``control`` systems all derive from this single expression.
+and the ``control`` systems all derive from this single expression.  The
+CasADi functions built from it live in :mod:`coopctl.kernel`.
 """
 
 from __future__ import annotations
@@ -24,11 +25,10 @@ from .model import (
     STATE,
     accelerations,
     as_named,
-    input_map,
     resting_x_acceleration,
 )
 
-__all__ = ["Symbols", "symbols", "closed_loop_rhs", "attitude_relaxation_rate"]
+__all__ = ["Symbols", "symbols", "dynamics", "attitude_relaxation_rate"]
 
 N_STATE = len(STATE)
 N_REF = 2
@@ -108,30 +108,3 @@ def attitude_relaxation_rate(mode: ca.SX, pm: ca.SX, pc: ca.SX) -> ca.SX:
     p = as_named(pm)
     k_vbeta = pc[CONTROLLER_PARAM_INDEX["k_vbeta"]]
     return ca.if_else(mode == 0, k_vbeta + p.zeta_beta, p.zeta_beta) / p.I_a
-
-
-@functools.lru_cache(maxsize=1)
-def sampled_functions() -> tuple[ca.Function, ca.Function]:
-    """For a sampled controller: ``controller(s, v, pm, pc) -> w[4]`` and ``plant(s, w, pm) -> s_dot[7]``.
-
-    ``w = (u1 [N], u2 [N m], u3 [N], integral rate [rad])`` are the applied
-    (saturated) inputs and the controller's integrator input, held between samples.
-    """
-    y = symbols()
-    sig = y.signals
-    w = ca.SX.sym("w", 4)
-    # the held inputs act through the same input map as the continuous controller's
-    force_x, torque = input_map(y.s, w[0], w[2], y.pm)
-    ctrl = ca.Function("coop_ctrl", [y.s, y.v, y.pm, y.pc],
-                       [ca.vertcat(sig["u1"], sig["u2"], sig["u3"], sig["integral_rate"])])
-    plant = ca.Function("coop_plant", [y.s, w, y.pm], [dynamics(y.s, force_x, torque, w[1], w[3], y.pm)])
-    return ctrl, plant
-
-
-@functools.lru_cache(maxsize=1)
-def closed_loop_rhs() -> ca.Function:
-    """CasADi function ``f(s[7], v[2], pm[14], pc[14]) -> s_dot[7]`` with ground contact."""
-    y = symbols()
-    return ca.Function("closed_loop_rhs", [y.s, y.v, y.pm, y.pc], [y.rhs],
-                       ["s", "v", "pm", "pc"], ["s_dot"])
-

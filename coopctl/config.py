@@ -573,11 +573,11 @@ def _initial_at_equilibrium(initial: InitialState, table: Mapping[str, Any], mod
         # under a mismatched controller the rest point of v = (x, alpha) lies elsewhere
         # (equilibria.equilibrium_alpha); the run starts at alpha at rest with the attitude
         # loop settled (beta = beta_d, u2 = 0), and the rod moves towards that rest point
-        from .equilibria import _beta_d_function
+        from .kernel import beta_d_function
         from .params import loop_vectors
 
         s = np.array([initial.x, 0.0, initial.alpha, 0.0, 0.0, 0.0, 0.0])
-        beta = float(_beta_d_function()(s, v, *loop_vectors(model, controller, estimate)))
+        beta = float(beta_d_function()(s, v, *loop_vectors(model, controller, estimate)))
     return dataclasses.replace(initial, beta=beta, x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
 
 

@@ -1,7 +1,8 @@
 """The explicit constraint set shared by governors, metrics and tests.
 
 Each constraint is a margin ``g_i(s, v) >= 0``; the margins are CasADi
-expressions of the closed loop, so the compiled rollouts evaluate them on
+expressions of the closed loop (:func:`margins_expr`; the functions built from
+them are in :mod:`coopctl.kernel`), so the compiled rollouts evaluate them on
 every integrator step (the fine grid).  Margins are in rad for the angle
 bounds, in m for the position bounds, and relative (fraction of the limit)
 for the force bounds.  A disabled constraint reads as :data:`DISABLED`.
@@ -18,7 +19,6 @@ with T_max = 0.85 N).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import casadi as ca
@@ -212,25 +212,3 @@ def margins_expr(s: ca.SX, signals: dict, pm: ca.SX, pk: ca.SX) -> ca.SX:
         "x_lower": s[IX] - k.x_lo,
     }
     return ca.vertcat(*[ca.if_else(getattr(k, f"enabled_{n}") > 0.5, raw[n], DISABLED) for n in CONSTRAINT_NAMES])
-
-
-@functools.lru_cache(maxsize=1)
-def margin_function() -> ca.Function:
-    """CasADi function ``(s, v, pm, pc, pk) -> margins[8]``, built once."""
-    from .closed_loop import symbols
-
-    y = symbols()
-    pk = ca.SX.sym("pk", N_PK)
-    return ca.Function("margins", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])
-
-
-@functools.lru_cache(maxsize=1)
-def margin_jacobian_function() -> ca.Function:
-    """CasADi function ``(s, v, pm, pc, pk) -> (margins[8], d/ds [8 x 7], d/dv [8 x 2])``, built once."""
-    from .closed_loop import symbols
-
-    y = symbols()
-    pk = ca.SX.sym("pk", N_PK)
-    g = margins_expr(y.s, y.signals, y.pm, pk)
-    return ca.Function("margin_jacobian", [y.s, y.v, y.pm, y.pc, pk],
-                       [g, ca.jacobian(g, y.s), ca.jacobian(g, y.v)])

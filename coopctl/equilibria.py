@@ -10,15 +10,12 @@ attitude interval of ``PAPER_NOTES.md``: from
 
 from __future__ import annotations
 
-import functools
 import math
 
-import casadi as ca
 import numpy as np
 
-from .closed_loop import symbols
 from .control_laws import ControllerParams, gamma_of, theta_d_of
-from .model import IA, IAD, IB, II, IX, ModelParams, derived
+from .model import IA, IB, II, IX, ModelParams, derived
 from .spec import ConfigError
 
 __all__ = [
@@ -145,39 +142,15 @@ def equilibrium_state(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
         s[II] = _integral_equilibrium(alpha_a, x_a, pm, pc, ctrl)
     else:
         s[IA] = equilibrium_alpha(alpha_a, x_a, pm, pc)
-    s[IB] = float(_beta_d_function()(s, np.asarray(v, float), pm, pc))
+    from .kernel import beta_d_function  # the kernel imports the constraint set, which imports this module
+
+    s[IB] = float(beta_d_function()(s, np.asarray(v, float), pm, pc))
     return s
 
 
-@functools.lru_cache(maxsize=1)
-def _beta_d_function() -> ca.Function:
-    y = symbols()
-    return ca.Function("beta_d", [y.s, y.v, y.pm, y.pc], [y.signals["beta_d"]])
-
-
-@functools.lru_cache(maxsize=1)
-def rest_function() -> ca.Function:
-    """``(alpha, z, v, pm, pc) -> (alpha_dd, d alpha_dd/d v_alpha, thrust_ratio, s_rest[7])`` at rest.
-
-    The rest state at inclination ``alpha`` with integral state ``z``: x at
-    x_a, every rate 0 and beta at the controller's beta_d (so u2 = 0).  Its
-    alpha acceleration is zero exactly when the state is an equilibrium
-    (x_dd = 0 holds by the UGV law's feed-forward, beta_dd = 0 by u2 = 0).
-    beta_d does not depend on beta, so it is evaluated at beta = 0 first.
-    Built from the one closed-loop expression.
-    """
-    y = symbols()
-    alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
-    base = ca.vertcat(y.v[0], 0, alpha, 0, 0, 0, z)
-    beta_d = ca.substitute(y.signals["beta_d"], y.s, base)
-    s_rest = ca.vertcat(y.v[0], 0, alpha, 0, beta_d, 0, z)
-    acc = ca.substitute(y.rhs_free[IAD], y.s, s_rest)
-    ratio = ca.substitute(y.signals["thrust_ratio"], y.s, s_rest)
-    return ca.Function("rest", [alpha, z, y.v, y.pm, y.pc],
-                       [acc, ca.jacobian(acc, y.v)[1], ratio, s_rest])
-
-
 def _rest_acc(alpha: float, z: float, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> float:
+    from .kernel import rest_function  # the kernel imports the constraint set, which imports this module
+
     return float(rest_function()(alpha, z, v, pm, pc)[0])
 
 
@@ -185,7 +158,7 @@ def equilibrium_alpha(v_alpha: float, x_a: float, pm: np.ndarray, pc: np.ndarray
     """Equilibrium inclination [rad] of the plant ``pm`` under the controller ``pc`` (no integral action).
 
     Solves the torque balance ``alpha_dd(alpha) = 0`` at rest (see
-    :func:`rest_function`), for the feedforward law
+    :func:`coopctl.kernel.rest_function`), for the feedforward law
     ``k_palpha (v_alpha - alpha) = (M_a - M_a_hat) L g cos(alpha)``.  The
     stable root (``d alpha_dd / d alpha < 0``) nearest ``v_alpha`` is taken, on a
     grid of [0, pi] refined by Brent's method.
@@ -198,6 +171,7 @@ def equilibrium_alpha(v_alpha: float, x_a: float, pm: np.ndarray, pc: np.ndarray
     from scipy.optimize import brentq
 
     from .constraints import CONSTRAINT_PARAM_INDEX, N_PK
+    from .kernel import rest_function
 
     v = np.array([x_a, v_alpha])
     grid = np.linspace(0.0, math.pi, 721)
@@ -322,25 +296,6 @@ def steady_reference_intervals(PM: np.ndarray, PK: np.ndarray, ctrl: ControllerP
     return out
 
 
-@functools.lru_cache(maxsize=1)
-def rest_batch_function() -> ca.Function:
-    """``(alpha, z, v, pm, pc, pk) -> (alpha_dd, d/dv_alpha, d/dz, thrust_ratio, margins[8])`` at rest.
-
-    One point of :func:`rest_function` with its constraint margins; compiled
-    into the native library (``coop_rest_batch`` evaluates it over arrays).
-    """
-    from .constraints import N_PK, margin_function
-
-    y = symbols()
-    alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
-    pk = ca.SX.sym("pk", N_PK)
-    acc, dacc, ratio, s_rest = rest_function()(alpha, z, y.v, y.pm, y.pc)
-    g = margin_function()(s_rest, y.v, y.pm, y.pc, pk)
-    dz = _rest_integral_function()(alpha, z, y.v, y.pm, y.pc)
-    outs = ca.cse([acc, dacc, dz, ratio, g])
-    return ca.Function("coop_rest", [alpha, z, y.v, y.pm, y.pc, pk], outs)
-
-
 def _eval_rest(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray, pc: np.ndarray,
                PK: np.ndarray) -> tuple[np.ndarray, ...]:
     from .rollout import rest_batch
@@ -372,23 +327,11 @@ def _rest_references(alphas: np.ndarray, PM: np.ndarray, PK: np.ndarray, pc: np.
     return V[1], ok
 
 
-@functools.lru_cache(maxsize=1)
-def _rest_integral_function() -> ca.Function:
-    y = symbols()
-    alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
-    acc = rest_function()(alpha, z, y.v, y.pm, y.pc)[0]
-    return ca.Function("rest_dz", [alpha, z, y.v, y.pm, y.pc], [ca.jacobian(acc, z)])
-
-
-@functools.lru_cache(maxsize=1)
-def _jacobian_function() -> ca.Function:
-    y = symbols()
-    return ca.Function("cl_jacobians", [y.s, y.v, y.pm, y.pc],
-                       [ca.jacobian(y.rhs_free, y.s), ca.jacobian(y.rhs_free, y.v), y.rhs_free])
-
-
 def linearize(s: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> tuple[np.ndarray, ...]:
     """Closed-loop right-hand side and its Jacobians at any (s, v), for parameter vectors.
+
+    The closed-loop half of the project's one linearization
+    (:func:`coopctl.kernel.linearization_function`), on CasADi's VM.
 
     Returns
     -------
@@ -396,7 +339,9 @@ def linearize(s: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> t
         ``d f / d s`` (7, 7), ``d f / d v`` (7, 2) and ``f(s, v)`` (7,), from the
         free (no ground contact) closed loop, feedforward law on its regular branch.
     """
-    A, B, f = _jacobian_function()(s, v, pm, pc)
+    from .kernel import state_linearization_function  # the kernel imports the constraint set, which imports this module
+
+    A, B, f = state_linearization_function()(s, v, pm, pc)
     return np.asarray(A), np.asarray(B), np.asarray(f).ravel()
 
 

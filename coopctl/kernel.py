@@ -1,19 +1,48 @@
-"""The closed loop's CasADi functions for the compiled rollout: the step, the plant step, the linearization.
+"""Every CasADi function of the project, built from the one symbolic closed loop.
 
+:func:`coopctl.closed_loop.symbols` assembles the model and the control laws
+into symbolic expressions; this module is the only place that turns them into
+``casadi.Function`` objects.  Each builder is cached (built once per process).
+The builders, by job:
+
+- the closed loop and its signals: :func:`closed_loop_rhs`,
+  :func:`closed_loop_rhs_jacobian_function`, :func:`signal_function`,
+  :func:`beta_d_function`, and the sampled-data split :func:`sampled_functions`;
+- the constraint margins: :func:`margin_function` (and
+  :func:`margins_named_function`, the same under the native layer's name);
+- **the** linearization, :func:`linearization_function`: the free closed
+  loop's ``A, B, f`` and the margins with their Jacobians.  The MPC calls it
+  compiled (:class:`coopctl.rollout.Linearizer`); the ERG, the equilibria and
+  the analysis call its two halves, :func:`state_linearization_function` and
+  :func:`margin_jacobian_function`, which are its own output expressions;
+- rest points under a mismatched controller: :func:`rest_function`,
+  :func:`rest_integral_function`, :func:`rest_batch_function`;
+- the stability analysis' loop splits, which linearize other systems than the
+  closed loop (:func:`outer_loop_functions`, :func:`sampled_jacobian_functions`);
+- the compiled rollout's integrator: :func:`step_function`,
+  :func:`fsal_step_function`, :func:`first_stage_function`,
+  :func:`plant_step_function`, and :func:`native_functions`, the list the C
+  driver is generated from.
+
+The integrator
+--------------
 The inner attitude loop is stiff: ``beta_dot`` relaxes at about 2860 1/s
 while every other mode is slower than about 10 1/s.  The scheme is a
 second-order exponential Runge-Kutta method (ETD2RK of Cox and Matthews) with
 the linear part ``-lambda beta_dot`` of the beta equation treated exactly
 (lambda by saturation regime, frozen over the step, see
-:func:`coopctl.closed_loop.attitude_relaxation_rate`) and Heun's method on the
-other states.  It is L-stable in the stiff mode, so steps of a few ms are
-accurate where explicit schemes need less than 1 ms.  Ground contact is a
-projection after each stage (no bounce).
+:func:`coopctl.closed_loop.attitude_relaxation_rate`)
+and Heun's method on the other states.  It is L-stable in the stiff mode, so
+steps of a few ms are accurate where explicit schemes need less than 1 ms.
+Ground contact is a projection after each stage (no bounce).
+:mod:`coopctl.native` generates the integrator's functions to C with the
+rollout driver, and :mod:`coopctl.rollout` calls them (on CasADi's VM when no
+compiler is available).
 
-Every function here is an expression of the single closed-loop model
-(:mod:`coopctl.closed_loop`); :mod:`coopctl.native` generates them to C with
-the rollout driver, and :mod:`coopctl.rollout` calls them (on CasADi's VM
-when no compiler is available).
+Import order: this module imports :mod:`coopctl.closed_loop`,
+:mod:`coopctl.constraints` and :mod:`coopctl.model` at module level, so
+:mod:`coopctl.equilibria` (which :mod:`coopctl.constraints` imports) takes
+what it needs from here inside its functions.
 """
 
 from __future__ import annotations
@@ -23,14 +52,279 @@ import math
 
 import casadi as ca
 
-from .closed_loop import N_STATE, sampled_functions, symbols
+from .closed_loop import N_PC, N_PM, N_REF, N_STATE, dynamics, symbols
 from .constraints import N_PK, margins_expr
-from .model import IA, IAD, IB, IBD
+from .model import IA, IAD, IB, IBD, II, IX, IXD, accelerations, input_map
 
-__all__ = ["SUBSTEPS", "step_function", "fsal_step_function", "first_stage_function", "plant_step_function",
-           "linearization_function",
-           "margins_named_function", "native_functions"]
+__all__ = [
+    "SUBSTEPS", "SIGNAL_NAMES", "OUTER_STATES",
+    "closed_loop_rhs", "closed_loop_rhs_jacobian_function", "signal_function", "beta_d_function",
+    "sampled_functions",
+    "margin_function", "margins_named_function",
+    "linearization_function", "state_linearization_function", "margin_jacobian_function",
+    "mapped_margin_jacobian_function",
+    "rest_function", "rest_integral_function", "rest_batch_function",
+    "outer_loop_functions", "sampled_jacobian_functions",
+    "step_function", "fsal_step_function", "first_stage_function", "plant_step_function", "native_functions",
+]
 
+
+# the closed loop and its signals ------------------------------------------------------------------
+
+SIGNAL_NAMES = ("u1", "u2", "u3", "f_t", "beta_d", "theta_d")
+"""The controller signals of :func:`signal_function`, in order."""
+
+
+@functools.lru_cache(maxsize=1)
+def closed_loop_rhs() -> ca.Function:
+    """``f(s[7], v[2], pm[15], pc[14]) -> s_dot[7]``: the closed loop with ground contact."""
+    y = symbols()
+    return ca.Function("closed_loop_rhs", [y.s, y.v, y.pm, y.pc], [y.rhs],
+                       ["s", "v", "pm", "pc"], ["s_dot"])
+
+
+@functools.lru_cache(maxsize=1)
+def closed_loop_rhs_jacobian_function() -> ca.Function:
+    """``(s, v, pm, pc) -> d s_dot / d s [7x7]`` of :func:`closed_loop_rhs`, with ground contact.
+
+    For the implicit reference integrator (scipy's Radau), which integrates the
+    contact model itself; the governors and the analysis linearize the free
+    loop (:func:`linearization_function`).
+    """
+    y = symbols()
+    return ca.Function("cl_rhs_jacobian", [y.s, y.v, y.pm, y.pc], [ca.jacobian(y.rhs, y.s)])
+
+
+@functools.lru_cache(maxsize=1)
+def signal_function() -> ca.Function:
+    """``(s, v, pm, pc) -> signals[6]``: the controller's signals in :data:`SIGNAL_NAMES` order."""
+    y = symbols()
+    return ca.Function("signals", [y.s, y.v, y.pm, y.pc], [ca.vertcat(*[y.signals[n] for n in SIGNAL_NAMES])])
+
+
+@functools.lru_cache(maxsize=1)
+def beta_d_function() -> ca.Function:
+    """``(s, v, pm, pc) -> beta_d``: the attitude the controller commands (it does not depend on beta)."""
+    y = symbols()
+    return ca.Function("beta_d", [y.s, y.v, y.pm, y.pc], [y.signals["beta_d"]])
+
+
+@functools.lru_cache(maxsize=1)
+def sampled_functions() -> tuple[ca.Function, ca.Function]:
+    """For a sampled controller: ``controller(s, v, pm, pc) -> w[4]`` and ``plant(s, w, pm) -> s_dot[7]``.
+
+    ``w = (u1 [N], u2 [N m], u3 [N], integral rate [rad])`` are the applied
+    (saturated) inputs and the controller's integrator input, held between samples.
+    """
+    y = symbols()
+    sig = y.signals
+    w = ca.SX.sym("w", 4)
+    # the held inputs act through the same input map as the continuous controller's
+    force_x, torque = input_map(y.s, w[0], w[2], y.pm)
+    ctrl = ca.Function("coop_ctrl", [y.s, y.v, y.pm, y.pc],
+                       [ca.vertcat(sig["u1"], sig["u2"], sig["u3"], sig["integral_rate"])])
+    plant = ca.Function("coop_plant", [y.s, w, y.pm], [dynamics(y.s, force_x, torque, w[1], w[3], y.pm)])
+    return ctrl, plant
+
+
+# the constraint margins -------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=1)
+def margin_function() -> ca.Function:
+    """``(s, v, pm, pc, pk) -> margins[8]``: the constraint set's margins (:func:`coopctl.constraints.margins_expr`)."""
+    y = symbols()
+    pk = ca.SX.sym("pk", N_PK)
+    return ca.Function("margins", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])
+
+
+@functools.lru_cache(maxsize=1)
+def margins_named_function() -> ca.Function:
+    """:func:`margin_function` under the name the native layer calls (``coop_margins``)."""
+    f = margin_function()
+    return ca.Function("coop_margins", f.sx_in(), f.call(f.sx_in()))
+
+
+# the linearization --------------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=1)
+def linearization_function() -> ca.Function:
+    """``(s, v, pm, pc, pk) -> (A[7x7], B[7x2], f[7], g[8], Gs[8x7], Gv[8x2])``, all dense: the linearization.
+
+    The free closed loop (no ground contact; the feedforward law on its
+    regular, unsaturated branch, which also covers theta_bar = 0) and the
+    constraint margins with their Jacobians.  The project's one linearization:
+    the MPC calls it compiled at every period (:class:`coopctl.rollout.Linearizer`),
+    the ERG, :func:`coopctl.equilibria.jacobians` and the analysis call its
+    halves :func:`state_linearization_function` and :func:`margin_jacobian_function`.
+    """
+    y = symbols()
+    pk = ca.SX.sym("pk", N_PK)
+    g = margins_expr(y.s, y.signals, y.pm, pk)
+    outs = [ca.jacobian(y.rhs_free, y.s), ca.jacobian(y.rhs_free, y.v), y.rhs_free,
+            g, ca.jacobian(g, y.s), ca.jacobian(g, y.v)]
+    outs = ca.cse([ca.densify(o) for o in outs])
+    return ca.Function("coop_lin", [y.s, y.v, y.pm, y.pc, pk], outs)
+
+
+def _linearization_outputs() -> tuple[list[ca.SX], list[ca.SX]]:
+    # the inputs and output expressions of the one linearization: its halves are
+    # these expressions, not a second derivation of the model
+    lin = linearization_function()
+    ins = lin.sx_in()
+    return ins, lin.call(ins)
+
+
+@functools.lru_cache(maxsize=1)
+def state_linearization_function() -> ca.Function:
+    """``(s, v, pm, pc) -> (A[7x7], B[7x2], f[7])``: the closed-loop half of :func:`linearization_function`.
+
+    Its first three outputs, which do not depend on the constraint vector:
+    for callers that linearize the loop without a constraint set (the
+    equilibria's Jacobians, the ERG's Lyapunov matrices, the analysis).
+    """
+    (s, v, pm, pc, _), (A, B, f, *_) = _linearization_outputs()
+    return ca.Function("coop_lin_state", [s, v, pm, pc], [A, B, f])
+
+
+@functools.lru_cache(maxsize=1)
+def margin_jacobian_function() -> ca.Function:
+    """``(s, v, pm, pc, pk) -> (g[8], Gs[8x7], Gv[8x2])``: the margin half of :func:`linearization_function`."""
+    ins, (*_, g, Gs, Gv) = _linearization_outputs()
+    return ca.Function("margin_jacobian", ins, [g, Gs, Gv])
+
+
+@functools.lru_cache(maxsize=4)
+def mapped_margin_jacobian_function(n: int) -> ca.Function:
+    """:func:`margin_jacobian_function` mapped over ``n`` states (columns); the outputs side by side."""
+    return margin_jacobian_function().map(n)
+
+
+# rest points under a mismatched controller -------------------------------------------------------
+
+@functools.lru_cache(maxsize=1)
+def rest_function() -> ca.Function:
+    """``(alpha, z, v, pm, pc) -> (alpha_dd, d alpha_dd/d v_alpha, thrust_ratio, s_rest[7])`` at rest.
+
+    The rest state at inclination ``alpha`` with integral state ``z``: x at
+    x_a, every rate 0 and beta at the controller's beta_d (so u2 = 0).  Its
+    alpha acceleration is zero exactly when the state is an equilibrium
+    (x_dd = 0 holds by the UGV law's feed-forward, beta_dd = 0 by u2 = 0).
+    beta_d does not depend on beta, so it is evaluated at beta = 0 first.
+    """
+    y = symbols()
+    alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
+    base = ca.vertcat(y.v[0], 0, alpha, 0, 0, 0, z)
+    beta_d = ca.substitute(y.signals["beta_d"], y.s, base)
+    s_rest = ca.vertcat(y.v[0], 0, alpha, 0, beta_d, 0, z)
+    acc = ca.substitute(y.rhs_free[IAD], y.s, s_rest)
+    ratio = ca.substitute(y.signals["thrust_ratio"], y.s, s_rest)
+    return ca.Function("rest", [alpha, z, y.v, y.pm, y.pc],
+                       [acc, ca.jacobian(acc, y.v)[1], ratio, s_rest])
+
+
+@functools.lru_cache(maxsize=1)
+def rest_integral_function() -> ca.Function:
+    """``(alpha, z, v, pm, pc) -> d alpha_dd / d z`` at rest (see :func:`rest_function`)."""
+    y = symbols()
+    alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
+    acc = rest_function()(alpha, z, y.v, y.pm, y.pc)[0]
+    return ca.Function("rest_dz", [alpha, z, y.v, y.pm, y.pc], [ca.jacobian(acc, z)])
+
+
+@functools.lru_cache(maxsize=1)
+def rest_batch_function() -> ca.Function:
+    """``(alpha, z, v, pm, pc, pk) -> (alpha_dd, d/dv_alpha, d/dz, thrust_ratio, margins[8])`` at rest.
+
+    One point of :func:`rest_function` with its constraint margins; compiled
+    into the native library (``coop_rest_batch`` evaluates it over arrays).
+    """
+    y = symbols()
+    alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
+    pk = ca.SX.sym("pk", N_PK)
+    acc, dacc, ratio, s_rest = rest_function()(alpha, z, y.v, y.pm, y.pc)
+    g = margin_function()(s_rest, y.v, y.pm, y.pc, pk)
+    dz = rest_integral_function()(alpha, z, y.v, y.pm, y.pc)
+    outs = ca.cse([acc, dacc, dz, ratio, g])
+    return ca.Function("coop_rest", [alpha, z, y.v, y.pm, y.pc, pk], outs)
+
+
+# the stability analysis' loop splits -------------------------------------------------------------
+
+OUTER_STATES = ("x", "x_dot", "alpha", "alpha_dot", "alpha_integral")
+"""States of the outer loop (the ``z`` of :func:`outer_loop_functions`)."""
+
+
+@functools.lru_cache(maxsize=1)
+def outer_loop_functions() -> tuple[ca.Function, ca.Function]:
+    """The outer loop with the attitude error as input, and the outer loop broken at f_t.
+
+    Not the closed loop's linearization (:func:`linearization_function`): the
+    small-gain argument of :mod:`coopctl.analysis` needs the outer loop on its
+    own, with the attitude loop cut out, so these linearize other systems.
+
+    Returns
+    -------
+    outer_beta
+        ``(z[5], beta_tilde, v, pm, pc) -> (A, B, C, D)``: states
+        :data:`OUTER_STATES`, input the attitude error beta_tilde = beta - beta_d,
+        output beta_d_dot.
+    outer_ft
+        ``(z[5], torque, v, pm, pc) -> (d z_dot/d z, d z_dot/d torque, d f_t/d z)``: the
+        loop broken at the torque on the rod, attitude perfect.
+    """
+    y = symbols()
+    b_err = ca.SX.sym("beta_tilde")
+    z = ca.SX.sym("z", len(OUTER_STATES))
+    beta_d = ca.substitute(y.signals["beta_d"], y.s, ca.vertcat(z[0], z[1], z[2], z[3], 0, 0, z[4]))
+    s = ca.vertcat(z[0], z[1], z[2], z[3], beta_d + b_err, 0, z[4])
+    sub = ca.Function("sub", [y.s, y.v, y.pm, y.pc], [y.rhs_free, y.signals["beta_d"]])
+    rhs, bd = sub(s, y.v, y.pm, y.pc)
+    zdot = ca.vertcat(rhs[IX], rhs[IXD], rhs[IA], rhs[IAD], rhs[II])
+    # output beta_d_dot = d beta_d / dz * z_dot
+    bd_dot = ca.jtimes(bd, z, zdot)
+    lin_beta = ca.Function("outer_beta", [z, b_err, y.v, y.pm, y.pc],
+                           [ca.jacobian(zdot, z), ca.jacobian(zdot, b_err),
+                            ca.jacobian(bd_dot, z), ca.jacobian(bd_dot, b_err)])
+    # loop broken at f_t: the torque on the rod becomes an input, attitude perfect.  The
+    # feedback is the torque the controller commands on the rod at perfect attitude,
+    # (L / L_hat) f_t on the unsaturated branch of either thrust law: with the
+    # controller's own L_hat the loop gain then keeps the plant's L
+    torque = ca.SX.sym("torque")
+    s0 = ca.vertcat(z[0], z[1], z[2], z[3], beta_d, 0, z[4])
+    f_t0, force_x0, u20 = ca.Function("sig0", [y.s, y.v, y.pm, y.pc], [y.signals["torque_alpha"],
+                                                                        y.signals["force_x"],
+                                                                        y.signals["u2"]])(s0, y.v, y.pm, y.pc)
+    x_dd, a_dd, _ = accelerations(s0, force_x0, torque, u20, y.pm)
+    zdot_open = ca.vertcat(z[1], x_dd, z[3], a_dd, rhs[II])
+    zdot_open = ca.substitute(zdot_open, b_err, 0)
+    # linearize the open loop where the closed loop sits: at the torque the controller
+    # applies there (with torque = 0 instead, M(alpha)^-1 times the unbalanced gravity
+    # torque would leak into d zdot / d alpha)
+    jac_z, jac_torque = (ca.substitute(ca.jacobian(zdot_open, arg), torque, f_t0) for arg in (z, torque))
+    lin_ft = ca.Function("outer_ft", [z, torque, y.v, y.pm, y.pc], [jac_z, jac_torque, ca.jacobian(f_t0, z)])
+    return lin_beta, lin_ft
+
+
+@functools.lru_cache(maxsize=1)
+def sampled_jacobian_functions() -> tuple[ca.Function, ca.Function]:
+    """``(s, w, pm) -> (d plant/d s, d plant/d w)`` and ``(s, v, pm, pc) -> (w, d w/d s)``.
+
+    The sampled-data split of :func:`sampled_functions` (plant with held
+    inputs, static controller), linearized separately for the zero-order-hold
+    analysis: other systems than the continuous loop of
+    :func:`linearization_function` (whose ``A`` is ``A_plant + B_plant K`` at
+    the same point, off the ground).
+    """
+    ctrl, plant = sampled_functions()
+    s, w = ca.SX.sym("s", N_STATE), ca.SX.sym("w", 4)
+    v, pm, pc = ca.SX.sym("v", N_REF), ca.SX.sym("pm", N_PM), ca.SX.sym("pc", N_PC)
+    f = plant(s, w, pm)
+    u = ctrl(s, v, pm, pc)
+    return (ca.Function("plant_jac", [s, w, pm], [ca.jacobian(f, s), ca.jacobian(f, w)]),
+            ca.Function("ctrl_jac", [s, v, pm, pc], [u, ca.jacobian(u, s)]))
+
+
+# the compiled rollout's integrator ---------------------------------------------------------------
 
 SUBSTEPS = 16
 """Substeps of a step in which the torque saturation regime changes."""
@@ -62,14 +356,13 @@ def _phi(x: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
 
 @functools.lru_cache(maxsize=1)
 def _scheme() -> tuple:
-    """The pieces of a step: symbols, ``h``, ``pk``, the regime, the modal right-hand side, the margins."""
+    """The pieces of a step: symbols, ``h``, ``pk``, the regime, the modal right-hand side and rate, the margins."""
     y = symbols()
     h = ca.SX.sym("h")
     pk = ca.SX.sym("pk", N_PK)
     regime = ca.Function("regime", [y.s, y.v, y.pm, y.pc], [y.u2_regime])
     f = ca.Function("f", [y.s, y.v, y.pm, y.pc, y.mode], [y.rhs_modal, y.fast_rate_modal])
-    gfun = ca.Function("g", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])
-    return y, h, pk, regime, f, gfun
+    return y, h, pk, regime, f, margin_function()
 
 
 def _advance(s0: ca.SX, mode: ca.SX, f0: ca.SX, lam: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
@@ -181,38 +474,9 @@ def plant_step_function() -> ca.Function:
     f0 = plant(s0, w, y.pm)
     a = _project(s0 + h * f0)
     s1 = _project(s0 + 0.5 * h * (f0 + plant(a, w, y.pm)))
-    g = ca.Function("g", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])(
-        s1, y.v, y.pm, y.pc, pk)
+    g = margin_function()(s1, y.v, y.pm, y.pc, pk)
     s1, g = ca.cse([s1, g])
     return ca.Function("coop_plant_step", [s0, w, y.v, y.pm, y.pc, pk, h], [s1, g])
-
-
-@functools.lru_cache(maxsize=1)
-def linearization_function() -> ca.Function:
-    """``(s, v, pm, pc, pk) -> (A[7x7], B[7x2], f[7], g[8], Gs[8x7], Gv[8x2])``, all dense.
-
-    The free closed loop (no ground contact; the feedforward law on its
-    regular branch) and the constraint margins with their Jacobians: what a
-    linearizing governor needs at every period, compiled with the rollout.
-    """
-    y = symbols()
-    pk = ca.SX.sym("pk", N_PK)
-    g = margins_expr(y.s, y.signals, y.pm, pk)
-    outs = [ca.jacobian(y.rhs_free, y.s), ca.jacobian(y.rhs_free, y.v), y.rhs_free,
-            g, ca.jacobian(g, y.s), ca.jacobian(g, y.v)]
-    outs = ca.cse([ca.densify(o) for o in outs])
-    return ca.Function("coop_lin", [y.s, y.v, y.pm, y.pc, pk], outs)
-
-
-
-@functools.lru_cache(maxsize=1)
-def margins_named_function() -> ca.Function:
-    """The project's margin function under the name the native layer calls (``coop_margins``)."""
-    from .constraints import margin_function
-
-    f = margin_function()
-    return ca.Function("coop_margins", f.sx_in(), f.call(f.sx_in()))
-
 
 
 def native_functions() -> tuple[ca.Function, ...]:
@@ -221,8 +485,6 @@ def native_functions() -> tuple[ca.Function, ...]:
     ``coop_step`` comes first: its body is ``casadi_f0`` of the generated
     file, which the C export compares against its own copy.
     """
-    from .equilibria import rest_batch_function
-
     ctrl, _ = sampled_functions()
     return (step_function(), ctrl, plant_step_function(), linearization_function(), rest_batch_function(),
             margins_named_function(), fsal_step_function(), first_stage_function())

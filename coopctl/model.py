@@ -270,7 +270,7 @@ def input_map(state: Any, u1: Any, u3: Any, p: Any) -> tuple[Any, Any]:
     """Generalized forces of the plant's inputs, the one place the input map is written.
 
     Both the continuous closed loop (:func:`coopctl.control_laws.control_signals`)
-    and the sampled plant with held inputs (:func:`coopctl.closed_loop.sampled_functions`)
+    and the sampled plant with held inputs (:func:`coopctl.kernel.sampled_functions`)
     go through it, so that they cannot drift apart.
 
     Parameters

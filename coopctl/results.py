@@ -13,9 +13,10 @@ from typing import Any
 import numpy as np
 
 from .config import dump_experiment
+from .kernel import SIGNAL_NAMES
 from .metrics import compute_metrics
 from .model import II
-from .simulation import SIGNAL_NAMES, signals_at
+from .simulation import signals_at
 
 __all__ = ["write_run", "write_analysis", "write_sampled_map", "sampled_loop_stable", "json_safe",
            "atomic_path", "TRAJECTORY_COLUMNS", "SAMPLED_MAP_COLUMNS"]

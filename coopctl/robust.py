@@ -39,12 +39,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 
-import casadi as ca
 import numpy as np
 
-from .constraints import CONSTRAINT_NAMES, DISABLED, ConstraintSet, margin_jacobian_function
+from .constraints import CONSTRAINT_NAMES, DISABLED, ConstraintSet
 from .control_laws import ControllerParams
 from .equilibria import equilibrium_state
+from .kernel import mapped_margin_jacobian_function
 from .model import STATE, ModelParams
 from .params import loop_vectors
 from .rollout import Rollout
@@ -103,7 +103,7 @@ def _noise_tightening_cached(key: tuple) -> np.ndarray:
         return out
     pc = loop_vectors(model, ctrl, estimate)[1]  # the controller vector does not depend on the plant
     lo, hi = alpha_range
-    jac = _mapped_jacobian(n_steps)
+    jac = mapped_margin_jacobian_function(n_steps)
     # (plant, its constraint set, reference alpha, start alpha, start x)
     cases = []
     for i, va in enumerate(np.linspace(lo, hi, 5)):
@@ -145,11 +145,6 @@ def _noise_tightening_cached(key: tuple) -> np.ndarray:
     if used == 0:
         raise ValueError("no admissible transient to sample the noise tightening from")
     return SAFETY * out
-
-
-@functools.lru_cache(maxsize=4)
-def _mapped_jacobian(n: int) -> ca.Function:
-    return margin_jacobian_function().map(n)
 
 
 def tighten(cset: ConstraintSet, delta: np.ndarray) -> ConstraintSet:

@@ -18,9 +18,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .closed_loop import N_PC, N_PM, N_REF, N_STATE, sampled_functions
+from .closed_loop import N_PC, N_PM, N_REF, N_STATE
 from .constraints import N_CONSTRAINTS, N_PK
-from .kernel import SUBSTEPS, linearization_function, plant_step_function, step_function
+from .kernel import (
+    SUBSTEPS,
+    linearization_function,
+    margin_function,
+    plant_step_function,
+    rest_batch_function,
+    sampled_functions,
+    step_function,
+)
 from .native import library
 
 __all__ = ["Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble", "Linearizer",
@@ -36,8 +44,6 @@ def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, 
     n = S.shape[0]
     native = library()
     if native is None:
-        from .constraints import margin_function
-
         return np.asarray(margin_function().map(n)(S.T, v, pm, pc, pk)).T
     G = np.empty((n, N_CONSTRAINTS))
     vv, pmv, pcv, pkv = (np.ascontiguousarray(a, dtype=float) for a in (v, pm, pc, pk))
@@ -47,7 +53,7 @@ def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, 
 
 def rest_batch(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray, pc: np.ndarray,
                PK: np.ndarray) -> tuple[np.ndarray, ...]:
-    """:func:`coopctl.equilibria.rest_batch_function` at n points, compiled (CasADi's VM without a compiler).
+    """:func:`coopctl.kernel.rest_batch_function` at n points, compiled (CasADi's VM without a compiler).
 
     Parameters
     ----------
@@ -69,8 +75,6 @@ def rest_batch(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray,
     n = alphas.size
     native = library()
     if native is None:
-        from .equilibria import rest_batch_function
-
         out = rest_batch_function().map(n)(alphas, Z, V, PM.T, pc, PK.T)
         acc, dacc, dz, ratio, g = (np.asarray(o) for o in out)
         return acc.ravel(), dacc.ravel(), dz.ravel(), ratio.ravel(), g.T
@@ -512,6 +516,10 @@ class SampledEnsemble:
 
 class Linearizer:
     """Dense closed-loop and margin Jacobians at any (s, v), compiled (see :func:`linearization_function`).
+
+    The project's one linearization (:func:`coopctl.kernel.linearization_function`) in the native
+    library; :func:`coopctl.equilibria.jacobians` and the governors' context evaluate its halves on
+    CasADi's VM.
 
     Parameters
     ----------

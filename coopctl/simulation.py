@@ -11,17 +11,15 @@ at tight tolerance, with the ground contact as an event, for accuracy checks.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import time
 from collections.abc import Callable
 from typing import NamedTuple
 
-import casadi as ca
 import numpy as np
 
-from .closed_loop import closed_loop_rhs, sampled_functions, symbols
 from .config import Experiment
+from .kernel import closed_loop_rhs, closed_loop_rhs_jacobian_function, sampled_functions, signal_function
 from .model import IA, IAD
 from .params import ClosedLoopParams
 from .rollout import DelayLine, Rollout, margins_batch
@@ -266,18 +264,8 @@ def governor_chunk(governor, exp: Experiment, h: float, n_total: int) -> int:
     return int(round(ratio))
 
 
-@functools.lru_cache(maxsize=1)
-def _signal_function() -> ca.Function:
-    y = symbols()
-    names = ("u1", "u2", "u3", "f_t", "beta_d", "theta_d")
-    return ca.Function("signals", [y.s, y.v, y.pm, y.pc], [ca.vertcat(*[y.signals[n] for n in names])])
-
-
-SIGNAL_NAMES = ("u1", "u2", "u3", "f_t", "beta_d", "theta_d")
-
-
 def signals_at(states: np.ndarray, applied: np.ndarray, exp: Experiment | ClosedLoopParams) -> np.ndarray:
-    """Controller signals at given states, shape (n, 6) in :data:`SIGNAL_NAMES` order.
+    """Controller signals at given states, shape (n, 6) in :data:`coopctl.kernel.SIGNAL_NAMES` order.
 
     Parameters
     ----------
@@ -290,7 +278,7 @@ def signals_at(states: np.ndarray, applied: np.ndarray, exp: Experiment | Closed
         parameters are then assembled here).
     """
     params = exp if isinstance(exp, ClosedLoopParams) else ClosedLoopParams.from_experiment(exp)
-    f = _signal_function().map(states.shape[0])
+    f = signal_function().map(states.shape[0])
     out = f(states.T, applied.T, params.pm, params.pc)
     return np.asarray(out).T
 
@@ -449,9 +437,8 @@ def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,
     params = ClosedLoopParams.from_experiment(exp)
     pm, pc = params.pm, params.pc
     v = exp.reference.vector() if v is None else v
-    y = symbols()
     f = closed_loop_rhs()
-    jac = ca.Function("cl_rhs_jacobian", [y.s, y.v, y.pm, y.pc], [ca.jacobian(y.rhs, y.s)])
+    jac = closed_loop_rhs_jacobian_function()
 
     def rhs(_t, s):
         return np.asarray(f(s, v, pm, pc)).ravel()

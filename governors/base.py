@@ -31,8 +31,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from coopctl.constraints import DISABLED, margin_jacobian_function
+from coopctl.constraints import DISABLED
 from coopctl.equilibria import equilibrium_state, jacobians
+from coopctl.kernel import margin_jacobian_function
 from coopctl.params import ClosedLoopParams
 from coopctl.rollout import EnsembleResult, EnsembleRollout, Linearizer, Rollout, RolloutResult
 
@@ -270,14 +271,20 @@ class GovernorContext:
     def state_jacobian(self, v: np.ndarray) -> np.ndarray:
         """The closed loop's Jacobian in the state at the equilibrium of ``v``, shape (n, n).
 
-        n is 7 with integral action, else 6 (the integral state dropped).
+        n is 7 with integral action, else 6 (the integral state dropped).  The ``A`` of
+        :attr:`linearizer` (the one linearization, :func:`coopctl.kernel.linearization_function`),
+        through its closed-loop half on CasADi's VM.
         """
         A, _ = jacobians(v, self.model, self.controller, self.controller_estimate,
                          include_integral=self.integral_action, vectors=(self.params.pm, self.params.pc))
         return A
 
     def active_margins(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The enabled margins at (s, v) and their Jacobian in the state: shapes (m,) and (m, 7)."""
+        """The enabled margins at (s, v) and their Jacobian in the state: shapes (m,) and (m, 7).
+
+        The ``g, Gs`` of :attr:`linearizer`, through the margin half of the one linearization
+        (:func:`coopctl.kernel.margin_jacobian_function`) on CasADi's VM.
+        """
         if self._margin_jacobian is None:
             self._margin_jacobian = margin_jacobian_function()
         g, dg, _ = self._margin_jacobian(s, v, self.rollout.pm, self.rollout.pc, self.rollout.pk)

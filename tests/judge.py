@@ -111,7 +111,8 @@ def assert_independently_safe(traj) -> None:
 
 def assert_saturations(traj) -> None:
     """The applied inputs the library reports stay within the saturations (1) of the plant."""
-    from coopctl.simulation import SIGNAL_NAMES, signals_at
+    from coopctl.kernel import SIGNAL_NAMES
+    from coopctl.simulation import signals_at
 
     p = traj.experiment.model
     sig = dict(zip(SIGNAL_NAMES, signals_at(traj.states, traj.applied, traj.experiment).T, strict=True))

@@ -8,17 +8,21 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from coopctl.closed_loop import closed_loop_rhs, dynamics
+from coopctl.closed_loop import dynamics
+from coopctl.constraints import ConstraintConfig, ConstraintSet
 from coopctl.control_laws import ControllerParams, controller_vector, gamma_of, theta_d_of
 from coopctl.equilibria import (
     attainable_interval,
     equilibrium_state,
     equilibrium_theta,
     jacobians,
+    linearize,
     steady_state_inputs,
     theta_interval,
 )
+from coopctl.kernel import closed_loop_rhs, margin_jacobian_function
 from coopctl.model import ModelParams, accelerations, coriolis_matrix, derived, gravity_vector, mass_matrix
+from coopctl.rollout import Linearizer
 from coopctl.spec import ConfigError
 
 PAPER = ModelParams()
@@ -221,3 +225,20 @@ def test_closed_loop_poles_of_attitude_loop():
     assert ev[0] == pytest.approx(-2859, rel=2e-3)
     assert np.any(np.isclose(ev, -1.03, atol=0.01))
     assert np.all(ev < 0)
+
+
+def test_one_linearization_for_every_consumer():
+    """The compiled linearizer (the MPC's), ``equilibria.linearize`` (the ERG's and the analysis')
+    and the margin Jacobian (the ERG's) are the same function's outputs: equal to rounding."""
+    ctrl = ControllerParams(thrust_law="feedforward")
+    pm, pc = LOW.vector(), controller_vector(ctrl, LOW)
+    pk = ConstraintSet.build(ConstraintConfig(input_requests=True), LOW).vector()
+    lin = Linearizer(pm, pc, pk)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        v = np.array([rng.uniform(-1, 1), rng.uniform(1.0, 2.2)])
+        s = equilibrium_state(v, LOW, ctrl) + 0.05 * rng.normal(size=7)
+        A, B, f, g, Gs, Gv = lin(s, v)
+        for got, want in zip((*linearize(s, v, pm, pc), *margin_jacobian_function()(s, v, pm, pc, pk)),
+                             (A, B, f, g, Gs, Gv), strict=True):
+            assert np.allclose(np.asarray(got).reshape(want.shape), want, rtol=1e-13, atol=1e-13)

@@ -535,7 +535,7 @@ def test_bad_sampled_prediction_input(governor, disturbances, match):
 def test_sampled_prediction_matches_the_sampled_plant():
     """The governor's sampled prediction from the actuator FIFO's contents is the simulator's own
     sampled loop (same functions, same step): identical end state and margins."""
-    from coopctl.closed_loop import sampled_functions
+    from coopctl.kernel import sampled_functions
     from coopctl.rollout import DelayLine
 
     data = {"model": {"T_max": 0.85}, "governor": {"kind": "bisection", "predict_sampled": True,
