@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .control_laws import CONTROLLER_PARAM_INDEX, CONTROLLER_PARAM_NAMES, control_signals
+from .control_laws import CONTROLLER_PARAM_NAMES, control_signals
 from .model import (
     IA,
     IAD,
@@ -95,16 +95,33 @@ def symbols() -> Symbols:
     req = sig["u2_request"]
     regime = ca.if_else(req > p.tau_max, 1.0, ca.if_else(req < -p.tau_max, -1.0, 0.0))
     return Symbols(s=s, v=v, pm=pm, pc=pc, rhs=rhs, rhs_free=rhs_free, signals=sig, mode=mode,
-                   rhs_modal=rhs_modal, fast_rate_modal=attitude_relaxation_rate(mode, pm, pc),
+                   rhs_modal=rhs_modal, fast_rate_modal=attitude_relaxation_rate(rhs_modal, s),
                    u2_regime=regime)
 
 
-def attitude_relaxation_rate(mode: ca.SX, pm: ca.SX, pc: ca.SX) -> ca.SX:
-    """Rate lambda [1/s] of the stiff beta_dot mode in a torque saturation regime.
+def attitude_relaxation_rate(rhs_modal: ca.SX, s: ca.SX) -> ca.SX:
+    """Rate lambda [1/s] of the stiff beta_dot mode: ``-d beta_dd / d beta_dot`` of the modal right-hand side.
 
-    Unsaturated (``mode == 0``): ``(k_vbeta + zeta_beta) / I_a`` (about
-    2860 1/s with the paper's values); saturated: ``zeta_beta / I_a``.
+    Taken from the model rather than written out, so that it follows any
+    change of the attitude dynamics or of the inner loop's law.  In a torque
+    saturation regime held over a step, the beta equation is linear in
+    beta_dot: unsaturated it is ``(k_vbeta + zeta_beta) / I_a`` (about
+    2860 1/s with the paper's values), saturated ``zeta_beta / I_a``.
+    CasADi's derivative reads ``-(((mode == 0) ? -k_vbeta : 0) - zeta_beta) / I_a``,
+    which rounds exactly as those two formulas (negation is exact and rounding
+    is symmetric), so the integrator computes the same numbers as with the rate
+    written by hand.
+
+    Parameters
+    ----------
+    rhs_modal
+        The right-hand side with the torque regime as a symbol (``Symbols.rhs_modal``), shape (7,).
+    s
+        The state symbol it is written in, shape (7,).
+
+    Returns
+    -------
+    ca.SX
+        lambda, shape (1, 1), a function of the regime symbol and the parameters.
     """
-    p = as_named(pm)
-    k_vbeta = pc[CONTROLLER_PARAM_INDEX["k_vbeta"]]
-    return ca.if_else(mode == 0, k_vbeta + p.zeta_beta, p.zeta_beta) / p.I_a
+    return -ca.jacobian(rhs_modal[IBD], s[IBD])

@@ -30,8 +30,8 @@ The inner attitude loop is stiff: ``beta_dot`` relaxes at about 2860 1/s
 while every other mode is slower than about 10 1/s.  The scheme is a
 second-order exponential Runge-Kutta method (ETD2RK of Cox and Matthews) with
 the linear part ``-lambda beta_dot`` of the beta equation treated exactly
-(lambda by saturation regime, frozen over the step, see
-:func:`coopctl.closed_loop.attitude_relaxation_rate`)
+(lambda by saturation regime, frozen over the step, taken from the Jacobian of
+the modal right-hand side: :func:`coopctl.closed_loop.attitude_relaxation_rate`)
 and Heun's method on the other states.  It is L-stable in the stiff mode, so
 steps of a few ms are accurate where explicit schemes need less than 1 ms.
 Ground contact is a projection after each stage (no bounce).

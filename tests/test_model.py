@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from coopctl.closed_loop import dynamics
+from coopctl.closed_loop import dynamics, symbols
 from coopctl.constraints import ConstraintConfig, ConstraintSet
 from coopctl.control_laws import ControllerParams, controller_vector, gamma_of, theta_d_of
 from coopctl.equilibria import (
@@ -20,8 +20,9 @@ from coopctl.equilibria import (
     steady_state_inputs,
     theta_interval,
 )
-from coopctl.kernel import closed_loop_rhs, margin_jacobian_function
+from coopctl.kernel import closed_loop_rhs, first_stage_function, margin_jacobian_function
 from coopctl.model import ModelParams, accelerations, coriolis_matrix, derived, gravity_vector, mass_matrix
+from coopctl.params import PC_INDEX, PM_INDEX
 from coopctl.rollout import Linearizer
 from coopctl.spec import ConfigError
 
@@ -225,6 +226,29 @@ def test_closed_loop_poles_of_attitude_loop():
     assert ev[0] == pytest.approx(-2859, rel=2e-3)
     assert np.any(np.isclose(ev, -1.03, atol=0.01))
     assert np.all(ev < 0)
+
+
+def test_stiff_rate_is_the_jacobian_of_the_beta_equation():
+    """The integrator's lambda (taken from the model's Jacobian) equals the hand formula, every regime.
+
+    Unsaturated ``(k_vbeta + zeta_beta) / I_a``, saturated ``zeta_beta / I_a``, at random
+    parameters; and the rate the integrator's first stage hands out is the same number.
+    """
+    y = symbols()
+    rate = ca.Function("rate", [y.s, y.v, y.pm, y.pc, y.mode], [y.fast_rate_modal])
+    first = first_stage_function()
+    rng = np.random.default_rng(7)
+    base_pm, base_pc = PAPER.vector(), controller_vector(ControllerParams(), PAPER)
+    for _ in range(200):
+        pm = base_pm * rng.uniform(0.1, 10.0, base_pm.size)
+        pc = base_pc * rng.uniform(0.1, 10.0, base_pc.size)
+        s, v = rng.normal(size=7), rng.normal(size=2)
+        k_vbeta, zeta_beta, I_a = pc[PC_INDEX["k_vbeta"]], pm[PM_INDEX["zeta_beta"]], pm[PM_INDEX["I_a"]]
+        hand = {0.0: (k_vbeta + zeta_beta) / I_a, 1.0: zeta_beta / I_a, -1.0: zeta_beta / I_a}
+        for mode, expected in hand.items():
+            assert float(rate(s, v, pm, pc, mode)) == pytest.approx(expected, rel=1e-12, abs=0)
+        _, lam, mode = first(s, v, pm, pc)
+        assert float(lam) == pytest.approx(hand[float(mode)], rel=1e-12, abs=0)
 
 
 def test_one_linearization_for_every_consumer():
