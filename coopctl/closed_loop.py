@@ -3,7 +3,8 @@
 Assembles :mod:`coopctl.model` and :mod:`coopctl.control_laws` into one
 right-hand side ``s_dot = f(s, v, p_model, p_ctrl)`` with ground contact, and
 exposes the symbols so that the integrator, the Jacobians, the constraint set
-and the ``control`` systems all derive from this single expression.
+and the ``control`` systems all derive from this single expression.  The
+CasADi functions built from it live in :mod:`coopctl.kernel`.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .control_laws import CONTROLLER_PARAM_INDEX, CONTROLLER_PARAM_NAMES, control_signals
+from .control_laws import CONTROLLER_PARAM_NAMES, control_signals
 from .model import (
     IA,
     IAD,
@@ -24,11 +25,10 @@ from .model import (
     STATE,
     accelerations,
     as_named,
-    input_map,
     resting_x_acceleration,
 )
 
-__all__ = ["Symbols", "symbols", "closed_loop_rhs", "attitude_relaxation_rate"]
+__all__ = ["Symbols", "symbols", "dynamics", "attitude_relaxation_rate"]
 
 N_STATE = len(STATE)
 N_REF = 2
@@ -95,43 +95,33 @@ def symbols() -> Symbols:
     req = sig["u2_request"]
     regime = ca.if_else(req > p.tau_max, 1.0, ca.if_else(req < -p.tau_max, -1.0, 0.0))
     return Symbols(s=s, v=v, pm=pm, pc=pc, rhs=rhs, rhs_free=rhs_free, signals=sig, mode=mode,
-                   rhs_modal=rhs_modal, fast_rate_modal=attitude_relaxation_rate(mode, pm, pc),
+                   rhs_modal=rhs_modal, fast_rate_modal=attitude_relaxation_rate(rhs_modal, s),
                    u2_regime=regime)
 
 
-def attitude_relaxation_rate(mode: ca.SX, pm: ca.SX, pc: ca.SX) -> ca.SX:
-    """Rate lambda [1/s] of the stiff beta_dot mode in a torque saturation regime.
+def attitude_relaxation_rate(rhs_modal: ca.SX, s: ca.SX) -> ca.SX:
+    """Rate lambda [1/s] of the stiff beta_dot mode: ``-d beta_dd / d beta_dot`` of the modal right-hand side.
 
-    Unsaturated (``mode == 0``): ``(k_vbeta + zeta_beta) / I_a`` (about
-    2860 1/s with the paper's values); saturated: ``zeta_beta / I_a``.
+    Taken from the model rather than written out, so that it follows any
+    change of the attitude dynamics or of the inner loop's law.  In a torque
+    saturation regime held over a step, the beta equation is linear in
+    beta_dot: unsaturated it is ``(k_vbeta + zeta_beta) / I_a`` (about
+    2860 1/s with the paper's values), saturated ``zeta_beta / I_a``.
+    CasADi's derivative reads ``-(((mode == 0) ? -k_vbeta : 0) - zeta_beta) / I_a``,
+    which rounds exactly as those two formulas (negation is exact and rounding
+    is symmetric), so the integrator computes the same numbers as with the rate
+    written by hand.
+
+    Parameters
+    ----------
+    rhs_modal
+        The right-hand side with the torque regime as a symbol (``Symbols.rhs_modal``), shape (7,).
+    s
+        The state symbol it is written in, shape (7,).
+
+    Returns
+    -------
+    ca.SX
+        lambda, shape (1, 1), a function of the regime symbol and the parameters.
     """
-    p = as_named(pm)
-    k_vbeta = pc[CONTROLLER_PARAM_INDEX["k_vbeta"]]
-    return ca.if_else(mode == 0, k_vbeta + p.zeta_beta, p.zeta_beta) / p.I_a
-
-
-@functools.lru_cache(maxsize=1)
-def sampled_functions() -> tuple[ca.Function, ca.Function]:
-    """For a sampled controller: ``controller(s, v, pm, pc) -> w[4]`` and ``plant(s, w, pm) -> s_dot[7]``.
-
-    ``w = (u1 [N], u2 [N m], u3 [N], integral rate [rad])`` are the applied
-    (saturated) inputs and the controller's integrator input, held between samples.
-    """
-    y = symbols()
-    sig = y.signals
-    w = ca.SX.sym("w", 4)
-    # the held inputs act through the same input map as the continuous controller's
-    force_x, torque = input_map(y.s, w[0], w[2], y.pm)
-    ctrl = ca.Function("coop_ctrl", [y.s, y.v, y.pm, y.pc],
-                       [ca.vertcat(sig["u1"], sig["u2"], sig["u3"], sig["integral_rate"])])
-    plant = ca.Function("coop_plant", [y.s, w, y.pm], [dynamics(y.s, force_x, torque, w[1], w[3], y.pm)])
-    return ctrl, plant
-
-
-@functools.lru_cache(maxsize=1)
-def closed_loop_rhs() -> ca.Function:
-    """CasADi function ``f(s[7], v[2], pm[14], pc[14]) -> s_dot[7]`` with ground contact."""
-    y = symbols()
-    return ca.Function("closed_loop_rhs", [y.s, y.v, y.pm, y.pc], [y.rhs],
-                       ["s", "v", "pm", "pc"], ["s_dot"])
-
+    return -ca.jacobian(rhs_modal[IBD], s[IBD])
