@@ -61,6 +61,13 @@ class BisectionRG(Governor):
         self._last_small = False
         # whether the last update that searched stopped short of c = 1
         self._last_partial = False
+        # where the search splits its bracket: at half for a nominal check; for a robust one,
+        # whose acceptance costs about N scenario rollouts and rejection about one, at the x that
+        # minimizes the expected cost per bit of information, ((1 - x) N + x) / H(x)
+        n = len(self.context.scenarios) if self.context.robust else 1
+        xs = np.linspace(0.5, 0.95, 46)
+        entropy = -(xs * np.log(xs) + (1 - xs) * np.log(1 - xs))
+        self._split = float(xs[np.argmin(((1 - xs) * n + xs) / entropy)]) if n > 2 else 0.5
 
     def _grid(self) -> int:
         """Points of the bisection's grid of c: 2**n, n the halvings of [0, 1] that reach the tolerance."""
@@ -114,6 +121,24 @@ class BisectionRG(Governor):
                 hi = mid
         return lo, tried
 
+    def _skewed_search(self, s: np.ndarray, direction: np.ndarray, grid: int) -> tuple[int, int]:
+        """The largest admissible k / grid of c by a search that splits at :attr:`_split`, not at half.
+
+        A robust check that accepts rolls every scenario out, one that rejects usually one
+        (move to front): with those costs the cheapest search tests high in the bracket.  Under
+        monotone admissibility it finds the plain bisection's grid point.  Returns (k, tried).
+        """
+        ctx = self.context
+        lo, hi, tried = 0, grid, 0  # c = lo / grid admissible (or the hold), hi / grid not
+        while hi - lo > 1:
+            m = lo + min(max(int(round(self._split * (hi - lo))), 1), hi - lo - 1)
+            tried += 1
+            if ctx.admissible(s, self.v + (m / grid) * direction):
+                lo = m
+            else:
+                hi = m
+        return lo, tried
+
     def _largest_admissible(self, s: np.ndarray, direction: np.ndarray, steps: list[float]) -> tuple[int, int]:
         """Index of the largest admissible c in ``steps`` (decreasing), -1 if none; and the candidates tried.
 
@@ -156,6 +181,10 @@ class BisectionRG(Governor):
                 return self._moved(1.0, grid, rollouts)
         if self.options.warm_start and self._last_small:
             k, tried = self._warm_search(s, direction, grid, 0.0)
+            rollouts += tried
+            lo, hi = k / grid, (k + 1) / grid
+        elif self.options.warm_start and self._split > 0.5:
+            k, tried = self._skewed_search(s, direction, grid)
             rollouts += tried
             lo, hi = k / grid, (k + 1) / grid
         else:

@@ -116,10 +116,10 @@ def test_golden(golden, name):
         return
     got_d, want_d = list(got[f"{name}/decisions"]), list(want[f"{name}/decisions"])
     if _is_bisection(name):
-        # the warm-started search (governor.bisection.warm_start, the default) takes the same decisions
-        # with fewer rollouts in all; test_golden_plain_bisection pins the counts of the plain search
+        # the reordered search (governor.bisection.warm_start, the default) takes the same decisions
+        # with other rollout counts; test_golden_plain_bisection pins the counts of the plain search,
+        # test_reordered_search_costs_less its cost
         assert [d.rsplit("|", 1)[0] for d in got_d] == [d.rsplit("|", 1)[0] for d in want_d]  # status, events
-        assert _rollouts(got_d) <= _rollouts(want_d)
     else:
         assert got_d == want_d  # same status, events, rollouts
     _compare(got, want, name)
@@ -132,10 +132,6 @@ def _is_bisection(name: str) -> bool:
         if s.startswith("governor.kind="):
             kind = s.split("=", 1)[1].strip("'")
     return kind == "bisection"
-
-
-def _rollouts(decisions: list[str]) -> int:
-    return sum(int(d.rsplit("|", 1)[1]) for d in decisions)
 
 
 def _compare(got: dict, want: dict, name: str) -> None:
@@ -172,3 +168,29 @@ if __name__ == "__main__" and "--write" in sys.argv:
         print(case, "error" if f"{case}/error" in out else len(out[f"{case}/decisions"]))
     np.savez_compressed(FIXTURE, **out)
     print(f"wrote {FIXTURE} ({FIXTURE.stat().st_size} bytes)")
+
+
+@pytest.mark.parametrize("name", ["paper-rg-feedforward", "robust-bisection"])
+def test_reordered_search_costs_less(name, monkeypatch):
+    """The default search order costs less than the plain bisection on the recorded cases: fewer
+    integrator steps in all (a nominal check's cost is its steps; a robust one's, its scenarios'
+    steps), counted by the context, not timed."""
+    from coopctl.simulation import simulate
+    from governors.base import GovernorContext
+
+    counted: list[int] = []
+    original = GovernorContext.predict_robust
+
+    def counting(self, *args, **kwargs):
+        res = original(self, *args, **kwargs)
+        counted.append(res.total_steps if hasattr(res, "total_steps") else res.steps)
+        return res
+
+    monkeypatch.setattr(GovernorContext, "predict_robust", counting)
+    steps = {}
+    source, sets = CASES[name]
+    for warm in (True, False):
+        counted.clear()
+        simulate(_experiment(source, [*sets, f"governor.bisection.warm_start={str(warm).lower()}"]))
+        steps[warm] = sum(counted)
+    assert steps[True] < steps[False], steps
