@@ -327,12 +327,12 @@ class Rollout:
 
 
 def ensemble_threads() -> int:
-    """Threads an ensemble call may use: ``$COOPCTL_THREADS`` (1 to 8); unset, up to 2 of this process's cores.
+    """Threads an ensemble call may use: ``$COOPCTL_THREADS`` (1 to 8), default 1.
 
-    A single run owns the machine, so by default its robust checks spread their
-    scenarios over two threads (min(2, usable cores)); sweep workers run one
-    process per core and set ``COOPCTL_THREADS=1`` for themselves (as does the
-    test suite, which runs on two processes).  The verdicts never depend on it.
+    One by default: with early termination an accepted check is short, and a rejected one,
+    the common case, stops at its first violating scenario, which a second thread cannot
+    shorten but can add to (it runs another scenario meanwhile); measured on rg.toml's robust
+    case, two threads cost more than one.  Sweeps run one process per core anyway.
 
     Raises
     ------
@@ -341,11 +341,7 @@ def ensemble_threads() -> int:
     """
     raw = os.environ.get("COOPCTL_THREADS", "").strip()
     if not raw:
-        try:
-            cores = len(os.sched_getaffinity(0))
-        except AttributeError:  # not on Linux
-            cores = os.cpu_count() or 1
-        return max(1, min(2, cores))
+        return 1
     if not raw.isdigit() or not 1 <= int(raw) <= 8:
         raise ValueError(f"COOPCTL_THREADS = {raw!r}: allowed a whole number from 1 to 8")
     return int(raw)

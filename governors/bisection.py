@@ -173,7 +173,9 @@ class BisectionRG(Governor):
         # while the reference is being led (the last search stopped short of c = 1), c = 1 is
         # tried last, and only if every grid point below it is admissible: the same answer when
         # admissibility is monotone in c, one rejected rollout fewer per update
-        full_last = self.options.warm_start and self._last_partial
+        # (a nominal check costs about the same either way; a robust rejection is cheap and an
+        # acceptance dear, so robust checks keep c = 1 first)
+        full_last = self.options.warm_start and self._last_partial and self._split == 0.5
         rollouts = 0
         if not full_last:
             rollouts += 1

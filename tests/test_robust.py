@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 import warnings
 
 import numpy as np
@@ -229,9 +228,8 @@ def test_threads_setting_is_checked(monkeypatch):
         ensemble_threads()
     monkeypatch.setenv("COOPCTL_THREADS", "2")
     assert ensemble_threads() == 2
-    # unset: a single run takes up to two of its cores
     monkeypatch.delenv("COOPCTL_THREADS")
-    assert ensemble_threads() == max(1, min(2, len(os.sched_getaffinity(0))))
+    assert ensemble_threads() == 1
 
 
 def test_ensemble_fallback_matches_compiled():
