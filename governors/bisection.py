@@ -61,13 +61,32 @@ class BisectionRG(Governor):
         self._last_small = False
         # whether the last update that searched stopped short of c = 1
         self._last_partial = False
-        # where the search splits its bracket: at half for a nominal check; for a robust one,
-        # whose acceptance costs about N scenario rollouts and rejection about one, at the x that
-        # minimizes the expected cost per bit of information, ((1 - x) N + x) / H(x)
+        # where the search splits its bracket: at half for a nominal check; for a robust one, whose
+        # acceptance rolls every scenario out (to its certificate) and rejection usually one, at
+        # the x that minimizes the expected cost per bit, ((1 - x) r + x) / H(x), with r the
+        # measured cost of an acceptance over a rejection (scenario steps; prior N / 4)
         n = len(self.context.scenarios) if self.context.robust else 1
+        self._costs = {True: [n / 4.0, 1.0], False: [1.0, 1.0]}  # outcome -> [sum, count]
+        self._split = self._best_split() if n > 2 else 0.5
+
+    def _best_split(self) -> float:
+        """The split minimizing ((1 - x) r + x) / H(x), r the mean cost of an acceptance over a rejection."""
+        r = (self._costs[True][0] / self._costs[True][1]) / (self._costs[False][0] / self._costs[False][1])
         xs = np.linspace(0.5, 0.95, 46)
         entropy = -(xs * np.log(xs) + (1 - xs) * np.log(1 - xs))
-        self._split = float(xs[np.argmin(((1 - xs) * n + xs) / entropy)]) if n > 2 else 0.5
+        return float(xs[np.argmin(((1 - xs) * r + xs) / entropy)])
+
+    def _admissible(self, s: np.ndarray, v: np.ndarray) -> bool:
+        """``context.admissible``, with a robust check's cost (scenario steps) recorded by its outcome."""
+        ctx = self.context
+        if not ctx.robust:
+            return ctx.admissible(s, v)
+        before = ctx.scenario_steps
+        ok = ctx.admissible(s, v)
+        cost = self._costs[bool(ok)]
+        cost[0] += ctx.scenario_steps - before
+        cost[1] += 1.0
+        return ok
 
     def _grid(self) -> int:
         """Points of the bisection's grid of c: 2**n, n the halvings of [0, 1] that reach the tolerance."""
@@ -86,13 +105,12 @@ class BisectionRG(Governor):
         bisection's answer (the largest admissible grid point); it tries about
         3 candidates when the guess is right.  Returns (k, candidates tried).
         """
-        ctx = self.context
         tried = 0
 
         def ok(k: int) -> bool:
             nonlocal tried
             tried += 1
-            return ctx.admissible(s, self.v + (k / grid) * direction)
+            return self._admissible(s, self.v + (k / grid) * direction)
 
         k0 = min(max(int(guess * grid), 1), grid - 1)
         lo, hi = 0, grid
@@ -128,12 +146,11 @@ class BisectionRG(Governor):
         (move to front): with those costs the cheapest search tests high in the bracket.  Under
         monotone admissibility it finds the plain bisection's grid point.  Returns (k, tried).
         """
-        ctx = self.context
         lo, hi, tried = 0, grid, 0  # c = lo / grid admissible (or the hold), hi / grid not
         while hi - lo > 1:
             m = lo + min(max(int(round(self._split * (hi - lo))), 1), hi - lo - 1)
             tried += 1
-            if ctx.admissible(s, self.v + (m / grid) * direction):
+            if self._admissible(s, self.v + (m / grid) * direction):
                 lo = m
             else:
                 hi = m
@@ -148,28 +165,28 @@ class BisectionRG(Governor):
         """
         if not steps:
             return -1, 0
-        ctx = self.context
         tried = 1
-        if not ctx.admissible(s, self.v + steps[-1] * direction):
+        if not self._admissible(s, self.v + steps[-1] * direction):
             return -1, tried
         ok, bad = len(steps) - 1, -1  # steps[ok] admissible; steps[bad] (if >= 0) not
         while ok - bad > 1:
             mid = (ok + bad) // 2
             tried += 1
-            if ctx.admissible(s, self.v + steps[mid] * direction):
+            if self._admissible(s, self.v + steps[mid] * direction):
                 ok = mid
             else:
                 bad = mid
         return ok, tried
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
-        ctx = self.context
         self._target = target
         direction = target - self.v
         if not np.any(direction):
             return UpdateInfo(rollouts=0, status=Status.AT_TARGET, extra={"c": 1.0})
         span = float(np.max(np.abs(direction)))
         grid = self._grid()
+        if self._split != 0.5:
+            self._split = self._best_split()
         # while the reference is being led (the last search stopped short of c = 1), c = 1 is
         # tried last, and only if every grid point below it is admissible: the same answer when
         # admissibility is monotone in c, one rejected rollout fewer per update
@@ -179,7 +196,7 @@ class BisectionRG(Governor):
         rollouts = 0
         if not full_last:
             rollouts += 1
-            if ctx.admissible(s, target):
+            if self._admissible(s, target):
                 return self._moved(1.0, grid, rollouts)
         if self.options.warm_start and self._last_small:
             k, tried = self._warm_search(s, direction, grid, 0.0)
@@ -195,13 +212,13 @@ class BisectionRG(Governor):
             while hi - lo > tol:
                 mid = 0.5 * (lo + hi)
                 rollouts += 1
-                if ctx.admissible(s, self.v + mid * direction):
+                if self._admissible(s, self.v + mid * direction):
                     lo = mid
                 else:
                     hi = mid
         if full_last and lo == (grid - 1) / grid:
             rollouts += 1
-            if ctx.admissible(s, target):
+            if self._admissible(s, target):
                 return self._moved(1.0, grid, rollouts)
         if lo == 0.0:
             # geometric bracket towards 0, see the class docstring
@@ -219,13 +236,13 @@ class BisectionRG(Governor):
             else:
                 for c in steps:
                     rollouts += 1
-                    if ctx.admissible(s, self.v + c * direction):
+                    if self._admissible(s, self.v + c * direction):
                         lo = c
                         break
         status, events = Status.OK, ()
         if lo == 0.0:
             rollouts += 1
-            if not ctx.admissible(s, self.v):
+            if not self._admissible(s, self.v):
                 events = (Event.INADMISSIBLE_HOLD,)
                 status = Status.HOLD
         return self._moved(lo, grid, rollouts, status, events)

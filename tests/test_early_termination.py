@@ -9,7 +9,7 @@ masses and T_max drawn from the robust box (and from T_max up to 5 N); the state
 rest equilibrium (the property tests' start) moved by a transient (velocities, attitude error,
 inclination offset); the reference a candidate of the bisection, ``v0 + c (r - v0)`` with the desired
 ``r`` from the property tests (alpha in [0, pi], x in [-2, 2]) and c in [0, 1].  500 pairs run by
-default; ``pytest -m slow`` runs 10,000.
+default; ``pytest -m slow`` runs 10,000 for each of two seeds.
 """
 
 from __future__ import annotations
@@ -103,9 +103,10 @@ def test_truncated_prediction_never_accepts_what_the_full_one_rejects(paper_dir)
 
 
 @pytest.mark.slow
-def test_truncated_prediction_never_accepts_what_the_full_one_rejects_10000(paper_dir):
+@pytest.mark.parametrize("seed", [2, 3])
+def test_truncated_prediction_never_accepts_what_the_full_one_rejects_10000(paper_dir, seed):
     _skip_without_compiler(paper_dir)
-    counts = _check(paper_dir, 10_000, seed=2)
+    counts = _check(paper_dir, 10_000, seed=seed)
     print(counts)
     assert counts["wrongly_accepted"] == 0, counts
 

@@ -87,7 +87,7 @@ static void coop_margins_at(const double* s, const double* v, const double* pm, 
       state with V(e) <= c stays in the ellipsoid E_c = {V <= c} for all later times.
    3. On E_c each margin g_i is at least g_i(xbar) - sqrt(c G_i' P^-1 G_i) (G_i its gradient at
       xbar) to first order.  c* is the largest level at which that first-order drop is at most
-      1/COOP_CERT_FACTOR (80 %) of every equilibrium margin, with E_c* inside a box of half-widths
+      1/COOP_CERT_FACTOR (91 %) of every equilibrium margin, with E_c* inside a box of half-widths
       COOP_CERT_BOX around xbar.
    4. The nonlinear loop is then checked at the points of the boundary of E_c* where each margin's
       first-order bound is attained, and at the 12 ends of the ellipsoid's axes: every margin must be
@@ -103,9 +103,9 @@ static void coop_margins_at(const double* s, const double* v, const double* pm, 
 
 #define COOP_CN 6
 #define COOP_CERT_GMIN 1e-3
-#define COOP_CERT_FACTOR 1.25  /* the first-order drop may take 1 / 1.25 = 80 % of a margin */
+#define COOP_CERT_FACTOR 1.1   /* the first-order drop may take 1 / 1.1 = 91 % of a margin */
 #define COOP_CERT_SHRINK 5     /* nonlinear checks failed: the level is quartered, at most 5 times */
-static const double COOP_CERT_BOX[COOP_CN] = {0.1, 0.3, 0.1, 0.5, 0.1, 10.0};
+static const double COOP_CERT_BOX[COOP_CN] = {0.3, 1.0, 0.3, 2.0, 0.3, 30.0};
 
 static __thread casadi_real coop_wc[COOP_SZ_W4];
 static __thread casadi_int coop_iwc[COOP_SZ_IW4 + 1];
