@@ -96,14 +96,12 @@ class BisectionRG(Governor):
             n += 1
         return 2**n
 
-    def _warm_search(self, s: np.ndarray, direction: np.ndarray, grid: int, guess: float) -> tuple[int, int]:
-        """The largest admissible k / grid of c near ``guess`` (c = 1 is known inadmissible).
+    def _small_first_search(self, s: np.ndarray, direction: np.ndarray, grid: int) -> tuple[int, int]:
+        """The largest admissible k / grid of c, trying the smallest grid point first (c = 1 is known inadmissible).
 
-        Gallops from k0 = floor(guess * grid) up (when k0 is admissible) or down
-        (when not) with doubling strides until the outcome changes, then bisects
-        the bracket.  When admissibility is monotone in c this is the plain
-        bisection's answer (the largest admissible grid point); it tries about
-        3 candidates when the guess is right.  Returns (k, candidates tried).
+        k = 1 first: rejected (another hold), the answer is 0 at once; else the search gallops up
+        with doubling strides until a rejection, then bisects the bracket.  When admissibility is
+        monotone in c this is the plain bisection's answer.  Returns (k, candidates tried).
         """
         tried = 0
 
@@ -112,25 +110,16 @@ class BisectionRG(Governor):
             tried += 1
             return self._admissible(s, self.v + (k / grid) * direction)
 
-        k0 = min(max(int(guess * grid), 1), grid - 1)
-        lo, hi = 0, grid
-        if ok(k0):
-            lo, stride = k0, 1
-            while lo + stride < hi:
-                if ok(lo + stride):
-                    lo += stride
-                    stride *= 2
-                else:
-                    hi = lo + stride
-                    break
-        else:
-            hi, stride = k0, 1
-            while hi - stride > lo:
-                if ok(hi - stride):
-                    lo = hi - stride
-                    break
-                hi -= stride
+        if not ok(1):
+            return 0, tried
+        lo, hi, stride = 1, grid, 1
+        while lo + stride < hi:
+            if ok(lo + stride):
+                lo += stride
                 stride *= 2
+            else:
+                hi = lo + stride
+                break
         while hi - lo > 1:
             mid = (lo + hi) // 2
             if ok(mid):
@@ -199,7 +188,7 @@ class BisectionRG(Governor):
             if self._admissible(s, target):
                 return self._moved(1.0, grid, rollouts)
         if self.options.warm_start and self._last_small:
-            k, tried = self._warm_search(s, direction, grid, 0.0)
+            k, tried = self._small_first_search(s, direction, grid)
             rollouts += tried
             lo, hi = k / grid, (k + 1) / grid
         elif self.options.warm_start and self._split > 0.5:
