@@ -14,6 +14,11 @@ inside a trust region around the current reference.
 
 OSQP is set up once per run with a fixed sparsity pattern; each update only
 changes matrix values and vectors and warm-starts from the last solution.
+The sequence QP is handed to OSQP in the increments ``u_0 = v_0``,
+``u_k = v_k - v_{k-1}`` (the same QP; its rate penalty is diagonal there,
+which cuts ADMM's iterations 4-6x on the paper's cases); ``last_qp`` states
+it in v.  A QP move within OSQP's tolerance ``eps`` of the current reference
+(inf-norm) is the solver's noise and holds the reference without a rollout.
 Before it is applied, the QP's first reference, held, is certified by one
 nonlinear rollout over the governor horizon; if the rollout violates a
 constraint, the halfway point is certified once more (the linear model is
@@ -117,18 +122,25 @@ class MpcGovernor(Governor):
             P = P + 2 * o.weight_rate * np.eye(2)
         self.W = W
         self.P = sp.csc_matrix(np.triu(P))
+        """The QP's cost matrix in the decision v (upper triangle), as :attr:`last_qp` states the QP."""
         # the unconstrained minimizer -P^-1 q, for the closed-form check of an update at its optimum
         self._P_inv = np.linalg.inv(P)
         n_rows = self.M * len(self.active)
-        # dense constraint block (every entry stored, so new values never change the pattern)
-        # followed by the box rows of each decision value
         self._rows = n_rows
-        pattern = np.vstack([np.ones((n_rows, nv)), np.eye(nv)])
+        # OSQP solves the sequence QP in the increments u (v = T u, u_0 = v_0, u_k = v_k - v_{k-1}):
+        # the same QP, but the rate penalty is diagonal there and ADMM needs 4-6x fewer iterations
+        # on the paper's cases (5,025 against 28,850 over the property test's 12 s run)
+        self._T = None if o.decision == "constant" else np.kron(np.tril(np.ones((N, N))), np.eye(2))
+        T = np.eye(nv) if self._T is None else self._T
+        P_solver = T.T @ P @ T
+        # dense constraint block (every entry stored, so new values never change the pattern)
+        # followed by the box rows of each decision value (rows of T in the increments)
+        pattern = np.vstack([np.ones((n_rows, nv)), np.where(T != 0, 1.0, 0.0)])
         self.A_pattern = sp.csc_matrix(pattern)
         self._A_order = (self.A_pattern.indices, np.repeat(np.arange(nv), np.diff(self.A_pattern.indptr)))
         self.solver = osqp.OSQP()
         m_rows = n_rows + nv
-        self.solver.setup(self.P, np.zeros(nv), self.A_pattern, -np.inf * np.ones(m_rows),
+        self.solver.setup(sp.csc_matrix(np.triu(P_solver)), np.zeros(nv), self.A_pattern, -np.inf * np.ones(m_rows),
                           np.inf * np.ones(m_rows), verbose=False, eps_abs=o.eps, eps_rel=o.eps,
                           max_iter=o.max_iter or (1000 if o.decision == "constant" else 4000), polishing=False,
                           warm_starting=True)
@@ -253,7 +265,8 @@ class MpcGovernor(Governor):
             L = self._margin_rows(Gs, Gv, C)
             L_hold = L @ self._hold()
             full = np.vstack([L, np.eye(self.nv)])
-            Ax = full[self._A_order[0], self._A_order[1]]
+            solver_rows = full if self._T is None else np.vstack([self._times_T(L), self._T])
+            Ax = solver_rows[self._A_order[0], self._A_order[1]]
             self._rows_cache = (entry, L, L_hold, full, Ax)
         base = g[None, :] + free @ Gs.T             # (M, nc)
         rhs = (o.qp_margin - base).reshape(-1) + L_hold
@@ -270,14 +283,21 @@ class MpcGovernor(Governor):
             return "solved", z[:2].copy()
         # the matrix values are sent every time, even unchanged: OSQP re-scales the problem on a
         # matrix update, so skipping one would move its iterates (by up to 1e-9 in the golden runs)
-        self.solver.update(q=q, l=l, u=u, Ax=Ax)
+        self.solver.update(q=q if self._T is None else self._times_T(q[None])[0], l=l, u=u, Ax=Ax)
         res = self.solver.solve(raise_error=False)
-        self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": res.x,
-                        "status": res.info.status}
-        if res.info.status != "solved" or res.x is None or not np.all(np.isfinite(res.x)):
+        solved = res.info.status == "solved" and res.x is not None and np.all(np.isfinite(res.x))
+        z = res.x if self._T is None or not solved else np.cumsum(res.x.reshape(-1, 2), axis=0).reshape(-1)
+        self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": z, "status": res.info.status}
+        if not solved:
             return res.info.status, None
         self.solver.warm_start(x=res.x)
-        return "solved", np.asarray(res.x[:2], float)
+        return "solved", np.asarray(z[:2], float)
+
+    @staticmethod
+    def _times_T(rows: np.ndarray) -> np.ndarray:
+        """``rows @ T`` for the increments' map T, shape (k, nv): a reverse cumulative sum over the periods."""
+        k, nv = rows.shape
+        return rows.reshape(k, nv // 2, 2)[:, ::-1].cumsum(axis=1)[:, ::-1].reshape(k, nv)
 
     # interface ---------------------------------------------------------------
     def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: Any) -> None:
@@ -288,8 +308,10 @@ class MpcGovernor(Governor):
         if cand is None:
             self.trust = max(0.5 * self.trust, 1e-3)
             return UpdateInfo(rollouts=0, status=Status.HOLD, events=(Event.QP_UNSOLVED,), detail=status)
-        if np.max(np.abs(cand - self.v)) < self.AT_OPTIMUM_TOL:
-            # nothing to move: the current reference is admissible by induction
+        if np.max(np.abs(cand - self.v)) < max(self.AT_OPTIMUM_TOL, self.options.eps):
+            # nothing to move: a step within OSQP's tolerance of the current reference is the solver's
+            # noise, not a decision (certifying it would cost a rollout per update near the target);
+            # the current reference is admissible by induction
             return UpdateInfo(rollouts=0, status=Status.AT_OPTIMUM)
         if self.context.admissible(s, cand):
             self.v = cand

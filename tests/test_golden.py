@@ -6,6 +6,15 @@ redesign was merged (issue 11; main at df952f9, the robust governors' review fix
 redesign moved code, not arithmetic, so the bisection RG and the ERGs must reproduce it to 1e-12;
 the MPC (OSQP, whose iterates are not bit-stable across builds) must take the same decisions with
 trajectories within 1e-5.
+
+Re-recorded since: the MPC cases (``python tests/test_golden.py --write PREFIX`` with ``paper-mpc``,
+``suite-mpc`` and ``robust-mpc``), for issue 18, when OSQP began to solve the sequence QP in the
+reference's increments and a QP move within OSQP's tolerance (``eps`` = 1e-4) became a hold.  The QPs
+and their optima are the same; OSQP stops its ADMM iterates at eps from another side, and moves below
+eps are no longer certified and applied.  Against the df952f9 recording: the constant-decision cases
+moved by at most 1.1e-5 (feedforward) and 1.8e-3 (nominal) in the applied reference, 5-6 decisions
+each, 5-6 fewer rollouts; the sequence cases by 4.2e-3 and 1.5e-2, rollouts 48 -> 67 and 177 -> 74;
+smallest margins by at most 2e-4.  Every other case is still the recording from df952f9.
 """
 
 from __future__ import annotations
@@ -161,9 +170,14 @@ def test_golden_covers_every_case(golden):
 
 
 if __name__ == "__main__" and "--write" in sys.argv:
+    # "--write": every case; "--write PREFIX": re-record the cases whose name starts with PREFIX only
     sys.path.insert(0, str(HERE.parent))
+    prefix = sys.argv[sys.argv.index("--write") + 1] if sys.argv[-1] != "--write" else ""
     out: dict[str, np.ndarray] = {}
-    for case in CASES:
+    if prefix:
+        with np.load(FIXTURE) as data:
+            out = {k: data[k] for k in data.files if not k.startswith(prefix)}
+    for case in (c for c in CASES if c.startswith(prefix)):
         out.update(record(case))
         print(case, "error" if f"{case}/error" in out else len(out[f"{case}/decisions"]))
     np.savez_compressed(FIXTURE, **out)
