@@ -58,7 +58,8 @@ from .model import IA, IAD, IB, IBD, II, IX, IXD, accelerations, input_map
 
 __all__ = [
     "SUBSTEPS", "SIGNAL_NAMES", "OUTER_STATES",
-    "closed_loop_rhs", "closed_loop_rhs_jacobian_function", "signal_function", "beta_d_function",
+    "closed_loop_rhs", "closed_loop_rhs_jacobian_function", "reference_rhs_function", "signal_function",
+    "beta_d_function",
     "sampled_functions",
     "margin_function", "margins_named_function",
     "linearization_function", "state_linearization_function", "margin_jacobian_function",
@@ -93,6 +94,16 @@ def closed_loop_rhs_jacobian_function() -> ca.Function:
     """
     y = symbols()
     return ca.Function("cl_rhs_jacobian", [y.s, y.v, y.pm, y.pc], [ca.jacobian(y.rhs, y.s)])
+
+
+@functools.lru_cache(maxsize=1)
+def reference_rhs_function() -> ca.Function:
+    """``(s, v, pm, pc) -> (s_dot[7], d s_dot / d s [7x7], dense)``: :func:`closed_loop_rhs` and
+    :func:`closed_loop_rhs_jacobian_function` in one function, for the native layer (the reference
+    integrator's right-hand side, compiled: a CasADi-VM call costs about 65 us)."""
+    y = symbols()
+    outs = ca.cse([ca.densify(y.rhs), ca.densify(ca.jacobian(y.rhs, y.s))])
+    return ca.Function("coop_rhs", [y.s, y.v, y.pm, y.pc], outs)
 
 
 @functools.lru_cache(maxsize=1)
@@ -487,4 +498,4 @@ def native_functions() -> tuple[ca.Function, ...]:
     """
     ctrl, _ = sampled_functions()
     return (step_function(), ctrl, plant_step_function(), linearization_function(), rest_batch_function(),
-            margins_named_function(), fsal_step_function(), first_stage_function())
+            margins_named_function(), fsal_step_function(), first_stage_function(), reference_rhs_function())

@@ -25,6 +25,7 @@ from .kernel import (
     linearization_function,
     margin_function,
     plant_step_function,
+    reference_rhs_function,
     rest_batch_function,
     sampled_functions,
     step_function,
@@ -32,7 +33,7 @@ from .kernel import (
 from .native import library
 
 __all__ = ["Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble", "Linearizer",
-           "DelayLine", "MarginsAt", "ensemble_threads", "margins_batch", "rest_batch"]
+           "DelayLine", "MarginsAt", "ReferenceRhs", "ensemble_threads", "margins_batch", "rest_batch"]
 
 
 def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> np.ndarray:
@@ -77,6 +78,38 @@ class MarginsAt:
         self._v[:] = v
         self._native.margins(1, *self._addr)
         return self._g.copy()
+
+
+class ReferenceRhs:
+    """The closed loop with ground contact and its Jacobian at (s, v), compiled, for fixed parameters.
+
+    :func:`coopctl.kernel.reference_rhs_function` in the native library (its CasADi-VM call
+    without a compiler); the reference integrator calls it thousands of times a run.
+
+    Parameters
+    ----------
+    v
+        The held reference, shape (2,) [m, rad].
+    pm, pc
+        Plant (15,) and controller (14,) parameter vectors.
+    """
+
+    def __init__(self, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> None:
+        self.v, self.pm, self.pc = (np.ascontiguousarray(a, dtype=float) for a in (v, pm, pc))
+        self._native = library()
+        self._fun = reference_rhs_function()
+        self._s = np.empty(N_STATE)
+        self._f, self._J = np.empty(N_STATE), np.empty((N_STATE, N_STATE), order="F")
+        self._addr = tuple(_ptr(a) for a in (self._s, self.v, self.pm, self.pc, self._f, self._J))
+
+    def __call__(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(s_dot, J)`` at state ``s`` (7,): copies, shapes (7,) [SI rates] and (7, 7)."""
+        if self._native is None:
+            f, J = self._fun(s, self.v, self.pm, self.pc)
+            return np.asarray(f).ravel(), np.asarray(J)
+        self._s[:] = s
+        self._native.rhs(*self._addr)
+        return self._f.copy(), self._J.copy()
 
 
 def rest_batch(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray, pc: np.ndarray,

@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .config import Experiment
-from .kernel import closed_loop_rhs, closed_loop_rhs_jacobian_function, sampled_functions, signal_function
+from .kernel import sampled_functions, signal_function
 from .model import IA, IAD
 from .params import ClosedLoopParams
 from .rollout import DelayLine, MarginsAt, Rollout, margins_batch
@@ -433,17 +433,16 @@ def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,
     """
     from scipy.integrate import solve_ivp
 
+    from .rollout import ReferenceRhs
+
     params = ClosedLoopParams.from_experiment(exp)
-    pm, pc = params.pm, params.pc
-    v = exp.reference.vector() if v is None else v
-    f = closed_loop_rhs()
-    jac = closed_loop_rhs_jacobian_function()
+    closed_loop = ReferenceRhs(exp.reference.vector() if v is None else v, params.pm, params.pc)
 
     def rhs(_t, s):
-        return np.asarray(f(s, v, pm, pc)).ravel()
+        return closed_loop(s)[0]
 
     def jacobian(_t, s):
-        return np.asarray(jac(s, v, pm, pc))
+        return closed_loop(s)[1]
 
     def hit_top(_t, s):
         return s[IA] - math.pi

@@ -132,7 +132,8 @@ def test_bit_identical_applied_references(paper_dir, base, tmp_path, law, sets):
     assert len(py.updates) == len(c.updates) > 0
     # every update's applied reference, compared exactly (the fine grid holds v over each period)
     assert np.array_equal(py.applied, c.applied)
-    assert np.array_equal(simulate(exp).applied, c.applied)
+    if exp.governor.kind == "bisection":  # the default search order: the same decisions (other kinds: exp is plain)
+        assert np.array_equal(simulate(exp).applied, c.applied)
     assert [u[2:] for u in py.updates] == [u[2:] for u in c.updates]  # rollouts, status, events
     res, _ = base
     max_rollouts = int(re.search(r"#define COOPGOV_MAX_ROLLOUTS (\d+)", (res.out / "coopgov.h").read_text())[1])

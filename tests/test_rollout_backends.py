@@ -62,3 +62,30 @@ def test_sampled_delayed_rollout_compiled_equals_fallback(paper_dir, delay, nois
     assert fast_line.pos == slow_line.pos
     np.testing.assert_allclose(fast_line.buffer, slow_line.buffer, rtol=1e-10, atol=1e-10)
 
+
+
+def test_reference_rhs_compiled_equals_the_closed_loop(paper_dir):
+    """The reference integrator's compiled right-hand side and Jacobian against the closed loop's own
+    CasADi functions (VM), in flight, on the ground at pi (contact branch) and saturating (no_rg)."""
+    from coopctl.kernel import closed_loop_rhs, closed_loop_rhs_jacobian_function
+    from coopctl.model import IA
+    from coopctl.params import ClosedLoopParams
+    from coopctl.rollout import ReferenceRhs
+    from coopctl.simulation import simulate
+
+    exp = load_experiment(paper_dir / "no_rg.toml")
+    p = ClosedLoopParams.from_experiment(exp)
+    v = exp.reference.vector()
+    compiled = ReferenceRhs(v, p.pm, p.pc)
+    if compiled._native is None:
+        pytest.skip("no C compiler: nothing to compare the fallback against")
+    traj = simulate(exp)
+    states = traj.states[:: len(traj.t) // 40]
+    assert np.any(states[:, IA] == np.pi)  # the rod came to rest on the ground
+    f, jac = closed_loop_rhs(), closed_loop_rhs_jacobian_function()
+    for s in states:
+        got_f, got_J = compiled(s)
+        np.testing.assert_allclose(got_f, np.asarray(f(s, v, p.pm, p.pc)).ravel(), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(got_J, np.asarray(jac(s, v, p.pm, p.pc)), rtol=1e-12, atol=1e-12)
+    compiled._native = None  # the VM path of the same class
+    np.testing.assert_allclose(compiled(states[3])[0], np.asarray(f(states[3], v, p.pm, p.pc)).ravel(), rtol=0, atol=0)

@@ -52,7 +52,7 @@ def generated_source() -> str:
     """The C source of the native layer: CasADi's code for :func:`coopctl.kernel.native_functions`,
     the size macros, and ``driver.c``."""
     funs = native_functions()
-    fun, ctrl, pstep, lin, rest, marg, fsal, first = funs
+    fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs = funs
     cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
     for f in funs:
         cg.add(f)
@@ -74,6 +74,7 @@ def generated_source() -> str:
                f"#define COOP_SZ_W6 {max(marg.sz_w(), 1)}\n#define COOP_SZ_IW6 {marg.sz_iw()}\n"
                f"#define COOP_SZ_W7 {max(fsal.sz_w(), 1)}\n#define COOP_SZ_IW7 {fsal.sz_iw()}\n"
                f"#define COOP_SZ_W8 {max(first.sz_w(), 1)}\n#define COOP_SZ_IW8 {first.sz_iw()}\n"
+               f"#define COOP_SZ_W9 {max(rhs.sz_w(), 1)}\n#define COOP_SZ_IW9 {rhs.sz_iw()}\n"
                f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in others), 8)}\n"
                f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in others), 8)}\n")
     driver = resources.files(__package__).joinpath("driver.c").read_text()
@@ -118,6 +119,7 @@ class Library:
     ensemble_sampled: object
     margins: object
     ensemble_mt: object
+    rhs: object
 
 
 BACKENDS = ("auto", "native", "casadi")
@@ -173,8 +175,11 @@ def library() -> Library | None:
     rest = lib.coop_rest_batch
     rest.argtypes = [ctypes.c_int] + [dp] * 11
     rest.restype = None
+    rhs = lib.coop_reference_rhs
+    rhs.argtypes = [dp] * 6
+    rhs.restype = ctypes.c_int
     return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
-                   ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt)
+                   ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs)
 
 
 def compiled_backend() -> str:

@@ -1,5 +1,5 @@
 /* coopctl's rollout driver: loops over the CasADi-generated step, compiled with it.
- * The generated functions (coop_step, coop_ctrl, coop_plant_step, coop_lin, coop_rest,
+ * The generated functions (coop_step, coop_ctrl, coop_plant_step, coop_lin, coop_rest, coop_rhs,
  * coop_margins) and the COOP_* size macros are prepended by coopctl.native at build time. */
 #include <stdlib.h>
 #include <string.h>
@@ -577,6 +577,18 @@ int coop_linearize(const double* s, const double* v, const double* pm, const dou
   return coop_lin(arg, res, coop_iw4, coop_w4, 0);
 }
 
+static __thread casadi_real coop_w_rhs[COOP_SZ_W9];
+static __thread casadi_int coop_iw_rhs[COOP_SZ_IW9 + 1];
+
+/* the closed loop with ground contact and its Jacobian (coop_rhs), for the reference integrator */
+int coop_reference_rhs(const double* s, const double* v, const double* pm, const double* pc, double* f,
+                       double* J) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc;
+  res[0] = f; res[1] = J;
+  return coop_rhs(arg, res, coop_iw_rhs, coop_w_rhs, 0);
+}
 
 /* Sampled-data controller: n_samples samples; at each, the controller reads
    s + noise[k] (noise may be NULL), its command enters a FIFO of length
