@@ -245,10 +245,8 @@ class MpcGovernor(Governor):
         Notes
         -----
         When the unconstrained minimizer ``-P^-1 q`` satisfies every kept row and the box, it is
-        the QP's unique optimum (the cost is strictly convex).  If, moreover, its first reference
-        is within :attr:`AT_OPTIMUM_TOL` of the current one (the governor would not move), it is
-        returned without calling OSQP: the update's decision (``at_optimum``) is the one OSQP's
-        solution gives, without its iterations.
+        the QP's unique optimum (the cost is strictly convex): it is returned without calling
+        OSQP, exact where OSQP's iterates would stop within ``eps`` of it.
         """
         o = self.options
         if o.decision == "constant":
@@ -257,7 +255,6 @@ class MpcGovernor(Governor):
             q = -2 * np.tile(self.W @ target, self.N)
             q[:2] -= 2 * o.weight_rate * self.v
         z = -(self._P_inv @ q)
-        at_optimum = float(np.max(np.abs(z[:2] - self.v))) < self.AT_OPTIMUM_TOL
         g, Gs, Gv, free, C = self._prediction(s)
         entry = self._cache
         if self._rows_cache is not None and self._rows_cache[0] is entry:
@@ -279,7 +276,7 @@ class MpcGovernor(Governor):
         box_lo, box_hi = self._box()
         l = np.concatenate([rhs, box_lo])
         u = np.concatenate([np.full(len(rhs), np.inf), box_hi])
-        if (at_optimum and (z >= box_lo).all() and (z <= box_hi).all() and (L @ z >= rhs).all()):
+        if (z >= box_lo).all() and (z <= box_hi).all() and (L @ z >= rhs).all():
             self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": z, "status": "solved",
                             "closed_form": True}
             return "solved", z[:2].copy()
