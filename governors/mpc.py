@@ -65,7 +65,8 @@ class MpcOptions:
     qp_margin: float = param(0.01, "tightening of the linearized margins in the QP", ge=0)
     trust_region: float = param(0.5, "largest change of the reference per update (inf-norm; halves on "
                                      "a rejected reference)", unit="rad or m", gt=0)
-    eps: float = param(1e-4, "OSQP absolute and relative tolerance", gt=0, lt=1)
+    eps: float = param(1e-4, "OSQP absolute and relative tolerance; a QP move of the reference smaller "
+                             "than eps (inf-norm) holds it", gt=0, lt=1)
     max_iter: int = param(0, "OSQP iteration limit (an unsolved QP holds the reference); 0: 1000 for the "
                              "constant decision, 4000 for the sequence", ge=0)
 
@@ -80,7 +81,8 @@ class MpcGovernor(Governor):
     Options = MpcOptions
     variants = ({"decision": "constant"}, {"decision": "sequence", "linearize_at": "state"})
     AT_OPTIMUM_TOL: float = 1e-9
-    """A QP decision this close to the current reference (inf-norm) leaves it in place."""
+    """A QP decision this close to the current reference (inf-norm), or within ``eps`` if larger, leaves it
+    in place."""
 
     def __init__(self, context: Any, options: MpcOptions) -> None:
         super().__init__(context, options)
