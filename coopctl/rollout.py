@@ -95,7 +95,10 @@ class ReferenceRhs:
     """
 
     def __init__(self, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> None:
-        self.v, self.pm, self.pc = (np.ascontiguousarray(a, dtype=float) for a in (v, pm, pc))
+        self.v, self.pm, self.pc = (np.ascontiguousarray(a, dtype=float).ravel() for a in (v, pm, pc))
+        for name, a, n in (("v", self.v, N_REF), ("pm", self.pm, N_PM), ("pc", self.pc, N_PC)):
+            if a.size != n:  # the C layer reads exactly n values through a raw pointer
+                raise ValueError(f"ReferenceRhs: {name} has {a.size} values, expected {n}")
         self._native = library()
         self._fun = reference_rhs_function()
         self._s = np.empty(N_STATE)
@@ -108,7 +111,8 @@ class ReferenceRhs:
             f, J = self._fun(s, self.v, self.pm, self.pc)
             return np.asarray(f).ravel(), np.asarray(J)
         self._s[:] = s
-        self._native.rhs(*self._addr)
+        if self._native.rhs(*self._addr) != 0:
+            raise RuntimeError("the compiled closed-loop right-hand side failed")
         return self._f.copy(), self._J.copy()
 
 

@@ -17,8 +17,10 @@ changes matrix values and vectors and warm-starts from the last solution.
 The sequence QP is handed to OSQP in the increments ``u_0 = v_0``,
 ``u_k = v_k - v_{k-1}`` (the same QP; its rate penalty is diagonal there,
 which cuts ADMM's iterations 4-6x on the paper's cases); ``last_qp`` states
-it in v.  A QP move within OSQP's tolerance ``eps`` of the current reference
-(inf-norm) is the solver's noise and holds the reference without a rollout.
+it in v.  When the unconstrained minimizer is feasible it is the QP's exact
+optimum and OSQP is not called.  A move of an OSQP answer smaller than
+``min(eps, trust / 10)`` (inf-norm) is within the solver's tolerance and holds
+the reference without a rollout.
 Before it is applied, the QP's first reference, held, is certified by one
 nonlinear rollout over the governor horizon; if the rollout violates a
 constraint, the halfway point is certified once more (the linear model is
@@ -65,8 +67,8 @@ class MpcOptions:
     qp_margin: float = param(0.01, "tightening of the linearized margins in the QP", ge=0)
     trust_region: float = param(0.5, "largest change of the reference per update (inf-norm; halves on "
                                      "a rejected reference)", unit="rad or m", gt=0)
-    eps: float = param(1e-4, "OSQP absolute and relative tolerance; a QP move of the reference smaller "
-                             "than eps (inf-norm) holds it", gt=0, lt=1)
+    eps: float = param(1e-4, "OSQP absolute and relative tolerance; an OSQP answer that moves the reference "
+                             "by less than min(eps, trust region / 10) (inf-norm) holds it", gt=0, lt=1)
     max_iter: int = param(0, "OSQP iteration limit (an unsolved QP holds the reference); 0: 1000 for the "
                              "constant decision, 4000 for the sequence", ge=0)
 
@@ -81,8 +83,8 @@ class MpcGovernor(Governor):
     Options = MpcOptions
     variants = ({"decision": "constant"}, {"decision": "sequence", "linearize_at": "state"})
     AT_OPTIMUM_TOL: float = 1e-9
-    """A QP decision this close to the current reference (inf-norm), or within ``eps`` if larger, leaves it
-    in place."""
+    """A QP decision this close to the current reference (inf-norm) leaves it in place (an OSQP answer also
+    within ``min(eps, trust / 10)``)."""
 
     def __init__(self, context: Any, options: MpcOptions) -> None:
         super().__init__(context, options)
@@ -125,7 +127,7 @@ class MpcGovernor(Governor):
         self.W = W
         self.P = sp.csc_matrix(np.triu(P))
         """The QP's cost matrix in the decision v (upper triangle), as :attr:`last_qp` states the QP."""
-        # the unconstrained minimizer -P^-1 q, for the closed-form check of an update at its optimum
+        # the unconstrained minimizer -P^-1 q: the QP's optimum whenever it is feasible (solve_qp)
         self._P_inv = np.linalg.inv(P)
         n_rows = self.M * len(self.active)
         self._rows = n_rows
@@ -151,8 +153,9 @@ class MpcGovernor(Governor):
         self.last_qp: dict[str, Any] | None = None
         self._cache: tuple | None = None
         self._rows_cache: tuple | None = None
+        """(linear-model cache entry, L, L @ hold, [L; I], OSQP's matrix values: those of [L; I], or of
+        [L T; T] in the increments), reused with the entry."""
         self._bounds: tuple[float, float, float, float] | None = None
-        """(linear-model cache entry, L, L @ hold, [L; I], its values in OSQP's order), reused with the entry."""
         # sequence rows, gathered per (sample i, period j) from the per-lag products (see _margin_rows)
         self._lag_offset = (N - 1) * self.m
         samples = np.arange(1, self.M + 1)
@@ -281,13 +284,18 @@ class MpcGovernor(Governor):
         if (z >= box_lo).all() and (z <= box_hi).all() and (L @ z >= rhs).all():
             self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": z, "status": "solved",
                             "closed_form": True}
+            # OSQP's next solve starts from this optimum (no row active: its multipliers are 0)
+            u = z if self._T is None else np.diff(z.reshape(-1, 2), axis=0, prepend=0.0).reshape(-1)
+            self.solver.warm_start(x=u)
             return "solved", z[:2].copy()
         # the matrix values are sent every time, even unchanged: OSQP re-scales the problem on a
         # matrix update, so skipping one would move its iterates (by up to 1e-9 in the golden runs)
         self.solver.update(q=q if self._T is None else self._times_T(q[None])[0], l=l, u=u, Ax=Ax)
         res = self.solver.solve(raise_error=False)
-        solved = res.info.status == "solved" and res.x is not None and np.all(np.isfinite(res.x))
-        z = res.x if self._T is None or not solved else np.cumsum(res.x.reshape(-1, 2), axis=0).reshape(-1)
+        finite = res.x is not None and bool(np.all(np.isfinite(res.x)))
+        solved = res.info.status == "solved" and finite
+        # OSQP's answer in v (its iterate in the increments is mapped back whenever finite)
+        z = res.x if self._T is None or not finite else np.cumsum(res.x.reshape(-1, 2), axis=0).reshape(-1)
         self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": z, "status": res.info.status}
         if not solved:
             return res.info.status, None
@@ -309,10 +317,14 @@ class MpcGovernor(Governor):
         if cand is None:
             self.trust = max(0.5 * self.trust, 1e-3)
             return UpdateInfo(rollouts=0, status=Status.HOLD, events=(Event.QP_UNSOLVED,), detail=status)
-        if np.max(np.abs(cand - self.v)) < max(self.AT_OPTIMUM_TOL, self.options.eps):
-            # nothing to move: a step within OSQP's tolerance of the current reference is the solver's
-            # noise, not a decision (certifying it would cost a rollout per update near the target);
-            # the current reference is admissible by induction
+        tol = self.AT_OPTIMUM_TOL
+        if not self.last_qp.get("closed_form"):
+            # an OSQP answer this close to the current reference is within the solver's tolerance, not a
+            # decision (certifying it would cost a rollout per update near the target); capped by the
+            # trust region, so that an eps above it cannot hold every move
+            tol = max(tol, min(self.options.eps, 0.1 * self.trust))
+        if np.max(np.abs(cand - self.v)) < tol:
+            # nothing to move: the current reference is admissible by induction
             return UpdateInfo(rollouts=0, status=Status.AT_OPTIMUM)
         if self.context.admissible(s, cand):
             self.v = cand

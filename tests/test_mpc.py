@@ -157,3 +157,23 @@ def test_qp_answer_is_applied_only_if_solved_and_finite(paper_dir, monkeypatch, 
                         lambda raise_error=False: SimpleNamespace(info=SimpleNamespace(status=status), x=x))
     v, info = gov.update(0.2, s, exp.reference.vector())
     assert np.array_equal(v, v0) and "qp_unsolved" in info.events and info.status == "hold"
+
+
+SEQUENCE = ("governor.mpc.decision='sequence'", "governor.mpc.linearize_at='state'")
+
+
+@pytest.mark.parametrize("decision", [(), SEQUENCE], ids=["constant", "sequence"])
+@pytest.mark.parametrize("sets", [
+    # eps above the trust region: a hold threshold of eps would hold every move (trust <= 0.01 < eps)
+    ("governor.mpc.eps=0.05", "governor.mpc.trust_region=0.01", "simulation.duration=80.0"),
+    # a heavy rate penalty: the closed-form optimum's steps near the target are far below eps
+    ("governor.mpc.weight_rate=10.0", "governor.mpc.eps=1e-3", "simulation.duration=40.0"),
+], ids=["eps_above_trust", "heavy_rate_weight"])
+def test_small_moves_still_reach_the_target(paper_dir, decision, sets):
+    """Moves below OSQP's eps hold the reference only for OSQP's answers and below a tenth of the trust
+    region: the governor reaches the target, not a band of width eps around it."""
+    traj = simulate(load_experiment(paper_dir / "rg.toml", ["governor.kind='mpc'", *decision, *sets]))
+    m = compute_metrics(traj)
+    assert not m["violated"] and not m["fell"]
+    assert abs(m["final_error_x"]) < 1e-4 and abs(m["final_error_alpha"]) < 1e-4
+    assert_independently_safe(traj)

@@ -88,4 +88,8 @@ def test_reference_rhs_compiled_equals_the_closed_loop(paper_dir):
         np.testing.assert_allclose(got_f, np.asarray(f(s, v, p.pm, p.pc)).ravel(), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(got_J, np.asarray(jac(s, v, p.pm, p.pc)), rtol=1e-12, atol=1e-12)
     compiled._native = None  # the VM path of the same class
-    np.testing.assert_allclose(compiled(states[3])[0], np.asarray(f(states[3], v, p.pm, p.pc)).ravel(), rtol=0, atol=0)
+    vm_f, vm_J = compiled(states[3])
+    np.testing.assert_allclose(vm_f, np.asarray(f(states[3], v, p.pm, p.pc)).ravel(), rtol=0, atol=0)
+    np.testing.assert_allclose(vm_J, np.asarray(jac(states[3], v, p.pm, p.pc)), rtol=0, atol=1e-13)
+    with pytest.raises(ValueError, match="pm has 14 values, expected 15"):
+        ReferenceRhs(v, p.pm[:14], p.pc)

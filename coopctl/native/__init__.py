@@ -74,7 +74,7 @@ def generated_source() -> str:
                f"#define COOP_SZ_W6 {max(marg.sz_w(), 1)}\n#define COOP_SZ_IW6 {marg.sz_iw()}\n"
                f"#define COOP_SZ_W7 {max(fsal.sz_w(), 1)}\n#define COOP_SZ_IW7 {fsal.sz_iw()}\n"
                f"#define COOP_SZ_W8 {max(first.sz_w(), 1)}\n#define COOP_SZ_IW8 {first.sz_iw()}\n"
-               f"#define COOP_SZ_W9 {max(rhs.sz_w(), 1)}\n#define COOP_SZ_IW9 {rhs.sz_iw()}\n"
+               f"#define COOP_SZ_W_RHS {max(rhs.sz_w(), 1)}\n#define COOP_SZ_IW_RHS {rhs.sz_iw()}\n"
                f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in others), 8)}\n"
                f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in others), 8)}\n")
     driver = resources.files(__package__).joinpath("driver.c").read_text()

@@ -577,8 +577,8 @@ int coop_linearize(const double* s, const double* v, const double* pm, const dou
   return coop_lin(arg, res, coop_iw4, coop_w4, 0);
 }
 
-static __thread casadi_real coop_w_rhs[COOP_SZ_W9];
-static __thread casadi_int coop_iw_rhs[COOP_SZ_IW9 + 1];
+static __thread casadi_real coop_w_rhs[COOP_SZ_W_RHS];
+static __thread casadi_int coop_iw_rhs[COOP_SZ_IW_RHS + 1];
 
 /* the closed loop with ground contact and its Jacobian (coop_rhs), for the reference integrator */
 int coop_reference_rhs(const double* s, const double* v, const double* pm, const double* pc, double* f,
