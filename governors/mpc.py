@@ -284,9 +284,8 @@ class MpcGovernor(Governor):
         if (z >= box_lo).all() and (z <= box_hi).all() and (L @ z >= rhs).all():
             self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": z, "status": "solved",
                             "closed_form": True}
-            # OSQP's next solve starts from this optimum (no row active: its multipliers are 0)
-            u = z if self._T is None else np.diff(z.reshape(-1, 2), axis=0, prepend=0.0).reshape(-1)
-            self.solver.warm_start(x=u)
+            # OSQP keeps its own last iterate as the next warm start: starting it from this optimum instead
+            # (with zero multipliers) cost more iterations in the property tests
             return "solved", z[:2].copy()
         # the matrix values are sent every time, even unchanged: OSQP re-scales the problem on a
         # matrix update, so skipping one would move its iterates (by up to 1e-9 in the golden runs)

@@ -11,12 +11,12 @@ Re-recorded since: the MPC cases (``python tests/test_golden.py --write PREFIX``
 ``suite-mpc`` and ``robust-mpc``), for issue 18, when OSQP began to solve the sequence QP in the
 reference's increments and to check its termination every 10 iterations (not 25), a feasible
 unconstrained minimizer became the answer without OSQP (it is the exact optimum; before, only when it
-held the reference) and OSQP's next warm start, and an OSQP answer that moves the reference by less
+held the reference), and an OSQP answer that moves the reference by less
 than min(eps, trust / 10) became a hold.  The QPs and their optima are the same; OSQP stops within eps
 at another point.  Against the df952f9 recording: applied references moved by at most 4.7e-4
 (constant decision, feedforward), 8.6e-2 (constant, nominal: one transient), 3.3e-2 and 1.4e-2
-(sequence), 2.7e-3 (robust); smallest margins by at most 1.7e-3; rollouts 49 -> 47, 70 -> 64,
-48 -> 49, 177 -> 81 and 36 -> 34.  Every other case is still the recording from df952f9.
+(sequence), 7.4e-4 (robust); smallest margins by at most 1.7e-3; rollouts 49 -> 47, 70 -> 64,
+48 -> 49, 177 -> 81 and 36 -> 40.  Every other case is still the recording from df952f9.
 """
 
 from __future__ import annotations
