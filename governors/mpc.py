@@ -1,4 +1,4 @@
-"""``kind = "mpc"``: a linearized MPC governor on OSQP, certified by a nonlinear rollout.
+"""``kind = "mpc"``: a linearized MPC governor on DAQP or OSQP, certified by a nonlinear rollout.
 
 At each period the pre-stabilized closed loop is linearized (the CasADi
 Jacobians of the single model) about the equilibrium of the current applied
@@ -12,15 +12,20 @@ applied reference: one value held over the horizon (``decision =
 it minimizes ``sum (v_k - r)' W (v_k - r) + (v_k - v_{k-1})' R (v_k - v_{k-1})``
 inside a trust region around the current reference.
 
-OSQP is set up once per run with a fixed sparsity pattern; each update only
-changes matrix values and vectors and warm-starts from the last solution.
-The sequence QP is handed to OSQP in the increments ``u_0 = v_0``,
-``u_k = v_k - v_{k-1}`` (the same QP; its rate penalty is diagonal there,
-which cuts ADMM's iterations 4-6x on the paper's cases); ``last_qp`` states
-it in v.  When the unconstrained minimizer is feasible it is the QP's exact
-optimum and OSQP is not called.  A move of an OSQP answer smaller than
-``min(eps, trust / 10)`` (inf-norm) is within the solver's tolerance and holds
-the reference without a rollout.
+The QP is small and dense (2 or 2 N variables, a few hundred rows), so by
+default (``qp_solver = "daqp"``) DAQP's dual active-set method solves it to
+its exact optimum, warm-started from the last update's multipliers: 13 us for
+the constant decision's QP and 0.4 ms for the sequence's on the paper's case,
+where OSQP's ADMM took 50-550 iterations and stopped within ``eps``.  With
+``qp_solver = "osqp"`` OSQP is set up once per run with a fixed sparsity
+pattern; each update only changes matrix values and vectors and warm-starts
+from the last solution.  The sequence QP is handed to OSQP in the increments
+``u_0 = v_0``, ``u_k = v_k - v_{k-1}`` (the same QP; its rate penalty is
+diagonal there, which cuts ADMM's iterations 4-6x on the paper's cases);
+``last_qp`` states it in v, whichever solver.  When the unconstrained
+minimizer is feasible it is the QP's exact optimum and no solver is called.
+A move of an OSQP answer smaller than ``min(eps, trust / 10)`` (inf-norm) is
+within that solver's tolerance and holds the reference without a rollout.
 Before it is applied, the QP's first reference, held, is certified by one
 nonlinear rollout over the governor horizon; if the rollout violates a
 constraint, the halfway point is certified once more (the linear model is
@@ -39,6 +44,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import daqp
 import numpy as np
 import osqp
 import scipy.linalg
@@ -67,10 +73,12 @@ class MpcOptions:
     qp_margin: float = param(0.01, "tightening of the linearized margins in the QP", ge=0)
     trust_region: float = param(0.5, "largest change of the reference per update (inf-norm; halves on "
                                      "a rejected reference)", unit="rad or m", gt=0)
+    qp_solver: str = param("daqp", "QP solver: DAQP's dual active set (exact optimum) or OSQP's ADMM (stops "
+                                   "within eps)", choices=("daqp", "osqp"))
     eps: float = param(1e-4, "OSQP absolute and relative tolerance; an OSQP answer that moves the reference "
                              "by less than min(eps, trust region / 10) (inf-norm) holds it", gt=0, lt=1)
-    max_iter: int = param(0, "OSQP iteration limit (an unsolved QP holds the reference); 0: 1000 for the "
-                             "constant decision, 4000 for the sequence", ge=0)
+    max_iter: int = param(0, "QP solver's iteration limit (an unsolved QP holds the reference); 0: DAQP's "
+                             "1000, OSQP's 1000 for the constant decision and 4000 for the sequence", ge=0)
 
     def __post_init__(self) -> None:
         validate(self, "governor.mpc")
@@ -115,7 +123,7 @@ class MpcGovernor(Governor):
     def _setup_qp(self) -> None:
         o = self.options
         W = np.diag([o.weight_x, o.weight_alpha])
-        nv, N = self.nv, self.N
+        N = self.N
         if o.decision == "constant":
             P = 2 * W
         else:
@@ -129,8 +137,31 @@ class MpcGovernor(Governor):
         """The QP's cost matrix in the decision v (upper triangle), as :attr:`last_qp` states the QP."""
         # the unconstrained minimizer -P^-1 q: the QP's optimum whenever it is feasible (solve_qp)
         self._P_inv = np.linalg.inv(P)
+        self._P_dense = np.ascontiguousarray(P)
         n_rows = self.M * len(self.active)
         self._rows = n_rows
+        self._lam: np.ndarray | None = None
+        """DAQP's multipliers of its last solved QP (bounds first, then rows): the next QP's warm start."""
+        self._daqp_limit = o.max_iter or 1000
+        self._T = None
+        self.solver = None
+        if o.qp_solver == "osqp":
+            self._setup_osqp(P, n_rows)
+        self.last_qp: dict[str, Any] | None = None
+        self._cache: tuple | None = None
+        self._rows_cache: tuple | None = None
+        """(linear-model cache entry, L, L @ hold, [L; I], OSQP's matrix values: those of [L; I], or of
+        [L T; T] in the increments), reused with the entry."""
+        self._bounds: tuple[float, float, float, float] | None = None
+        # sequence rows, gathered per (sample i, period j) from the per-lag products (see _margin_rows)
+        self._lag_offset = (N - 1) * self.m
+        samples = np.arange(1, self.M + 1)
+        self._lag_index = self._lag_offset + samples[:, None] - self.m * np.arange(N)[None, :]
+        self._period_of = np.minimum((samples - 1) // self.m, N - 1)
+
+    def _setup_osqp(self, P: np.ndarray, n_rows: int) -> None:
+        """Set up OSQP once per run, with the fixed sparsity pattern of every update's QP."""
+        o, nv, N = self.options, self.nv, self.N
         # OSQP solves the sequence QP in the increments u (v = T u, u_0 = v_0, u_k = v_k - v_{k-1}):
         # the same QP, but the rate penalty is diagonal there and ADMM needs 4-6x fewer iterations
         # on the paper's cases (5,025 against 28,850 over the property test's 12 s run)
@@ -150,17 +181,6 @@ class MpcGovernor(Governor):
                           # termination checked every 10 iterations, not 25: a warm-started QP that is
                           # solved early stops early (9-27 % fewer iterations on the paper's cases)
                           warm_starting=True, check_termination=10)
-        self.last_qp: dict[str, Any] | None = None
-        self._cache: tuple | None = None
-        self._rows_cache: tuple | None = None
-        """(linear-model cache entry, L, L @ hold, [L; I], OSQP's matrix values: those of [L; I], or of
-        [L T; T] in the increments), reused with the entry."""
-        self._bounds: tuple[float, float, float, float] | None = None
-        # sequence rows, gathered per (sample i, period j) from the per-lag products (see _margin_rows)
-        self._lag_offset = (N - 1) * self.m
-        samples = np.arange(1, self.M + 1)
-        self._lag_index = self._lag_offset + samples[:, None] - self.m * np.arange(N)[None, :]
-        self._period_of = np.minimum((samples - 1) // self.m, N - 1)
 
     def _prediction(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """Linearize, discretize and build the constraint rows L z >= b."""
@@ -266,11 +286,13 @@ class MpcGovernor(Governor):
             # same linear model and same reference: the rows and OSQP's matrix values are unchanged
             _, L, L_hold, full, Ax = self._rows_cache
         else:
-            L = self._margin_rows(Gs, Gv, C)
+            L = np.ascontiguousarray(self._margin_rows(Gs, Gv, C))
             L_hold = L @ self._hold()
             full = np.vstack([L, np.eye(self.nv)])
-            solver_rows = full if self._T is None else np.vstack([self._times_T(L), self._T])
-            Ax = solver_rows[self._A_order[0], self._A_order[1]]
+            Ax = None
+            if self.solver is not None:
+                solver_rows = full if self._T is None else np.vstack([self._times_T(L), self._T])
+                Ax = solver_rows[self._A_order[0], self._A_order[1]]
             self._rows_cache = (entry, L, L_hold, full, Ax)
         base = g[None, :] + free @ Gs.T             # (M, nc)
         rhs = (o.qp_margin - base).reshape(-1) + L_hold
@@ -287,6 +309,8 @@ class MpcGovernor(Governor):
             # OSQP keeps its own last iterate as the next warm start: starting it from this optimum instead
             # (with zero multipliers) cost more iterations in the property tests
             return "solved", z[:2].copy()
+        if self.solver is None:
+            return self._solve_daqp(q, L, rhs, box_lo, box_hi, full, l, u)
         # the matrix values are sent every time, even unchanged: OSQP re-scales the problem on a
         # matrix update, so skipping one would move its iterates (by up to 1e-9 in the golden runs)
         self.solver.update(q=q if self._T is None else self._times_T(q[None])[0], l=l, u=u, Ax=Ax)
@@ -300,6 +324,41 @@ class MpcGovernor(Governor):
             return res.info.status, None
         self.solver.warm_start(x=res.x)
         return "solved", np.asarray(z[:2], float)
+
+    DAQP_STATUS = {1: "solved", 2: "solved", -1: "primal infeasible", -2: "cycling", -3: "unbounded",
+                   -4: "maximum iterations reached", -5: "nonconvex", -6: "overdetermined initial active set"}
+    """DAQP's exit flags by name (2, optimal with soft constraints, cannot occur: none are soft)."""
+
+    def _solve_daqp(self, q: np.ndarray, L: np.ndarray, rhs: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray,
+                    full: np.ndarray, l: np.ndarray, u: np.ndarray) -> tuple[str, np.ndarray | None]:
+        """DAQP on ``min 1/2 v'Pv + q'v`` s.t. ``box_lo <= v <= box_hi`` (simple bounds), ``L v >= rhs``."""
+        upper = np.concatenate([box_hi, np.full(len(rhs), np.inf)])
+        lower = np.concatenate([box_lo, rhs])
+        # the last solved QP's multipliers set the initial active set: the active rows change little
+        # from one period to the next (6.9 iterations instead of 59 on the paper's sequence QPs)
+        x, flag, info = self._daqp_call(q, L, upper, lower, self._lam)
+        if self._lam is not None and not (flag == 1 and np.all(np.isfinite(x))):
+            x, flag, info = self._daqp_call(q, L, upper, lower, None)  # a warm start must never decide
+        status = self.DAQP_STATUS.get(int(flag), f"daqp exit flag {int(flag)}")
+        solved = status == "solved" and bool(np.all(np.isfinite(x)))
+        self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": np.asarray(x, float),
+                        "status": status, "iterations": int(info["iterations"])}
+        if not solved:
+            return status, None
+        self._lam = np.array(info["lam"], float)
+        return "solved", np.asarray(x[:2], float)
+
+    def _daqp_call(self, q: np.ndarray, L: np.ndarray, upper: np.ndarray, lower: np.ndarray,
+                   lam: np.ndarray | None) -> tuple[np.ndarray, int, dict]:
+        """One DAQP solve, warm-started from the multipliers ``lam`` (or cold)."""
+        warm = {}
+        if lam is not None:
+            # a multiplier on a row dropped from this QP (bound now infinite) would put a void row into
+            # DAQP's initial active set, and it answers NaN then: only rows that still bind may start active
+            lam = np.where(np.isfinite(np.where(lam < 0, lower, upper)), lam, 0.0)  # lam < 0: lower bound
+            warm = {"dual_start": lam}
+        x, _, flag, info = daqp.solve(self._P_dense, q, L, upper, lower, iter_limit=self._daqp_limit, **warm)
+        return x, int(flag), info
 
     @staticmethod
     def _times_T(rows: np.ndarray) -> np.ndarray:
@@ -317,7 +376,7 @@ class MpcGovernor(Governor):
             self.trust = max(0.5 * self.trust, 1e-3)
             return UpdateInfo(rollouts=0, status=Status.HOLD, events=(Event.QP_UNSOLVED,), detail=status)
         tol = self.AT_OPTIMUM_TOL
-        if not self.last_qp.get("closed_form"):
+        if self.solver is not None and not self.last_qp.get("closed_form"):
             # an OSQP answer this close to the current reference is within the solver's tolerance, not a
             # decision (certifying it would cost a rollout per update near the target); capped by the
             # trust region, so that an eps above it cannot hold every move

@@ -16,7 +16,13 @@ than min(eps, trust / 10) became a hold.  The QPs and their optima are the same;
 at another point.  Against the df952f9 recording: applied references moved by at most 4.7e-4
 (constant decision, feedforward), 8.6e-2 (constant, nominal: one transient), 3.3e-2 and 1.4e-2
 (sequence), 7.4e-4 (robust); smallest margins by at most 1.7e-3; rollouts 49 -> 47, 70 -> 64,
-48 -> 49, 177 -> 81 and 36 -> 40.  Every other case is still the recording from df952f9.
+48 -> 49, 177 -> 81 and 36 -> 40.  Re-recorded once more (same cases, issue 18), when DAQP's dual
+active set became the MPC's default QP solver: it returns the QPs' exact optima where OSQP stopped
+within eps = 1e-4 (OSQP at eps = 1e-6 gives the paper case's settling time and smallest margin of
+the new recording, 11.215 s and 0.00855).  Against the recording before it: applied references moved
+by at most 5.9e-2 (constant and sequence, feedforward: a transient), 8.6e-2 (constant, nominal),
+1.4e-2 (sequence, nominal), 8.0e-4 (robust); smallest margins by at most 3.9e-3; rollouts 47 -> 48,
+64 -> 65, 49 -> 51, 81 -> 79 and 40 -> 36.  Every other case is still the recording from df952f9.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The MPC governor: QP cross-check with cvxpy, forced OSQP failure, options, the paper case."""
+"""The MPC governor: QP cross-check with cvxpy for both solvers, forced solver failure, options, the paper case."""
 
 import numpy as np
 import pytest
@@ -17,6 +17,7 @@ from governors.mpc import qp_reference_solution
     ({"weight_rate": -0.1}, r"governor\.mpc\.weight_rate"),
     ({"linearize_at": "origin"}, r"governor\.mpc\.linearize_at.*'reference', 'state'"),
     ({"decision": "tree"}, r"governor\.mpc\.decision.*'constant', 'sequence'"),
+    ({"qp_solver": "quadprog"}, r"governor\.mpc\.qp_solver.*'daqp', 'osqp'"),
     ({"constraint_substeps": 0}, r"governor\.mpc\.constraint_substeps"),
     ({"horizon": 0.0}, r"governor\.mpc\.horizon"),
 ])
@@ -67,21 +68,32 @@ def test_every_rejection_is_counted(paper_dir, monkeypatch):
     assert len(certified) == m["rejected_references"] == m["governor_updates"] == 9
 
 
-@pytest.mark.parametrize("sets", [[], ["governor.mpc.decision='sequence'", "governor.mpc.linearize_at='state'"]])
-def test_qp_agrees_with_cvxpy_clarabel(paper_dir, sets):
-    exp = load_experiment(paper_dir / "mpc.toml", ["governor.mpc.eps=1e-8", "governor.mpc.max_iter=100000", *sets])
+SOLVERS = ["governor.mpc.qp_solver='daqp'", "governor.mpc.qp_solver='osqp'"]
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=["daqp", "osqp"])
+@pytest.mark.parametrize("sets", [[], ["governor.mpc.decision='sequence'", "governor.mpc.linearize_at='state'"]],
+                         ids=["constant", "sequence"])
+def test_qp_agrees_with_cvxpy_clarabel(paper_dir, sets, solver):
+    """Away from the target the QP's box binds (the unconstrained minimizer is infeasible), so the
+    solver, not the closed form, answers: its optimum agrees with cvxpy/Clarabel's."""
+    exp = load_experiment(paper_dir / "mpc.toml", ["governor.mpc.eps=1e-8", "governor.mpc.max_iter=100000",
+                                                   solver, *sets])
     gov = build_governor(exp)
     s = exp.initial.vector()
     gov.reset(0.0, s, exp.reference.vector())
     status, _ = gov.solve_qp(s, exp.reference.vector())
     assert status == "solved"
     qp = gov.last_qp
+    assert not qp.get("closed_form")
     z = qp_reference_solution(qp)
     assert np.allclose(qp["x"], z, atol=1e-4)
 
 
-def test_forced_osqp_failure_never_applies_an_unchecked_reference(paper_dir):
-    exp = load_experiment(paper_dir / "mpc.toml", ["governor.mpc.max_iter=1", "simulation.duration=4.0"])
+@pytest.mark.parametrize("solver", SOLVERS, ids=["daqp", "osqp"])
+def test_forced_solver_failure_never_applies_an_unchecked_reference(paper_dir, solver):
+    """One iteration allowed: every QP that needs the solver stops unsolved, and the reference is held."""
+    exp = load_experiment(paper_dir / "mpc.toml", ["governor.mpc.max_iter=1", "simulation.duration=4.0", solver])
     traj = simulate(exp)
     m = compute_metrics(traj)
     assert m["qp_unsolved_events"] == m["governor_updates"]
@@ -137,24 +149,31 @@ def test_qp_rows_at_the_held_reference_are_the_equilibrium_margins(paper_dir, de
     np.testing.assert_allclose(got[kept], want[kept], rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
 @pytest.mark.parametrize("answer", ["nan_in_part", "unsolved_but_finite"])
-def test_qp_answer_is_applied_only_if_solved_and_finite(paper_dir, monkeypatch, answer):
-    """OSQP reporting "solved" with a partly non-finite answer, or another status with a finite one:
+def test_qp_answer_is_applied_only_if_solved_and_finite(paper_dir, monkeypatch, answer, solver):
+    """The solver reporting "solved" with a partly non-finite answer, or another status with a finite one:
     the reference is held and the event recorded."""
     from types import SimpleNamespace
 
-    exp = load_experiment(paper_dir / "mpc.toml", ["simulation.duration=2.0"])
+    import governors.mpc
+
+    exp = load_experiment(paper_dir / "mpc.toml", ["simulation.duration=2.0", f"governor.mpc.qp_solver='{solver}'"])
     gov = build_governor(exp)
     s = exp.initial.vector()
     v0 = gov.reset(0.0, s, exp.reference.vector())
     x = np.tile(v0 + 0.01, gov.nv // 2)
-    status = "solved"
-    if answer == "nan_in_part":
+    solved = answer == "nan_in_part"
+    if solved:
         x[1] = np.nan  # every entry must be checked, not just one
+    if solver == "osqp":
+        status = "solved" if solved else "primal infeasible"
+        monkeypatch.setattr(gov.solver, "solve",
+                            lambda raise_error=False: SimpleNamespace(info=SimpleNamespace(status=status), x=x))
     else:
-        status = "primal infeasible"
-    monkeypatch.setattr(gov.solver, "solve",
-                        lambda raise_error=False: SimpleNamespace(info=SimpleNamespace(status=status), x=x))
+        flag = 1 if solved else -1
+        monkeypatch.setattr(governors.mpc.daqp, "solve",
+                            lambda *a, **k: (x, 0.0, flag, {"iterations": 1, "lam": np.zeros(len(a[3]))}))
     v, info = gov.update(0.2, s, exp.reference.vector())
     assert np.array_equal(v, v0) and "qp_unsolved" in info.events and info.status == "hold"
 
@@ -172,7 +191,8 @@ SEQUENCE = ("governor.mpc.decision='sequence'", "governor.mpc.linearize_at='stat
 def test_small_moves_still_reach_the_target(paper_dir, decision, sets):
     """Moves below OSQP's eps hold the reference only for OSQP's answers and below a tenth of the trust
     region: the governor reaches the target, not a band of width eps around it."""
-    traj = simulate(load_experiment(paper_dir / "rg.toml", ["governor.kind='mpc'", *decision, *sets]))
+    traj = simulate(load_experiment(paper_dir / "rg.toml", ["governor.kind='mpc'", "governor.mpc.qp_solver='osqp'",
+                                                            *decision, *sets]))
     m = compute_metrics(traj)
     assert not m["violated"] and not m["fell"]
     assert abs(m["final_error_x"]) < 1e-4 and abs(m["final_error_alpha"]) < 1e-4
