@@ -3,10 +3,16 @@
 import math
 import os
 
-import pytest
-from hypothesis import HealthCheck, settings
+# Before numpy is first imported (here, in the main process and in each xdist worker): one OpenBLAS
+# thread per process.  Its default, one thread per core, puts four spinning threads on this 2-core
+# machine under two workers; the suite's matrices are small, and with one thread the default run
+# took 56 s instead of 75 s (CPU 99 s instead of 136 s).  The workers inherit the variable.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from coopctl.config import parse_experiment
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+from coopctl.config import parse_experiment  # noqa: E402
 
 settings.register_profile("ci", max_examples=20, deadline=None, derandomize=True,
                           suppress_health_check=[HealthCheck.too_slow])
