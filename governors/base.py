@@ -264,6 +264,15 @@ class GovernorContext:
             self._linearizer = Linearizer(self.rollout.pm, self.rollout.pc, self.rollout.pk)
         return self._linearizer
 
+    @property
+    def compiled_lyapunov_update(self) -> Any:
+        """The compiled Lyapunov ERG update (``coop_lyapunov_update`` of ``native/driver.c``, a ctypes
+        function; see :class:`governors.erg.LyapunovERG`), or ``None`` on the CasADi backend."""
+        from coopctl.native import library
+
+        lib = library()
+        return None if lib is None else lib.lyapunov
+
     def linearize(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(A, B, f, g, Gs, Gv)`` at (s, v), see :attr:`linearizer`."""
         return self.linearizer(s, v)

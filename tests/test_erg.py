@@ -102,3 +102,41 @@ def test_clip_step_never_overshoots_the_target(step, expected):
     np.testing.assert_allclose(out, want, rtol=0, atol=1e-15)
     # at the target already (distance 0) any step is taken as is
     np.testing.assert_allclose(ExplicitRG._clip_step(target, np.array(step), target), target + np.array(step))
+
+
+@pytest.mark.parametrize("sets", [[], ["constraints.x_bounds=true", "constraints.x_max=1.0", "reference.x=3.0"],
+                                  ["controller.k_i=0.5"]], ids=["paper", "x_bounds", "integral"])
+def test_compiled_lyapunov_update_is_the_python_one(paper_dir, sets):
+    """The compiled Lyapunov update (native/driver.c) against the Python one it ports: a whole run takes
+    the same decisions with references equal to 1e-12, and so do 2,000 random (state, reference, target,
+    back-off) updates, spread over every cell, both edges of the repulsion zone and the x bounds."""
+    from coopctl.native import library
+
+    if library() is None:
+        pytest.skip("no C compiler: the Python update is the only one")
+    exp = load_experiment(paper_dir / "erg_lyapunov.toml", sets)
+    native, python = build_governor(exp), build_governor(exp)
+    python._native_update = None
+    assert native._native_update is not None
+    runs = [simulate(exp, governor=g) for g in (native, python)]
+    assert [(u[3], u[4]) for u in runs[0].updates] == [(u[3], u[4]) for u in runs[1].updates]
+    np.testing.assert_allclose(runs[0].applied, runs[1].applied, rtol=0, atol=1e-12)
+    rng = np.random.default_rng(7)
+    lo, hi = native.alpha_range
+    states = runs[0].states
+    held = 0
+    for _ in range(2000):
+        s = states[rng.integers(len(states))] + rng.normal(0.0, 0.05, states.shape[1])
+        v = np.array([rng.uniform(-1.5, 1.5), rng.uniform(lo - 0.01, hi + 0.01)])
+        target = np.array([rng.uniform(-1.5, 1.5), rng.uniform(lo, hi)])
+        backoff = float(rng.choice([1.0, 0.5, 0.125, 1e-4]))
+        infos = []
+        for g in (native, python):
+            g.v, g.backoff = v.copy(), backoff
+            infos.append(g._update(0.0, s, target))
+        assert infos[0].status == infos[1].status
+        held += infos[0].status == "hold"
+        np.testing.assert_allclose(native.v, python.v, rtol=0, atol=1e-12)
+        assert abs(native.backoff - python.backoff) <= 1e-15
+        assert abs(infos[0].extra["delta"] - infos[1].extra["delta"]) <= 1e-12
+    assert 0 < held < 2000  # both outcomes are exercised

@@ -120,6 +120,7 @@ class Library:
     margins: object
     ensemble_mt: object
     rhs: object
+    lyapunov: object
 
 
 BACKENDS = ("auto", "native", "casadi")
@@ -178,8 +179,11 @@ def library() -> Library | None:
     rhs = lib.coop_reference_rhs
     rhs.argtypes = [dp] * 6
     rhs.restype = ctypes.c_int
+    lyap = lib.coop_lyapunov_update
+    lyap.argtypes = [ctypes.c_int, ctypes.c_int] + [dp] * 7
+    lyap.restype = ctypes.c_int
     return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
-                   ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs)
+                   ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=lyap)
 
 
 def compiled_backend() -> str:
