@@ -44,6 +44,18 @@ def test_continuous_rollout_compiled_equals_fallback(paper_dir, case):
     np.testing.assert_allclose(fast.min_margins, slow.min_margins, rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.parametrize("certify", [False, True])
+def test_a_nan_margin_is_a_violation(paper_dir, certify):
+    """A prediction that produces NaN (here a NaN rate in the start state) is inadmissible: every
+    comparison with NaN is false, so the driver must count it as a violation, not skip it."""
+    exp, r = _rollout(paper_dir, "rg.toml", 0.005)
+    s0 = exp.initial.vector().copy()
+    s0[3] = np.nan
+    res = r.run(s0, exp.reference.vector(), 100, stop_on_violation=True, certify=certify)
+    assert not res.admissible and res.steps == 1
+    assert np.any(res.min_margins < 0)
+
+
 @pytest.mark.parametrize("delay", [0, 1, 3])
 @pytest.mark.parametrize("noisy", [False, True])
 def test_sampled_delayed_rollout_compiled_equals_fallback(paper_dir, delay, noisy):

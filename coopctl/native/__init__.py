@@ -37,7 +37,10 @@ __all__ = ["BACKENDS", "Library", "cache_dir", "check_backend", "compiled_backen
            "warm_up"]
 
 
-_CFLAGS = ("-O2", "-fPIC", "-shared", "-pthread")
+_CFLAGS = ("-O2", "-fno-semantic-interposition", "-fPIC", "-shared", "-pthread")
+"""``-fno-semantic-interposition``: CasADi's helpers (casadi_sq, casadi_fabs, ...) are exported symbols,
+which -fPIC alone calls through the PLT rather than inlining (37 such calls a step); the arithmetic is
+unchanged."""
 
 
 def cache_dir() -> Path:
@@ -78,7 +81,20 @@ def generated_source() -> str:
                f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in others), 8)}\n"
                f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in others), 8)}\n")
     driver = resources.files(__package__).joinpath("driver.c").read_text()
-    return source + "\n" + defines + driver
+    return _inline_min_max(source) + "\n" + defines + driver
+
+
+def _inline_min_max(source: str) -> str:
+    """CasADi's ``casadi_fmin``/``casadi_fmax`` as comparisons instead of libm's ``fmin``/``fmax``.
+
+    A step makes about two dozen of them (the saturations); as libm calls they cannot be inlined,
+    and a step took about 10 % longer.  The two agree on every pair of numbers (libm's can differ
+    in the sign of a zero result); with a NaN the comparison returns the second argument, libm the
+    number, so a NaN in a bound propagates (the driver counts a NaN margin as a violation).  If
+    CasADi's helper text changes, nothing is replaced and only speed is lost.
+    """
+    return (source.replace("  return fmin(x, y);", "  return x<y ? x : y;")
+            .replace("  return fmax(x, y);", "  return x>y ? x : y;"))
 
 
 def _compile(source: str) -> Path | None:

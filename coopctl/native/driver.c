@@ -6,6 +6,13 @@
 #include <pthread.h>
 #include <math.h>
 
+/* a NaN margin (a prediction that blew up) counts as a violation: comparisons with NaN are false, so
+   it would otherwise pass every "g < 0" test and never reach the running minimum */
+static void coop_nan_low(double* g) {
+  int i;
+  for (i = 0; i < COOP_NG; ++i) if (g[i] != g[i]) g[i] = -1e300;
+}
+
 static __thread casadi_real coop_w[COOP_SZ_W];
 static __thread casadi_int coop_iw[COOP_SZ_IW + 1];
 
@@ -341,6 +348,7 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
   if (n_steps > 0) {
     /* margins at the start: a new reference can make signals such as f_t jump */
     coop_margins_at(s, v, pm, pc, pk, g0);
+    coop_nan_low(g0);
     for (i = 0; i < COOP_NG; ++i) {
       if (g0[i] < gmin[i]) gmin[i] = g0[i];
       if (g0[i] < 0) certify = 0;  /* rejected already: run as without the certificate */
@@ -349,6 +357,7 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
   }
   for (k = 0; k < n_steps; ++k) {
     coop_advance_fsal(s, v, pm, pc, pk, h, sn, g, fst);
+    coop_nan_low(g);
     memcpy(s, sn, sizeof(s));
     violated = 0;
     for (i = 0; i < COOP_NG; ++i) {
@@ -505,6 +514,7 @@ int coop_ensemble_sampled(const double* S0, const double* v, const double* PM, c
         arg[0] = s; arg[1] = w; arg[2] = v; arg[3] = pm; arg[4] = pc; arg[5] = pk; arg[6] = &h;
         res[0] = sn; res[1] = g;
         coop_plant_step(arg, res, coop_iw3, coop_w3, 0);
+        coop_nan_low(g);
         memcpy(s, sn, sizeof(s));
         ++taken;
         for (i = 0; i < COOP_NG; ++i) {
@@ -616,6 +626,7 @@ int coop_sampled_rollout(const double* s0, const double* v, const double* pm, co
       arg[0] = s; arg[1] = w; arg[2] = v; arg[3] = pm; arg[4] = pc; arg[5] = pk; arg[6] = &h;
       res[0] = sn; res[1] = g;
       coop_plant_step(arg, res, coop_iw3, coop_w3, 0);
+      coop_nan_low(g);
       memcpy(s, sn, sizeof(s));
       for (i = 0; i < COOP_NG; ++i) if (g[i] < gmin[i]) gmin[i] = g[i];
       if (S_out) memcpy(S_out + (size_t)step * COOP_NS, s, sizeof(s));
