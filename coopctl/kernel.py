@@ -54,6 +54,7 @@ import casadi as ca
 
 from .closed_loop import N_PC, N_PM, N_REF, N_STATE, dynamics, symbols
 from .constraints import N_PK, margins_expr
+from .control_laws import CONTROLLER_PARAM_NAMES, THRUST_LAWS
 from .model import IA, IAD, IB, IBD, II, IX, IXD, accelerations, input_map
 
 __all__ = [
@@ -434,8 +435,8 @@ def step_function() -> ca.Function:
                        ["s", "v", "pm", "pc", "pk", "h"], ["s_next", "margins", "switched", "margins_start"])
 
 
-@functools.lru_cache(maxsize=1)
-def fsal_step_function() -> ca.Function:
+@functools.lru_cache(maxsize=3)
+def fsal_step_function(law: str | None = None) -> ca.Function:
     """:func:`step_function` with its first stage passed in and the next step's handed out ("first same as last").
 
     ``(s, v, pm, pc, pk, h, f0[7], lam, mode) -> (s_next[7], margins[8], switched, f_next[7], lam_next,
@@ -444,7 +445,9 @@ def fsal_step_function() -> ca.Function:
     regime and the right-hand side at the end of a step are those the next step starts with, and
     share the controller's signals (the trigonometry) with the margins there: a step costs two
     evaluations of the closed loop instead of three.  The numbers are :func:`step_function`'s,
-    bit for bit: the same expressions of the same inputs.
+    bit for bit: the same expressions of the same inputs.  With ``law`` (one of
+    :data:`~coopctl.control_laws.THRUST_LAWS`) the function is specialized to that thrust law
+    (the ``feedforward`` entry of ``pc`` is then ignored): the driver runs the one that ``pc`` names.
     """
     y, h, pk, regime, f, gfun = _scheme()
     s0 = ca.SX.sym("s0", N_STATE)
@@ -453,8 +456,18 @@ def fsal_step_function() -> ca.Function:
     mode = ca.SX.sym("mode")
     s1, g, switched, mode1 = _advance(s0, mode, f0, lam)
     f1, lam1 = f(s1, y.v, y.pm, y.pc, mode1)
-    outs = ca.cse([s1, g, switched, f1, lam1, mode1])
-    return ca.Function("coop_fsal", [s0, y.v, y.pm, y.pc, pk, h, f0, lam, mode], outs)
+    outs = [s1, g, switched, f1, lam1, mode1]
+    name = "coop_fsal"
+    if law is not None:
+        if law not in THRUST_LAWS:
+            raise ValueError(f"law = {law!r}: allowed one of {THRUST_LAWS}")
+        # the law's flag as a constant: CasADi folds the other law's branches away (for the feedforward
+        # law 579 instructions instead of 635, two sines fewer a step); the chosen branch's numbers are
+        # those of the general function
+        flag = y.pc[CONTROLLER_PARAM_NAMES.index("feedforward")]
+        outs = ca.substitute(outs, [flag], [ca.SX(1.0 if law == "feedforward" else 0.0)])
+        name = f"coop_fsal_{law}"
+    return ca.Function(name, [s0, y.v, y.pm, y.pc, pk, h, f0, lam, mode], ca.cse(outs))
 
 
 @functools.lru_cache(maxsize=1)
@@ -498,4 +511,5 @@ def native_functions() -> tuple[ca.Function, ...]:
     """
     ctrl, _ = sampled_functions()
     return (step_function(), ctrl, plant_step_function(), linearization_function(), rest_batch_function(),
-            margins_named_function(), fsal_step_function(), first_stage_function(), reference_rhs_function())
+            margins_named_function(), fsal_step_function("feedforward"), first_stage_function(),
+            reference_rhs_function(), fsal_step_function("nominal"))

@@ -105,3 +105,27 @@ def test_reference_rhs_compiled_equals_the_closed_loop(paper_dir):
     np.testing.assert_allclose(vm_J, np.asarray(jac(states[3], v, p.pm, p.pc)), rtol=0, atol=1e-13)
     with pytest.raises(ValueError, match="pm has 14 values, expected 15"):
         ReferenceRhs(v, p.pm[:14], p.pc)
+
+
+@pytest.mark.parametrize("law", ["feedforward", "nominal"])
+def test_law_specialized_fsal_step_is_the_general_one(paper_dir, law):
+    """The driver runs the FSAL step specialized to the thrust law that pc names (the other law's
+    branches folded away): at 300 random states, references, rates and regimes, the specialized and
+    the general function give the same numbers, bit for bit (up to the sign of a zero)."""
+    from coopctl.kernel import first_stage_function, fsal_step_function
+
+    exp = load_experiment(paper_dir / "rg.toml", [f"controller.thrust_law='{law}'"])
+    cset = ConstraintSet.build(exp.constraints, exp.model)
+    pm, pc, pk = exp.model.vector(), controller_vector(exp.controller, exp.model), cset.vector()
+    general, special, first = fsal_step_function(), fsal_step_function(law), first_stage_function()
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        s = np.array([rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(0.05, 3.1), rng.uniform(-2, 2),
+                      rng.uniform(-1, 4), rng.uniform(-20, 20), 0.0])
+        v = np.array([rng.uniform(-2, 2), rng.uniform(0.3, 2.8)])
+        f0, lam, mode = first(s, v, pm, pc)
+        args = (s, v, pm, pc, pk, 0.005, f0, lam, mode)
+        for a, b in zip(general(*args), special(*args), strict=True):
+            assert np.array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="law = 'bang_bang'"):
+        fsal_step_function("bang_bang")

@@ -55,7 +55,7 @@ def generated_source() -> str:
     """The C source of the native layer: CasADi's code for :func:`coopctl.kernel.native_functions`,
     the size macros, and ``driver.c``."""
     funs = native_functions()
-    fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs = funs
+    fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal = funs
     cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
     for f in funs:
         cg.add(f)
@@ -75,7 +75,9 @@ def generated_source() -> str:
                f"#define COOP_SZ_W4 {max(lin.sz_w(), 1)}\n#define COOP_SZ_IW4 {lin.sz_iw()}\n"
                f"#define COOP_SZ_W5 {max(rest.sz_w(), 1)}\n#define COOP_SZ_IW5 {rest.sz_iw()}\n"
                f"#define COOP_SZ_W6 {max(marg.sz_w(), 1)}\n#define COOP_SZ_IW6 {marg.sz_iw()}\n"
-               f"#define COOP_SZ_W7 {max(fsal.sz_w(), 1)}\n#define COOP_SZ_IW7 {fsal.sz_iw()}\n"
+               f"#define COOP_SZ_W7 {max(fsal.sz_w(), fsal_nominal.sz_w(), 1)}\n"
+               f"#define COOP_SZ_IW7 {max(fsal.sz_iw(), fsal_nominal.sz_iw())}\n"
+               f"#define COOP_PC_FF {CONTROLLER_PARAM_NAMES.index('feedforward')}\n"
                f"#define COOP_SZ_W8 {max(first.sz_w(), 1)}\n#define COOP_SZ_IW8 {first.sz_iw()}\n"
                f"#define COOP_SZ_W_RHS {max(rhs.sz_w(), 1)}\n#define COOP_SZ_IW_RHS {rhs.sz_iw()}\n"
                f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in others), 8)}\n"

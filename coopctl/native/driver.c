@@ -1,6 +1,7 @@
 /* coopctl's rollout driver: loops over the CasADi-generated step, compiled with it.
  * The generated functions (coop_step, coop_ctrl, coop_plant_step, coop_lin, coop_rest, coop_rhs,
- * coop_margins) and the COOP_* size macros are prepended by coopctl.native at build time. */
+ * coop_margins, coop_fsal_feedforward, coop_fsal_nominal, coop_first) and the COOP_* size macros are
+ * prepended by coopctl.native at build time. */
 #include <stdlib.h>
 #include <string.h>
 #include <pthread.h>
@@ -61,7 +62,9 @@ static void coop_advance_fsal(const double* s, const double* v, const double* pm
   arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk; arg[5] = &h;
   arg[6] = fst; arg[7] = fst + COOP_NS; arg[8] = fst + COOP_NS + 1;
   res[0] = sn; res[1] = g; res[2] = &sw; res[3] = next; res[4] = next + COOP_NS; res[5] = next + COOP_NS + 1;
-  coop_fsal(arg, res, coop_iw7, coop_w7, 0);
+  /* one specialization per thrust law (kernel.fsal_step_function): the other law's branches folded away */
+  if (pc[COOP_PC_FF] > 0.5) coop_fsal_feedforward(arg, res, coop_iw7, coop_w7, 0);
+  else coop_fsal_nominal(arg, res, coop_iw7, coop_w7, 0);
   if (sw == 0.0) { memcpy(fst, next, sizeof(next)); return; }
   coop_advance(s, v, pm, pc, pk, h, sn, g, 0);   /* the substeps, as without the carried stage */
   coop_first_stage(sn, v, pm, pc, fst);
