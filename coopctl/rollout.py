@@ -183,7 +183,7 @@ class RolloutResult:
     @property
     def admissible(self) -> bool:
         """True when no margin went negative."""
-        return bool(np.all(self.min_margins >= 0.0))
+        return bool((self.min_margins >= 0.0).all())  # the method: numpy's np.all wrapper costs ~1 us
 
 
 class DelayLine:
@@ -244,6 +244,8 @@ class Rollout:
         self._v = np.empty(N_REF)
         self._addr = tuple(_ptr(a) for a in (self._s0, self._v, self.pm, self.pc, self.pk))
         self._out = (_ptr(self._gmin), _ptr(self._s_end))
+        self.last_steps = 0
+        """Steps taken by the last :meth:`admissible` call."""
 
     def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, record: bool = False,
             stop_on_violation: bool = False, certify: bool = False) -> RolloutResult:
@@ -284,6 +286,23 @@ class Rollout:
                 S, G = S[:k], G[:k]
             return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
         return self._run_vm(s0, v, n_steps, record, stop_on_violation)
+
+    def admissible(self, s0: np.ndarray, v: np.ndarray, n_steps: int, certify: bool = False) -> bool:
+        """``run(s0, v, n_steps, stop_on_violation=True, certify=certify).admissible``, without the result.
+
+        The governors' hot path: a bisection update asks this of about six candidates, and building
+        and copying a :class:`RolloutResult` costs several microseconds of a rejected candidate's ~30.
+        The steps it took are left in :attr:`last_steps`.
+        """
+        if self._native is None or np.shape(s0) != (N_STATE,) or np.shape(v) != (N_REF,):
+            res = self.run(s0, v, n_steps, stop_on_violation=True, certify=certify)
+            self.last_steps = res.steps
+            return res.admissible
+        self._s0[:] = s0
+        self._v[:] = v
+        self.last_steps = self._native.fn(*self._addr, self.h, int(n_steps), None, None, *self._out,
+                                          3 if certify else 1)
+        return bool((self._gmin >= 0.0).all())
 
     def run_sampled(self, s0: np.ndarray, v: np.ndarray, n_samples: int, n_sub: int, delay: DelayLine,
                     noise: np.ndarray | None = None) -> RolloutResult:

@@ -226,6 +226,8 @@ class GovernorContext:
 
         Predictions stop early once certified admissible (:attr:`early_termination`).
         """
+        if self.ensemble is None and self.sampled is None:  # the nominal prediction (predict_robust's branch)
+            return self.rollout.admissible(s, v, self.horizon_steps, certify=self.early_termination)
         return self.predict_robust(s, v, certify=True).admissible
 
     def equilibrium(self, v: np.ndarray) -> np.ndarray:

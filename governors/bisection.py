@@ -170,7 +170,7 @@ class BisectionRG(Governor):
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
         self._target = target
         direction = target - self.v
-        if not np.any(direction):
+        if direction[0] == 0.0 and direction[1] == 0.0:  # (np.any costs a microsecond)
             return UpdateInfo(rollouts=0, status=Status.AT_TARGET, extra={"c": 1.0})
         span = float(np.max(np.abs(direction)))
         grid = self._grid()

@@ -197,6 +197,7 @@ def test_reordered_search_costs_less(name, monkeypatch):
     """The default search order costs less than the plain bisection on the recorded cases: fewer
     integrator steps in all (a nominal check's cost is its steps; a robust one's, its scenarios'
     steps), counted by the context, not timed."""
+    from coopctl.rollout import Rollout
     from coopctl.simulation import simulate
     from governors.base import GovernorContext
 
@@ -208,7 +209,14 @@ def test_reordered_search_costs_less(name, monkeypatch):
         counted.append(res.total_steps if hasattr(res, "total_steps") else res.steps)
         return res
 
+    def counting_nominal(self, *args, **kwargs):  # the nominal checks' path, without a result object
+        ok = original_nominal(self, *args, **kwargs)
+        counted.append(self.last_steps)
+        return ok
+
+    original_nominal = Rollout.admissible
     monkeypatch.setattr(GovernorContext, "predict_robust", counting)
+    monkeypatch.setattr(Rollout, "admissible", counting_nominal)
     steps = {}
     source, sets = CASES[name]
     for warm in (True, False):

@@ -129,3 +129,23 @@ def test_law_specialized_fsal_step_is_the_general_one(paper_dir, law):
             assert np.array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(ValueError, match="law = 'bang_bang'"):
         fsal_step_function("bang_bang")
+
+
+def test_admissible_is_the_rollouts_verdict(paper_dir):
+    """``Rollout.admissible`` (the governors' path, no result object) gives ``run``'s verdict and step
+    count, compiled and on the VM, accepting and rejecting; a wrong shape is refused as by ``run``."""
+    exp, r = _rollout(paper_dir, "rg.toml", 0.005)
+    vm = _vm(r)
+    s0 = exp.initial.vector()
+    verdicts = set()
+    for alpha in np.linspace(1.2, 2.9, 9):
+        v = np.array([0.3, alpha])
+        for roll in (r, vm):
+            for certify in (False, True):
+                full = roll.run(s0, v, 600, stop_on_violation=True, certify=certify)
+                assert roll.admissible(s0, v, 600, certify=certify) == full.admissible
+                assert roll.last_steps == full.steps
+                verdicts.add(full.admissible)
+    assert verdicts == {True, False}
+    with pytest.raises(ValueError, match="shape"):
+        r.admissible(s0[:6], np.array([0.3, 2.0]), 10)
