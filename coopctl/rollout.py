@@ -246,6 +246,11 @@ class Rollout:
         self._out = (_ptr(self._gmin), _ptr(self._s_end))
         self.last_steps = 0
         """Steps taken by the last :meth:`admissible` call."""
+        self._target = np.empty(N_REF)
+        self._c = np.zeros(1)
+        self._rollouts = np.zeros(1, dtype=np.intc)
+        self._target_addr, self._c_addr, self._rollouts_addr = (_ptr(a) for a in (self._target, self._c,
+                                                                               self._rollouts))
 
     def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, record: bool = False,
             stop_on_violation: bool = False, certify: bool = False) -> RolloutResult:
@@ -303,6 +308,32 @@ class Rollout:
         self.last_steps = self._native.fn(*self._addr, self.h, int(n_steps), None, None, *self._out,
                                           3 if certify else 1)
         return bool((self._gmin >= 0.0).all())
+
+    def bisection_search(self, s0: np.ndarray, v: np.ndarray, target: np.ndarray, n_steps: int, certify: bool,
+                         warm_start: bool, last_small: bool, last_partial: bool, grid: int, tolerance: float,
+                         min_step: float) -> tuple[float, int, bool] | None:
+        """The bisection RG's whole search in one compiled call (``coop_bisection`` in ``native/driver.c``).
+
+        Every candidate is checked as :meth:`admissible` checks it (``n_steps`` steps, stopped at a
+        violation, or once certified with ``certify``); the search is ``BisectionRG``'s (see
+        ``governors/bisection.py``), ported with the same candidates in the same order.
+
+        Returns
+        -------
+        (c, rollouts, inadmissible) or None
+            The accepted fraction c of ``target - v`` (1.0: the target itself), the candidates checked,
+            and whether not even ``v`` was admissible; ``None`` without the compiled library.
+        """
+        if self._native is None:
+            return None
+        self._s0[:] = s0
+        self._v[:] = v
+        self._target[:] = target
+        flags = int(warm_start) | (2 if last_small else 0) | (4 if last_partial else 0) | (8 if certify else 0)
+        hold = self._native.bisection(self._addr[0], self._addr[1], self._target_addr, *self._addr[2:], self.h,
+                                      int(n_steps), flags, int(grid), float(tolerance), float(min_step),
+                                      self._c_addr, self._rollouts_addr)
+        return float(self._c[0]), int(self._rollouts[0]), bool(hold)
 
     def run_sampled(self, s0: np.ndarray, v: np.ndarray, n_samples: int, n_sub: int, delay: DelayLine,
                     noise: np.ndarray | None = None) -> RolloutResult:

@@ -266,6 +266,20 @@ class GovernorContext:
             self._linearizer = Linearizer(self.rollout.pm, self.rollout.pc, self.rollout.pk)
         return self._linearizer
 
+    def bisection_search(self, s: np.ndarray, v: np.ndarray, target: np.ndarray, warm_start: bool,
+                         last_small: bool, last_partial: bool, grid: int, tolerance: float,
+                         min_step: float) -> tuple[float, int, bool] | None:
+        """The bisection RG's search as one compiled call, when its checks are :meth:`admissible`'s nominal ones.
+
+        Returns ``(c, rollouts, inadmissible)`` (see :meth:`coopctl.rollout.Rollout.bisection_search`),
+        or ``None`` where the search must run in Python: robust or sampled predictions, the CasADi
+        backend, or an :meth:`admissible` replaced on this context (a test's or a study's hook).
+        """
+        if self.ensemble is not None or self.sampled is not None or "admissible" in self.__dict__:
+            return None
+        return self.rollout.bisection_search(s, v, target, self.horizon_steps, self.early_termination, warm_start,
+                                             last_small, last_partial, grid, tolerance, min_step)
+
     @property
     def compiled_lyapunov_update(self) -> Any:
         """The compiled Lyapunov ERG update (``coop_lyapunov_update`` of ``native/driver.c``, a ctypes

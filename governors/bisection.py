@@ -172,8 +172,17 @@ class BisectionRG(Governor):
         direction = target - self.v
         if direction[0] == 0.0 and direction[1] == 0.0:  # (np.any costs a microsecond)
             return UpdateInfo(rollouts=0, status=Status.AT_TARGET, extra={"c": 1.0})
-        span = float(np.max(np.abs(direction)))
         grid = self._grid()
+        if self._split == 0.5:
+            o = self.options
+            found = self.context.bisection_search(s, self.v, target, o.warm_start, self._last_small,
+                                                  self._last_partial, grid, o.tolerance, o.min_step)
+            if found is not None:  # the same search compiled: the same candidates, order and answer
+                c, rollouts, inadmissible = found
+                if inadmissible:
+                    return self._moved(c, grid, rollouts, Status.HOLD, (Event.INADMISSIBLE_HOLD,))
+                return self._moved(c, grid, rollouts)
+        span = float(np.max(np.abs(direction)))
         if self._split != 0.5:
             self._split = self._best_split()
         # while the reference is being led (the last search stopped short of c = 1), c = 1 is

@@ -217,6 +217,9 @@ def test_reordered_search_costs_less(name, monkeypatch):
     original_nominal = Rollout.admissible
     monkeypatch.setattr(GovernorContext, "predict_robust", counting)
     monkeypatch.setattr(Rollout, "admissible", counting_nominal)
+    # the checks counted one by one: the search in Python (the compiled one takes the same candidates,
+    # tests/test_governors.py::test_compiled_bisection_search_is_the_python_one)
+    monkeypatch.setattr(GovernorContext, "bisection_search", lambda self, *a, **k: None)
     steps = {}
     source, sets = CASES[name]
     for warm in (True, False):

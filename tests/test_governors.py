@@ -284,3 +284,29 @@ def test_default_options_are_valid(kind):
     assert type(gov).name == kind
     if kind == "bisection":
         assert gov.options.tolerance == 0.01  # the paper's RG case uses this tolerance too
+
+
+@pytest.mark.parametrize("sets", [
+    (),                                                     # the paper's RG case: led, held, bracketed
+    ("governor.bisection.warm_start=false",),               # the plain search
+    ("controller.thrust_law='nominal'", "reference.alpha=2.6"),   # projected, the other law
+    ("constraints.x_bounds=true", "constraints.x_max=1.0", "reference.x=3.0"),
+    ("governor.prediction_model.m_a=0.08",),                # mismatch: inadmissible holds after the fall
+    ("governor.early_termination=false", "simulation.duration=10.0"),
+], ids=["paper", "plain", "nominal_law_projected", "x_bounds", "mismatch_holds", "no_early_termination"])
+def test_compiled_bisection_search_is_the_python_one(paper_dir, sets):
+    """The bisection RG's search runs as one compiled call (coop_bisection) wherever its checks are the
+    nominal prediction; against the Python search it ports, the same status, events and rollout count at
+    every update, and the same applied references, bit for bit."""
+    exp = load_experiment(paper_dir / "rg.toml", ["governor.kind='bisection'", *sets])
+    compiled, python = build_governor(exp), build_governor(exp)
+    python.context.bisection_search = lambda *a, **k: None
+    probe = compiled.context.bisection_search(exp.initial.vector(), np.zeros(2), np.ones(2), True, False, False,
+                                              128, 0.01, 1e-4)
+    if probe is None:
+        pytest.skip("no C compiler: the Python search is the only one")
+    runs = [simulate(exp, governor=g) for g in (compiled, python)]
+    assert [(u[2], u[3], u[4]) for u in runs[0].updates] == [(u[2], u[3], u[4]) for u in runs[1].updates]
+    assert np.array_equal(runs[0].applied, runs[1].applied)
+    if "mismatch" in " ".join(sets):
+        assert any("inadmissible_hold" in u[4] for u in runs[0].updates)

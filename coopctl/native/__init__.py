@@ -139,6 +139,7 @@ class Library:
     ensemble_mt: object
     rhs: object
     lyapunov: object
+    bisection: object
 
 
 BACKENDS = ("auto", "native", "casadi")
@@ -200,8 +201,13 @@ def library() -> Library | None:
     lyap = lib.coop_lyapunov_update
     lyap.argtypes = [ctypes.c_int, ctypes.c_int] + [dp] * 7
     lyap.restype = ctypes.c_int
+    bis = lib.coop_bisection
+    bis.argtypes = [dp] * 6 + [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_double,
+                               ctypes.c_double, dp, ip]
+    bis.restype = ctypes.c_int
     return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
-                   ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=lyap)
+                   ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=lyap,
+                   bisection=bis)
 
 
 def compiled_backend() -> str:

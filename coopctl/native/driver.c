@@ -734,3 +734,97 @@ int coop_lyapunov_update(int n, int G, const double* grid, const double* Gamma, 
   io[4] = backoff;
   return 0;
 }
+
+/* The bisection RG's search on the nominal prediction (governors/bisection.py: BisectionRG._update and
+ * its searches, ported; the same candidates, computed with the same arithmetic, in the same order, so
+ * the same decisions and rollout counts).  d = target - v.  flags: bit 0 warm_start, bit 1 the last
+ * search found no grid point admissible (last_small), bit 2 it stopped short of c = 1 (last_partial),
+ * bit 3 certify (early termination).  Writes c (1: the target itself) and the rollouts run; returns 1
+ * when nothing, not even v, is admissible (the inadmissible hold), else 0. */
+typedef struct {
+  const double *s, *v, *target, *pm, *pc, *pk;
+  double d[2], h;
+  int n_steps, rollout_flags, rollouts;
+} coop_bis;
+
+static int coop_bis_check(coop_bis* b, const double* cand) {
+  double gmin[COOP_NG], s_end[COOP_NS];
+  int i;
+  ++b->rollouts;
+  coop_rollout(b->s, cand, b->pm, b->pc, b->pk, b->h, b->n_steps, 0, 0, gmin, s_end, b->rollout_flags);
+  for (i = 0; i < COOP_NG; ++i) if (!(gmin[i] >= 0.0)) return 0;
+  return 1;
+}
+
+static int coop_bis_at(coop_bis* b, double c) {  /* v + c d, as numpy's self.v + c * direction */
+  double cand[2];
+  cand[0] = b->v[0] + c * b->d[0];
+  cand[1] = b->v[1] + c * b->d[1];
+  return coop_bis_check(b, cand);
+}
+
+int coop_bisection(const double* s, const double* v, const double* target, const double* pm, const double* pc,
+                   const double* pk, double h, int n_steps, int flags, int grid, double tol, double min_step,
+                   double* c_out, int* rollouts) {
+  coop_bis b;
+  int warm = flags & 1, last_small = flags & 2, last_partial = flags & 4, full_last;
+  double lo, hi, mid, c, span, steps[1100];
+  int n = 0, k, klo, khi, stride, kmid, ok, bad, j;
+  b.s = s; b.v = v; b.target = target; b.pm = pm; b.pc = pc; b.pk = pk; b.h = h; b.n_steps = n_steps;
+  b.rollout_flags = 1 | ((flags & 8) ? 2 : 0);
+  b.rollouts = 0;
+  b.d[0] = target[0] - v[0];
+  b.d[1] = target[1] - v[1];
+  span = fabs(b.d[0]) >= fabs(b.d[1]) ? fabs(b.d[0]) : fabs(b.d[1]);  /* max |d| */
+  full_last = warm && last_partial;
+  *c_out = 1.0;
+  if (!full_last && coop_bis_check(&b, target)) { *rollouts = b.rollouts; return 0; }
+  if (warm && last_small) {                 /* _small_first_search */
+    if (!coop_bis_at(&b, 1.0 / grid)) k = 0;
+    else {
+      klo = 1; khi = grid; stride = 1;
+      while (klo + stride < khi) {
+        if (coop_bis_at(&b, (double)(klo + stride) / grid)) { klo += stride; stride *= 2; }
+        else { khi = klo + stride; break; }
+      }
+      while (khi - klo > 1) {
+        kmid = (klo + khi) / 2;
+        if (coop_bis_at(&b, (double)kmid / grid)) klo = kmid; else khi = kmid;
+      }
+      k = klo;
+    }
+    lo = (double)k / grid;
+    hi = (double)(k + 1) / grid;
+  } else {                                  /* the plain bisection */
+    lo = 0.0; hi = 1.0;
+    while (hi - lo > tol) {
+      mid = 0.5 * (lo + hi);
+      if (coop_bis_at(&b, mid)) lo = mid; else hi = mid;
+    }
+  }
+  if (full_last && lo == (double)(grid - 1) / grid && coop_bis_check(&b, target)) {
+    *rollouts = b.rollouts; return 0;
+  }
+  if (lo == 0.0) {                          /* the geometric bracket towards 0 */
+    c = 0.5 * hi;
+    while (c * span >= min_step && c > 0.0 && n < 1100) { steps[n++] = c; c *= 0.5; }
+    if (warm) {                             /* _largest_admissible: smallest first */
+      j = -1;
+      if (n > 0 && coop_bis_at(&b, steps[n - 1])) {
+        ok = n - 1; bad = -1;
+        while (ok - bad > 1) {
+          kmid = (ok + bad) / 2;
+          if (coop_bis_at(&b, steps[kmid])) ok = kmid; else bad = kmid;
+        }
+        j = ok;
+      }
+      lo = j >= 0 ? steps[j] : 0.0;
+    } else {
+      for (j = 0; j < n; ++j) if (coop_bis_at(&b, steps[j])) { lo = steps[j]; break; }
+    }
+  }
+  *c_out = lo;
+  if (lo == 0.0 && !coop_bis_check(&b, v)) { *rollouts = b.rollouts; return 1; }
+  *rollouts = b.rollouts;
+  return 0;
+}
