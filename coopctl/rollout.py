@@ -330,6 +330,8 @@ class Rollout:
         self._v[:] = v
         self._target[:] = target
         flags = int(warm_start) | (2 if last_small else 0) | (4 if last_partial else 0) | (8 if certify else 0)
+        if not 1 <= grid <= 2**30:
+            raise ValueError(f"grid = {grid!r}: allowed 1 to 2**30 points (a C int)")
         hold = self._native.bisection(self._addr[0], self._addr[1], self._target_addr, *self._addr[2:], self.h,
                                       int(n_steps), flags, int(grid), float(tolerance), float(min_step),
                                       self._c_addr, self._rollouts_addr)

@@ -273,12 +273,20 @@ class GovernorContext:
 
         Returns ``(c, rollouts, inadmissible)`` (see :meth:`coopctl.rollout.Rollout.bisection_search`),
         or ``None`` where the search must run in Python: robust or sampled predictions, the CasADi
-        backend, or an :meth:`admissible` replaced on this context (a test's or a study's hook).
+        backend, a grid finer than 2**30 points, or an :meth:`admissible` or :meth:`predict_robust`
+        replaced on this context or its class (a test's, a study's or a subclass's hook).
         """
-        if self.ensemble is not None or self.sampled is not None or "admissible" in self.__dict__:
+        if (self.ensemble is not None or self.sampled is not None or not self._checks_are_the_library_ones()
+                or grid > 2**30):  # (grid is a C int)
             return None
         return self.rollout.bisection_search(s, v, target, self.horizon_steps, self.early_termination, warm_start,
                                              last_small, last_partial, grid, tolerance, min_step)
+
+    def _checks_are_the_library_ones(self) -> bool:
+        """True unless :meth:`admissible` or :meth:`predict_robust` was replaced (instance, subclass or patch)."""
+        cls = type(self)
+        return ("admissible" not in self.__dict__ and "predict_robust" not in self.__dict__
+                and cls.admissible is _LIBRARY_CHECKS[0] and cls.predict_robust is _LIBRARY_CHECKS[1])
 
     @property
     def compiled_lyapunov_update(self) -> Any:
@@ -329,6 +337,11 @@ class _GovernorMeta(abc.ABCMeta):
         if base is not None and cls is not base and cls.update is not base.update:
             cls.__abstractmethods__ = frozenset(cls.__abstractmethods__ - {"_update"})
         return cls
+
+
+_LIBRARY_CHECKS = (GovernorContext.admissible, GovernorContext.predict_robust)
+"""The context's own checks, as defined here: a compiled search that replaces them is used only while
+they are in place."""
 
 
 class Governor(ABC, metaclass=_GovernorMeta):

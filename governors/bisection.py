@@ -8,6 +8,7 @@ the horizon on the fine grid; c is found by bisection.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -173,12 +174,14 @@ class BisectionRG(Governor):
         if direction[0] == 0.0 and direction[1] == 0.0:  # (np.any costs a microsecond)
             return UpdateInfo(rollouts=0, status=Status.AT_TARGET, extra={"c": 1.0})
         grid = self._grid()
-        if self._split == 0.5:
+        if self._split == 0.5 and type(self)._admissible is _PYTHON_CHECK:
             o = self.options
             found = self.context.bisection_search(s, self.v, target, o.warm_start, self._last_small,
                                                   self._last_partial, grid, o.tolerance, o.min_step)
             if found is not None:  # the same search compiled: the same candidates, order and answer
                 c, rollouts, inadmissible = found
+                if not math.isfinite(c):
+                    raise RuntimeError(f"coop_bisection returned c = {c!r}")
                 if inadmissible:
                     return self._moved(c, grid, rollouts, Status.HOLD, (Event.INADMISSIBLE_HOLD,))
                 return self._moved(c, grid, rollouts)
@@ -252,3 +255,7 @@ class BisectionRG(Governor):
         self._last_small = c * grid < 1.0
         self._last_partial = c < 1.0
         return UpdateInfo(rollouts=rollouts, status=status, events=events, extra={"c": c})
+
+
+_PYTHON_CHECK = BisectionRG._admissible
+"""The check the compiled search replaces: a subclass that overrides ``_admissible`` keeps its own search."""

@@ -30,8 +30,10 @@ doubles back towards 1), else v is held and b is halved.  So no applied referenc
 and each update costs at most one rollout.
 
 The Lyapunov update runs compiled (``coop_lyapunov_update`` in ``native/driver.c``, the
-Python ``_update_python`` ported line by line; the same decisions, references equal to rounding),
-except on the CasADi backend.
+Python ``_update_python`` ported line by line), except on the CasADi backend.  The two agree to
+rounding, not bit for bit (C's ``hypot`` and CPython's ``math.hypot`` can differ by one ulp, and so
+can the matrix-vector products and, from Python 3.12, ``sum``), so a decision can differ only where
+a candidate's DSM or step length lies within rounding of its threshold.
 
 The two DSMs are two classes, :class:`LyapunovERG` and :class:`TrajectoryERG`,
 sharing the navigation field of :class:`ExplicitRG`; ``kind = "erg"`` with
@@ -221,8 +223,8 @@ class LyapunovERG(ExplicitRG):
         """The tables packed for the compiled update (``coop_lyapunov_update`` in ``native/driver.c``).
 
         The compiled update is the Python one (:meth:`_update_python`, kept as the reference and
-        for the CasADi backend) in C: about 5x less time per update, the same decisions, and
-        references equal to rounding (its matrix-vector products may round unlike numpy's BLAS).
+        for the CasADi backend) in C: about 3x less time per update, equal to rounding (see the
+        module docstring).
         """
         self._native_update = self.context.compiled_lyapunov_update
         if self._native_update is None:

@@ -369,6 +369,7 @@ class MpcGovernor(Governor):
     # interface ---------------------------------------------------------------
     def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: Any) -> None:
         self.trust = self.options.trust_region
+        self._lam = None  # a new run starts DAQP cold, as a freshly built governor does
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
         status, cand = self.solve_qp(s, target)

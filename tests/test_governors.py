@@ -310,3 +310,40 @@ def test_compiled_bisection_search_is_the_python_one(paper_dir, sets):
     assert np.array_equal(runs[0].applied, runs[1].applied)
     if "mismatch" in " ".join(sets):
         assert any("inadmissible_hold" in u[4] for u in runs[0].updates)
+
+
+def test_compiled_bisection_search_only_where_it_is_the_python_one(paper_dir, monkeypatch):
+    """The compiled search steps aside, and the Python search runs, for a grid beyond a C int (tolerance
+    1e-10: 2**34 points), for a subclass with its own ``_admissible`` and for a context whose checks were
+    replaced on the class; each run stays finite and takes the Python search's decisions."""
+    from governors.base import GovernorContext
+    from governors.bisection import BisectionRG
+
+    fine = load_experiment(paper_dir / "rg.toml", ["governor.kind='bisection'", "governor.bisection.tolerance=1e-10",
+                                                   "simulation.duration=8.0"])
+    gov = build_governor(fine)
+    assert gov.context.bisection_search(fine.initial.vector(), np.zeros(2), np.ones(2), True, True, False,
+                                        gov._grid(), 1e-10, 1e-4) is None
+    python = build_governor(fine)
+    python.context.bisection_search = lambda *a, **k: None
+    runs = [simulate(fine, governor=g) for g in (gov, python)]
+    assert np.all(np.isfinite(runs[0].applied)) and np.array_equal(runs[0].applied, runs[1].applied)
+
+    exp = load_experiment(paper_dir / "rg.toml", ["governor.kind='bisection'", "simulation.duration=4.0"])
+    checked = []
+
+    class Counting(BisectionRG):
+        def _admissible(self, s, v):
+            checked.append(1)
+            return super()._admissible(s, v)
+
+    gov = build_governor(exp)
+    sub = Counting(gov.context, gov.options)
+    simulate(exp, governor=sub)
+    assert len(checked) > 0  # the subclass's own check ran for every candidate
+
+    original = GovernorContext.admissible
+    seen = []
+    monkeypatch.setattr(GovernorContext, "admissible", lambda self, s, v: seen.append(1) or original(self, s, v))
+    simulate(exp)
+    assert len(seen) > 0

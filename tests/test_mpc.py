@@ -197,3 +197,52 @@ def test_small_moves_still_reach_the_target(paper_dir, decision, sets):
     assert not m["violated"] and not m["fell"]
     assert abs(m["final_error_x"]) < 1e-4 and abs(m["final_error_alpha"]) < 1e-4
     assert_independently_safe(traj)
+
+
+def test_daqp_warm_start_clears_dropped_rows_and_retries_cold(paper_dir, monkeypatch):
+    """A multiplier on a row dropped from the next QP (its bound now infinite) is cleared before DAQP starts
+    from it, and a warm solve that fails is repeated cold: the answer is the cold solve's either way."""
+    import governors.mpc
+
+    exp = load_experiment(paper_dir / "mpc.toml", [*SEQUENCE, "simulation.duration=2.0"])
+    gov = build_governor(exp)
+    s = exp.initial.vector()
+    gov.reset(0.0, s, exp.reference.vector())
+    gov.solve_qp(s, exp.reference.vector())
+    qp = gov.last_qp
+    nv = gov.nv
+    L, lower_rows = np.asarray(qp["A"])[:-nv], np.array(qp["l"][:-nv])
+    q, box_lo, box_hi = qp["q"], qp["l"][-nv:], qp["u"][-nv:]
+    upper = np.concatenate([box_hi, np.full(len(lower_rows), np.inf)])
+    cold, flag, _ = gov._daqp_call(q, L, upper, np.concatenate([box_lo, lower_rows]), None)
+    assert flag == 1
+    # a warm start naming row 0 as active at its lower bound, with row 0 then dropped
+    lam = np.zeros(nv + len(lower_rows))
+    lam[nv] = -1.0
+    dropped = lower_rows.copy()
+    dropped[0] = -np.inf
+    lower = np.concatenate([box_lo, dropped])
+    seen = []
+    real = governors.mpc.daqp.solve
+    monkeypatch.setattr(governors.mpc.daqp, "solve", lambda *a, **k: seen.append(k.get("dual_start")) or real(*a, **k))
+    x_warm, flag, _ = gov._daqp_call(q, L, upper, lower, lam)
+    assert flag == 1 and np.all(np.isfinite(x_warm))
+    assert seen[-1][nv] == 0.0  # the dropped row's multiplier was cleared
+    x_cold, _, _ = gov._daqp_call(q, L, upper, lower, None)
+    np.testing.assert_allclose(x_warm, x_cold, atol=1e-9)
+    # a warm solve that answers NaN is repeated cold
+    calls = []
+
+    def flaky(*a, **k):
+        calls.append("warm" if "dual_start" in k else "cold")
+        x, f, flag, info = real(*a, **k)
+        return (np.full_like(x, np.nan), f, 1, info) if "dual_start" in k else (x, f, flag, info)
+
+    monkeypatch.setattr(governors.mpc.daqp, "solve", flaky)
+    gov._lam = np.zeros(nv + len(lower_rows))
+    status, first = gov.solve_qp(s, exp.reference.vector())
+    assert not gov.last_qp.get("closed_form")  # away from the target the box binds: DAQP answers
+    assert calls == ["warm", "cold"] and status == "solved" and np.all(np.isfinite(first))
+    # and a reset starts the next run cold
+    gov.reset(0.0, s, exp.reference.vector())
+    assert gov._lam is None

@@ -641,8 +641,9 @@ int coop_sampled_rollout(const double* s0, const double* v, const double* pm, co
   return step;
 }
 
-/* The Lyapunov ERG's update (governors/erg.py: LyapunovERG._update and _delta, the same arithmetic in
- * the same order; the matrix-vector products may round differently from numpy's BLAS).
+/* The Lyapunov ERG's update (governors/erg.py: LyapunovERG._update_python and _delta, the same arithmetic
+ * in the same order; equal to rounding, since libm's hypot, these sums and numpy's BLAS products may
+ * differ in the last bit).
  * n states, G grid points; cells holds per cell j (G - 1 of them), COOP_ERG_STRIDE(n) values:
  * s_bar_j (n), [P_j; dP_j] row-major (2 n x n), the slope d_j with d_j[0] = 0 (n), and the constants
  * (d'P_j d, P_j[0][0], (P_j d)[0], d'dP_j d, dP_j[0][0], (dP_j d)[0]).
@@ -740,7 +741,7 @@ int coop_lyapunov_update(int n, int G, const double* grid, const double* Gamma, 
  * the same decisions and rollout counts).  d = target - v.  flags: bit 0 warm_start, bit 1 the last
  * search found no grid point admissible (last_small), bit 2 it stopped short of c = 1 (last_partial),
  * bit 3 certify (early termination).  Writes c (1: the target itself) and the rollouts run; returns 1
- * when nothing, not even v, is admissible (the inadmissible hold), else 0. */
+ * when nothing, not even v, is admissible (the inadmissible hold), 0 otherwise, -1 for a grid < 1. */
 typedef struct {
   const double *s, *v, *target, *pm, *pc, *pk;
   double d[2], h;
@@ -770,6 +771,7 @@ int coop_bisection(const double* s, const double* v, const double* target, const
   int warm = flags & 1, last_small = flags & 2, last_partial = flags & 4, full_last;
   double lo, hi, mid, c, span, steps[1100];
   int n = 0, k, klo, khi, stride, kmid, ok, bad, j;
+  if (grid < 1) return -1;
   b.s = s; b.v = v; b.target = target; b.pm = pm; b.pc = pc; b.pk = pk; b.h = h; b.n_steps = n_steps;
   b.rollout_flags = 1 | ((flags & 8) ? 2 : 0);
   b.rollouts = 0;
