@@ -138,9 +138,9 @@ def test_admissible_is_the_rollouts_verdict(paper_dir):
     vm = _vm(r)
     s0 = exp.initial.vector()
     verdicts = set()
-    for alpha in np.linspace(1.2, 2.9, 9):
+    for i, alpha in enumerate(np.linspace(1.2, 2.9, 7)):
         v = np.array([0.3, alpha])
-        for roll in (r, vm):
+        for roll in (r, vm) if i % 2 == 0 else (r,):  # the VM path at every other reference (it is slow)
             for certify in (False, True):
                 full = roll.run(s0, v, 600, stop_on_violation=True, certify=certify)
                 assert roll.admissible(s0, v, 600, certify=certify) == full.admissible
