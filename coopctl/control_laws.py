@@ -146,7 +146,8 @@ def control_signals(state: ca.SX, ref: ca.SX, pm: ca.SX, pc: ca.SX,
     Returns
     -------
     dict
-        ``f_t`` [N m], ``theta_d``, ``beta_d`` [rad], the unsaturated requests
+        ``f_t`` [N m], ``theta_d``, ``beta_d`` [rad], ``theta_request`` (theta_d before its
+        saturation) [rad], the unsaturated requests
         ``u1_request`` [N] (finite; for the feedforward law ``|f_t|/(L |sin theta|)``
         is encoded as the relative request ``thrust_ratio``), ``u2_request`` [N m],
         ``u3_request`` [N], the applied inputs ``u1``, ``u2``, ``u3``, the generalized
@@ -173,6 +174,7 @@ def control_signals(state: ca.SX, ref: ca.SX, pm: ca.SX, pc: ca.SX,
 
     gamma = gamma_of(c.epsilon, c.T_max_hat, c.L_hat)
     theta_d = theta_d_of(f_t, c.epsilon, gamma)
+    theta_request = gamma * ca.atan(c.epsilon * f_t)  # theta_d before its saturation at +-pi/2
     beta_d = theta_d + alpha
 
     # inner loop (eq. u2control, stable sign)
@@ -219,7 +221,8 @@ def control_signals(state: ca.SX, ref: ca.SX, pm: ca.SX, pc: ca.SX,
     u3 = ca.fmin(ca.fmax(u3_request, -P.F_max), P.F_max)
     force_x, _ = input_map(state, u1, u3, P)
     return {
-        "u_ff": u_ff, "f_t": f_t, "theta_d": theta_d, "beta_d": beta_d, "gamma": gamma,
+        "u_ff": u_ff, "f_t": f_t, "theta_d": theta_d, "theta_request": theta_request, "beta_d": beta_d,
+        "gamma": gamma,
         "u1": u1, "u2": u2, "u3": u3, "u2_request": u2_request, "u3_request": u3_request,
         "thrust_ratio": thrust_ratio, "force_x": force_x, "torque_alpha": torque_alpha,
         "integral_rate": integral_rate, "U": U,

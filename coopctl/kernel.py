@@ -64,7 +64,7 @@ __all__ = [
     "sampled_functions",
     "margin_function", "margins_named_function",
     "linearization_function", "state_linearization_function", "margin_jacobian_function",
-    "mapped_margin_jacobian_function",
+    "mapped_margin_jacobian_function", "BRANCH_MARGIN_NAMES", "branch_margins_function",
     "rest_function", "rest_integral_function", "rest_batch_function",
     "outer_loop_functions", "sampled_jacobian_functions",
     "step_function", "fsal_step_function", "first_stage_function", "plant_step_function", "native_functions",
@@ -336,6 +336,32 @@ def sampled_jacobian_functions() -> tuple[ca.Function, ca.Function]:
             ca.Function("ctrl_jac", [s, v, pm, pc], [u, ca.jacobian(u, s)]))
 
 
+BRANCH_MARGIN_NAMES = ("alpha_above_0", "alpha_below_pi", "theta_request_above_-pi/2",
+                       "theta_request_below_pi/2", "thrust_ratio_above_0", "thrust_ratio_below_1")
+"""The margins of :func:`branch_margins_function`, in order."""
+
+
+@functools.lru_cache(maxsize=1)
+def branch_margins_function() -> ca.Function:
+    """``(s, v, pm, pc) -> (h[6], dh/ds [6x7])``: how far the loop is from the branch boundaries of its outer loop.
+
+    ``h > 0`` (:data:`BRANCH_MARGIN_NAMES`) where the rod is off the ground, the mapping's theta
+    request is inside +-pi/2 and the thrust request inside [0, its limit]: there the outer loop
+    is the smooth branch the linearization describes.  The early-termination certificate keeps its
+    ellipsoid inside that region to first order, as it does for the constraint margins.  Not
+    included: the attitude torque's and the UGV force's saturations (the torque request's
+    gradient in beta_dot is large, so such a margin bound every equilibrium's ellipsoid and left
+    no certificate in the paper's run: 27 of 73 accepted predictions uncertified, the rest 5x
+    longer); the certificate's nonlinear checks cover them, as evidence, not proof.
+    """
+    y = symbols()
+    sig = y.signals
+    z, ratio = sig["theta_request"], sig["thrust_ratio"]
+    h = ca.vertcat(y.s[IA], math.pi - y.s[IA], math.pi / 2 + z, math.pi / 2 - z, ratio, 1.0 - ratio)
+    outs = ca.cse([ca.densify(h), ca.densify(ca.jacobian(h, y.s))])
+    return ca.Function("coop_branch", [y.s, y.v, y.pm, y.pc], outs)
+
+
 # the compiled rollout's integrator ---------------------------------------------------------------
 
 SUBSTEPS = 16
@@ -510,6 +536,8 @@ def native_functions() -> tuple[ca.Function, ...]:
     file, which the C export compares against its own copy.
     """
     ctrl, _ = sampled_functions()
+    beta_d = beta_d_function()
     return (step_function(), ctrl, plant_step_function(), linearization_function(), rest_batch_function(),
             margins_named_function(), fsal_step_function("feedforward"), first_stage_function(),
-            reference_rhs_function(), fsal_step_function("nominal"))
+            reference_rhs_function(), fsal_step_function("nominal"),
+            ca.Function("coop_beta_d", beta_d.sx_in(), beta_d.call(beta_d.sx_in())), branch_margins_function())

@@ -311,7 +311,7 @@ class Rollout:
 
     def bisection_search(self, s0: np.ndarray, v: np.ndarray, target: np.ndarray, n_steps: int, certify: bool,
                          warm_start: bool, last_small: bool, last_partial: bool, grid: int, tolerance: float,
-                         min_step: float) -> tuple[float, int, bool] | None:
+                         min_step: float, last_hold: bool = False) -> tuple[float, int, bool] | None:
         """The bisection RG's whole search in one compiled call (``coop_bisection`` in ``native/driver.c``).
 
         Every candidate is checked as :meth:`admissible` checks it (``n_steps`` steps, stopped at a
@@ -329,7 +329,8 @@ class Rollout:
         self._s0[:] = s0
         self._v[:] = v
         self._target[:] = target
-        flags = int(warm_start) | (2 if last_small else 0) | (4 if last_partial else 0) | (8 if certify else 0)
+        flags = (int(warm_start) | (2 if last_small else 0) | (4 if last_partial else 0) | (8 if certify else 0)
+                 | (16 if last_hold else 0))
         if not 1 <= grid <= 2**30:
             raise ValueError(f"grid = {grid!r}: allowed 1 to 2**30 points (a C int)")
         hold = self._native.bisection(self._addr[0], self._addr[1], self._target_addr, *self._addr[2:], self.h,

@@ -268,7 +268,7 @@ class GovernorContext:
 
     def bisection_search(self, s: np.ndarray, v: np.ndarray, target: np.ndarray, warm_start: bool,
                          last_small: bool, last_partial: bool, grid: int, tolerance: float,
-                         min_step: float) -> tuple[float, int, bool] | None:
+                         min_step: float, last_hold: bool = False) -> tuple[float, int, bool] | None:
         """The bisection RG's search as one compiled call, when its checks are :meth:`admissible`'s nominal ones.
 
         Returns ``(c, rollouts, inadmissible)`` (see :meth:`coopctl.rollout.Rollout.bisection_search`),
@@ -280,7 +280,7 @@ class GovernorContext:
                 or grid > 2**30):  # (grid is a C int)
             return None
         return self.rollout.bisection_search(s, v, target, self.horizon_steps, self.early_termination, warm_start,
-                                             last_small, last_partial, grid, tolerance, min_step)
+                                             last_small, last_partial, grid, tolerance, min_step, last_hold)
 
     def _checks_are_the_library_ones(self) -> bool:
         """True unless :meth:`admissible` or :meth:`predict_robust` was replaced (instance, subclass or patch)."""

@@ -28,8 +28,9 @@ class BisectionOptions:
     warm_start: bool = param(True, "order the search by the last update: after one that stopped short of "
                                    "c = 1, try c = 1 last (only when every grid point below is admissible); "
                                    "after one that found no grid point admissible, try the smallest grid "
-                                   "point first and gallop up.  The same c as the plain bisection when "
-                                   "admissibility is monotone in c, in fewer rollouts")
+                                   "point first and gallop up; after a hold (c = 0, v admissible), try the "
+                                   "smallest step of the geometric bracket first.  The same c as the plain "
+                                   "bisection when admissibility is monotone in c, in fewer rollouts")
 
     def __post_init__(self) -> None:
         validate(self, "governor.bisection")
@@ -62,6 +63,9 @@ class BisectionRG(Governor):
         self._last_small = False
         # whether the last update that searched stopped short of c = 1
         self._last_partial = False
+        # whether the last update that searched held the reference (c = 0) with v admissible; the next
+        # one then tries the geometric bracket's smallest step first: rejected, the update holds at once
+        self._last_hold = False
         # where the search splits its bracket: at half for a nominal check; for a robust one, whose
         # acceptance rolls every scenario out (to its certificate) and rejection usually one, at
         # the x that minimizes the expected cost per bit, ((1 - x) r + x) / H(x), with r the
@@ -146,18 +150,30 @@ class BisectionRG(Governor):
                 hi = m
         return lo, tried
 
-    def _largest_admissible(self, s: np.ndarray, direction: np.ndarray, steps: list[float]) -> tuple[int, int]:
+    def _geometric_steps(self, hi: float, span: float) -> list[float]:
+        """The geometric bracket below ``hi``: c = hi/2, hi/4, ... while ``c * span >= min_step`` (decreasing)."""
+        steps = []
+        c = 0.5 * hi
+        while c * span >= self.options.min_step and c > 0.0:
+            steps.append(c)
+            c *= 0.5
+        return steps
+
+    def _largest_admissible(self, s: np.ndarray, direction: np.ndarray, steps: list[float],
+                            smallest_known: bool = False) -> tuple[int, int]:
         """Index of the largest admissible c in ``steps`` (decreasing), -1 if none; and the candidates tried.
 
-        The smallest is tried first; if admissible, the boundary is bisected on the list: the
-        plain search's answer (the first admissible in decreasing order) when admissibility is
-        monotone in c.
+        The smallest is tried first (or, with ``smallest_known``, known admissible already); if
+        admissible, the boundary is bisected on the list: the plain search's answer (the first
+        admissible in decreasing order) when admissibility is monotone in c.
         """
         if not steps:
             return -1, 0
-        tried = 1
-        if not self._admissible(s, self.v + steps[-1] * direction):
-            return -1, tried
+        tried = 0
+        if not smallest_known:
+            tried += 1
+            if not self._admissible(s, self.v + steps[-1] * direction):
+                return -1, tried
         ok, bad = len(steps) - 1, -1  # steps[ok] admissible; steps[bad] (if >= 0) not
         while ok - bad > 1:
             mid = (ok + bad) // 2
@@ -177,7 +193,8 @@ class BisectionRG(Governor):
         if self._split == 0.5 and type(self)._admissible is _PYTHON_CHECK:
             o = self.options
             found = self.context.bisection_search(s, self.v, target, o.warm_start, self._last_small,
-                                                  self._last_partial, grid, o.tolerance, o.min_step)
+                                                  self._last_partial, grid, o.tolerance, o.min_step,
+                                                  self._last_hold)
             if found is not None:  # the same search compiled: the same candidates, order and answer
                 c, rollouts, inadmissible = found
                 if not math.isfinite(c):
@@ -199,6 +216,16 @@ class BisectionRG(Governor):
             rollouts += 1
             if self._admissible(s, target):
                 return self._moved(1.0, grid, rollouts)
+        # after a hold, the smallest step the search can take first: rejected, so is every larger
+        # one under monotone admissibility, and the update holds (two rollouts, not three)
+        smallest_ok = False
+        if self.options.warm_start and self._last_small and self._last_hold:
+            smallest = self._geometric_steps(1.0 / grid, span)
+            if smallest:
+                rollouts += 1
+                if not self._admissible(s, self.v + smallest[-1] * direction):
+                    return self._held(s, grid, rollouts)
+                smallest_ok = True
         if self.options.warm_start and self._last_small:
             k, tried = self._small_first_search(s, direction, grid)
             rollouts += tried
@@ -223,15 +250,11 @@ class BisectionRG(Governor):
                 return self._moved(1.0, grid, rollouts)
         if lo == 0.0:
             # geometric bracket towards 0, see the class docstring
-            steps = []
-            c = 0.5 * hi
-            while c * span >= self.options.min_step and c > 0.0:
-                steps.append(c)
-                c *= 0.5
+            steps = self._geometric_steps(hi, span)
             if self.options.warm_start:
                 # smallest first: when it is rejected (a hold) so is every larger one, under
                 # monotone admissibility; else the largest admissible by bisection on the list
-                j, tried = self._largest_admissible(s, direction, steps)
+                j, tried = self._largest_admissible(s, direction, steps, smallest_ok and hi == 1.0 / grid)
                 rollouts += tried
                 lo = steps[j] if j >= 0 else 0.0
             else:
@@ -240,13 +263,15 @@ class BisectionRG(Governor):
                     if self._admissible(s, self.v + c * direction):
                         lo = c
                         break
-        status, events = Status.OK, ()
         if lo == 0.0:
-            rollouts += 1
-            if not self._admissible(s, self.v):
-                events = (Event.INADMISSIBLE_HOLD,)
-                status = Status.HOLD
-        return self._moved(lo, grid, rollouts, status, events)
+            return self._held(s, grid, rollouts)
+        return self._moved(lo, grid, rollouts)
+
+    def _held(self, s: np.ndarray, grid: int, rollouts: int) -> UpdateInfo:
+        """Hold the reference (c = 0), recording ``inadmissible_hold`` when not even v is admissible."""
+        if self._admissible(s, self.v):
+            return self._moved(0.0, grid, rollouts + 1)
+        return self._moved(0.0, grid, rollouts + 1, Status.HOLD, (Event.INADMISSIBLE_HOLD,))
 
     def _moved(self, c: float, grid: int, rollouts: int, status: Status = Status.OK,
                events: tuple[Event, ...] = ()) -> UpdateInfo:
@@ -254,6 +279,7 @@ class BisectionRG(Governor):
         self.v = self._target if c == 1.0 else self.v + c * (self._target - self.v)
         self._last_small = c * grid < 1.0
         self._last_partial = c < 1.0
+        self._last_hold = c == 0.0 and not events  # held with v admissible (an inadmissible hold breaks monotonicity)
         return UpdateInfo(rollouts=rollouts, status=status, events=events, extra={"c": c})
 
 

@@ -5,7 +5,10 @@
 reference) pairs of the governor property tests' distribution are checked twice: the full
 15 s prediction, and the truncated one.  The truncated verdict must never be "admissible" where the
 full one is not.  The pairs: the prediction model of ``rg.toml`` (either thrust law) with its
-masses and T_max drawn from the robust box (and from T_max up to 5 N); the state an admissible
+masses and T_max drawn from the robust box (and from T_max up to 5 N), for a third of the plants
+with the controller designed for a T_max 0-20 % lower than the model's (a ``prediction_model`` or
+``controller_model`` override: such a loop can rest near its mapping's saturation, where the
+certificate once accepted what the full prediction rejects); the state an admissible
 rest equilibrium (the property tests' start) moved by a transient (velocities, attitude error,
 inclination offset); the reference a candidate of the bisection, ``v0 + c (r - v0)`` with the desired
 ``r`` from the property tests (alpha in [0, pi], x in [-2, 2]) and c in [0, 1].  500 pairs run by
@@ -21,6 +24,7 @@ import numpy as np
 import pytest
 
 from coopctl.config import load_experiment
+from coopctl.spec import ConfigError
 from coopctl.constraints import ConstraintSet
 from coopctl.control_laws import controller_vector
 from coopctl.equilibria import equilibrium_state
@@ -36,7 +40,9 @@ def _pairs(paper_dir, n: int, seed: int):
     bases = {law: load_experiment(paper_dir / "rg.toml", [f"controller.thrust_law='{law}'"])
              for law in ("feedforward", "nominal")}
     cache: dict[tuple, tuple] = {}
-    for i in range(n):
+    i = produced = 0
+    while produced < n:
+        i += 1
         law = ("feedforward", "nominal")[i % 2]
         base = bases[law]
         # a handful of plants per law, reused (each new plant builds its constraint set and equilibria)
@@ -49,13 +55,17 @@ def _pairs(paper_dir, n: int, seed: int):
             model = dataclasses.replace(m, T_max=T_max, m_a=m.m_a * scale[0], m_b=m.m_b * scale[1],
                                         m_s=m.m_s * scale[2])
             cset = ConstraintSet.build(base.constraints, model)
-            pc = controller_vector(base.controller, model)
-            cache[key] = (model, cset, Rollout(model.vector(), pc, cset.vector(), 0.01))
-        model, cset, rollout = cache[key]
+            estimate = model if key[1] % 3 else dataclasses.replace(model, T_max=T_max * prng.uniform(0.8, 1.0))
+            pc = controller_vector(base.controller, estimate)
+            cache[key] = (model, estimate, cset, Rollout(model.vector(), pc, cset.vector(), 0.01))
+        model, estimate, cset, rollout = cache[key]
         lo, hi = cset.admissible_reference_alpha()
         a0 = lo + 2e-3 + rng.uniform() * (hi - lo - 4e-3)
         x0 = rng.uniform(-1.0, 1.0)
-        s = equilibrium_state(np.array([x0, a0]), model, base.controller).copy()
+        try:
+            s = equilibrium_state(np.array([x0, a0]), model, base.controller, estimate).copy()
+        except ConfigError:  # the mismatched controller has no rest point there (its thrust saturates)
+            continue
         # a transient: the states a governor sees between its updates
         s[1] += rng.normal(0.0, 0.2)
         s[2] += rng.normal(0.0, 0.03)
@@ -66,6 +76,7 @@ def _pairs(paper_dir, n: int, seed: int):
         r = np.array([rng.uniform(-2.0, 2.0), rng.uniform(0.0, math.pi)])
         v0 = np.array([x0, a0])
         c = rng.choice([rng.uniform(), rng.uniform() * 0.05, 1.0])
+        produced += 1
         yield rollout, s, v0 + c * (r - v0)
 
 
@@ -130,3 +141,60 @@ def test_certificate_stops_an_admissible_prediction_early_and_keeps_its_verdict(
     pc = controller_vector(dataclasses.replace(exp.controller, k_i=0.5), exp.model)
     ri = Rollout(exp.model.vector(), pc, cset.vector(), 0.01)
     assert ri.run(s0, v, HORIZON_STEPS, stop_on_violation=True, certify=True).steps == HORIZON_STEPS
+
+
+def test_certificate_cache_changes_no_result(paper_dir):
+    """Certificates are cached per (v, parameters): a rollout gives the same steps, margins and end state
+    bit for bit whether its certificate was cached (by earlier rollouts with the same v) or set up afresh."""
+    _skip_without_compiler(paper_dir)
+    from coopctl.native import library
+
+    clear = library().cert_cache_clear
+    pairs = list(_pairs(paper_dir, 150, seed=4))
+    # two states per reference, so the second rollout of each v can find the first one's certificate
+    rng = np.random.default_rng(5)
+    jobs = []
+    for rollout, s, v in pairs:
+        s2 = s.copy()
+        s2[1] += rng.normal(0.0, 0.05)
+        jobs += [(rollout, s, v), (rollout, s2, v)]
+
+    def result(job):
+        res = job[0].run(job[1], job[2], HORIZON_STEPS, stop_on_violation=True, certify=True)
+        return res.steps, res.admissible, res.s_end.tobytes(), res.min_margins.tobytes()
+
+    fresh = []
+    for job in jobs:
+        clear()
+        fresh.append(result(job))
+    clear()
+    warm = [result(job) for job in jobs]
+    hits = clear()
+    assert warm == fresh
+    # not vacuous: certificates were reused, and they ended rollouts early
+    assert hits > 50, hits
+    assert sum(steps < HORIZON_STEPS and ok for steps, ok, *_ in warm) > 50
+
+
+def test_cached_and_deferred_certificates_change_no_step(paper_dir):
+    """The cache and the wait for the box (``native/driver.c``) against certificates set up whole at step
+    100 and never cached (flag bit 2, the reference): the same steps, margins and end state, bit for bit."""
+    _skip_without_compiler(paper_dir)
+    from coopctl.native import library
+
+    library().cert_cache_clear()
+
+    def raw(rollout, s, v, flags):
+        rollout._s0[:] = s
+        rollout._v[:] = v
+        k = rollout._native.fn(*rollout._addr, rollout.h, HORIZON_STEPS, None, None, *rollout._out, flags)
+        return k, rollout._s_end.tobytes(), rollout._gmin.tobytes()
+
+    early = 0
+    for rollout, s, v in _pairs(paper_dir, 300, seed=6):
+        for _ in range(2):  # the second time from the cache
+            lazy = raw(rollout, s, v, 3)
+            assert lazy == raw(rollout, s, v, 3 | 4)
+        early += lazy[0] < HORIZON_STEPS and min(np.frombuffer(lazy[2])) >= 0
+    assert library().cert_cache_clear() > 100
+    assert early > 50

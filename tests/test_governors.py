@@ -14,6 +14,7 @@ from coopctl.equilibria import equilibrium_state
 from coopctl.metrics import compute_metrics
 from coopctl.simulation import build_governor, simulate
 from governors import REGISTRY, Governor, GovernorError, UpdateInfo, register, resolve_kind
+from governors.base import GovernorContext
 
 
 def _configs():
@@ -223,6 +224,31 @@ def test_forced_hold_count_is_known_from_the_setup(paper_dir):
     h = exp.fine_step
     k0, k1 = int(round(traj.updates[8][0] / h)), int(round(traj.updates[19][0] / h))
     assert np.all(traj.applied[k0 + 1:k1 + 1] == traj.applied[k0 + 1])
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_repeated_hold_costs_two_rollouts(paper_dir, monkeypatch, compiled):
+    """rg.toml holds (c = 0) at a run of updates from 0.8 s on: after a hold, the next update tries the
+    geometric bracket's smallest step first, and when that is rejected it holds at once (that step, then
+    v itself: two rollouts, not three).  The decisions are the plain search's (tests/test_golden.py)."""
+    if not compiled:
+        monkeypatch.setattr(GovernorContext, "bisection_search", lambda self, *a, **k: None)
+    exp = load_experiment(paper_dir / "rg.toml")
+    gov = build_governor(exp)
+    cs = []
+    real = gov._moved
+
+    def moved(c, grid, rollouts, *rest):
+        cs.append((c, rollouts))
+        return real(c, grid, rollouts, *rest)
+
+    gov._moved = moved
+    simulate(exp, governor=gov)
+    after_hold = [(c, n) for (c0, _), (c, n) in zip(cs[:-1], cs[1:], strict=True) if c0 == 0.0]
+    repeated = [n for c, n in after_hold if c == 0.0]
+    assert len(repeated) >= 8 and set(repeated) == {2}, after_hold
+    # a hold that ends: the smallest step accepted first, then the search as before (4 rollouts here)
+    assert any(c > 0.0 for c, _ in after_hold)
 
 
 def test_mismatch_hold_is_recorded(paper_dir):

@@ -28,7 +28,7 @@ from pathlib import Path
 import casadi as ca
 import platformdirs
 
-from ..closed_loop import N_PM, N_STATE
+from ..closed_loop import N_PC, N_PM, N_STATE
 from ..constraints import N_CONSTRAINTS, N_PK
 from ..control_laws import CONTROLLER_PARAM_NAMES
 from ..kernel import SUBSTEPS, native_functions
@@ -55,7 +55,7 @@ def generated_source() -> str:
     """The C source of the native layer: CasADi's code for :func:`coopctl.kernel.native_functions`,
     the size macros, and ``driver.c``."""
     funs = native_functions()
-    fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal = funs
+    fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal, beta_d, branch = funs
     cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
     for f in funs:
         cg.add(f)
@@ -66,7 +66,10 @@ def generated_source() -> str:
     others = funs[1:]
     defines = (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n"
                f"#define COOP_PC_KI {CONTROLLER_PARAM_NAMES.index('k_i')}\n"
-               f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n"
+               f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n#define COOP_NPC {N_PC}\n"
+               f"#define COOP_SZ_W_BD {max(beta_d.sz_w(), 1)}\n#define COOP_SZ_IW_BD {beta_d.sz_iw()}\n"
+               f"#define COOP_NH {branch.size1_out(0)}\n"
+               f"#define COOP_SZ_W_BR {max(branch.sz_w(), 1)}\n#define COOP_SZ_IW_BR {branch.sz_iw()}\n"
                f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
                f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"
                f"#define COOP_SUB {SUBSTEPS}\n"
@@ -140,6 +143,8 @@ class Library:
     rhs: object
     lyapunov: object
     bisection: object
+    cert_cache_clear: object
+    """Empties the calling thread's cache of early-termination certificates; returns its hit count."""
 
 
 BACKENDS = ("auto", "native", "casadi")
@@ -205,9 +210,12 @@ def library() -> Library | None:
     bis.argtypes = [dp] * 6 + [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_double,
                                ctypes.c_double, dp, ip]
     bis.restype = ctypes.c_int
+    clear = lib.coop_cert_cache_clear
+    clear.argtypes = []
+    clear.restype = ctypes.c_long
     return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
                    ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=lyap,
-                   bisection=bis)
+                   bisection=bis, cert_cache_clear=clear)
 
 
 def compiled_backend() -> str:

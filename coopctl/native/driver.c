@@ -1,7 +1,7 @@
 /* coopctl's rollout driver: loops over the CasADi-generated step, compiled with it.
  * The generated functions (coop_step, coop_ctrl, coop_plant_step, coop_lin, coop_rest, coop_rhs,
- * coop_margins, coop_fsal_feedforward, coop_fsal_nominal, coop_first) and the COOP_* size macros are
- * prepended by coopctl.native at build time. */
+ * coop_margins, coop_fsal_feedforward, coop_fsal_nominal, coop_first, coop_beta_d) and the COOP_* size
+ * macros are prepended by coopctl.native at build time. */
 #include <stdlib.h>
 #include <string.h>
 #include <pthread.h>
@@ -90,21 +90,31 @@ static void coop_margins_at(const double* s, const double* v, const double* pm, 
    argument (for the 6 mechanical and attitude states; the integral state is excluded, so this is
    used only when k_i = 0 and the integral feeds nothing back):
 
-   1. xbar solves f(xbar, v) = 0 (Newton from the current predicted state on the closed loop without
-      ground contact) and is regular: the linearization A = df/ds(xbar) is Hurwitz, which holds iff
-      A' P + P A = -I has a positive definite solution P (checked by Cholesky).
+   1. xbar solves f(xbar, v) = 0 (Newton on the closed loop without ground contact, from the reference
+      at rest at the attitude the controller commands there, else from the current predicted state;
+      any equilibrium will do: the argument holds for the one found) and is regular: the
+      linearization A = df/ds(xbar) is Hurwitz, which holds iff A' P + P A = -I has a positive
+      definite solution P (checked by Cholesky).
    2. V(e) = e' P e, e = s - xbar, decreases along the linearized flow, so the linearized tail from a
       state with V(e) <= c stays in the ellipsoid E_c = {V <= c} for all later times.
    3. On E_c each margin g_i is at least g_i(xbar) - sqrt(c G_i' P^-1 G_i) (G_i its gradient at
-      xbar) to first order.  c* is the largest level at which that first-order drop is at most
-      1/COOP_CERT_FACTOR (91 %) of every equilibrium margin, with E_c* inside a box of half-widths
-      COOP_CERT_BOX around xbar.
+      xbar) to first order.  The margins are the constraint set's and the loop's branch margins
+      (kernel.branch_margins_function: the rod off the ground, every saturation of the law
+      inactive), so that E_c* lies, to first order, where the loop is the smooth branch whose
+      linearization A is (without them an equilibrium close to a saturation, such as theta_d near
+      -pi/2 under a mismatched T_max, was certified over an ellipsoid reaching into the saturated
+      branch, from which the loop went on to fall).  c* is the largest level at which that
+      first-order drop is at most 1/COOP_CERT_FACTOR (91 %) of every equilibrium margin, with E_c*
+      inside a box of half-widths COOP_CERT_BOX around xbar.
    4. The nonlinear loop is then checked at the points of the boundary of E_c* where each margin's
       first-order bound is attained, and at the 12 ends of the ellipsoid's axes: every margin must be
       >= 0 there (the critical margin at least half its first-order bound) and V must decrease there
       along the nonlinear closed loop; where a check fails the level is quartered (at most
       COOP_CERT_SHRINK times).
-   5. The rollout stops at the first step after which V(e) <= c*.
+   5. The rollout stops at the first step after which V(e) <= c*.  (Steps 1-4 depend on v and the
+      parameter vectors only, not on the state, when Newton starts from the guess: such
+      certificates are cached per thread, and their remaining set-up after Newton waits until the
+      state is inside the box of step 3, outside which V(e) > c*; neither changes a step count.)
    Steps 1-3 are exact for the linearized loop; step 4 checks the nonlinear remainder at the points
    where it matters most, which is evidence, not proof: the acceptance test compares the truncated
    against the full 15 s prediction over 10,000 random (state, reference) pairs of the property
@@ -112,6 +122,7 @@ static void coop_margins_at(const double* s, const double* v, const double* pm, 
    at or below COOP_CERT_GMIN are never certified. */
 
 #define COOP_CN 6
+#define COOP_NT (COOP_NG + COOP_NH)   /* the constraint margins, then the branch margins */
 #define COOP_CERT_GMIN 1e-3
 #define COOP_CERT_FACTOR 1.1   /* the first-order drop may take 1 / 1.1 = 91 % of a margin */
 #define COOP_CERT_SHRINK 5     /* nonlinear checks failed: the level is quartered, at most 5 times */
@@ -121,7 +132,7 @@ static __thread casadi_real coop_wc[COOP_SZ_W4];
 static __thread casadi_int coop_iwc[COOP_SZ_IW4 + 1];
 
 typedef struct {
-  int ready, tried_at;
+  int ready, tried_at, pending;    /* pending: xbar found (from the guess), the rest not yet set up */
   double xbar[COOP_NS], P[COOP_CN * COOP_CN], c_star;
 } coop_cert;
 
@@ -133,6 +144,20 @@ static void coop_lin_at(const double* s, const double* v, const double* pm, cons
   arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;
   res[0] = A; res[1] = B; res[2] = f; res[3] = g; res[4] = Gs; res[5] = Gv;
   coop_lin(arg, res, coop_iwc, coop_wc, 0);
+}
+
+static __thread casadi_real coop_wbr[COOP_SZ_W_BR];
+static __thread casadi_int coop_iwbr[COOP_SZ_IW_BR + 1];
+
+/* The branch margins at s (coop_branch, kernel.branch_margins_function): h, and dh/ds column-major
+   (COOP_NH x COOP_NS) when H is not NULL. */
+static void coop_branch_at(const double* s, const double* v, const double* pm, const double* pc, double* h,
+                           double* H) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc;
+  res[0] = h; res[1] = H;
+  coop_branch(arg, res, coop_iwbr, coop_wbr, 0);
 }
 
 /* Solves M x = b in place (n x n, row-major, partial pivoting); returns 0 if singular. */
@@ -183,19 +208,20 @@ static void coop_chol_solve(const double* L, double* u) {
   }
 }
 
-/* One test point xbar + e of the level-c ellipsoid: every margin >= 0 there (the one whose
-   critical point it is, index crit, at least half its first-order bound), and V decreasing there
-   along the nonlinear closed loop. */
+/* One test point xbar + e of the level-c ellipsoid: every margin (constraint and branch) >= 0 there
+   (the one whose critical point it is, index crit, at least half its first-order bound), and V
+   decreasing there along the nonlinear closed loop. */
 static int coop_cert_point(const double* xbar, const double* e, const double* P, const double* g, const int* active,
                            int crit, double bound, const double* v, const double* pm, const double* pc,
                            const double* pk) {
-  double x[COOP_NS], gx[COOP_NG], fst[COOP_NS + 2], Vdot = 0.0, r;
+  double x[COOP_NS], gx[COOP_NT], fst[COOP_NS + 2], Vdot = 0.0, r;
   int i, j;
   memcpy(x, xbar, sizeof(x));
   for (i = 0; i < COOP_CN; ++i) x[i] += e[i];
   if (!(x[2] > 0.0 && x[2] < 3.141592653589793)) return 0;
   coop_margins_at(x, v, pm, pc, pk, gx);
-  for (j = 0; j < COOP_NG; ++j) if (active[j] && !(gx[j] >= 0.0)) return 0;
+  coop_branch_at(x, v, pm, pc, gx + COOP_NG, 0);
+  for (j = 0; j < COOP_NT; ++j) if (active[j] && !(gx[j] >= 0.0)) return 0;
   if (crit >= 0 && !(gx[crit] >= 0.5 * bound)) return 0;
   coop_first_stage(x, v, pm, pc, fst);
   for (i = 0; i < COOP_CN; ++i) {
@@ -213,7 +239,7 @@ static int coop_cert_check(const double* xbar, const double* L, const double* P,
                            const double* pc, const double* pk) {
   double e[COOP_CN], s;
   int i, j, k, sign;
-  for (j = 0; j < COOP_NG; ++j) {
+  for (j = 0; j < COOP_NT; ++j) {
     if (!active[j] || !(wz[j] > 0.0)) continue;
     s = sqrt(c / wz[j]);
     for (i = 0; i < COOP_CN; ++i) e[i] = -s * z[j][i];
@@ -234,16 +260,11 @@ static int coop_cert_check(const double* xbar, const double* L, const double* P,
   return 1;
 }
 
-/* Sets up the certificate at the equilibrium reached from s: 1 on success, 0 when Newton did not
-   converge from s (worth a retry later), -1 when the equilibrium cannot be certified. */
-static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const double* pm, const double* pc,
-                           const double* pk) {
-  enum { NU = COOP_CN * (COOP_CN + 1) / 2 };
-  double x[COOP_NS], A[COOP_NS * COOP_NS], f[COOP_NS], g[COOP_NG], Gs[COOP_NG * COOP_NS];
-  double M[COOP_CN * COOP_CN], d[COOP_CN], L[COOP_CN * COOP_CN], Ls[NU * NU], q[NU];
-  double cstar = 1e300, t, wz[COOP_NG], z[COOP_NG][COOP_CN];
-  int it, i, j, k, conv = 0, active[COOP_NG];
-  memcpy(x, s, sizeof(x));
+/* Newton on the closed loop without ground contact (the 6 states of the certificate), from x: 1 when
+   it converged (x is then the equilibrium), 0 when not within 8 iterations or at a singular Jacobian. */
+static int coop_newton(double* x, const double* v, const double* pm, const double* pc, const double* pk) {
+  double A[COOP_NS * COOP_NS], f[COOP_NS], g[COOP_NG], Gs[COOP_NG * COOP_NS], M[COOP_CN * COOP_CN], d[COOP_CN], t;
+  int it, i, j;
   for (it = 0; it < 8; ++it) {
     coop_lin_at(x, v, pm, pc, pk, A, f, g, Gs);
     for (i = 0; i < COOP_CN; ++i) {
@@ -253,11 +274,22 @@ static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const
     if (!coop_solve(M, d, COOP_CN)) return 0;
     t = 0.0;
     for (i = 0; i < COOP_CN; ++i) { x[i] += d[i]; t = fmax(t, fabs(d[i])); }
-    if (t < 1e-12) { conv = 1; break; }
+    if (t < 1e-12) return 1;
   }
-  if (!conv) return 0;
-  /* from here on a failure is a property of the equilibrium: never retried */
+  return 0;
+}
+
+/* The certificate at the equilibrium x (Newton converged): 1 on success, -1 when it cannot be certified
+   (a property of the equilibrium: never retried). */
+static int coop_cert_at(coop_cert* c, const double* x, const double* v, const double* pm, const double* pc,
+                        const double* pk) {
+  enum { NU = COOP_CN * (COOP_CN + 1) / 2 };
+  double A[COOP_NS * COOP_NS], f[COOP_NS], g[COOP_NT], Gs[COOP_NG * COOP_NS], Hs[COOP_NH * COOP_NS];
+  double L[COOP_CN * COOP_CN], Ls[NU * NU], q[NU];
+  double cstar = 1e300, t, wz[COOP_NT], z[COOP_NT][COOP_CN];
+  int it, i, j, k, active[COOP_NT];
   coop_lin_at(x, v, pm, pc, pk, A, f, g, Gs);
+  coop_branch_at(x, v, pm, pc, g + COOP_NG, Hs);
   if (!(x[2] > 0.0 && x[2] < 3.141592653589793)) return -1;
   /* A' P + P A = -I in the 21 unknowns of the symmetric P */
   memset(Ls, 0, sizeof(Ls));
@@ -288,14 +320,19 @@ static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const
   }
   /* the largest level c* whose first-order margin drop is at most 1 / COOP_CERT_FACTOR of every
      equilibrium margin, inside the box; then the nonlinear checks at the ellipsoid's critical points */
-  for (j = 0; j < COOP_NG; ++j) {
-    active[j] = g[j] < 0.5 * 1e3;                /* disabled margins are DISABLED = 1e3 */
+  for (j = 0; j < COOP_NT; ++j) {
+    /* disabled constraint margins are DISABLED = 1e3; the branch margins always count */
+    active[j] = j >= COOP_NG || g[j] < 0.5 * 1e3;
     wz[j] = 0.0;
     if (!active[j]) continue;
     if (!(g[j] > COOP_CERT_GMIN)) return -1;
-    for (i = 0; i < COOP_CN; ++i) z[j][i] = Gs[j + COOP_NG * i];
-    coop_chol_solve(L, z[j]);                     /* z_j = P^-1 G_j */
-    for (i = 0; i < COOP_CN; ++i) wz[j] += Gs[j + COOP_NG * i] * z[j][i];   /* G_j' P^-1 G_j */
+    for (i = 0; i < COOP_CN; ++i) z[j][i] = j < COOP_NG ? Gs[j + COOP_NG * i] : Hs[(j - COOP_NG) + COOP_NH * i];
+    {
+      double G[COOP_CN];
+      memcpy(G, z[j], sizeof(G));
+      coop_chol_solve(L, z[j]);                   /* z_j = P^-1 G_j */
+      for (i = 0; i < COOP_CN; ++i) wz[j] += G[i] * z[j][i];   /* G_j' P^-1 G_j */
+    }
     if (wz[j] > 0.0) cstar = fmin(cstar, g[j] * g[j] / (COOP_CERT_FACTOR * COOP_CERT_FACTOR * wz[j]));
   }
   for (j = 0; j < COOP_CN; ++j) {
@@ -307,10 +344,130 @@ static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const
   for (it = 0; it < COOP_CERT_SHRINK; ++it, cstar *= 0.25)
     if (coop_cert_check(x, L, c->P, g, active, wz, z, cstar, v, pm, pc, pk)) break;
   if (it == COOP_CERT_SHRINK) return -1;
-  memcpy(c->xbar, x, sizeof(x));
+  memcpy(c->xbar, x, sizeof(c->xbar));
   c->c_star = cstar;
   c->ready = 1;
   return 1;
+}
+
+static __thread casadi_real coop_wbd[COOP_SZ_W_BD];
+static __thread casadi_int coop_iwbd[COOP_SZ_IW_BD + 1];
+
+/* The equilibrium's first guess for v: the reference itself at rest (x = x_a, alpha = alpha_a), at the
+   attitude the controller commands there (coop_beta_d).  Exact when the controller's model is the
+   prediction's; otherwise Newton corrects the offset. */
+static void coop_equilibrium_guess(const double* v, const double* pm, const double* pc, double* x) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  memset(x, 0, COOP_NS * sizeof(double));
+  x[0] = v[0];
+  x[2] = v[1];
+  arg[0] = x; arg[1] = v; arg[2] = pm; arg[3] = pc;
+  res[0] = x + 4;
+  coop_beta_d(arg, res, coop_iwbd, coop_wbd, 0);
+}
+
+/* Certificates by (v, pm, pc, pk), bit for bit: the certificate from the guess is a function of these
+   alone, so a cached one is the one a fresh set-up would give (the rollouts' results do not depend on
+   what ran before in the thread).  The bisection RG's holds and its target recur across updates. */
+#define COOP_CERT_CACHE 8
+#define COOP_KEY (2 + COOP_NPM + COOP_NPC + COOP_NPK)
+typedef struct {
+  double key[COOP_KEY];
+  int status;                                   /* 1 certified, -1 not certifiable, 0 guess failed */
+  coop_cert cert;
+} coop_cert_entry;
+static __thread coop_cert_entry coop_cert_cache[COOP_CERT_CACHE];
+static __thread int coop_cert_cache_n, coop_cert_cache_next;
+static __thread long coop_cert_cache_hits;
+
+/* For the tests: empties the calling thread's cache, and returns the hits it had counted. */
+long coop_cert_cache_clear(void) {
+  long hits = coop_cert_cache_hits;
+  coop_cert_cache_n = coop_cert_cache_next = 0;
+  coop_cert_cache_hits = 0;
+  return hits;
+}
+
+static void coop_cert_key(double* key, const double* v, const double* pm, const double* pc, const double* pk) {
+  memcpy(key, v, 2 * sizeof(double));
+  memcpy(key + 2, pm, COOP_NPM * sizeof(double));
+  memcpy(key + 2 + COOP_NPM, pc, COOP_NPC * sizeof(double));
+  memcpy(key + 2 + COOP_NPM + COOP_NPC, pk, COOP_NPK * sizeof(double));
+}
+
+static void coop_cert_store(const double* key, int status, const coop_cert* c) {
+  coop_cert_entry* e = &coop_cert_cache[coop_cert_cache_next];
+  coop_cert_cache_next = (coop_cert_cache_next + 1) % COOP_CERT_CACHE;
+  if (coop_cert_cache_n < COOP_CERT_CACHE) ++coop_cert_cache_n;
+  memcpy(e->key, key, COOP_KEY * sizeof(double));
+  e->status = status;
+  if (status == 1) e->cert = *c;
+}
+
+/* Starts the certificate for v (c->ready = c->pending = 0 on entry).  A cached one is taken whole
+   (1); else Newton from the guess, and the rest is left pending (2) until the state is inside the
+   box, which holds the ellipsoid (coop_cert_in_box; finished by coop_cert_finish).  When Newton
+   fails from the guess, the certificate is set up whole at the equilibrium reached from the
+   predicted state s, as before the guess (not cached: it depends on s).  With lazy = 0 (the tests'
+   reference) nothing is cached or deferred: the certificate from the guess is set up whole at
+   once.  Returns 1 (ready), 2 (pending), 0 when Newton did not converge from s either (worth a
+   retry later, from a later state), -1 when the equilibrium cannot be certified. */
+static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const double* pm, const double* pc,
+                           const double* pk, int lazy) {
+  double key[COOP_KEY], x[COOP_NS];
+  int i, status = -2;
+  coop_cert_key(key, v, pm, pc, pk);
+  for (i = 0; lazy && i < coop_cert_cache_n; ++i) {
+    const coop_cert_entry* e = &coop_cert_cache[i];
+    if (memcmp(e->key, key, sizeof(key)) == 0) {
+      status = e->status;
+      if (status == 1) *c = e->cert;
+      ++coop_cert_cache_hits;
+      break;
+    }
+  }
+  if (status == 1 || status == -1) { c->ready = status == 1; return status; }
+  if (status == -2) {                            /* not cached */
+    coop_equilibrium_guess(v, pm, pc, x);
+    if (coop_newton(x, v, pm, pc, pk)) {
+      if (!lazy) {
+        status = coop_cert_at(c, x, v, pm, pc, pk);
+        c->ready = status == 1;
+        return status;
+      }
+      memcpy(c->xbar, x, sizeof(c->xbar));
+      c->pending = 1;
+      return 2;
+    }
+    if (lazy) coop_cert_store(key, 0, c);
+  }
+  memcpy(x, s, sizeof(x));
+  if (!coop_newton(x, v, pm, pc, pk)) return 0;
+  status = coop_cert_at(c, x, v, pm, pc, pk);
+  c->ready = status == 1;
+  return status;
+}
+
+/* |s - xbar| inside COOP_CERT_BOX in each of the certificate's states: V(s - xbar) <= c* implies it
+   (the ellipsoid lies in the box, step 3 above), so outside it the certificate cannot hold yet. */
+static int coop_cert_in_box(const coop_cert* c, const double* s) {
+  int i;
+  for (i = 0; i < COOP_CN; ++i) if (!(fabs(s[i] - c->xbar[i]) <= COOP_CERT_BOX[i] * (1.0 + 1e-9))) return 0;
+  return 1;
+}
+
+/* Finishes a pending certificate (its xbar from the guess) and caches it: 1 ready, -1 not certifiable. */
+static int coop_cert_finish(coop_cert* c, const double* v, const double* pm, const double* pc, const double* pk) {
+  double key[COOP_KEY], x[COOP_NS];
+  int status;
+  memcpy(x, c->xbar, sizeof(x));
+  c->pending = 0;
+  status = coop_cert_at(c, x, v, pm, pc, pk);
+  c->ready = status == 1;
+  coop_cert_key(key, v, pm, pc, pk);
+  coop_cert_store(key, status, c);
+  return status;
 }
 
 /* V(s - xbar) <= c*: the rest of the prediction is certified admissible. */
@@ -335,15 +492,18 @@ static int coop_cert_holds(const coop_cert* c, const double* s) {
    into s_end.  flags: bit 0 (stop on violation) stops after the first step
    with a negative margin; bit 1 (certify) stops once the rest of the
    prediction is certified admissible (see above; the margins of the steps not
-   run are then not in gmin).  Returns the number of steps taken. */
+   run are then not in gmin); bit 2 (for the tests) sets certificates up without the cache and
+   the box's wait, which must change nothing.  Returns the number of steps taken. */
 int coop_rollout(const double* s0, const double* v, const double* pm, const double* pc,
                  const double* pk, double h, int n_steps, double* S_out, double* G_out,
                  double* gmin, double* s_end, int flags) {
   double s[COOP_NS], sn[COOP_NS], g[COOP_NG], g0[COOP_NG];
   int k, i, violated, stop_on_violation = flags & 1, certify = (flags & 2) && !S_out && pc[COOP_PC_KI] == 0.0;
+  int lazy = !(flags & 4);
   /* (the certificate leaves the integral state out: only for loops without integral action) */
   coop_cert cert;
   cert.ready = 0;
+  cert.pending = 0;
   cert.tried_at = -COOP_CERT_RETRY;
   double fst[COOP_NS + 2];
   memcpy(s, s0, sizeof(s));
@@ -371,9 +531,11 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
     if (G_out) memcpy(G_out + (size_t)k * COOP_NG, g, sizeof(g));
     if (violated && stop_on_violation) { ++k; break; }
     if (certify && !violated && k + 1 >= COOP_CERT_FIRST && k + 1 < n_steps) {
-      if (!cert.ready && k - cert.tried_at >= COOP_CERT_RETRY) {
-        cert.tried_at = coop_cert_setup(&cert, s, v, pm, pc, pk) < 0 ? n_steps : k;
+      if (!cert.ready && !cert.pending && k - cert.tried_at >= COOP_CERT_RETRY) {
+        cert.tried_at = coop_cert_setup(&cert, s, v, pm, pc, pk, lazy) < 0 ? n_steps : k;
       }
+      if (cert.pending && coop_cert_in_box(&cert, s) && coop_cert_finish(&cert, v, pm, pc, pk) < 0)
+        cert.tried_at = n_steps;
       if (cert.ready && coop_cert_holds(&cert, s)) { ++k; break; }
     }
   }
@@ -740,7 +902,7 @@ int coop_lyapunov_update(int n, int G, const double* grid, const double* Gamma, 
  * its searches, ported; the same candidates, computed with the same arithmetic, in the same order, so
  * the same decisions and rollout counts).  d = target - v.  flags: bit 0 warm_start, bit 1 the last
  * search found no grid point admissible (last_small), bit 2 it stopped short of c = 1 (last_partial),
- * bit 3 certify (early termination).  Writes c (1: the target itself) and the rollouts run; returns 1
+ * bit 3 certify (early termination), bit 4 it held the reference (last_hold: c = 0).  Writes c (1: the target itself) and the rollouts run; returns 1
  * when nothing, not even v, is admissible (the inadmissible hold), 0 otherwise, -1 for a grid < 1. */
 typedef struct {
   const double *s, *v, *target, *pm, *pc, *pk;
@@ -768,7 +930,8 @@ int coop_bisection(const double* s, const double* v, const double* target, const
                    const double* pk, double h, int n_steps, int flags, int grid, double tol, double min_step,
                    double* c_out, int* rollouts) {
   coop_bis b;
-  int warm = flags & 1, last_small = flags & 2, last_partial = flags & 4, full_last;
+  int warm = flags & 1, last_small = flags & 2, last_partial = flags & 4, last_hold = flags & 16, full_last;
+  int smallest_ok = 0;
   double lo, hi, mid, c, span, steps[1100];
   int n = 0, k, klo, khi, stride, kmid, ok, bad, j;
   if (grid < 1) return -1;
@@ -781,6 +944,15 @@ int coop_bisection(const double* s, const double* v, const double* target, const
   full_last = warm && last_partial;
   *c_out = 1.0;
   if (!full_last && coop_bis_check(&b, target)) { *rollouts = b.rollouts; return 0; }
+  if (warm && last_small && last_hold) {    /* after a hold: the geometric bracket's smallest step first */
+    c = 0.5 * (1.0 / grid);
+    while (c * span >= min_step && c > 0.0 && n < 1100) { steps[n++] = c; c *= 0.5; }
+    if (n > 0) {
+      if (!coop_bis_at(&b, steps[n - 1])) { *c_out = 0.0; goto held; }
+      smallest_ok = 1;
+    }
+    n = 0;
+  }
   if (warm && last_small) {                 /* _small_first_search */
     if (!coop_bis_at(&b, 1.0 / grid)) k = 0;
     else {
@@ -812,7 +984,7 @@ int coop_bisection(const double* s, const double* v, const double* target, const
     while (c * span >= min_step && c > 0.0 && n < 1100) { steps[n++] = c; c *= 0.5; }
     if (warm) {                             /* _largest_admissible: smallest first */
       j = -1;
-      if (n > 0 && coop_bis_at(&b, steps[n - 1])) {
+      if (n > 0 && ((smallest_ok && hi == 1.0 / grid) || coop_bis_at(&b, steps[n - 1]))) {
         ok = n - 1; bad = -1;
         while (ok - bad > 1) {
           kmid = (ok + bad) / 2;
@@ -826,7 +998,8 @@ int coop_bisection(const double* s, const double* v, const double* target, const
     }
   }
   *c_out = lo;
-  if (lo == 0.0 && !coop_bis_check(&b, v)) { *rollouts = b.rollouts; return 1; }
+held:
+  if (*c_out == 0.0 && !coop_bis_check(&b, v)) { *rollouts = b.rollouts; return 1; }
   *rollouts = b.rollouts;
   return 0;
 }
