@@ -24,11 +24,11 @@ import numpy as np
 import pytest
 
 from coopctl.config import load_experiment
-from coopctl.spec import ConfigError
 from coopctl.constraints import ConstraintSet
 from coopctl.control_laws import controller_vector
 from coopctl.equilibria import equilibrium_state
 from coopctl.rollout import Rollout
+from coopctl.spec import ConfigError
 
 HORIZON_STEPS = 1500
 """15 s at the governors' 10 ms prediction step."""
