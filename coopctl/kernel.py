@@ -65,6 +65,7 @@ __all__ = [
     "margin_function", "margins_named_function",
     "linearization_function", "state_linearization_function", "margin_jacobian_function",
     "mapped_margin_jacobian_function", "BRANCH_MARGIN_NAMES", "branch_margins_function",
+    "branch_values_function",
     "rest_function", "rest_integral_function", "rest_batch_function",
     "outer_loop_functions", "sampled_jacobian_functions",
     "step_function", "fsal_step_function", "first_stage_function", "plant_step_function", "native_functions",
@@ -362,6 +363,14 @@ def branch_margins_function() -> ca.Function:
     return ca.Function("coop_branch", [y.s, y.v, y.pm, y.pc], outs)
 
 
+@functools.lru_cache(maxsize=1)
+def branch_values_function() -> ca.Function:
+    """``(s, v, pm, pc) -> h[6]``: :func:`branch_margins_function`'s values alone (the certificate's test points)."""
+    f = branch_margins_function()
+    ins = f.sx_in()
+    return ca.Function("coop_branch_h", ins, [f.call(ins)[0]])
+
+
 # the compiled rollout's integrator ---------------------------------------------------------------
 
 SUBSTEPS = 16
@@ -540,4 +549,5 @@ def native_functions() -> tuple[ca.Function, ...]:
     return (step_function(), ctrl, plant_step_function(), linearization_function(), rest_batch_function(),
             margins_named_function(), fsal_step_function("feedforward"), first_stage_function(),
             reference_rhs_function(), fsal_step_function("nominal"),
-            ca.Function("coop_beta_d", beta_d.sx_in(), beta_d.call(beta_d.sx_in())), branch_margins_function())
+            ca.Function("coop_beta_d", beta_d.sx_in(), beta_d.call(beta_d.sx_in())), branch_margins_function(),
+            branch_values_function())

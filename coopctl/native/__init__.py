@@ -55,7 +55,7 @@ def generated_source() -> str:
     """The C source of the native layer: CasADi's code for :func:`coopctl.kernel.native_functions`,
     the size macros, and ``driver.c``."""
     funs = native_functions()
-    fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal, beta_d, branch = funs
+    fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal, beta_d, branch, branch_h = funs
     cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
     for f in funs:
         cg.add(f)
@@ -69,7 +69,8 @@ def generated_source() -> str:
                f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n#define COOP_NPC {N_PC}\n"
                f"#define COOP_SZ_W_BD {max(beta_d.sz_w(), 1)}\n#define COOP_SZ_IW_BD {beta_d.sz_iw()}\n"
                f"#define COOP_NH {branch.size1_out(0)}\n"
-               f"#define COOP_SZ_W_BR {max(branch.sz_w(), 1)}\n#define COOP_SZ_IW_BR {branch.sz_iw()}\n"
+               f"#define COOP_SZ_W_BR {max(branch.sz_w(), branch_h.sz_w(), 1)}\n"
+               f"#define COOP_SZ_IW_BR {max(branch.sz_iw(), branch_h.sz_iw())}\n"
                f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
                f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"
                f"#define COOP_SUB {SUBSTEPS}\n"

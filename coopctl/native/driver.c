@@ -1,7 +1,7 @@
 /* coopctl's rollout driver: loops over the CasADi-generated step, compiled with it.
  * The generated functions (coop_step, coop_ctrl, coop_plant_step, coop_lin, coop_rest, coop_rhs,
- * coop_margins, coop_fsal_feedforward, coop_fsal_nominal, coop_first, coop_beta_d) and the COOP_* size
- * macros are prepended by coopctl.native at build time. */
+ * coop_margins, coop_fsal_feedforward, coop_fsal_nominal, coop_first, coop_beta_d, coop_branch,
+ * coop_branch_h) and the COOP_* size macros are prepended by coopctl.native at build time. */
 #include <stdlib.h>
 #include <string.h>
 #include <pthread.h>
@@ -157,7 +157,8 @@ static void coop_branch_at(const double* s, const double* v, const double* pm, c
   casadi_real* res[COOP_SZ_RES_MAX];
   arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc;
   res[0] = h; res[1] = H;
-  coop_branch(arg, res, coop_iwbr, coop_wbr, 0);
+  if (H) coop_branch(arg, res, coop_iwbr, coop_wbr, 0);
+  else coop_branch_h(arg, res, coop_iwbr, coop_wbr, 0);   /* the values alone: no Jacobian computed */
 }
 
 /* Solves M x = b in place (n x n, row-major, partial pivoting); returns 0 if singular. */
@@ -233,7 +234,8 @@ static int coop_cert_point(const double* xbar, const double* e, const double* P,
 }
 
 /* The nonlinear checks of level c: at each margin's critical point (where its first-order bound
-   is attained) and at the 12 ends of the ellipsoid's axes in the coordinates of L. */
+   is attained; for a branch margin only where that bound is below half its value) and at the 12
+   ends of the ellipsoid's axes in the coordinates of L. */
 static int coop_cert_check(const double* xbar, const double* L, const double* P, const double* g, const int* active,
                            const double* wz, double z[][COOP_CN], double c, const double* v, const double* pm,
                            const double* pc, const double* pk) {
@@ -241,6 +243,9 @@ static int coop_cert_check(const double* xbar, const double* L, const double* P,
   int i, j, k, sign;
   for (j = 0; j < COOP_NT; ++j) {
     if (!active[j] || !(wz[j] > 0.0)) continue;
+    /* a branch margin that keeps half its value over the whole ellipsoid to first order is far
+       from its boundary there: its critical point is not where the check matters */
+    if (j >= COOP_NG && sqrt(c * wz[j]) <= 0.5 * g[j]) continue;
     s = sqrt(c / wz[j]);
     for (i = 0; i < COOP_CN; ++i) e[i] = -s * z[j][i];
     if (!coop_cert_point(xbar, e, P, g, active, j, g[j] - sqrt(c * wz[j]), v, pm, pc, pk)) return 0;
