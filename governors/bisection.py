@@ -217,7 +217,8 @@ class BisectionRG(Governor):
             if self._admissible(s, target):
                 return self._moved(1.0, grid, rollouts)
         # after a hold, the smallest step the search can take first: rejected, so is every larger
-        # one under monotone admissibility, and the update holds (two rollouts, not three)
+        # one under monotone admissibility, and the update holds (one rollout fewer: a nominal check
+        # two instead of three, a robust one, which tries c = 1 first, three instead of four)
         smallest_ok = False
         if self.options.warm_start and self._last_small and self._last_hold:
             smallest = self._geometric_steps(1.0 / grid, span)

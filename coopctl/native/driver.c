@@ -107,7 +107,8 @@ static void coop_margins_at(const double* s, const double* v, const double* pm, 
       first-order drop is at most 1/COOP_CERT_FACTOR (91 %) of every equilibrium margin, with E_c*
       inside a box of half-widths COOP_CERT_BOX around xbar.
    4. The nonlinear loop is then checked at the points of the boundary of E_c* where each margin's
-      first-order bound is attained, and at the 12 ends of the ellipsoid's axes: every margin must be
+      first-order bound is attained (a branch margin's only where that bound is below half its
+      value), and at the 12 ends of the ellipsoid's axes: every margin must be
       >= 0 there (the critical margin at least half its first-order bound) and V must decrease there
       along the nonlinear closed loop; where a check fails the level is quartered (at most
       COOP_CERT_SHRINK times).
@@ -278,7 +279,8 @@ static int coop_newton(double* x, const double* v, const double* pm, const doubl
     }
     if (!coop_solve(M, d, COOP_CN)) return 0;
     t = 0.0;
-    for (i = 0; i < COOP_CN; ++i) { x[i] += d[i]; t = fmax(t, fabs(d[i])); }
+    /* a NaN step makes t NaN (fmax would drop it), so a NaN never counts as converged */
+    for (i = 0; i < COOP_CN; ++i) { x[i] += d[i]; if (!(fabs(d[i]) <= t)) t = fabs(d[i]); }
     if (t < 1e-12) return 1;
   }
   return 0;
@@ -364,12 +366,14 @@ static __thread casadi_int coop_iwbd[COOP_SZ_IW_BD + 1];
 static void coop_equilibrium_guess(const double* v, const double* pm, const double* pc, double* x) {
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
+  double beta;
   memset(x, 0, COOP_NS * sizeof(double));
   x[0] = v[0];
   x[2] = v[1];
   arg[0] = x; arg[1] = v; arg[2] = pm; arg[3] = pc;
-  res[0] = x + 4;
+  res[0] = &beta;
   coop_beta_d(arg, res, coop_iwbd, coop_wbd, 0);
+  x[4] = beta;
 }
 
 /* Certificates by (v, pm, pc, pk), bit for bit: the certificate from the guess is a function of these
@@ -458,7 +462,8 @@ static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const
    (the ellipsoid lies in the box, step 3 above), so outside it the certificate cannot hold yet. */
 static int coop_cert_in_box(const coop_cert* c, const double* s) {
   int i;
-  for (i = 0; i < COOP_CN; ++i) if (!(fabs(s[i] - c->xbar[i]) <= COOP_CERT_BOX[i] * (1.0 + 1e-9))) return 0;
+  /* (1 % slack: V <= c* and the box are computed with rounding; the gate only defers work) */
+  for (i = 0; i < COOP_CN; ++i) if (!(fabs(s[i] - c->xbar[i]) <= COOP_CERT_BOX[i] * 1.01)) return 0;
   return 1;
 }
 
