@@ -255,7 +255,8 @@ class BisectionRG(Governor):
             if self.options.warm_start:
                 # smallest first: when it is rejected (a hold) so is every larger one, under
                 # monotone admissibility; else the largest admissible by bisection on the list
-                j, tried = self._largest_admissible(s, direction, steps, smallest_ok and hi == 1.0 / grid)
+                # (with smallest_ok the small-first search found k = 0: hi = 1 / grid, the pre-probe's bracket)
+                j, tried = self._largest_admissible(s, direction, steps, smallest_ok)
                 rollouts += tried
                 lo = steps[j] if j >= 0 else 0.0
             else:

@@ -936,13 +936,22 @@ static int coop_bis_at(coop_bis* b, double c) {  /* v + c d, as numpy's self.v +
   return coop_bis_check(b, cand);
 }
 
+/* The geometric bracket below hi (BisectionRG._geometric_steps): c = hi/2, hi/4, ... while c * span >= min_step;
+   returns how many (at most 1100) were written to steps, decreasing. */
+static int coop_geometric_steps(double hi, double span, double min_step, double* steps) {
+  double c = 0.5 * hi;
+  int n = 0;
+  while (c * span >= min_step && c > 0.0 && n < 1100) { steps[n++] = c; c *= 0.5; }
+  return n;
+}
+
 int coop_bisection(const double* s, const double* v, const double* target, const double* pm, const double* pc,
                    const double* pk, double h, int n_steps, int flags, int grid, double tol, double min_step,
                    double* c_out, int* rollouts) {
   coop_bis b;
   int warm = flags & 1, last_small = flags & 2, last_partial = flags & 4, last_hold = flags & 16, full_last;
   int smallest_ok = 0;
-  double lo, hi, mid, c, span, steps[1100];
+  double lo, hi, mid, span, steps[1100];
   int n = 0, k, klo, khi, stride, kmid, ok, bad, j;
   if (grid < 1) return -1;
   b.s = s; b.v = v; b.target = target; b.pm = pm; b.pc = pc; b.pk = pk; b.h = h; b.n_steps = n_steps;
@@ -955,13 +964,11 @@ int coop_bisection(const double* s, const double* v, const double* target, const
   *c_out = 1.0;
   if (!full_last && coop_bis_check(&b, target)) { *rollouts = b.rollouts; return 0; }
   if (warm && last_small && last_hold) {    /* after a hold: the geometric bracket's smallest step first */
-    c = 0.5 * (1.0 / grid);
-    while (c * span >= min_step && c > 0.0 && n < 1100) { steps[n++] = c; c *= 0.5; }
+    n = coop_geometric_steps(1.0 / grid, span, min_step, steps);
     if (n > 0) {
       if (!coop_bis_at(&b, steps[n - 1])) { *c_out = 0.0; goto held; }
-      smallest_ok = 1;
+      smallest_ok = 1;   /* known admissible: if the search below finds k = 0, its bracket is this one */
     }
-    n = 0;
   }
   if (warm && last_small) {                 /* _small_first_search */
     if (!coop_bis_at(&b, 1.0 / grid)) k = 0;
@@ -990,11 +997,10 @@ int coop_bisection(const double* s, const double* v, const double* target, const
     *rollouts = b.rollouts; return 0;
   }
   if (lo == 0.0) {                          /* the geometric bracket towards 0 */
-    c = 0.5 * hi;
-    while (c * span >= min_step && c > 0.0 && n < 1100) { steps[n++] = c; c *= 0.5; }
+    n = coop_geometric_steps(hi, span, min_step, steps);
     if (warm) {                             /* _largest_admissible: smallest first */
       j = -1;
-      if (n > 0 && ((smallest_ok && hi == 1.0 / grid) || coop_bis_at(&b, steps[n - 1]))) {
+      if (n > 0 && (smallest_ok || coop_bis_at(&b, steps[n - 1]))) {
         ok = n - 1; bad = -1;
         while (ok - bad > 1) {
           kmid = (ok + bad) / 2;
