@@ -198,3 +198,31 @@ def test_cached_and_deferred_certificates_change_no_step(paper_dir):
         early += lazy[0] < HORIZON_STEPS and min(np.frombuffer(lazy[2])) >= 0
     assert library().cert_cache_clear() > 100
     assert early > 50
+
+
+def test_no_certificate_reaches_into_a_saturated_branch(paper_dir, monkeypatch):
+    """The prediction model's T_max 0.95 N under a controller designed for 0.85 N rests near the mapping's
+    saturation (theta request about 0.05 rad from -pi/2): without the branch margins the certificate
+    accepted 12 of this run's candidates whose full prediction violates.  Every candidate the plain search
+    checks gets the full prediction's verdict."""
+    _skip_without_compiler(paper_dir)
+    from coopctl.simulation import simulate
+    from governors.base import GovernorContext
+
+    exp = load_experiment(paper_dir / "rg.toml", ["governor.prediction_model.T_max=0.95",
+                                                  "governor.bisection.warm_start=false"])
+    checks = []
+    real = GovernorContext.admissible
+
+    def admissible(self, s, v):
+        ok = real(self, s, v)
+        full = self.rollout.run(s, v, self.horizon_steps, stop_on_violation=True)
+        checks.append((ok, full.admissible))
+        return ok
+
+    monkeypatch.setattr(GovernorContext, "admissible", admissible)
+    monkeypatch.setattr(GovernorContext, "bisection_search", lambda self, *a, **k: None)
+    simulate(exp)
+    assert len(checks) > 100
+    assert [ok for ok, _ in checks] == [full for _, full in checks]
+    assert sum(full for _, full in checks) > 20 and sum(not full for _, full in checks) > 20
