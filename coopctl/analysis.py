@@ -42,6 +42,7 @@ from .model import (
     II,
     IX,
     IXD,
+    STATE,
     ModelParams,
     derived,
     mass_matrix,
@@ -82,7 +83,7 @@ def closed_loop_system(model: ModelParams, ctrl: ControllerParams,
         s[:n] = x
         return np.asarray(f(s, u, pm, pc)).ravel()[:n]
 
-    names = list(_STATE_NAMES[:n])
+    names = list(STATE[:n])
     return control.nlsys(update, None, inputs=["x_a", "alpha_a"], outputs=names, states=names,
                          name="closed_loop")
 
@@ -289,7 +290,6 @@ def delay_margin(L: control.StateSpace) -> tuple[float | None, str | None]:
 
 SAMPLED_INPUTS = ("u1", "u2", "u3", "integral_rate")
 """The controller outputs held by the zero-order hold, in :func:`coopctl.kernel.sampled_functions` order."""
-_STATE_NAMES = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "alpha_integral")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -431,7 +431,7 @@ def sampled_loops(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
     n = ctrl.n_states
     # the integral state's rate is a held input only when the state feeds back
     m = len(SAMPLED_INPUTS) if ctrl.integral_action else SAMPLED_INPUTS.index("integral_rate")
-    whole = SampledLoop(A[:n, :n], B[:n, :m], K[:m, :n], _STATE_NAMES[:n], SAMPLED_INPUTS[:m])
+    whole = SampledLoop(A[:n, :n], B[:n, :m], K[:m, :n], STATE[:n], SAMPLED_INPUTS[:m])
     ib = [IB, IBD]
     inner = SampledLoop(A[np.ix_(ib, ib)], B[np.ix_(ib, [1])], K[np.ix_([1], ib)], ("beta", "beta_dot"), ("u2",))
     return {"closed_loop": whole, "inner": inner}

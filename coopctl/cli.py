@@ -256,12 +256,13 @@ def sweep_size(data: Mapping[str, object]) -> int:
     return total
 
 
-def _check_sweep_size(data: Mapping[str, object], yes: bool) -> None:
-    """Refuse a sweep above the hard cap, or above ``sweep.max_points`` without ``--yes``, from the
-    raw counts (before :func:`coopctl.sweep.parse_sweep` builds any value list)."""
+def _check_sweep_size(data: Mapping[str, object], yes: bool, default_limit: int) -> None:
+    """Refuse a sweep above the hard cap, or above ``sweep.max_points`` (``default_limit`` when
+    unset) without ``--yes``, from the raw counts (before :func:`coopctl.sweep.parse_sweep` builds
+    any value list)."""
     n = sweep_size(data)
     table = data.get("sweep")
-    limit = table.get("max_points", 5000) if isinstance(table, dict) else 5000
+    limit = table.get("max_points", default_limit) if isinstance(table, dict) else default_limit
     if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
         limit = None  # parse_sweep rejects it with its own message
     if n > MAX_SWEEP_POINTS:
@@ -277,10 +278,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .outdir import check_writable_folder
-    from .sweep import parse_sweep, run_sweep, write_outputs
+    from .sweep import SweepOptions, parse_sweep, run_sweep, write_outputs
 
     data = _experiment_data(args)
-    _check_sweep_size(data, args.yes)  # before parse_sweep builds the value lists
+    _check_sweep_size(data, args.yes, SweepOptions.max_points)  # before parse_sweep builds the value lists
     if args.executor != "dask" and args.scheduler is not None:
         raise ConfigError("--scheduler: allowed only with --executor dask")
     if args.executor == "dask":

@@ -40,8 +40,8 @@ import tomli_w
 
 from .constraints import ConstraintConfig
 from .control_laws import ControllerParams
-from .model import ModelParams
-from .spec import ConfigError, from_mapping, param, to_mapping, validate
+from .model import MEASURED_STATES, ModelParams
+from .spec import ConfigError, from_mapping, param, state_bounds, table_value, to_mapping, to_table, validate
 from .uncertainty import (
     UncertaintyConfig,
     check_noise_in_box,
@@ -59,6 +59,10 @@ SECTIONS = ("title", "model", "nominal_model", "controller", "controller_model",
             "constraints", "disturbances", "uncertainty", "simulation", "sweep")
 
 
+EQUILIBRIUM_DERIVED = ("beta", "x_dot", "alpha_dot", "beta_dot")
+"""The ``[initial]`` keys that ``at_equilibrium = true`` derives (and that may not be given with it)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class InitialState:
     """The ``[initial]`` section: the initial state, defaults from section "Simulations"."""
@@ -74,6 +78,10 @@ class InitialState:
 
     def __post_init__(self) -> None:
         validate(self, "initial")
+
+    def derived_keys(self) -> tuple[str, ...]:
+        """Fields derived from the equilibrium when ``at_equilibrium`` (the file may not set them)."""
+        return EQUILIBRIUM_DERIVED if self.at_equilibrium else ()
 
     def vector(self) -> Any:
         """The closed-loop initial state, shape (7,) (integral state 0)."""
@@ -145,6 +153,14 @@ class GovernorConfig:
             raise ConfigError(f"governor.horizon = {self.horizon!r} s is shorter than governor.period = "
                               f"{self.period!r} s; allowed [period, inf) s")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+    def to_table(self) -> dict[str, Any]:
+        """The section as TOML data: its keys, each kind's options as ``[governor.<kind>]`` and the
+        prediction model as ``[governor.prediction_model]``."""
+        table = to_table(dataclasses.replace(self, options={}))
+        table.pop("options")
+        table.update((kind, to_table(opts)) for kind, opts in self.options.items())
+        return table
 
 
 MIN_STEP = 1e-5
@@ -243,7 +259,7 @@ class DisturbanceConfig:
     """The ``[disturbances]`` section: measurement noise, actuator delay, a sampled controller."""
 
     noise_states: tuple = param((), "states with seeded Gaussian measurement noise (names from "
-                                    "x, x_dot, alpha, alpha_dot, beta, beta_dot)")
+                                    f"{', '.join(MEASURED_STATES)})")
     noise_std: tuple = param((), "standard deviation of each noisy state, in its unit")
     noise_seed: int = param(0, "seed of the measurement noise", ge=0)
     actuator_delay: float = param(0.0, "delay of every actuator command; needs a sampled controller",
@@ -256,9 +272,9 @@ class DisturbanceConfig:
 
     def __post_init__(self) -> None:
         validate(self, "disturbances")
-        names = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot")
+        names = MEASURED_STATES
         object.__setattr__(self, "noise_bound", MappingProxyType(
-            _state_bounds(self.noise_bound, "disturbances.noise_bound")))
+            state_bounds(self.noise_bound, "disturbances.noise_bound", MEASURED_STATES)))
         both = sorted(set(self.noise_bound) & set(self.noise_states))
         if both:
             raise ConfigError(f"disturbances.noise_bound.{both[0]}: the state already has Gaussian noise "
@@ -291,23 +307,6 @@ class DisturbanceConfig:
     def noisy(self) -> bool:
         """True when any measurement noise is on."""
         return any(v > 0 for v in self.noise_std) or any(v > 0 for v in self.noise_bound.values())
-
-
-NOISE_STATES = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot")
-
-
-def _state_bounds(table: Any, key: str) -> dict[str, float]:
-    """Validate a ``{state: bound}`` table (bounds finite and >= 0, in the state's unit)."""
-    if not isinstance(table, Mapping):
-        raise ConfigError(f"{key}: expected a table of state = bound, e.g. {{ alpha = 0.005 }}, got {table!r}")
-    out = {}
-    for name, value in table.items():
-        if name not in NOISE_STATES:
-            raise ConfigError(f"unknown key {key}.{name}; allowed states: {', '.join(NOISE_STATES)}")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-            raise ConfigError(f"{key}.{name} = {value!r}: out of range, allowed [0, inf) in the state's unit")
-        out[name] = float(value)
-    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -391,41 +390,18 @@ class Experiment:
         return self.governor.prediction_model or self.model
 
     def to_dict(self) -> dict[str, Any]:
-        """The resolved experiment as plain TOML-able data."""
-        gov = self.governor
-        governor = {"kind": gov.kind, "period": gov.period, "horizon": gov.horizon,
-                    "prediction_step": gov.prediction_step, "prediction_margin": gov.prediction_margin,
-                    "projection_inset": gov.projection_inset, "predict_sampled": gov.predict_sampled,
-                    "sampled_horizon": gov.sampled_horizon}
-        if gov.plugin_path:  # only when given, so that older experiments keep their sweep keys
-            governor["plugin_path"] = list(gov.plugin_path)
-        for kind, opts in gov.options.items():
-            governor[kind] = to_mapping(opts)
-        if gov.prediction_model is not None:
-            governor["prediction_model"] = to_mapping(gov.prediction_model)
-        out = {"title": self.title} if self.title else {}
-        initial = to_mapping(self.initial)
-        if self.initial.at_equilibrium:  # derived keys are not repeated
-            for key in ("beta", "x_dot", "alpha_dot", "beta_dot"):
-                initial.pop(key)
-        out.update({
-            "model": to_mapping(self.model), "controller": to_mapping(self.controller),
-            "initial": initial, "reference": to_mapping(self.reference),
-            "governor": governor, "constraints": to_mapping(self.constraints),
-            "disturbances": {**to_mapping(self.disturbances), "noise_bound": dict(self.disturbances.noise_bound)},
-            "simulation": to_mapping(self.simulation),
-        })
-        # the rod torque is a disturbance of the plant, not a model key
-        for table in (out["model"], out["governor"].get("prediction_model"), out.get("controller_model")):
-            if table is not None:
-                table.pop("rod_torque", None)
-        if self.controller_model is not None:
-            out["controller_model"] = {k: v for k, v in to_mapping(self.controller_model).items()
-                                       if k != "rod_torque"}
-        if self.nominal_model is not None:
-            out["nominal_model"] = {k: v for k, v in to_mapping(self.nominal_model).items() if k != "rod_torque"}
-        if self.uncertainty is not None:
-            out["uncertainty"] = self.uncertainty.to_table()
+        """The resolved experiment as plain TOML-able data, generated from every section's fields.
+
+        ``parse_experiment(e.to_dict()) == e`` for every experiment, and every field is in it, so a
+        sweep point's key (a hash of this) changes with any field.  Absent optional sections
+        (``None``) and an empty title are left out.
+        """
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is None or (f.name == "title" and not value):
+                continue
+            out[f.name] = table_value(value)
         return out
 
 
@@ -558,7 +534,7 @@ def _initial_at_equilibrium(initial: InitialState, table: Mapping[str, Any], mod
 
     from .equilibria import equilibrium_state
 
-    given = sorted(set(table) & {"beta", "x_dot", "alpha_dot", "beta_dot"})
+    given = sorted(set(table) & set(EQUILIBRIUM_DERIVED))
     if given:
         raise ConfigError(f"initial.{given[0]} cannot be given with initial.at_equilibrium = true "
                           "(it is derived from the equilibrium)")

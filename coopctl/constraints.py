@@ -28,14 +28,18 @@ from .equilibria import attainable_interval
 from .model import IA, IX, ModelParams, Named, derived
 from .spec import ConfigError, param, validate
 
-__all__ = ["ConstraintConfig", "ConstraintSet", "CONSTRAINT_NAMES", "CONSTRAINT_PARAM_NAMES", "CONSTRAINT_PARAM_INDEX",
-           "DISABLED", "margins_expr"]
+__all__ = ["ConstraintConfig", "ConstraintSet", "CONSTRAINT_NAMES", "COMMAND_ROWS", "CONSTRAINT_PARAM_NAMES",
+           "CONSTRAINT_PARAM_INDEX", "DISABLED", "margins_expr"]
 
 CONSTRAINT_NAMES = (
     "alpha_upper", "alpha_lower", "tangential_force", "thrust_request",
     "torque_request", "force_request", "x_upper", "x_lower",
 )
 """Names of the margins, in the order of the margin vector."""
+COMMAND_ROWS = tuple(CONSTRAINT_NAMES.index(n) for n in
+                     ("tangential_force", "thrust_request", "torque_request", "force_request"))
+"""Rows of the margins of the controller's commands (f_t and the input requests): a sampled
+controller's held, delayed commands are judged on these."""
 DISABLED = 1.0e3
 """Value a disabled margin takes."""
 N_CONSTRAINTS = len(CONSTRAINT_NAMES)

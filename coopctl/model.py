@@ -24,6 +24,7 @@ from .spec import ConfigError, param, validate
 
 __all__ = [
     "STATE",
+    "MEASURED_STATES",
     "REFERENCE",
     "INPUTS",
     "ModelParams",
@@ -37,6 +38,8 @@ __all__ = [
 
 STATE = ("x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "alpha_integral")
 """Names of the closed-loop state components, in order."""
+MEASURED_STATES = STATE[:6]
+"""The states a sensor reads (all but the controller's integral state): the names of the noise tables."""
 REFERENCE = ("x", "alpha")
 """Names of the applied-reference components (x_a [m], alpha_a [rad])."""
 INPUTS = ("u1", "u2", "u3")
@@ -98,6 +101,10 @@ class ModelParams:
                 f"model.T_max >= {MIN_THRUST_RATIO:g} M_a g = {MIN_THRUST_RATIO * weight:g} N, "
                 "or a lighter model.m_a / m_b"
             )
+
+    def derived_keys(self) -> tuple[str, ...]:
+        """Fields not written in a model section: the rod torque is ``disturbances.rod_torque``'s."""
+        return ("rod_torque",)
 
     def replace(self, **changes: Any) -> ModelParams:
         """Return a copy with ``changes`` applied (validated)."""

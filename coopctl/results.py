@@ -15,14 +15,13 @@ import numpy as np
 from .config import dump_experiment
 from .kernel import SIGNAL_NAMES
 from .metrics import compute_metrics
-from .model import II
+from .model import II, INPUTS, MEASURED_STATES, STATE
 from .simulation import signals_at
 
 __all__ = ["write_run", "write_analysis", "write_sampled_map", "sampled_loop_stable", "json_safe",
            "atomic_path", "TRAJECTORY_COLUMNS", "SAMPLED_MAP_COLUMNS"]
 
-TRAJECTORY_COLUMNS = ("t", "x", "x_dot", "alpha", "alpha_dot", "beta", "beta_dot", "x_applied",
-                      "alpha_applied", "u1", "u2", "u3", "alpha_integral")
+TRAJECTORY_COLUMNS = ("t", *MEASURED_STATES, "x_applied", "alpha_applied", *INPUTS, STATE[-1])
 
 
 def json_safe(obj: Any) -> Any:

@@ -41,7 +41,7 @@ import functools
 
 import numpy as np
 
-from .constraints import CONSTRAINT_NAMES, DISABLED, ConstraintSet
+from .constraints import COMMAND_ROWS, CONSTRAINT_NAMES, DISABLED, ConstraintSet
 from .control_laws import ControllerParams
 from .equilibria import equilibrium_state
 from .kernel import mapped_margin_jacobian_function
@@ -53,7 +53,6 @@ __all__ = ["noise_tightening", "tighten", "SAFETY"]
 
 SAFETY = 1.5
 """Factor on the first-order tightening, for the second-order remainder."""
-COMMAND_ROWS = (2, 3, 4, 5)
 
 
 def noise_tightening(model: ModelParams, ctrl: ControllerParams, estimate: ModelParams, cset: ConstraintSet,

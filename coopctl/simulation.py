@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .config import Experiment
+from .constraints import COMMAND_ROWS
 from .kernel import sampled_functions, signal_function
 from .model import IA, IAD
 from .params import ClosedLoopParams
@@ -378,10 +379,6 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
                       margins=np.vstack(G), desired=r, updates=updates, switch_margins=np.array(switch),
                       wall_s=time.perf_counter() - wall0, experiment=exp, target=target,
                       scenario_steps=getattr(ctx, "scenario_steps", 0), params=params)
-
-
-COMMAND_ROWS = (2, 3, 4, 5)
-"""Margins of the commands (f_t and the input requests), in CONSTRAINT_NAMES order."""
 
 
 def _command_margins(res, s0: np.ndarray, v: np.ndarray, n_sub: int, reading_noise: np.ndarray | None,

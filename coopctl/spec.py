@@ -17,7 +17,7 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
-__all__ = ["ConfigError", "param", "validate", "from_mapping", "to_mapping"]
+__all__ = ["ConfigError", "param", "validate", "from_mapping", "to_mapping", "to_table", "table_value", "state_bounds"]
 
 
 class ConfigError(ValueError):
@@ -189,4 +189,65 @@ def to_mapping(obj: Any) -> dict[str, Any]:
         elif isinstance(value, tuple):
             value = list(value)
         out[f.name] = value
+    return out
+
+
+def to_table(obj: Any) -> dict[str, Any]:
+    """Every field of the record ``obj`` as TOML-able data, generated from its fields (never a key list).
+
+    Nested records become sub-tables (a record's own ``to_table`` method, where it has one, lays its
+    sub-tables out), mappings become tables, tuples lists; ``None`` (absent in TOML) is left out, and
+    so are the keys the record names in ``derived_keys()`` (values the record derives from other
+    keys or sections, which its section may not set).  A new field is written as soon as it is
+    declared, so a record always reparses to itself.
+    """
+    derived = set(obj.derived_keys()) if hasattr(obj, "derived_keys") else set()
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        if f.name in derived:
+            continue
+        value = table_value(getattr(obj, f.name))
+        if value is not None:
+            out[f.name] = value
+    return out
+
+
+def table_value(value: Any) -> Any:
+    """A configuration value as TOML-able data (a record as its table: its own ``to_table`` first)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        own = getattr(value, "to_table", None)
+        return own() if callable(own) else to_table(value)
+    if isinstance(value, Mapping):
+        return {str(k): table_value(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [table_value(v) for v in value]
+    return value
+
+
+def state_bounds(table: Any, key: str, names: tuple[str, ...]) -> dict[str, float]:
+    """Validate a ``{name: bound}`` table (bounds finite and >= 0, in each name's unit).
+
+    Parameters
+    ----------
+    table
+        The TOML table, e.g. ``{alpha = 0.005}``.
+    key
+        Its dotted name, used in the messages.
+    names
+        The names allowed as keys (e.g. :data:`coopctl.model.MEASURED_STATES`).
+
+    Raises
+    ------
+    ConfigError
+        For a table that is not one, an unknown name or a bound that is not a finite number >= 0.
+    """
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{key}: expected a table of state = bound, e.g. {{ alpha = 0.005 }}, got {table!r}")
+    out = {}
+    for name, value in table.items():
+        if name not in names:
+            raise ConfigError(f"unknown key {key}.{name}; allowed states: {', '.join(names)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise ConfigError(f"{key}.{name} = {value!r}: out of range, allowed [0, inf) in the state's unit")
+        out[name] = float(value)
     return out

@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from .model import ModelParams
-from .spec import ConfigError, param, validate
+from .model import MEASURED_STATES, ModelParams
+from .spec import ConfigError, param, state_bounds, validate
 
 __all__ = ["UncertaintyConfig", "scenario_models", "check_plant_in_box", "SCENARIO_MODES"]
 
@@ -70,10 +70,9 @@ class UncertaintyConfig:
     """``{state: bound}``: the measurement-noise bound the governor assumes (the state's unit)."""
 
     def __post_init__(self) -> None:
-        from .config import _state_bounds
-
         validate(self, "uncertainty")
-        object.__setattr__(self, "noise", MappingProxyType(_state_bounds(self.noise, "uncertainty.noise")))
+        object.__setattr__(self, "noise", MappingProxyType(state_bounds(self.noise, "uncertainty.noise",
+                                                                        MEASURED_STATES)))
         if self.disturbance_torque:
             dt = self.disturbance_torque
             if (len(dt) != 2 or any(isinstance(z, bool) or not isinstance(z, (int, float)) or not math.isfinite(z)
@@ -140,17 +139,6 @@ class UncertaintyConfig:
         if "samples" in self.scenarios:
             n += self.samples
         return n
-
-    def to_table(self) -> dict[str, Any]:
-        """The section as plain TOML-able data."""
-        out = {"enabled": self.enabled, "scenarios": self.scenarios, "samples": self.samples, "seed": self.seed,
-               "max_scenarios": self.max_scenarios, "inset": self.inset,
-               "model": {k: [lo, hi] for k, (lo, hi) in self.model.items()}}
-        if self.disturbance_torque:
-            out["disturbance_torque"] = list(self.disturbance_torque)
-        if self.noise:
-            out["noise"] = dict(self.noise)
-        return out
 
 
 def uncertainty_from_table(table: Mapping[str, Any]) -> UncertaintyConfig:

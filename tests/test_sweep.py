@@ -167,6 +167,16 @@ def test_points_that_resolve_alike_run_once(tmp_path):
     assert comparable([rows[0]]) == comparable([rows[2]]) and rows[0]["ise_alpha"] != rows[1]["ise_alpha"]
 
 
+def test_a_sweep_over_early_termination_computes_two_points(tmp_path):
+    """Issue 27: the key once left governor.early_termination out, so the second point was served
+    the first one's result."""
+    spec = parse_sweep(sweep_data({"governor.early_termination": [True, False]}))
+    rows = run_sweep(spec, tmp_path, executor="serial")
+    assert len(rows) == 2 and len(rows.computed) == 2 and rows[0]["point"] != rows[1]["point"]
+    stored = [json.loads((tmp_path / "points" / f"{r['point']}.json").read_text()) for r in rows]
+    assert [s["config"]["governor"]["early_termination"] for s in stored] == [True, False]
+
+
 def test_linspace_over_attainable_interval():
     spec = parse_sweep(sweep_data({"initial.alpha": {"linspace": ["alpha_min", "alpha_max", 3], "inset": 0.1}}))
     lo, mid, hi = (p[0] for p in spec.points)
