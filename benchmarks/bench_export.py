@@ -45,7 +45,8 @@ def _stats(updates: list[tuple]) -> dict[str, float]:
 
 def bench_case(case: str) -> None:
     """Print the side-by-side timings of one paper case."""
-    exp = load_experiment(experiments_dir() / "paper" / f"{case}.toml")
+    # the export has the finite-horizon verdict only (issue 28): compared with the library run alike
+    exp = load_experiment(experiments_dir() / "paper" / f"{case}.toml", ["governor.terminal_condition=false"])
     with tempfile.TemporaryDirectory() as tmp:
         res = export_experiment(exp, Path(tmp) / case, f"experiments/paper/{case}.toml")
         built = compile_export(res.out)

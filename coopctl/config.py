@@ -133,9 +133,14 @@ class GovernorConfig:
     sampled_horizon: float = param(1.0, "with predict_sampled: the sampled part of each prediction, the rest "
                                         "of the horizon continuous; 0 = the whole horizon sampled", unit="s",
                                    ge=0)
-    early_termination: bool = param(True, "stop a prediction of an admissibility check once the rest of it is "
-                                          "certified admissible (the equilibrium's Lyapunov ellipsoid; loops "
-                                          "without integral action); the verdicts are the full horizon's")
+    terminal_condition: bool = param(True, "a prediction is admissible only if it enters a certified invariant "
+                                           "set of its reference (the equilibrium's Lyapunov ellipsoid) within "
+                                           "the horizon, every margin kept up to entry (loops without integral "
+                                           "action); false: the paper's finite-horizon verdict, which checks "
+                                           "nothing after the horizon (for comparison and the C export)")
+    early_termination: bool = param(True, "stop a prediction at its entry into the certified set (the terminal "
+                                          "condition's verdict is then known); false runs it on to the horizon's "
+                                          "end, the margins after entry checked too")
     plugin_path: tuple = param((), "folders searched for a 'module:Class' kind's module before the installed "
                                    "import path (relative: to the experiment file's folder); the current "
                                    "directory is never searched unless listed here")

@@ -78,7 +78,9 @@ def check_exportable(exp: Experiment) -> None:
     Refused: the MPC, the Lyapunov ERG (its update sums with numpy's BLAS,
     whose order C cannot reproduce bit for bit), user classes, robust
     governors (``[uncertainty]``: the scenario ensemble is not exported),
-    sampled prediction, and options this exporter does not know.
+    sampled prediction, options this exporter does not know, and the terminal condition
+    (``governor.terminal_condition = true``, the library's default: the export has the
+    finite-horizon verdict only, until it shares the library's C source).
     """
     from governors import REGISTRY, resolve_kind
 
@@ -94,18 +96,20 @@ def check_exportable(exp: Experiment) -> None:
         raise ConfigError("export: governor.predict_sampled = true: sampled prediction is not exported "
                           "(the exported prediction is the continuous closed loop)")
     opts = exp.governor.options.get(kind)
-    if opts is None:
-        return
-    if kind == "erg" and opts.dsm != "trajectory":
+    if kind == "erg" and opts is not None and opts.dsm != "trajectory":
         raise ConfigError(f"export: governor.erg.dsm = {opts.dsm!r} cannot be exported: only the trajectory DSM "
                           "is (the Lyapunov DSM's update sums with numpy's BLAS, not reproducible bit for bit)")
-    for f in dataclasses.fields(opts):
+    for f in dataclasses.fields(opts) if opts is not None else ():
         if f.name in _KNOWN_KEYS[kind] or f.name in _IGNORED_KEYS.get(kind, ()):
             continue
         default = f.default if f.default is not dataclasses.MISSING else None
         if getattr(opts, f.name) != default:
             raise ConfigError(f"export: governor.{kind}.{f.name} is not exported "
                               f"(known keys: {', '.join(_KNOWN_KEYS[kind])})")
+    if exp.governor.terminal_condition and not exp.controller.integral_action:
+        raise ConfigError("export: governor.terminal_condition = true: the exported governor has the finite-horizon "
+                          "verdict only (the terminal condition is not exported yet); set "
+                          "governor.terminal_condition = false to export that governor")
 
 
 @dataclasses.dataclass(frozen=True)

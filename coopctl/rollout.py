@@ -32,8 +32,8 @@ from .kernel import (
 )
 from .native import library
 
-__all__ = ["Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble", "Linearizer",
-           "DelayLine", "MarginsAt", "ReferenceRhs", "ensemble_threads", "margins_batch", "rest_batch"]
+__all__ = ["NOT_ENTERED", "Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble",
+           "Linearizer", "DelayLine", "MarginsAt", "ReferenceRhs", "ensemble_threads", "margins_batch", "rest_batch"]
 
 
 def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> np.ndarray:
@@ -158,6 +158,11 @@ def rest_batch(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray,
 
 
 
+NOT_ENTERED = -1e-300
+"""What every ``min_margins`` entry is at most when a rollout with the terminal condition never
+entered its certified set (``COOP_NOT_ENTERED`` of ``native/driver.c``): below 0, so inadmissible."""
+
+
 @dataclass
 class RolloutResult:
     """Result of one rollout.
@@ -253,7 +258,7 @@ class Rollout:
                                                                                self._rollouts))
 
     def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, record: bool = False,
-            stop_on_violation: bool = False, certify: bool = False) -> RolloutResult:
+            stop_on_violation: bool = False, certify: bool = False, run_on: bool = False) -> RolloutResult:
         """Integrate ``n_steps`` steps from ``s0`` with the applied reference ``v`` held.
 
         Parameters
@@ -269,10 +274,14 @@ class Rollout:
         stop_on_violation
             Stop after the first step with a negative margin.
         certify
-            Stop once the rest of the rollout is certified admissible (the equilibrium's Lyapunov
-            ellipsoid, see ``native/driver.c``; compiled backend, no ``record``, loops without
-            integral action).  The verdict is the full rollout's; ``steps`` and ``min_margins`` then
-            cover the steps run only.
+            The terminal condition (compiled backend, no ``record``, loops without integral action):
+            the rollout is admissible only if it enters the certified invariant set of ``v`` (the
+            equilibrium's Lyapunov ellipsoid, see ``native/driver.c``) within ``n_steps`` with every
+            margin kept up to entry.  It stops at entry (``steps`` and ``min_margins`` then cover
+            the steps run); one that never enters has every ``min_margins`` entry at most
+            :data:`NOT_ENTERED` (< 0).
+        run_on
+            With ``certify``: run on to ``n_steps`` after entry, its margins checked too.
         """
         s0 = np.ascontiguousarray(s0, dtype=float)
         v = np.ascontiguousarray(v, dtype=float)
@@ -286,13 +295,14 @@ class Rollout:
             self._v[:] = v
             k = self._native.fn(*self._addr, self.h, n_steps, _ptr(S) if record else None,
                                 _ptr(G) if record else None, *self._out,
-                                int(stop_on_violation) | (2 if certify else 0))
+                                int(stop_on_violation) | (2 if certify else 0) | (16 if run_on else 0))
             if record:
                 S, G = S[:k], G[:k]
             return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
         return self._run_vm(s0, v, n_steps, record, stop_on_violation)
 
-    def admissible(self, s0: np.ndarray, v: np.ndarray, n_steps: int, certify: bool = False) -> bool:
+    def admissible(self, s0: np.ndarray, v: np.ndarray, n_steps: int, certify: bool = False,
+                   run_on: bool = False) -> bool:
         """``run(s0, v, n_steps, stop_on_violation=True, certify=certify).admissible``, without the result.
 
         The governors' hot path: a bisection update asks this of about six candidates, and building
@@ -300,22 +310,23 @@ class Rollout:
         The steps it took are left in :attr:`last_steps`.
         """
         if self._native is None or np.shape(s0) != (N_STATE,) or np.shape(v) != (N_REF,):
-            res = self.run(s0, v, n_steps, stop_on_violation=True, certify=certify)
+            res = self.run(s0, v, n_steps, stop_on_violation=True, certify=certify, run_on=run_on)
             self.last_steps = res.steps
             return res.admissible
         self._s0[:] = s0
         self._v[:] = v
         self.last_steps = self._native.fn(*self._addr, self.h, int(n_steps), None, None, *self._out,
-                                          3 if certify else 1)
+                                          (3 | (16 if run_on else 0)) if certify else 1)
         return bool((self._gmin >= 0.0).all())
 
     def bisection_search(self, s0: np.ndarray, v: np.ndarray, target: np.ndarray, n_steps: int, certify: bool,
                          warm_start: bool, last_small: bool, last_partial: bool, grid: int, tolerance: float,
-                         min_step: float, last_hold: bool = False) -> tuple[float, int, bool] | None:
+                         min_step: float, last_hold: bool = False,
+                         run_on: bool = False) -> tuple[float, int, bool] | None:
         """The bisection RG's whole search in one compiled call (``coop_bisection`` in ``native/driver.c``).
 
         Every candidate is checked as :meth:`admissible` checks it (``n_steps`` steps, stopped at a
-        violation, or once certified with ``certify``); the search is ``BisectionRG``'s (see
+        violation; with ``certify`` the terminal condition, ``run_on`` past entry); the search is ``BisectionRG``'s (see
         ``governors/bisection.py``), ported with the same candidates in the same order.
 
         Returns
@@ -330,7 +341,7 @@ class Rollout:
         self._v[:] = v
         self._target[:] = target
         flags = (int(warm_start) | (2 if last_small else 0) | (4 if last_partial else 0) | (8 if certify else 0)
-                 | (16 if last_hold else 0))
+                 | (16 if last_hold else 0) | (32 if run_on else 0))
         if not 1 <= grid <= 2**30:
             raise ValueError(f"grid = {grid!r}: allowed 1 to 2**30 points (a C int)")
         hold = self._native.bisection(self._addr[0], self._addr[1], self._target_addr, *self._addr[2:], self.h,
@@ -527,7 +538,7 @@ class EnsembleRollout:
             Rollout(self.PM[j], self.pc, self.PK[j], h) for j in range(n)]
 
     def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, stop_on_violation: bool = True,
-            certify: bool = False) -> EnsembleResult:
+            certify: bool = False, run_on: bool = False) -> EnsembleResult:
         """Roll every scenario out ``n_steps`` steps from ``s0`` with ``v`` held.
 
         Parameters
@@ -541,7 +552,10 @@ class EnsembleRollout:
         stop_on_violation
             Stop the whole call at the first violation in any scenario.
         certify
-            Stop each scenario once the rest of its rollout is certified admissible (see :meth:`Rollout.run`).
+            The terminal condition for each scenario: it must enter its own scenario's certified set
+            (see :meth:`Rollout.run`); each stops at entry.
+        run_on
+            With ``certify``: each scenario runs on to ``n_steps`` after entry.
         """
         s0 = np.asarray(s0, dtype=float)
         if s0.shape == (N_STATE,):
@@ -560,7 +574,8 @@ class EnsembleRollout:
         if self._native is not None:
             self._v[:] = v
             bad = self._native.ensemble_mt(*self._addr, self.n, self.h, int(n_steps), *self._out,
-                                           int(stop_on_violation) | (2 if certify else 0), self.threads)
+                                           int(stop_on_violation) | (2 if certify else 0) | (16 if run_on else 0),
+                                           self.threads)
         else:
             bad = -1
             for j in self.order:

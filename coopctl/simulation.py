@@ -221,7 +221,7 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
     cset = dataclasses.replace(cset, steady_alpha=(lo + inset, hi - inset))
     ctx = GovernorContext(nominal.with_constraints(cset), period=gov.period, horizon=gov.horizon,
                           prediction_step=gov.prediction_step, scenarios=scenarios,
-                          early_termination=gov.early_termination)
+                          early_termination=gov.early_termination, terminal=gov.terminal_condition)
     if gov.predict_sampled:
         dist = exp.disturbances
         ctx.use_sampled_prediction(dist.controller_sample_time,

@@ -33,7 +33,7 @@ import numpy as np
 
 from coopctl.constraints import DISABLED
 from coopctl.equilibria import equilibrium_state, jacobians
-from coopctl.kernel import margin_jacobian_function
+from coopctl.kernel import closed_loop_rhs, margin_jacobian_function
 from coopctl.params import ClosedLoopParams
 from coopctl.rollout import EnsembleResult, EnsembleRollout, Linearizer, Rollout, RolloutResult
 
@@ -135,11 +135,17 @@ class GovernorContext:
         check every scenario in one compiled call (:class:`coopctl.rollout.EnsembleRollout`);
         :attr:`scenarios` lists them as (model, constraint set) pairs.
     early_termination
-        Let :meth:`admissible` stop predictions once certified admissible (see ``native/driver.c``).
+        Stop an admissibility check's prediction when it enters the certified set of its reference
+        (the terminal condition's verdict is then known); ``False`` runs it on to the horizon's end,
+        the margins after entry checked too (see ``native/driver.c``).
+    terminal
+        Apply the terminal condition (``governor.terminal_condition``); ``False``: the finite-horizon
+        verdict over ``horizon``.
     """
 
     def __init__(self, params: ClosedLoopParams, period: float, horizon: float, prediction_step: float,
-                 scenarios: tuple[ClosedLoopParams, ...] = (), early_termination: bool = True) -> None:
+                 scenarios: tuple[ClosedLoopParams, ...] = (), early_termination: bool = True,
+                 terminal: bool = True) -> None:
         self.params = params
         self.model = params.model
         self.controller = params.controller
@@ -163,10 +169,15 @@ class GovernorContext:
         """The actuator FIFO of the sampled controller, set by the simulator before each update."""
         self._linearizer: Linearizer | None = None
         self._margin_jacobian: Any = None
-        self.early_termination = bool(early_termination) and not self.controller.integral_action
-        """Whether :meth:`admissible` stops a prediction once the rest of it is certified admissible:
-        the ``[governor] early_termination`` key, for loops without integral action (the certificate
-        leaves the integral state out)."""
+        self._rhs: Any = None
+        self.terminal = bool(terminal) and not self.controller.integral_action
+        """Whether admissibility checks apply the terminal condition: a prediction is admissible only
+        if it enters the certified invariant set of its reference within the horizon, every margin
+        kept up to entry (loops without integral action: the certificate leaves the integral state
+        out; with it, the finite-horizon verdict stays)."""
+        self.early_termination = bool(early_termination) and self.terminal
+        """Whether a prediction stops at entry (the ``[governor] early_termination`` key); else it runs
+        on to the horizon's end after entry, its later margins checked too."""
 
     def use_sampled_prediction(self, sample_time: float, delay_samples: int, sampled_horizon: float) -> None:
         """Predict the controller as sampled at ``sample_time`` [s] with ``delay_samples`` of delay.
@@ -204,31 +215,47 @@ class GovernorContext:
                        steps: int | None = None, certify: bool = False) -> EnsembleResult | RolloutResult:
         """Every scenario's prediction (robust), else the nominal one; both have ``admissible`` and ``min_margins``.
 
-        ``certify`` lets each prediction stop once its rest is certified admissible
-        (:attr:`early_termination`): the verdict stays the full horizon's, the margins and steps
-        then cover the part run.
+        ``certify`` applies the terminal condition (:attr:`terminal`): each prediction must enter its
+        own scenario's certified set within the horizon; it stops there (:attr:`early_termination`),
+        the margins and steps then covering the part run.
         """
-        certify = certify and self.early_termination
+        run_on = certify and self.terminal and not self.early_termination
+        certify = certify and self.terminal
         if self.sampled is not None and self.delay_line is not None and steps in (None, self.horizon_steps):
             res = self.sampled.run(s, v, self.delay_line, stop_on_violation)
             self.scenario_steps += res.total_steps
             return res
         if self.ensemble is None or (self.sampled is not None and len(self.scenarios) == 0):
             n = self.horizon_steps if steps is None else steps
-            return self.rollout.run(s, v, n, stop_on_violation=stop_on_violation, certify=certify)
+            return self.rollout.run(s, v, n, stop_on_violation=stop_on_violation, certify=certify, run_on=run_on)
         res = self.ensemble.run(s, v, self.horizon_steps if steps is None else steps, stop_on_violation,
-                                certify=certify)
+                                certify=certify, run_on=run_on)
         self.scenario_steps += res.total_steps
         return res
 
     def admissible(self, s: np.ndarray, v: np.ndarray) -> bool:
-        """True if holding ``v`` from ``s`` keeps every margin >= 0 over the horizon (every scenario, if robust).
+        """True if holding ``v`` from ``s`` keeps every margin >= 0 until the prediction enters the
+        certified invariant set of ``v``, and it enters within the horizon (every scenario in its own
+        scenario's set, if robust): the terminal condition (:attr:`terminal`).
 
-        Predictions stop early once certified admissible (:attr:`early_termination`).
+        Predictions stop at entry (:attr:`early_termination`).
         """
         if self.ensemble is None and self.sampled is None:  # the nominal prediction (predict_robust's branch)
-            return self.rollout.admissible(s, v, self.horizon_steps, certify=self.early_termination)
+            return self.rollout.admissible(s, v, self.horizon_steps, certify=self.terminal,
+                                           run_on=self.terminal and not self.early_termination)
         return self.predict_robust(s, v, certify=True).admissible
+
+    AT_REST_TOL = 1e-9
+    """Largest |s_dot| entry [SI units per s] at which :meth:`at_rest` calls a state at rest (round-off)."""
+
+    def at_rest(self, s: np.ndarray, v: np.ndarray) -> bool:
+        """True when ``s`` is an equilibrium of holding ``v`` in every prediction loop (nominal and
+        scenarios): every entry of the closed loop's right-hand side within :attr:`AT_REST_TOL`."""
+        if self._rhs is None:
+            self._rhs = closed_loop_rhs()
+        loops = self.scenario_params or (self.params,)
+        return all(float(np.max(np.abs(np.asarray(self._rhs(s, v, p.pm, p.pc))))) <= self.AT_REST_TOL
+                   for p in loops)
 
     def equilibrium(self, v: np.ndarray) -> np.ndarray:
         """Equilibrium state of the prediction model for the reference ``v``, shape (7,)."""
@@ -279,8 +306,9 @@ class GovernorContext:
         if (self.ensemble is not None or self.sampled is not None or not self._checks_are_the_library_ones()
                 or grid > 2**30):  # (grid is a C int)
             return None
-        return self.rollout.bisection_search(s, v, target, self.horizon_steps, self.early_termination, warm_start,
-                                             last_small, last_partial, grid, tolerance, min_step, last_hold)
+        return self.rollout.bisection_search(s, v, target, self.horizon_steps, self.terminal, warm_start,
+                                             last_small, last_partial, grid, tolerance, min_step, last_hold,
+                                             run_on=self.terminal and not self.early_termination)
 
     def _checks_are_the_library_ones(self) -> bool:
         """True unless :meth:`admissible` or :meth:`predict_robust` was replaced (instance, subclass or patch)."""
@@ -417,20 +445,34 @@ class Governor(ABC, metaclass=_GovernorMeta):
     def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Start a run from v0 = (x(0), alpha(0)); return it, shape (2,).
 
+        The start check accepts v0 when holding it from ``s0`` is admissible by the terminal
+        condition (the prediction enters the certified set of v0; every scenario, if robust), or,
+        where v0 has no certified set (the paper's start: the rod upright at rest, its equilibrium
+        on the thrust's lower bound, u1 = 0), when ``s0`` is at rest at an equilibrium of v0 in
+        every prediction loop with every margin kept over the horizon: the state then does not
+        move while v0 is held, so holding v0 is safe for all time (exactly, for a plant that is
+        one of the prediction loops and starts exactly there).
+
         Raises
         ------
         GovernorError
-            If holding v0 from ``s0`` is not admissible over the prediction (every scenario, if robust).
+            If neither holds.
         """
         s0 = np.asarray(s0, dtype=float)
         v0 = np.array([s0[0], s0[2]], dtype=float)
-        res = self.context.predict_robust(s0, v0, steps=self.prediction_steps)
+        ctx = self.context
+        res = ctx.predict_robust(s0, v0, steps=self.prediction_steps, certify=True)
+        if not res.admissible and ctx.terminal:
+            plain = ctx.predict_robust(s0, v0, steps=self.prediction_steps)
+            if plain.admissible and ctx.at_rest(s0, v0):
+                res = plain
         if not res.admissible:
-            lo, hi = self.context.constraints.admissible_reference_alpha()
+            lo, hi = ctx.constraints.admissible_reference_alpha()
             raise GovernorError(
                 "the initial state is not admissible for v0 = (x(0), alpha(0)) = "
-                f"({v0[0]:.4g} m, {v0[1]:.4g} rad): the prediction from it violates a constraint "
-                f"(tightened alpha interval [{lo:.4g}, {hi:.4g}] rad); start from an admissible equilibrium"
+                f"({v0[0]:.4g} m, {v0[1]:.4g} rad): the prediction from it violates a constraint or never "
+                f"enters a certified set of v0, and it is not at rest there (tightened alpha interval "
+                f"[{lo:.4g}, {hi:.4g}] rad); start from an admissible equilibrium"
             )
         self.v = v0
         self._reset(t0, s0, r, res)

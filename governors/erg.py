@@ -369,8 +369,10 @@ class TrajectoryERG(ExplicitRG):
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
         step = self.context.period * self.backoff * self.delta * self.navigation(target, self.v)
         cand = self._clip_step(self.v, step, target)
-        # with [uncertainty], every scenario: the DSM is the worst margin over them
-        res = self.context.predict_robust(s, cand, steps=self.prediction_steps)
+        # with [uncertainty], every scenario: the DSM is the worst margin over them.  The candidate is
+        # accepted only if its prediction enters its certified set (the terminal condition): that is
+        # the safety rule; the DSM, the smallest margin up to entry, only sizes the next step
+        res = self.context.predict_robust(s, cand, steps=self.prediction_steps, certify=True)
         if res.admissible:
             self.v = cand
             self.delta = self.options.kappa * float(res.min_margins.min())

@@ -393,15 +393,18 @@ def test_run_warns_that_it_ignores_the_sweep(work, capsys, paper_dir):
     assert len(err) == 1 and "warning" in err[0] and "[sweep]" in err[0] and "coopctl sweep" in err[0]
 
 
-def test_far_reference_moves_the_governor(work, capsys):
-    """reference.x = 1e6 with the bisection RG: the governor moves toward it (its geometric
-    bracket), so no warning; the run is a normal exit 0."""
+def test_far_reference_holds_with_one_warning(work, capsys):
+    """reference.x = 1e6 with the bisection RG: no step toward it lets a 15 s prediction enter its
+    certified set (the terminal condition), so the governor holds its start and says so in one
+    warning line; the run is a normal exit 0.  (The finite-horizon verdict moved x to 226,576 m by
+    t = 3 s, the cart then driving at its force limit.)"""
     out = work / "far"
     assert call(["run", str(work / "rg.toml"), "--out", str(out), "--set", "reference.x=1e6",
                  "--set", "simulation.duration=0.6"]) == 0
-    assert capsys.readouterr().err == ""
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("coopctl: warning:") and "held" in err[0]
     x_applied = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)[:, 7]
-    assert x_applied[-1] > 1.0
+    assert x_applied[-1] == 0.0
 
 
 def test_governor_that_never_moves_is_reported(capsys):

@@ -1,10 +1,12 @@
-"""Certified early termination of the admissibility checks never accepts what the full prediction rejects.
+"""The terminal condition (issue 28): a prediction is admissible only if it enters the certified
+invariant set of its reference within the horizon, every margin kept up to entry; it stops there.
 
-``GovernorContext.admissible`` lets a prediction stop once the rest of it is certified admissible
-(the equilibrium's Lyapunov ellipsoid, ``coopctl/native/driver.c``).  Here random (state,
-reference) pairs of the governor property tests' distribution are checked twice: the full
-15 s prediction, and the truncated one.  The truncated verdict must never be "admissible" where the
-full one is not.  The pairs: the prediction model of ``rg.toml`` (either thrust law) with its
+``GovernorContext.admissible`` checks it (the equilibrium's Lyapunov ellipsoid,
+``coopctl/native/driver.c``).  Here random (state, reference) pairs of the governor property tests'
+distribution are checked twice: with the terminal condition, and by a plain prediction of 5 horizons
+(75 s).  A pair the terminal condition accepts must keep every margin over those 5 horizons: no
+violation after entry; and every pair the plain 15 s prediction rejects is rejected.
+The pairs: the prediction model of ``rg.toml`` (either thrust law) with its
 masses and T_max drawn from the robust box (and from T_max up to 5 N), for a third of the plants
 with the controller designed for a T_max 0-20 % lower than the model's (a ``prediction_model`` or
 ``controller_model`` override: such a loop can rest near its mapping's saturation, where the
@@ -81,16 +83,19 @@ def _pairs(paper_dir, n: int, seed: int):
 
 
 def _check(paper_dir, n: int, seed: int) -> dict[str, int]:
-    counts = {"pairs": 0, "admissible": 0, "certified_early": 0, "wrongly_accepted": 0}
+    counts = {"pairs": 0, "admissible": 0, "certified_early": 0, "wrongly_accepted": 0, "not_entered": 0}
     for rollout, s, v in _pairs(paper_dir, n, seed):
         full = rollout.run(s, v, HORIZON_STEPS, stop_on_violation=True)
         cut = rollout.run(s, v, HORIZON_STEPS, stop_on_violation=True, certify=True)
         counts["pairs"] += 1
         counts["admissible"] += full.admissible
         counts["certified_early"] += cut.admissible and cut.steps < HORIZON_STEPS
-        if cut.admissible and not full.admissible:
-            counts["wrongly_accepted"] += 1
-        # a rejection is the full prediction's rejection, at the same step
+        counts["not_entered"] += full.admissible and not cut.admissible
+        if cut.admissible:
+            # entered: the certified set must keep every margin after entry, here for 5 horizons
+            long = rollout.run(s, v, 5 * HORIZON_STEPS, stop_on_violation=True)
+            counts["wrongly_accepted"] += not long.admissible
+        # a rejection by the margins is the full prediction's rejection, at the same step
         if not full.admissible:
             assert not cut.admissible and cut.steps == full.steps
     return counts
@@ -104,7 +109,7 @@ def _skip_without_compiler(paper_dir):
         pytest.skip("early termination is a feature of the compiled backend")
 
 
-def test_truncated_prediction_never_accepts_what_the_full_one_rejects(paper_dir):
+def test_no_violation_after_entry(paper_dir):
     _skip_without_compiler(paper_dir)
     counts = _check(paper_dir, 500, seed=1)
     assert counts["wrongly_accepted"] == 0, counts
@@ -115,7 +120,7 @@ def test_truncated_prediction_never_accepts_what_the_full_one_rejects(paper_dir)
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [2, 3])
-def test_truncated_prediction_never_accepts_what_the_full_one_rejects_10000(paper_dir, seed):
+def test_no_violation_after_entry_10000(paper_dir, seed):
     _skip_without_compiler(paper_dir)
     counts = _check(paper_dir, 10_000, seed=seed)
     print(counts)
@@ -233,7 +238,7 @@ def test_no_certificate_reaches_into_a_saturated_branch(paper_dir, monkeypatch):
     """The prediction model's T_max 0.95 N under a controller designed for 0.85 N rests near the mapping's
     saturation (theta request about 0.05 rad from -pi/2): without the branch margins the certificate
     accepted 12 of this run's candidates whose full prediction violates.  Every candidate the plain search
-    checks gets the full prediction's verdict."""
+    accepts keeps every margin over 5 horizons, and every one the full prediction rejects is rejected."""
     _skip_without_compiler(paper_dir)
     from coopctl.simulation import simulate
     from governors.base import GovernorContext
@@ -245,7 +250,7 @@ def test_no_certificate_reaches_into_a_saturated_branch(paper_dir, monkeypatch):
 
     def admissible(self, s, v):
         ok = real(self, s, v)
-        full = self.rollout.run(s, v, self.horizon_steps, stop_on_violation=True)
+        full = self.rollout.run(s, v, (5 if ok else 1) * self.horizon_steps, stop_on_violation=True)
         checks.append((ok, full.admissible))
         return ok
 
@@ -253,5 +258,5 @@ def test_no_certificate_reaches_into_a_saturated_branch(paper_dir, monkeypatch):
     monkeypatch.setattr(GovernorContext, "bisection_search", lambda self, *a, **k: None)
     simulate(exp)
     assert len(checks) > 100
-    assert [ok for ok, _ in checks] == [full for _, full in checks]
-    assert sum(full for _, full in checks) > 20 and sum(not full for _, full in checks) > 20
+    assert all(full for ok, full in checks if ok)
+    assert sum(ok for ok, _ in checks) > 20 and sum(not full for _, full in checks) > 20

@@ -32,6 +32,11 @@ pytestmark = pytest.mark.skipif(CC is None, reason="needs a C compiler")
 
 FORBIDDEN = {"malloc", "calloc", "realloc", "free", "printf", "puts", "fprintf", "fopen"}
 
+FINITE = "governor.terminal_condition=false"
+"""The export has the finite-horizon verdict only (issue 28 brought the terminal condition to the
+library; issue 30 brings it to the export): its decisions are compared with the library's run with
+the same verdict."""
+
 # the paper's RG case and the governor suite's scenarios (tests/test_governors.py), both thrust laws,
 # plus a mismatched prediction model (hold branch) and a mismatched controller model
 SCENARIOS = {
@@ -61,7 +66,7 @@ CASES += [pytest.param("feedforward", X_BOUNDS, id="feedforward-x_bounds"),
 def base(tmp_path_factory, paper_dir):
     """The paper's RG case exported and compiled with the strict flags."""
     folder = tmp_path_factory.mktemp("export_rg")
-    exp = load_experiment(paper_dir / "rg.toml")
+    exp = load_experiment(paper_dir / "rg.toml", [FINITE])
     res = export_experiment(exp, folder, "rg.toml")
     return res, compile_export(folder)
 
@@ -120,11 +125,11 @@ def test_step_is_the_backends_step():
 
 @pytest.mark.parametrize("law,sets", CASES)
 def test_bit_identical_applied_references(paper_dir, base, tmp_path, law, sets):
-    exp = load_experiment(paper_dir / "rg.toml", [f"controller.thrust_law={law!r}", *sets])
+    exp = load_experiment(paper_dir / "rg.toml", [FINITE, f"controller.thrust_law={law!r}", *sets])
     lib = _library_for(exp, base, tmp_path)
     # the export runs the plain bisection (its rollout bound is the plain search's): the Python
     # governor with warm_start = false takes the same rollouts, the default one the same decisions
-    plain = load_experiment(paper_dir / "rg.toml", [f"controller.thrust_law={law!r}", *sets,
+    plain = load_experiment(paper_dir / "rg.toml", [FINITE, f"controller.thrust_law={law!r}", *sets,
                                                     "governor.bisection.warm_start=false"])
     py = simulate(plain)
     gov = ExportedGovernor(lib, build_context(exp))
@@ -146,7 +151,7 @@ def test_prediction_margins_bit_identical(paper_dir, base):
     Applied references only move when a verdict flips; the margins show every last bit of the
     arithmetic (a -ffast-math or FMA-contracted build fails here while its references may still agree).
     """
-    exp = load_experiment(paper_dir / "rg.toml")
+    exp = load_experiment(paper_dir / "rg.toml", [FINITE])
     ctx = build_context(exp)
     traj = simulate(exp)
     lib = ctypes.CDLL(str(base[1].library))
@@ -173,7 +178,7 @@ def test_prediction_margins_bit_identical(paper_dir, base):
 
 def test_runtime_table(paper_dir, base):
     """coopgov_init with a table built at run time (the library's code is the same for every experiment)."""
-    exp = load_experiment(paper_dir / "rg.toml", ["controller.thrust_law='nominal'"])
+    exp = load_experiment(paper_dir / "rg.toml", [FINITE, "controller.thrust_law='nominal'"])
     gov = ExportedGovernor(base[1].library, build_context(exp), table=table_values(exp))
     assert np.array_equal(simulate(exp).applied, simulate(exp, governor=gov).applied)
 
@@ -181,7 +186,7 @@ def test_runtime_table(paper_dir, base):
 @pytest.mark.parametrize("sets", [(), ERG], ids=["bisection", "erg"])
 def test_compiled_table_is_the_python_context(paper_dir, base, tmp_path, sets):
     """Every value of the compiled coopgov_params equals the Python governor's, bit for bit."""
-    exp = load_experiment(paper_dir / "rg.toml", list(sets))
+    exp = load_experiment(paper_dir / "rg.toml", [FINITE, *sets])
     lib = ctypes.CDLL(str(_library_for(exp, base, tmp_path)))
     table = _Table.in_dll(lib, "coopgov_params")
     values = table_values(exp)
@@ -207,7 +212,7 @@ def test_hypot_is_pythons(base):
 
 
 def test_bad_input_holds_and_reports(paper_dir, base):
-    exp = load_experiment(paper_dir / "rg.toml")
+    exp = load_experiment(paper_dir / "rg.toml", [FINITE])
     gov = ExportedGovernor(base[1].library, build_context(exp))
     s0 = exp.initial.vector()
     v0 = gov.reset(0.0, s0, exp.reference.vector())
@@ -218,7 +223,7 @@ def test_bad_input_holds_and_reports(paper_dir, base):
 
 
 def test_replay_example(paper_dir, base, tmp_path):
-    exp = load_experiment(paper_dir / "rg.toml")
+    exp = load_experiment(paper_dir / "rg.toml", [FINITE])
     write_run(simulate(exp), tmp_path, figure=False)
     out = subprocess.run([str(base[1].library.parent / "coopgov_replay"), str(tmp_path / "trajectory.csv")],
                          capture_output=True, text=True, check=True)
@@ -232,9 +237,12 @@ def test_replay_example(paper_dir, base, tmp_path):
     (["governor.kind='erg'", "governor.erg.dsm='lyapunov'"], "governor.erg.dsm = 'lyapunov' cannot be exported"),
     (["governor.kind='none'"], "cannot be exported"),
     (["uncertainty.model.T_max=[0.8, 0.9]"], r"\[uncertainty\]"),
+    ([], r"governor.terminal_condition = true: the exported governor has the finite-horizon verdict only"),
 ])
 def test_refuses_what_it_cannot_export(paper_dir, tmp_path, capsys, sets, match):
     argv = ["export", str(paper_dir / "rg.toml"), "--out", str(tmp_path / "out")]
+    if sets:
+        argv += ["--set", FINITE]
     for s in sets:
         argv += ["--set", s]
     assert main(argv) == 2
@@ -246,7 +254,7 @@ def test_refuses_what_it_cannot_export(paper_dir, tmp_path, capsys, sets, match)
 @pytest.mark.parametrize("case,bound", [("rg", "19 rollouts x 1500 steps x 17 step evaluations = 484500"),
                                         ("erg_trajectory", "1 rollouts x 1500 steps x 17 step evaluations = 25500")])
 def test_cli_export(paper_dir, tmp_path, capsys, case, bound):
-    assert main(["export", str(paper_dir / f"{case}.toml"), "--out", str(tmp_path / "out")]) == 0
+    assert main(["export", str(paper_dir / f"{case}.toml"), "--out", str(tmp_path / "out"), "--set", FINITE]) == 0
     assert f"worst case per update {bound}" in capsys.readouterr().out
     header = (tmp_path / "out" / "coopgov.h").read_text()
     assert f"#define COOPGOV_MAX_STEP_EVALS {bound.split()[-1]}L" in header

@@ -22,7 +22,14 @@ within eps = 1e-4 (OSQP at eps = 1e-6 gives the paper case's settling time and s
 the new recording, 11.215 s and 0.00855).  Against the recording before it: applied references moved
 by at most 5.9e-2 (constant and sequence, feedforward: a transient), 8.6e-2 (constant, nominal),
 1.4e-2 (sequence, nominal), 8.0e-4 (robust); smallest margins by at most 3.9e-3; rollouts 47 -> 48,
-64 -> 65, 49 -> 51, 81 -> 79 and 40 -> 36.  Every other case is still the recording from df952f9.
+64 -> 65, 49 -> 51, 81 -> 79 and 40 -> 36.  Re-recorded for issue 28 (the terminal condition): the
+trajectory-ERG cases (``paper-erg_trajectory``, ``suite-erg-trajectory``, ``robust-erg``).  Each candidate's
+prediction now stops where it enters its certified set, so its DSM is the smallest margin up to entry,
+not over the whole 15 s: from the first updates on the DSM is a little larger and the steps longer.
+Applied references moved by at most 1.7e-2 (feedforward), 3.7e-2 (nominal) and 4.2e-2 (robust);
+smallest margins by at most 6.5e-4, 3.0e-4 and 3.2e-3; the paper case settles at 13.155 s (was
+13.05 s), its nominal law at 13.335 s (was 13.445 s).  No bisection or MPC decision changed.
+Every other case is still the recording from df952f9.
 """
 
 from __future__ import annotations

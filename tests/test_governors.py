@@ -160,11 +160,17 @@ def test_x_bounds_are_enforced(paper_dir):
 def test_input_requests_are_enforced(paper_dir):
     """The unsaturated requests kept within the saturations (1), from an equilibrium start: the torque and
     force requests recomputed by the judge stay within tau_max and F_max, and the reference is reached."""
-    traj, m = run(paper_dir, ["governor.kind='bisection'"], "constraints.input_requests=true",
-                  "initial.alpha=2.0", "initial.at_equilibrium=true", "reference.alpha=2.2", "reference.x=0.5")
+    sets = ("constraints.input_requests=true", "initial.alpha=2.0", "initial.at_equilibrium=true",
+            "reference.alpha=2.2", "reference.x=0.5")
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], "governor.terminal_condition=false", *sets)
     assert_safe(traj, m)
     assert {"torque_request", "force_request"} <= set(independent_margins(traj))
     assert abs(m["final_alpha"] - 2.2) < 0.01 and abs(m["final_x"] - 0.5) < 0.01
+    # with the terminal condition no certificate exists with the input requests enabled (a known
+    # limit, issue 28's note): the governor holds its start, safely
+    traj, m = run(paper_dir, ["governor.kind='bisection'"], *sets)
+    assert_safe(traj, m)
+    assert abs(m["final_alpha"] - 2.0) < 0.01
 
 
 def test_margin_prevents_creep_and_stall(paper_dir):

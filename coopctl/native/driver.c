@@ -581,14 +581,23 @@ static int coop_cert_holds(const coop_cert* c, const double* s) {
    and margins of every step when S_out / G_out are not NULL, the running
    minimum of the margins (the start included) into gmin, the last state
    into s_end.  flags: bit 0 (stop on violation) stops after the first step
-   with a negative margin; bit 1 (certify) stops once the rest of the
-   prediction is certified admissible (see above; the margins of the steps not
-   run are then not in gmin); bit 2 (for the tests) sets certificates up whole, their nonlinear
-   checks included, without the cache, the box's wait and the bounding-box shortcut, which must
-   change nothing; bit 3 (for the
-   tests) starts the nonlinear checks at 16 times the first-order level (cached apart), so that
-   they quarter it (twice, where the level itself passes), which no certificate of the tests'
-   distributions otherwise does.  Returns the number of steps taken. */
+   with a negative margin; bit 1 (terminal condition) makes the verdict need
+   the prediction to enter the certified invariant set of v (the ellipsoid above)
+   within the n_steps: it stops at entry (the margins of the steps not run are
+   then not in gmin: the set keeps them), and a prediction that never enters is
+   inadmissible, every entry of gmin at most COOP_NOT_ENTERED (< 0); without S_out
+   and for loops without integral action only (the certificate leaves the integral
+   state out: with k_i > 0 the finite-horizon verdict stays); bit 4 (with bit 1)
+   runs on to n_steps after entry, the margins after it checked too (the
+   early_termination = false cross-check: the same verdict when the certificate
+   is right); bit 2 (for the tests) sets certificates up whole, their nonlinear
+   checks included, without the cache, the box's wait and the bounding-box
+   shortcut, which must change nothing; bit 3 (for the tests) starts the
+   nonlinear checks at 16 times the first-order level (cached apart), so that
+   they quarter it (twice, where the level itself passes), which no certificate
+   of the tests' distributions otherwise does.  Returns the number of steps
+   taken. */
+#define COOP_NOT_ENTERED (-1e-300)
 int coop_rollout(const double* s0, const double* v, const double* pm, const double* pc,
                  const double* pk, double h, int n_steps, double* S_out, double* G_out,
                  double* gmin, double* s_end, int flags) {
@@ -597,7 +606,7 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
   double *s = sb[0], *sn = sb[1], *fst = fb[0], *fst_next = fb[1], *t;
   double key[COOP_KEY];
   int status, k, i, violated, stop_on_violation = flags & 1, certify = (flags & 2) && !S_out && pc[COOP_PC_KI] == 0.0;
-  int lazy = !(flags & 4);
+  int lazy = !(flags & 4), terminal = certify, run_on = flags & 16, entered = 0;
   /* (the certificate leaves the integral state out: only for loops without integral action) */
   coop_cert cert;
   cert.ready = 0;
@@ -633,14 +642,18 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
     if (S_out) memcpy(S_out + (size_t)k * COOP_NS, s, COOP_NS * sizeof(double));
     if (G_out) memcpy(G_out + (size_t)k * COOP_NG, g, sizeof(g));
     if (violated && stop_on_violation) { ++k; break; }
-    if (certify && !violated && k + 1 >= COOP_CERT_FIRST && k + 1 < n_steps) {
+    if (certify && !entered && !violated && k + 1 >= COOP_CERT_FIRST && k + 1 < n_steps) {
       if (!cert.ready && !cert.pending && k - cert.tried_at >= COOP_CERT_RETRY) {
         cert.tried_at = coop_cert_setup(&cert, s, v, pm, pc, pk, lazy) < 0 ? n_steps : k;
       }
       if (cert.pending && coop_cert_in_box(&cert, s) && coop_cert_finish(&cert, v, pm, pc, pk) < 0)
         cert.tried_at = n_steps;
       if (cert.ready && coop_cert_holds(&cert, s)) {
-        if (cert.checked) { ++k; break; }
+        if (cert.checked) {
+          entered = 1;
+          if (!run_on) { ++k; break; }
+          continue;
+        }
         /* first time inside: the nonlinear checks now (the level they pass at may be lower) */
         status = coop_cert_verify(&cert, v, pm, pc, pk);
         if (cert.from_guess && cert.lazy) {
@@ -648,10 +661,15 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
           coop_cert_store(key, status, &cert);
         }
         if (status < 0) cert.tried_at = n_steps;
-        else if (coop_cert_holds(&cert, s)) { ++k; break; }
+        else if (coop_cert_holds(&cert, s)) {
+          entered = 1;
+          if (!run_on) { ++k; break; }
+        }
       }
     }
   }
+  if (terminal && !entered)  /* never entered its certified set: inadmissible, whatever its margins */
+    for (i = 0; i < COOP_NG; ++i) if (gmin[i] > COOP_NOT_ENTERED) gmin[i] = COOP_NOT_ENTERED;
   memcpy(s_end, s, COOP_NS * sizeof(double));
   return k;
 }
@@ -1059,7 +1077,7 @@ int coop_bisection(const double* s, const double* v, const double* target, const
   int n = 0, k, klo, khi, stride, kmid, ok, bad, j;
   if (grid < 1) return -1;
   b.s = s; b.v = v; b.target = target; b.pm = pm; b.pc = pc; b.pk = pk; b.h = h; b.n_steps = n_steps;
-  b.rollout_flags = 1 | ((flags & 8) ? 2 : 0);
+  b.rollout_flags = 1 | ((flags & 8) ? 2 : 0) | ((flags & 32) ? 16 : 0);
   b.rollouts = 0;
   b.d[0] = target[0] - v[0];
   b.d[1] = target[1] - v[1];
