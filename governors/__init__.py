@@ -1,5 +1,40 @@
 """Governors behind one interface, with a registry by name.
 
+What is proved and what is evidence (issue 28)
+-----------------------------------------------
+Every governor that predicts (the bisection RG, nominal and robust; the MPC's certification; the
+trajectory ERG) accepts a reference v only by the *terminal condition*: the prediction holding v must
+keep every margin until it enters a certified invariant admissible set of v, and enter it within the
+horizon (``governor.terminal_condition = true``, the default; ``native/driver.c``).  The set is the
+sublevel set ``{(s - xbar)' P (s - xbar) <= c*}`` of the equilibrium xbar(v), with A'P + PA = -I and
+c* chosen so that every margin and every branch margin stays positive on it to first order.
+
+- Proved, for the linearized loop: that sublevel set is invariant and admissible (steps 1-3 of the
+  certificate).  Checked, not proved, for the nonlinear loop: the margins and the decrease of V at
+  the ellipsoid's critical points and axis ends (step 4); over 500 random (state, reference) pairs
+  (10,000 x 2 with ``-m slow``) no prediction accepted by the terminal condition violates over 5
+  horizons.
+- Recursive feasibility (exact model, the plant stepping as the prediction does): once v is accepted
+  at state s, the state one period later is the prediction's, whose rest still enters the same set
+  within the horizon, so holding v stays admissible.  Tested by a property test over slow, lightly
+  damped rods (``tests/test_terminal_condition.py``).
+- The start: v0 = (x(0), alpha(0)) is accepted when its prediction enters a certified set, or, where
+  v0 has none (the upright rod at rest: its equilibrium sits on the thrust's lower bound u1 = 0, a
+  branch margin of 0), when the state is at rest at an equilibrium of v0 in every prediction loop
+  with its margins kept: the state then does not move while v0 is held (exactly for the exact model).
+- Robust governors: each scenario's prediction must enter its own scenario's set.  The true state is
+  no scenario's state, so safety on the true plant is claimed only through holding the last accepted
+  reference, under the assumptions that the plant lies in the declared box and that the box's
+  vertices bound the margins.  The latter is an assumption, not a fact: the 15 s minimum margin for
+  v = (0.5, 1.9) from the paper's start is 0.42 at I_b = 2, 0.18 at I_b = 40 and 0.10 at I_b = 26
+  (not monotone in I_b).  Tests judge it on the true plant with their own arithmetic.
+- Not covered (the finite-horizon verdict, said where it applies): loops with integral action
+  (k_i > 0: the certificate leaves the integral state out), sampled predictions
+  (``predict_sampled``), the C export and the CasADi-VM fallback.
+- Liveness is not guaranteed: on a slow rod a prediction may need far longer than the horizon to enter
+  (case A, I_b = 30: about 90 s from the paper's start), and the governor then holds its start.  The
+  ERG's Lyapunov DSM uses a sublevel set of its own (``governors/erg.py``) and is nominal only.
+
 ``REGISTRY`` maps a kind (the ``[governor] kind`` key) to its class, like
 scipy's ``solve_ivp`` methods.  A plug-in governor (a subclass of
 :class:`governors.base.Governor`) is selected in one of three ways:
