@@ -163,12 +163,48 @@ def _cmd_run(args: argparse.Namespace) -> int:
         m = write_run(traj, stage)
     # warnings only once the run succeeded: a failed command's stderr stays one line
     _warn_unstable_sampling(exp)
+    _warn_finite_horizon(exp)
     _warn_ignored_sweep(args.experiment, "run")
-    _warn_if_governor_held(traj)
+    if not _warn_if_horizon_short(traj):
+        _warn_if_governor_held(traj)
     print(f"wrote {args.out}: ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, "
           f"max alpha = {m['max_alpha']:.4f} rad, fell = {m['fell']}, violated = {m['violated']}, "
           f"constraint_violated = {m['constraint_violated']}")
     return 0
+
+
+def _warn_finite_horizon(exp) -> None:
+    """One warning line where the terminal condition is asked for but does not apply: the governor's
+    verdict is then the finite horizon's, which says nothing of what comes after it."""
+    gov = exp.governor
+    if gov.kind == "none" or not gov.terminal_condition:
+        return
+    why = ("integral action (controller.k_i > 0: the certified set leaves the integral state out)"
+           if exp.controller.integral_action else
+           "sampled predictions (governor.predict_sampled: the certified set is the continuous loop's)"
+           if gov.predict_sampled else None)
+    if why is not None:
+        _warn(f"the governor's verdict is the finite horizon's (governor.horizon = {gov.horizon:g} s), not the "
+              f"terminal condition: {why}; set governor.terminal_condition = false to say so")
+
+
+def _warn_if_horizon_short(traj) -> bool:
+    """One warning line when the governor held because its predictions did not enter their certified
+    sets within the horizon (the terminal condition), naming the horizon that would do; True if said."""
+    import math
+
+    from .horizon import LONGEST, held_for_the_horizon
+
+    needed = held_for_the_horizon(traj)
+    if needed is None:
+        return False
+    horizon = traj.experiment.governor.horizon
+    would = (f"governor.horizon >= {math.ceil(needed)} s would let them" if math.isfinite(needed)
+             else f"none entered within {LONGEST:g} s")
+    _warn(f"the governor held the applied reference because its predictions did not enter their certified "
+          f"sets within governor.horizon = {horizon:g} s (the terminal condition): from the run's last state "
+          f"{would}")
+    return True
 
 
 def _warn_if_governor_held(traj) -> None:
@@ -206,6 +242,17 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
           f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "
           f"linearized {r['small_gain_holds_linearized']}, bound {r['small_gain_holds_bound']}")
+    hz = r["horizon"]
+    if hz["applies"]:
+        entry = ", ".join(f"{k} {v:.4g} s" if v is not None else f"{k} violates" for k, v in hz["entry_s"].items())
+        need = hz["needed_horizon_s"]
+        print(f"horizon verdict: slowest mode {hz['slowest_mode'][0]:.4g} +- {hz['slowest_mode'][1]:.4g}i 1/s; "
+              f"entry into the certified set from {entry}; needed horizon "
+              f"{'none found' if need is None else f'{need:.4g} s'}, governor.horizon = {hz['horizon_s']:g} s "
+              f"{'covers it' if hz['covers'] else 'does not cover it'}")
+    else:
+        print(f"horizon verdict: slowest mode {hz['slowest_mode'][0]:.4g} 1/s; the terminal condition does not "
+              "apply (integral action): the governor's verdict is the finite horizon's")
     lim, dm = r["max_stable_sample_time_s"], r["delay_margin_s"]
 
     def ms(t: float | None) -> str:

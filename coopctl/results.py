@@ -229,11 +229,13 @@ def _plot_sampled_map(T: np.ndarray, rho: np.ndarray, limits: list[tuple[float, 
 def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
     """Write analysis.json, config.toml, the gain-map figure and the sampled-stability map into ``out``."""
     from .analysis import analyze, gain_sweep, gamma_out_linearized
+    from .horizon import horizon_verdict
     from .plotting import plot_gain_map, save_figure
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     report = analyze(exp)
+    report["horizon"] = horizon_verdict(exp)
     k_p = np.geomspace(0.1, 100.0, 61)
     k_v = np.geomspace(0.01, 30.0, 61)
     sweep = gain_sweep(exp.model, exp.controller, k_p, k_v)

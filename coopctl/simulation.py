@@ -222,6 +222,10 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
     ctx = GovernorContext(nominal.with_constraints(cset), period=gov.period, horizon=gov.horizon,
                           prediction_step=gov.prediction_step, scenarios=scenarios,
                           early_termination=gov.early_termination, terminal=gov.terminal_condition)
+    if ctx.terminal and gov.kind != "none" and ctx.rollout._native is None:
+        raise ConfigError("governor.terminal_condition = true needs the compiled library (no C compiler, or "
+                          "COOPCTL_BACKEND=casadi): CasADi's VM fallback has the finite-horizon verdict only; "
+                          "install a C compiler, or set governor.terminal_condition = false for that verdict")
     if gov.predict_sampled:
         dist = exp.disturbances
         ctx.use_sampled_prediction(dist.controller_sample_time,

@@ -198,6 +198,10 @@ class GovernorContext:
         n_cont = self.horizon_steps - int(round(span / self.prediction_step))
         self.sampled = SampledEnsemble(self.ensemble, sample_time / n_sub, n_sub, n_samples, self.prediction_step,
                                        max(n_cont, 0))
+        # the certified set is the continuous loop's, not one the sampled loop is known to keep: sampled
+        # predictions keep the finite-horizon verdict (said in one warning line by coopctl run)
+        self.terminal = False
+        self.early_termination = False
         self.delay_samples = int(delay_samples)
 
     @property

@@ -1,0 +1,113 @@
+"""The horizon verdict (issue 30): how long a prediction needs to enter its certified set, in
+``coopctl analyze`` and as ``coopctl run``'s one warning line when the horizon was why it held."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coopctl.cli import main
+from coopctl.config import load_experiment
+from coopctl.horizon import horizon_verdict
+from coopctl.metrics import compute_metrics
+from coopctl.simulation import build_governor, simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+RG = ROOT / "experiments" / "paper" / "rg.toml"
+CASE_A = ROOT / "experiments" / "sound" / "case_a.toml"
+
+
+def _measured_start_entry(path) -> float:
+    """The test's own measurement: from the start, the largest halving step toward the target whose
+    plain 600 s prediction keeps its margins, then the first step of the certified prediction."""
+    exp = load_experiment(path)
+    gov = build_governor(exp)
+    ctx = gov.context
+    s0 = exp.initial.vector()
+    v0 = np.array([s0[0], s0[2]])
+    target = gov.target(exp.reference.vector())
+    n = 60_000
+    for c in (1.0, 0.5, 0.25, 0.125):
+        v = v0 + c * (target - v0)
+        if ctx.rollout.run(s0, v, n, stop_on_violation=True).admissible:
+            res = ctx.rollout.run(s0, v, n, stop_on_violation=True, certify=True)
+            assert res.admissible
+            return res.steps * ctx.prediction_step
+    raise AssertionError("no step keeps its margins")
+
+
+@pytest.mark.parametrize("path,covers", [(RG, True), (CASE_A, False)], ids=["rg", "case_a"])
+def test_needed_horizon_matches_a_direct_measurement(path, covers):
+    verdict = horizon_verdict(load_experiment(path))
+    assert verdict["applies"]
+    assert verdict["entry_s"]["start"] == pytest.approx(_measured_start_entry(path), abs=1e-9)
+    assert verdict["covers"] is covers
+    if covers:
+        assert verdict["needed_horizon_s"] < 15.0
+    else:
+        needed = verdict["needed_horizon_s"]
+        assert 15.0 < needed < math.inf
+        # the horizon it names is enough: the governor then reaches its target
+        traj = simulate(load_experiment(path, [f"governor.horizon={math.ceil(needed)}.0",
+                                               "simulation.duration=150.0"]))
+        assert compute_metrics(traj)["success"]
+
+
+def test_case_a_slowest_mode_is_the_lightly_damped_rods():
+    re, im = horizon_verdict(load_experiment(CASE_A))["slowest_mode"]
+    assert -0.03 < re < -0.02 and 0.1 < im < 0.25
+
+
+def test_integral_action_has_no_terminal_verdict():
+    v = horizon_verdict(load_experiment(ROOT / "experiments" / "studies" / "experimental.toml"))
+    assert v["applies"] is False and v["needed_horizon_s"] is None
+    assert -0.002 < v["slowest_mode"][0] < 0
+
+
+def test_run_warns_once_when_the_horizon_held_it_and_never_on_rg(tmp_path, capsys):
+    assert main(["run", str(CASE_A), "--out", str(tmp_path / "a"), "--set", "simulation.duration=20.0"]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("coopctl:")]
+    assert len(err) == 1 and "did not enter their certified sets within governor.horizon = 15 s" in err[0]
+    assert "governor.horizon >= 91 s" in err[0]
+    assert main(["run", str(RG), "--out", str(tmp_path / "rg")]) == 0
+    assert not [line for line in capsys.readouterr().err.splitlines() if line.startswith("coopctl:")]
+
+
+def test_analyze_reports_the_verdict(tmp_path, capsys):
+    import json
+
+    assert main(["analyze", str(CASE_A), "--out", str(tmp_path / "an")]) == 0
+    out = capsys.readouterr().out
+    assert "horizon verdict" in out and "does not cover it" in out
+    report = json.loads((tmp_path / "an" / "analysis.json").read_text())
+    assert report["horizon"]["covers"] is False
+
+
+def test_finite_horizon_is_said_where_the_terminal_condition_does_not_apply(tmp_path, capsys):
+    """k_i > 0 with the terminal condition asked for: one warning line; said in the file: none."""
+    assert main(["run", str(RG), "--out", str(tmp_path / "ki"), "--set", "controller.k_i=0.001",
+                 "--set", "simulation.duration=2.0"]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("coopctl:")]
+    assert len(err) == 1 and "finite horizon's" in err[0] and "controller.k_i" in err[0]
+    assert main(["run", str(RG), "--out", str(tmp_path / "ki2"), "--set", "controller.k_i=0.001",
+                 "--set", "simulation.duration=2.0", "--set", "governor.terminal_condition=false"]) == 0
+    assert not [line for line in capsys.readouterr().err.splitlines() if line.startswith("coopctl:")]
+
+
+def test_vm_fallback_refuses_the_terminal_condition_in_one_line(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "COOPCTL_BACKEND": "casadi"}
+    cmd = [sys.executable, "-m", "coopctl", "run", str(RG), "--out", str(tmp_path / "vm"),
+           "--set", "simulation.duration=1.0"]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "governor.terminal_condition = true needs the compiled library" in r.stderr
+    r = subprocess.run([*cmd, "--set", "governor.terminal_condition=false"], env=env, capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
