@@ -31,6 +31,9 @@ c* chosen so that every margin and every branch margin stays positive on it to f
 - Not covered (the finite-horizon verdict, said where it applies): loops with integral action
   (k_i > 0: the certificate leaves the integral state out), sampled predictions
   (``predict_sampled``), the C export and the CasADi-VM fallback.
+- No certified set exists for a reference whose inclination is exactly pi/2 under the feedforward
+  law (the equilibrium is the law's 0/0 point): such a reference is never accepted, only held as the
+  start.
 - Liveness is not guaranteed: on a slow rod a prediction may need far longer than the horizon to enter
   (case A, I_b = 30: about 90 s from the paper's start), and the governor then holds its start.  The
   ERG's Lyapunov DSM uses a sublevel set of its own (``governors/erg.py``) and is nominal only.
