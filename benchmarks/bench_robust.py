@@ -43,7 +43,9 @@ def cases() -> dict[str, object]:
     out["bisection (nominal, predict_sampled 1 s)"] = parse_experiment(
         apply_overrides(sampled, {"governor.predict_sampled": True}))
     out["bisection (nominal, predict_sampled 15 s)"] = parse_experiment(
-        apply_overrides(sampled, {"governor.predict_sampled": True, "governor.sampled_horizon": 0.0}))
+        apply_overrides(sampled, {"governor.predict_sampled": True, "governor.sampled_horizon": 0.0,
+                                  # the terminal condition needs a continuous rest: this row is the finite horizon's
+                                  "governor.terminal_condition": False}))
     for kind in ("erg", "mpc"):
         nominal = apply_overrides(base, {"governor.kind": kind})
         out[f"{kind} (nominal)"] = parse_experiment(nominal)

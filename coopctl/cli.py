@@ -180,9 +180,7 @@ def _warn_finite_horizon(exp) -> None:
     if gov.kind == "none" or not gov.terminal_condition:
         return
     why = ("integral action (controller.k_i > 0: the certified set leaves the integral state out)"
-           if exp.controller.integral_action else
-           "sampled predictions (governor.predict_sampled: the certified set is the continuous loop's)"
-           if gov.predict_sampled else None)
+           if exp.controller.integral_action else None)
     if why is not None:
         _warn(f"the governor's verdict is the finite horizon's (governor.horizon = {gov.horizon:g} s), not the "
               f"terminal condition: {why}; set governor.terminal_condition = false to say so")

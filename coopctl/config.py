@@ -350,6 +350,11 @@ class Experiment:
             if delay > 256:
                 raise ConfigError(f"disturbances.actuator_delay = {self.disturbances.actuator_delay!r} s is "
                                   f"{delay} samples; governor.predict_sampled allows at most 256")
+            if gov.terminal_condition and not self.controller.integral_action and not (
+                    0 < gov.sampled_horizon < gov.horizon):
+                raise ConfigError(f"governor.sampled_horizon = {gov.sampled_horizon!r} s with governor.predict_sampled"
+                                  ": the terminal condition is checked on the prediction's continuous rest; allowed "
+                                  f"(0, governor.horizon = {gov.horizon!r}) s, or governor.terminal_condition = false")
             if gov.sampled_horizon > 0:
                 _check_multiple("governor.sampled_horizon", gov.sampled_horizon, "governor.prediction_step",
                                 gov.prediction_step)

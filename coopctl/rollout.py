@@ -623,8 +623,13 @@ class SampledEnsemble:
         self.h, self.n_sub, self.n_samples = float(h), int(n_sub), int(n_samples)
         self.h_cont, self.n_cont = float(h_cont), int(n_cont)
 
-    def run(self, s0: np.ndarray, v: np.ndarray, delay: DelayLine, stop_on_violation: bool = True) -> EnsembleResult:
-        """Every scenario's sampled prediction from ``s0`` with ``v`` held and the FIFO ``delay`` (not modified)."""
+    def run(self, s0: np.ndarray, v: np.ndarray, delay: DelayLine, stop_on_violation: bool = True,
+            certify: bool = False) -> EnsembleResult:
+        """Every scenario's sampled prediction from ``s0`` with ``v`` held and the FIFO ``delay`` (not modified).
+
+        ``certify``: the terminal condition on the continuous rest of each prediction (it must enter
+        the continuous loop's certified set of ``v``; see :meth:`Rollout.run`).
+        """
         e = self.e
         e._S0[:] = np.asarray(s0, dtype=float)
         v = np.ascontiguousarray(v, dtype=float)
@@ -637,7 +642,7 @@ class SampledEnsemble:
                                          e.order.ctypes.data, e.n, self.h, self.n_sub, self.n_samples,
                                          _ptr(buf), int(delay.pos), int(delay.samples), self.h_cont, self.n_cont,
                                          _ptr(e._gmin), e._steps.ctypes.data, _ptr(e._s_end),
-                                         int(stop_on_violation))
+                                         int(stop_on_violation) | (2 if certify else 0))
         if bad == -2:
             raise ValueError(f"actuator delay of {delay.samples} samples exceeds the sampled prediction's limit of 256")
         return e._finish(bad)

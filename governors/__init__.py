@@ -28,9 +28,11 @@ c* chosen so that every margin and every branch margin stays positive on it to f
   vertices bound the margins.  The latter is an assumption, not a fact: the 15 s minimum margin for
   v = (0.5, 1.9) from the paper's start is 0.42 at I_b = 2, 0.18 at I_b = 40 and 0.10 at I_b = 26
   (not monotone in I_b).  Tests judge it on the true plant with their own arithmetic.
-- Not covered (the finite-horizon verdict, said where it applies): loops with integral action
-  (k_i > 0: the certificate leaves the integral state out), sampled predictions
-  (``predict_sampled``), the C export and the CasADi-VM fallback.
+- Sampled, delayed predictions (``predict_sampled``): the condition on the continuous rest of the
+  prediction; the set is the continuous loop's, so that the sampled loop keeps it is evidence.
+- Not covered (the finite-horizon verdict, said in one line where it applies): loops with integral
+  action (k_i > 0: the certificate leaves the integral state out), the C export (refuses the
+  terminal condition) and the CasADi-VM fallback (refuses governed runs with it).
 - No certified set exists for a reference whose inclination is exactly pi/2 under the feedforward
   law (the equilibrium is the law's 0/0 point): such a reference is never accepted, only held as the
   start.

@@ -198,10 +198,8 @@ class GovernorContext:
         n_cont = self.horizon_steps - int(round(span / self.prediction_step))
         self.sampled = SampledEnsemble(self.ensemble, sample_time / n_sub, n_sub, n_samples, self.prediction_step,
                                        max(n_cont, 0))
-        # the certified set is the continuous loop's, not one the sampled loop is known to keep: sampled
-        # predictions keep the finite-horizon verdict (said in one warning line by coopctl run)
-        self.terminal = False
-        self.early_termination = False
+        # the terminal condition is checked on the continuous rest of each sampled prediction: its
+        # certified set is the continuous loop's, evidence (not proof) that the sampled loop keeps it
         self.delay_samples = int(delay_samples)
 
     @property
@@ -226,7 +224,7 @@ class GovernorContext:
         run_on = certify and self.terminal and not self.early_termination
         certify = certify and self.terminal
         if self.sampled is not None and self.delay_line is not None and steps in (None, self.horizon_steps):
-            res = self.sampled.run(s, v, self.delay_line, stop_on_violation)
+            res = self.sampled.run(s, v, self.delay_line, stop_on_violation, certify=certify)
             self.scenario_steps += res.total_steps
             return res
         if self.ensemble is None or (self.sampled is not None and len(self.scenarios) == 0):

@@ -111,3 +111,15 @@ def test_vm_fallback_refuses_the_terminal_condition_in_one_line(tmp_path):
     r = subprocess.run([*cmd, "--set", "governor.terminal_condition=false"], env=env, capture_output=True,
                        text=True, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+
+
+def test_whole_horizon_sampled_prediction_needs_the_finite_verdict_said():
+    from coopctl.config import parse_experiment
+    from coopctl.spec import ConfigError
+
+    data = {"governor": {"kind": "bisection", "predict_sampled": True, "sampled_horizon": 0.0},
+            "disturbances": {"controller_sample_time": 0.00025}}
+    with pytest.raises(ConfigError, match=r"governor.sampled_horizon = 0.0 s .* allowed \(0, governor.horizon"):
+        parse_experiment(data)
+    data["governor"]["terminal_condition"] = False
+    assert parse_experiment(data).governor.sampled_horizon == 0.0

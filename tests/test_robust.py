@@ -537,7 +537,8 @@ def test_sampled_prediction_matches_the_sampled_plant():
     from coopctl.rollout import DelayLine
 
     data = {"model": {"T_max": 0.85}, "governor": {"kind": "bisection", "predict_sampled": True,
-                                                   "sampled_horizon": 0.0, "horizon": 2.0},
+                                                   "sampled_horizon": 0.0, "horizon": 2.0,
+                                                   "terminal_condition": False},
             "disturbances": {"controller_sample_time": 0.00025, "actuator_delay": 0.0005}}
     exp = parse_experiment(data)
     ctx = build_context(exp)

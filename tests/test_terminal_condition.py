@@ -49,6 +49,22 @@ def test_no_violation_on_the_true_plant(case, sets):
     assert np.array_equal(traj.applied[-1], traj.applied[0])
 
 
+SAMPLED = ("disturbances.controller_sample_time=0.00025", "disturbances.actuator_delay=0.00025",
+           "governor.predict_sampled=true", "simulation.duration=40.0")
+
+
+@pytest.mark.parametrize("case", ["case_b", "case_c"])
+def test_sampled_delayed_predictions_keep_the_true_plant_admissible(case):
+    """Issue 30: a 0.25 ms controller with one sample of delay, predicted as sampled for 1 s and
+    continuous after, the terminal condition on the continuous rest.  With the finite-horizon verdict
+    case C broke the f_t bound (-0.099 N m within 40 s)."""
+    traj, margins, fell = _judged(SOUND / f"{case}.toml", SAMPLED)
+    assert min(margins.values()) >= -ROUND_OFF and not fell, margins
+    if case == "case_c":
+        _, finite, _ = _judged(SOUND / f"{case}.toml", (*SAMPLED, "governor.terminal_condition=false"))
+        assert finite["tangential_force"] < -0.05
+
+
 def test_case_a_reaches_its_target_when_the_horizon_suffices():
     """With a 100 s horizon the predictions enter (measured: about 90 s from the start), and the run
     settles on the target with no violation; the finite-horizon verdict broke the f_t bound here."""

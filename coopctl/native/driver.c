@@ -775,16 +775,18 @@ int coop_ensemble_mt(const double* S0, const double* v, const double* PM, const 
    values, head at wpos0; delay <= COOP_MAX_DELAY), then n_cont continuous
    closed-loop steps of length h_cont (coop_rollout) from where it ended.
    Running margin minima into GMIN rows, steps (plant steps + continuous
-   steps) and last states; with stop_on_violation the call stops at the first
-   violation in any scenario.  Returns the violating scenario or -1. */
+   steps) and last states; flags bit 0 (stop on violation) stops the call at the first
+   violation in any scenario; bit 1 applies the terminal condition to the continuous rest (it
+   must enter the continuous loop's certified set, coop_rollout's bit 1: evidence, not proof,
+   that the sampled loop stays there).  Returns the violating scenario or -1. */
 int coop_ensemble_sampled(const double* S0, const double* v, const double* PM, const double* pc,
                           const double* PK, const int* order, int n_scen, double h, int n_sub, int n_samples,
                           const double* wbuf0, int wpos0, int delay, double h_cont, int n_cont,
-                          double* GMIN, int* steps, double* S_END, int stop_on_violation) {
+                          double* GMIN, int* steps, double* S_END, int flags) {
   double s[COOP_NS], sn[COOP_NS], g[COOP_NG], w[4], buf[4 * (COOP_MAX_DELAY + 1)], gc[COOP_NG];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
-  int o, j, k, q, i, pos, slot, taken, violated;
+  int o, j, k, q, i, pos, slot, taken, violated, stop_on_violation = flags & 1;
   const double *pm, *pk;
   double* gmin;
   if (delay > COOP_MAX_DELAY) return -2;
@@ -822,7 +824,8 @@ int coop_ensemble_sampled(const double* S0, const double* v, const double* PM, c
       if (!stop_on_violation) violated = 0;
     }
     if (!(violated && stop_on_violation) && n_cont > 0) {
-      taken += coop_rollout(s, v, pm, pc, pk, h_cont, n_cont, 0, 0, gc, sn, stop_on_violation);
+      /* flags bit 1: the terminal condition on the continuous rest (coop_rollout's) */
+      taken += coop_rollout(s, v, pm, pc, pk, h_cont, n_cont, 0, 0, gc, sn, flags & 3);
       memcpy(s, sn, sizeof(s));
       for (i = 0; i < COOP_NG; ++i) if (gc[i] < gmin[i]) gmin[i] = gc[i];
     }
