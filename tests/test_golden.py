@@ -25,7 +25,9 @@ by at most 5.9e-2 (constant and sequence, feedforward: a transient), 8.6e-2 (con
 64 -> 65, 49 -> 51, 81 -> 79 and 40 -> 36.  Re-recorded for issue 28 (the terminal condition): the
 trajectory-ERG cases (``paper-erg_trajectory``, ``suite-erg-trajectory``, ``robust-erg``).  Each candidate's
 prediction now stops where it enters its certified set, so its DSM is the smallest margin up to entry,
-not over the whole 15 s: from the first updates on the DSM is a little larger and the steps longer.
+not over the whole 15 s, so the DSM is a little larger and the steps longer: the applied references
+first differ at t = 0.6 s (feedforward, robust) and t = 6.4 s (nominal law), and differ at 132, 113 and
+49 of the 151 samples.
 Applied references moved by at most 1.7e-2 (feedforward), 3.7e-2 (nominal) and 4.2e-2 (robust);
 smallest margins by at most 6.5e-4, 3.0e-4 and 3.2e-3; the paper case settles at 13.155 s (was
 13.05 s), its nominal law at 13.335 s (was 13.445 s).  No bisection or MPC decision changed.
