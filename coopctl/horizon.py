@@ -6,8 +6,9 @@ slow plant that can take far longer than the horizon, and the governor then hold
 measures it by rollout (the governor's own compiled prediction, run up to :data:`LONGEST` seconds):
 
 - the loop's slowest mode over the steady-state admissible set of applied inclinations;
-- the entry time of a prediction from the experiment's start, holding the largest step toward the
-  target (1, 1/2, 1/4, ... of the way) whose prediction keeps its margins;
+- the entry time of a prediction from the experiment's start: the soonest over the steps toward the
+  target of 1, 1/2, 1/4, ... 1/64 of the way whose predictions keep their margins (the horizon the
+  governor needs to make its first move);
 - the entry time from rest at each extreme of the steady-state set, holding the largest step inward
   (a tenth of the set's width, halved down to a thousandth) whose prediction keeps its margins (near
   the edges the certified sets are smallest).
@@ -34,6 +35,8 @@ __all__ = ["LONGEST", "entry_time", "horizon_verdict", "held_for_the_horizon"]
 
 LONGEST = 600.0
 """Longest prediction the verdict runs [s]: an entry later than this is reported as not found."""
+STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625)
+"""Fractions of the way to the target whose predictions the verdict runs (a governor's first steps)."""
 
 
 def entry_time(context: Any, s: np.ndarray, v: np.ndarray, longest: float = LONGEST) -> float | None:
@@ -116,12 +119,10 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
     s0 = exp.initial.vector()
     v0 = np.array([s0[0], s0[2]])
     entries: dict[str, float | None] = {}
-    start = None
-    for c in (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625):
-        start = entry_time(ctx, s0, v0 + c * (target - v0), longest)
-        if start is not None:
-            break
-    entries["start"] = start
+    # the governor may take any of these steps first: the soonest entry is the horizon it needs to move
+    times = [entry_time(ctx, s0, v0 + c * (target - v0), longest) for c in STEPS]
+    finite = [t for t in times if t is not None]
+    entries["start"] = min(finite) if finite else None
     width = hi - lo
     for name, edge, sign in (("lower_extreme", lo, 1.0), ("upper_extreme", hi, -1.0)):
         s_edge = ctx.equilibrium(np.array([target[0], edge]))
@@ -151,8 +152,9 @@ def dataclasses_replace_kind(exp: Experiment) -> Experiment:
 def held_for_the_horizon(traj: Any, longest: float = LONGEST) -> float | None:
     """Whether a governed run that did not settle held because predictions did not enter in time.
 
-    From the run's last state, the governor's next candidates toward its target (1, 1/2, 1/4, ... of
-    the way) are predicted up to ``longest``; the first that keeps its margins gives the entry time.
+    From the run's last state, the governor's next candidates toward its target (:data:`STEPS` of
+    the way) are predicted up to ``longest``; the soonest entry of those that keep their margins is
+    the horizon it needed.
 
     Parameters
     ----------
@@ -178,8 +180,7 @@ def held_for_the_horizon(traj: Any, longest: float = LONGEST) -> float | None:
         return None
     s, v = traj.states[-1], traj.applied[-1]
     target = np.asarray(traj.target, dtype=float)
-    for c in (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625):
-        t = entry_time(ctx, s, v + c * (target - v), longest)
-        if t is not None:
-            return t if t > exp.governor.horizon else None
-    return None
+    times = [t for t in (entry_time(ctx, s, v + c * (target - v), longest) for c in STEPS) if t is not None]
+    if not times:
+        return None
+    return min(times) if min(times) > exp.governor.horizon else None

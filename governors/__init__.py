@@ -37,7 +37,7 @@ c* chosen so that every margin and every branch margin stays positive on it to f
   law (the equilibrium is the law's 0/0 point): such a reference is never accepted, only held as the
   start.
 - Liveness is not guaranteed: on a slow rod a prediction may need far longer than the horizon to enter
-  (case A, I_b = 30: about 90 s from the paper's start), and the governor then holds its start.  The
+  (case A, I_b = 30: 74.6 s from the paper's start at the soonest), and the governor then holds its start.  The
   ERG's Lyapunov DSM uses a sublevel set of its own (``governors/erg.py``) and is nominal only.
 
 ``REGISTRY`` maps a kind (the ``[governor] kind`` key) to its class, like

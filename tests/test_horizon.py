@@ -21,8 +21,9 @@ CASE_A = ROOT / "experiments" / "sound" / "case_a.toml"
 
 
 def _measured_start_entry(path) -> float:
-    """The test's own measurement: from the start, the largest halving step toward the target whose
-    plain 600 s prediction keeps its margins, then the first step of the certified prediction."""
+    """The test's own measurement: from the start, each halving step toward the target (1 to 1/64 of
+    the way) whose plain 600 s prediction keeps its margins, predicted with the terminal condition;
+    the soonest entry (the horizon the governor needs for its first move)."""
     exp = load_experiment(path)
     gov = build_governor(exp)
     ctx = gov.context
@@ -30,13 +31,15 @@ def _measured_start_entry(path) -> float:
     v0 = np.array([s0[0], s0[2]])
     target = gov.target(exp.reference.vector())
     n = 60_000
-    for c in (1.0, 0.5, 0.25, 0.125):
-        v = v0 + c * (target - v0)
+    entries = []
+    for k in range(7):
+        v = v0 + 0.5**k * (target - v0)
         if ctx.rollout.run(s0, v, n, stop_on_violation=True).admissible:
             res = ctx.rollout.run(s0, v, n, stop_on_violation=True, certify=True)
-            assert res.admissible
-            return res.steps * ctx.prediction_step
-    raise AssertionError("no step keeps its margins")
+            if res.admissible:
+                entries.append(res.steps * ctx.prediction_step)
+    assert entries, "no step keeps its margins and enters"
+    return min(entries)
 
 
 @pytest.mark.parametrize("path,covers", [(RG, True), (CASE_A, False)], ids=["rg", "case_a"])
@@ -71,7 +74,7 @@ def test_run_warns_once_when_the_horizon_held_it_and_never_on_rg(tmp_path, capsy
     assert main(["run", str(CASE_A), "--out", str(tmp_path / "a"), "--set", "simulation.duration=20.0"]) == 0
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("coopctl:")]
     assert len(err) == 1 and "did not enter their certified sets within governor.horizon = 15 s" in err[0]
-    assert "governor.horizon >= 91 s" in err[0]
+    assert "governor.horizon >= 75 s" in err[0]
     assert main(["run", str(RG), "--out", str(tmp_path / "rg")]) == 0
     assert not [line for line in capsys.readouterr().err.splitlines() if line.startswith("coopctl:")]
 

@@ -66,8 +66,8 @@ def test_sampled_delayed_predictions_keep_the_true_plant_admissible(case):
 
 
 def test_case_a_reaches_its_target_when_the_horizon_suffices():
-    """With a 100 s horizon the predictions enter (measured: about 90 s from the start), and the run
-    settles on the target with no violation; the finite-horizon verdict broke the f_t bound here."""
+    """With a 100 s horizon the predictions enter (measured: 74.6 s from the start at the soonest), and the
+    run settles on the target with no violation; the finite-horizon verdict broke the f_t bound here."""
     traj, margins, fell = _judged(SOUND / "case_a.toml", ("governor.horizon=100.0", "simulation.duration=150.0"))
     assert min(margins.values()) >= -ROUND_OFF and not fell
     m = compute_metrics(traj)
