@@ -125,3 +125,11 @@ def test_recursive_feasibility_on_the_exact_model(data):
 def _at_rest_start(governor, s, v) -> bool:
     """v is the start, held at rest (the start check's second rule)."""
     return bool(governor.context.at_rest(s, v))
+
+
+@pytest.mark.slow
+@settings(max_examples=60)
+@given(data=slow_rods())
+def test_recursive_feasibility_on_the_exact_model_60(data):
+    """The property above over 60 rods (``pytest -m slow``)."""
+    test_recursive_feasibility_on_the_exact_model.hypothesis.inner_test(data)
