@@ -21,6 +21,7 @@ horizon covers it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -93,7 +94,7 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
     """
     from .simulation import build_governor
 
-    governor = build_governor(dataclasses_replace_kind(exp))
+    governor = build_governor(_predicting(exp))
     ctx = governor.context
     lo, hi = ctx.constraints.admissible_reference_alpha()
     target = governor.target(exp.reference.vector())
@@ -139,11 +140,9 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
     return out
 
 
-def dataclasses_replace_kind(exp: Experiment) -> Experiment:
+def _predicting(exp: Experiment) -> Experiment:
     """The experiment with a predicting governor (the bisection RG) when it has none: the verdict is
     about the predictions any governor would make with its ``[governor]`` keys."""
-    import dataclasses
-
     if exp.governor.kind != "none":
         return exp
     return dataclasses.replace(exp, governor=dataclasses.replace(exp.governor, kind="bisection", options={}))
