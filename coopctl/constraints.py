@@ -24,8 +24,8 @@ import math
 import casadi as ca
 import numpy as np
 
-from .equilibria import attainable_interval
-from .model import IA, IX, ModelParams, Named, derived
+from .attainable import attainable_interval
+from .model import IA, IX, ModelParams, Named, as_named, derived
 from .spec import ConfigError, param, validate
 
 __all__ = ["ConstraintConfig", "ConstraintSet", "CONSTRAINT_NAMES", "COMMAND_ROWS", "CONSTRAINT_PARAM_NAMES",
@@ -200,7 +200,6 @@ def margins_expr(s: ca.SX, signals: dict, pm: ca.SX, pk: ca.SX) -> ca.SX:
     pk
         Constraint vector of :meth:`ConstraintSet.vector`, shape (13,).
     """
-    from .model import as_named
 
     p = as_named(pm)
     k = Named(CONSTRAINT_PARAM_INDEX, pk)

@@ -1,11 +1,11 @@
-"""Attainable equilibria, steady-state inputs and closed-loop Jacobians.
+"""Equilibria of the closed loop found numerically, and the Jacobians at them.
 
-Section "Attainable Configurations of Equilibrium", with the corrected
-attitude interval of ``PAPER_NOTES.md``: from
-``u1 sin(theta_bar) = M_a g cos(alpha_bar)`` and ``0 <= u1 <= T_max``,
-``theta_bar = beta_bar - alpha_bar`` lies in ``[asin(s), pi - asin(s)]`` with
-``s = M_a g cos(alpha_bar) / T_max`` when ``alpha_bar <= pi/2`` and in
-``[-pi + asin(s'), -asin(s')]`` with ``s' = -s`` when ``alpha_bar > pi/2``.
+The rest points under a mismatched controller (the plant's model differs from
+the controller's), the steady references of a run's scenarios, and the
+closed-loop Jacobians at an equilibrium, from the compiled functions of
+:mod:`coopctl.kernel` and the batched rest evaluations of
+:mod:`coopctl.rollout`.  The closed-form attainable set is in
+:mod:`coopctl.attainable` (re-exported here).
 """
 
 from __future__ import annotations
@@ -13,9 +13,22 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.optimize import brentq
 
-from .control_laws import ControllerParams, gamma_of, theta_d_of
-from .model import IA, IB, II, IX, ModelParams, derived
+from .attainable import (
+    attainable_interval,
+    beta_interval,
+    check_attainable,
+    equilibrium_theta,
+    steady_state_inputs,
+    theta_interval,
+)
+from .constraints import CONSTRAINT_PARAM_INDEX, N_PK
+from .control_laws import ControllerParams
+from .kernel import beta_d_function, rest_function, state_linearization_function
+from .model import IA, IB, II, IX, ModelParams
+from .params import loop_vectors
+from .rollout import rest_batch
 from .spec import ConfigError
 
 __all__ = [
@@ -32,72 +45,7 @@ __all__ = [
 
 def _loop_vectors(model: ModelParams, ctrl: ControllerParams, estimate: ModelParams) -> tuple[np.ndarray, np.ndarray]:
     # callers without a ClosedLoopParams (tests, scripts): the vectors cached per loop, built once per process
-    from .params import loop_vectors  # params builds on this module
-
     return loop_vectors(model, ctrl, estimate)
-
-
-def attainable_interval(model: ModelParams) -> tuple[float, float]:
-    """Interval [alpha_min, alpha_max] [rad] of attainable equilibrium inclinations.
-
-    ``[0, pi]`` when ``T_max >= M_a g``; else ``acos(+-T_max / (M_a g))``.
-    """
-    weight = derived(model)["M_a"] * model.g
-    if model.T_max >= weight:
-        return 0.0, math.pi
-    return math.acos(model.T_max / weight), math.acos(-model.T_max / weight)
-
-
-def check_attainable(alpha_bar: float, model: ModelParams, what: str = "alpha") -> None:
-    """Raise :class:`ConfigError` naming the interval if alpha_bar is not attainable."""
-    lo, hi = attainable_interval(model)
-    if not (lo - 1e-12 <= alpha_bar <= hi + 1e-12):
-        raise ConfigError(
-            f"{what} = {alpha_bar!r} rad is not an attainable equilibrium inclination: "
-            f"allowed [alpha_min, alpha_max] = [{lo:.6g}, {hi:.6g}] rad for T_max = {model.T_max:g} N"
-        )
-
-
-def theta_interval(alpha_bar: float, model: ModelParams) -> tuple[float, float]:
-    """Attainable relative attitudes theta_bar [rad] at the inclination alpha_bar (corrected)."""
-    check_attainable(alpha_bar, model)
-    s = derived(model)["M_a"] * model.g * math.cos(alpha_bar) / model.T_max
-    s = min(1.0, max(-1.0, s))
-    if alpha_bar <= math.pi / 2:
-        return math.asin(s), math.pi - math.asin(s)
-    return -math.pi + math.asin(-s), -math.asin(-s)
-
-
-def beta_interval(alpha_bar: float, model: ModelParams) -> tuple[float, float]:
-    """Attainable UAV attitudes beta_bar = theta_bar + alpha_bar [rad]."""
-    lo, hi = theta_interval(alpha_bar, model)
-    return lo + alpha_bar, hi + alpha_bar
-
-
-def equilibrium_theta(alpha_bar: float, ctrl: ControllerParams, estimate: ModelParams) -> float:
-    """theta_bar [rad] that the mapping (eq. maptheta) gives at the equilibrium alpha_bar."""
-    d = derived(estimate)
-    f_t = d["M_a"] * estimate.L * estimate.g * math.cos(alpha_bar)
-    gamma = gamma_of(ctrl.epsilon, estimate.T_max, estimate.L)
-    return theta_d_of(f_t, ctrl.epsilon, gamma)
-
-
-def steady_state_inputs(alpha_bar: float, beta_bar: float, model: ModelParams,
-                        ctrl: ControllerParams | None = None) -> np.ndarray:
-    """Steady-state inputs (u1 [N], u2 [N m], u3 [N]) of eq. ``equilibrium1``, shape (3,).
-
-    At theta_bar = 0 (alpha_bar = pi/2) u1 is the mapping's limit
-    ``1 / (gamma eps L)`` when ``ctrl`` is given, else 0.
-    """
-    theta = beta_bar - alpha_bar
-    weight = derived(model)["M_a"] * model.g * math.cos(alpha_bar)
-    if abs(math.sin(theta)) > 1e-12:
-        u1 = weight / math.sin(theta)
-    elif ctrl is not None:
-        u1 = 1.0 / (gamma_of(ctrl.epsilon, model.T_max, model.L) * ctrl.epsilon * model.L)
-    else:
-        u1 = 0.0
-    return np.array([u1, 0.0, -u1 * math.cos(beta_bar)])
 
 
 def equilibrium_state(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
@@ -142,15 +90,11 @@ def equilibrium_state(v: np.ndarray, model: ModelParams, ctrl: ControllerParams,
         s[II] = _integral_equilibrium(alpha_a, x_a, pm, pc, ctrl)
     else:
         s[IA] = equilibrium_alpha(alpha_a, x_a, pm, pc)
-    from .kernel import beta_d_function  # the kernel imports the constraint set, which imports this module
-
     s[IB] = float(beta_d_function()(s, np.asarray(v, float), pm, pc))
     return s
 
 
 def _rest_acc(alpha: float, z: float, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> float:
-    from .kernel import rest_function  # the kernel imports the constraint set, which imports this module
-
     return float(rest_function()(alpha, z, v, pm, pc)[0])
 
 
@@ -168,10 +112,6 @@ def equilibrium_alpha(v_alpha: float, x_a: float, pm: np.ndarray, pc: np.ndarray
     ConfigError
         If no stable rest point exists or the thrust it needs saturates.
     """
-    from scipy.optimize import brentq
-
-    from .constraints import CONSTRAINT_PARAM_INDEX, N_PK
-    from .kernel import rest_function
 
     v = np.array([x_a, v_alpha])
     grid = np.linspace(0.0, math.pi, 721)
@@ -199,7 +139,6 @@ def equilibrium_alpha(v_alpha: float, x_a: float, pm: np.ndarray, pc: np.ndarray
 
 def _integral_equilibrium(alpha_a: float, x_a: float, pm: np.ndarray, pc: np.ndarray,
                           ctrl: ControllerParams) -> float:
-    from scipy.optimize import brentq
 
     v = np.array([x_a, alpha_a])
     z_max = ctrl.integral_limit / ctrl.k_i
@@ -298,8 +237,6 @@ def steady_reference_intervals(PM: np.ndarray, PK: np.ndarray, ctrl: ControllerP
 
 def _eval_rest(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray, pc: np.ndarray,
                PK: np.ndarray) -> tuple[np.ndarray, ...]:
-    from .rollout import rest_batch
-
     return rest_batch(alphas, Z, V, PM, pc, PK)
 
 
@@ -339,8 +276,6 @@ def linearize(s: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> t
         ``d f / d s`` (7, 7), ``d f / d v`` (7, 2) and ``f(s, v)`` (7,), from the
         free (no ground contact) closed loop, feedforward law on its regular branch.
     """
-    from .kernel import state_linearization_function  # the kernel imports the constraint set, which imports this module
-
     A, B, f = state_linearization_function()(s, v, pm, pc)
     return np.asarray(A), np.asarray(B), np.asarray(f).ravel()
 

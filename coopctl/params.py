@@ -17,17 +17,14 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
+from .attainable import attainable_interval
 from .constraints import CONSTRAINT_PARAM_INDEX, ConstraintConfig, ConstraintSet
 from .control_laws import CONTROLLER_PARAM_INDEX, ControllerParams, controller_vector
-from .equilibria import attainable_interval
 from .model import MODEL_PARAM_INDEX, ModelParams
-
-if TYPE_CHECKING:
-    from .config import Experiment
 
 __all__ = ["ClosedLoopParams", "loop_vectors", "PM_INDEX", "PC_INDEX", "PK_INDEX"]
 
@@ -37,6 +34,34 @@ PC_INDEX = CONTROLLER_PARAM_INDEX
 """Controller vector ``pc``: name to position (see :data:`coopctl.control_laws.CONTROLLER_PARAM_NAMES`)."""
 PK_INDEX = CONSTRAINT_PARAM_INDEX
 """Constraint vector ``pk``: name to position (see :data:`coopctl.constraints.CONSTRAINT_PARAM_NAMES`)."""
+
+
+class _PredictionSection(Protocol):
+    prediction_step: float
+
+
+class RunParts(Protocol):
+    """What :meth:`ClosedLoopParams.from_experiment` reads of a run: the fields of a :class:`coopctl.config.Experiment`.
+
+    A protocol rather than the class itself, since the experiment file's layer
+    (which knows the governors' options) stands above this one.
+    """
+
+    model: ModelParams
+    controller: ControllerParams
+    constraints: ConstraintConfig
+
+    @property
+    def fine_step(self) -> float: ...
+
+    @property
+    def controller_estimate(self) -> ModelParams: ...
+
+    @property
+    def prediction_model(self) -> ModelParams: ...
+
+    @property
+    def governor(self) -> _PredictionSection: ...
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -117,7 +142,7 @@ class ClosedLoopParams:
                    fine_step=fine_step, prediction_step=prediction_step)
 
     @classmethod
-    def from_experiment(cls, exp: Experiment) -> ClosedLoopParams:
+    def from_experiment(cls, exp: RunParts) -> ClosedLoopParams:
         """The run's loop: the experiment's plant, controller, controller model and constraint set.
 
         With a ``[governor.prediction_model]`` different from the plant, :attr:`prediction`
