@@ -36,11 +36,17 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+import numpy as np
 import tomli_w
+
+from governors import options_class, options_for, resolve_kind
 
 from .constraints import ConstraintConfig
 from .control_laws import ControllerParams
+from .equilibria import check_attainable, equilibrium_state
+from .kernel import beta_d_function
 from .model import MEASURED_STATES, ModelParams
+from .params import loop_vectors
 from .spec import ConfigError, from_mapping, param, state_bounds, table_value, to_mapping, to_table, validate
 from .uncertainty import (
     UncertaintyConfig,
@@ -85,8 +91,6 @@ class InitialState:
 
     def vector(self) -> Any:
         """The closed-loop initial state, shape (7,) (integral state 0)."""
-        import numpy as np
-
         return np.array([self.x, self.x_dot, self.alpha, self.alpha_dot, self.beta, self.beta_dot, 0.0])
 
 
@@ -103,8 +107,6 @@ class Reference:
 
     def vector(self) -> Any:
         """(x_d [m], alpha_d [rad]), shape (2,)."""
-        import numpy as np
-
         return np.array([self.x, self.alpha])
 
 
@@ -390,8 +392,6 @@ class Experiment:
 
         A run takes it from its :class:`coopctl.params.ClosedLoopParams`; this is for scripts.
         """
-        from .params import loop_vectors
-
         return loop_vectors(self.model, self.controller, self.controller_estimate)[1]
 
     @property
@@ -416,8 +416,6 @@ class Experiment:
 
 
 def _governor_from_table(table: Mapping[str, Any] | None, model: ModelParams) -> GovernorConfig:
-    from governors import options_class, resolve_kind
-
     table = dict(table or {})
     if not isinstance(table, dict):
         raise ConfigError("[governor] must be a table")
@@ -448,8 +446,6 @@ def _governor_from_table(table: Mapping[str, Any] | None, model: ModelParams) ->
 
 def _check_governor_options(governor: GovernorConfig, robust: bool) -> None:
     """The experiment's governor checks its options against the rest of the file (parse time)."""
-    from governors import options_for, resolve_kind
-
     cls = resolve_kind(governor.kind, governor.plugin_path)
     cls.check_options(options_for(cls, dict(governor.options)), governor, robust)
 
@@ -540,17 +536,11 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
 
 def _initial_at_equilibrium(initial: InitialState, table: Mapping[str, Any], model: ModelParams,
                             controller: ControllerParams, estimate: ModelParams) -> InitialState:
-    import numpy as np
-
-    from .equilibria import equilibrium_state
-
     given = sorted(set(table) & set(EQUILIBRIUM_DERIVED))
     if given:
         raise ConfigError(f"initial.{given[0]} cannot be given with initial.at_equilibrium = true "
                           "(it is derived from the equilibrium)")
     # checked first so that the message names initial.alpha, not the reference
-    from .equilibria import check_attainable
-
     check_attainable(initial.alpha, model, "initial.alpha (with initial.at_equilibrium = true)")
     v = np.array([initial.x, initial.alpha])
     if estimate == model:
@@ -559,9 +549,6 @@ def _initial_at_equilibrium(initial: InitialState, table: Mapping[str, Any], mod
         # under a mismatched controller the rest point of v = (x, alpha) lies elsewhere
         # (equilibria.equilibrium_alpha); the run starts at alpha at rest with the attitude
         # loop settled (beta = beta_d, u2 = 0), and the rod moves towards that rest point
-        from .kernel import beta_d_function
-        from .params import loop_vectors
-
         s = np.array([initial.x, 0.0, initial.alpha, 0.0, 0.0, 0.0, 0.0])
         beta = float(beta_d_function()(s, v, *loop_vectors(model, controller, estimate)))
     return dataclasses.replace(initial, beta=beta, x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)

@@ -43,11 +43,16 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from governors import Event, Governor, GovernorError, NoOptions, Status, UpdateInfo
+from governors import REGISTRY, Event, Governor, GovernorError, NoOptions, Status, UpdateInfo, options_for, resolve_kind
 
+from . import __version__
 from .closed_loop import N_PC, N_PM
 from .config import Experiment
-from .constraints import N_PK
+from .constraints import CONSTRAINT_NAMES, CONSTRAINT_PARAM_NAMES, N_BOUNDS, N_PK
+from .control_laws import CONTROLLER_PARAM_NAMES
+from .kernel import SUBSTEPS, step_function
+from .model import MODEL_PARAM_NAMES
+from .simulation import build_context
 from .spec import ConfigError
 
 __all__ = ["check_exportable", "export_experiment", "ExportResult", "WorstCase", "worst_case", "model_source",
@@ -82,8 +87,6 @@ def check_exportable(exp: Experiment) -> None:
     (``governor.terminal_condition = true``, the library's default: the export has the
     finite-horizon verdict only, until it shares the library's C source).
     """
-    from governors import REGISTRY, resolve_kind
-
     kind = exp.governor.kind
     if kind not in _KNOWN_KEYS or resolve_kind(kind) is not REGISTRY.get(kind):
         raise ConfigError(f"export: governor.kind = {kind!r} cannot be exported: only the bisection reference "
@@ -229,10 +232,6 @@ def table_values(exp: Experiment) -> dict[str, Any]:
     ConfigError
         If the experiment cannot be exported (:func:`check_exportable`).
     """
-    from governors import options_for, resolve_kind
-
-    from .simulation import build_context
-
     check_exportable(exp)
     kind = exp.governor.kind
     ctx = build_context(exp)
@@ -279,10 +278,6 @@ def table_values(exp: Experiment) -> dict[str, Any]:
 
 
 def _table_source(values: dict[str, Any], title: str) -> str:
-    from .constraints import CONSTRAINT_NAMES, CONSTRAINT_PARAM_NAMES, N_BOUNDS
-    from .control_laws import CONTROLLER_PARAM_NAMES
-    from .model import MODEL_PARAM_NAMES
-
     names = {"pm": MODEL_PARAM_NAMES, "pc": CONTROLLER_PARAM_NAMES, "r_example": ("x_d", "alpha_d"),
              "pk": (*CONSTRAINT_PARAM_NAMES[:N_BOUNDS], *(f"enabled: {n}" for n in CONSTRAINT_NAMES))}
     lines = []
@@ -361,8 +356,6 @@ def casadi_step_body(source: str) -> str:
 
 
 def _generate_casadi() -> str:
-    from .kernel import step_function
-
     fun = step_function()
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("coopgov_model.c", {"with_header": False, "casadi_real": "double",
@@ -381,8 +374,6 @@ def model_source() -> tuple[str, dict[str, int]]:
     step body, unchanged but for ``(void)`` casts of the unused arguments;
     one entry point ``coopgov_model_step`` is added.
     """
-    from .kernel import step_function
-
     fun = step_function()
     text = _generate_casadi()
     if text.count("static int casadi_f") != 1:
@@ -446,9 +437,6 @@ def export_experiment(exp: Experiment, out: str | Path, source: str = "") -> Exp
     ConfigError
         If the governor cannot be exported.
     """
-    from . import __version__
-    from .kernel import SUBSTEPS
-
     values = table_values(exp)
     model, sizes = model_source()
     kind = exp.governor.kind

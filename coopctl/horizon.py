@@ -20,6 +20,7 @@ horizon covers it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -28,6 +29,7 @@ import numpy as np
 from .config import Experiment
 from .equilibria import jacobians
 from .rollout import NOT_ENTERED
+from .simulation import build_context, build_governor
 from .spec import ConfigError
 
 __all__ = ["LONGEST", "entry_time", "horizon_verdict", "held_for_the_horizon"]
@@ -88,8 +90,6 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
         ``longest``, ``None`` a violation first), ``needed_horizon_s`` (their largest finite one, or
         ``inf``), ``horizon_s`` and ``covers``.
     """
-    from .simulation import build_governor
-
     governor = build_governor(dataclasses_replace_kind(exp))
     ctx = governor.context
     lo, hi = ctx.constraints.admissible_reference_alpha()
@@ -141,8 +141,6 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
 def dataclasses_replace_kind(exp: Experiment) -> Experiment:
     """The experiment with a predicting governor (the bisection RG) when it has none: the verdict is
     about the predictions any governor would make with its ``[governor]`` keys."""
-    import dataclasses
-
     if exp.governor.kind != "none":
         return exp
     return dataclasses.replace(exp, governor=dataclasses.replace(exp.governor, kind="bisection", options={}))
@@ -168,8 +166,6 @@ def held_for_the_horizon(traj: Any, longest: float = LONGEST) -> float | None:
         (the horizon was the reason); ``None`` otherwise (no governor, no terminal condition, the
         target reached, or the candidates violate: another reason).
     """
-    from .simulation import build_context
-
     exp = traj.experiment
     if exp.governor.kind == "none" or traj.target is None or np.allclose(traj.applied[-1], traj.target):
         return None

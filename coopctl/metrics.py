@@ -25,6 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from governors import Event
+
+from . import __version__
 from .constraints import CONSTRAINT_NAMES, DISABLED
 from .model import IA, IAD, IX, IXD
 
@@ -58,8 +61,6 @@ def _trapz(y: np.ndarray, t: np.ndarray) -> float:
 
 def version_info() -> dict[str, Any]:
     """coopctl version and, where known, the git commit of the source tree."""
-    from . import __version__
-
     info: dict[str, Any] = {"coopctl_version": __version__, "git_commit": None}
     try:
         root = Path(__file__).resolve().parent.parent
@@ -144,8 +145,6 @@ def compute_metrics(traj) -> dict[str, Any]:
             "scenario_steps": int(traj.scenario_steps),
         })
     if exp.governor.kind != "none":
-        from governors import Event
-
         times = np.array([u.time_s for u in traj.updates]) if traj.updates else np.zeros(1)
         rollouts = np.array([u.rollouts for u in traj.updates]) if traj.updates else np.zeros(1)
         # counted by value: a plug-in may report plain strings or the enum (a str subclass)

@@ -28,6 +28,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
+from . import __version__
 from .spec import ConfigError
 
 __all__ = ["MARKER", "OutputFolder", "staged_output", "record_file", "check_writable_folder"]
@@ -48,8 +49,6 @@ def _read_marker(folder: Path) -> dict | None:
 
 
 def _write_marker(folder: Path, files: list[str], created: bool, command: str) -> None:
-    from . import __version__
-
     text = json.dumps({"written_by": "coopctl", "version": __version__, "command": command,
                        "created_folder": created, "files": sorted(files)}, indent=1) + "\n"
     _atomic_text(folder / MARKER, text)

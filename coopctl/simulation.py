@@ -17,14 +17,20 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
+from scipy.integrate import solve_ivp
+
+from governors import GovernorContext, options_for, resolve_kind
 
 from .config import Experiment
-from .constraints import COMMAND_ROWS
+from .constraints import COMMAND_ROWS, ConstraintSet
+from .equilibria import steady_reference_intervals
 from .kernel import sampled_functions, signal_function
-from .model import IA, IAD
+from .model import IA, IAD, STATE
 from .params import ClosedLoopParams
-from .rollout import DelayLine, MarginsAt, Rollout, margins_batch
+from .robust import noise_tightening, tighten
+from .rollout import DelayLine, MarginsAt, ReferenceRhs, Rollout, margins_batch
 from .spec import ConfigError
+from .uncertainty import scenario_models
 
 __all__ = ["Trajectory", "Update", "simulate", "reference_solution", "build_governor", "signals_at"]
 
@@ -108,8 +114,6 @@ class MeasurementNoise:
     """
 
     def __init__(self, exp: Experiment, stream: int = 0) -> None:
-        from .model import STATE
-
         d = exp.disturbances
         self.std = np.zeros(7)
         for name, sd in zip(d.noise_states, d.noise_std, strict=True):
@@ -165,11 +169,6 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
     ConfigError
         If the (robust) steady-state admissible set is empty.
     """
-    from governors import GovernorContext
-
-    from .equilibria import steady_reference_intervals
-    from .uncertainty import scenario_models
-
     if params is None:
         params = ClosedLoopParams.from_experiment(exp)
     nominal = params.predicted
@@ -187,14 +186,10 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
         return float(iv[:, 0].max()), float(iv[:, 1].min())
 
     if unc is not None:
-        from .constraints import ConstraintSet
-
         scenarios = tuple(nominal.with_model(m, ConstraintSet.build(exp.constraints, m).tightened(delta))
                           for m in scenario_models(unc, pred))
         inset = unc.inset
         if unc.noise:
-            from .robust import noise_tightening, tighten
-
             if exp.constraints.input_requests:
                 raise ConfigError("constraints.input_requests = true with [uncertainty.noise]: the request margins "
                                   "have no bound to tighten for the noise; allowed false")
@@ -236,8 +231,6 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
 
 def build_governor(exp: Experiment, params: ClosedLoopParams | None = None):
     """Instantiate the experiment's governor with its context (built once), from the run's ``params`` if given."""
-    from governors import options_for, resolve_kind
-
     cls = resolve_kind(exp.governor.kind, exp.governor.plugin_path)
     return cls(build_context(exp, params), options_for(cls, dict(exp.governor.options)))
 
@@ -432,10 +425,6 @@ def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,
     np.ndarray
         States at ``t_eval``, shape (len(t_eval), 7).
     """
-    from scipy.integrate import solve_ivp
-
-    from .rollout import ReferenceRhs
-
     params = ClosedLoopParams.from_experiment(exp)
     closed_loop = ReferenceRhs(exp.reference.vector() if v is None else v, params.pm, params.pc)
 

@@ -34,8 +34,9 @@ import numpy as np
 from coopctl.constraints import DISABLED
 from coopctl.equilibria import equilibrium_state, jacobians
 from coopctl.kernel import closed_loop_rhs, margin_jacobian_function
+from coopctl.native import library
 from coopctl.params import ClosedLoopParams
-from coopctl.rollout import EnsembleResult, EnsembleRollout, Linearizer, Rollout, RolloutResult
+from coopctl.rollout import EnsembleResult, EnsembleRollout, Linearizer, Rollout, RolloutResult, SampledEnsemble
 
 __all__ = ["Governor", "GovernorContext", "UpdateInfo", "GovernorError", "NoOptions", "Status", "Event"]
 
@@ -187,8 +188,6 @@ class GovernorContext:
         the rest the continuous closed loop; until the simulator provides the FIFO
         (at the start check), predictions are continuous.
         """
-        from coopctl.rollout import SampledEnsemble
-
         if self.ensemble is None:  # a nominal governor: an ensemble of one
             self.ensemble = EnsembleRollout(self.rollout.pm[None], self.rollout.pc, self.rollout.pk[None],
                                             self.prediction_step)
@@ -322,8 +321,6 @@ class GovernorContext:
     def compiled_lyapunov_update(self) -> Any:
         """The compiled Lyapunov ERG update (``coop_lyapunov_update`` of ``native/driver.c``, a ctypes
         function; see :class:`governors.erg.LyapunovERG`), or ``None`` on the CasADi backend."""
-        from coopctl.native import library
-
         lib = library()
         return None if lib is None else lib.lyapunov
 

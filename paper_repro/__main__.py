@@ -7,11 +7,12 @@ import json
 import sys
 from pathlib import Path
 
-from coopctl.config import load_experiment
+from coopctl.config import load_experiment, read_toml
 from coopctl.plotting import plot_states, save_figure
 from coopctl.results import json_safe, write_analysis, write_run
 from coopctl.simulation import simulate
 from coopctl.spec import ConfigError
+from coopctl.sweep import parse_sweep, run_sweep, write_outputs
 
 from . import GOVERNOR_CASES, PAPER_CASES, PUBLISHED, STUDIES, experiments_dir
 from .figures import ft_cot_theta_figure, governor_comparison_figure, system_figure
@@ -106,9 +107,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run_studies(out: Path, jobs: int | None) -> None:
-    from coopctl.config import read_toml
-    from coopctl.sweep import parse_sweep, run_sweep, write_outputs
-
     folder = experiments_dir() / "studies"
     for name in STUDIES:
         path = folder / f"{name}.toml"

@@ -10,8 +10,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from coopctl.control_laws import gamma_of, theta_d_of  # noqa: E402
-from coopctl.model import ModelParams  # noqa: E402
+from coopctl.animation import draw_system
+from coopctl.control_laws import ControllerParams, gamma_of, theta_d_of  # noqa: E402
+from coopctl.equilibria import equilibrium_state, steady_state_inputs
+from coopctl.model import (
+    IA,
+    IX,
+    ModelParams,  # noqa: E402
+)
 
 __all__ = ["ft_cot_theta_figure", "governor_comparison_figure", "system_figure"]
 
@@ -45,8 +51,6 @@ def ft_cot_theta_figure(model: ModelParams, epsilons=(0.05, 0.5, 2.4, 10.0, 100.
 
 def governor_comparison_figure(runs: dict) -> plt.Figure:
     """Applied references (dashed) and alpha (solid) of the governed runs, with alpha_max."""
-    from coopctl.model import IA, IX
-
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 6), sharex=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, (label, traj) in enumerate(runs.items()):
@@ -73,10 +77,6 @@ def governor_comparison_figure(runs: dict) -> plt.Figure:
 
 def system_figure(model: ModelParams) -> plt.Figure:
     """A labelled, to-scale drawing of the system (Fig. ``model`` of the paper)."""
-    from coopctl.animation import draw_system
-    from coopctl.control_laws import ControllerParams
-    from coopctl.equilibria import equilibrium_state, steady_state_inputs
-
     ctrl = ControllerParams()
     alpha = 2.1
     s = equilibrium_state(np.array([0.6, alpha]), model, ctrl)

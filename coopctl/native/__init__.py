@@ -20,6 +20,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 import warnings
 from dataclasses import dataclass
 from importlib import resources
@@ -32,6 +33,7 @@ from ..closed_loop import N_PC, N_PM, N_STATE
 from ..constraints import N_CONSTRAINTS, N_PK
 from ..control_laws import CONTROLLER_PARAM_NAMES
 from ..kernel import SUBSTEPS, native_functions
+from ..spec import ConfigError
 
 __all__ = ["BACKENDS", "Library", "cache_dir", "check_backend", "compiled_backend", "generated_source", "library",
            "warm_up"]
@@ -163,8 +165,6 @@ BACKENDS = ("auto", "native", "casadi")
 def check_backend() -> str:
     """The backend ``COOPCTL_BACKEND`` asks for; an unknown value is a :class:`ConfigError`
     (a typo must not silently pick the other backend)."""
-    from ..spec import ConfigError
-
     value = os.environ.get("COOPCTL_BACKEND", "").strip().lower() or "auto"
     if value not in BACKENDS:
         raise ConfigError(f"COOPCTL_BACKEND = {os.environ['COOPCTL_BACKEND']!r}: allowed "
@@ -237,8 +237,6 @@ def compiled_backend() -> str:
 
 def warm_up() -> float:
     """Build (or load from cache) the compiled rollout; return the seconds it took."""
-    import time
-
     t0 = time.perf_counter()
     library()
     return time.perf_counter() - t0

@@ -18,7 +18,11 @@ from collections.abc import Iterator, Mapping
 from types import MappingProxyType
 from typing import Any
 
+from .. import metrics
 from ..config import Experiment
+from ..metrics import compute_metrics
+from ..results import write_run
+from ..simulation import simulate
 
 __all__ = ["freeze", "run_point"]
 
@@ -58,7 +62,6 @@ def _known_version(info: Mapping[str, Any]) -> Iterator[None]:
     on threads.
     """
     global _version_depth, _version_saved
-    from .. import metrics
 
     if not hasattr(metrics, "version_info"):  # metrics no longer asks git: nothing to stand in for
         yield
@@ -91,10 +94,6 @@ def run_point(frozen: bytes, trajectory_dir: str | None, version: Mapping[str, A
     version
         ``coopctl_version`` / ``git_commit`` of the sweep's manifest.
     """
-    from ..metrics import compute_metrics
-    from ..results import write_run
-    from ..simulation import simulate
-
     # the sweep runs one worker per core: a robust point's ensemble stays on one thread
     os.environ.setdefault("COOPCTL_THREADS", "1")
     try:
