@@ -10,13 +10,31 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
-from collections.abc import Mapping, Sequence
-from typing import NoReturn
+from collections.abc import Sequence
+from types import ModuleType
+from typing import Any, NoReturn
 
 from .spec import ConfigError
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser"]
+
+
+def _commands() -> ModuleType:
+    """:mod:`coopctl.commands`, loaded once a command is to run."""
+    # lazy: the commands import the whole package (about 2 s), which --help and a bad flag do not need
+    return importlib.import_module(".commands", __package__)
+
+
+def __getattr__(name: str) -> Any:
+    """The commands' names (``sweep_size``, the ``_warn_*`` checks) as attributes of this module."""
+    if name.startswith("__"):  # the import system asks for __path__ and the like: not a command
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    try:
+        return getattr(_commands(), name)
+    except AttributeError:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
 
 
 class _Parser(argparse.ArgumentParser):
@@ -63,325 +81,6 @@ MAX_FPS = 100
 MAX_SPEED = 1000.0
 
 
-def _warn(text: str) -> None:
-    print(f"coopctl: warning: {text}", file=sys.stderr)
-
-
-def _warn_ignored_sweep(path: str, command: str) -> None:
-    """A ``[sweep]`` section is ignored by ``run`` and ``analyze`` (they use the base experiment): say so."""
-    from .config import read_toml
-
-    if "sweep" in read_toml(path):
-        _warn(f"{path} has a [sweep] section: '{command}' ignores it and uses the base experiment "
-              "(use 'coopctl sweep' to run the grid)")
-
-
-def _progress_bar(desc: str):
-    from tqdm import tqdm
-
-    bar = tqdm(total=100, desc=desc, unit="%", leave=False, disable=not sys.stderr.isatty())
-
-    def update(fraction: float) -> None:
-        bar.n = round(100 * fraction)
-        bar.refresh()
-
-    return bar, update
-
-
-def _warn_unstable_sampling(exp) -> None:
-    """One warning line when the sampled controller is linearly unstable; the run still goes on."""
-    if not exp.disturbances.sampled:
-        return  # without importing the analysis (python-control: about 1 s)
-    from .analysis import sampled_loop_check
-
-    check = sampled_loop_check(exp)
-    if check is None or check["stable"]:
-        return
-    lim = check["max_stable_sample_time_s"]
-
-    def ms(t: float | None) -> str:
-        return "none" if t is None else f"{1e3 * t:.3g} ms"
-
-    print(f"coopctl: warning: the sampled loop is linearly unstable ({check['loop']}, spectral radius "
-          f"{check['spectral_radius']:.3g} at controller_sample_time = {ms(check['sample_time_s'])} with "
-          f"{check['delay_samples']} samples of delay); largest stable sample time {ms(lim['no_delay'])} "
-          f"without delay, {ms(lim['one_sample_delay'])} with one sample of delay", file=sys.stderr)
-
-
-def _experiment_data(args: argparse.Namespace) -> dict:
-    """The experiment file's data with its ``--set`` overrides and ``--plugin-path`` folders.
-
-    ``--plugin-path`` folders (relative: to the current directory) come after the file's own
-    ``governor.plugin_path`` (relative: to the file's folder).
-    """
-    import os
-
-    from .config import apply_overrides, read_experiment_data
-
-    data = apply_overrides(read_experiment_data(args.experiment), args.set or ())
-    folders = getattr(args, "plugin_path", None) or ()
-    for folder in folders:
-        if not os.path.isdir(folder):
-            raise ConfigError(f"--plugin-path {folder}: not a folder; allowed an existing folder of plug-in modules")
-    if folders:
-        gov = data.setdefault("governor", {})
-        if not isinstance(gov, dict):
-            raise ConfigError("[governor] must be a table")
-        given = gov.get("plugin_path", [])
-        if not isinstance(given, list):
-            raise ConfigError(f"governor.plugin_path = {given!r}: expected a list of folders")
-        gov["plugin_path"] = [*given, *(os.path.abspath(f) for f in folders)]
-    return data
-
-
-def _load(args: argparse.Namespace):
-    """The experiment of a command's arguments (see :func:`_experiment_data`)."""
-    from .config import parse_experiment
-
-    return parse_experiment(_experiment_data(args))
-
-
-def _cmd_run(args: argparse.Namespace) -> int:
-    from .outdir import OutputFolder, staged_output
-
-    exp = _load(args)
-    out = OutputFolder(args.out, "run")
-    out.check()  # before the simulation: a bad --out must not cost a run
-    from governors import GovernorError
-
-    from .results import write_run
-    from .simulation import simulate
-
-    with staged_output(out, "run") as stage:
-        bar, update = _progress_bar(exp.title or str(args.experiment))
-        try:
-            traj = simulate(exp, progress=update)
-        except GovernorError as exc:
-            raise ConfigError(f"governor error: {' '.join(str(exc).split())}") from None
-        finally:
-            bar.close()
-        m = write_run(traj, stage)
-    # warnings only once the run succeeded: a failed command's stderr stays one line
-    _warn_unstable_sampling(exp)
-    _warn_finite_horizon(exp)
-    _warn_ignored_sweep(args.experiment, "run")
-    if not _warn_if_horizon_short(traj):
-        _warn_if_governor_held(traj)
-    print(f"wrote {args.out}: ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, "
-          f"max alpha = {m['max_alpha']:.4f} rad, fell = {m['fell']}, violated = {m['violated']}, "
-          f"constraint_violated = {m['constraint_violated']}")
-    return 0
-
-
-def _warn_finite_horizon(exp) -> None:
-    """One warning line where the terminal condition is asked for but does not apply: the governor's
-    verdict is then the finite horizon's, which says nothing of what comes after it."""
-    gov = exp.governor
-    if gov.kind == "none" or not gov.terminal_condition:
-        return
-    why = ("integral action (controller.k_i > 0: the certified set leaves the integral state out)"
-           if exp.controller.integral_action else None)
-    if why is not None:
-        _warn(f"the governor's verdict is the finite horizon's (governor.horizon = {gov.horizon:g} s), not the "
-              f"terminal condition: {why}; set governor.terminal_condition = false to say so")
-
-
-def _warn_if_horizon_short(traj) -> bool:
-    """One warning line when the governor held because its predictions did not enter their certified
-    sets within the horizon (the terminal condition), naming the horizon that would do; True if said."""
-    import math
-
-    from .horizon import LONGEST, held_for_the_horizon
-
-    needed = held_for_the_horizon(traj)
-    if needed is None:
-        return False
-    horizon = traj.experiment.governor.horizon
-    would = (f"governor.horizon >= {math.ceil(needed)} s would let them" if math.isfinite(needed)
-             else f"none entered within {LONGEST:g} s")
-    _warn(f"the governor held the applied reference because its predictions did not enter their certified "
-          f"sets within governor.horizon = {horizon:g} s (the terminal condition): from the run's last state "
-          f"{would}")
-    return True
-
-
-def _warn_if_governor_held(traj) -> None:
-    """A governor that never moves the applied reference toward a different desired one ran
-    correctly but did nothing: say so, since exit 0 alone reads as success."""
-    import numpy as np
-
-    exp = traj.experiment
-    v0 = traj.applied[0]
-    if exp.governor.kind == "none" or not np.all(traj.applied == v0) or np.allclose(v0, traj.desired):
-        return
-    hint = ""
-    opts = exp.governor.options.get(exp.governor.kind)
-    if exp.governor.kind == "bisection" and opts is not None:
-        step = float(np.max(np.abs(traj.desired - v0))) * opts.tolerance
-        hint = (f"; its smallest step is governor.bisection.tolerance = {opts.tolerance:g} of the distance "
-                f"({step:.3g})")
-    _warn(f"governor.kind = {exp.governor.kind!r} held the applied reference at its start "
-          f"(x, alpha) = ({v0[0]:.4g}, {v0[1]:.4g}) for the whole run: no step toward reference "
-          f"({traj.desired[0]:.4g}, {traj.desired[1]:.4g}) was admissible{hint}; bring reference.x / "
-          "reference.alpha closer to the initial state")
-
-
-def _cmd_analyze(args: argparse.Namespace) -> int:
-    from .outdir import OutputFolder, staged_output
-
-    exp = _load(args)
-    out = OutputFolder(args.out, "analyze")
-    out.check()
-    from .results import write_analysis
-
-    with staged_output(out, "analyze") as stage:
-        r = write_analysis(exp, stage)
-    _warn_ignored_sweep(args.experiment, "analyze")
-    print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
-          f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "
-          f"linearized {r['small_gain_holds_linearized']}, bound {r['small_gain_holds_bound']}")
-    hz = r["horizon"]
-    if hz["applies"]:
-        entry = ", ".join(f"{k} {v:.4g} s" if v is not None else f"{k} violates" for k, v in hz["entry_s"].items())
-        need = hz["needed_horizon_s"]
-        print(f"horizon verdict: slowest mode {hz['slowest_mode'][0]:.4g} +- {hz['slowest_mode'][1]:.4g}i 1/s; "
-              f"entry into the certified set from {entry}; needed horizon "
-              f"{'none found' if need is None else f'{need:.4g} s'}, governor.horizon = {hz['horizon_s']:g} s "
-              f"{'covers it' if hz['covers'] else 'does not cover it'}")
-    else:
-        print(f"horizon verdict: slowest mode {hz['slowest_mode'][0]:.4g} 1/s; the terminal condition does not "
-              "apply (integral action): the governor's verdict is the finite horizon's")
-    lim, dm = r["max_stable_sample_time_s"], r["delay_margin_s"]
-
-    def ms(t: float | None) -> str:
-        return "null" if t is None else f"{1e3 * t:.3g} ms"
-
-    cl = r["sampled"]["closed_loop"]
-    here = ("continuous controller" if cl["stable"] is None else
-            f"at the experiment's sampling: spectral radius {cl['spectral_radius']:.4g}, stable {cl['stable']}")
-    print(f"sampled loop: largest stable sample time {ms(lim['no_delay'])} ({ms(lim['one_sample_delay'])} with one "
-          f"sample of delay), delay margin inner {ms(dm['inner'])}, outer {ms(dm['outer'])}; {here}")
-    return 0
-
-
-MAX_SWEEP_POINTS = 100_000
-"""Most points of any sweep, even with --yes: the sweep holds every point's data in memory."""
-
-
-def sweep_size(data: Mapping[str, object]) -> int:
-    """The number of points of a ``[sweep]`` section, counted from the raw table (no value list
-    and no cartesian product is built), so that a huge grid is refused before it takes memory.
-
-    Entries this count cannot read are counted as one point and left to
-    :func:`coopctl.sweep.parse_sweep` to reject with its own message.
-
-    Raises
-    ------
-    ConfigError
-        A ``linspace`` whose count is not a whole number >= 1.
-    """
-    table = data.get("sweep")
-    if not isinstance(table, dict):
-        return 0
-    total = 1
-    grid = table.get("grid", {})
-    for key, spec in (grid.items() if isinstance(grid, dict) else ()):
-        n = 1
-        if isinstance(spec, list):
-            n = len(spec)
-        elif isinstance(spec, dict) and isinstance(spec.get("linspace"), list) and len(spec["linspace"]) == 3:
-            n = spec["linspace"][2]
-            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-                raise ConfigError(f"sweep.grid.{key}.linspace = {spec['linspace']!r}: the count n must be "
-                                  "a whole number >= 1")
-        total *= max(n, 1)
-    cases = table.get("cases")
-    if isinstance(cases, list):
-        total *= max(len(cases), 1)
-    return total
-
-
-def _check_sweep_size(data: Mapping[str, object], yes: bool, default_limit: int) -> None:
-    """Refuse a sweep above the hard cap, or above ``sweep.max_points`` (``default_limit`` when
-    unset) without ``--yes``, from the raw counts (before :func:`coopctl.sweep.parse_sweep` builds
-    any value list)."""
-    n = sweep_size(data)
-    table = data.get("sweep")
-    limit = table.get("max_points", default_limit) if isinstance(table, dict) else default_limit
-    if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
-        limit = None  # parse_sweep rejects it with its own message
-    if n > MAX_SWEEP_POINTS:
-        raise ConfigError(f"the sweep grid has {n} points (product of the sweep.grid sizes and sweep.cases), "
-                          f"above the {MAX_SWEEP_POINTS} any sweep may have, even with --yes; split it")
-    if limit is not None and n > limit and not yes:
-        raise ConfigError(f"the sweep has {n} points, more than sweep.max_points = {limit}; "
-                          "pass --yes to run it anyway")
-
-
-def _cmd_sweep(args: argparse.Namespace) -> int:
-    import shutil
-    from pathlib import Path
-
-    from .outdir import check_writable_folder
-    from .sweep import SweepOptions, parse_sweep, run_sweep, write_outputs
-
-    data = _experiment_data(args)
-    _check_sweep_size(data, args.yes, SweepOptions.max_points)  # before parse_sweep builds the value lists
-    if args.executor != "dask" and args.scheduler is not None:
-        raise ConfigError("--scheduler: allowed only with --executor dask")
-    if args.executor == "dask":
-        import importlib.util
-
-        if args.scheduler is None:
-            raise ConfigError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
-        if importlib.util.find_spec("distributed") is None:
-            raise ConfigError("--executor dask needs the 'dask' extra: pip install 'coopctl[dask]'")
-    check_writable_folder(args.out)
-    out = Path(args.out)
-    created = not out.exists()
-    try:
-        spec = parse_sweep(data)  # the whole [sweep] (plot included) is checked before any point runs
-        rows = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler,
-                         yes=args.yes, retry_failed=args.retry_failed, wait=not args.no_wait)
-    except ConfigError:
-        # a refused sweep leaves no folder behind, unless points already ran (a resumable cache)
-        if created and out.is_dir() and not any(out.glob("points/*.json")):
-            shutil.rmtree(out, ignore_errors=True)
-        raise
-    failed = write_outputs(spec, rows, args.out, data.get("title", ""))
-    print(f"wrote {args.out}: {len(rows)} points ({len(rows.computed)} computed, {rows.reused} reused, "
-          f"{failed} failed), table.csv" + (", figure.png" if spec.plot else ""))
-    if failed:
-        print(f"coopctl: {failed} of {len(rows)} points failed (their errors are in table.csv); "
-              "--retry-failed recomputes them", file=sys.stderr)
-        return 1
-    return 0
-
-
-def _cmd_animate(args: argparse.Namespace) -> int:
-    from .animation import animate_run
-
-    path = animate_run(args.run, fps=args.fps, speed=args.speed, progress=True)
-    print(f"wrote {path}")
-    return 0
-
-
-def _cmd_export(args: argparse.Namespace) -> int:
-    from .export import export_experiment
-    from .outdir import check_writable_folder
-
-    exp = _load(args)
-    # export writes into --out on purpose (e.g. a firmware tree): checked before the work, not staged
-    check_writable_folder(args.out)
-    res = export_experiment(exp, args.out, source=str(args.experiment))
-    w = res.worst
-    print(f"wrote {args.out}: {len(res.files)} files (coopgov.h, coopgov.c, coopgov_model.c, coopgov_table.c, "
-          f"main.c, Makefile, README.md, simulink/sfun_coopgov.c, the S-function not compiled); worst case per "
-          f"update {w.rollouts} rollouts x {w.horizon_steps} steps x {w.evals_per_step} step evaluations "
-          f"= {w.step_evals}")
-    return 0
-
-
 def _plugin_path_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plugin-path", action="append", metavar="DIR",
                         help="folder searched for a 'module:Class' governor.kind (never the current directory "
@@ -409,10 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                      help="override a key (value parsed as TOML, else a string); repeatable")
     _plugin_path_argument(run)
-    run.set_defaults(func=_cmd_run)
+    run.set_defaults(func="_cmd_run")
     ana = _experiment_command(sub, "analyze", "stability analysis at the experiment's reference",
                               "experiment TOML file")
-    ana.set_defaults(func=_cmd_analyze)
+    ana.set_defaults(func="_cmd_analyze")
     sw = sub.add_parser("sweep", help="run the [sweep] grid of an experiment file (parallel, resumable)")
     sw.add_argument("experiment", help="experiment TOML file with a [sweep] section")
     sw.add_argument("--out", required=True, help="output folder (re-running it resumes)")
@@ -426,16 +125,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="if another sweep is writing into --out, stop (exit 2) instead of waiting for it")
     sw.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
     _plugin_path_argument(sw)
-    sw.set_defaults(func=_cmd_sweep)
+    sw.set_defaults(func="_cmd_sweep")
     an = sub.add_parser("animate", help="write animation.gif of a run folder (from trajectory.csv)")
     an.add_argument("run", help="a folder written by 'coopctl run'")
     an.add_argument("--fps", type=_fps, default=20, help=f"frames per second, 1 to {MAX_FPS}")
     an.add_argument("--speed", type=_speed, default=2.0,
                     help=f"simulated seconds per wall second, in (0, {MAX_SPEED:g}]")
-    an.set_defaults(func=_cmd_animate)
+    an.set_defaults(func="_cmd_animate")
     ex = _experiment_command(sub, "export", "write the experiment's bisection governor as a standalone C99 library",
                              "experiment TOML file (governor.kind = 'bisection')")
-    ex.set_defaults(func=_cmd_export)
+    ex.set_defaults(func="_cmd_export")
     return parser
 
 
@@ -449,10 +148,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = build_parser().parse_args(argv)
     try:
-        from .native import check_backend
-
-        check_backend()
-        return args.func(args)
+        commands = _commands()
+        commands.check_backend()
+        return getattr(commands, args.func)(args)
     except ConfigError as exc:
         print(f"coopctl: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
