@@ -61,7 +61,7 @@ def _progress_bar(desc: str):
 def _warn_unstable_sampling(exp) -> None:
     """One warning line when the sampled controller is linearly unstable; the run still goes on."""
     if not exp.disturbances.sampled:
-        return  # without importing the analysis (python-control: about 1 s)
+        return  # a continuous controller: no sampled loop to check
 
     check = sampled_loop_check(exp)
     if check is None or check["stable"]:

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import BoundaryNorm, ListedColormap  # noqa: E402
 
 from .model import IA, IB, IX  # noqa: E402
 
@@ -212,5 +214,62 @@ def plot_overlay(runs: list[tuple[str, np.ndarray]], alpha_max: float | None, ti
     ax.legend(fontsize=8)
     if title:
         ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_sampled_map(T: np.ndarray, delays: np.ndarray, rho: np.ndarray, limits: list[tuple[float, int]],
+                     report: dict[str, Any], exp) -> plt.Figure:
+    """The sampled closed loop's spectral radius over (sample time, delay): ``sampled_stability.png``.
+
+    Parameters
+    ----------
+    T, delays
+        Sample times [s] and delays [samples] of the map.
+    rho
+        Spectral radii, shape ``(len(delays), len(T))``.
+    limits
+        ``(first unstable T [s], delay)`` per delay row that has one.
+    report
+        The :func:`coopctl.analysis.analyze` report (its limits, delay margin and the experiment's sampling).
+    exp
+        The experiment (its title).
+    """
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ms = 1e3 * T
+    # the slow rod modes keep a stable loop's spectral radius within 1e-3 of 1, so colour
+    # the verdict, and the growth per sample where unstable
+    levels = [0.0, 1.0, 1.05, 1.2, 1.5, 2.0, max(3.0, 1.01 * float(np.max(rho)))]
+    cmap = ListedColormap(["#cfe3f0", "#fddbc7", "#f4a582", "#d6604d", "#b2182b", "#67001f"])
+    mesh = ax.pcolormesh(ms, delays, rho, shading="nearest", cmap=cmap,
+                         norm=BoundaryNorm(levels, cmap.N))
+    cb = fig.colorbar(mesh, ax=ax, ticks=[0.5 * (a + b) for a, b in zip(levels[:-1], levels[1:], strict=True)],
+                      label="spectral radius")
+    cb.ax.set_yticklabels(["< 1 (stable)", "1-1.05", "1.05-1.2", "1.2-1.5", "1.5-2", "> 2"], fontsize=7)
+    if limits:
+        ax.plot([1e3 * t for t, _ in limits], [d for _, d in limits], "k|", ms=14, mew=2,
+                label="first unstable T per delay")
+    dm = report["delay_margin_s"]["inner"]
+    if dm is not None:
+        # a ZOH acts roughly as half a sample of delay: (d + 1/2) T = delay margin
+        d = np.linspace(0, delays[-1], 200)
+        ax.plot(1e3 * dm / (d + 0.5), d, "k--", lw=1,
+                label=f"(d + 1/2) T = inner delay margin {1e3 * dm:.3g} ms")
+    ts = report["sampled"]["sample_time_s"]
+    if ts is not None:
+        ax.plot(1e3 * ts, report["sampled"]["delay_samples"], "*", color="gold", ms=15, mec="k",
+                label=f"experiment: T = {1e3 * ts:.3g} ms, {report['sampled']['delay_samples']} samples of delay")
+    lim = report["max_stable_sample_time_s"]
+    head = "linearized closed loop, ZOH, delay in whole samples"
+    if lim["no_delay"] is not None:
+        one = lim["one_sample_delay"]
+        head += (f"\nlargest stable T: {1e3 * lim['no_delay']:.3g} ms without delay"
+                 + (f", {1e3 * one:.3g} ms with one sample" if one is not None else ""))
+    ax.set_xlim(0, ms[-1] + 0.5 * (ms[1] - ms[0]))
+    ax.set_ylim(-0.5, delays[-1] + 0.5)
+    ax.set_xlabel("controller sample time T [ms]")
+    ax.set_ylabel("actuator delay d [samples]")
+    ax.set_title((exp.title + "\n" if exp.title else "") + head, fontsize=8)
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
     fig.tight_layout()
     return fig

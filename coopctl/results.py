@@ -8,11 +8,15 @@ import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
 
+from . import analysis
+from .analysis import sampled_loop_check, sampled_loops, sampled_stability_map
 from .config import dump_experiment
+from .horizon import horizon_verdict
 from .kernel import SIGNAL_NAMES
 from .metrics import compute_metrics
 from .model import II, INPUTS, MEASURED_STATES, STATE
@@ -57,6 +61,14 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
+def _plotting() -> ModuleType:
+    """:mod:`coopctl.plotting`, imported when a figure is drawn."""
+    # lazy: matplotlib takes about 0.7 s to import, and a sweep's points draw no figure
+    from . import plotting
+
+    return plotting
+
+
 def _write_text(path: Path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
@@ -69,8 +81,6 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     (with a sampled or delayed controller: the law's value there, not the
     held command).
     """
-    from .plotting import plot_states, save_figure
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     exp = traj.experiment
@@ -87,9 +97,10 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     with atomic_path(out / "trajectory.csv") as tmp:
         np.savetxt(tmp, table, delimiter=",", header=header, comments="", fmt="%.10g")
     if figure:
-        fig = plot_states([(exp.title or exp.governor.kind, traj)], exp.title)
+        plotting = _plotting()
+        fig = plotting.plot_states([(exp.title or exp.governor.kind, traj)], exp.title)
         with atomic_path(out / "states.png") as tmp:
-            save_figure(fig, tmp.with_suffix(""))
+            plotting.save_figure(fig, tmp.with_suffix(""))
     return metrics
 
 
@@ -99,9 +110,7 @@ def sampled_loop_stable(exp) -> bool | None:
     See :func:`coopctl.analysis.sampled_loop_check`.
     """
     if not exp.disturbances.sampled:
-        return None  # without importing the analysis (python-control and scipy.signal: about 1 s)
-    from .analysis import sampled_loop_check
-
+        return None
     try:
         check = sampled_loop_check(exp, limits=False)
     except (FloatingPointError, np.linalg.LinAlgError):
@@ -145,8 +154,6 @@ def write_sampled_map(exp, report: dict[str, Any], out: str | Path, figure: bool
     np.ndarray
         The table, shape (n, 5), columns :data:`SAMPLED_MAP_COLUMNS`.
     """
-    from .analysis import sampled_loops, sampled_stability_map
-
     out = Path(out)
     loop = sampled_loops(exp.reference.vector(), exp.model, exp.controller, exp.controller_estimate)["closed_loop"]
     T = _sampled_map_grid(report, loop)
@@ -157,11 +164,10 @@ def write_sampled_map(exp, report: dict[str, Any], out: str | Path, figure: bool
         np.savetxt(tmp, table, delimiter=",", header=",".join(SAMPLED_MAP_COLUMNS),
                    comments="", fmt=["%.6g", "%d", "%.6g", "%.8g", "%d"])
     if figure:
-        from .plotting import save_figure
-
-        fig = _plot_sampled_map(T, rho, _row_limits(loop, T, rho), report, exp)
+        plotting = _plotting()
+        fig = plotting.plot_sampled_map(T, SAMPLED_MAP_DELAYS, rho, _row_limits(loop, T, rho), report, exp)
         with atomic_path(out / "sampled_stability.png") as tmp:
-            save_figure(fig, tmp.with_suffix(""))
+            plotting.save_figure(fig, tmp.with_suffix(""))
     return table
 
 
@@ -180,65 +186,15 @@ def _row_limits(loop, T: np.ndarray, rho: np.ndarray) -> list[tuple[float, int]]
     return out
 
 
-def _plot_sampled_map(T: np.ndarray, rho: np.ndarray, limits: list[tuple[float, int]], report: dict[str, Any],
-                      exp):
-    from matplotlib.colors import BoundaryNorm, ListedColormap
-
-    from .plotting import plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    ms = 1e3 * T
-    # the slow rod modes keep a stable loop's spectral radius within 1e-3 of 1, so colour
-    # the verdict, and the growth per sample where unstable
-    levels = [0.0, 1.0, 1.05, 1.2, 1.5, 2.0, max(3.0, 1.01 * float(np.max(rho)))]
-    cmap = ListedColormap(["#cfe3f0", "#fddbc7", "#f4a582", "#d6604d", "#b2182b", "#67001f"])
-    mesh = ax.pcolormesh(ms, SAMPLED_MAP_DELAYS, rho, shading="nearest", cmap=cmap,
-                         norm=BoundaryNorm(levels, cmap.N))
-    cb = fig.colorbar(mesh, ax=ax, ticks=[0.5 * (a + b) for a, b in zip(levels[:-1], levels[1:], strict=True)],
-                      label="spectral radius")
-    cb.ax.set_yticklabels(["< 1 (stable)", "1-1.05", "1.05-1.2", "1.2-1.5", "1.5-2", "> 2"], fontsize=7)
-    if limits:
-        ax.plot([1e3 * t for t, _ in limits], [d for _, d in limits], "k|", ms=14, mew=2,
-                label="first unstable T per delay")
-    dm = report["delay_margin_s"]["inner"]
-    if dm is not None:
-        # a ZOH acts roughly as half a sample of delay: (d + 1/2) T = delay margin
-        d = np.linspace(0, SAMPLED_MAP_DELAYS[-1], 200)
-        ax.plot(1e3 * dm / (d + 0.5), d, "k--", lw=1,
-                label=f"(d + 1/2) T = inner delay margin {1e3 * dm:.3g} ms")
-    ts = report["sampled"]["sample_time_s"]
-    if ts is not None:
-        ax.plot(1e3 * ts, report["sampled"]["delay_samples"], "*", color="gold", ms=15, mec="k",
-                label=f"experiment: T = {1e3 * ts:.3g} ms, {report['sampled']['delay_samples']} samples of delay")
-    lim = report["max_stable_sample_time_s"]
-    head = "linearized closed loop, ZOH, delay in whole samples"
-    if lim["no_delay"] is not None:
-        one = lim["one_sample_delay"]
-        head += (f"\nlargest stable T: {1e3 * lim['no_delay']:.3g} ms without delay"
-                 + (f", {1e3 * one:.3g} ms with one sample" if one is not None else ""))
-    ax.set_xlim(0, ms[-1] + 0.5 * (ms[1] - ms[0]))
-    ax.set_ylim(-0.5, SAMPLED_MAP_DELAYS[-1] + 0.5)
-    ax.set_xlabel("controller sample time T [ms]")
-    ax.set_ylabel("actuator delay d [samples]")
-    ax.set_title((exp.title + "\n" if exp.title else "") + head, fontsize=8)
-    ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
-    fig.tight_layout()
-    return fig
-
-
 def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
     """Write analysis.json, config.toml, the gain-map figure and the sampled-stability map into ``out``."""
-    from .analysis import analyze, gain_sweep, gamma_out_linearized
-    from .horizon import horizon_verdict
-    from .plotting import plot_gain_map, save_figure
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    report = analyze(exp)
+    report = analysis.analyze(exp)
     report["horizon"] = horizon_verdict(exp)
     k_p = np.geomspace(0.1, 100.0, 61)
     k_v = np.geomspace(0.01, 30.0, 61)
-    sweep = gain_sweep(exp.model, exp.controller, k_p, k_v)
+    sweep = analysis.gain_sweep(exp.model, exp.controller, k_p, k_v)
     fraction = float(np.mean(sweep * report["gamma_out_linearized"] < 1))
     report["gain_sweep"] = {"k_pbeta": [k_p[0], k_p[-1], len(k_p)], "k_vbeta": [k_v[0], k_v[-1], len(k_v)],
                             "fraction_small_gain_holds_linearized": fraction}
@@ -246,10 +202,11 @@ def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
     _write_text(out / "config.toml", dump_experiment(exp))
     write_sampled_map(exp, report, out, figure)
     if figure:
-        g_out = gamma_out_linearized(exp.reference.vector(), exp.model, exp.controller)
-        fig = plot_gain_map(k_p, k_v, sweep, g_out, (exp.controller.k_pbeta, exp.controller.k_vbeta),
+        g_out = analysis.gamma_out_linearized(exp.reference.vector(), exp.model, exp.controller)
+        plotting = _plotting()
+        fig = plotting.plot_gain_map(k_p, k_v, sweep, g_out, (exp.controller.k_pbeta, exp.controller.k_vbeta),
                             f"{exp.controller.thrust_law} law, T_max = {exp.model.T_max:g} N, "
                             f"alpha_d = {exp.reference.alpha:.4g} rad")
         with atomic_path(out / "small_gain_map.png") as tmp:
-            save_figure(fig, tmp.with_suffix(""))
+            plotting.save_figure(fig, tmp.with_suffix(""))
     return report
