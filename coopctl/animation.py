@@ -14,11 +14,20 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+import sys
+
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import to_rgb
 from matplotlib.patches import FancyArrowPatch, Rectangle  # noqa: E402
+from PIL import Image
+from tqdm import tqdm
 
+from .config import load_experiment
 from .model import ModelParams  # noqa: E402
+from .outdir import record_file
+from .results import atomic_path
+from .spec import ConfigError
 
 __all__ = ["draw_system", "animate_run"]
 
@@ -93,8 +102,6 @@ def read_trajectory(path: Path) -> dict[str, np.ndarray]:
     ConfigError
         One line naming the file and what is wrong (a truncated last row, a missing column, ...).
     """
-    from .spec import ConfigError
-
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
@@ -129,9 +136,6 @@ SYSTEM_COLORS = ("tab:red", "tab:green", "tab:blue", "saddlebrown", "0.35", "k",
 
 def _palette(first):
     """A palette image for every frame: the first frame's colours plus swatches of the system's."""
-    from matplotlib.colors import to_rgb
-    from PIL import Image
-
     w, h = first.size
     sample = Image.new("RGB", (w, h + 8 * len(SYSTEM_COLORS)), "white")
     sample.paste(first, (0, 0))
@@ -153,14 +157,10 @@ class _Progress:
     """
 
     def __init__(self, total: int, enabled: bool) -> None:
-        import sys
-
         self.total, self.done, self.shown = total, 0, 0
         self.bar = None
         self.lines = enabled and not sys.stderr.isatty()
         if enabled and not self.lines:
-            from tqdm import tqdm
-
             self.bar = tqdm(total=total, desc="animation", unit="frame", leave=False)
 
     def __enter__(self) -> _Progress:
@@ -172,8 +172,6 @@ class _Progress:
 
     def update(self) -> None:
         """Count one frame."""
-        import sys
-
         self.done += 1
         if self.bar is not None:
             self.bar.update(1)
@@ -191,8 +189,6 @@ def _render_frames(exp, col: dict[str, np.ndarray], idx: np.ndarray, title: str,
     quantized to the first frame's palette as they are made: a third of an RGB frame's memory, and
     no colour flicker between frames.
     """
-    from PIL import Image
-
     fig, ax = plt.subplots(figsize=(7, 4))
     try:
         xlim, ylim = _frame_limits(col["x"], exp.model.L)
@@ -257,11 +253,6 @@ def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str
         For a bad ``fps`` or ``speed``, more than :data:`MAX_FRAMES` frames, or a missing,
         truncated or malformed ``trajectory.csv`` / ``config.toml``.
     """
-    from .config import load_experiment
-    from .outdir import record_file
-    from .results import atomic_path
-    from .spec import ConfigError
-
     if isinstance(fps, bool) or not isinstance(fps, int) or not 1 <= fps <= 100:
         raise ConfigError(f"fps = {fps!r}: allowed a whole number from 1 to 100")
     if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):

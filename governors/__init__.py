@@ -295,7 +295,7 @@ def _import(module_name: str, spec: Any, search: list[str]) -> Any:
         except BaseException:
             sys.modules.pop(top, None)
             raise
-    return importlib.import_module(module_name)
+    return importlib.import_module(module_name)  # a plug-in: its module is named by the experiment file
 
 
 def _defines_class(source: str, name: str) -> bool:

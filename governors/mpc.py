@@ -414,7 +414,7 @@ def _matrix_powers(A: np.ndarray, m: int) -> np.ndarray:
 
 def qp_reference_solution(qp: dict[str, Any]) -> np.ndarray:
     """Solve a stored QP (``MpcGovernor.last_qp``) with cvxpy and Clarabel, for cross-checks."""
-    import cvxpy as cp
+    import cvxpy as cp  # lazy: cvxpy takes about 0.9 s to import, and only the cross-checks use it
 
     P = qp["P"].toarray()
     P = P + np.triu(P, 1).T

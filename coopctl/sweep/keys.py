@@ -18,6 +18,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import coopctl
+import governors
+from governors import locate_kind
+
 from .grid import canonical_json
 
 __all__ = ["code_fingerprint", "plugin_fingerprint", "point_key"]
@@ -30,9 +34,6 @@ _loaded_plugins: dict[str, str] = {}
 
 
 def _package_dirs() -> list[Path]:
-    import coopctl
-    import governors
-
     return [Path(coopctl.__file__).resolve().parent, Path(governors.__file__).resolve().parent]
 
 
@@ -64,7 +65,6 @@ def plugin_fingerprint(kind: str, plugin_path: Sequence[str] = ()) -> str | None
     """
     if ":" not in kind:
         return None
-    from governors import locate_kind
 
     module = kind.partition(":")[0]
     origin = locate_kind(kind, plugin_path)

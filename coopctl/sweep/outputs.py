@@ -52,9 +52,9 @@ def write_table(rows: Sequence[Mapping[str, Any]], out: Path) -> None:
     writer.writeheader()
     writer.writerows(rows)
     atomic_write(out / "table.csv", buf.getvalue())
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
+    try:  # optional: the 'parquet' extra
+        import pyarrow as pa  # optional: the 'parquet' extra writes table.parquet too
+        import pyarrow.parquet as pq  # optional: the 'parquet' extra (its writer)
     except ImportError:
         return
     arrays = {}
@@ -71,7 +71,7 @@ def write_table(rows: Sequence[Mapping[str, Any]], out: Path) -> None:
 
 def write_outputs(spec: SweepSpec, rows: Sequence[Mapping[str, Any]], out: str | Path, title: str = "") -> int:
     """Write the sweep's figure (as ``[sweep.plot]`` asks) and ``sweep.json``; return the failed count."""
-    from ..plotting import plot_overlay, plot_sweep, save_figure
+    from ..plotting import plot_overlay, plot_sweep, save_figure  # lazy: matplotlib (0.7 s), in no worker
 
     out = Path(out)
     failed = sum(r["status"] == "failed" for r in rows)

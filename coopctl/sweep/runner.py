@@ -27,6 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
+from .. import __version__, metrics
 from ..spec import ConfigError
 from .grid import Point, invalid_point_key, resolve_point
 from .keys import code_fingerprint, plugin_fingerprint, point_key
@@ -75,7 +78,7 @@ def _backend(executor: str, jobs: int | None, scheduler: Any) -> tuple[_Backend,
         return (_Backend(lambda n: concurrent.futures.ProcessPoolExecutor(max_workers=n or workers), workers),
                 lambda: None)
     try:
-        from distributed import Client
+        from distributed import Client  # optional: the 'dask' extra
     except ImportError:
         raise ConfigError("--executor dask needs the 'dask' extra: pip install 'coopctl[dask]'") from None
     if scheduler is None:
@@ -187,8 +190,6 @@ def _stderr(message: str) -> None:
 
 
 def _progress(total: int, initial: int):
-    from tqdm import tqdm
-
     return tqdm(total=total, initial=initial, unit="pt", desc="sweep", file=sys.stderr, dynamic_ncols=True,
                 mininterval=0.5 if sys.stderr.isatty() else 5.0,
                 bar_format="{desc}: {n_fmt}/{total_fmt} points [{elapsed}<{remaining}, {rate_fmt}]")
@@ -252,8 +253,6 @@ def run_sweep(spec: SweepSpec, out: str | Path, jobs: int | None = None, executo
 
 def _run_locked(spec: SweepSpec, out: Path, jobs: int | None, executor: str, scheduler: Any, retry_failed: bool,
                 on_result: Callable[[str], None] | None, report: Callable[[str], None]) -> SweepRows:
-    from .. import __version__, metrics
-
     store = PointStore(out)
     # the sweep's single git call; its points reuse the answer
     version = metrics.version_info() if hasattr(metrics, "version_info") else {"git_commit": None}
