@@ -38,11 +38,6 @@ Ground contact is a projection after each stage (no bounce).
 :mod:`coopctl.native` generates the integrator's functions to C with the
 rollout driver, and :mod:`coopctl.rollout` calls them (on CasADi's VM when no
 compiler is available).
-
-Import order: this module imports :mod:`coopctl.closed_loop`,
-:mod:`coopctl.constraints` and :mod:`coopctl.model` at module level, so
-:mod:`coopctl.equilibria` (which :mod:`coopctl.constraints` imports) takes
-what it needs from here inside its functions.
 """
 
 from __future__ import annotations

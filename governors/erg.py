@@ -145,11 +145,6 @@ class ExplicitRG(Governor):
         """The desired reference is projected inside the repulsion zone, so attraction alone brings v there."""
         return self.options.influence
 
-    @property
-    def target_inset(self) -> float:
-        """How far inside the steady-state admissible bounds a projected reference is placed [rad]."""
-        return self.options.influence
-
     @staticmethod
     def _clip_step(v: np.ndarray, step: np.ndarray, target: np.ndarray) -> np.ndarray:
         # never overshoot the target along the attraction direction

@@ -114,11 +114,6 @@ class MpcGovernor(Governor):
             raise ConfigError(f"governor.mpc.horizon = {options.horizon!r} s is shorter than one governor "
                               f"period (governor.period = {governor.period!r} s); allowed [period, inf) s")
 
-    @property
-    def target_inset(self) -> float:
-        """About how far inside the admissible bounds the QP's tightening leaves the reference [rad]."""
-        return 2.0 * self.options.qp_margin
-
     # QP structure ----------------------------------------------------------
     def _setup_qp(self) -> None:
         o = self.options
