@@ -28,10 +28,10 @@ from .sampled import (
 _LAZY = {
     **dict.fromkeys(("closed_loop_system", "linearized_closed_loop", "eigenvalue_check", "inner_loop", "gamma_in",
                      "gamma_in_closed_form", "outer_loop", "gamma_out_linearized", "loop_transfer_functions",
-                     "loop_margins", "delay_margin", "analytic_bounds", "gain_sweep"), "small_gain"),
-    **dict.fromkeys(("sampled_analysis", "analyze"), "report"),
+                     "loop_margins", "delay_margin", "analytic_bounds", "gain_sweep"), "coopctl.analysis.small_gain"),
+    **dict.fromkeys(("sampled_analysis", "analyze"), "coopctl.analysis.report"),
 }
-"""Name to the submodule that defines it, for the names imported on first use."""
+"""Name to the module that defines it, for the names imported on first use."""
 
 __all__ = [
     "SampledLoop", "sampled_loops", "max_stable_sample_time", "unstable_delay_samples", "sampled_stability_map",
@@ -44,6 +44,6 @@ def __getattr__(name: str) -> Any:
     if name not in _LAZY:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     # lazy: python-control takes about 1.8 s to import, which a run's sampled check does not need
-    value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    value = getattr(importlib.import_module(_LAZY[name]), name)
     globals()[name] = value
     return value
