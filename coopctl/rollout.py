@@ -207,6 +207,11 @@ class DelayLine:
         self.buffer = np.ascontiguousarray(np.tile(np.asarray(initial, float), self.samples + 1))
         self.pos = 0
 
+    def restart(self, initial: np.ndarray) -> None:
+        """Hold ``initial`` in every place again, as a new line would: the same FIFO, its holders keep it."""
+        self.buffer[:] = np.tile(np.asarray(initial, float), self.samples + 1)
+        self.pos = 0
+
     def push(self, w: np.ndarray) -> np.ndarray:
         """Store the newest command; return the one applied now (the oldest)."""
         self.buffer[4 * self.pos: 4 * self.pos + 4] = w

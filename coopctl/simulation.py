@@ -325,14 +325,12 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         delay = DelayLine(d_samples, np.asarray(ctrl(s, v_pre, pm, pc)).ravel())
         ctrl_noise = MeasurementNoise(exp, stream=1)
         if ctx is not None:
-            ctx.delay_line = delay
+            governor.follow_commands(delay)  # the controller's own command history: the governor may predict it
     v = governor.reset(0.0, y0, r)
     if dist.sampled:
         if not np.array_equal(v, v_pre):  # a pass-through governor starts at r
             v_pre = v
-            delay = DelayLine(d_samples, np.asarray(ctrl(s, v, pm, pc)).ravel())
-            if ctx is not None:
-                ctx.delay_line = delay
+            delay.restart(np.asarray(ctrl(s, v, pm, pc)).ravel())  # in place: the governor holds this FIFO
         # the command margins of what the FIFO holds at the start (applied during the first samples)
         g_pre = margins_batch(s[None, :], v_pre, pm, pc, pk)[0]
         cmd_tail = np.repeat(g_pre[None, list(COMMAND_ROWS)], d_samples, axis=0)
@@ -347,8 +345,6 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     k = 0
     while k < n_total:
         if k > 0:
-            if dist.sampled and ctx is not None:
-                ctx.delay_line = delay  # the controller's own command history: the governor may predict it
             v, info = governor.timed_update(k * h, noise.measure(s), r)
             updates.append(Update(k * h, info.time_s, info.rollouts, info.status, info.events,
                                   getattr(info, "detail", "")))

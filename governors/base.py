@@ -36,7 +36,15 @@ from coopctl.equilibria import equilibrium_state, jacobians
 from coopctl.kernel import closed_loop_rhs, margin_jacobian_function
 from coopctl.native import library
 from coopctl.params import ClosedLoopParams
-from coopctl.rollout import EnsembleResult, EnsembleRollout, Linearizer, Rollout, RolloutResult, SampledEnsemble
+from coopctl.rollout import (
+    DelayLine,
+    EnsembleResult,
+    EnsembleRollout,
+    Linearizer,
+    Rollout,
+    RolloutResult,
+    SampledEnsemble,
+)
 
 __all__ = ["Governor", "GovernorContext", "UpdateInfo", "GovernorError", "NoOptions", "Status", "Event"]
 
@@ -167,7 +175,7 @@ class GovernorContext:
         self.sampled = None
         """:class:`coopctl.rollout.SampledEnsemble` when the governor predicts the sampled controller."""
         self.delay_line = None
-        """The actuator FIFO of the sampled controller, set by the simulator before each update."""
+        """The actuator FIFO of the sampled controller, handed over by :meth:`Governor.follow_commands`."""
         self._linearizer: Linearizer | None = None
         self._margin_jacobian: Any = None
         self._rhs: Any = None
@@ -439,6 +447,17 @@ class Governor(ABC, metaclass=_GovernorMeta):
     def projection_inset(self) -> float:
         """How far inside the steady-state admissible bounds the desired reference is projected [rad]."""
         return 0.0
+
+    def follow_commands(self, commands: DelayLine) -> None:
+        """The actuator FIFO of the sampled controller: the commands the plant's actuators hold.
+
+        The simulator hands it over once, before :meth:`reset`, when the controller is sampled
+        (``disturbances.controller_sample_time > 0``); the plant pushes through it as the run
+        goes on, and it is read in place.  A context that predicts the sampled controller
+        (``governor.predict_sampled``) starts each prediction from its contents; until it is
+        given, predictions are continuous.
+        """
+        self.context.delay_line = commands
 
     # the template ------------------------------------------------------------
     def reset(self, t0: float, s0: np.ndarray, r: np.ndarray) -> np.ndarray:
