@@ -33,7 +33,8 @@ MODULES = {
                     "tests/test_governors.py tests/test_config.py -k 'not property and not mpc and not erg'"),
     "metrics": ("coopctl/metrics.py", "tests/test_simulation.py tests/test_disturbances.py "
                 "tests/test_governors.py -k 'not property and not mpc and not erg'"),
-    "analysis": ("coopctl/analysis.py", "tests/test_analysis.py tests/test_sampled_analysis.py"),
+    "small_gain": ("coopctl/analysis/small_gain.py", "tests/test_analysis.py tests/test_sampled_analysis.py"),
+    "sampled": ("coopctl/analysis/sampled.py", "tests/test_sampled_analysis.py tests/test_analysis.py"),
     "bisection": ("governors/bisection.py", "tests/test_governors.py -k 'not property and not mpc and not erg'"),
     "erg": ("governors/erg.py", "tests/test_erg.py tests/test_governors.py -k 'not property and not mpc "
             "and not bisection'"),
