@@ -193,8 +193,8 @@ class GovernorContext:
 
         The first ``sampled_horizon`` [s] of each prediction (0: all of it) run the
         sampled controller from the actuator FIFO's contents (:attr:`delay_line`),
-        the rest the continuous closed loop; until the simulator provides the FIFO
-        (at the start check), predictions are continuous.
+        the rest the continuous closed loop; until the governor is given the FIFO
+        (:meth:`Governor.follow_commands`, before the start check), predictions are continuous.
         """
         if self.ensemble is None:  # a nominal governor: an ensemble of one
             self.ensemble = EnsembleRollout(self.rollout.pm[None], self.rollout.pc, self.rollout.pk[None],
