@@ -114,11 +114,6 @@ class MpcGovernor(Governor):
             raise ConfigError(f"governor.mpc.horizon = {options.horizon!r} s is shorter than one governor "
                               f"period (governor.period = {governor.period!r} s); allowed [period, inf) s")
 
-    @property
-    def target_inset(self) -> float:
-        """About how far inside the admissible bounds the QP's tightening leaves the reference [rad]."""
-        return 2.0 * self.options.qp_margin
-
     # QP structure ----------------------------------------------------------
     def _setup_qp(self) -> None:
         o = self.options
@@ -414,7 +409,7 @@ def _matrix_powers(A: np.ndarray, m: int) -> np.ndarray:
 
 def qp_reference_solution(qp: dict[str, Any]) -> np.ndarray:
     """Solve a stored QP (``MpcGovernor.last_qp``) with cvxpy and Clarabel, for cross-checks."""
-    import cvxpy as cp
+    import cvxpy as cp  # lazy: cvxpy takes about 0.9 s to import, and only the cross-checks use it
 
     P = qp["P"].toarray()
     P = P + np.triu(P, 1).T
