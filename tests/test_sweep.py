@@ -430,3 +430,53 @@ def test_bad_jobs_and_executor_are_config_errors(tmp_path):
         run_sweep(spec, tmp_path, jobs=0)
     with pytest.raises(ConfigError, match=r"--executor 'threads': allowed process, serial, dask"):
         run_sweep(spec, tmp_path, executor="threads")
+
+
+# --- issue 31: a plug-in found through a plug-in path, not on sys.path ----------------------------------
+
+PATH_PLUGIN = '''
+from governors.none import NoGovernor
+
+VERSION = {version!r}
+
+
+class RateLimit(NoGovernor):
+    name = "ratelimit_{tag}"
+'''
+
+
+@pytest.mark.parametrize("executor", ["serial", "process"])
+@pytest.mark.parametrize("how", ["file", "flag"])
+def test_sweep_over_a_plugin_found_through_the_plugin_path(tmp_path, capsys, executor, how):
+    """``governor.plugin_path`` / ``--plugin-path`` only (the module on no import path): the sweep runs, and
+    an edit of the plug-in recomputes its points.  Before the fix ``plugin_fingerprint`` reloaded the module
+    with ``importlib.reload``, which looks it up on ``sys.path`` again: ModuleNotFoundError."""
+    module = f"pathplug_{executor}_{how}"
+    folder = tmp_path / "plug"
+    folder.mkdir()
+    source = folder / f"{module}.py"
+    source.write_text(PATH_PLUGIN.format(version=1, tag=f"{executor}_{how}"))
+    work = tmp_path / "work"
+    work.mkdir()
+    data = sweep_data({"governor.kind": ["bisection", f"{module}:RateLimit"], "reference.alpha": [1.2]})
+    argv = []
+    if how == "file":
+        data["governor"] = {**data["governor"], "plugin_path": ["../plug"]}
+    else:
+        argv = ["--plugin-path", str(folder)]
+    exp = write_toml(work / "sweep.toml", data)
+    assert str(folder) not in sys.path
+    try:
+        for version in (1, 2):   # the second run: an edited plug-in, already imported in this process
+            source.write_text(PATH_PLUGIN.format(version=version, tag=f"{executor}_{how}"))
+            out = tmp_path / f"out{version}"
+            code = main(["sweep", str(exp), "--out", str(out), "--executor", executor, "--jobs", "1", *argv])
+            err = capsys.readouterr().err
+            assert code == 0, err
+            rows = read_csv(out / "table.csv")
+            assert [r["governor.kind"] for r in rows] == ["bisection", f"{module}:RateLimit"]
+            assert all(r["error"] == "" for r in rows), rows
+        if module in sys.modules:   # the serial executor ran the edited source
+            assert sys.modules[module].VERSION == 2
+    finally:
+        sys.modules.pop(module, None)

@@ -74,9 +74,24 @@ def plugin_fingerprint(kind: str, plugin_path: Sequence[str] = ()) -> str | None
     source_hash = hashlib.sha256(Path(origin).read_bytes()).hexdigest()[:16]
     own = any(Path(origin).resolve().is_relative_to(d) for d in _package_dirs())  # reloading those is never needed
     if module in sys.modules and _loaded_plugins.get(module) != source_hash and not own:
-        importlib.reload(sys.modules[module])
+        _reexecute(sys.modules[module])
     _loaded_plugins[module] = source_hash
     return source_hash
+
+
+def _reexecute(module: Any) -> None:
+    """Run ``module``'s source again in its own namespace, from the file it was loaded from.
+
+    Not :func:`importlib.reload`: that looks the module up again on ``sys.path``, where a plug-in
+    found through ``governor.plugin_path`` / ``--plugin-path`` is not (``ModuleNotFoundError: spec
+    not found``, issue 31).  The module's own spec knows its file and loader, found as
+    :func:`governors.locate_kind` found them.
+    """
+    spec = getattr(module, "__spec__", None)
+    if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+        importlib.reload(module)  # not loaded from a file by a path finder: the ordinary reload
+        return
+    spec.loader.exec_module(module)
 
 
 def point_key(config: Mapping[str, Any], code: str, plugin: str | None) -> str:
