@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any
 
 import control
@@ -53,7 +54,7 @@ __all__ = [
     "closed_loop_system", "linearized_closed_loop", "eigenvalue_check", "inner_loop", "gamma_in",
     "outer_loop", "gamma_out_linearized", "loop_transfer_functions", "loop_margins", "delay_margin",
     "SampledLoop", "sampled_loops", "max_stable_sample_time", "unstable_delay_samples", "sampled_stability_map",
-    "sampled_analysis", "sampled_loop_check", "analytic_bounds", "gain_sweep", "analyze",
+    "sampled_analysis", "sampled_loop_check", "check_analysable_delay", "analytic_bounds", "gain_sweep", "analyze",
 ]
 
 
@@ -555,13 +556,14 @@ def sampled_analysis(exp: Experiment, v: np.ndarray | None = None) -> dict[str, 
         ``delay_margin_s`` (``inner``, ``outer``), ``unstable_delay_samples``
         and ``reasons`` (for each ``null``, why).
     """
+    check_analysable_delay(exp)
     v = exp.reference.vector() if v is None else np.asarray(v, float)
     est = exp.controller_estimate
     loops = sampled_loops(v, exp.model, exp.controller, est)
     reasons: dict[str, str] = {}
     dist = exp.disturbances
     ts = dist.controller_sample_time if dist.sampled else None
-    d = int(round(dist.actuator_delay / ts)) if ts else 0
+    d = dist.delay_samples
     sampled: dict[str, Any] = {"sample_time_s": ts, "delay_samples": d}
     for name, loop in loops.items():
         if ts is None:
@@ -617,12 +619,20 @@ def sampled_loop_check(exp: Experiment, limits: bool = True) -> dict[str, Any] |
         ``spectral_radius``, ``sample_time_s``, ``delay_samples`` and, with
         ``limits``, the loop's ``max_stable_sample_time_s`` (``no_delay``,
         ``one_sample_delay``; [s] or ``None``).
+
+    Raises
+    ------
+    ConfigError
+        A delay of more than :data:`coopctl.config.MAX_DELAY_SAMPLES` samples (callers that only
+        inform, such as ``coopctl run``, test :meth:`~coopctl.config.DisturbanceConfig.delay_too_long`
+        first and skip the check).
     """
     dist = exp.disturbances
     if not dist.sampled:
         return None
+    check_analysable_delay(exp, "the sampled-loop check")
     ts = dist.controller_sample_time
-    d = int(round(dist.actuator_delay / ts))
+    d = dist.delay_samples
     try:
         loops = sampled_loops(exp.reference.vector(), exp.model, exp.controller, exp.controller_estimate)
         name = "closed_loop"
@@ -722,7 +732,20 @@ def _inf(x: float) -> Any:
     return "inf" if math.isinf(x) else x
 
 
-def analyze(exp: Experiment) -> dict[str, Any]:
+def check_analysable_delay(exp: Experiment, what: str = "the sampled-loop analysis") -> None:
+    """Refuse an actuator delay of more than :data:`coopctl.config.MAX_DELAY_SAMPLES` samples.
+
+    Raises
+    ------
+    ConfigError
+        One line naming ``disturbances.actuator_delay``, its length in samples and the limit.
+    """
+    problem = exp.disturbances.delay_too_long(what)
+    if problem is not None:
+        raise ConfigError(problem)
+
+
+def analyze(exp: Experiment, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """The full report for an experiment's model, gains and reference as its equilibrium.
 
     The plant is ``[model]``; the controller's belief (gravity compensation,
@@ -740,9 +763,24 @@ def analyze(exp: Experiment) -> dict[str, Any]:
         sampled-data and delay quantities of :func:`sampled_analysis`
         (``sampled``, ``max_stable_sample_time_s``, ``delay_margin_s``,
         ``unstable_delay_samples``, ``reasons``), and notes.
+
+    Other Parameters
+    ----------------
+    progress
+        Called with the name of each step as it starts (the sampled-loop step takes about 0.5 s, up to
+        about 2 s with a long delay): ``coopctl analyze`` shows them.
+
+    Raises
+    ------
+    ConfigError
+        An unattainable reference, or an actuator delay longer than :data:`coopctl.config.MAX_DELAY_SAMPLES`
+        samples (refused before any work: the sampled loop's eigenvalues cost the cube of the delay).
     """
+    check_analysable_delay(exp)
+    step = progress or (lambda _name: None)
     model, ctrl, est = exp.model, exp.controller, exp.controller_estimate
     v = exp.reference.vector()
+    step("continuous loops")
     check_attainable(float(v[1]), model, "reference.alpha (the equilibrium analysed)")
     s_eq = equilibrium_state(v, model, ctrl, est)
     g_in = gamma_in(v, model, ctrl, est)
@@ -750,6 +788,7 @@ def analyze(exp: Experiment) -> dict[str, Any]:
     bounds = analytic_bounds(model, ctrl)
     eig = eigenvalue_check(v, model, ctrl, est)
     margins = loop_margins(v, model, ctrl, est)
+    step("sampled loop: limits and delay")
     sampled = sampled_analysis(exp, v)
     notes = []
     singular = ctrl.thrust_law == "feedforward" and abs(math.sin(s_eq[IB] - s_eq[IA])) < 1e-9

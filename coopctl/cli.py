@@ -92,6 +92,10 @@ def _warn_unstable_sampling(exp) -> None:
     """One warning line when the sampled controller is linearly unstable; the run still goes on."""
     if not exp.disturbances.sampled:
         return  # without importing the analysis (python-control: about 1 s)
+    skipped = exp.disturbances.delay_too_long("the sampled-loop check")
+    if skipped:
+        _warn(f"sampled-loop check skipped: {skipped}")
+        return
     from .analysis import sampled_loop_check
 
     check = sampled_loop_check(exp)
@@ -196,12 +200,30 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from .outdir import OutputFolder, staged_output
 
     exp = _load(args)
+    # refused before anything slow is imported or computed: the analysis' cost grows as the cube of the delay
+    too_long = exp.disturbances.delay_too_long("coopctl analyze")
+    if too_long:
+        raise ConfigError(too_long)
     out = OutputFolder(args.out, "analyze")
     out.check()
-    from .results import write_analysis
+    from tqdm import tqdm
 
-    with staged_output(out, "analyze") as stage:
-        r = write_analysis(exp, stage)
+    # every step that can take a second shows on a terminal: the import of python-control (about 2 s),
+    # the sampled loop's searches (0.5-2 s), the figures
+    bar = tqdm(total=1 + _analysis_step_count(), desc="analyze: importing python-control", unit="step",
+               leave=False, disable=not sys.stderr.isatty())
+
+    def step(name: str) -> None:
+        bar.update(1)
+        bar.set_description(f"analyze: {name}")
+
+    try:
+        from .results import write_analysis
+
+        with staged_output(out, "analyze") as stage:
+            r = write_analysis(exp, stage, progress=step)
+    finally:
+        bar.close()
     _warn_ignored_sweep(args.experiment, "analyze")
     print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
           f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "
@@ -217,6 +239,12 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     print(f"sampled loop: largest stable sample time {ms(lim['no_delay'])} ({ms(lim['one_sample_delay'])} with one "
           f"sample of delay), delay margin inner {ms(dm['inner'])}, outer {ms(dm['outer'])}; {here}")
     return 0
+
+
+def _analysis_step_count() -> int:
+    from .results import ANALYSIS_STEPS
+
+    return len(ANALYSIS_STEPS)
 
 
 MAX_SWEEP_POINTS = 100_000

@@ -238,6 +238,13 @@ def _check_experiment_size(exp: Experiment) -> None:
                 "(or set simulation.max_steps explicitly)")
 
 
+MAX_DELAY_SAMPLES = 256
+"""Most samples of actuator delay that ``governor.predict_sampled`` and the sampled-loop analysis
+(``coopctl analyze``, ``coopctl run``'s post-run check) handle.  The analysis' closed-loop matrix gains
+three states (u1, u2, u3) per sample of delay and its eigenvalues cost the cube of that: 256 samples
+take about 2 s, 4,000 samples (1 s at 0.25 ms) hours and gigabytes."""
+
+
 @dataclasses.dataclass(frozen=True)
 class DisturbanceConfig:
     """The ``[disturbances]`` section: measurement noise, actuator delay, a sampled controller."""
@@ -277,7 +284,7 @@ class DisturbanceConfig:
                               f"out of range, allowed 0 (continuous) or [{MIN_STEP:g}, inf) s")
         if self.actuator_delay > 0 and self.controller_sample_time == 0:
             raise ConfigError("disturbances.actuator_delay > 0 needs disturbances.controller_sample_time > 0 "
-                              "(the delay is a whole number of controller samples)")
+                              "(the delay, in seconds, is a whole number of controller samples)")
         if self.controller_sample_time > 0:
             _check_multiple("disturbances.actuator_delay", self.actuator_delay or self.controller_sample_time,
                             "disturbances.controller_sample_time", self.controller_sample_time)
@@ -286,6 +293,28 @@ class DisturbanceConfig:
     def sampled(self) -> bool:
         """True when the controller runs at a sample rate (with optional delay and noise)."""
         return self.controller_sample_time > 0
+
+    @property
+    def delay_samples(self) -> int:
+        """The actuator delay in whole controller samples (0 for a continuous controller)."""
+        if not self.sampled:
+            return 0
+        return int(round(self.actuator_delay / self.controller_sample_time))
+
+    def delay_too_long(self, what: str) -> str | None:
+        """Why ``what`` cannot handle this delay (more than :data:`MAX_DELAY_SAMPLES` samples), or ``None``.
+
+        Parameters
+        ----------
+        what
+            Who refuses, e.g. ``"coopctl analyze"``: the message names it.
+        """
+        d = self.delay_samples
+        if d <= MAX_DELAY_SAMPLES:
+            return None
+        return (f"disturbances.actuator_delay = {self.actuator_delay!r} s is {d} samples of "
+                f"controller_sample_time = {self.controller_sample_time!r} s; {what} allows at most "
+                f"{MAX_DELAY_SAMPLES} samples of delay (actuator_delay is in seconds)")
 
     @property
     def noisy(self) -> bool:
@@ -342,10 +371,10 @@ class Experiment:
             if gov.sampled_horizon > gov.horizon:
                 raise ConfigError(f"governor.sampled_horizon = {gov.sampled_horizon!r} s: out of range, allowed "
                                   f"[0, governor.horizon = {gov.horizon!r}] s")
-            delay = round(self.disturbances.actuator_delay / self.disturbances.controller_sample_time)
-            if delay > 256:
+            delay = self.disturbances.delay_samples
+            if delay > MAX_DELAY_SAMPLES:
                 raise ConfigError(f"disturbances.actuator_delay = {self.disturbances.actuator_delay!r} s is "
-                                  f"{delay} samples; governor.predict_sampled allows at most 256")
+                                  f"{delay} samples; governor.predict_sampled allows at most {MAX_DELAY_SAMPLES}")
             if gov.sampled_horizon > 0:
                 _check_multiple("governor.sampled_horizon", gov.sampled_horizon, "governor.prediction_step",
                                 gov.prediction_step)

@@ -6,7 +6,7 @@ import contextlib
 import json
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -99,8 +99,10 @@ def sampled_loop_stable(exp) -> bool | None:
 
     See :func:`coopctl.analysis.sampled_loop_check`.
     """
-    if not exp.disturbances.sampled:
-        return None  # without importing the analysis (python-control and scipy.signal: about 1 s)
+    if not exp.disturbances.sampled or exp.disturbances.delay_too_long("the sampled-loop check"):
+        # without importing the analysis (python-control and scipy.signal: about 1 s); a delay too long
+        # for the analysis is no verdict (the command line says so in a warning)
+        return None
     from .analysis import sampled_loop_check
 
     try:
@@ -227,14 +229,39 @@ def _plot_sampled_map(T: np.ndarray, rho: np.ndarray, limits: list[tuple[float, 
     return fig
 
 
-def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
-    """Write analysis.json, config.toml, the gain-map figure and the sampled-stability map into ``out``."""
+ANALYSIS_STEPS = ("continuous loops", "sampled loop: limits and delay", "gain map", "sampled-stability map",
+                  "small-gain figure")
+"""The steps :func:`write_analysis` reports to its ``progress`` callback, in order."""
+
+
+def write_analysis(exp, out: str | Path, figure: bool = True,
+                   progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Write analysis.json, config.toml, the gain-map figure and the sampled-stability map into ``out``.
+
+    Parameters
+    ----------
+    exp
+        The experiment.
+    out
+        Output folder.
+    figure
+        Also draw the figures.
+    progress
+        Called with each of :data:`ANALYSIS_STEPS` as it starts.
+
+    Returns
+    -------
+    dict
+        The report of :func:`coopctl.analysis.analyze`, with ``gain_sweep``.
+    """
     from .analysis import analyze, gain_sweep, gamma_out_linearized
     from .plotting import plot_gain_map, save_figure
 
+    step = progress or (lambda _name: None)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    report = analyze(exp)
+    report = analyze(exp, progress=step)
+    step("gain map")
     k_p = np.geomspace(0.1, 100.0, 61)
     k_v = np.geomspace(0.01, 30.0, 61)
     sweep = gain_sweep(exp.model, exp.controller, k_p, k_v)
@@ -243,8 +270,10 @@ def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
                             "fraction_small_gain_holds_linearized": fraction}
     _write_text(out / "analysis.json", json.dumps(json_safe(report), indent=2) + "\n")
     _write_text(out / "config.toml", dump_experiment(exp))
+    step("sampled-stability map")
     write_sampled_map(exp, report, out, figure)
     if figure:
+        step("small-gain figure")
         g_out = gamma_out_linearized(exp.reference.vector(), exp.model, exp.controller)
         fig = plot_gain_map(k_p, k_v, sweep, g_out, (exp.controller.k_pbeta, exp.controller.k_vbeta),
                             f"{exp.controller.thrust_law} law, T_max = {exp.model.T_max:g} N, "

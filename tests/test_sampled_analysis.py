@@ -31,6 +31,7 @@ from coopctl.config import parse_experiment
 from coopctl.equilibria import equilibrium_state, jacobians
 from coopctl.model import ModelParams
 from coopctl.simulation import simulate
+from coopctl.spec import ConfigError
 
 PAPER = ModelParams()
 I_A, ZETA = PAPER.I_a, PAPER.zeta_beta
@@ -277,3 +278,53 @@ def test_search_respects_a_loop_unstable_at_once():
     loop = sampled_loops(exp.reference.vector(), exp.model, exp.controller)["closed_loop"]
     value, why = max_stable_sample_time(loop)
     assert value is None and "unstable" in why
+
+
+# --- issue 31: a delay longer than the analysis handles ------------------------------------------------
+
+LONG_DELAY = ["--set", "disturbances.controller_sample_time=0.00025", "--set", "disturbances.actuator_delay=1"]
+
+
+def test_analyze_refuses_a_delay_too_long_at_once(tmp_path):
+    """1 s at 0.25 ms is 4,000 samples (a 12,000-state matrix): the code before ran >10 min in eigvals.
+
+    In a child process, so that the old code fails on the timeout instead of hanging the suite.  The
+    bound of 5 s (process start and imports included; the refusal itself takes about 0.6 s here) is
+    generous for a loaded 2-core machine: the issue asks for "at once".
+    """
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "an"
+    start = time.perf_counter()
+    try:
+        proc = subprocess.run([sys.executable, "-m", "coopctl", "analyze", "experiments/paper/rg.toml",
+                               "--out", str(out), *LONG_DELAY], capture_output=True, text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail("coopctl analyze did not refuse the 4,000-sample delay within 60 s")
+    elapsed = time.perf_counter() - start
+    lines = proc.stderr.splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("coopctl: error: disturbances.actuator_delay = 1") and "4000 samples" in lines[0]
+    assert "at most 256 samples" in lines[0] and "in seconds" in lines[0]
+    assert not out.exists()
+    assert elapsed < 5.0, elapsed
+
+
+def test_analysis_api_refuses_it_too():
+    exp = parse_experiment({"disturbances": {"controller_sample_time": 0.00025, "actuator_delay": 1.0}})
+    for call in (analyze, sampled_analysis, sampled_loop_check):
+        with pytest.raises(ConfigError, match=r"4000 samples.*at most 256"):
+            call(exp)
+
+
+def test_run_skips_its_sampled_check_with_one_warning(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "experiments/paper/rg.toml", "--out", str(out), *LONG_DELAY,
+                 "--set", "governor.kind=\"none\"", "--set", "simulation.step=0.00025",
+                 "--set", "simulation.duration=0.05"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("coopctl: warning: sampled-loop check skipped: "), err
+    assert "4000 samples" in err[0] and "at most 256" in err[0]
+    assert json.loads((out / "metrics.json").read_text())["sampled_loop_stable"] is None
