@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from coopctl.config import load_experiment
+from coopctl.outdir import OutputFolder, staged_output
 from coopctl.plotting import plot_states, save_figure
 from coopctl.results import json_safe, write_analysis, write_run
 from coopctl.simulation import simulate
@@ -55,14 +56,48 @@ def _analysis_table(analysis: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m paper_repro``; returns the exit code.
+
+    ``--out`` is checked as ``coopctl run --out`` checks it (:class:`coopctl.outdir.OutputFolder`)
+    before any simulation, and the outputs are staged and moved into place at the end: a refused
+    folder or a failed run leaves it as it was.  Bad input is one line on stderr and exit code 2.
+    """
     parser = argparse.ArgumentParser(prog="python -m paper_repro", description=__doc__)
     parser.add_argument("--out", default="results/paper", help="output folder (default: results/paper)")
     parser.add_argument("--full", action="store_true",
                         help="also run the studies of experiments/studies (several minutes)")
     parser.add_argument("--jobs", type=int, default=None, help="worker processes for the studies' sweeps")
     args = parser.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    # the same checks as 'coopctl run --out' (coopctl.outdir), before any simulation: a new folder, an
+    # empty one or one coopctl wrote; never the source checkout or a folder of the user's own files
+    folder_out = OutputFolder(args.out, "paper_repro")
+    try:
+        folder_out.check()
+        with staged_output(folder_out, "paper_repro") as stage:
+            code = _reproduce(args, stage, folder_out)
+            if code:
+                raise _RefusedError(code)  # discards the stage: the folder stays as it was
+    except ConfigError as exc:
+        print(f"paper_repro: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except _RefusedError as exc:
+        return exc.code
+    print(f"results in {folder_out.path}")
+    return 0
+
+
+class _RefusedError(Exception):
+    """Raised inside the staged output to discard it; carries the exit code."""
+
+    def __init__(self, code: int) -> None:
+        super().__init__(code)
+        self.code = code
+
+
+def _reproduce(args: argparse.Namespace, out: Path, target: OutputFolder) -> int:
+    """Write everything into the staging folder ``out``; the exit code (0, or 2 for a configuration error)."""
+    if args.full:
+        _reuse_study_points(target, out)
     folder = experiments_dir() / "paper"
     cases, runs = {}, {}
     try:
@@ -75,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
             runs[name] = traj
             print(f"  {name}: done in {traj.wall_s:.2f} s", file=sys.stderr)
     except ConfigError as exc:
-        print(f"paper_repro: error: {exc}", file=sys.stderr)
+        print(f"paper_repro: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     labels = {"no_feedforward": "No feedforward", "feedforward": "Feedforward", "no_rg": "No RG", "rg": "RG"}
     fig = plot_states([(labels[n], runs[n]) for n in PAPER_CASES],
@@ -101,8 +136,22 @@ def main(argv: list[str] | None = None) -> int:
     print(table)
     if args.full:
         _run_studies(out / "studies", args.jobs)
-    print(f"results in {out.resolve()}")
     return 0
+
+
+def _reuse_study_points(target: OutputFolder, stage: Path) -> None:
+    """Copy the studies' finished points of an earlier run into the stage, so that ``--full`` resumes.
+
+    The outputs are staged and replace the folder as a whole; the sweeps' point files are validated
+    by their hashes when read, so a copied point is reused only if it still matches the code.
+    """
+    import shutil
+
+    if target.mode not in ("replace", "adopt"):
+        return
+    for points in sorted((target.path / "studies").glob("*/points")):
+        if points.is_dir() and not points.is_symlink():
+            shutil.copytree(points, stage / "studies" / points.parent.name / "points")
 
 
 def _run_studies(out: Path, jobs: int | None) -> None:

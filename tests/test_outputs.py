@@ -84,3 +84,67 @@ def test_paper_repro_quick_run(tmp_path):
         assert (tmp_path / name).exists()
     for case in ("rg", "mpc"):
         assert (tmp_path / case / "config.toml").exists()
+
+
+def _checkout_like(folder):
+    """A folder like a source checkout: the user's files, no coopctl marker."""
+    folder.mkdir()
+    (folder / "pyproject.toml").write_text("[project]\nname = 'x'\n")
+    (folder / ".git").mkdir()
+    return folder
+
+
+@pytest.mark.parametrize("case", ["own_table", "checkout", "file", "symlink", "under_a_file"])
+def test_paper_repro_out_refuses_what_coopctl_run_refuses(tmp_path, capsys, paper_dir, case):
+    """Issue 31: ``paper_repro --out`` wrote 19 entries into the source checkout and overwrote a user's
+    ``table.txt``.  Now it gives the same one-line refusal as ``coopctl run --out``, before any run,
+    and leaves the place as it was."""
+    from paper_repro.__main__ import main as repro
+
+    target = tmp_path / "target"
+    if case == "own_table":
+        target.mkdir()
+        (target / "table.txt").write_text("my own table\n")
+    elif case == "checkout":
+        _checkout_like(target)
+    elif case == "file":
+        target.write_text("a file\n")
+    elif case == "symlink":
+        _checkout_like(tmp_path / "real")
+        target.symlink_to(tmp_path / "real")
+    else:
+        (tmp_path / "afile").write_text("")
+        target = tmp_path / "afile" / "sub"
+
+    def snapshot():
+        return sorted((str(p.relative_to(tmp_path)), p.is_dir() or p.read_bytes()) for p in tmp_path.rglob("*"))
+
+    before = snapshot()
+    assert main(["run", str(paper_dir / "rg.toml"), "--out", str(target)]) == 2
+    run_err = capsys.readouterr().err.strip()
+    assert repro(["--out", str(target)]) == 2
+    repro_err = capsys.readouterr().err.strip()
+    assert run_err.startswith("coopctl: error: --out ") and "\n" not in repro_err
+    assert repro_err == run_err.replace("coopctl: error:", "paper_repro: error:", 1)
+    assert snapshot() == before
+
+
+def test_paper_repro_out_accepts_an_empty_folder_and_its_own(tmp_path, monkeypatch):
+    """An empty folder and a folder paper_repro (or coopctl) wrote are accepted, as by coopctl run."""
+    import paper_repro.__main__ as pr
+
+    calls = []
+
+    def fake(args, out, target):   # the checks and the staging only, without the simulations
+        calls.append(target.mode)
+        (out / "table.txt").write_text(f"run {len(calls)}\n")
+        return 0
+
+    monkeypatch.setattr(pr, "_reproduce", fake)
+    target = tmp_path / "empty"
+    target.mkdir()
+    assert pr.main(["--out", str(target)]) == 0
+    assert pr.main(["--out", str(target)]) == 0       # its own folder: replaced
+    assert calls == ["adopt", "adopt"] and (target / "table.txt").read_text() == "run 2\n"
+    assert pr.main(["--out", str(tmp_path / "new" / "sub")]) == 0
+    assert (tmp_path / "new" / "sub" / ".coopctl-output").exists()
