@@ -259,6 +259,7 @@ def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str
     """
     from .config import load_experiment
     from .outdir import record_file
+    from .plotting import figure_title
     from .results import atomic_path
     from .spec import ConfigError
 
@@ -280,7 +281,8 @@ def animate_run(run_dir: str | Path, fps: int = 20, speed: float = 2.0, out: str
     frame_times = t[0] + np.arange(n_frames) * (speed / fps)
     idx = np.searchsorted(t, frame_times).clip(0, len(t) - 1)
     target = Path(out) if out else run_dir / "animation.gif"
-    frames = _render_frames(exp, col, idx, exp.title or run_dir.name, progress)
+    # the resolved run's description (its config.toml, --set included), after the file's title
+    frames = _render_frames(exp, col, idx, figure_title(exp), progress)
     try:
         with atomic_path(target) as tmp:
             # GIF frame delays are in hundredths of a second (as matplotlib's PillowWriter writes them)

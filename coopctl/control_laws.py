@@ -41,8 +41,8 @@ class ControllerParams:
     k_valpha: float = param(1.5, "outer-loop derivative gain", unit="N m s/rad", gt=0)
     k_pbeta: float = param(3.0, "attitude proportional gain", unit="N m/rad", gt=0)
     k_vbeta: float = param(2.85, "attitude derivative gain", unit="N m s/rad", gt=0)
-    epsilon: float = param(2.4, "arctan mapping slope eps of eq. maptheta", unit="1/(N m)", gt=0)
-    thrust_law: str = param("feedforward", "thrust law: eq. mapu1 or eq. u1new",
+    epsilon: float = param(2.4, "arctan mapping slope eps of the paper's eq. (9)", unit="1/(N m)", gt=0)
+    thrust_law: str = param("feedforward", "thrust law: the paper's eq. (10) (nominal) or eq. (16) (feedforward)",
                             choices=THRUST_LAWS)
     k_i: float = param(0.0, "integral gain on the alpha error", unit="N m/(rad s)", ge=0)
     integral_limit: float = param(0.2, "bound on the integral term's contribution to f_t",

@@ -13,7 +13,46 @@ import numpy as np  # noqa: E402
 
 from .model import IA, IB, IX  # noqa: E402
 
-__all__ = ["plot_states", "save_figure"]
+__all__ = ["plot_states", "save_figure", "experiment_caption", "governor_caption", "figure_title"]
+
+THRUST_LAW_EQUATIONS = {"nominal": "eq. (10)", "feedforward": "eq. (16)"}
+"""The paper's equation of each thrust law (its published numbering: ``mapu1`` is (10), ``u1new`` (16))."""
+
+
+def governor_caption(exp) -> str:
+    """What governs the resolved experiment ``exp``, in words (e.g. ``"bisection reference governor"``)."""
+    gov = exp.governor
+    opts = gov.options.get(gov.kind)
+    if gov.kind == "none":
+        text = "no governor"
+    elif gov.kind == "bisection":
+        text = "bisection reference governor"
+    elif gov.kind == "erg":
+        text = f"ERG ({opts.dsm} DSM)" if opts is not None else "ERG"
+    elif gov.kind == "mpc":
+        text = f"MPC governor (QP on {opts.qp_solver.upper()})" if opts is not None else "MPC governor"
+    else:
+        text = f"governor {gov.kind}"
+    if gov.kind != "none" and exp.robust is not None:
+        text = f"robust {text}"
+    return text
+
+
+def experiment_caption(exp) -> str:
+    """One line describing the resolved experiment: T_max, thrust law, governor.
+
+    Built from the experiment as run (``--set`` overrides included), never from the file's free-text
+    ``title``, so a figure cannot claim a governor or a law the run did not use.
+    """
+    law = exp.controller.thrust_law
+    return (f"T_max = {exp.model.T_max:g} N, {law} thrust law ({THRUST_LAW_EQUATIONS.get(law, law)}), "
+            f"{governor_caption(exp)}")
+
+
+def figure_title(exp) -> str:
+    """A figure's title: the file's ``title`` (a label) and :func:`experiment_caption` after it."""
+    caption = experiment_caption(exp)
+    return f"{exp.title}: {caption}" if exp.title else caption
 
 
 def save_figure(fig: plt.Figure, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:
@@ -28,7 +67,7 @@ def save_figure(fig: plt.Figure, stem: Path, formats: Sequence[str] = ("png",)) 
 
 
 def plot_states(runs: Sequence[tuple[str, object]], title: str = "") -> plt.Figure:
-    """Fig. ``firstcontroller``-style plot: x, alpha, beta against time.
+    """A plot in the style of the paper's Fig. 3: x, alpha, beta against time.
 
     States are solid lines, applied references dashed, alpha_max red dash-dot
     (drawn when the thrust limits the attainable interval).

@@ -70,7 +70,7 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     (with a sampled or delayed controller: the law's value there, not the
     held command).
     """
-    from .plotting import plot_states, save_figure
+    from .plotting import figure_title, governor_caption, plot_states, save_figure
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -88,7 +88,7 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     with atomic_path(out / "trajectory.csv") as tmp:
         np.savetxt(tmp, table, delimiter=",", header=header, comments="", fmt="%.10g")
     if figure:
-        fig = plot_states([(exp.title or exp.governor.kind, traj)], exp.title)
+        fig = plot_states([(governor_caption(exp), traj)], figure_title(exp))
         with atomic_path(out / "states.png") as tmp:
             save_figure(fig, tmp.with_suffix(""))
     return metrics
@@ -187,7 +187,7 @@ def _plot_sampled_map(T: np.ndarray, rho: np.ndarray, limits: list[tuple[float, 
                       exp):
     from matplotlib.colors import BoundaryNorm, ListedColormap
 
-    from .plotting import plt
+    from .plotting import figure_title, plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ms = 1e3 * T
@@ -223,7 +223,7 @@ def _plot_sampled_map(T: np.ndarray, rho: np.ndarray, limits: list[tuple[float, 
     ax.set_ylim(-0.5, SAMPLED_MAP_DELAYS[-1] + 0.5)
     ax.set_xlabel("controller sample time T [ms]")
     ax.set_ylabel("actuator delay d [samples]")
-    ax.set_title((exp.title + "\n" if exp.title else "") + head, fontsize=8)
+    ax.set_title(figure_title(exp) + "\n" + head, fontsize=8)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
     fig.tight_layout()
     return fig

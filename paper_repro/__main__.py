@@ -114,7 +114,7 @@ def _reproduce(args: argparse.Namespace, out: Path, target: OutputFolder) -> int
         return 2
     labels = {"no_feedforward": "No feedforward", "feedforward": "Feedforward", "no_rg": "No RG", "rg": "RG"}
     fig = plot_states([(labels[n], runs[n]) for n in PAPER_CASES],
-                      "Numerical simulations (Fig. firstcontroller)")
+                      "Numerical simulations (the paper's Fig. 3)")
     save_figure(fig, out / "fig_simulations", ("png", "pdf"))
     save_figure(ft_cot_theta_figure(runs["feedforward"].experiment.model), out / "fig_ft_cot_theta",
                 ("png", "pdf"))

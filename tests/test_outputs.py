@@ -148,3 +148,35 @@ def test_paper_repro_out_accepts_an_empty_folder_and_its_own(tmp_path, monkeypat
     assert calls == ["adopt", "adopt"] and (target / "table.txt").read_text() == "run 2\n"
     assert pr.main(["--out", str(tmp_path / "new" / "sub")]) == 0
     assert (tmp_path / "new" / "sub" / ".coopctl-output").exists()
+
+
+@pytest.mark.parametrize(("overrides", "wanted", "unwanted"), [
+    ([], ["bisection reference governor", "feedforward thrust law", "T_max = 0.85 N"], ["no governor"]),
+    (["governor.kind=\"none\""], ["no governor", "feedforward thrust law"], ["bisection"]),
+    (["controller.thrust_law=\"nominal\""], ["nominal thrust law (eq. (10))", "bisection reference governor"],
+     ["feedforward"]),
+    (["model.T_max=1.0", "governor.kind=\"mpc\"", "governor.mpc.qp_solver=\"osqp\""],
+     ["T_max = 1 N", "MPC governor (QP on OSQP)"], ["0.85", "bisection"]),
+])
+def test_figure_titles_follow_the_resolved_experiment(tmp_path, monkeypatch, paper_dir, overrides, wanted, unwanted):
+    """Issue 31: with --set governor.kind=none states.png still said "bisection reference governor", and with
+    --set controller.thrust_law=nominal "feedforward".  The title is read from the figure object itself."""
+    import coopctl.plotting
+
+    saved = {}
+    real = coopctl.plotting.save_figure
+
+    def keep(fig, stem, *args, **kwargs):
+        saved[stem.name] = (fig._suptitle.get_text() if fig._suptitle is not None else "",
+                            [ax.get_title() for ax in fig.axes])
+        return real(fig, stem, *args, **kwargs)
+
+    monkeypatch.setattr(coopctl.plotting, "save_figure", keep)
+    sets = [x for o in ["simulation.duration=0.4", *overrides] for x in ("--set", o)]
+    assert main(["run", str(paper_dir / "rg.toml"), "--out", str(tmp_path / "run"), *sets]) == 0
+    (title, _), = [v for k, v in saved.items() if "states" in k]
+    assert title.startswith('Paper case "RG": ')
+    for text in wanted:
+        assert text in title, title
+    for text in unwanted:
+        assert text not in title, title
