@@ -1,4 +1,4 @@
-"""``kind = "mpc"``: a linearized MPC governor on DAQP or OSQP, certified by a nonlinear rollout.
+"""``kind = "mpc"``: a linearized MPC governor on OSQP (polished) or DAQP, certified by a nonlinear rollout.
 
 At each period the pre-stabilized closed loop is linearized (the CasADi
 Jacobians of the single model) about the equilibrium of the current applied
@@ -12,20 +12,32 @@ applied reference: one value held over the horizon (``decision =
 it minimizes ``sum (v_k - r)' W (v_k - r) + (v_k - v_{k-1})' R (v_k - v_{k-1})``
 inside a trust region around the current reference.
 
-The QP is small and dense (2 or 2 N variables, a few hundred rows), so by
-default (``qp_solver = "daqp"``) DAQP's dual active-set method solves it to
-its exact optimum, warm-started from the last update's multipliers: 13 us for
-the constant decision's QP and 0.4 ms for the sequence's on the paper's case,
-where OSQP's ADMM took 50-550 iterations and stopped within ``eps``.  With
-``qp_solver = "osqp"`` OSQP is set up once per run with a fixed sparsity
-pattern; each update only changes matrix values and vectors and warm-starts
-from the last solution.  The sequence QP is handed to OSQP in the increments
-``u_0 = v_0``, ``u_k = v_k - v_{k-1}`` (the same QP; its rate penalty is
-diagonal there, which cuts ADMM's iterations 4-6x on the paper's cases);
+The QP is small and dense (2 or 2 N variables, a few hundred rows).  By default
+(``qp_solver = "osqp"``, ``polish = true``) OSQP solves it to its exact
+optimum: set up once per run with a fixed sparsity pattern, each update
+changes matrix values and vectors and warm-starts from the last solution;
+ADMM stops within ``eps`` and the answer is polished, then checked against the
+QP's optimality conditions (feasible to 1e-9, multipliers of the right sign,
+stationary), the iterations going on at tighter tolerances until it passes.
+The sequence uses OSQP's own polishing; the constant decision's two variables
+are polished in closed form from OSQP's iterate (the optimum on one or two of
+the rows nearest it), where OSQP's polishing fails on more active rows than
+variables (one margin at neighbouring constraint points), and from an early
+iterate (20 ADMM iterations) first.  ``qp_solver = "daqp"`` is DAQP's dual
+active set, warm-started from the last update's multipliers (13 us for the
+constant decision's QP and 0.4 ms for the sequence's on the paper's case);
+it accepts rows broken by up to its ``primal_tol`` of 1e-6, which moves its
+answer by up to 1.2e-4 from the exact optimum where rows are nearly parallel
+(the decisions and trajectories of the golden cases agree with the polished
+OSQP's to 3e-11).  ``polish = false`` is OSQP's ADMM answer within ``eps``.
+The sequence QP is handed to OSQP in the increments ``u_0 = v_0``,
+``u_k = v_k - v_{k-1}`` (the same QP; its rate penalty is diagonal there,
+which cuts ADMM's iterations 4-6x on the paper's cases);
 ``last_qp`` states it in v, whichever solver.  When the unconstrained
 minimizer is feasible it is the QP's exact optimum and no solver is called.
-A move of an OSQP answer smaller than ``min(eps, trust / 10)`` (inf-norm) is
-within that solver's tolerance and holds the reference without a rollout.
+A move of an unpolished OSQP answer smaller than ``min(eps, trust / 10)``
+(inf-norm) is within that solver's tolerance and holds the reference without
+a rollout.
 Before it is applied, the QP's first reference, held, is certified by one
 nonlinear rollout over the governor horizon; if the rollout violates a
 constraint, the halfway point is certified once more (the linear model is
@@ -41,7 +53,10 @@ over every scenario (one compiled ensemble call): the robust MPC governor.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
+from collections.abc import Iterator
 from typing import Any
 
 import daqp
@@ -73,10 +88,13 @@ class MpcOptions:
     qp_margin: float = param(0.01, "tightening of the linearized margins in the QP", ge=0)
     trust_region: float = param(0.5, "largest change of the reference per update (inf-norm; halves on "
                                      "a rejected reference)", unit="rad or m", gt=0)
-    qp_solver: str = param("daqp", "QP solver: DAQP's dual active set (exact optimum) or OSQP's ADMM (stops "
-                                   "within eps)", choices=("daqp", "osqp"))
-    eps: float = param(1e-4, "OSQP absolute and relative tolerance; an OSQP answer that moves the reference "
-                             "by less than min(eps, trust region / 10) (inf-norm) holds it", gt=0, lt=1)
+    qp_solver: str = param("osqp", "QP solver: OSQP's ADMM, polished to the exact optimum (polish = true), or "
+                                   "DAQP's dual active set", choices=("daqp", "osqp"))
+    eps: float = param(1e-4, "OSQP absolute and relative tolerance (polishing then makes its answer exact); an "
+                             "unpolished OSQP answer that moves the reference by less than min(eps, trust "
+                             "region / 10) (inf-norm) holds it", gt=0, lt=1)
+    polish: bool = param(True, "OSQP: polish each answer to the QP's exact optimum, checked against its "
+                               "optimality conditions (false: ADMM's answer within eps)")
     max_iter: int = param(0, "QP solver's iteration limit (an unsolved QP holds the reference); 0: DAQP's "
                              "1000, OSQP's 1000 for the constant decision and 4000 for the sequence", ge=0)
 
@@ -145,11 +163,17 @@ class MpcGovernor(Governor):
         self._daqp_limit = o.max_iter or 1000
         self._T = None
         self.solver = None
+        self._early_polish = False
+        self._quiet = False
         if o.qp_solver == "osqp":
             self._setup_osqp(P, n_rows)
         self.last_qp: dict[str, Any] | None = None
         self._cache: tuple | None = None
         self._rows_cache: tuple | None = None
+        self._sent_rows: tuple | None = None
+        self._vertex_rows: tuple | None = None
+        """(:attr:`_rows_cache` entry, rows as G z >= h, their norms) for :meth:`_vertex_polish`."""
+        """The :attr:`_rows_cache` entry whose matrix values OSQP holds."""
         """(linear-model cache entry, L, L @ hold, [L; I], OSQP's matrix values: those of [L; I], or of
         [L T; T] in the increments), reused with the entry."""
         self._bounds: tuple[float, float, float, float] | None = None
@@ -175,12 +199,23 @@ class MpcGovernor(Governor):
         self._A_order = (self.A_pattern.indices, np.repeat(np.arange(nv), np.diff(self.A_pattern.indptr)))
         self.solver = osqp.OSQP()
         m_rows = n_rows + nv
+        self._max_iter = o.max_iter or (1000 if o.decision == "constant" else 4000)
+        # the constant decision is polished from an early iterate when the budget leaves room to go on
+        self._early_polish = o.polish and o.decision == "constant" and self._max_iter > self.EARLY_POLISH_ITER
+        self._quiet = o.polish and o.decision != "constant"   # OSQP's own polishing runs (and may print)
         self.solver.setup(sp.csc_matrix(np.triu(P_solver)), np.zeros(nv), self.A_pattern, -np.inf * np.ones(m_rows),
                           np.inf * np.ones(m_rows), verbose=False, eps_abs=o.eps, eps_rel=o.eps,
-                          max_iter=o.max_iter or (1000 if o.decision == "constant" else 4000), polishing=False,
+                          max_iter=self.EARLY_POLISH_ITER if self._early_polish else self._max_iter,
+                          # the constant decision's two variables are polished by _vertex_polish (exact,
+                          # cheaper, and it handles more active rows than variables, where OSQP's fails)
+                          polishing=o.polish and o.decision != "constant",
                           # termination checked every 10 iterations, not 25: a warm-started QP that is
                           # solved early stops early (9-27 % fewer iterations on the paper's cases)
-                          warm_starting=True, check_termination=10)
+                          warm_starting=True, check_termination=10,
+                          # two variables, polished: OSQP's Ruiz scaling only slowed ADMM (176 -> 74
+                          # iterations per QP without it on mpc.toml, the same optima); the sequence and
+                          # the unpolished solver keep it
+                          scaling=0 if o.decision == "constant" and o.polish else 10)
 
     def _prediction(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """Linearize, discretize and build the constraint rows L z >= b."""
@@ -311,19 +346,191 @@ class MpcGovernor(Governor):
             return "solved", z[:2].copy()
         if self.solver is None:
             return self._solve_daqp(q, L, rhs, box_lo, box_hi, full, l, u)
-        # the matrix values are sent every time, even unchanged: OSQP re-scales the problem on a
-        # matrix update, so skipping one would move its iterates (by up to 1e-9 in the golden runs)
-        self.solver.update(q=q if self._T is None else self._times_T(q[None])[0], l=l, u=u, Ax=Ax)
-        res = self.solver.solve(raise_error=False)
+        # unpolished, the matrix values are sent every time, even unchanged: OSQP re-scales the problem
+        # on a matrix update, so skipping one would move its iterates (by up to 1e-9 in the golden runs).
+        # Polished answers are the exact optimum wherever the iterates stop, so an unchanged matrix is
+        # not sent again (each update refactors OSQP's KKT system: about a third of its time here)
+        resend = not o.polish or self._sent_rows is not self._rows_cache
+        self._sent_rows = self._rows_cache
+        solver_q = q if self._T is None else self._times_T(q[None])[0]
+        if resend:
+            self.solver.update(q=solver_q, l=l, u=u, Ax=Ax)
+        else:
+            self.solver.update(q=solver_q, l=l, u=u)
+        res = self._osqp_solve()
+        iterations, exact = int(res.info.iter), False
+        if self._early_polish:
+            # the constant decision, stopped early on purpose: polish from that iterate, else go on
+            finite = res.x is not None and bool(np.all(np.isfinite(res.x)))
+            # only an iterate stopped by the budget or converged: never one OSQP found infeasible
+            stopped = res.info.status in ("solved", "maximum iterations reached")
+            exact = finite and stopped and self._vertex_polish(res, q, full, l, u)
+            if not exact and res.info.status != "solved":
+                self.solver.update_settings(max_iter=self._max_iter)
+                res = self._osqp_solve()   # warm: on from the early iterate
+                self.solver.update_settings(max_iter=self.EARLY_POLISH_ITER)
+                iterations += int(res.info.iter)
         finite = res.x is not None and bool(np.all(np.isfinite(res.x)))
-        solved = res.info.status == "solved" and finite
+        solved = (res.info.status == "solved" or exact) and finite
+        status = "solved" if solved else res.info.status
+        polish = int(res.info.status_polish)
+        if solved and o.polish and not exact:
+            res, exact, more = self._polish_exactly(res, q, full, l, u)
+            iterations += more
+            polish = int(res.info.status_polish)
         # OSQP's answer in v (its iterate in the increments is mapped back whenever finite)
         z = res.x if self._T is None or not finite else np.cumsum(res.x.reshape(-1, 2), axis=0).reshape(-1)
-        self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": z, "status": res.info.status}
+        self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": z, "status": status,
+                        "polish": polish, "exact": exact, "iterations": iterations}
         if not solved:
-            return res.info.status, None
+            return status, None
         self.solver.warm_start(x=res.x)
         return "solved", np.asarray(z[:2], float)
+
+    def _osqp_solve(self) -> Any:
+        """``self.solver.solve()``, with OSQP's polishing message kept off the terminal.
+
+        OSQP prints "Polishing not needed - no active set detected at optimal point" (through Python's
+        ``sys.stdout``) even with ``verbose = False``; when its own polishing is on (the sequence
+        decision) the solve runs with ``sys.stdout`` discarding (a context manager: about 1 us).
+        """
+        if not self._quiet:
+            return self.solver.solve(raise_error=False)
+        with _c_stdout_silenced():
+            return self.solver.solve(raise_error=False)
+
+    EARLY_POLISH_ITER = 20
+    """ADMM iterations before the constant decision's first polish (:meth:`_vertex_polish`); where that
+    iterate does not give the exact optimum, ADMM goes on to ``eps`` (76 iterations a QP on mpc.toml
+    before; 20 then suffice for 26 of its 28 solved QPs)."""
+    POLISH_SUCCESS = 1
+    """OSQP's ``info.status_polish`` when polishing solved the guessed active set with smaller residuals
+    (-1: failed, 0: not performed, 2: no active constraint found in the iterate)."""
+    EXACT_EPS_FLOOR = 1e-10
+    """The tightest tolerance :meth:`_polish_exactly` asks of OSQP."""
+    KKT_TOL = 1e-9
+    """Relative tolerance of :meth:`_is_optimum`'s optimality conditions."""
+    VERTEX_CANDIDATES = 12
+    """Rows :meth:`_vertex_polish` tries (12 rows: 78 single rows and pairs); where the answer lies
+    elsewhere it finds none, and the ADMM iterations go on."""
+    _PAIRS = np.triu_indices(VERTEX_CANDIDATES, 1)
+
+    def _polish_exactly(self, res: Any, q: np.ndarray, full: np.ndarray, l: np.ndarray,
+                        u: np.ndarray) -> tuple[Any, bool, int]:
+        """Continue OSQP at 100x tighter tolerances until its polished answer is the exact optimum.
+
+        Polishing solves the ADMM iterate's guessed active set exactly and keeps the result when its
+        residuals are smaller, which does not check the multipliers' signs: where the QP's rows are
+        nearly parallel (one margin at constraint points a substep apart) or barely active, the guess at
+        ``eps`` can hold a row that should be inactive (a "successful" polish that is not the optimum) or
+        miss one (a failed polish).  Each answer is therefore checked against the QP's optimality
+        conditions (:meth:`_is_optimum`); while it fails, the ADMM iterations go on, warm from where they
+        stopped, at a tolerance 100x tighter, down to :data:`EXACT_EPS_FLOOR`.  Returns the last solved
+        result, whether it is the exact optimum, and the extra ADMM iterations.
+        """
+        o = self.options
+        eps, more = o.eps, 0
+        exact = self._is_optimum(res, q, full, l, u) or self._vertex_polish(res, q, full, l, u)
+        try:
+            while not exact and eps > self.EXACT_EPS_FLOOR:
+                eps = max(1e-2 * eps, self.EXACT_EPS_FLOOR)
+                self.solver.update_settings(eps_abs=eps, eps_rel=eps, max_iter=self._max_iter)
+                again = self._osqp_solve()  # warm: from the last ADMM iterate
+                more += int(again.info.iter)
+                if not (again.info.status == "solved" and again.x is not None and np.all(np.isfinite(again.x))):
+                    break  # keep the last solved answer
+                res = again
+                exact = self._is_optimum(res, q, full, l, u) or self._vertex_polish(res, q, full, l, u)
+        finally:
+            if eps != o.eps:
+                self.solver.update_settings(eps_abs=o.eps, eps_rel=o.eps,
+                                            max_iter=self.EARLY_POLISH_ITER if self._early_polish else self._max_iter)
+        return res, exact, more
+
+    def _vertex_polish(self, res: Any, q: np.ndarray, full: np.ndarray, l: np.ndarray, u: np.ndarray) -> bool:
+        """The constant decision's exact optimum from OSQP's iterate, where OSQP's own polish fails.
+
+        In two variables the optimum is the unconstrained minimizer, the minimizer on one row, or the
+        intersection of two rows; OSQP's polish fails there when its iterate marks three or more nearly
+        parallel rows active (one margin at neighbouring constraint points: more active rows than
+        variables, so its reduced system has no exact solution).  The candidates are the
+        :data:`VERTEX_CANDIDATES` rows closest to their bound at OSQP's iterate; every single row and
+        pair of them is solved in closed form (all at once), and the lowest-cost one that meets the
+        optimality conditions over all rows (feasible to :data:`KKT_TOL`, multipliers >= 0) replaces
+        ``res.x``.  Returns whether one did (always false for the sequence).
+        """
+        if self.nv != 2:
+            return False
+        entry = self._rows_cache
+        if self._vertex_rows is None or self._vertex_rows[0] is not entry:
+            # every row as G z >= h: the margin and box rows' lower bounds, then the box rows' upper ones
+            G = np.vstack([full, -full[-2:]])
+            self._vertex_rows = (entry, G, np.maximum(np.linalg.norm(G, axis=1), 1e-300))
+        _, G, norms = self._vertex_rows
+        h = np.concatenate([l, -u[-2:]])   # a dropped row's -inf bound: never a candidate, never binding
+        dist = (G @ np.asarray(res.x, float) - h) / norms
+        k = min(self.VERTEX_CANDIDATES, len(dist) - 1)
+        near = np.argpartition(dist, k)[:k] if k < len(dist) - 1 else np.arange(len(dist))
+        P, P_inv = self._P_dense, self._P_inv
+        g, b = G[near], h[near]
+        # one active row: z = z_u + P^-1 g lam, lam = (b - g' z_u) / (g' P^-1 g)
+        z_u = -(P_inv @ q)
+        Pg = g @ P_inv                                   # (k, 2): P^-1 g for each row (P symmetric)
+        lam1 = (b - g @ z_u) / (g * Pg).sum(axis=1)
+        Z1 = z_u[None] + lam1[:, None] * Pg
+        ok1 = lam1 >= 0
+        # two active rows: z from the 2x2 system, lam from P z + q = G_S' lam
+        i, j = self._PAIRS if len(near) == self.VERTEX_CANDIDATES else np.triu_indices(len(near), 1)
+        a, c = g[i], g[j]
+        det = a[:, 0] * c[:, 1] - a[:, 1] * c[:, 0]
+        good = np.abs(det) > 1e-12 * norms[near][i] * norms[near][j]   # not (nearly) dependent
+        det = np.where(good, det, 1.0)
+        Z2 = np.column_stack([(b[i] * c[:, 1] - b[j] * a[:, 1]) / det, (a[:, 0] * b[j] - c[:, 0] * b[i]) / det])
+        w = Z2 @ P + q[None]                             # P z + q = lam_a a + lam_c c
+        lam_a = (w[:, 0] * c[:, 1] - w[:, 1] * c[:, 0]) / det
+        lam_c = (a[:, 0] * w[:, 1] - a[:, 1] * w[:, 0]) / det
+        lam_tol = -self.KKT_TOL * (1.0 + float(np.max(np.abs(q))))
+        ok2 = good & (lam_a >= lam_tol) & (lam_c >= lam_tol)
+        Z = np.vstack([Z1[ok1], Z2[ok2]])
+        if not len(Z):
+            return False
+        feasible = np.all(Z @ G.T >= h - self.KKT_TOL * self._bound_scale(l, u), axis=1)
+        if not feasible.any():
+            return False
+        Z = Z[feasible]
+        cost = 0.5 * ((Z @ P) * Z).sum(axis=1) + Z @ q
+        res.x[:] = Z[int(np.argmin(cost))]  # the constant decision is v itself (no increments)
+        return True
+
+    @staticmethod
+    def _bound_scale(l: np.ndarray, u: np.ndarray) -> float:
+        """1 + the largest finite bound: the scale of the primal tolerances."""
+        big = max(float(np.max(np.abs(l), where=np.isfinite(l), initial=0.0)),
+                  float(np.max(np.abs(u), where=np.isfinite(u), initial=0.0)))
+        return 1.0 + big
+
+    def _is_optimum(self, res: Any, q: np.ndarray, full: np.ndarray, l: np.ndarray, u: np.ndarray) -> bool:
+        """Whether OSQP's polished ``(x, y)`` meets the QP's optimality (KKT) conditions to :data:`KKT_TOL`.
+
+        Checked in the decision v (OSQP's increments map back through the invertible T, and its rows'
+        multipliers are the same): ``l <= A v <= u``; a row with ``y < 0`` at its lower bound and with
+        ``y > 0`` at its upper one; ``P v + q + A' y = 0``.  Strict convexity makes such a point the
+        unique optimum.
+        """
+        if int(res.info.status_polish) != self.POLISH_SUCCESS or res.y is None:
+            return False
+        z = res.x if self._T is None else np.cumsum(res.x.reshape(-1, 2), axis=0).reshape(-1)
+        y = res.y
+        r = full @ z
+        tol = self.KKT_TOL * self._bound_scale(l, u)
+        # infinite bounds compare as they should: r >= -inf, r <= inf
+        if not (np.all(r >= l - tol) and np.all(r <= u + tol)):
+            return False
+        lower, upper = y < 0, y > 0
+        if np.any(np.abs(r[lower] - l[lower]) > tol) or np.any(np.abs(u[upper] - r[upper]) > tol):
+            return False  # a multiplier on a row that is not at that bound: not the optimum
+        grad = self._P_dense @ z + q + y @ full
+        return bool(np.max(np.abs(grad)) <= self.KKT_TOL * (1.0 + float(np.max(np.abs(q)))))
 
     DAQP_STATUS = {1: "solved", 2: "solved", -1: "primal infeasible", -2: "cycling", -3: "unbounded",
                    -4: "maximum iterations reached", -5: "nonconvex", -6: "overdetermined initial active set"}
@@ -377,7 +584,7 @@ class MpcGovernor(Governor):
             self.trust = max(0.5 * self.trust, 1e-3)
             return UpdateInfo(rollouts=0, status=Status.HOLD, events=(Event.QP_UNSOLVED,), detail=status)
         tol = self.AT_OPTIMUM_TOL
-        if self.solver is not None and not self.last_qp.get("closed_form"):
+        if self.solver is not None and not self.last_qp.get("closed_form") and not self.last_qp.get("exact"):
             # an OSQP answer this close to the current reference is within the solver's tolerance, not a
             # decision (certifying it would cost a rollout per update near the target); capped by the
             # trust region, so that an eps above it cannot hold every move
@@ -397,6 +604,20 @@ class MpcGovernor(Governor):
             return UpdateInfo(rollouts=2, events=(Event.REJECTED_REFERENCE,), detail="halfway")
         return UpdateInfo(rollouts=2, status=Status.HOLD, events=(Event.REJECTED_REFERENCE,),
                           detail="certification failed")
+
+
+class _Discard(io.TextIOBase):
+    """A text stream that drops what is written to it."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+
+@contextlib.contextmanager
+def _c_stdout_silenced() -> Iterator[None]:
+    """OSQP's messages dropped for the duration: its extension prints through Python's ``sys.stdout``."""
+    with contextlib.redirect_stdout(_Discard()):
+        yield
 
 
 def _matrix_powers(A: np.ndarray, m: int) -> np.ndarray:

@@ -23,6 +23,12 @@ the new recording, 11.215 s and 0.00855).  Against the recording before it: appl
 by at most 5.9e-2 (constant and sequence, feedforward: a transient), 8.6e-2 (constant, nominal),
 1.4e-2 (sequence, nominal), 8.0e-4 (robust); smallest margins by at most 3.9e-3; rollouts 47 -> 48,
 64 -> 65, 49 -> 51, 81 -> 79 and 40 -> 36.  Every other case is still the recording from df952f9.
+
+Issue 31 made OSQP the MPC's default again, polished to the QPs' exact optimum: the DAQP recordings
+above keep ``qp_solver = "daqp"`` pinned in their overrides and stay as recorded, and the same seven
+MPC cases on OSQP (``osqp-...``) were recorded then (``python tests/test_golden.py --write osqp-``),
+compared to 1e-5 like the others (OSQP's iterates are not bit-stable across builds; its polished
+answers equal the exact optimum to about 1e-7, tests/test_mpc.py).
 """
 
 from __future__ import annotations
@@ -51,6 +57,10 @@ ROBUST = {
 }
 
 
+DAQP = "governor.mpc.qp_solver='daqp'"
+OSQP = "governor.mpc.qp_solver='osqp'"
+
+
 def _cases() -> dict[str, tuple[str | dict, list[str]]]:
     """name -> (paper file stem, or a robust data table; --set overrides)."""
     out: dict[str, tuple[str | dict, list[str]]] = {}
@@ -69,6 +79,14 @@ def _cases() -> dict[str, tuple[str | dict, list[str]]]:
                                                     f"controller.thrust_law='{law}'"])
     for kind in ("bisection", "erg", "mpc"):
         out[f"robust-{kind}"] = (ROBUST, [f"governor.kind='{kind}'"])
+    # the MPC cases recorded on DAQP keep it, pinned (OSQP became the default again with issue 31) ...
+    for name, (source, sets) in list(out.items()):
+        if "mpc" in name:
+            out[name] = (source, [*sets, DAQP])
+    # ... and the same cases on OSQP, polished to the exact optimum (recorded with issue 31)
+    for name, (source, sets) in list(out.items()):
+        if "mpc" in name:
+            out[f"osqp-{name}"] = (source, [s for s in sets if s != DAQP] + [OSQP])
     # sampled, delayed prediction with measurement noise: the delay line the simulator hands over
     out["sampled-robust-bisection"] = (ROBUST, ["governor.predict_sampled=true", "simulation.duration=6.0",
                                                 "disturbances.controller_sample_time=0.005",

@@ -169,7 +169,8 @@ def test_qp_answer_is_applied_only_if_solved_and_finite(paper_dir, monkeypatch, 
     if solver == "osqp":
         status = "solved" if solved else "primal infeasible"
         monkeypatch.setattr(gov.solver, "solve",
-                            lambda raise_error=False: SimpleNamespace(info=SimpleNamespace(status=status), x=x))
+                            lambda raise_error=False: SimpleNamespace(
+                                info=SimpleNamespace(status=status, iter=1, status_polish=0), x=x, y=None))
     else:
         flag = 1 if solved else -1
         monkeypatch.setattr(governors.mpc.daqp, "solve",
@@ -204,7 +205,8 @@ def test_daqp_warm_start_clears_dropped_rows_and_retries_cold(paper_dir, monkeyp
     from it, and a warm solve that fails is repeated cold: the answer is the cold solve's either way."""
     import governors.mpc
 
-    exp = load_experiment(paper_dir / "mpc.toml", [*SEQUENCE, "simulation.duration=2.0"])
+    exp = load_experiment(paper_dir / "mpc.toml", [*SEQUENCE, "simulation.duration=2.0",
+                                                   "governor.mpc.qp_solver='daqp'"])
     gov = build_governor(exp)
     s = exp.initial.vector()
     gov.reset(0.0, s, exp.reference.vector())
@@ -246,3 +248,76 @@ def test_daqp_warm_start_clears_dropped_rows_and_retries_cold(paper_dir, monkeyp
     # and a reset starts the next run cold
     gov.reset(0.0, s, exp.reference.vector())
     assert gov._lam is None
+
+
+# --- issue 31: OSQP, the default again, polished to the exact optimum ----------------------------------
+
+SUITE_SCENARIOS = [   # tests/test_governors.py's scenarios on the RG case
+    ("controller.thrust_law='feedforward'",), ("controller.thrust_law='nominal'",),
+    ("reference.alpha=0.7853981633974483", "simulation.duration=60.0"),
+    ("reference.x=5.0", "simulation.duration=60.0"),
+    ("reference.x=-3.0", "reference.alpha=1.0", "simulation.duration=60.0"),
+    ("reference.alpha=2.6",), ("reference.alpha=0.3",),
+]
+
+
+def test_osqp_is_the_default(paper_dir):
+    opts = build_governor(load_experiment(paper_dir / "rg.toml", ["governor.kind='mpc'"])).options
+    assert opts.qp_solver == "osqp" and opts.polish
+
+
+@pytest.mark.parametrize("decision", [(), SEQUENCE], ids=["constant", "sequence"])
+def test_polished_osqp_equals_the_exact_optimum_over_the_suite(paper_dir, monkeypatch, decision):
+    """Every QP the polished OSQP answers over the governor suite's MPC scenarios is the exact optimum:
+    it meets the optimality conditions (``exact``), and equals DAQP's answer to the same QP to 1e-6.
+
+    DAQP is asked with ``primal_tol = 1e-12``: at its default (1e-6) it accepts rows broken by up to 1e-6,
+    and where rows are nearly parallel (one margin at neighbouring constraint points) that moves its
+    answer by up to 1.2e-4 from the exact optimum (measured over this suite); the polished OSQP answers are
+    feasible to 1e-9.  Measured: 1,121 solver QPs, largest difference 6.2e-7."""
+    import daqp
+
+    import governors.mpc
+
+    seen, worst = [], [0.0]
+    real = governors.mpc.MpcGovernor.solve_qp
+
+    def checked(self, s, target):
+        status, first = real(self, s, target)
+        qp = self.last_qp
+        if status == "solved" and not qp.get("closed_form"):
+            nv = self.nv
+            A = np.asarray(qp["A"])
+            upper = np.concatenate([qp["u"][-nv:], np.full(len(A) - nv, np.inf)])
+            lower = np.concatenate([qp["l"][-nv:], qp["l"][:-nv]])
+            x, _, flag, _ = daqp.solve(self._P_dense, qp["q"], A[:-nv], upper, lower, primal_tol=1e-12)
+            assert flag == 1
+            seen.append(bool(qp["exact"]))
+            worst[0] = max(worst[0], float(np.max(np.abs(qp["x"] - x))))
+        return status, first
+
+    monkeypatch.setattr(governors.mpc.MpcGovernor, "solve_qp", checked)
+    for sets in SUITE_SCENARIOS:
+        simulate(load_experiment(paper_dir / "rg.toml", ["governor.kind='mpc'", *decision, *sets]))
+    assert len(seen) > 400 and all(seen)   # every solver QP of the suite, each one exact
+    assert worst[0] < 1e-6, worst[0]
+
+
+def test_polished_osqp_and_daqp_take_the_same_decisions(paper_dir):
+    """The paper's MPC case on both solvers: the same updates, references within 1e-9, the exact QP's
+    settling time (11.215 s; OSQP unpolished at eps 1e-4 stopped at 10.97 s)."""
+    runs = {s: simulate(load_experiment(paper_dir / "mpc.toml", [f"governor.mpc.qp_solver='{s}'"]))
+            for s in ("osqp", "daqp")}
+    a, b = runs["osqp"], runs["daqp"]
+    assert [u[2:4] for u in a.updates] == [u[2:4] for u in b.updates]
+    np.testing.assert_allclose(a.applied, b.applied, rtol=0, atol=1e-9)
+    assert compute_metrics(a)["settling_time"] == pytest.approx(11.215, abs=1e-9)
+    unpolished = simulate(load_experiment(paper_dir / "mpc.toml", ["governor.mpc.polish=false"]))
+    assert compute_metrics(unpolished)["settling_time"] == pytest.approx(10.97, abs=0.01)
+
+
+def test_osqp_prints_nothing(paper_dir, capfd):
+    """OSQP's C code prints "Polishing not needed ..." on standard output even with verbose = False (twice in
+    this run before it was silenced); a run's output is coopctl's alone."""
+    simulate(load_experiment(paper_dir / "rg.toml", ["governor.kind='mpc'", *SEQUENCE, "reference.alpha=2.6"]))
+    assert capfd.readouterr().out == ""
