@@ -9,8 +9,12 @@
    rollout of the same closed loop at equal accuracy.
 3. Every governor of ``paper_repro.GOVERNOR_CASES`` on the ``rg`` scenario: mean / max
    update time and rollouts per update.
+4. The MPC's two QP solvers side by side on ``experiments/paper/mpc.toml`` (and on its
+   ``decision = "sequence"`` variant): OSQP polished to the exact optimum (the default) and DAQP,
+   alternating, each repetition the fastest of three runs; the mean update of each, the per-pair
+   ratio OSQP / DAQP, and the largest difference of their applied references.
 
-Run: ``python benchmarks/bench_rollout.py``.
+Run: ``python benchmarks/bench_rollout.py [--mpc-only] [--repeats N]``.
 """
 
 from __future__ import annotations
@@ -53,8 +57,48 @@ def lsoda(exp, t_eval, rtol):
                      atol=rtol * 1e-2, t_eval=t_eval).y.T
 
 
+def mpc_solvers(repeats: int) -> None:
+    """Section 4: OSQP (polished) against DAQP on mpc.toml, alternating in this process."""
+    paper = experiments_dir() / "paper"
+    variants = {"constant (mpc.toml)": [],
+                "sequence, linearized at the state": ["governor.mpc.decision='sequence'",
+                                                      "governor.mpc.linearize_at='state'"]}
+    print(f"\nthe MPC's QP solvers on mpc.toml, side by side ({repeats} alternating repetitions, each the "
+          "fastest of 3 runs)")
+    for label, sets in variants.items():
+        means: dict[str, list[float]] = {"osqp": [], "daqp": []}
+        last = {}
+        for _ in range(repeats):
+            for solver in means:
+                exp = load_experiment(paper / "mpc.toml", [f"governor.mpc.qp_solver='{solver}'", *sets])
+                runs = [simulate(exp) for _ in range(3)]
+                metrics = [compute_metrics(r) for r in runs]
+                means[solver].append(min(m["governor_update_mean_s"] for m in metrics))
+                last[solver] = (runs[0], metrics[0])
+        ratios = [a / b for a, b in zip(means["osqp"], means["daqp"], strict=True)]
+        diff = float(np.max(np.abs(last["osqp"][0].applied - last["daqp"][0].applied)))
+        print(f"  {label}")
+        for solver, values in means.items():
+            m = last[solver][1]
+            print(f"    {solver:<5} mean update: median {statistics.median(values) * 1e6:7.1f} us, fastest "
+                  f"{min(values) * 1e6:7.1f} us   settling {m['settling_time']} s, min margin "
+                  f"{m['min_constraint_margin']:.5f}")
+        print(f"    OSQP / DAQP: median {statistics.median(ratios):.2f} [{min(ratios):.2f}, {max(ratios):.2f}], "
+              f"fastest / fastest {min(means['osqp']) / min(means['daqp']):.2f}; "
+              f"largest |applied OSQP - DAQP| {diff:.1e}")
+
+
 def main() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mpc-only", action="store_true", help="run section 4 only")
+    parser.add_argument("--repeats", type=int, default=7, help="repetitions of section 4 (default 7)")
+    args = parser.parse_args()
     print(f"one-time build/load of the compiled rollout: {warm_up():.3f} s (backend: {compiled_backend()})")
+    if args.mpc_only:
+        mpc_solvers(args.repeats)
+        return
     paper = experiments_dir() / "paper"
 
     # 1. the 30 s feedforward case
@@ -124,6 +168,8 @@ def main() -> None:
         print(f"  {case:<16}{mean_us:>11.1f} us{max_us:>10.1f} us"
               f"{best['governor_rollouts_mean']:>13.2f} / {best['governor_rollouts_max']:<3}"
               f"{min(m['wall_s'] for m in runs):>9.3f} s")
+
+    mpc_solvers(args.repeats)
 
 
 if __name__ == "__main__":
