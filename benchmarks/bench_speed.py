@@ -8,7 +8,8 @@ law, 30 s, 149 updates) run with
   T_max in [0.68, 1.02] N; the governor's nominal T_max 0.85 N), one thread;
 - the MPC governor, ``decision = "constant"``, ``linearize_at = "reference"``;
 - the MPC governor, ``decision = "sequence"``, ``linearize_at = "state"``;
-- both MPC cases again with ``qp_solver = "osqp"`` (the baseline's only solver, at the same eps);
+- both MPC cases again with ``qp_solver = "osqp"`` and ``polish = false`` (the baseline's only solver, at
+  the same eps; the MPC rows above run the default, OSQP polished to the exact optimum since issue 31);
 - the Lyapunov ERG (``dsm = "lyapunov"``),
 
 once with this tree and once with the baseline commit (a git worktree, checked
@@ -53,14 +54,16 @@ CASES: dict[str, dict[str, object]] = {
     "mpc (constant, reference)": {"governor.kind": "mpc"},
     "mpc (sequence, state)": {"governor.kind": "mpc", "governor.mpc.decision": "sequence",
                               "governor.mpc.linearize_at": "state"},
-    "mpc (constant, reference), OSQP": {"governor.kind": "mpc", "governor.mpc.qp_solver": "osqp"},
+    "mpc (constant, reference), OSQP": {"governor.kind": "mpc", "governor.mpc.qp_solver": "osqp",
+                                        "governor.mpc.polish": False},
     "mpc (sequence, state), OSQP": {"governor.kind": "mpc", "governor.mpc.decision": "sequence",
-                                    "governor.mpc.linearize_at": "state", "governor.mpc.qp_solver": "osqp"},
+                                    "governor.mpc.linearize_at": "state", "governor.mpc.qp_solver": "osqp",
+                                    "governor.mpc.polish": False},
     "erg (lyapunov)": {"governor.kind": "erg", "governor.erg.dsm": "lyapunov"},
 }
 """Case name -> overrides of rg.toml."""
 
-NEWER_KEYS = ("governor.mpc.qp_solver",)
+NEWER_KEYS = ("governor.mpc.qp_solver", "governor.mpc.polish")
 """Keys a baseline tree may not know: dropped there (its MPC had OSQP only, at the same eps), so the
 OSQP rows compare the same solver in both trees."""
 

@@ -4,7 +4,9 @@
 ``coopctl analyze EXPERIMENT.toml --out DIR`` writes the stability analysis;
 ``coopctl sweep EXPERIMENT.toml --out DIR [--jobs N] [--executor dask --scheduler ADDR]`` runs a grid;
 ``coopctl animate DIR`` writes an animated GIF of a run;
-``coopctl export EXPERIMENT.toml --out DIR`` writes the bisection governor as a standalone C99 library.
+``coopctl export EXPERIMENT.toml --out DIR`` writes the governor (the bisection RG, or the ERG with the
+trajectory DSM) as a standalone C99 library;
+``coopctl --version`` prints the installed version.
 """
 
 from __future__ import annotations
@@ -52,8 +54,11 @@ def _speed(text: str) -> float:
 
 def _fps(text: str) -> int:
     """An argparse type: whole frames per second in [1, MAX_FPS]."""
-    value = _positive_int(text)
-    if value > MAX_FPS:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number; allowed 1 to {MAX_FPS}") from None
+    if not 1 <= value <= MAX_FPS:
         raise argparse.ArgumentTypeError(f"{value} is out of range; allowed 1 to {MAX_FPS} "
                                          "(a GIF's frame delay is counted in hundredths of a second)")
     return value
@@ -169,10 +174,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _warn_unstable_sampling(exp)
     _warn_ignored_sweep(args.experiment, "run")
     _warn_if_governor_held(traj)
-    print(f"wrote {args.out}: ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, "
-          f"max alpha = {m['max_alpha']:.4f} rad, fell = {m['fell']}, violated = {m['violated']}, "
-          f"constraint_violated = {m['constraint_violated']}")
+    print(f"wrote {args.out}: {_summary(m)}")
     return 0
+
+
+def _summary(m: Mapping) -> str:
+    """The run's one-line summary: ISE/IAE, max alpha, settling, fall, violations and success."""
+    settle = "never" if m["settling_time"] is None else f"{m['settling_time']:.3f} s"
+    fell = f"at t = {m['fall_time']:.3f} s" if m.get("fall_time") is not None else "no"
+    return (f"ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, max alpha = {m['max_alpha']:.4f} rad, "
+            f"settling time = {settle}, fell = {fell}, violated = {m['violated']}, "
+            f"constraint_violated = {m['constraint_violated']}, success = {m['success']}")
 
 
 def _warn_if_governor_held(traj) -> None:
@@ -373,7 +385,7 @@ def _plugin_path_argument(parser: argparse.ArgumentParser) -> None:
 def _experiment_command(sub: argparse._SubParsersAction, name: str, help_text: str,
                         experiment_help: str) -> argparse.ArgumentParser:
     """A subcommand taking an experiment file, ``--out``, ``--set`` and ``--plugin-path``."""
-    cmd = sub.add_parser(name, help=help_text)
+    cmd = sub.add_parser(name, help=help_text, description=help_text)
     cmd.add_argument("experiment", help=experiment_help)
     cmd.add_argument("--out", required=True, help="output folder")
     cmd.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key; repeatable")
@@ -383,7 +395,11 @@ def _experiment_command(sub: argparse._SubParsersAction, name: str, help_text: s
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``coopctl`` command."""
-    parser = _Parser(prog="coopctl", description=__doc__)
+    from . import __version__
+
+    parser = _Parser(prog="coopctl", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"coopctl {__version__}",
+                        help="print the installed version (the package's metadata) and exit")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="simulate one experiment file")
     run.add_argument("experiment", help="experiment TOML file")
@@ -415,10 +431,17 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--speed", type=_speed, default=2.0,
                     help=f"simulated seconds per wall second, in (0, {MAX_SPEED:g}]")
     an.set_defaults(func=_cmd_animate)
-    ex = _experiment_command(sub, "export", "write the experiment's bisection governor as a standalone C99 library",
-                             "experiment TOML file (governor.kind = 'bisection')")
+    ex = _experiment_command(sub, "export", "write the experiment's governor (bisection RG, or ERG with the "
+                             "trajectory DSM) as a standalone C99 library",
+                             "experiment TOML file (governor.kind = 'bisection', or 'erg' with "
+                             "governor.erg.dsm = 'trajectory')")
     ex.set_defaults(func=_cmd_export)
     return parser
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """``warnings.showwarning`` for the command line: one ``coopctl: warning: ...`` line on stderr."""
+    _warn(" ".join(str(message).split()))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -430,11 +453,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     (a full disk) one line and exit code 1.
     """
     args = build_parser().parse_args(argv)
+    import warnings
+
     try:
         from .native import check_backend
 
         check_backend()
-        return args.func(args)
+        with warnings.catch_warnings():
+            # the library's warnings (a true plant outside its declared box, unbounded noise) as one
+            # 'coopctl: warning:' line, like the command's own, not Python's with a source path
+            warnings.showwarning = _show_warning
+            return args.func(args)
     except ConfigError as exc:
         print(f"coopctl: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

@@ -472,8 +472,11 @@ def _governor_from_table(table: Mapping[str, Any] | None, model: ModelParams) ->
     known = {f.name for f in dataclasses.fields(GovernorConfig) if f.name not in ("options", "prediction_model")}
     unknown = sorted(set(flat) - known)
     if unknown:
-        raise ConfigError(f"unknown key governor.{unknown[0]}; known keys of [governor]: "
-                          f"{', '.join(sorted(known | {'prediction_model', '<kind>'}))}")
+        from governors import REGISTRY
+
+        tables = ", ".join(["prediction_model", *sorted(k for k in REGISTRY if k != "none")])
+        raise ConfigError(f"unknown key governor.{unknown[0]}; known keys of [governor]: {', '.join(sorted(known))}; "
+                          f"its tables: [governor.NAME] for {tables} (a plug-in's by its class's name)")
     kind = flat.get("kind", "none")
     if not isinstance(kind, str):
         raise ConfigError(f"governor.kind: expected a string, got {kind!r}")
@@ -508,7 +511,8 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
     """
     unknown = sorted(set(data) - set(SECTIONS))
     if unknown:
-        raise ConfigError(f"unknown section [{unknown[0]}]; known sections: {', '.join(SECTIONS)}")
+        raise ConfigError(f"unknown section [{unknown[0]}]; known sections: {', '.join(SECTIONS[1:])}, "
+                          "and the top-level key title (a label)")
     for name in SECTIONS[1:]:
         if name in data and not isinstance(data[name], dict):
             raise ConfigError(f"[{name}] must be a table, got {type(data[name]).__name__}")

@@ -57,16 +57,23 @@ def _trapz(y: np.ndarray, t: np.ndarray) -> float:
 
 
 def version_info() -> dict[str, Any]:
-    """coopctl version and, where known, the git commit of the source tree."""
+    """coopctl's version (its package metadata) and, for a source checkout, the git commit of its tree.
+
+    An installed package has no commit (``None``; its ``coopctl_version`` says what ran): the commit is
+    taken only when the folder holding the ``coopctl`` package is a git work tree's top level, so a
+    site-packages folder inside some other repository (a venv in a checkout) does not report that
+    repository's commit.
+    """
     from . import __version__
 
     info: dict[str, Any] = {"coopctl_version": __version__, "git_commit": None}
     try:
         root = Path(__file__).resolve().parent.parent
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=5)
-        if out.returncode == 0:
-            info["git_commit"] = out.stdout.strip()
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "--show-toplevel", "HEAD"],
+                             capture_output=True, text=True, timeout=5)
+        lines = out.stdout.split()
+        if out.returncode == 0 and len(lines) == 2 and Path(lines[0]).resolve() == root:
+            info["git_commit"] = lines[1]
     except (OSError, subprocess.SubprocessError):
         pass
     return info
@@ -84,7 +91,10 @@ def compute_metrics(traj) -> dict[str, Any]:
     over = np.maximum(alpha - a_max, 0.0)
     under = np.maximum(a_min - alpha, 0.0)
     max_violation = float(max(over.max(), under.max()))
-    fell = bool(np.any(alpha >= math.pi - GROUND_TOL) or np.any(alpha <= GROUND_TOL))
+    on_ground = (alpha >= math.pi - GROUND_TOL) | (alpha <= GROUND_TOL)
+    fell = bool(np.any(on_ground))
+    # the first time the rod reaches the ground (where a run that starts on it starts)
+    fall_time = float(t[int(np.argmax(on_ground))]) if fell else None
     margins = np.vstack([traj.margins, traj.switch_margins]) if len(traj.switch_margins) else traj.margins
     enabled = margins < DISABLED * 0.5
     per = {}
@@ -121,6 +131,7 @@ def compute_metrics(traj) -> dict[str, Any]:
         "reference_projected": bool(np.any(np.abs(np.asarray(target) - traj.desired) > 1e-12)),
         "settled_on_target": settled,
         "fell": fell,
+        "fall_time": fall_time,
         "violated": max_violation > 0.0,
         "max_violation": max_violation,
         "constraint_violated": bool(min_margin is not None and min_margin < 0.0),

@@ -52,6 +52,10 @@ MIN_THRUST_RATIO = 1e-6
 class ModelParams:
     """Physical parameters of the plant, defaults from section "Simulations"."""
 
+    NOT_IN_FILES = ("rod_torque",)
+    """Fields an experiment file's model tables do not take (nor list): the plant's rod torque is set
+    with ``disturbances.rod_torque``."""
+
     m_a: float = param(0.1, "UAV mass", unit="kg", gt=0)
     I_a: float = param(1.014e-3, "UAV moment of inertia", unit="kg m^2", gt=0)
     m_s: float = param(1.0, "UGV mass", unit="kg", gt=0)

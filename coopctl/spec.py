@@ -160,7 +160,9 @@ def from_mapping(cls: type[T], table: Mapping[str, Any] | None, section: str,
     table = dict(table or {})
     if not isinstance(table, dict):
         raise ConfigError(f"[{section}] must be a table")
-    known = {f.name for f in dataclasses.fields(cls) if f.init}
+    # fields set only by the code (a class's NOT_IN_FILES, e.g. ModelParams.rod_torque, which comes from
+    # disturbances.rod_torque) are neither accepted from a file nor listed as its keys
+    known = {f.name for f in dataclasses.fields(cls) if f.init} - set(getattr(cls, "NOT_IN_FILES", ()))
     unknown = sorted(set(table) - known)
     if unknown:
         raise ConfigError(

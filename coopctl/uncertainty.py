@@ -87,7 +87,9 @@ class UncertaintyConfig:
         for key, value in dict(self.model).items():
             name = f"uncertainty.model.{key}"
             if key not in MODEL_KEYS:
-                raise ConfigError(f"unknown key {name}; known keys of [uncertainty.model]: {', '.join(MODEL_KEYS)}")
+                listed = ", ".join(k for k in MODEL_KEYS if k not in ModelParams.NOT_IN_FILES)
+                raise ConfigError(f"unknown key {name}; known keys of [uncertainty.model]: {listed} (the rod "
+                                  "torque's interval is uncertainty.disturbance_torque)")
             if (not isinstance(value, (list, tuple)) or len(value) != 2
                     or any(isinstance(z, bool) or not isinstance(z, (int, float)) for z in value)):
                 raise ConfigError(f"{name}: expected an interval [lo, hi] of two numbers, got {value!r}")

@@ -36,7 +36,7 @@ def _governor_table(cases: dict) -> str:
             f"{'update mean [ms]':>18}{'max [ms]':>10}{'rollouts':>10}"]
     for name, m in cases.items():
         st = m["settling_time"]
-        rows.append(f"{name:<16}{(f'{st:.2f}' if st is not None else 'never'):>13}{m['max_alpha']:>11.4f}"
+        rows.append(f"{name:<16}{(f'{st:.3f}' if st is not None else 'never'):>13}{m['max_alpha']:>11.4f}"
                     f"{str(m['constraint_violated']):>10}{m['min_constraint_margin']:>12.4g}"
                     f"{m['governor_update_mean_s'] * 1e3:>18.3f}{m['governor_update_max_s'] * 1e3:>10.3f}"
                     f"{m['governor_rollouts_mean']:>10.2f}")

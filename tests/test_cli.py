@@ -452,3 +452,99 @@ def test_a_run_that_fails_midway_leaves_the_earlier_folder(work, monkeypatch, ca
         with pytest.raises(RuntimeError):
             call(argv)
     assert snapshot(work) == before
+
+
+# --- issue 31: help, version, messages and the summary line ---------------------------------------------
+
+def test_version_comes_from_the_package_metadata(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"coopctl {version('coopctl')}"
+
+
+def test_help_says_the_erg_is_exported_too():
+    from coopctl.cli import build_parser
+
+    parser = build_parser()
+    assert "ERG" in parser.format_help()
+    export = parser._subparsers._group_actions[0].choices["export"]
+    text = " ".join(export.format_help().split())
+    assert "ERG with the trajectory DSM" in text and "'erg'" in text
+
+
+def test_fps_zero_names_the_documented_range(tmp_path, capsys):
+    assert _exit_code(["animate", str(tmp_path), "--fps", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--fps: 0 is out of range; allowed 1 to 100" in err   # the README: `--fps` 1 to 100
+
+
+def _exit_code(argv):
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+@pytest.mark.parametrize(("data", "present", "absent"), [
+    ({"governor": {"kindd": "mpc"}}, ["unknown key governor.kindd", "[governor.NAME] for prediction_model, bisection"],
+     ["<kind>"]),
+    ({"model": {"T_maxx": 1.0}}, ["unknown key model.T_maxx", "tau_max"], ["rod_torque"]),
+    ({"nominal_model": {"T_maxx": 1.0}}, ["unknown key nominal_model.T_maxx"], ["rod_torque"]),
+    ({"modell": {}}, ["unknown section [modell]; known sections: model,", "top-level key title"],
+     ["sections: title"]),
+])
+def test_unknown_key_messages_list_what_a_file_may_hold(data, present, absent):
+    with pytest.raises(Exception) as exc:
+        parse_experiment(data)
+    text = str(exc.value)
+    for p in present:
+        assert p in text, text
+    for a in absent:
+        assert a not in text, text
+
+
+def test_model_rod_torque_is_still_refused_with_its_own_message():
+    with pytest.raises(Exception, match=r"model\.rod_torque: set the plant's rod torque with disturbances\.rod_torque"):
+        parse_experiment({"model": {"rod_torque": 0.01}})
+
+
+def test_summary_line_has_the_settling_time_success_and_the_fall(tmp_path, capsys, paper_dir):
+    assert main(["run", str(paper_dir / "rg.toml"), "--out", str(tmp_path / "rg")]) == 0
+    out = capsys.readouterr().out
+    assert "settling time = 10.200 s" in out and "fell = no" in out and "success = True" in out
+    assert main(["run", str(paper_dir / "no_rg.toml"), "--out", str(tmp_path / "no_rg")]) == 0
+    out = capsys.readouterr().out
+    # the README's "falls at t = 5.865 s" is this line's
+    assert "settling time = never" in out and "fell = at t = 5.865 s" in out and "success = False" in out
+    assert "falls at t = 5.865 s" in (REPO / "README.md").read_text()
+    metrics = json.loads((tmp_path / "no_rg" / "metrics.json").read_text())
+    assert metrics["fall_time"] == pytest.approx(5.865) and metrics["coopctl_version"]
+
+
+def test_a_true_plant_outside_its_box_is_one_warning_line(tmp_path):
+    """Before: Python's UserWarning with a source path and the code line (two lines)."""
+    exp = tmp_path / "outside.toml"
+    exp.write_text('[model]\nm_a = 0.2\n[nominal_model]\nT_max = 0.85\n[uncertainty.model]\nm_a = [0.08, 0.12]\n'
+                   '[governor]\nkind = "bisection"\n[simulation]\nduration = 0.4\n')
+    proc = subprocess.run([sys.executable, "-m", "coopctl", "run", str(exp), "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert lines == ["coopctl: warning: model.m_a = 0.2 lies outside uncertainty.model.m_a = [0.08, 0.12]: the "
+                     "robust guarantee does not cover this plant"], proc.stderr
+
+
+def test_git_commit_only_for_the_source_checkout_itself(monkeypatch):
+    """An installed package whose site-packages lies inside another repository (a venv in a checkout):
+    git answers for that repository, and its commit is not coopctl's."""
+    import coopctl.metrics as metrics
+
+    def other_repo(cmd, **kwargs):
+        return subprocess.CompletedProcess(cmd, 0, stdout="/somewhere/else\n" + "ab" * 20 + "\n", stderr="")
+
+    monkeypatch.setattr(metrics.subprocess, "run", other_repo)
+    info = metrics.version_info()
+    assert info["git_commit"] is None and info["coopctl_version"]

@@ -75,6 +75,9 @@ int main(int argc, char** argv) {
     for (i = 0; i < NCOL; ++i) prev[i] = row[i];
   }
   fclose(f);
-  fprintf(stderr, "%d updates; largest difference from the recorded applied reference: %.3g\n", updates, dev);
+  /* the CSV's states are rounded to 10 digits: from them the governor's answers differ slightly */
+  fprintf(stderr, "%d updates; largest difference from the recorded applied reference: %.3g (trajectory.csv "
+          "holds 10 significant digits; from full-precision states the references are bit-identical)\n",
+          updates, dev);
   return 0;
 }

@@ -29,7 +29,7 @@ TIMING_COLUMNS = ("wall_s", "governor_update_mean_s", "governor_update_max_s")
 METRIC_NAMES = (
     "ise_alpha", "iae_alpha", "max_alpha", "min_alpha", "alpha_min", "alpha_max", "final_x", "final_alpha",
     "final_error_x", "final_error_alpha", "settling_time", "target_alpha", "target_x", "reference_projected",
-    "settled_on_target", "fell",
+    "settled_on_target", "fell", "fall_time",
     "violated", "max_violation", "constraint_violated", "min_constraint_margin", "fine_step_s", "governor",
     "success", "wall_s", "governor_updates", "governor_update_mean_s", "governor_update_max_s",
     "governor_rollouts_mean", "governor_rollouts_max", "inadmissible_events", "projected_reference_events",
