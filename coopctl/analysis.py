@@ -16,7 +16,7 @@ and sampled-data splits are other systems, linearized by their own kernel
 functions (:func:`coopctl.kernel.outer_loop_functions`,
 :func:`coopctl.kernel.sampled_jacobian_functions`).  Two estimates of
 gamma_out are given: the H-infinity norm of the outer loop linearized at the
-equilibrium, and the paper's analytic bound (eq. ``gammaout``) with its free
+equilibrium, and the paper's analytic bound (eq. (C.77), ``gammaout``) with its free
 choices made by the rule of :func:`analytic_bounds`.
 """
 

@@ -5,7 +5,7 @@ UAV: cascade of an inner attitude PD (eq. ``u2control``, the stable sign of
 the errata: ``u2 = -k_pbeta (beta - beta_d) - k_vbeta beta_dot``) and an outer
 PD with gravity compensation (eq. ``ftexplicit``), the arctan mapping
 (eq. ``maptheta`` with gamma of eq. ``gamma``) and one of two thrust laws:
-``"nominal"`` (eq. ``mapu1``) or ``"feedforward"`` (eq. ``u1new``).  An
+``"nominal"`` (eq. (10), ``mapu1``) or ``"feedforward"`` (eq. (16), ``u1new``).  An
 optional saturated integral term (section "Experimental Results") adds
 ``clip(k_i * alpha_integral, -integral_limit, integral_limit)`` to f_t.
 
@@ -187,14 +187,14 @@ def control_signals(state: ca.SX, ref: ca.SX, pm: ca.SX, pc: ca.SX,
     sin_theta = ca.sin(theta)
     L = P.L
 
-    # nominal law (eq. mapu1): u_n = f_t / sin(theta_d), limit 1/(gamma eps) at f_t = 0
+    # nominal law (eq. (10), mapu1): u_n = f_t / sin(theta_d), limit 1/(gamma eps) at f_t = 0
     small = ca.fabs(f_t) < 1e-9
     un_nominal = ca.if_else(small, 1.0 / (gamma * c.epsilon), _safe_div(f_t, ca.sin(theta_d)))
     u1_nominal_req = un_nominal / c.L_hat
     u1_nominal = ca.fmin(ca.fmax(u1_nominal_req, 0.0), P.T_max)
     _, torque_nominal = input_map(state, u1_nominal, 0.0, P)
 
-    # feedforward law (eq. u1new): u_n = sat_{0, T L}(f_t / sin(theta)).  The
+    # feedforward law (eq. (16), u1new): u_n = sat_{0, T L}(f_t / sin(theta)).  The
     # torque is written branch by branch, so that on the unsaturated branch it
     # is exactly f_t (the regular branch at theta = 0, f_t = 0) with no 0/0.
     U = ca.fmin(c.T_max_hat * c.L_hat, P.T_max * c.L_hat)

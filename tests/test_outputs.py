@@ -180,3 +180,29 @@ def test_figure_titles_follow_the_resolved_experiment(tmp_path, monkeypatch, pap
         assert text in title, title
     for text in unwanted:
         assert text not in title, title
+
+
+def test_paper_repro_full_resumes_its_studies_from_its_own_folder(tmp_path):
+    """The outputs are staged and replace the folder as a whole; --full first copies the studies' finished
+    point files of the folder it replaces (only one coopctl wrote), so a re-run reuses them."""
+    from coopctl.outdir import OutputFolder
+    from paper_repro.__main__ import _reuse_study_points
+
+    old = tmp_path / "paper"
+    (old / "studies" / "basin" / "points").mkdir(parents=True)
+    (old / "studies" / "basin" / "points" / "abc.json").write_text("{}")
+    (old / ".coopctl-output").write_text(json.dumps({"written_by": "coopctl", "files": ["studies"],
+                                                     "created_folder": True}))
+    target = OutputFolder(old, "paper_repro")
+    target.check()
+    assert target.mode == "replace"
+    stage = tmp_path / "stage"
+    stage.mkdir()
+    _reuse_study_points(target, stage)
+    assert (stage / "studies" / "basin" / "points" / "abc.json").read_text() == "{}"
+    fresh = OutputFolder(tmp_path / "new", "paper_repro")
+    fresh.check()
+    other = tmp_path / "stage2"
+    other.mkdir()
+    _reuse_study_points(fresh, other)
+    assert not any(other.iterdir())
