@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -13,14 +14,29 @@ import numpy as np  # noqa: E402
 
 from .model import IA, IB, IX  # noqa: E402
 
+if TYPE_CHECKING:
+    from .config import Experiment
+
 __all__ = ["plot_states", "save_figure", "experiment_caption", "governor_caption", "figure_title"]
 
 THRUST_LAW_EQUATIONS = {"nominal": "eq. (10)", "feedforward": "eq. (16)"}
 """The paper's equation of each thrust law (its published numbering: ``mapu1`` is (10), ``u1new`` (16))."""
 
 
-def governor_caption(exp) -> str:
-    """What governs the resolved experiment ``exp``, in words (e.g. ``"bisection reference governor"``)."""
+def governor_caption(exp: Experiment) -> str:
+    """What governs the resolved experiment, in words.
+
+    Parameters
+    ----------
+    exp
+        The resolved experiment (overrides applied).
+
+    Returns
+    -------
+    str
+        E.g. ``"bisection reference governor"``, ``"ERG (trajectory DSM)"``, ``"MPC governor (QP on OSQP)"``,
+        ``"no governor"``; ``"robust ..."`` with an enabled ``[uncertainty]`` box.
+    """
     gov = exp.governor
     opts = gov.options.get(gov.kind)
     if gov.kind == "none":
@@ -38,19 +54,40 @@ def governor_caption(exp) -> str:
     return text
 
 
-def experiment_caption(exp) -> str:
+def experiment_caption(exp: Experiment) -> str:
     """One line describing the resolved experiment: T_max, thrust law, governor.
 
     Built from the experiment as run (``--set`` overrides included), never from the file's free-text
     ``title``, so a figure cannot claim a governor or a law the run did not use.
+
+    Parameters
+    ----------
+    exp
+        The resolved experiment.
+
+    Returns
+    -------
+    str
+        E.g. ``"T_max = 0.85 N, feedforward thrust law (eq. (16)), bisection reference governor"``.
     """
     law = exp.controller.thrust_law
     return (f"T_max = {exp.model.T_max:g} N, {law} thrust law ({THRUST_LAW_EQUATIONS.get(law, law)}), "
             f"{governor_caption(exp)}")
 
 
-def figure_title(exp) -> str:
-    """A figure's title: the file's ``title`` (a label) and :func:`experiment_caption` after it."""
+def figure_title(exp: Experiment) -> str:
+    """A figure's title: the file's ``title`` (a label) and :func:`experiment_caption` after it.
+
+    Parameters
+    ----------
+    exp
+        The resolved experiment.
+
+    Returns
+    -------
+    str
+        ``"<title>: <caption>"``, or the caption alone for an untitled experiment.
+    """
     caption = experiment_caption(exp)
     return f"{exp.title}: {caption}" if exp.title else caption
 
