@@ -30,7 +30,7 @@ from .export import export_experiment
 from .horizon import LONGEST, held_for_the_horizon
 from .native import check_backend
 from .outdir import OutputFolder, check_writable_folder, staged_output
-from .results import write_analysis, write_run
+from .results import ANALYSIS_STEPS, write_analysis, write_run
 from .spec import ConfigError
 from .sweep import SweepOptions, parse_sweep, run_sweep, write_outputs
 
@@ -62,7 +62,10 @@ def _warn_unstable_sampling(exp) -> None:
     """One warning line when the sampled controller is linearly unstable; the run still goes on."""
     if not exp.disturbances.sampled:
         return  # a continuous controller: no sampled loop to check
-
+    skipped = exp.disturbances.delay_too_long("the sampled-loop check")
+    if skipped:
+        _warn(f"sampled-loop check skipped: {skipped}")
+        return
     check = sampled_loop_check(exp)
     if check is None or check["stable"]:
         return
@@ -124,10 +127,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _warn_ignored_sweep(args.experiment, "run")
     if not _warn_if_horizon_short(traj):
         _warn_if_governor_held(traj)
-    print(f"wrote {args.out}: ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, "
-          f"max alpha = {m['max_alpha']:.4f} rad, fell = {m['fell']}, violated = {m['violated']}, "
-          f"constraint_violated = {m['constraint_violated']}")
+    print(f"wrote {args.out}: {_summary(m)}")
     return 0
+
+
+def _summary(m: Mapping) -> str:
+    """The run's one-line summary: ISE/IAE, max alpha, settling, fall, violations and success."""
+    settle = "never" if m["settling_time"] is None else f"{m['settling_time']:.3f} s"
+    fell = f"at t = {m['fall_time']:.3f} s" if m.get("fall_time") is not None else "no"
+    return (f"ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, max alpha = {m['max_alpha']:.4f} rad, "
+            f"settling time = {settle}, fell = {fell}, violated = {m['violated']}, "
+            f"constraint_violated = {m['constraint_violated']}, success = {m['success']}")
 
 
 def _warn_finite_horizon(exp) -> None:
@@ -179,11 +189,26 @@ def _warn_if_governor_held(traj) -> None:
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     exp = _load(args)
+    # refused before anything slow is computed: the analysis' cost grows as the cube of the delay
+    too_long = exp.disturbances.delay_too_long("coopctl analyze")
+    if too_long:
+        raise ConfigError(too_long)
     out = OutputFolder(args.out, "analyze")
     out.check()
+    # every step that can take a second shows on a terminal: the sampled loop's searches (0.5-2 s),
+    # the horizon verdict's predictions, the figures
+    bar = tqdm(total=len(ANALYSIS_STEPS), desc="analyze", unit="step", leave=False,
+               disable=not sys.stderr.isatty())
 
-    with staged_output(out, "analyze") as stage:
-        r = write_analysis(exp, stage)
+    def step(name: str) -> None:
+        bar.update(1)
+        bar.set_description(f"analyze: {name}")
+
+    try:
+        with staged_output(out, "analyze") as stage:
+            r = write_analysis(exp, stage, progress=step)
+    finally:
+        bar.close()
     _warn_ignored_sweep(args.experiment, "analyze")
     print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
           f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -15,7 +15,82 @@ from matplotlib.colors import BoundaryNorm, ListedColormap  # noqa: E402
 
 from .model import IA, IB, IX  # noqa: E402
 
-__all__ = ["plot_states", "save_figure"]
+if TYPE_CHECKING:
+    from .config import Experiment
+
+__all__ = ["plot_states", "save_figure", "experiment_caption", "governor_caption", "figure_title"]
+
+THRUST_LAW_EQUATIONS = {"nominal": "eq. (10)", "feedforward": "eq. (16)"}
+"""The paper's equation of each thrust law (its published numbering: ``mapu1`` is (10), ``u1new`` (16))."""
+
+
+def governor_caption(exp: Experiment) -> str:
+    """What governs the resolved experiment, in words.
+
+    Parameters
+    ----------
+    exp
+        The resolved experiment (overrides applied).
+
+    Returns
+    -------
+    str
+        E.g. ``"bisection reference governor"``, ``"ERG (trajectory DSM)"``, ``"MPC governor (QP on OSQP)"``,
+        ``"no governor"``; ``"robust ..."`` with an enabled ``[uncertainty]`` box.
+    """
+    gov = exp.governor
+    opts = gov.options.get(gov.kind)
+    if gov.kind == "none":
+        text = "no governor"
+    elif gov.kind == "bisection":
+        text = "bisection reference governor"
+    elif gov.kind == "erg":
+        text = f"ERG ({opts.dsm} DSM)" if opts is not None else "ERG"
+    elif gov.kind == "mpc":
+        text = f"MPC governor (QP on {opts.qp_solver.upper()})" if opts is not None else "MPC governor"
+    else:
+        text = f"governor {gov.kind}"
+    if gov.kind != "none" and exp.robust is not None:
+        text = f"robust {text}"
+    return text
+
+
+def experiment_caption(exp: Experiment) -> str:
+    """One line describing the resolved experiment: T_max, thrust law, governor.
+
+    Built from the experiment as run (``--set`` overrides included), never from the file's free-text
+    ``title``, so a figure cannot claim a governor or a law the run did not use.
+
+    Parameters
+    ----------
+    exp
+        The resolved experiment.
+
+    Returns
+    -------
+    str
+        E.g. ``"T_max = 0.85 N, feedforward thrust law (eq. (16)), bisection reference governor"``.
+    """
+    law = exp.controller.thrust_law
+    return (f"T_max = {exp.model.T_max:g} N, {law} thrust law ({THRUST_LAW_EQUATIONS.get(law, law)}), "
+            f"{governor_caption(exp)}")
+
+
+def figure_title(exp: Experiment) -> str:
+    """A figure's title: the file's ``title`` (a label) and :func:`experiment_caption` after it.
+
+    Parameters
+    ----------
+    exp
+        The resolved experiment.
+
+    Returns
+    -------
+    str
+        ``"<title>: <caption>"``, or the caption alone for an untitled experiment.
+    """
+    caption = experiment_caption(exp)
+    return f"{exp.title}: {caption}" if exp.title else caption
 
 
 def save_figure(fig: plt.Figure, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:
@@ -30,7 +105,7 @@ def save_figure(fig: plt.Figure, stem: Path, formats: Sequence[str] = ("png",)) 
 
 
 def plot_states(runs: Sequence[tuple[str, object]], title: str = "") -> plt.Figure:
-    """Fig. ``firstcontroller``-style plot: x, alpha, beta against time.
+    """A plot in the style of the paper's Fig. 3: x, alpha, beta against time.
 
     States are solid lines, applied references dashed, alpha_max red dash-dot
     (drawn when the thrust limits the attainable interval).

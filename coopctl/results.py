@@ -6,7 +6,7 @@ import contextlib
 import json
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -98,7 +98,7 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
         np.savetxt(tmp, table, delimiter=",", header=header, comments="", fmt="%.10g")
     if figure:
         plotting = _plotting()
-        fig = plotting.plot_states([(exp.title or exp.governor.kind, traj)], exp.title)
+        fig = plotting.plot_states([(plotting.governor_caption(exp), traj)], plotting.figure_title(exp))
         with atomic_path(out / "states.png") as tmp:
             plotting.save_figure(fig, tmp.with_suffix(""))
     return metrics
@@ -109,7 +109,8 @@ def sampled_loop_stable(exp) -> bool | None:
 
     See :func:`coopctl.analysis.sampled_loop_check`.
     """
-    if not exp.disturbances.sampled:
+    if not exp.disturbances.sampled or exp.disturbances.delay_too_long("the sampled-loop check"):
+        # a delay too long for the analysis is no verdict (the command line says so in a warning)
         return None
     try:
         check = sampled_loop_check(exp, limits=False)
@@ -186,12 +187,39 @@ def _row_limits(loop, T: np.ndarray, rho: np.ndarray) -> list[tuple[float, int]]
     return out
 
 
-def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
-    """Write analysis.json, config.toml, the gain-map figure and the sampled-stability map into ``out``."""
+ANALYSIS_STEPS = ("continuous loops", "sampled loop: limits and delay", "horizon verdict", "gain map",
+                  "sampled-stability map", "small-gain figure")
+"""The steps :func:`write_analysis` reports to its ``progress`` callback, in order."""
+
+
+def write_analysis(exp, out: str | Path, figure: bool = True,
+                   progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Write analysis.json, config.toml, the gain-map figure and the sampled-stability map into ``out``.
+
+    Parameters
+    ----------
+    exp
+        The experiment.
+    out
+        Output folder.
+    figure
+        Also draw the figures.
+    progress
+        Called with each of :data:`ANALYSIS_STEPS` as it starts.
+
+    Returns
+    -------
+    dict
+        The report of :func:`coopctl.analysis.analyze`, with ``gain_sweep`` and ``horizon``
+        (:func:`coopctl.horizon.horizon_verdict`).
+    """
+    step = progress or (lambda _name: None)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    report = analysis.analyze(exp)
+    report = analysis.analyze(exp, progress=step)
+    step("horizon verdict")
     report["horizon"] = horizon_verdict(exp)
+    step("gain map")
     k_p = np.geomspace(0.1, 100.0, 61)
     k_v = np.geomspace(0.01, 30.0, 61)
     sweep = analysis.gain_sweep(exp.model, exp.controller, k_p, k_v)
@@ -200,8 +228,10 @@ def write_analysis(exp, out: str | Path, figure: bool = True) -> dict[str, Any]:
                             "fraction_small_gain_holds_linearized": fraction}
     _write_text(out / "analysis.json", json.dumps(json_safe(report), indent=2) + "\n")
     _write_text(out / "config.toml", dump_experiment(exp))
+    step("sampled-stability map")
     write_sampled_map(exp, report, out, figure)
     if figure:
+        step("small-gain figure")
         g_out = analysis.gamma_out_linearized(exp.reference.vector(), exp.model, exp.controller)
         plotting = _plotting()
         fig = plotting.plot_gain_map(k_p, k_v, sweep, g_out, (exp.controller.k_pbeta, exp.controller.k_vbeta),

@@ -32,6 +32,12 @@ Applied references moved by at most 1.7e-2 (feedforward), 3.7e-2 (nominal) and 4
 smallest margins by at most 6.5e-4, 3.0e-4 and 3.2e-3; the paper case settles at 13.155 s (was
 13.05 s), its nominal law at 13.335 s (was 13.445 s).  No bisection or MPC decision changed.
 Every other case is still the recording from df952f9.
+
+Issue 31 made OSQP the MPC's default again, polished to the QPs' exact optimum: the DAQP recordings
+above keep ``qp_solver = "daqp"`` pinned in their overrides and stay as recorded, and the same seven
+MPC cases on OSQP (``osqp-...``) were recorded then (``python tests/test_golden.py --write osqp-``),
+compared to 1e-5 like the others (OSQP's iterates are not bit-stable across builds; its polished
+answers equal the exact optimum to about 1e-7, tests/test_mpc.py).
 """
 
 from __future__ import annotations
@@ -60,6 +66,10 @@ ROBUST = {
 }
 
 
+DAQP = "governor.mpc.qp_solver='daqp'"
+OSQP = "governor.mpc.qp_solver='osqp'"
+
+
 def _cases() -> dict[str, tuple[str | dict, list[str]]]:
     """name -> (paper file stem, or a robust data table; --set overrides)."""
     out: dict[str, tuple[str | dict, list[str]]] = {}
@@ -78,6 +88,14 @@ def _cases() -> dict[str, tuple[str | dict, list[str]]]:
                                                     f"controller.thrust_law='{law}'"])
     for kind in ("bisection", "erg", "mpc"):
         out[f"robust-{kind}"] = (ROBUST, [f"governor.kind='{kind}'"])
+    # the MPC cases recorded on DAQP keep it, pinned (OSQP became the default again with issue 31) ...
+    for name, (source, sets) in list(out.items()):
+        if "mpc" in name:
+            out[name] = (source, [*sets, DAQP])
+    # ... and the same cases on OSQP, polished to the exact optimum (recorded with issue 31)
+    for name, (source, sets) in list(out.items()):
+        if "mpc" in name:
+            out[f"osqp-{name}"] = (source, [s for s in sets if s != DAQP] + [OSQP])
     # sampled, delayed prediction with measurement noise: the delay line the simulator hands over
     out["sampled-robust-bisection"] = (ROBUST, ["governor.predict_sampled=true", "simulation.duration=6.0",
                                                 "disturbances.controller_sample_time=0.005",

@@ -18,6 +18,7 @@ from typing import Any
 
 from .sampled import (
     SampledLoop,
+    check_analysable_delay,
     max_stable_sample_time,
     sampled_loop_check,
     sampled_loops,
@@ -35,7 +36,7 @@ _LAZY = {
 
 __all__ = [
     "SampledLoop", "sampled_loops", "max_stable_sample_time", "unstable_delay_samples", "sampled_stability_map",
-    "sampled_loop_check", *_LAZY,
+    "sampled_loop_check", "check_analysable_delay", *_LAZY,
 ]
 
 

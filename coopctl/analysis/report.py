@@ -8,6 +8,7 @@ reference, with python-control's cross-checks, as JSON-able data.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -16,7 +17,7 @@ from ..attainable import check_attainable
 from ..config import Experiment
 from ..equilibria import equilibrium_state
 from ..model import IA, IB, IX
-from .sampled import max_stable_sample_time, sampled_loops, unstable_delay_samples
+from .sampled import check_analysable_delay, max_stable_sample_time, sampled_loops, unstable_delay_samples
 from .small_gain import (
     analytic_bounds,
     delay_margin,
@@ -53,13 +54,14 @@ def sampled_analysis(exp: Experiment, v: np.ndarray | None = None) -> dict[str, 
         ``delay_margin_s`` (``inner``, ``outer``), ``unstable_delay_samples``
         and ``reasons`` (for each ``null``, why).
     """
+    check_analysable_delay(exp)
     v = exp.reference.vector() if v is None else np.asarray(v, float)
     est = exp.controller_estimate
     loops = sampled_loops(v, exp.model, exp.controller, est)
     reasons: dict[str, str] = {}
     dist = exp.disturbances
     ts = dist.controller_sample_time if dist.sampled else None
-    d = int(round(dist.actuator_delay / ts)) if ts else 0
+    d = dist.delay_samples
     sampled: dict[str, Any] = {"sample_time_s": ts, "delay_samples": d}
     for name, loop in loops.items():
         if ts is None:
@@ -102,7 +104,7 @@ def _inf(x: float) -> Any:
     return "inf" if math.isinf(x) else x
 
 
-def analyze(exp: Experiment) -> dict[str, Any]:
+def analyze(exp: Experiment, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """The full report for an experiment's model, gains and reference as its equilibrium.
 
     The plant is ``[model]``; the controller's belief (gravity compensation,
@@ -120,9 +122,24 @@ def analyze(exp: Experiment) -> dict[str, Any]:
         sampled-data and delay quantities of :func:`sampled_analysis`
         (``sampled``, ``max_stable_sample_time_s``, ``delay_margin_s``,
         ``unstable_delay_samples``, ``reasons``), and notes.
+
+    Other Parameters
+    ----------------
+    progress
+        Called with the name of each step as it starts (the sampled-loop step takes about 0.5 s, up to
+        about 2 s with a long delay): ``coopctl analyze`` shows them.
+
+    Raises
+    ------
+    ConfigError
+        An unattainable reference, or an actuator delay longer than :data:`coopctl.config.MAX_DELAY_SAMPLES`
+        samples (refused before any work: the sampled loop's eigenvalues cost the cube of the delay).
     """
+    check_analysable_delay(exp)
+    step = progress or (lambda _name: None)
     model, ctrl, est = exp.model, exp.controller, exp.controller_estimate
     v = exp.reference.vector()
+    step("continuous loops")
     check_attainable(float(v[1]), model, "reference.alpha (the equilibrium analysed)")
     s_eq = equilibrium_state(v, model, ctrl, est)
     g_in = gamma_in(v, model, ctrl, est)
@@ -130,6 +147,7 @@ def analyze(exp: Experiment) -> dict[str, Any]:
     bounds = analytic_bounds(model, ctrl)
     eig = eigenvalue_check(v, model, ctrl, est)
     margins = loop_margins(v, model, ctrl, est)
+    step("sampled loop: limits and delay")
     sampled = sampled_analysis(exp, v)
     notes = []
     singular = ctrl.thrust_law == "feedforward" and abs(math.sin(s_eq[IB] - s_eq[IA])) < 1e-9

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     import control
 
 __all__ = [
+    "check_analysable_delay",
     "SampledLoop", "sampled_loops", "max_stable_sample_time", "unstable_delay_samples", "sampled_stability_map",
     "sampled_loop_check",
 ]
@@ -308,12 +309,20 @@ def sampled_loop_check(exp: Experiment, limits: bool = True) -> dict[str, Any] |
         ``spectral_radius``, ``sample_time_s``, ``delay_samples`` and, with
         ``limits``, the loop's ``max_stable_sample_time_s`` (``no_delay``,
         ``one_sample_delay``; [s] or ``None``).
+
+    Raises
+    ------
+    ConfigError
+        A delay of more than :data:`coopctl.config.MAX_DELAY_SAMPLES` samples (callers that only
+        inform, such as ``coopctl run``, test :meth:`~coopctl.config.DisturbanceConfig.delay_too_long`
+        first and skip the check).
     """
     dist = exp.disturbances
     if not dist.sampled:
         return None
+    check_analysable_delay(exp, "the sampled-loop check")
     ts = dist.controller_sample_time
-    d = int(round(dist.actuator_delay / ts))
+    d = dist.delay_samples
     try:
         loops = sampled_loops(exp.reference.vector(), exp.model, exp.controller, exp.controller_estimate)
         name = "closed_loop"
@@ -330,3 +339,16 @@ def sampled_loop_check(exp: Experiment, limits: bool = True) -> dict[str, Any] |
         out["max_stable_sample_time_s"] = {label: max_stable_sample_time(loop, k)[0]
                                            for label, k in (("no_delay", 0), ("one_sample_delay", 1))}
     return out
+
+
+def check_analysable_delay(exp: Experiment, what: str = "the sampled-loop analysis") -> None:
+    """Refuse an actuator delay of more than :data:`coopctl.config.MAX_DELAY_SAMPLES` samples.
+
+    Raises
+    ------
+    ConfigError
+        One line naming ``disturbances.actuator_delay``, its length in samples and the limit.
+    """
+    problem = exp.disturbances.delay_too_long(what)
+    if problem is not None:
+        raise ConfigError(problem)
