@@ -308,7 +308,7 @@ def plot_sampled_map(T: np.ndarray, delays: np.ndarray, rho: np.ndarray, limits:
     report
         The :func:`coopctl.analysis.analyze` report (its limits, delay margin and the experiment's sampling).
     exp
-        The experiment (its title).
+        The experiment (its title from the resolved experiment, :func:`figure_title`).
     """
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ms = 1e3 * T
@@ -344,7 +344,7 @@ def plot_sampled_map(T: np.ndarray, delays: np.ndarray, rho: np.ndarray, limits:
     ax.set_ylim(-0.5, delays[-1] + 0.5)
     ax.set_xlabel("controller sample time T [ms]")
     ax.set_ylabel("actuator delay d [samples]")
-    ax.set_title((exp.title + "\n" if exp.title else "") + head, fontsize=8)
+    ax.set_title(figure_title(exp) + "\n" + head, fontsize=8)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
     fig.tight_layout()
     return fig
