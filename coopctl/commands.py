@@ -123,7 +123,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         m = write_run(traj, stage)
     # warnings only once the run succeeded: a failed command's stderr stays one line
     _warn_unstable_sampling(exp)
-    _warn_finite_horizon(exp)
     _warn_ignored_sweep(args.experiment, "run")
     if not _warn_if_horizon_short(traj):
         _warn_if_governor_held(traj)
@@ -140,19 +139,6 @@ def _summary(m: Mapping) -> str:
             f"constraint_violated = {m['constraint_violated']}, success = {m['success']}")
 
 
-def _warn_finite_horizon(exp) -> None:
-    """One warning line where the terminal condition is asked for but does not apply: the governor's
-    verdict is then the finite horizon's, which says nothing of what comes after it."""
-    gov = exp.governor
-    if gov.kind == "none" or not gov.terminal_condition:
-        return
-    why = ("integral action (controller.k_i > 0: the certified set leaves the integral state out)"
-           if exp.controller.integral_action else None)
-    if why is not None:
-        _warn(f"the governor's verdict is the finite horizon's (governor.horizon = {gov.horizon:g} s), not the "
-              f"terminal condition: {why}; set governor.terminal_condition = false to say so")
-
-
 def _warn_if_horizon_short(traj) -> bool:
     """One warning line when the governor held because its predictions did not enter their certified
     sets within the horizon (the terminal condition), naming the horizon that would do; True if said."""
@@ -160,7 +146,8 @@ def _warn_if_horizon_short(traj) -> bool:
     if needed is None:
         return False
     horizon = traj.experiment.governor.horizon
-    would = (f"governor.horizon >= {math.ceil(needed)} s would let them" if math.isfinite(needed)
+    # entry at a prediction's last step is not seen: the horizon must exceed the entry time
+    would = (f"governor.horizon >= {math.floor(needed) + 1} s would let them" if math.isfinite(needed)
              else f"none entered within {LONGEST:g} s")
     _warn(f"the governor held the applied reference because its predictions did not enter their certified "
           f"sets within governor.horizon = {horizon:g} s (the terminal condition): from the run's last state "
@@ -223,7 +210,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
               f"{'covers it' if hz['covers'] else 'does not cover it'}")
     else:
         print(f"horizon verdict: slowest mode {hz['slowest_mode'][0]:.4g} 1/s; the terminal condition does not "
-              "apply (integral action): the governor's verdict is the finite horizon's")
+              f"apply ({hz['reason']}): the governor's verdict is the finite horizon's")
     lim, dm = r["max_stable_sample_time_s"], r["delay_margin_s"]
 
     def ms(t: float | None) -> str:

@@ -44,7 +44,7 @@ from governors import REGISTRY, options_class, options_for, resolve_kind
 from .constraints import ConstraintConfig
 from .control_laws import ControllerParams
 from .equilibria import check_attainable, equilibrium_state
-from .kernel import beta_d_function
+from .kernel import CERT_FIRST_STEPS, beta_d_function
 from .model import MEASURED_STATES, ModelParams
 from .params import loop_vectors
 from .spec import ConfigError, from_mapping, param, state_bounds, table_value, to_mapping, to_table, validate
@@ -391,6 +391,17 @@ class Experiment:
                                 gov.prediction_step)
                 _check_multiple("governor.sampled_horizon", gov.sampled_horizon,
                                 "disturbances.controller_sample_time", self.disturbances.controller_sample_time)
+        if gov.kind != "none" and gov.terminal_condition and not self.controller.integral_action:
+            # the certificate is set up from step CERT_FIRST_STEPS on: a shorter prediction can never enter
+            shortest = (CERT_FIRST_STEPS + 1) * gov.prediction_step
+            rest = gov.horizon - (gov.sampled_horizon if gov.predict_sampled else 0.0)
+            if rest < shortest - 1e-9:
+                what = ("governor.horizon - governor.sampled_horizon (the continuous rest of a sampled prediction)"
+                        if gov.predict_sampled else "governor.horizon")
+                raise ConfigError(f"{what} = {rest:g} s: the terminal condition needs at least "
+                                  f"{CERT_FIRST_STEPS + 1} prediction steps ({shortest:g} s at "
+                                  f"governor.prediction_step = {gov.prediction_step:g} s) to see a prediction enter; "
+                                  f"allowed >= {shortest:g} s, or governor.terminal_condition = false")
         if self.governor.kind != "none":
             _check_multiple("governor.period", self.governor.period, "simulation.step", self.simulation.step)
             _check_multiple("governor.period", self.governor.period, "governor.prediction_step",

@@ -29,6 +29,7 @@ import numpy as np
 
 from .config import Experiment
 from .equilibria import jacobians
+from .native import library
 from .rollout import NOT_ENTERED
 from .simulation import build_context, build_governor
 from .spec import ConfigError
@@ -37,6 +38,8 @@ __all__ = ["LONGEST", "entry_time", "horizon_verdict", "held_for_the_horizon"]
 
 LONGEST = 600.0
 """Longest prediction the verdict runs [s]: an entry later than this is reported as not found."""
+HELD_UPDATES = 5
+"""Periods without a move at the end of a run for :func:`held_for_the_horizon` to call it held."""
 STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625)
 """Fractions of the way to the target whose predictions the verdict runs (a governor's first steps)."""
 
@@ -86,14 +89,16 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
     Returns
     -------
     dict
-        ``applies`` (False with integral action: the terminal condition is then off), ``slowest_mode``
+        ``applies`` and ``reason`` (why not: ``governor.terminal_condition = false``, integral action, or
+        no compiled library), ``slowest_mode``
         (the eigenvalue with the largest real part over the set and every scenario plant [1/s], as
         ``[re, |im|]``),
         ``entry_s`` (``start``, ``lower_extreme``, ``upper_extreme``: seconds, ``inf`` not found within
         ``longest``, ``None`` a violation first), ``needed_horizon_s`` (their largest finite one, or
         ``inf``), ``horizon_s`` and ``covers``.
     """
-    governor = build_governor(_predicting(exp))
+    reason = _not_applying(exp)
+    governor = build_governor(_predicting(exp, finite=reason is not None))
     ctx = governor.context
     lo, hi = ctx.constraints.admissible_reference_alpha()
     target = governor.target(exp.reference.vector())
@@ -110,10 +115,10 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
             top = ev[np.argmax(ev.real)]
             if slowest is None or top.real > slowest.real:
                 slowest = top
-    out: dict[str, Any] = {"applies": bool(ctx.terminal), "horizon_s": exp.governor.horizon,
+    out: dict[str, Any] = {"applies": reason is None, "reason": reason, "horizon_s": exp.governor.horizon,
                            "slowest_mode": [float(slowest.real), float(abs(slowest.imag))],
                            "longest_s": longest}
-    if not ctx.terminal:
+    if reason is not None:
         out.update(entry_s={}, needed_horizon_s=None, covers=None)
         return out
     s0 = exp.initial.vector()
@@ -134,17 +139,34 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
         entries[name] = t
     finite = [t for t in entries.values() if t is not None]
     needed = max(finite) if finite else None
+    # entry at a prediction's last step is not seen (driver.c): the horizon must exceed the entry time
     out.update(entry_s=entries, needed_horizon_s=needed,
-               covers=None if needed is None else bool(needed <= exp.governor.horizon))
+               covers=None if needed is None else bool(needed < exp.governor.horizon))
     return out
 
 
-def _predicting(exp: Experiment) -> Experiment:
+def _not_applying(exp: Experiment) -> str | None:
+    """Why the terminal condition does not apply to ``exp``'s governor, or ``None`` where it does."""
+    if not exp.governor.terminal_condition:
+        return "governor.terminal_condition = false"
+    if exp.controller.integral_action:
+        return "integral action (controller.k_i > 0: the certified set leaves the integral state out)"
+    if library() is None:
+        return "no compiled library (no C compiler, or COOPCTL_BACKEND=casadi)"
+    return None
+
+
+def _predicting(exp: Experiment, finite: bool = False) -> Experiment:
     """The experiment with a predicting governor (the bisection RG) when it has none: the verdict is
-    about the predictions any governor would make with its ``[governor]`` keys."""
-    if exp.governor.kind != "none":
-        return exp
-    return dataclasses.replace(exp, governor=dataclasses.replace(exp.governor, kind="bisection", options={}))
+    about the predictions any governor would make with its ``[governor]`` keys.  ``finite``: with the
+    finite-horizon verdict (where the terminal condition does not apply: its context is then built
+    without asking for it)."""
+    gov = exp.governor
+    if gov.kind == "none":
+        gov = dataclasses.replace(gov, kind="bisection", options={})
+    if finite:
+        gov = dataclasses.replace(gov, terminal_condition=False)
+    return dataclasses.replace(exp, governor=gov)
 
 
 def held_for_the_horizon(traj: Any, longest: float = LONGEST) -> float | None:
@@ -171,6 +193,12 @@ def held_for_the_horizon(traj: Any, longest: float = LONGEST) -> float | None:
     exp = traj.experiment
     if exp.governor.kind == "none" or traj.target is None or np.allclose(traj.applied[-1], traj.target):
         return None
+    # held: the applied reference did not move over the last HELD_UPDATES periods (a governor still
+    # creeping toward its target by small steps is not held by its horizon)
+    period_steps = max(1, int(round(exp.governor.period / exp.fine_step)))
+    tail = traj.applied[-min(len(traj.applied), HELD_UPDATES * period_steps + 1):]
+    if not np.all(tail == tail[-1]) or _not_applying(exp) is not None:
+        return None
     ctx = build_context(exp)
     if not ctx.terminal:
         return None
@@ -179,4 +207,4 @@ def held_for_the_horizon(traj: Any, longest: float = LONGEST) -> float | None:
     times = [t for t in (entry_time(ctx, s, v + c * (target - v), longest) for c in STEPS) if t is not None]
     if not times:
         return None
-    return min(times) if min(times) > exp.governor.horizon else None
+    return min(times) if min(times) >= exp.governor.horizon else None

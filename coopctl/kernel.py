@@ -53,7 +53,7 @@ from .control_laws import CONTROLLER_PARAM_NAMES, THRUST_LAWS
 from .model import IA, IAD, IB, IBD, II, IX, IXD, accelerations, input_map
 
 __all__ = [
-    "SUBSTEPS", "SIGNAL_NAMES", "OUTER_STATES",
+    "SUBSTEPS", "CERT_FIRST_STEPS", "SIGNAL_NAMES", "OUTER_STATES",
     "closed_loop_rhs", "closed_loop_rhs_jacobian_function", "reference_rhs_function", "signal_function",
     "beta_d_function",
     "sampled_functions",
@@ -371,6 +371,10 @@ def branch_values_function() -> ca.Function:
 
 SUBSTEPS = 16
 """Substeps of a step in which the torque saturation regime changes."""
+
+CERT_FIRST_STEPS = 100
+"""First step of a prediction at which its certificate is set up and entry can be seen (``COOP_CERT_FIRST``
+of ``native/driver.c``, generated from this): a horizon under the terminal condition must be longer."""
 
 
 def _project(s: ca.SX) -> ca.SX:

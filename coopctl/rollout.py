@@ -293,6 +293,10 @@ class Rollout:
         if s0.shape != (N_STATE,) or v.shape != (N_REF,):
             raise ValueError(f"s0 must have shape (7,) and v shape (2,), got {s0.shape}, {v.shape}")
         n_steps = int(n_steps)
+        if certify and (record or self._native is None):
+            # the terminal condition exists in the compiled rollout without recording only: never let
+            # a caller get the finite-horizon verdict where it asked for the terminal one
+            raise ValueError("certify (the terminal condition) needs the compiled library and record=False")
         if self._native is not None:
             S = np.empty((n_steps, N_STATE)) if record else None
             G = np.empty((n_steps, N_CONSTRAINTS)) if record else None
@@ -582,6 +586,8 @@ class EnsembleRollout:
                                            int(stop_on_violation) | (2 if certify else 0) | (16 if run_on else 0),
                                            self.threads)
         else:
+            if certify:  # see Rollout.run: no silent finite-horizon verdict
+                raise ValueError("certify (the terminal condition) needs the compiled library")
             bad = -1
             for j in self.order:
                 res = self._rollouts[j].run(self._S0[j], v, n_steps, stop_on_violation=stop_on_violation)
@@ -629,11 +635,12 @@ class SampledEnsemble:
         self.h_cont, self.n_cont = float(h_cont), int(n_cont)
 
     def run(self, s0: np.ndarray, v: np.ndarray, delay: DelayLine, stop_on_violation: bool = True,
-            certify: bool = False) -> EnsembleResult:
+            certify: bool = False, run_on: bool = False) -> EnsembleResult:
         """Every scenario's sampled prediction from ``s0`` with ``v`` held and the FIFO ``delay`` (not modified).
 
         ``certify``: the terminal condition on the continuous rest of each prediction (it must enter
-        the continuous loop's certified set of ``v``; see :meth:`Rollout.run`).
+        the continuous loop's certified set of ``v``; see :meth:`Rollout.run`); ``run_on``: that rest
+        runs on to its end after entry.
         """
         e = self.e
         e._S0[:] = np.asarray(s0, dtype=float)
@@ -647,7 +654,7 @@ class SampledEnsemble:
                                          e.order.ctypes.data, e.n, self.h, self.n_sub, self.n_samples,
                                          _ptr(buf), int(delay.pos), int(delay.samples), self.h_cont, self.n_cont,
                                          _ptr(e._gmin), e._steps.ctypes.data, _ptr(e._s_end),
-                                         int(stop_on_violation) | (2 if certify else 0))
+                                         int(stop_on_violation) | (2 if certify else 0) | (16 if run_on else 0))
         if bad == -2:
             raise ValueError(f"actuator delay of {delay.samples} samples exceeds the sampled prediction's limit of 256")
         return e._finish(bad)

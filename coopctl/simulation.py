@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -217,6 +218,12 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
     ctx = GovernorContext(nominal.with_constraints(cset), period=gov.period, horizon=gov.horizon,
                           prediction_step=gov.prediction_step, scenarios=scenarios,
                           early_termination=gov.early_termination, terminal=gov.terminal_condition)
+    if gov.kind != "none" and gov.terminal_condition and exp.controller.integral_action:
+        # never silent: the terminal condition was asked for and cannot apply
+        warnings.warn(f"the governor's verdict is the finite horizon's (governor.horizon = {gov.horizon:g} s), not "
+                      "the terminal condition: integral action (controller.k_i > 0: the certified set leaves the "
+                      "integral state out); set governor.terminal_condition = false to say so",
+                      UserWarning, stacklevel=2)
     if ctx.terminal and gov.kind != "none" and ctx.rollout._native is None:
         raise ConfigError("governor.terminal_condition = true needs the compiled library (no C compiler, or "
                           "COOPCTL_BACKEND=casadi): CasADi's VM fallback has the finite-horizon verdict only; "

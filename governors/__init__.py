@@ -15,13 +15,19 @@ c* chosen so that every margin and every branch margin stays positive on it to f
   (10,000 x 2 with ``-m slow``) no prediction accepted by the terminal condition violates over 5
   horizons.
 - Recursive feasibility (exact model, the plant stepping as the prediction does): once v is accepted
-  at state s, the state one period later is the prediction's, whose rest still enters the same set
-  within the horizon, so holding v stays admissible.  Tested by a property test over slow, lightly
-  damped rods (``tests/test_terminal_condition.py``).
+  at state s, the state one period later is the prediction's, whose rest enters the same set again,
+  so holding v stays admissible, provided the set is invariant for the nonlinear, discrete-time
+  loop (the prediction from the later state sees entry only from its step 100 on).  That proviso is
+  the nonlinear checks' evidence, not a proof; a property test over slow, lightly damped rods checks
+  the held reference before every update (``tests/test_terminal_condition.py``).
 - The start: v0 = (x(0), alpha(0)) is accepted when its prediction enters a certified set, or, where
   v0 has none (the upright rod at rest: its equilibrium sits on the thrust's lower bound u1 = 0, a
   branch margin of 0), when the state is at rest at an equilibrium of v0 in every prediction loop
-  with its margins kept: the state then does not move while v0 is held (exactly for the exact model).
+  with its margins kept (every entry of the closed loop's right-hand side within 1e-9: round-off; the
+  paper's start has 6.6e-13): the state then does not move while v0 is held.  The test is of the
+  state the governor is given: with measurement noise on the velocities at the upright start the
+  measured state is not at rest and the start is refused (say ``terminal_condition = false``, or start
+  off pi/2).
 - Robust governors: each scenario's prediction must enter its own scenario's set.  The true state is
   no scenario's state, so safety on the true plant is claimed only through holding the last accepted
   reference, under the assumptions that the plant lies in the declared box and that the box's

@@ -216,7 +216,11 @@ class GovernorContext:
 
     def predict(self, s: np.ndarray, v: np.ndarray, record: bool = False,
                 stop_on_violation: bool = True, steps: int | None = None) -> RolloutResult:
-        """Roll the nominal prediction model out from ``s`` with ``v`` held over the horizon."""
+        """Roll the nominal prediction model out from ``s`` with ``v`` held over the horizon.
+
+        The plain finite-horizon prediction (margins over ``steps``, recorded if asked), for inspection
+        and plots; a governor's acceptance test is :meth:`admissible` (the terminal condition).
+        """
         return self.rollout.run(s, v, self.horizon_steps if steps is None else steps,
                                 record=record, stop_on_violation=stop_on_violation)
 
@@ -231,7 +235,7 @@ class GovernorContext:
         run_on = certify and self.terminal and not self.early_termination
         certify = certify and self.terminal
         if self.sampled is not None and self.delay_line is not None and steps in (None, self.horizon_steps):
-            res = self.sampled.run(s, v, self.delay_line, stop_on_violation, certify=certify)
+            res = self.sampled.run(s, v, self.delay_line, stop_on_violation, certify=certify, run_on=run_on)
             self.scenario_steps += res.total_steps
             return res
         if self.ensemble is None or (self.sampled is not None and len(self.scenarios) == 0):
@@ -489,8 +493,10 @@ class Governor(ABC, metaclass=_GovernorMeta):
             raise GovernorError(
                 "the initial state is not admissible for v0 = (x(0), alpha(0)) = "
                 f"({v0[0]:.4g} m, {v0[1]:.4g} rad): the prediction from it violates a constraint or never "
-                f"enters a certified set of v0, and it is not at rest there (tightened alpha interval "
-                f"[{lo:.4g}, {hi:.4g}] rad); start from an admissible equilibrium"
+                f"enters a certified set of v0, and the state given is not at rest there (measurement noise "
+                f"on a velocity makes an upright start look moving; tightened alpha interval "
+                f"[{lo:.4g}, {hi:.4g}] rad); start from an admissible equilibrium, or set "
+                "governor.terminal_condition = false"
             )
         self.v = v0
         self._reset(t0, s0, r, res)

@@ -153,10 +153,13 @@ def _field_paths(exp: Experiment) -> Iterator[tuple[tuple[str, ...], Any, Mappin
         for part in prefix:
             table = table[part]
         for f in dataclasses.fields(record):
-            if f.name in derived or f.name not in table:
-                continue  # nested records (options, prediction_model) are walked as their own records
-            if dataclasses.is_dataclass(getattr(record, f.name)) or f.name == "options":
+            value = getattr(record, f.name)
+            if f.name in derived or value is None:
                 continue
+            if dataclasses.is_dataclass(value) or f.name == "options":
+                continue  # nested records (options, prediction_model) are walked as their own records
+            # every field the record has must be in its dump: a field left out is the bug of issue 27
+            assert f.name in table, f"{'.'.join((*prefix, f.name))} is missing from the experiment's dump"
             yield (*prefix, f.name), table[f.name], f.metadata
 
 

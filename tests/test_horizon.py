@@ -45,8 +45,18 @@ def _measured_start_entry(path) -> float:
 @pytest.mark.parametrize("path,covers", [(RG, True), (CASE_A, False)], ids=["rg", "case_a"])
 def test_needed_horizon_matches_a_direct_measurement(path, covers):
     verdict = horizon_verdict(load_experiment(path))
-    assert verdict["applies"]
+    assert verdict["applies"] and verdict["reason"] is None
     assert verdict["entry_s"]["start"] == pytest.approx(_measured_start_entry(path), abs=1e-9)
+    assert all(verdict["entry_s"][k] is not None for k in ("lower_extreme", "upper_extreme"))
+    # the verdict's meaning, tested on the governor itself: a horizon just over the start's entry time
+    # lets its first update move, one a second under it does not
+    start = verdict["entry_s"]["start"]
+    for horizon, moves in ((math.floor(start) + 1.0, True), (start - 1.0, False)):
+        if horizon < 1.1:
+            continue
+        exp = load_experiment(path, [f"governor.horizon={horizon!r}", "simulation.duration=0.4"])  # update at 0.2 s
+        traj = simulate(exp)
+        assert bool(np.any(traj.applied[-1] != traj.applied[0])) is moves, horizon
     assert verdict["covers"] is covers
     if covers:
         assert verdict["needed_horizon_s"] < 15.0
@@ -67,7 +77,47 @@ def test_case_a_slowest_mode_is_the_lightly_damped_rods():
 def test_integral_action_has_no_terminal_verdict():
     v = horizon_verdict(load_experiment(ROOT / "experiments" / "studies" / "experimental.toml"))
     assert v["applies"] is False and v["needed_horizon_s"] is None
+    assert v["reason"] == "governor.terminal_condition = false"  # the study's file says so
     assert -0.002 < v["slowest_mode"][0] < 0
+    v = horizon_verdict(load_experiment(RG, ["controller.k_i=0.001"]))
+    assert v["applies"] is False and v["reason"].startswith("integral action")
+
+
+@pytest.mark.parametrize("sets,match", [
+    (["governor.horizon=1.0"], r"governor.horizon = 1 s: the terminal condition needs at least 101 prediction steps"),
+    (["governor.predict_sampled=true", "governor.sampled_horizon=14.5",
+      "disturbances.controller_sample_time=0.00025"],
+     r"governor.horizon - governor.sampled_horizon .* = 0.5 s: the terminal condition needs"),
+])
+def test_horizons_too_short_to_see_an_entry_are_refused(sets, match):
+    from coopctl.spec import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        load_experiment(RG, sets)
+    load_experiment(RG, [*sets, "governor.terminal_condition=false"])
+
+
+def test_certify_never_falls_back_to_the_finite_verdict():
+    """A recorded rollout, or one on the VM, cannot apply the terminal condition: asking is an error."""
+    exp = load_experiment(RG)
+    ctx = build_governor(exp).context
+    s0, v = exp.initial.vector(), np.array([0.1, 1.8])
+    with pytest.raises(ValueError, match="terminal condition"):
+        ctx.rollout.run(s0, v, 200, record=True, certify=True)
+
+
+def test_analyze_without_a_compiler_says_why(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "COOPCTL_BACKEND": "casadi"}
+    r = subprocess.run([sys.executable, "-m", "coopctl", "analyze", str(ROOT / "experiments" / "paper" / "no_rg.toml"),
+                        "--out", str(tmp_path / "an")], env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    report = json.loads((tmp_path / "an" / "analysis.json").read_text())
+    assert report["horizon"]["applies"] is False and "no compiled library" in report["horizon"]["reason"]
 
 
 def test_run_warns_once_when_the_horizon_held_it_and_never_on_rg(tmp_path, capsys):

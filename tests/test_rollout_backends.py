@@ -147,7 +147,8 @@ def test_law_specialized_fsal_step_is_the_general_one(paper_dir, law):
 
 def test_admissible_is_the_rollouts_verdict(paper_dir):
     """``Rollout.admissible`` (the governors' path, no result object) gives ``run``'s verdict and step
-    count, compiled and on the VM, accepting and rejecting; a wrong shape is refused as by ``run``."""
+    count, compiled and on the VM (the finite-horizon verdict there: the terminal condition is refused
+    on the VM), accepting and rejecting; a wrong shape is refused as by ``run``."""
     exp, r = _rollout(paper_dir, "rg.toml", 0.005)
     vm = _vm(r)
     s0 = exp.initial.vector()
@@ -155,7 +156,7 @@ def test_admissible_is_the_rollouts_verdict(paper_dir):
     for i, alpha in enumerate(np.linspace(1.2, 2.9, 7)):
         v = np.array([0.3, alpha])
         for roll in (r, vm) if i % 2 == 0 else (r,):  # the VM path at every other reference (it is slow)
-            for certify in (False, True):
+            for certify in (False, True) if roll is r else (False,):
                 full = roll.run(s0, v, 600, stop_on_violation=True, certify=certify)
                 assert roll.admissible(s0, v, 600, certify=certify) == full.admissible
                 assert roll.last_steps == full.steps
@@ -163,3 +164,5 @@ def test_admissible_is_the_rollouts_verdict(paper_dir):
     assert verdicts == {True, False}
     with pytest.raises(ValueError, match="shape"):
         r.admissible(s0[:6], np.array([0.3, 2.0]), 10)
+    with pytest.raises(ValueError, match="terminal condition"):
+        vm.admissible(s0, np.array([0.3, 2.0]), 10, certify=True)

@@ -95,8 +95,9 @@ def slow_rods(draw):
 @given(data=slow_rods())
 def test_recursive_feasibility_on_the_exact_model(data):
     """The plant steps as the prediction does (simulation.step = governor.prediction_step, exact model):
-    the reference each update leaves applied is admissible from the state it was chosen at, and nothing
-    violates on the plant (the judge's arithmetic)."""
+    before every update, the reference held since the last one is still admissible from the state the
+    plant reached (recursive feasibility: what was accepted stays acceptable), and nothing violates on
+    the plant (the judge's arithmetic)."""
     from coopctl.simulation import build_governor
 
     try:
@@ -108,9 +109,9 @@ def test_recursive_feasibility_on_the_exact_model(data):
     update = governor.update
 
     def checked(t, s, r):
-        v, info = update(t, s, r)
-        checks.append(governor.context.admissible(s, v) or _at_rest_start(governor, s, v))
-        return v, info
+        held = governor.v.copy()
+        checks.append(governor.context.admissible(s, held) or _at_rest_start(governor, s, held))
+        return update(t, s, r)
 
     governor.update = checked
     try:

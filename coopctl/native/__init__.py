@@ -32,7 +32,7 @@ import platformdirs
 from ..closed_loop import N_PC, N_PM, N_STATE
 from ..constraints import N_CONSTRAINTS, N_PK
 from ..control_laws import CONTROLLER_PARAM_NAMES
-from ..kernel import SUBSTEPS, native_functions
+from ..kernel import CERT_FIRST_STEPS, SUBSTEPS, native_functions
 from ..spec import ConfigError
 
 __all__ = ["BACKENDS", "Library", "cache_dir", "check_backend", "compiled_backend", "generated_source", "library",
@@ -78,7 +78,7 @@ def generated_source() -> str:
                f"#define COOP_SZ_IW_BR {max(branch.sz_iw(), branch_h.sz_iw())}\n"
                f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
                f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"
-               f"#define COOP_SUB {SUBSTEPS}\n"
+               f"#define COOP_SUB {SUBSTEPS}\n#define COOP_CERT_FIRST {CERT_FIRST_STEPS}\n"
                f"#define COOP_SZ_W2 {max(ctrl.sz_w(), 1)}\n#define COOP_SZ_IW2 {ctrl.sz_iw()}\n"
                f"#define COOP_SZ_W3 {max(pstep.sz_w(), 1)}\n#define COOP_SZ_IW3 {pstep.sz_iw()}\n"
                f"#define COOP_SZ_W4 {max(lin.sz_w(), 1)}\n#define COOP_SZ_IW4 {lin.sz_iw()}\n"

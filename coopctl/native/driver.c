@@ -574,7 +574,8 @@ static int coop_cert_holds(const coop_cert* c, const double* s) {
   return V <= c->c_star;
 }
 
-#define COOP_CERT_FIRST 100   /* first step at which the certificate is set up */
+/* COOP_CERT_FIRST, the first step at which the certificate is set up, is generated from
+   coopctl.kernel.CERT_FIRST_STEPS (the configuration refuses horizons it leaves no step to enter in) */
 #define COOP_CERT_RETRY 100   /* steps between set-up attempts after a failure */
 
 /* Runs n_steps steps from s0 with the reference v held.  Writes the states
@@ -778,7 +779,7 @@ int coop_ensemble_mt(const double* S0, const double* v, const double* PM, const 
    steps) and last states; flags bit 0 (stop on violation) stops the call at the first
    violation in any scenario; bit 1 applies the terminal condition to the continuous rest (it
    must enter the continuous loop's certified set, coop_rollout's bit 1: evidence, not proof,
-   that the sampled loop stays there).  Returns the violating scenario or -1. */
+   that the sampled loop stays there), bit 4 runs that rest on past entry (coop_rollout's bit 4).  Returns the violating scenario or -1. */
 int coop_ensemble_sampled(const double* S0, const double* v, const double* PM, const double* pc,
                           const double* PK, const int* order, int n_scen, double h, int n_sub, int n_samples,
                           const double* wbuf0, int wpos0, int delay, double h_cont, int n_cont,
@@ -825,7 +826,7 @@ int coop_ensemble_sampled(const double* S0, const double* v, const double* PM, c
     }
     if (!(violated && stop_on_violation) && n_cont > 0) {
       /* flags bit 1: the terminal condition on the continuous rest (coop_rollout's) */
-      taken += coop_rollout(s, v, pm, pc, pk, h_cont, n_cont, 0, 0, gc, sn, flags & 3);
+      taken += coop_rollout(s, v, pm, pc, pk, h_cont, n_cont, 0, 0, gc, sn, flags & 19);
       memcpy(s, sn, sizeof(s));
       for (i = 0; i < COOP_NG; ++i) if (gc[i] < gmin[i]) gmin[i] = gc[i];
     }
@@ -1036,7 +1037,8 @@ int coop_lyapunov_update(int n, int G, const double* grid, const double* Gamma, 
  * its searches, ported; the same candidates, computed with the same arithmetic, in the same order, so
  * the same decisions and rollout counts).  d = target - v.  flags: bit 0 warm_start, bit 1 the last
  * search found no grid point admissible (last_small), bit 2 it stopped short of c = 1 (last_partial),
- * bit 3 certify (early termination), bit 4 it held the reference (last_hold: c = 0).  Writes c (1: the
+ * bit 3 the terminal condition (coop_rollout's bit 1), bit 4 it held the reference (last_hold: c = 0),
+ * bit 5 run on past entry (coop_rollout's bit 4: early_termination = false).  Writes c (1: the
  * target itself) and the rollouts run; returns 1
  * when nothing, not even v, is admissible (the inadmissible hold), 0 otherwise, -1 for a grid < 1. */
 typedef struct {
