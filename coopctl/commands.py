@@ -24,7 +24,6 @@ from governors import GovernorError
 
 from . import simulation
 from .analysis import sampled_loop_check
-from .animation import animate_run
 from .config import apply_overrides, parse_experiment, read_experiment_data, read_toml
 from .export import export_experiment
 from .horizon import LONGEST, held_for_the_horizon
@@ -311,6 +310,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_animate(args: argparse.Namespace) -> int:
+    # lazy: the animation loads matplotlib's pyplot and PIL (about 0.5 s), which no other command needs
+    from .animation import animate_run
+
     path = animate_run(args.run, fps=args.fps, speed=args.speed, progress=True)
     print(f"wrote {path}")
     return 0
