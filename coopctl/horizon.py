@@ -108,7 +108,7 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
         for a in np.linspace(lo, hi, n_alpha):
             try:
                 A, _ = jacobians(np.array([target[0], a]), model, ctx.controller, ctx.controller_estimate,
-                                 include_integral=ctx.integral_action)
+                                 include_integral=ctx.linear.integral_action)
             except ConfigError:  # a scenario without a rest point there
                 continue
             ev = np.linalg.eigvals(A)

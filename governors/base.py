@@ -176,8 +176,10 @@ class GovernorContext:
         """:class:`coopctl.rollout.SampledEnsemble` when the governor predicts the sampled controller."""
         self.delay_line = None
         """The actuator FIFO of the sampled controller, handed over by :meth:`Governor.follow_commands`."""
-        self._linearizer: Linearizer | None = None
-        self._margin_jacobian: Any = None
+        self.linear = LinearModel(self)
+        """The prediction model's linearizations (:class:`LinearModel`), for the governors that linearize."""
+        self.compiled = CompiledSearches(self)
+        """Whole updates in one compiled call (:class:`CompiledSearches`), for the built-in governors."""
         self._rhs: Any = None
         self.terminal = bool(terminal) and not self.controller.integral_action
         """Whether admissibility checks apply the terminal condition: a prediction is admissible only
@@ -279,21 +281,36 @@ class GovernorContext:
         """The desired reference projected on the (robust) steady-state admissible set, shape (2,)."""
         return self.constraints.project_reference(r, inset=inset)
 
-    # linearizations -------------------------------------------------------
+
+class LinearModel:
+    """The prediction model's linearizations: what the governors that linearize (the MPC, the Lyapunov
+    ERG) use, as ``context.linear``.
+
+    Parameters
+    ----------
+    context
+        The :class:`GovernorContext` whose prediction model is linearized.
+    """
+
+    def __init__(self, context: GovernorContext) -> None:
+        self._ctx = context
+        self._linearizer: Linearizer | None = None
+        self._margin_jacobian: Any = None
+
     @property
     def integral_action(self) -> bool:
         """True when the controller has an integral state (k_i > 0): the loop then has 7 states, else 6."""
-        return self.params.integral_action
+        return self._ctx.params.integral_action
 
     @property
     def n_states(self) -> int:
         """States of the loop that feed back: 7 with integral action, else 6 (the integral state dropped)."""
-        return self.params.n_states
+        return self._ctx.params.n_states
 
     @property
     def enabled_constraints(self) -> np.ndarray:
         """Indices of the enabled constraints, in :data:`coopctl.constraints.CONSTRAINT_NAMES` order."""
-        return np.flatnonzero(np.asarray(self.constraints.enabled, dtype=bool))
+        return np.flatnonzero(np.asarray(self._ctx.constraints.enabled, dtype=bool))
 
     @property
     def linearizer(self) -> Linearizer:
@@ -303,38 +320,9 @@ class GovernorContext:
         every margin (8,) and its Jacobians in s (8,7) and v (8,2).
         """
         if self._linearizer is None:
-            self._linearizer = Linearizer(self.rollout.pm, self.rollout.pc, self.rollout.pk)
+            r = self._ctx.rollout
+            self._linearizer = Linearizer(r.pm, r.pc, r.pk)
         return self._linearizer
-
-    def bisection_search(self, s: np.ndarray, v: np.ndarray, target: np.ndarray, warm_start: bool,
-                         last_small: bool, last_partial: bool, grid: int, tolerance: float,
-                         min_step: float, last_hold: bool = False) -> tuple[float, int, bool] | None:
-        """The bisection RG's search as one compiled call, when its checks are :meth:`admissible`'s nominal ones.
-
-        Returns ``(c, rollouts, inadmissible)`` (see :meth:`coopctl.rollout.Rollout.bisection_search`),
-        or ``None`` where the search must run in Python: robust or sampled predictions, the CasADi
-        backend, a grid finer than 2**30 points, or an :meth:`admissible` or :meth:`predict_robust`
-        replaced on this context or its class (a test's, a study's or a subclass's hook).
-        """
-        if (self.ensemble is not None or self.sampled is not None or not self._checks_are_the_library_ones()
-                or grid > 2**30):  # (grid is a C int)
-            return None
-        return self.rollout.bisection_search(s, v, target, self.horizon_steps, self.terminal, warm_start,
-                                             last_small, last_partial, grid, tolerance, min_step, last_hold,
-                                             run_on=self.terminal and not self.early_termination)
-
-    def _checks_are_the_library_ones(self) -> bool:
-        """True unless :meth:`admissible` or :meth:`predict_robust` was replaced (instance, subclass or patch)."""
-        cls = type(self)
-        return ("admissible" not in self.__dict__ and "predict_robust" not in self.__dict__
-                and cls.admissible is _LIBRARY_CHECKS[0] and cls.predict_robust is _LIBRARY_CHECKS[1])
-
-    @property
-    def compiled_lyapunov_update(self) -> Any:
-        """The compiled Lyapunov ERG update (``coop_lyapunov_update`` of ``native/driver.c``, a ctypes
-        function; see :class:`governors.erg.LyapunovERG`), or ``None`` on the CasADi backend."""
-        lib = library()
-        return None if lib is None else lib.lyapunov
 
     def linearize(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(A, B, f, g, Gs, Gv)`` at (s, v), see :attr:`linearizer`."""
@@ -347,8 +335,9 @@ class GovernorContext:
         :attr:`linearizer` (the one linearization, :func:`coopctl.kernel.linearization_function`),
         through its closed-loop half on CasADi's VM.
         """
-        A, _ = jacobians(v, self.model, self.controller, self.controller_estimate,
-                         include_integral=self.integral_action, vectors=(self.params.pm, self.params.pc))
+        ctx = self._ctx
+        A, _ = jacobians(v, ctx.model, ctx.controller, ctx.controller_estimate,
+                         include_integral=self.integral_action, vectors=(ctx.params.pm, ctx.params.pc))
         return A
 
     def active_margins(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -359,11 +348,59 @@ class GovernorContext:
         """
         if self._margin_jacobian is None:
             self._margin_jacobian = margin_jacobian_function()
-        g, dg, _ = self._margin_jacobian(s, v, self.rollout.pm, self.rollout.pc, self.rollout.pk)
+        r = self._ctx.rollout
+        g, dg, _ = self._margin_jacobian(s, v, r.pm, r.pc, r.pk)
         g, dg = np.asarray(g).ravel(), np.asarray(dg)
         # a disabled margin is a large constant (DISABLED), not a constraint
         active = g < DISABLED * 0.5
         return g[active], dg[active]
+
+
+class CompiledSearches:
+    """Whole governor updates in one compiled call, as ``context.compiled``: the bisection RG's search
+    and the Lyapunov ERG's update, used where the context's checks are the library's own.
+
+    Parameters
+    ----------
+    context
+        The :class:`GovernorContext` whose checks the searches apply.
+    """
+
+    def __init__(self, context: GovernorContext) -> None:
+        self._ctx = context
+
+    def bisection(self, s: np.ndarray, v: np.ndarray, target: np.ndarray, warm_start: bool,
+                  last_small: bool, last_partial: bool, grid: int, tolerance: float,
+                  min_step: float, last_hold: bool = False) -> tuple[float, int, bool] | None:
+        """The bisection RG's search as one compiled call, when its checks are the context's nominal ones.
+
+        Returns ``(c, rollouts, inadmissible)`` (see :meth:`coopctl.rollout.Rollout.bisection_search`),
+        or ``None`` where the search must run in Python: robust or sampled predictions, the CasADi
+        backend, a grid finer than 2**30 points, or an :meth:`GovernorContext.admissible` or
+        :meth:`GovernorContext.predict_robust` replaced on the context or its class (a test's, a
+        study's or a subclass's hook).
+        """
+        ctx = self._ctx
+        if (ctx.ensemble is not None or ctx.sampled is not None or not self.checks_are_the_library_ones()
+                or grid > 2**30):  # (grid is a C int)
+            return None
+        return ctx.rollout.bisection_search(s, v, target, ctx.horizon_steps, ctx.terminal, warm_start,
+                                            last_small, last_partial, grid, tolerance, min_step, last_hold,
+                                            run_on=ctx.terminal and not ctx.early_termination)
+
+    def checks_are_the_library_ones(self) -> bool:
+        """True unless the context's ``admissible`` or ``predict_robust`` was replaced (instance, subclass or patch)."""
+        ctx = self._ctx
+        cls = type(ctx)
+        return ("admissible" not in ctx.__dict__ and "predict_robust" not in ctx.__dict__
+                and cls.admissible is _LIBRARY_CHECKS[0] and cls.predict_robust is _LIBRARY_CHECKS[1])
+
+    @property
+    def lyapunov_update(self) -> Any:
+        """The compiled Lyapunov ERG update (``coop_lyapunov_update`` of the native layer, a ctypes
+        function; see :class:`governors.erg.LyapunovERG`), or ``None`` on the CasADi backend."""
+        lib = library()
+        return None if lib is None else lib.lyapunov
 
 
 class _GovernorMeta(abc.ABCMeta):

@@ -192,7 +192,7 @@ class BisectionRG(Governor):
         grid = self._grid()
         if self._split == 0.5 and type(self)._admissible is _PYTHON_CHECK:
             o = self.options
-            found = self.context.bisection_search(s, self.v, target, o.warm_start, self._last_small,
+            found = self.context.compiled.bisection(s, self.v, target, o.warm_start, self._last_small,
                                                   self._last_partial, grid, o.tolerance, o.min_step,
                                                   self._last_hold)
             if found is not None:  # the same search compiled: the same candidates, order and answer

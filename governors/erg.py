@@ -175,7 +175,7 @@ class LyapunovERG(ExplicitRG):
         # the bounds themselves have zero margin; the field keeps v inside by static_margin
         inset = max(self.options.static_margin, 1e-3)
         grid = np.linspace(lo + inset, hi - inset, self.options.grid_points)
-        keep = ctx.n_states
+        keep = ctx.linear.n_states
         self.n = keep
         self.grid = grid
         self.s_bar = np.empty((len(grid), 7))
@@ -185,8 +185,8 @@ class LyapunovERG(ExplicitRG):
         for i, a in enumerate(grid):
             v = np.array([0.0, a])
             s_bar = ctx.equilibrium(v)
-            A = ctx.state_jacobian(v)
-            g, dg = ctx.active_margins(s_bar, v)
+            A = ctx.linear.state_jacobian(v)
+            g, dg = ctx.linear.active_margins(s_bar, v)
             dg = dg[:, :keep]
             if np.any(g <= 0):
                 raise GovernorError(f"the equilibrium of alpha_v = {a:.4g} rad is not strictly admissible")
@@ -221,7 +221,7 @@ class LyapunovERG(ExplicitRG):
         for the CasADi backend) in C: about 3x less time per update, equal to rounding (see the
         module docstring).
         """
-        self._native_update = self.context.compiled_lyapunov_update
+        self._native_update = self.context.compiled.lyapunov_update
         if self._native_update is None:
             return
         o = self.options

@@ -118,10 +118,10 @@ class MpcGovernor(Governor):
         self.N = int(round(options.horizon / context.period))
         self.m = options.constraint_substeps
         self.M = self.N * self.m
-        self.n = context.n_states
+        self.n = context.linear.n_states
         self.nv = 2 if options.decision == "constant" else 2 * self.N
-        self._linearize = context.linearizer  # compiled once, with the rollout
-        self.active = context.enabled_constraints
+        self._linearize = context.linear.linearizer  # compiled once, with the rollout
+        self.active = context.linear.enabled_constraints
         self.trust = options.trust_region
         """Largest change of the reference in this update's QP (inf-norm)."""
         self._setup_qp()

@@ -226,7 +226,7 @@ def test_reordered_search_costs_less(name, monkeypatch):
     steps), counted by the context, not timed."""
     from coopctl.rollout import Rollout
     from coopctl.simulation import simulate
-    from governors.base import GovernorContext
+    from governors.base import CompiledSearches, GovernorContext
 
     counted: list[int] = []
     original = GovernorContext.predict_robust
@@ -246,7 +246,7 @@ def test_reordered_search_costs_less(name, monkeypatch):
     monkeypatch.setattr(Rollout, "admissible", counting_nominal)
     # the checks counted one by one: the search in Python (the compiled one takes the same candidates,
     # tests/test_governors.py::test_compiled_bisection_search_is_the_python_one)
-    monkeypatch.setattr(GovernorContext, "bisection_search", lambda self, *a, **k: None)
+    monkeypatch.setattr(CompiledSearches, "bisection", lambda self, *a, **k: None)
     steps = {}
     source, sets = CASES[name]
     for warm in (True, False):

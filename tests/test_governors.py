@@ -14,7 +14,7 @@ from coopctl.equilibria import equilibrium_state
 from coopctl.metrics import compute_metrics
 from coopctl.simulation import build_governor, simulate
 from governors import REGISTRY, Governor, GovernorError, UpdateInfo, register, resolve_kind
-from governors.base import GovernorContext
+from governors.base import CompiledSearches, GovernorContext
 
 
 def _configs():
@@ -238,7 +238,7 @@ def test_a_repeated_hold_costs_two_rollouts(paper_dir, monkeypatch, compiled):
     geometric bracket's smallest step first, and when that is rejected it holds at once (that step, then
     v itself: two rollouts, not three).  The decisions are the plain search's (tests/test_golden.py)."""
     if not compiled:
-        monkeypatch.setattr(GovernorContext, "bisection_search", lambda self, *a, **k: None)
+        monkeypatch.setattr(CompiledSearches, "bisection", lambda self, *a, **k: None)
     exp = load_experiment(paper_dir / "rg.toml")
     gov = build_governor(exp)
     cs = []
@@ -332,8 +332,8 @@ def test_compiled_bisection_search_is_the_python_one(paper_dir, sets):
     every update, and the same applied references, bit for bit."""
     exp = load_experiment(paper_dir / "rg.toml", ["governor.kind='bisection'", *sets])
     compiled, python = build_governor(exp), build_governor(exp)
-    python.context.bisection_search = lambda *a, **k: None
-    probe = compiled.context.bisection_search(exp.initial.vector(), np.zeros(2), np.ones(2), True, False, False,
+    python.context.compiled.bisection = lambda *a, **k: None
+    probe = compiled.context.compiled.bisection(exp.initial.vector(), np.zeros(2), np.ones(2), True, False, False,
                                               128, 0.01, 1e-4)
     if probe is None:
         pytest.skip("no C compiler: the Python search is the only one")
@@ -348,16 +348,15 @@ def test_compiled_bisection_search_only_where_it_is_the_python_one(paper_dir, mo
     """The compiled search steps aside, and the Python search runs, for a grid beyond a C int (tolerance
     1e-10: 2**34 points), for a subclass with its own ``_admissible`` and for a context whose checks were
     replaced on the class; each run stays finite and takes the Python search's decisions."""
-    from governors.base import GovernorContext
     from governors.bisection import BisectionRG
 
     fine = load_experiment(paper_dir / "rg.toml", ["governor.kind='bisection'", "governor.bisection.tolerance=1e-10",
                                                    "simulation.duration=8.0"])
     gov = build_governor(fine)
-    assert gov.context.bisection_search(fine.initial.vector(), np.zeros(2), np.ones(2), True, True, False,
+    assert gov.context.compiled.bisection(fine.initial.vector(), np.zeros(2), np.ones(2), True, True, False,
                                         gov._grid(), 1e-10, 1e-4) is None
     python = build_governor(fine)
-    python.context.bisection_search = lambda *a, **k: None
+    python.context.compiled.bisection = lambda *a, **k: None
     runs = [simulate(fine, governor=g) for g in (gov, python)]
     assert np.all(np.isfinite(runs[0].applied)) and np.array_equal(runs[0].applied, runs[1].applied)
 

@@ -142,7 +142,7 @@ def test_qp_rows_at_the_held_reference_are_the_equilibrium_margins(paper_dir, de
     n_rows = len(qp["l"]) - gov.nv
     hold = v0 if decision == "constant" else np.tile(v0, gov.N)
     got = np.asarray(qp["A"])[:n_rows] @ hold - qp["l"][:n_rows]
-    g = gov.context.linearize(s, v0)[3][gov.active]
+    g = gov.context.linear.linearize(s, v0)[3][gov.active]
     want = np.tile(g - gov.options.qp_margin, gov.M)
     kept = np.isfinite(qp["l"][:n_rows])
     assert kept.all()  # nothing is dropped at an admissible rest
