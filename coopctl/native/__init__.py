@@ -1,9 +1,11 @@
 """The native layer: the rollout driver in C, compiled once per machine with the generated step.
 
-``driver.c`` (package data) loops over the CasADi-generated functions of
-:mod:`coopctl.kernel`: whole rollouts, scenario ensembles (optionally on
-threads), sampled-data rollouts, batches of margins and rest points, the
-linearization.  The shared library is compiled once and cached under
+The C driver (package data: the files of :data:`DRIVER_FILES`, one job
+each) loops over the CasADi-generated functions of :mod:`coopctl.kernel`:
+whole rollouts with the terminal condition's certificate, scenario
+ensembles (optionally on threads), sampled-data rollouts, batches of
+margins and rest points, the linearization, the ERG update and the
+bisection search.  The shared library is compiled once and cached under
 ``$COOPCTL_CACHE`` or the user cache folder (``platformdirs``), named by a
 hash of its source, the CasADi version and the flags; parameters are
 inputs, so new parameter values never recompile.  Without a C compiler, or
@@ -35,8 +37,8 @@ from ..control_laws import CONTROLLER_PARAM_NAMES
 from ..kernel import CERT_FIRST_STEPS, SUBSTEPS, native_functions
 from ..spec import ConfigError
 
-__all__ = ["BACKENDS", "Library", "cache_dir", "check_backend", "compiled_backend", "generated_source", "library",
-           "warm_up"]
+__all__ = ["BACKENDS", "DRIVER_FILES", "Library", "cache_dir", "check_backend", "compiled_backend", "generated_source",
+           "library", "warm_up"]
 
 
 _CFLAGS = ("-O2", "-ffp-contract=off", "-fno-semantic-interposition", "-fPIC", "-shared", "-pthread")
@@ -55,9 +57,19 @@ def cache_dir() -> Path:
     return path
 
 
+DRIVER_FILES = ("step.c", "certificate.c", "rollout.c", "ensemble.c", "batch.c", "erg.c", "search.c")
+"""The C driver's files, in the order :func:`generated_source` joins them: the dependency order.  They
+become one translation unit after the generated code, so a file uses what the files before it define
+(``static`` functions and thread-local workspaces included) and none compiles alone: ``step.c`` the step
+helpers and the FSAL advance, ``certificate.c`` the early termination's certificate (Newton, the Lyapunov
+solve, the checks, the cache), ``rollout.c`` ``coop_rollout``, ``ensemble.c`` ensembles, threads and
+sampled rollouts, ``batch.c`` margins, rest points and linearization in batches, ``erg.c`` the Lyapunov
+ERG's update, ``search.c`` the bisection search."""
+
+
 def generated_source() -> str:
     """The C source of the native layer: CasADi's code for :func:`coopctl.kernel.native_functions`,
-    the size macros, and ``driver.c``."""
+    the size macros, and the files of :data:`DRIVER_FILES` in their order."""
     funs = native_functions()
     (fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal, beta_d, branch, branch_h,
      pre, pre_nominal) = funs
@@ -94,7 +106,8 @@ def generated_source() -> str:
                f"#define COOP_SZ_W_RHS {max(rhs.sz_w(), 1)}\n#define COOP_SZ_IW_RHS {rhs.sz_iw()}\n"
                f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in others), 8)}\n"
                f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in others), 8)}\n")
-    driver = resources.files(__package__).joinpath("driver.c").read_text()
+    package = resources.files(__package__)
+    driver = "\n".join(package.joinpath(name).read_text() for name in DRIVER_FILES)
     return _inline_min_max(source) + "\n" + defines + driver
 
 

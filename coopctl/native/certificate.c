@@ -1,0 +1,474 @@
+/* certificate.c -- the certified early termination: Newton for the held reference's equilibrium, the
+ * Lyapunov equation and Cholesky, the first-order level, the nonlinear checks, and the per-thread
+ * cache of certificates.  Uses step.c (margins, first stage).  Joined after step.c (see step.c). */
+
+/* ---- certified early termination of an admissible prediction ---------------------------------
+
+   With the reference v held, once the predicted state is close enough to the equilibrium xbar(v)
+   the rest of the prediction is known to stay admissible, so the rollout may stop there.  The
+   argument (for the 6 mechanical and attitude states; the integral state is excluded, so this is
+   used only when k_i = 0 and the integral feeds nothing back):
+
+   1. xbar solves f(xbar, v) = 0 (Newton on the closed loop without ground contact, from the reference
+      at rest at the attitude the controller commands there, else from the current predicted state;
+      any equilibrium will do: the argument holds for the one found) and is regular: the
+      linearization A = df/ds(xbar) is Hurwitz, which holds iff A' P + P A = -I has a positive
+      definite solution P (checked by Cholesky).
+   2. V(e) = e' P e, e = s - xbar, decreases along the linearized flow, so the linearized tail from a
+      state with V(e) <= c stays in the ellipsoid E_c = {V <= c} for all later times.
+   3. On E_c each margin g_i is at least g_i(xbar) - sqrt(c G_i' P^-1 G_i) (G_i its gradient at
+      xbar) to first order.  The margins are the constraint set's and the loop's branch margins
+      (kernel.branch_margins_function: the rod off the ground, every saturation of the law
+      inactive), so that E_c* lies, to first order, where the loop is the smooth branch whose
+      linearization A is (without them an equilibrium close to a saturation, such as theta_d near
+      -pi/2 under a mismatched T_max, was certified over an ellipsoid reaching into the saturated
+      branch, from which the loop went on to fall).  c* is the largest level at which that
+      first-order drop is at most 1/COOP_CERT_FACTOR (91 %) of every equilibrium margin, with E_c*
+      inside a box of half-widths COOP_CERT_BOX around xbar.
+   4. The nonlinear loop is then checked at the points of the boundary of E_c* where each margin's
+      first-order bound is attained (a branch margin's only where that bound is below half its
+      value), and at the 12 ends of the ellipsoid's axes: every margin must be
+      >= 0 there (the critical margin at least half its first-order bound) and V must decrease there
+      along the nonlinear closed loop; where a check fails the level is quartered (at most
+      COOP_CERT_SHRINK times).
+   5. The rollout stops at the first step after which V(e) <= c*.  (Steps 1-4 depend on v and the
+      parameter vectors only, not on the state, when Newton starts from the guess: such
+      certificates are cached per thread, and their remaining set-up after Newton waits until the
+      state is inside the box of step 3, outside which V(e) > c*.  Step 4, which depends on the
+      certificate alone, runs when the prediction first reaches V(e) <= c*, the first moment its
+      outcome matters; a prediction that never gets there, such as a rejected one, skips it.
+      None of the three changes a step count.)
+   Steps 1-3 are exact for the linearized loop; step 4 checks the nonlinear remainder at the points
+   where it matters most, which is evidence, not proof: the acceptance test compares the truncated
+   against the full 15 s prediction over 10,000 random (state, reference) pairs of the property
+   tests' distribution (none accepted what the full prediction rejects).  Equilibria with a margin
+   at or below COOP_CERT_GMIN are never certified. */
+
+#define COOP_CN 6
+#define COOP_NT (COOP_NG + COOP_NH)   /* the constraint margins, then the branch margins */
+#define COOP_CERT_GMIN 1e-3
+#define COOP_CERT_FACTOR 1.1   /* the first-order drop may take 1 / 1.1 = 91 % of a margin */
+#define COOP_CERT_SHRINK 5     /* nonlinear checks failed: the level is quartered, at most 5 times */
+static const double COOP_CERT_BOX[COOP_CN] = {0.3, 1.0, 0.3, 2.0, 0.3, 30.0};
+
+static __thread casadi_real coop_wc[COOP_SZ_W4];
+static __thread casadi_int coop_iwc[COOP_SZ_IW4 + 1];
+
+typedef struct {
+  int ready, tried_at, pending;    /* pending: xbar found (from the guess), the rest not yet set up */
+  int checked;                     /* ready: P and the first-order c* known; checked: step 4 passed at c_star */
+  int from_guess;                  /* xbar from the guess: a function of (v, pm, pc, pk) alone, cached */
+  int lazy;                        /* 0 on the tests' reference path (rollout flag bit 2): no cache, no
+                                     deferral, the quadratic form without its bounding-box shortcut */
+  double level_scale;              /* 1; 16 with rollout flag bit 3 (tests: step 4 then quarters the level) */
+  double xbar[COOP_NS], P[COOP_CN * COOP_CN], c_star;
+  /* what step 4 needs, kept from the set-up: Cholesky factor of P, margins at xbar, which count, and
+     each margin's G' P^-1 G and P^-1 G */
+  double L[COOP_CN * COOP_CN], g[COOP_NT], wz[COOP_NT], z[COOP_NT][COOP_CN];
+  int active[COOP_NT];
+  double pinv_diag[COOP_CN];       /* (P^-1)_jj: E_c spans |e_j| <= sqrt(c (P^-1)_jj) */
+} coop_cert;
+
+static void coop_lin_at(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
+                        double* A, double* f, double* g, double* Gs) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  double B[COOP_NS * 2], Gv[COOP_NG * 2];
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;
+  res[0] = A; res[1] = B; res[2] = f; res[3] = g; res[4] = Gs; res[5] = Gv;
+  coop_lin(arg, res, coop_iwc, coop_wc, 0);
+}
+
+static __thread casadi_real coop_wbr[COOP_SZ_W_BR];
+static __thread casadi_int coop_iwbr[COOP_SZ_IW_BR + 1];
+
+/* The branch margins at s (coop_branch, kernel.branch_margins_function): h, and dh/ds column-major
+   (COOP_NH x COOP_NS) when H is not NULL. */
+static void coop_branch_at(const double* s, const double* v, const double* pm, const double* pc, double* h,
+                           double* H) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc;
+  res[0] = h; res[1] = H;
+  if (H) coop_branch(arg, res, coop_iwbr, coop_wbr, 0);
+  else coop_branch_h(arg, res, coop_iwbr, coop_wbr, 0);   /* the values alone: no Jacobian computed */
+}
+
+/* Solves M x = b in place (n x n, row-major, partial pivoting); returns 0 if singular. */
+static int coop_solve(double* M, double* b, int n) {
+  int i, j, k, p;
+  double t, m;
+  for (k = 0; k < n; ++k) {
+    p = k;
+    for (i = k + 1; i < n; ++i) if (fabs(M[i * n + k]) > fabs(M[p * n + k])) p = i;
+    if (!(fabs(M[p * n + k]) > 1e-300)) return 0;
+    if (p != k) {
+      for (j = 0; j < n; ++j) { t = M[k * n + j]; M[k * n + j] = M[p * n + j]; M[p * n + j] = t; }
+      t = b[k]; b[k] = b[p]; b[p] = t;
+    }
+    for (i = k + 1; i < n; ++i) {
+      m = M[i * n + k] / M[k * n + k];
+      if (m == 0.0) continue;
+      for (j = k; j < n; ++j) M[i * n + j] -= m * M[k * n + j];
+      b[i] -= m * b[k];
+    }
+  }
+  for (k = n - 1; k >= 0; --k) {
+    t = b[k];
+    for (j = k + 1; j < n; ++j) t -= M[k * n + j] * b[j];
+    b[k] = t / M[k * n + k];
+  }
+  return 1;
+}
+
+static int coop_sym(int i, int j) {  /* index of P[i][j] among the 21 unknowns of a symmetric 6 x 6 */
+  int a = i < j ? i : j, b = i < j ? j : i;
+  return a * COOP_CN - a * (a - 1) / 2 + (b - a);
+}
+
+/* u <- P^-1 u with P = L L' (L lower triangular, row-major) */
+static void coop_chol_solve(const double* L, double* u) {
+  int i, k;
+  double t;
+  for (i = 0; i < COOP_CN; ++i) {
+    t = u[i];
+    for (k = 0; k < i; ++k) t -= L[i * COOP_CN + k] * u[k];
+    u[i] = t / L[i * COOP_CN + i];
+  }
+  for (i = COOP_CN - 1; i >= 0; --i) {
+    t = u[i];
+    for (k = i + 1; k < COOP_CN; ++k) t -= L[k * COOP_CN + i] * u[k];
+    u[i] = t / L[i * COOP_CN + i];
+  }
+}
+
+/* One test point xbar + e of the level-c ellipsoid: every margin (constraint and branch) >= 0 there
+   (the one whose critical point it is, index crit, at least half its first-order bound), and V
+   decreasing there along the nonlinear closed loop. */
+static int coop_cert_point(const double* xbar, const double* e, const double* P, const double* g, const int* active,
+                           int crit, double bound, const double* v, const double* pm, const double* pc,
+                           const double* pk) {
+  double x[COOP_NS], gx[COOP_NT], fst[COOP_NS + 2], Vdot = 0.0, r;
+  int i, j;
+  memcpy(x, xbar, sizeof(x));
+  for (i = 0; i < COOP_CN; ++i) x[i] += e[i];
+  if (!(x[2] > 0.0 && x[2] < 3.141592653589793)) return 0;
+  coop_margins_at(x, v, pm, pc, pk, gx);
+  coop_branch_at(x, v, pm, pc, gx + COOP_NG, 0);
+  for (j = 0; j < COOP_NT; ++j) if (active[j] && !(gx[j] >= 0.0)) return 0;
+  if (crit >= 0 && !(gx[crit] >= 0.5 * bound)) return 0;
+  coop_first_stage(x, v, pm, pc, fst);
+  for (i = 0; i < COOP_CN; ++i) {
+    r = 0.0;
+    for (j = 0; j < COOP_CN; ++j) r += P[i * COOP_CN + j] * fst[j];
+    Vdot += 2.0 * e[i] * r;
+  }
+  return Vdot < 0.0;
+}
+
+/* The nonlinear checks of level c: at each margin's critical point (where its first-order bound
+   is attained; for a branch margin only where that bound is below half its value) and at the 12
+   ends of the ellipsoid's axes in the coordinates of L. */
+static int coop_cert_check(const double* xbar, const double* L, const double* P, const double* g, const int* active,
+                           const double* wz, const double z[][COOP_CN], double c, const double* v, const double* pm,
+                           const double* pc, const double* pk) {
+  double e[COOP_CN], s;
+  int i, j, k, sign;
+  for (j = 0; j < COOP_NT; ++j) {
+    if (!active[j] || !(wz[j] > 0.0)) continue;
+    /* a branch margin that keeps half its value over the whole ellipsoid to first order is far
+       from its boundary there: its critical point is not where the check matters */
+    if (j >= COOP_NG && sqrt(c * wz[j]) <= 0.5 * g[j]) continue;
+    s = sqrt(c / wz[j]);
+    for (i = 0; i < COOP_CN; ++i) e[i] = -s * z[j][i];
+    if (!coop_cert_point(xbar, e, P, g, active, j, g[j] - sqrt(c * wz[j]), v, pm, pc, pk)) return 0;
+  }
+  for (k = 0; k < COOP_CN; ++k)
+    for (sign = -1; sign <= 1; sign += 2) {
+      /* e = sqrt(c) L^-T u_k: back substitution with L' */
+      for (i = 0; i < COOP_CN; ++i) e[i] = 0.0;
+      e[k] = sign * sqrt(c);
+      for (i = COOP_CN - 1; i >= 0; --i) {
+        s = e[i];
+        for (j = i + 1; j < COOP_CN; ++j) s -= L[j * COOP_CN + i] * e[j];
+        e[i] = s / L[i * COOP_CN + i];
+      }
+      if (!coop_cert_point(xbar, e, P, g, active, -1, 0.0, v, pm, pc, pk)) return 0;
+    }
+  return 1;
+}
+
+/* Newton on the closed loop without ground contact (the 6 states of the certificate), from x: 1 when
+   it converged (x is then the equilibrium), 0 when not within 8 iterations or at a singular Jacobian. */
+static int coop_newton(double* x, const double* v, const double* pm, const double* pc, const double* pk) {
+  double A[COOP_NS * COOP_NS], f[COOP_NS], g[COOP_NG], Gs[COOP_NG * COOP_NS], M[COOP_CN * COOP_CN], d[COOP_CN], t;
+  int it, i, j;
+  for (it = 0; it < 8; ++it) {
+    coop_lin_at(x, v, pm, pc, pk, A, f, g, Gs);
+    for (i = 0; i < COOP_CN; ++i) {
+      d[i] = -f[i];
+      for (j = 0; j < COOP_CN; ++j) M[i * COOP_CN + j] = A[i + COOP_NS * j];  /* A is column-major */
+    }
+    if (!coop_solve(M, d, COOP_CN)) return 0;
+    t = 0.0;
+    /* a NaN step makes t NaN (fmax would drop it), so a NaN never counts as converged */
+    for (i = 0; i < COOP_CN; ++i) { x[i] += d[i]; if (!(fabs(d[i]) <= t)) t = fabs(d[i]); }
+    if (t < 1e-12) return 1;
+  }
+  return 0;
+}
+
+/* Steps 1-3 of the certificate at the equilibrium x (Newton converged): P and the first-order level c*
+   (c->ready, not yet c->checked: step 4 is coop_cert_verify's, run when the prediction first reaches
+   V <= c*).  1 on success, -1 when it cannot be certified (a property of the equilibrium: never retried). */
+static int coop_cert_at(coop_cert* c, const double* x, const double* v, const double* pm, const double* pc,
+                        const double* pk) {
+  enum { NU = COOP_CN * (COOP_CN + 1) / 2 };
+  double A[COOP_NS * COOP_NS], f[COOP_NS], Gs[COOP_NG * COOP_NS], Hs[COOP_NH * COOP_NS];
+  double Ls[NU * NU], q[NU];
+  double cstar = 1e300, t;
+  double *g = c->g, *L = c->L, *wz = c->wz;
+  double (*z)[COOP_CN] = c->z;
+  int i, j, k, *active = c->active;
+  coop_lin_at(x, v, pm, pc, pk, A, f, g, Gs);
+  coop_branch_at(x, v, pm, pc, g + COOP_NG, Hs);
+  if (!(x[2] > 0.0 && x[2] < 3.141592653589793)) return -1;
+  /* A' P + P A = -I in the 21 unknowns of the symmetric P */
+  memset(Ls, 0, sizeof(Ls));
+  for (i = 0; i < COOP_CN; ++i)
+    for (j = i; j < COOP_CN; ++j) {
+      int r = coop_sym(i, j);
+      for (k = 0; k < COOP_CN; ++k) {
+        Ls[r * NU + coop_sym(k, j)] += A[k + COOP_NS * i];   /* (A')_{ik} P_{kj} */
+        Ls[r * NU + coop_sym(i, k)] += A[k + COOP_NS * j];   /* P_{ik} A_{kj} */
+      }
+      q[r] = i == j ? -1.0 : 0.0;
+    }
+  if (!coop_solve(Ls, q, NU)) return -1;
+  for (i = 0; i < COOP_CN; ++i)
+    for (j = 0; j < COOP_CN; ++j) c->P[i * COOP_CN + j] = q[coop_sym(i, j)];
+  /* Cholesky P = L L' (fails unless P > 0, i.e. unless A is Hurwitz) */
+  memset(L, 0, sizeof(c->L));
+  for (j = 0; j < COOP_CN; ++j) {
+    t = c->P[j * COOP_CN + j];
+    for (k = 0; k < j; ++k) t -= L[j * COOP_CN + k] * L[j * COOP_CN + k];
+    if (!(t > 0.0)) return -1;
+    L[j * COOP_CN + j] = sqrt(t);
+    for (i = j + 1; i < COOP_CN; ++i) {
+      t = c->P[i * COOP_CN + j];
+      for (k = 0; k < j; ++k) t -= L[i * COOP_CN + k] * L[j * COOP_CN + k];
+      L[i * COOP_CN + j] = t / L[j * COOP_CN + j];
+    }
+  }
+  /* the largest level c* whose first-order margin drop is at most 1 / COOP_CERT_FACTOR of every
+     equilibrium margin, inside the box (the nonlinear checks are coop_cert_verify's) */
+  for (j = 0; j < COOP_NT; ++j) {
+    /* disabled constraint margins are DISABLED = 1e3; the branch margins always count */
+    active[j] = j >= COOP_NG || g[j] < 0.5 * 1e3;
+    wz[j] = 0.0;
+    if (!active[j]) continue;
+    if (!(g[j] > COOP_CERT_GMIN)) return -1;
+    for (i = 0; i < COOP_CN; ++i) z[j][i] = j < COOP_NG ? Gs[j + COOP_NG * i] : Hs[(j - COOP_NG) + COOP_NH * i];
+    {
+      double G[COOP_CN];
+      memcpy(G, z[j], sizeof(G));
+      coop_chol_solve(L, z[j]);                   /* z_j = P^-1 G_j */
+      for (i = 0; i < COOP_CN; ++i) wz[j] += G[i] * z[j][i];   /* G_j' P^-1 G_j */
+    }
+    if (wz[j] > 0.0) cstar = fmin(cstar, g[j] * g[j] / (COOP_CERT_FACTOR * COOP_CERT_FACTOR * wz[j]));
+  }
+  cstar *= c->level_scale;                       /* (before the box: E_c* stays inside it) */
+  for (j = 0; j < COOP_CN; ++j) {
+    double u[COOP_CN] = {0};
+    u[j] = 1.0;
+    coop_chol_solve(L, u);                        /* (P^-1)_jj = u_j: the half-width in e_j is sqrt(c u_j) */
+    c->pinv_diag[j] = u[j];
+    cstar = fmin(cstar, COOP_CERT_BOX[j] * COOP_CERT_BOX[j] / u[j]);
+  }
+  memcpy(c->xbar, x, sizeof(c->xbar));
+  c->c_star = cstar;
+  c->ready = 1;
+  c->checked = 0;
+  return 1;
+}
+
+static __thread long coop_cert_quartered;
+
+/* For the tests: the levels the calling thread's nonlinear checks have quartered since the last call. */
+long coop_cert_shrinks(void) {
+  long n = coop_cert_quartered;
+  coop_cert_quartered = 0;
+  return n;
+}
+
+/* Step 4 of a ready certificate: the nonlinear checks, the level quartered where they fail.  They
+   depend on the certificate alone, not on the state, so running them when the prediction first
+   reaches V <= c* (a prediction that never gets there, such as a rejected one, never pays for
+   them) gives the level, and so the stop, that running them at set-up gives.  1: checked, c_star
+   the level they passed at; -1: not certifiable. */
+static int coop_cert_verify(coop_cert* c, const double* v, const double* pm, const double* pc, const double* pk) {
+  int it;
+  for (it = 0; it < COOP_CERT_SHRINK; ++it, c->c_star *= 0.25, ++coop_cert_quartered)
+    if (coop_cert_check(c->xbar, c->L, c->P, c->g, c->active, c->wz, c->z, c->c_star, v, pm, pc, pk)) break;
+  if (it == COOP_CERT_SHRINK) { c->ready = c->checked = 0; return -1; }
+  c->checked = 1;
+  return 1;
+}
+
+static __thread casadi_real coop_wbd[COOP_SZ_W_BD];
+static __thread casadi_int coop_iwbd[COOP_SZ_IW_BD + 1];
+
+/* The equilibrium's first guess for v: the reference itself at rest (x = x_a, alpha = alpha_a), at the
+   attitude the controller commands there (coop_beta_d).  Exact when the controller's model is the
+   prediction's; otherwise Newton corrects the offset. */
+static void coop_equilibrium_guess(const double* v, const double* pm, const double* pc, double* x) {
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  double beta;
+  memset(x, 0, COOP_NS * sizeof(double));
+  x[0] = v[0];
+  x[2] = v[1];
+  arg[0] = x; arg[1] = v; arg[2] = pm; arg[3] = pc;
+  res[0] = &beta;
+  coop_beta_d(arg, res, coop_iwbd, coop_wbd, 0);
+  x[4] = beta;
+}
+
+/* Certificates by (v, pm, pc, pk), bit for bit: the certificate from the guess is a function of these
+   alone, so a cached one is the one a fresh set-up would give (the rollouts' results do not depend on
+   what ran before in the thread).  The bisection RG's holds and its target recur across updates. */
+#define COOP_CERT_CACHE 8
+#define COOP_KEY (3 + COOP_NPM + COOP_NPC + COOP_NPK)   /* v, pm, pc, pk and the level scale */
+typedef struct {
+  double key[COOP_KEY];
+  int status;          /* 1 set up (cert.checked: its nonlinear checks passed), -1 not certifiable, 0 guess failed */
+  coop_cert cert;
+} coop_cert_entry;
+static __thread coop_cert_entry coop_cert_cache[COOP_CERT_CACHE];
+static __thread int coop_cert_cache_n, coop_cert_cache_next;
+static __thread long coop_cert_cache_hits;
+
+/* For the tests: empties the calling thread's cache, and returns the hits it had counted. */
+long coop_cert_cache_clear(void) {
+  long hits = coop_cert_cache_hits;
+  coop_cert_cache_n = coop_cert_cache_next = 0;
+  coop_cert_cache_hits = 0;
+  return hits;
+}
+
+static void coop_cert_key(double* key, const coop_cert* c, const double* v, const double* pm, const double* pc,
+                          const double* pk) {
+  memcpy(key, v, 2 * sizeof(double));
+  memcpy(key + 2, pm, COOP_NPM * sizeof(double));
+  memcpy(key + 2 + COOP_NPM, pc, COOP_NPC * sizeof(double));
+  memcpy(key + 2 + COOP_NPM + COOP_NPC, pk, COOP_NPK * sizeof(double));
+  key[2 + COOP_NPM + COOP_NPC + COOP_NPK] = c->level_scale;   /* (the tests' scaled levels cached apart) */
+}
+
+/* Stores what is known of key's certificate, over its entry if it has one (a certificate cached before
+   its checks ran is brought up to date once they have). */
+static void coop_cert_store(const double* key, int status, const coop_cert* c) {
+  coop_cert_entry* e = 0;
+  int i;
+  for (i = 0; i < coop_cert_cache_n && !e; ++i)
+    if (memcmp(coop_cert_cache[i].key, key, COOP_KEY * sizeof(double)) == 0) e = &coop_cert_cache[i];
+  if (!e) {
+    e = &coop_cert_cache[coop_cert_cache_next];
+    coop_cert_cache_next = (coop_cert_cache_next + 1) % COOP_CERT_CACHE;
+    if (coop_cert_cache_n < COOP_CERT_CACHE) ++coop_cert_cache_n;
+  }
+  memcpy(e->key, key, COOP_KEY * sizeof(double));
+  e->status = status;
+  if (status == 1) e->cert = *c;
+}
+
+/* Starts the certificate for v (c->ready = c->pending = 0 on entry).  A cached one is taken whole
+   (1); else Newton from the guess, and the rest is left pending (2) until the state is inside the
+   box, which holds the ellipsoid (coop_cert_in_box; finished by coop_cert_finish).  When Newton
+   fails from the guess, the certificate is set up whole at the equilibrium reached from the
+   predicted state s, as before the guess (not cached: it depends on s).  With lazy = 0 (the tests'
+   reference) nothing is cached or deferred: the certificate from the guess is set up whole at
+   once, its nonlinear checks (coop_cert_verify) included.  Returns 1 (ready), 2 (pending), 0 when
+   Newton did not converge from s either (worth a retry later, from a later state), -1 when the
+   equilibrium cannot be certified. */
+static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const double* pm, const double* pc,
+                           const double* pk, int lazy) {
+  double key[COOP_KEY], x[COOP_NS];
+  int i, status = -2;
+  coop_cert_key(key, c, v, pm, pc, pk);
+  for (i = 0; c->lazy && i < coop_cert_cache_n; ++i) {
+    const coop_cert_entry* e = &coop_cert_cache[i];
+    if (memcmp(e->key, key, sizeof(key)) == 0) {
+      status = e->status;
+      if (status == 1) *c = e->cert;
+      ++coop_cert_cache_hits;
+      break;
+    }
+  }
+  if (status == 1 || status == -1) { c->ready = status == 1; c->from_guess = 1; return status; }
+  if (status == -2) {                            /* not cached */
+    coop_equilibrium_guess(v, pm, pc, x);
+    if (coop_newton(x, v, pm, pc, pk)) {
+      c->from_guess = 1;
+      if (!lazy) {
+        status = coop_cert_at(c, x, v, pm, pc, pk);
+        if (status == 1) status = coop_cert_verify(c, v, pm, pc, pk);
+        c->ready = status == 1;
+        return status;
+      }
+      memcpy(c->xbar, x, sizeof(c->xbar));
+      c->pending = 1;
+      return 2;
+    }
+    if (c->lazy) coop_cert_store(key, 0, c);
+  }
+  c->from_guess = 0;
+  memcpy(x, s, sizeof(x));
+  if (!coop_newton(x, v, pm, pc, pk)) return 0;
+  status = coop_cert_at(c, x, v, pm, pc, pk);
+  if (status == 1 && !lazy) status = coop_cert_verify(c, v, pm, pc, pk);
+  c->ready = status == 1;
+  return status;
+}
+
+/* |s - xbar| inside COOP_CERT_BOX in each of the certificate's states: V(s - xbar) <= c* implies it
+   (the ellipsoid lies in the box, step 3 above), so outside it the certificate cannot hold yet. */
+static int coop_cert_in_box(const coop_cert* c, const double* s) {
+  int i;
+  /* (1 % slack: V <= c* and the box are computed with rounding; the gate only defers work) */
+  for (i = 0; i < COOP_CN; ++i) if (!(fabs(s[i] - c->xbar[i]) <= COOP_CERT_BOX[i] * 1.01)) return 0;
+  return 1;
+}
+
+/* Finishes a pending certificate (its xbar from the guess) to first order (coop_cert_at) and caches it
+   (unless c->lazy is 0): 1 ready (its nonlinear checks still to run), -1 not certifiable. */
+static int coop_cert_finish(coop_cert* c, const double* v, const double* pm, const double* pc, const double* pk) {
+  double key[COOP_KEY], x[COOP_NS];
+  int status;
+  memcpy(x, c->xbar, sizeof(x));
+  c->pending = 0;
+  status = coop_cert_at(c, x, v, pm, pc, pk);
+  c->ready = status == 1;
+  coop_cert_key(key, c, v, pm, pc, pk);
+  if (c->lazy) coop_cert_store(key, status, c);
+  return status;
+}
+
+/* V(s - xbar) <= c*: once c is checked, the rest of the prediction is certified admissible.  Outside
+   the ellipsoid's bounding box (2 % slack against rounding) V > c* for certain: the quadratic form
+   is evaluated only inside it, which changes no answer (the reference path, c->lazy = 0, evaluates
+   it everywhere, which the tests compare against). */
+static int coop_cert_holds(const coop_cert* c, const double* s) {
+  double e[COOP_CN], V = 0.0, r;
+  int i, j;
+  for (i = 0; i < COOP_CN; ++i) {
+    e[i] = s[i] - c->xbar[i];
+    if (c->lazy && !(e[i] * e[i] <= 1.0201 * c->c_star * c->pinv_diag[i])) return 0;
+  }
+  for (i = 0; i < COOP_CN; ++i) {
+    r = 0.0;
+    for (j = 0; j < COOP_CN; ++j) r += c->P[i * COOP_CN + j] * e[j];
+    V += e[i] * r;
+  }
+  return V <= c->c_star;
+}

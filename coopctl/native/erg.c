@@ -1,0 +1,97 @@
+/* erg.c -- the Lyapunov ERG's update (coop_lyapunov_update) and its dynamic safety margin.  Uses
+ * no other file.  Joined after batch.c (see step.c). */
+
+/* The Lyapunov ERG's update (governors/erg.py: LyapunovERG._update_python and _delta, the same arithmetic
+ * in the same order; equal to rounding, since libm's hypot, these sums and numpy's BLAS products may
+ * differ in the last bit).
+ * n states, G grid points; cells holds per cell j (G - 1 of them), COOP_ERG_STRIDE(n) values:
+ * s_bar_j (n), [P_j; dP_j] row-major (2 n x n), the slope d_j with d_j[0] = 0 (n), and the constants
+ * (d'P_j d, P_j[0][0], (P_j d)[0], d'dP_j d, dP_j[0][0], (dP_j d)[0]).
+ * opt: kappa, attraction_smoothing, influence, static_margin, alpha_lo, alpha_hi, x_lo, x_hi, period.
+ * io: in vx, va, target x, target alpha, backoff; out the new vx, va, backoff, and the DSM at the old v.
+ * Returns 1 when a candidate was accepted, 0 when v is held. */
+#define COOP_ERG_STRIDE(n) ((n) + 2 * (n) * (n) + (n) + 6)
+
+static double coop_erg_delta(int n, int G, const double* grid, const double* Gamma, const double* gbar,
+                             const double* cells, double kappa, const double* s, double vx, double va) {
+  double a = (grid[0] > va) ? grid[0] : va, w, ww, e0, c[12], V, VP, VdP, Gam, gb, lo_g, f[16], acc, acc2;
+  const double *cell, *sb, *M, *d, *k;
+  int lo = 0, hi = G, mid, j, r, i;
+  if (grid[G - 1] < a) a = grid[G - 1];
+  while (lo < hi) {                       /* bisect_right */
+    mid = (lo + hi) / 2;
+    if (a < grid[mid]) hi = mid; else lo = mid + 1;
+  }
+  j = lo - 1;
+  if (j < 0) j = 0;
+  if (j > G - 2) j = G - 2;
+  w = (a - grid[j]) / (grid[j + 1] - grid[j]);
+  cell = cells + (size_t)j * COOP_ERG_STRIDE(n);
+  sb = cell; M = cell + n; d = M + 2 * n * n; k = d + n;
+  f[0] = 0.0;
+  for (i = 1; i < n; ++i) f[i] = s[i] - sb[i];
+  for (r = 0; r < 2; ++r) {               /* r = 0: P_j, r = 1: dP_j */
+    double y0 = 0.0;
+    acc = 0.0; acc2 = 0.0;
+    for (i = 0; i < n; ++i) {
+      const double* row = M + (size_t)(r * n + i) * n;
+      double yi = 0.0;
+      int m;
+      for (m = 0; m < n; ++m) yi += row[m] * f[m];
+      if (i == 0) y0 = yi;
+      acc += yi * f[i];
+      acc2 += yi * d[i];
+    }
+    c[6 * r + 0] = acc; c[6 * r + 1] = acc2; c[6 * r + 2] = y0;
+    c[6 * r + 3] = k[3 * r + 0]; c[6 * r + 4] = k[3 * r + 1]; c[6 * r + 5] = k[3 * r + 2];
+  }
+  e0 = s[0] - vx;
+  ww = w * w;
+  VP = c[0] - 2.0 * w * c[1] + ww * c[3] + 2.0 * e0 * (c[2] - w * c[5]) + e0 * e0 * c[4];
+  VdP = c[6] - 2.0 * w * c[7] + ww * c[9] + 2.0 * e0 * (c[8] - w * c[11]) + e0 * e0 * c[10];
+  V = VP + w * VdP;
+  Gam = Gamma[j] + w * (Gamma[j + 1] - Gamma[j]);
+  gb = gbar[j] + w * (gbar[j + 1] - gbar[j]);
+  lo_g = Gam - V;
+  if (0.0 > lo_g) lo_g = 0.0;
+  return kappa * gb * lo_g / Gam;
+}
+
+static double coop_ramp(double x) { return (0.0 > x) ? 0.0 : x; }  /* Python's max(x, 0.0) */
+
+int coop_lyapunov_update(int n, int G, const double* grid, const double* Gamma, const double* gbar,
+                         const double* cells, const double* opt, const double* s, double* io) {
+  double kappa = opt[0], eta = opt[1], infl = opt[2], sm = opt[3], lo = opt[4], hi = opt[5];
+  double xlo = opt[6], xhi = opt[7], period = opt[8];
+  double vx = io[0], va = io[1], tx = io[2], ta = io[3], backoff = io[4];
+  double delta, dx, da, scale, rx, ra, span, kk, sx, sa, dist, cx, ca;
+  int it;
+  if (n > 16) return -1;
+  delta = coop_erg_delta(n, G, grid, Gamma, gbar, cells, kappa, s, vx, va);
+  io[5] = delta;
+  /* the navigation field (ExplicitRG._navigation) */
+  dx = tx - vx; da = ta - va;
+  scale = hypot(dx, da);
+  if (eta > scale) scale = eta;
+  rx = dx / scale; ra = da / scale;
+  span = infl - sm;
+  ra += coop_ramp((infl - (va - lo)) / span) - coop_ramp((infl - (hi - va)) / span);
+  if (isfinite(xlo))
+    rx += coop_ramp((infl - (vx - xlo)) / span) - coop_ramp((infl - (xhi - vx)) / span);
+  kk = period * delta * backoff;
+  sx = kk * rx; sa = kk * ra;
+  dist = hypot(dx, da);
+  for (it = 0; it < 12; ++it) {
+    if (hypot(sx, sa) > dist && dist > 0 && sx * dx + sa * da > 0) { cx = tx; ca = ta; }
+    else { cx = vx + sx; ca = va + sa; }
+    if (coop_erg_delta(n, G, grid, Gamma, gbar, cells, kappa, s, cx, ca) > 0) {
+      io[0] = cx; io[1] = ca;
+      io[4] = (2.0 * backoff < 1.0) ? 2.0 * backoff : 1.0;
+      return 1;
+    }
+    sx = 0.5 * sx; sa = 0.5 * sa;
+    backoff = (1e-4 > 0.5 * backoff) ? 1e-4 : 0.5 * backoff;
+  }
+  io[4] = backoff;
+  return 0;
+}
