@@ -139,7 +139,7 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
         entries[name] = t
     finite = [t for t in entries.values() if t is not None]
     needed = max(finite) if finite else None
-    # entry at a prediction's last step is not seen (driver.c): the horizon must exceed the entry time
+    # entry at a prediction's last step is not seen (native/rollout.c): the horizon must exceed the entry time
     out.update(entry_s=entries, needed_horizon_s=needed,
                covers=None if needed is None else bool(needed < exp.governor.horizon))
     return out

@@ -374,7 +374,7 @@ SUBSTEPS = 16
 
 CERT_FIRST_STEPS = 100
 """First step of a prediction at which its certificate is set up and entry can be seen (``COOP_CERT_FIRST``
-of ``native/driver.c``, generated from this): a horizon under the terminal condition must be longer."""
+of ``native/rollout.c``, generated from this): a horizon under the terminal condition must be longer."""
 
 
 def _project(s: ca.SX) -> ca.SX:

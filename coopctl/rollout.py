@@ -160,7 +160,7 @@ def rest_batch(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray,
 
 NOT_ENTERED = -1e-300
 """What every ``min_margins`` entry is at most when a rollout with the terminal condition never
-entered its certified set (``COOP_NOT_ENTERED`` of ``native/driver.c``): below 0, so inadmissible."""
+entered its certified set (``COOP_NOT_ENTERED`` of ``native/rollout.c``): below 0, so inadmissible."""
 
 
 @dataclass
@@ -281,7 +281,7 @@ class Rollout:
         certify
             The terminal condition (compiled backend, no ``record``, loops without integral action):
             the rollout is admissible only if it enters the certified invariant set of ``v`` (the
-            equilibrium's Lyapunov ellipsoid, see ``native/driver.c``) within ``n_steps`` with every
+            equilibrium's Lyapunov ellipsoid, see ``native/certificate.c``) within ``n_steps`` with every
             margin kept up to entry.  It stops at entry (``steps`` and ``min_margins`` then cover
             the steps run); one that never enters has every ``min_margins`` entry at most
             :data:`NOT_ENTERED` (< 0).
@@ -332,7 +332,7 @@ class Rollout:
                          warm_start: bool, last_small: bool, last_partial: bool, grid: int, tolerance: float,
                          min_step: float, last_hold: bool = False,
                          run_on: bool = False) -> tuple[float, int, bool] | None:
-        """The bisection RG's whole search in one compiled call (``coop_bisection`` in ``native/driver.c``).
+        """The bisection RG's whole search in one compiled call (``coop_bisection`` in ``native/search.c``).
 
         Every candidate is checked as :meth:`admissible` checks it (``n_steps`` steps, stopped at a
         violation; with ``certify`` the terminal condition, ``run_on`` past entry); the search is ``BisectionRG``'s (see

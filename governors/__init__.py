@@ -5,7 +5,7 @@ What is proved and what is evidence (issue 28)
 Every governor that predicts (the bisection RG, nominal and robust; the MPC's certification; the
 trajectory ERG) accepts a reference v only by the *terminal condition*: the prediction holding v must
 keep every margin until it enters a certified invariant admissible set of v, and enter it within the
-horizon (``governor.terminal_condition = true``, the default; ``native/driver.c``).  The set is the
+horizon (``governor.terminal_condition = true``, the default; ``native/certificate.c``).  The set is the
 sublevel set ``{(s - xbar)' P (s - xbar) <= c*}`` of the equilibrium xbar(v), with A'P + PA = -I and
 c* chosen so that every margin and every branch margin stays positive on it to first order.
 

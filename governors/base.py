@@ -146,7 +146,7 @@ class GovernorContext:
     early_termination
         Stop an admissibility check's prediction when it enters the certified set of its reference
         (the terminal condition's verdict is then known); ``False`` runs it on to the horizon's end,
-        the margins after entry checked too (see ``native/driver.c``).
+        the margins after entry checked too (see ``native/rollout.c``).
     terminal
         Apply the terminal condition (``governor.terminal_condition``); ``False``: the finite-horizon
         verdict over ``horizon``.
@@ -331,7 +331,7 @@ class GovernorContext:
 
     @property
     def compiled_lyapunov_update(self) -> Any:
-        """The compiled Lyapunov ERG update (``coop_lyapunov_update`` of ``native/driver.c``, a ctypes
+        """The compiled Lyapunov ERG update (``coop_lyapunov_update`` of ``native/erg.c``, a ctypes
         function; see :class:`governors.erg.LyapunovERG`), or ``None`` on the CasADi backend."""
         lib = library()
         return None if lib is None else lib.lyapunov

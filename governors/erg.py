@@ -29,7 +29,7 @@ admissible (its smallest margin gives the next Delta, and the back-off b
 doubles back towards 1), else v is held and b is halved.  So no applied reference is ever unchecked,
 and each update costs at most one rollout.
 
-The Lyapunov update runs compiled (``coop_lyapunov_update`` in ``native/driver.c``, the
+The Lyapunov update runs compiled (``coop_lyapunov_update`` in ``native/erg.c``, the
 Python ``_update_python`` ported line by line), except on the CasADi backend.  The two agree to
 rounding, not bit for bit (C's ``hypot`` and CPython's ``math.hypot`` can differ by one ulp, and so
 can the matrix-vector products and, from Python 3.12, ``sum``), so a decision can differ only where
@@ -215,7 +215,7 @@ class LyapunovERG(ExplicitRG):
         self._setup_native()
 
     def _setup_native(self) -> None:
-        """The tables packed for the compiled update (``coop_lyapunov_update`` in ``native/driver.c``).
+        """The tables packed for the compiled update (``coop_lyapunov_update`` in ``native/erg.c``).
 
         The compiled update is the Python one (:meth:`_update_python`, kept as the reference and
         for the CasADi backend) in C: about 3x less time per update, equal to rounding (see the

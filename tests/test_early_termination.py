@@ -2,7 +2,7 @@
 invariant set of its reference within the horizon, every margin kept up to entry; it stops there.
 
 ``GovernorContext.admissible`` checks it (the equilibrium's Lyapunov ellipsoid,
-``coopctl/native/driver.c``).  Here random (state, reference) pairs of the governor property tests'
+``coopctl/native/certificate.c``).  Here random (state, reference) pairs of the governor property tests'
 distribution are checked twice: with the terminal condition, and by a plain prediction of 5 horizons
 (75 s).  A pair the terminal condition accepts must keep every margin over those 5 horizons: no
 violation after entry; and every pair the plain 15 s prediction rejects is rejected.
@@ -183,7 +183,7 @@ def test_certificate_cache_changes_no_result(paper_dir):
 
 def test_cached_and_deferred_certificates_change_no_step(paper_dir):
     """The cache, the wait for the box and the nonlinear checks run when the prediction first reaches
-    its level, and the quadratic form skipped outside the ellipsoid's bounding box (``native/driver.c``)
+    its level, and the quadratic form skipped outside the ellipsoid's bounding box (``native/certificate.c``)
     against certificates set up whole at step 100, checks included, never cached and tested by the
     quadratic form alone (flag bit 2, the reference): the same steps, margins and end state, bit for bit.
     No certificate of these pairs fails its checks at the first level, so flag bit 3 (checks started

@@ -107,7 +107,7 @@ def test_clip_step_never_overshoots_the_target(step, expected):
 @pytest.mark.parametrize("sets", [[], ["constraints.x_bounds=true", "constraints.x_max=1.0", "reference.x=3.0"],
                                   ["controller.k_i=0.5"]], ids=["paper", "x_bounds", "integral"])
 def test_compiled_lyapunov_update_is_the_python_one(paper_dir, sets):
-    """The compiled Lyapunov update (native/driver.c) against the Python one it ports: a whole run takes
+    """The compiled Lyapunov update (native/erg.c) against the Python one it ports: a whole run takes
     the same decisions with references equal to 1e-12, and so do 2,000 random (state, reference, target,
     back-off) updates, spread over every cell, both edges of the repulsion zone and the x bounds."""
     from coopctl.native import library

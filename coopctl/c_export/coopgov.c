@@ -4,8 +4,8 @@
  * experiment (the experiment lives in coopgov_table.c, the model in
  * coopgov_model.c).  Every floating-point operation mirrors coopctl's Python
  * governors (governors/bisection.py, governors/erg.py; Python's math.hypot is
- * ported below) and its compiled rollout driver (coopctl/native/driver.c:
- * coop_advance, coop_rollout), in the same order, so that the results are
+ * ported below) and its compiled rollout driver (coopctl/native/: coop_advance
+ * of step.c, coop_rollout of rollout.c), in the same order, so that the results are
  * bit-identical: do not reorder them.  Compile without
  * -ffast-math and without FMA contraction (-std=c99 implies -ffp-contract=off
  * in GCC).
