@@ -6,12 +6,15 @@ continuous, sampled (zero-order hold) and delayed rollouts must agree to
 1e-10 in every recorded state and margin.
 """
 
+from importlib import resources
+
 import numpy as np
 import pytest
 
 from coopctl.config import load_experiment
 from coopctl.constraints import ConstraintSet
 from coopctl.control_laws import controller_vector
+from coopctl.native import DRIVER_FILES, generated_source
 from coopctl.rollout import DelayLine, Rollout
 
 
@@ -166,3 +169,18 @@ def test_admissible_is_the_rollouts_verdict(paper_dir):
         r.admissible(s0[:6], np.array([0.3, 2.0]), 10)
     with pytest.raises(ValueError, match="terminal condition"):
         vm.admissible(s0, np.array([0.3, 2.0]), 10, certify=True)
+
+
+def test_the_driver_is_every_native_c_file_in_its_join_order():
+    """The C driver's files by job: every ``*.c`` of ``coopctl/native/`` is joined (none forgotten, none
+    twice), each opens with a comment naming itself and its job, and the built source holds them in the
+    order of ``DRIVER_FILES`` (the dependency order: one translation unit, cross-file statics)."""
+    folder = resources.files("coopctl.native")
+    on_disk = sorted(p.name for p in folder.iterdir() if p.name.endswith(".c"))
+    assert sorted(DRIVER_FILES) == on_disk and len(set(DRIVER_FILES)) == len(DRIVER_FILES)
+    texts = [folder.joinpath(name).read_text() for name in DRIVER_FILES]
+    for name, text in zip(DRIVER_FILES, texts, strict=True):
+        assert text.startswith(f"/* {name} -- "), name
+    source = generated_source()
+    positions = [source.index(text) for text in texts]
+    assert positions == sorted(positions)
