@@ -150,12 +150,16 @@ def test_certificate_stops_an_admissible_prediction_early_and_keeps_its_verdict(
 
 def test_certificate_cache_changes_no_result(paper_dir):
     """Certificates are cached per (v, parameters): a rollout gives the same steps, margins and end state
-    bit for bit whether its certificate was cached (by earlier rollouts with the same v) or set up afresh."""
+    bit for bit whether its certificate was cached (by earlier rollouts with the same v) or set up afresh.
+    On the test build (``cert_cache_clear`` empties the cache and counts its hits)."""
     _skip_without_compiler(paper_dir)
     from coopctl.native import library
 
-    clear = library().cert_cache_clear
+    lib = library(test_build=True)
+    clear = lib.cert_cache_clear
     pairs = list(_pairs(paper_dir, 150, seed=4))
+    for rollout, _, _ in pairs:
+        rollout._native = lib
     # two states per reference, so the second rollout of each v can find the first one's certificate
     rng = np.random.default_rng(5)
     jobs = []
@@ -188,18 +192,19 @@ def test_cached_and_deferred_certificates_change_no_step(paper_dir):
     quadratic form alone (flag bit 2, the reference): the same steps, margins and end state, bit for bit.
     No certificate of these pairs fails its checks at the first level, so flag bit 3 (checks started
     at 16 times the level, cached apart) makes them quarter it: the deferred checks must then go on
-    stepping to the quartered level, and a certificate cached after its checks must keep that level."""
+    stepping to the quartered level, and a certificate cached after its checks must keep that level.
+    The flag bits and the counters are the test build's (``library(test_build=True)``)."""
     _skip_without_compiler(paper_dir)
     from coopctl.native import library
 
-    lib = library()
+    lib = library(test_build=True)
     lib.cert_cache_clear()
     lib.cert_shrinks()
 
     def raw(rollout, s, v, flags):
         rollout._s0[:] = s
         rollout._v[:] = v
-        k = rollout._native.fn(*rollout._addr, rollout.h, HORIZON_STEPS, None, None, *rollout._out, flags)
+        k = lib.fn(*rollout._addr, rollout.h, HORIZON_STEPS, None, None, *rollout._out, flags)
         return k, rollout._s_end.tobytes(), rollout._gmin.tobytes()
 
     def stopped_early(res):
@@ -232,6 +237,31 @@ def test_cached_and_deferred_certificates_change_no_step(paper_dir):
     assert early > 100, early
     assert back_to_plain > 2, back_to_plain
     assert lib.cert_cache_clear() > 100
+
+
+def test_the_library_has_no_test_instrumentation(paper_dir):
+    """The tests' instrumentation is the test build's alone (``COOP_TEST_BUILD``): the library has no
+    counters, ignores flag bits 2 and 3, and computes what the test build computes, bit for bit."""
+    _skip_without_compiler(paper_dir)
+    from coopctl.native import library
+
+    lib, test_lib = library(), library(test_build=True)
+    assert lib.cert_cache_clear is None and lib.cert_shrinks is None
+    assert not hasattr(lib.lib, "coop_cert_shrinks") and not hasattr(lib.lib, "coop_cert_cache_clear")
+    assert hasattr(test_lib.lib, "coop_cert_shrinks")
+
+    def raw(fn, rollout, s, v, flags):
+        rollout._s0[:] = s
+        rollout._v[:] = v
+        k = fn(*rollout._addr, rollout.h, HORIZON_STEPS, None, None, *rollout._out, flags)
+        return k, rollout._s_end.tobytes(), rollout._gmin.tobytes()
+
+    early = 0
+    for rollout, s, v in _pairs(paper_dir, 60, seed=8):
+        plain = raw(lib.fn, rollout, s, v, 3)
+        assert plain == raw(lib.fn, rollout, s, v, 3 | 4 | 8) == raw(test_lib.fn, rollout, s, v, 3)
+        early += plain[0] < HORIZON_STEPS
+    assert early > 10, early
 
 
 def test_no_certificate_reaches_into_a_saturated_branch(paper_dir, monkeypatch):

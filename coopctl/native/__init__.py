@@ -48,6 +48,10 @@ unchanged.  ``-ffp-contract=off``: no fused multiply-adds, so every product and 
 virtual machine and the C export round them (GCC fuses by default where the target has FMA, as on
 aarch64; on x86-64 without ``-march`` it has none, and the flag changes nothing there)."""
 
+_TEST_CFLAGS = (*_CFLAGS, "-DCOOP_TEST_BUILD")
+"""The test build's (``library(test_build=True)``): ``COOP_TEST_BUILD`` adds the tests' instrumentation
+(``certificate.c``): ``coop_rollout``'s flag bits 2 and 3, ``coop_cert_shrinks``, ``coop_cert_cache_clear``."""
+
 
 def cache_dir() -> Path:
     """Where compiled libraries are kept: ``$COOPCTL_CACHE``, else the user cache folder of ``platformdirs``."""
@@ -124,8 +128,8 @@ def _inline_min_max(source: str) -> str:
             .replace("  return fmax(x, y);", "  return x>y ? x : y;"))
 
 
-def _compile(source: str) -> Path | None:
-    digest = hashlib.sha256((source + ca.__version__ + " ".join(_CFLAGS)).encode()).hexdigest()[:16]
+def _compile(source: str, cflags: tuple[str, ...] = _CFLAGS) -> Path | None:
+    digest = hashlib.sha256((source + ca.__version__ + " ".join(cflags)).encode()).hexdigest()[:16]
     target = cache_dir() / f"coop_step_{digest}.so"
     if target.exists():
         return target
@@ -136,7 +140,7 @@ def _compile(source: str) -> Path | None:
         src = Path(tmp, "coop_step.c")
         src.write_text(source)
         out = Path(tmp, target.name)
-        cmd = [cc, *_CFLAGS, "-o", str(out), str(src), "-lm"]
+        cmd = [cc, *cflags, "-o", str(out), str(src), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             warnings.warn(f"compiling the rollout failed, using CasADi's VM: {proc.stderr[:500]}",
@@ -165,10 +169,12 @@ class Library:
     rhs: object
     lyapunov: object
     bisection: object
-    cert_cache_clear: object
-    """Empties the calling thread's cache of early-termination certificates; returns its hit count."""
-    cert_shrinks: object
-    """The levels the calling thread's certificate checks quartered since the last call (for the tests)."""
+    cert_cache_clear: object | None
+    """Empties the calling thread's cache of early-termination certificates; returns its hit count
+    (the test build's only, else ``None``)."""
+    cert_shrinks: object | None
+    """The levels the calling thread's certificate checks quartered since the last call (the test
+    build's only, else ``None``)."""
 
 
 BACKENDS = ("auto", "native", "casadi")
@@ -185,11 +191,20 @@ def check_backend() -> str:
     return value
 
 
-@functools.lru_cache(maxsize=1)
-def library() -> Library | None:
+def library(test_build: bool = False) -> Library | None:
+    """The compiled library, built once (``None`` without a C compiler or with ``COOPCTL_BACKEND=casadi``).
+
+    ``test_build``: the tests' build, a second library compiled with ``COOP_TEST_BUILD`` (see
+    ``certificate.c``): its ``coop_rollout`` takes the flag bits 2 and 3 (ignored by the other), and
+    ``cert_cache_clear`` and ``cert_shrinks`` are not ``None``.  The same numbers otherwise."""
+    return _library(bool(test_build))
+
+
+@functools.lru_cache(maxsize=2)
+def _library(test_build: bool) -> Library | None:
     if check_backend() == "casadi":
         return None
-    path = _compile(generated_source())
+    path = _compile(generated_source(), _TEST_CFLAGS if test_build else _CFLAGS)
     if path is None:
         return None
     lib = ctypes.CDLL(str(path))
@@ -232,12 +247,14 @@ def library() -> Library | None:
     bis.argtypes = [dp] * 6 + [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_double,
                                ctypes.c_double, dp, ip]
     bis.restype = ctypes.c_int
-    clear = lib.coop_cert_cache_clear
-    clear.argtypes = []
-    clear.restype = ctypes.c_long
-    shrinks = lib.coop_cert_shrinks
-    shrinks.argtypes = []
-    shrinks.restype = ctypes.c_long
+    clear = shrinks = None
+    if test_build:
+        clear = lib.coop_cert_cache_clear
+        clear.argtypes = []
+        clear.restype = ctypes.c_long
+        shrinks = lib.coop_cert_shrinks
+        shrinks.argtypes = []
+        shrinks.restype = ctypes.c_long
     return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
                    ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=lyap,
                    bisection=bis, cert_cache_clear=clear, cert_shrinks=shrinks)

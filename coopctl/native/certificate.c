@@ -51,6 +51,22 @@
 #define COOP_CERT_SHRINK 5     /* nonlinear checks failed: the level is quartered, at most 5 times */
 static const double COOP_CERT_BOX[COOP_CN] = {0.3, 1.0, 0.3, 2.0, 0.3, 30.0};
 
+/* The test build (COOP_TEST_BUILD defined: coopctl.native.library(test_build=True), for the tests
+   alone) adds the reference path of coop_rollout's flag bit 2 (certificates set up whole: no cache,
+   no deferral, no bounding-box shortcut), the scaled levels of its flag bit 3, and the counters read
+   by coop_cert_shrinks and coop_cert_cache_clear.  Without it every certificate is lazy and at the
+   first-order level: COOP_CERT_LAZY and COOP_CERT_LEVEL_SCALE are the constants 1 and 1.0, so the
+   reference path compiles out, and the counters and both functions are absent. */
+#ifdef COOP_TEST_BUILD
+#define COOP_CERT_LAZY(c) ((c)->lazy)
+#define COOP_CERT_LEVEL_SCALE(c) ((c)->level_scale)
+#define COOP_TEST_COUNT(n) (++(n))
+#else
+#define COOP_CERT_LAZY(c) ((void)(c), 1)          /* (c evaluated and discarded: no unused parameter) */
+#define COOP_CERT_LEVEL_SCALE(c) ((void)(c), 1.0)
+#define COOP_TEST_COUNT(n) ((void)0)
+#endif
+
 static __thread casadi_real coop_wc[COOP_SZ_W4];
 static __thread casadi_int coop_iwc[COOP_SZ_IW4 + 1];
 
@@ -58,9 +74,11 @@ typedef struct {
   int ready, tried_at, pending;    /* pending: xbar found (from the guess), the rest not yet set up */
   int checked;                     /* ready: P and the first-order c* known; checked: step 4 passed at c_star */
   int from_guess;                  /* xbar from the guess: a function of (v, pm, pc, pk) alone, cached */
+#ifdef COOP_TEST_BUILD
   int lazy;                        /* 0 on the tests' reference path (rollout flag bit 2): no cache, no
                                      deferral, the quadratic form without its bounding-box shortcut */
   double level_scale;              /* 1; 16 with rollout flag bit 3 (tests: step 4 then quarters the level) */
+#endif
   double xbar[COOP_NS], P[COOP_CN * COOP_CN], c_star;
   /* what step 4 needs, kept from the set-up: Cholesky factor of P, margins at xbar, which count, and
      each margin's G' P^-1 G and P^-1 G */
@@ -277,7 +295,7 @@ static int coop_cert_at(coop_cert* c, const double* x, const double* v, const do
     }
     if (wz[j] > 0.0) cstar = fmin(cstar, g[j] * g[j] / (COOP_CERT_FACTOR * COOP_CERT_FACTOR * wz[j]));
   }
-  cstar *= c->level_scale;                       /* (before the box: E_c* stays inside it) */
+  cstar *= COOP_CERT_LEVEL_SCALE(c);             /* (before the box: E_c* stays inside it) */
   for (j = 0; j < COOP_CN; ++j) {
     double u[COOP_CN] = {0};
     u[j] = 1.0;
@@ -292,6 +310,7 @@ static int coop_cert_at(coop_cert* c, const double* x, const double* v, const do
   return 1;
 }
 
+#ifdef COOP_TEST_BUILD
 static __thread long coop_cert_quartered;
 
 /* For the tests: the levels the calling thread's nonlinear checks have quartered since the last call. */
@@ -300,6 +319,7 @@ long coop_cert_shrinks(void) {
   coop_cert_quartered = 0;
   return n;
 }
+#endif
 
 /* Step 4 of a ready certificate: the nonlinear checks, the level quartered where they fail.  They
    depend on the certificate alone, not on the state, so running them when the prediction first
@@ -308,7 +328,7 @@ long coop_cert_shrinks(void) {
    the level they passed at; -1: not certifiable. */
 static int coop_cert_verify(coop_cert* c, const double* v, const double* pm, const double* pc, const double* pk) {
   int it;
-  for (it = 0; it < COOP_CERT_SHRINK; ++it, c->c_star *= 0.25, ++coop_cert_quartered)
+  for (it = 0; it < COOP_CERT_SHRINK; ++it, c->c_star *= 0.25, COOP_TEST_COUNT(coop_cert_quartered))
     if (coop_cert_check(c->xbar, c->L, c->P, c->g, c->active, c->wz, c->z, c->c_star, v, pm, pc, pk)) break;
   if (it == COOP_CERT_SHRINK) { c->ready = c->checked = 0; return -1; }
   c->checked = 1;
@@ -346,6 +366,7 @@ typedef struct {
 } coop_cert_entry;
 static __thread coop_cert_entry coop_cert_cache[COOP_CERT_CACHE];
 static __thread int coop_cert_cache_n, coop_cert_cache_next;
+#ifdef COOP_TEST_BUILD
 static __thread long coop_cert_cache_hits;
 
 /* For the tests: empties the calling thread's cache, and returns the hits it had counted. */
@@ -355,6 +376,7 @@ long coop_cert_cache_clear(void) {
   coop_cert_cache_hits = 0;
   return hits;
 }
+#endif
 
 static void coop_cert_key(double* key, const coop_cert* c, const double* v, const double* pm, const double* pc,
                           const double* pk) {
@@ -362,7 +384,7 @@ static void coop_cert_key(double* key, const coop_cert* c, const double* v, cons
   memcpy(key + 2, pm, COOP_NPM * sizeof(double));
   memcpy(key + 2 + COOP_NPM, pc, COOP_NPC * sizeof(double));
   memcpy(key + 2 + COOP_NPM + COOP_NPC, pk, COOP_NPK * sizeof(double));
-  key[2 + COOP_NPM + COOP_NPC + COOP_NPK] = c->level_scale;   /* (the tests' scaled levels cached apart) */
+  key[2 + COOP_NPM + COOP_NPC + COOP_NPK] = COOP_CERT_LEVEL_SCALE(c);  /* (the tests' scaled levels apart) */
 }
 
 /* Stores what is known of key's certificate, over its entry if it has one (a certificate cached before
@@ -386,22 +408,22 @@ static void coop_cert_store(const double* key, int status, const coop_cert* c) {
    (1); else Newton from the guess, and the rest is left pending (2) until the state is inside the
    box, which holds the ellipsoid (coop_cert_in_box; finished by coop_cert_finish).  When Newton
    fails from the guess, the certificate is set up whole at the equilibrium reached from the
-   predicted state s, as before the guess (not cached: it depends on s).  With lazy = 0 (the tests'
-   reference) nothing is cached or deferred: the certificate from the guess is set up whole at
-   once, its nonlinear checks (coop_cert_verify) included.  Returns 1 (ready), 2 (pending), 0 when
-   Newton did not converge from s either (worth a retry later, from a later state), -1 when the
-   equilibrium cannot be certified. */
+   predicted state s, as before the guess (not cached: it depends on s).  With COOP_CERT_LAZY(c) = 0
+   (the tests' reference, test build only) nothing is cached or deferred: the certificate from the
+   guess is set up whole at once, its nonlinear checks (coop_cert_verify) included.  Returns 1
+   (ready), 2 (pending), 0 when Newton did not converge from s either (worth a retry later, from a
+   later state), -1 when the equilibrium cannot be certified. */
 static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const double* pm, const double* pc,
-                           const double* pk, int lazy) {
+                           const double* pk) {
   double key[COOP_KEY], x[COOP_NS];
   int i, status = -2;
   coop_cert_key(key, c, v, pm, pc, pk);
-  for (i = 0; c->lazy && i < coop_cert_cache_n; ++i) {
+  for (i = 0; COOP_CERT_LAZY(c) && i < coop_cert_cache_n; ++i) {
     const coop_cert_entry* e = &coop_cert_cache[i];
     if (memcmp(e->key, key, sizeof(key)) == 0) {
       status = e->status;
       if (status == 1) *c = e->cert;
-      ++coop_cert_cache_hits;
+      COOP_TEST_COUNT(coop_cert_cache_hits);
       break;
     }
   }
@@ -410,7 +432,7 @@ static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const
     coop_equilibrium_guess(v, pm, pc, x);
     if (coop_newton(x, v, pm, pc, pk)) {
       c->from_guess = 1;
-      if (!lazy) {
+      if (!COOP_CERT_LAZY(c)) {
         status = coop_cert_at(c, x, v, pm, pc, pk);
         if (status == 1) status = coop_cert_verify(c, v, pm, pc, pk);
         c->ready = status == 1;
@@ -420,13 +442,13 @@ static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const
       c->pending = 1;
       return 2;
     }
-    if (c->lazy) coop_cert_store(key, 0, c);
+    if (COOP_CERT_LAZY(c)) coop_cert_store(key, 0, c);
   }
   c->from_guess = 0;
   memcpy(x, s, sizeof(x));
   if (!coop_newton(x, v, pm, pc, pk)) return 0;
   status = coop_cert_at(c, x, v, pm, pc, pk);
-  if (status == 1 && !lazy) status = coop_cert_verify(c, v, pm, pc, pk);
+  if (status == 1 && !COOP_CERT_LAZY(c)) status = coop_cert_verify(c, v, pm, pc, pk);
   c->ready = status == 1;
   return status;
 }
@@ -441,7 +463,7 @@ static int coop_cert_in_box(const coop_cert* c, const double* s) {
 }
 
 /* Finishes a pending certificate (its xbar from the guess) to first order (coop_cert_at) and caches it
-   (unless c->lazy is 0): 1 ready (its nonlinear checks still to run), -1 not certifiable. */
+   (unless COOP_CERT_LAZY(c) is 0): 1 ready (its nonlinear checks still to run), -1 not certifiable. */
 static int coop_cert_finish(coop_cert* c, const double* v, const double* pm, const double* pc, const double* pk) {
   double key[COOP_KEY], x[COOP_NS];
   int status;
@@ -450,20 +472,20 @@ static int coop_cert_finish(coop_cert* c, const double* v, const double* pm, con
   status = coop_cert_at(c, x, v, pm, pc, pk);
   c->ready = status == 1;
   coop_cert_key(key, c, v, pm, pc, pk);
-  if (c->lazy) coop_cert_store(key, status, c);
+  if (COOP_CERT_LAZY(c)) coop_cert_store(key, status, c);
   return status;
 }
 
 /* V(s - xbar) <= c*: once c is checked, the rest of the prediction is certified admissible.  Outside
    the ellipsoid's bounding box (2 % slack against rounding) V > c* for certain: the quadratic form
-   is evaluated only inside it, which changes no answer (the reference path, c->lazy = 0, evaluates
+   is evaluated only inside it, which changes no answer (the reference path, COOP_CERT_LAZY(c) = 0, evaluates
    it everywhere, which the tests compare against). */
 static int coop_cert_holds(const coop_cert* c, const double* s) {
   double e[COOP_CN], V = 0.0, r;
   int i, j;
   for (i = 0; i < COOP_CN; ++i) {
     e[i] = s[i] - c->xbar[i];
-    if (c->lazy && !(e[i] * e[i] <= 1.0201 * c->c_star * c->pinv_diag[i])) return 0;
+    if (COOP_CERT_LAZY(c) && !(e[i] * e[i] <= 1.0201 * c->c_star * c->pinv_diag[i])) return 0;
   }
   for (i = 0; i < COOP_CN; ++i) {
     r = 0.0;

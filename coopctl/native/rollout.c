@@ -19,13 +19,13 @@
    state out: with k_i > 0 the finite-horizon verdict stays); bit 4 (with bit 1)
    runs on to n_steps after entry, the margins after it checked too (the
    early_termination = false cross-check: the same verdict when the certificate
-   is right); bit 2 (for the tests) sets certificates up whole, their nonlinear
-   checks included, without the cache, the box's wait and the bounding-box
-   shortcut, which must change nothing; bit 3 (for the tests) starts the
-   nonlinear checks at 16 times the first-order level (cached apart), so that
-   they quarter it (twice, where the level itself passes), which no certificate
-   of the tests' distributions otherwise does.  Returns the number of steps
-   taken. */
+   is right); in the test build only (COOP_TEST_BUILD, see certificate.c; ignored
+   otherwise), bit 2 sets certificates up whole, their nonlinear checks included,
+   without the cache, the box's wait and the bounding-box shortcut, which must
+   change nothing, and bit 3 starts the nonlinear checks at 16 times the
+   first-order level (cached apart), so that they quarter it (twice, where the
+   level itself passes), which no certificate of the tests' distributions
+   otherwise does.  Returns the number of steps taken. */
 #define COOP_NOT_ENTERED (-1e-300)
 int coop_rollout(const double* s0, const double* v, const double* pm, const double* pc,
                  const double* pk, double h, int n_steps, double* S_out, double* G_out,
@@ -35,14 +35,16 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
   double *s = sb[0], *sn = sb[1], *fst = fb[0], *fst_next = fb[1], *t;
   double key[COOP_KEY];
   int status, k, i, violated, stop_on_violation = flags & 1, certify = (flags & 2) && !S_out && pc[COOP_PC_KI] == 0.0;
-  int lazy = !(flags & 4), terminal = certify, run_on = flags & 16, entered = 0;
+  int terminal = certify, run_on = flags & 16, entered = 0;
   /* (the certificate leaves the integral state out: only for loops without integral action) */
   coop_cert cert;
   cert.ready = 0;
   cert.pending = 0;
   cert.checked = 0;
-  cert.lazy = lazy;
+#ifdef COOP_TEST_BUILD
+  cert.lazy = !(flags & 4);
   cert.level_scale = (flags & 8) ? 16.0 : 1.0;
+#endif
   cert.tried_at = -COOP_CERT_RETRY;
   memcpy(s, s0, COOP_NS * sizeof(double));
   for (i = 0; i < COOP_NG; ++i) gmin[i] = 1e300;
@@ -73,7 +75,7 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
     if (violated && stop_on_violation) { ++k; break; }
     if (certify && !entered && !violated && k + 1 >= COOP_CERT_FIRST && k + 1 < n_steps) {
       if (!cert.ready && !cert.pending && k - cert.tried_at >= COOP_CERT_RETRY) {
-        cert.tried_at = coop_cert_setup(&cert, s, v, pm, pc, pk, lazy) < 0 ? n_steps : k;
+        cert.tried_at = coop_cert_setup(&cert, s, v, pm, pc, pk) < 0 ? n_steps : k;
       }
       if (cert.pending && coop_cert_in_box(&cert, s) && coop_cert_finish(&cert, v, pm, pc, pk) < 0)
         cert.tried_at = n_steps;
@@ -85,7 +87,7 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
         }
         /* first time inside: the nonlinear checks now (the level they pass at may be lower) */
         status = coop_cert_verify(&cert, v, pm, pc, pk);
-        if (cert.from_guess && cert.lazy) {
+        if (cert.from_guess && COOP_CERT_LAZY(&cert)) {
           coop_cert_key(key, &cert, v, pm, pc, pk);
           coop_cert_store(key, status, &cert);
         }
