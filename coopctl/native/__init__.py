@@ -1,9 +1,11 @@
 """The native layer: the rollout driver in C, compiled once per machine with the generated step.
 
-``driver.c`` (package data) loops over the CasADi-generated functions of
-:mod:`coopctl.kernel`: whole rollouts, scenario ensembles (optionally on
-threads), sampled-data rollouts, batches of margins and rest points, the
-linearization.  The shared library is compiled once and cached under
+The C driver (package data: the files of :data:`DRIVER_FILES`, one job
+each) loops over the CasADi-generated functions of :mod:`coopctl.kernel`:
+whole rollouts with the terminal condition's certificate, scenario
+ensembles (optionally on threads), sampled-data rollouts, batches of
+margins and rest points, the linearization, the ERG update and the
+bisection search.  The shared library is compiled once and cached under
 ``$COOPCTL_CACHE`` or the user cache folder (``platformdirs``), named by a
 hash of its source, the CasADi version and the flags; parameters are
 inputs, so new parameter values never recompile.  Without a C compiler, or
@@ -35,8 +37,8 @@ from ..control_laws import CONTROLLER_PARAM_NAMES
 from ..kernel import CERT_FIRST_STEPS, SUBSTEPS, native_functions
 from ..spec import ConfigError
 
-__all__ = ["BACKENDS", "Library", "cache_dir", "check_backend", "compiled_backend", "generated_source", "library",
-           "warm_up"]
+__all__ = ["BACKENDS", "DRIVER_FILES", "Library", "cache_dir", "check_backend", "compiled_backend", "generated_source",
+           "library", "warm_up"]
 
 
 _CFLAGS = ("-O2", "-ffp-contract=off", "-fno-semantic-interposition", "-fPIC", "-shared", "-pthread")
@@ -45,6 +47,10 @@ which -fPIC alone calls through the PLT rather than inlining (37 such calls a st
 unchanged.  ``-ffp-contract=off``: no fused multiply-adds, so every product and sum rounds as CasADi's
 virtual machine and the C export round them (GCC fuses by default where the target has FMA, as on
 aarch64; on x86-64 without ``-march`` it has none, and the flag changes nothing there)."""
+
+_TEST_CFLAGS = (*_CFLAGS, "-DCOOP_TEST_BUILD")
+"""The test build's (``library(test_build=True)``): ``COOP_TEST_BUILD`` adds the tests' instrumentation
+(``certificate.c``): ``coop_rollout``'s flag bits 2 and 3, ``coop_cert_shrinks``, ``coop_cert_cache_clear``."""
 
 
 def cache_dir() -> Path:
@@ -55,9 +61,19 @@ def cache_dir() -> Path:
     return path
 
 
+DRIVER_FILES = ("step.c", "certificate.c", "rollout.c", "ensemble.c", "batch.c", "erg.c", "search.c")
+"""The C driver's files, in the order :func:`generated_source` joins them: the dependency order.  They
+become one translation unit after the generated code, so a file uses what the files before it define
+(``static`` functions and thread-local workspaces included) and none compiles alone: ``step.c`` the step
+helpers and the FSAL advance, ``certificate.c`` the early termination's certificate (Newton, the Lyapunov
+solve, the checks, the cache), ``rollout.c`` ``coop_rollout``, ``ensemble.c`` ensembles, threads and
+sampled rollouts, ``batch.c`` margins, rest points and linearization in batches, ``erg.c`` the Lyapunov
+ERG's update, ``search.c`` the bisection search."""
+
+
 def generated_source() -> str:
     """The C source of the native layer: CasADi's code for :func:`coopctl.kernel.native_functions`,
-    the size macros, and ``driver.c``."""
+    the size macros, and the files of :data:`DRIVER_FILES` in their order."""
     funs = native_functions()
     (fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal, beta_d, branch, branch_h,
      pre, pre_nominal) = funs
@@ -94,7 +110,8 @@ def generated_source() -> str:
                f"#define COOP_SZ_W_RHS {max(rhs.sz_w(), 1)}\n#define COOP_SZ_IW_RHS {rhs.sz_iw()}\n"
                f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in others), 8)}\n"
                f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in others), 8)}\n")
-    driver = resources.files(__package__).joinpath("driver.c").read_text()
+    package = resources.files(__package__)
+    driver = "\n".join(package.joinpath(name).read_text() for name in DRIVER_FILES)
     return _inline_min_max(source) + "\n" + defines + driver
 
 
@@ -111,8 +128,8 @@ def _inline_min_max(source: str) -> str:
             .replace("  return fmax(x, y);", "  return x>y ? x : y;"))
 
 
-def _compile(source: str) -> Path | None:
-    digest = hashlib.sha256((source + ca.__version__ + " ".join(_CFLAGS)).encode()).hexdigest()[:16]
+def _compile(source: str, cflags: tuple[str, ...] = _CFLAGS) -> Path | None:
+    digest = hashlib.sha256((source + ca.__version__ + " ".join(cflags)).encode()).hexdigest()[:16]
     target = cache_dir() / f"coop_step_{digest}.so"
     if target.exists():
         return target
@@ -123,7 +140,7 @@ def _compile(source: str) -> Path | None:
         src = Path(tmp, "coop_step.c")
         src.write_text(source)
         out = Path(tmp, target.name)
-        cmd = [cc, *_CFLAGS, "-o", str(out), str(src), "-lm"]
+        cmd = [cc, *cflags, "-o", str(out), str(src), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             warnings.warn(f"compiling the rollout failed, using CasADi's VM: {proc.stderr[:500]}",
@@ -152,10 +169,12 @@ class Library:
     rhs: object
     lyapunov: object
     bisection: object
-    cert_cache_clear: object
-    """Empties the calling thread's cache of early-termination certificates; returns its hit count."""
-    cert_shrinks: object
-    """The levels the calling thread's certificate checks quartered since the last call (for the tests)."""
+    cert_cache_clear: object | None
+    """Empties the calling thread's cache of early-termination certificates; returns its hit count
+    (the test build's only, else ``None``)."""
+    cert_shrinks: object | None
+    """The levels the calling thread's certificate checks quartered since the last call (the test
+    build's only, else ``None``)."""
 
 
 BACKENDS = ("auto", "native", "casadi")
@@ -172,11 +191,20 @@ def check_backend() -> str:
     return value
 
 
-@functools.lru_cache(maxsize=1)
-def library() -> Library | None:
+def library(test_build: bool = False) -> Library | None:
+    """The compiled library, built once (``None`` without a C compiler or with ``COOPCTL_BACKEND=casadi``).
+
+    ``test_build``: the tests' build, a second library compiled with ``COOP_TEST_BUILD`` (see
+    ``certificate.c``): its ``coop_rollout`` takes the flag bits 2 and 3 (ignored by the other), and
+    ``cert_cache_clear`` and ``cert_shrinks`` are not ``None``.  The same numbers otherwise."""
+    return _library(bool(test_build))
+
+
+@functools.lru_cache(maxsize=2)
+def _library(test_build: bool) -> Library | None:
     if check_backend() == "casadi":
         return None
-    path = _compile(generated_source())
+    path = _compile(generated_source(), _TEST_CFLAGS if test_build else _CFLAGS)
     if path is None:
         return None
     lib = ctypes.CDLL(str(path))
@@ -219,12 +247,14 @@ def library() -> Library | None:
     bis.argtypes = [dp] * 6 + [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_double,
                                ctypes.c_double, dp, ip]
     bis.restype = ctypes.c_int
-    clear = lib.coop_cert_cache_clear
-    clear.argtypes = []
-    clear.restype = ctypes.c_long
-    shrinks = lib.coop_cert_shrinks
-    shrinks.argtypes = []
-    shrinks.restype = ctypes.c_long
+    clear = shrinks = None
+    if test_build:
+        clear = lib.coop_cert_cache_clear
+        clear.argtypes = []
+        clear.restype = ctypes.c_long
+        shrinks = lib.coop_cert_shrinks
+        shrinks.argtypes = []
+        shrinks.restype = ctypes.c_long
     return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
                    ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=lyap,
                    bisection=bis, cert_cache_clear=clear, cert_shrinks=shrinks)
