@@ -153,6 +153,29 @@ def test_metric_names_cover_what_compute_metrics_returns():
     assert "ise_alpha" in columns and "min_margins.alpha_upper" in columns
 
 
+def test_each_row_names_its_points_files(tmp_path):
+    """Issue 33: sweep points sat in hash-named folders only; each row now says where its files are."""
+    # predict_sampled without a sampled controller: an invalid combination, never stored
+    data = sweep_data({"reference.alpha": [1.2, 2.0], "governor.predict_sampled": [False, True]},
+                      save_trajectories=True)
+    assert main(["sweep", str(write_toml(tmp_path / "s.toml", data)), "--out", str(tmp_path / "out"),
+                 "--executor", "serial"]) == 1
+    rows = read_csv(tmp_path / "out" / "table.csv")
+    assert list(rows[0])[list(rows[0]).index("point") + 1:][:2] == ["point_file", "folder"]
+    good = [r for r in rows if r["status"] == "ok"]
+    assert len(good) == 2
+    for r in good:
+        assert r["point_file"] == f"points/{r['point']}.toml" and r["folder"] == f"points/{r['point']}/"
+        assert (tmp_path / "out" / r["point_file"]).is_file()
+        assert (tmp_path / "out" / r["folder"] / "trajectory.csv").is_file()
+        # the point file reruns the point: the same experiment
+        assert read_toml(tmp_path / "out" / r["point_file"])["reference"]["alpha"] == float(r["reference.alpha"])
+    invalid = [r for r in rows if r["point"].startswith("invalid-")]
+    assert invalid and all(r["point_file"] == r["folder"] == "" for r in invalid)
+    plain = run_sweep(parse_sweep(sweep_data({"reference.alpha": [1.2]})), tmp_path / "plain", executor="serial")
+    assert plain[0]["folder"] == "" and plain[0]["point_file"] == f"points/{plain[0]['point']}.toml"
+
+
 def test_grid_larger_than_max_needs_yes(tmp_path):
     spec = parse_sweep(sweep_data({"model.T_max": [0.8, 0.9, 1.0]}, max_points=2))
     with pytest.raises(ConfigError, match="3 points, more than sweep.max_points = 2; pass --yes"):

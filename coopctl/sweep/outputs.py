@@ -32,11 +32,22 @@ def _flat(metrics: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def build_rows(spec: SweepSpec, keys: Sequence[str], results: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """The table rows, in grid order: swept values, ``point`` (its key), ``status``, ``error``, metrics."""
+    """The table rows, in grid order: swept values, ``point`` (its key), where its files are, ``status``,
+    ``error``, metrics.
+
+    ``point_file`` is the point's resolved experiment relative to the sweep's folder
+    (``points/<key>.toml``, beside its result ``points/<key>.json``; ``coopctl run`` reruns it);
+    ``folder`` is ``points/<key>/``, which holds its ``trajectory.csv`` when the sweep saves
+    trajectories (``""`` otherwise, and both ``""`` for an invalid combination of keys,
+    which is never stored).
+    """
     rows = []
     for values, key, result in zip(spec.points, keys, results, strict=True):
         row = dict(zip(spec.keys, values, strict=True))
         row["point"] = key
+        stored = not key.startswith("invalid-")  # an invalid combination of keys is never stored
+        row["point_file"] = f"points/{key}.toml" if stored else ""
+        row["folder"] = f"points/{key}/" if stored and spec.save_trajectories else ""
         row["status"] = "failed" if result.get("error") else "ok"
         row["error"] = result.get("error") or ""
         row.update(_flat(result.get("metrics", {})))
