@@ -75,10 +75,16 @@ def draw_system(ax: plt.Axes, x: float, alpha: float, beta: float, u1: float, u3
         ax.text(x / 2, -0.14, "x", ha="center")
         ax.text(*(joint + [0.18, 0.05]), r"$\alpha$", fontsize=12)
         ax.plot([joint[0], joint[0] + 0.35], [joint[1], joint[1]], "k:", lw=0.8)
-        ax.text(*(0.5 * (joint + tip) + [-0.12, 0.05]), "L", fontsize=11)
-        ax.text(*(cog + [0.05, -0.08]), r"$d_G$", fontsize=10)
+        # L on one side of the rod, d_G as a dimension line on the other (the centre of mass may sit at
+        # the rod's middle, where the two labels would otherwise meet)
+        along = np.array([math.cos(alpha), math.sin(alpha)])
+        normal = np.array([-along[1], along[0]])
+        ax.text(*(joint + 0.75 * L * along - 0.1 * normal), "L", fontsize=11, ha="center", va="center")
+        a, b = joint + 0.1 * normal, cog + 0.1 * normal
+        ax.annotate("", xy=tuple(b), xytext=tuple(a), arrowprops={"arrowstyle": "<->", "lw": 0.8})
+        ax.text(*(0.5 * (a + b) + 0.09 * normal), r"$d_G$", fontsize=10, ha="center", va="center")
         ax.text(*(tip + thrust + [0.02, 0.02]), r"$u_1$", color="tab:red", fontsize=11)
-        ax.text(x + force_scale * 0.1 * u3 - 0.05, CART_H + 0.04, r"$u_3$", color="tab:green", fontsize=11)
+        ax.text(x + CART_W / 2 + 0.03, CART_H / 2, r"$u_3$", color="tab:green", fontsize=11, va="center")
         ax.plot([tip[0], tip[0] + 0.3], [tip[1], tip[1]], "k:", lw=0.8)
         ax.text(*(tip + [0.3, 0.03]), r"$\beta$", fontsize=12)
     return art

@@ -104,42 +104,119 @@ def save_figure(fig: plt.Figure, stem: Path, formats: Sequence[str] = ("png",)) 
     return paths
 
 
-def plot_states(runs: Sequence[tuple[str, object]], title: str = "") -> plt.Figure:
-    """A plot in the style of the paper's Fig. 3: x, alpha, beta against time.
+RUN_COLORS = ("tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:cyan", "tab:olive",
+              "tab:pink", "tab:gray")
+"""Colours of the runs' curves: every one but red, which marks limits."""
+LIMIT_COLOR = "tab:red"
 
-    States are solid lines, applied references dashed, alpha_max red dash-dot
-    (drawn when the thrust limits the attainable interval).
+
+def _distinct(values: Sequence[float]) -> list[float]:
+    out: list[float] = []
+    for v in values:
+        if all(abs(v - w) > 1e-9 for w in out):
+            out.append(v)
+    return out
+
+
+def _legend_outside(ax: plt.Axes) -> None:
+    if any(not h.get_label().startswith("_") for h in ax.get_lines()):
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+
+
+def plot_states(runs: Sequence[tuple[str, object]], title: str = "", details: bool = True) -> plt.Figure:
+    """A plot in the style of the paper's Fig. 3: x, alpha, beta against time (and margins, inputs).
+
+    Each run's states are solid lines, its applied reference (x_a, alpha_a) dashed in the same
+    colour (drawn for governed runs; without a governor it is the desired reference), the desired
+    references black dotted, each distinct attainable alpha_max red dash-dot with the T_max and the
+    runs it belongs to.  Every line but the states' of the beta panel is in its panel's legend; the
+    lines carry a ``gid`` (``"state"``, ``"applied"``, ``"desired"``, ``"limit"``, ``"margin"``,
+    ``"input"``) that the tests read.
 
     Parameters
     ----------
     runs
-        (label, :class:`coopctl.simulation.Trajectory`) pairs.
+        (label, :class:`coopctl.simulation.Trajectory`) pairs; each label gets its run's T_max.
+    title
+        The figure's title (:func:`figure_title` of the resolved experiment for a single run).
+    details
+        Add the binding margins (the alpha margin and the f_t margin against time, 0 marked) and the
+        inputs (u1, u2, u3 over their saturations).
     """
-    fig, axes = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=True)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    drawn_limits = set()
+    from .constraints import CONSTRAINT_NAMES, DISABLED
+    from .kernel import SIGNAL_NAMES
+    from .simulation import signals_at
+
+    n = 5 if details else 3
+    fig, axes = plt.subplots(n, 1, figsize=(9.5, 2.2 * n + 0.8), sharex=True)
+    limits: list[tuple[float, float, list[str]]] = []  # (alpha_max, T_max, run labels)
+    desired: dict[int, list[float]] = {0: [], 1: []}
     for i, (label, traj) in enumerate(runs):
-        c = colors[i % len(colors)]
+        c = RUN_COLORS[i % len(RUN_COLORS)]
+        exp = traj.experiment
+        T_max = exp.model.T_max
+        name = label if "T_max" in label else f"{label} (T_max = {T_max:g} N)"
         t, S, V = traj.t, traj.states, traj.applied
-        axes[0].plot(t, S[:, IX], color=c, label=label)
-        axes[0].plot(t, V[:, 0], color=c, ls="--", lw=1)
-        axes[1].plot(t, S[:, IA], color=c, label=label)
-        axes[1].plot(t, V[:, 1], color=c, ls="--", lw=1)
-        axes[2].plot(t, S[:, IB], color=c, label=label)
+        governed = exp.governor.kind != "none"
+        axes[0].plot(t, S[:, IX], color=c, label=f"{name}: x", gid="state")
+        axes[1].plot(t, S[:, IA], color=c, label=f"{name}: alpha", gid="state")
+        if governed:
+            axes[0].plot(t, V[:, 0], color=c, ls="--", lw=1, label=f"{label}: applied x_a", gid="applied")
+            axes[1].plot(t, V[:, 1], color=c, ls="--", lw=1, label=f"{label}: applied alpha_a", gid="applied")
+        axes[2].plot(t, S[:, IB], color=c, label=name, gid="state")
+        desired[0].append(float(traj.desired[0]))
+        desired[1].append(float(traj.desired[1]))
         _, a_max = traj.loop.attainable
-        if a_max < np.pi and a_max not in drawn_limits:
-            drawn_limits.add(a_max)
-            axes[1].axhline(a_max, color="red", ls="-.", lw=1.2,
-                            label=rf"$\alpha_{{max}}$ (T_max = {traj.experiment.model.T_max:g} N)")
+        for entry in limits:
+            if abs(entry[0] - a_max) < 1e-9:
+                entry[2].append(label)
+                break
+        else:
+            limits.append((a_max, T_max, [label]))
+        if details:
+            M = traj.margins
+            ia, ib, it = (CONSTRAINT_NAMES.index(k) for k in ("alpha_upper", "alpha_lower", "tangential_force"))
+            if np.all(M[:, ia] < DISABLED) or np.all(M[:, ib] < DISABLED):
+                axes[3].plot(t, np.minimum(M[:, ia], M[:, ib]), color=c, lw=1.2,
+                             label=f"{label}: alpha margin [rad]", gid="margin")
+            if np.all(M[:, it] < DISABLED):
+                axes[3].plot(t, M[:, it], color=c, ls="--", lw=1.2, label=f"{label}: f_t margin [N m]",
+                             gid="margin")
+            stride = max(1, len(t) // 3000)
+            sig = signals_at(S[::stride], V[::stride], traj.loop)
+            m = exp.model
+            for sym, lim, ls in (("u1", m.T_max, "-"), ("u2", m.tau_max, "--"), ("u3", m.F_max, ":")):
+                axes[4].plot(t[::stride], sig[:, SIGNAL_NAMES.index(sym)] / lim, color=c, ls=ls, lw=1,
+                             label=f"{label}: {sym} / {lim:g} {'N m' if sym == 'u2' else 'N'}", gid="input")
+    for k, sym in ((0, "x_d"), (1, "alpha_d")):
+        for v in _distinct(desired[k]):
+            unit = "m" if k == 0 else "rad"
+            axes[k].axhline(v, color="k", ls=":", lw=1, label=f"desired {sym} = {v:.4g} {unit}", gid="desired")
+    for a_max, T_max, labels in limits:
+        which = ", ".join(labels) if len(limits) > 1 else "all runs" if len(labels) > 1 else labels[0]
+        axes[1].axhline(a_max, color=LIMIT_COLOR, ls="-.", lw=1.2, gid="limit",
+                        label=rf"$\alpha_{{max}}$ = {a_max:.4g} rad (T_max = {T_max:g} N: {which})")
     axes[0].set_ylabel("x [m]")
     axes[1].set_ylabel(r"$\alpha$ [rad]")
     axes[2].set_ylabel(r"$\beta$ [rad]")
-    axes[2].set_xlabel("t [s]")
-    axes[1].legend(fontsize=8, loc="lower right")
-    for ax in axes:
+    if details:
+        axes[3].axhline(0.0, color=LIMIT_COLOR, lw=1, label="margin = 0 (the bound)", gid="limit")
+        axes[3].set_ylabel("margin [rad | N m]")
+        axes[3].set_title("binding margins: alpha (solid, rad) and f_t (dashed, N m); below 0 is a violation",
+                          fontsize=8)
+        for v in (-1.0, 1.0):
+            axes[4].axhline(v, color=LIMIT_COLOR, lw=0.8, ls="-",
+                            label="saturation (input = its limit)" if v > 0 else "_nolegend_", gid="limit")
+        axes[4].set_ylabel("input / its limit [-]")
+        axes[4].set_title("inputs over their saturations: u1 / T_max (solid), u2 / tau_max (dashed), "
+                          "u3 / F_max (dotted)", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    for k, ax in enumerate(axes):
         ax.grid(alpha=0.3)
+        if k != 2:
+            _legend_outside(ax)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -195,8 +272,91 @@ def _axis_values(values: list) -> list:
     return distinct if any(isinstance(v, str) for v in distinct) else sorted(distinct)
 
 
+METRIC_LABELS = {
+    "success": "success (settled, no violation, no fall)",
+    "constraint_violated": "a constraint violated",
+    "violated": "violated (alpha left [alpha_min, alpha_max])",
+    "fell": "the rod fell",
+    "settled_on_target": "settled on its target",
+    "settled_on_robust_target": "settled on the robust target",
+    "reference_projected": "desired reference projected",
+    "settling_time": "settling time [s]",
+    "fall_time": "fall time [s]",
+    "max_alpha": "max alpha [rad]",
+    "min_constraint_margin": "smallest margin [rad | N m]",
+    "ise_alpha": "ISE of alpha [rad^2 s]",
+    "iae_alpha": "IAE of alpha [rad s]",
+    "governor_update_mean_s": "mean governor update [s]",
+    "governor_rollouts_mean": "rollouts per update",
+}
+"""Axis labels of the metrics a sweep figure may plot (names and units, not the table's keys)."""
+
+SECTION_WORDS = {"reference": "desired", "initial": "initial", "model": "", "controller": "",
+                 "governor": "governor", "uncertainty": "uncertainty", "disturbances": "", "constraints": ""}
+
+
+def axis_label(key: str) -> str:
+    """A sweep key or metric as an axis label: its name and unit (``"model.T_max"`` -> ``"T_max [N]"``).
+
+    Parameters
+    ----------
+    key
+        A metric column, ``"case"``, or a dotted experiment key (its unit read from its declaration).
+    """
+    if key in METRIC_LABELS:
+        return METRIC_LABELS[key]
+    if key == "case":
+        return "case"
+    if key == "governor.kind":
+        return "governor"
+    if key == "uncertainty.enabled":
+        return "robust governor (uncertainty.enabled)"
+    parts = key.split(".")
+    if len(parts) == 2:
+        import dataclasses
+
+        from .config import Experiment, UncertaintyConfig
+        from .model import ModelParams
+
+        section, name = parts
+        cls = {"controller_model": ModelParams, "nominal_model": ModelParams,
+               "uncertainty": UncertaintyConfig}.get(section)
+        if cls is None:
+            default = getattr(Experiment(), section, None)
+            cls = type(default) if dataclasses.is_dataclass(default) else None
+        unit = ""
+        if cls is not None:
+            for f in dataclasses.fields(cls):
+                if f.name == name:
+                    unit = f.metadata.get("unit", "")
+        word = SECTION_WORDS.get(section, section.replace("_", " "))
+        return f"{word} {name}".strip() + (f" [{unit}]" if unit else "")
+    return key.replace("_", " ")
+
+
+def _projected_spans(sub: list[dict], x: str) -> list[tuple[float, float]]:
+    """x ranges (between neighbouring grid values) where every row has ``reference_projected`` true."""
+    xs = sorted(set(r[x] for r in sub if isinstance(r[x], (int, float))))
+    flag = {v: all(bool(r.get("reference_projected")) for r in sub if r[x] == v) for v in xs}
+    spans, start = [], None
+    for k, v in enumerate(xs):
+        lo = v if k == 0 else 0.5 * (xs[k - 1] + v)
+        hi = v if k == len(xs) - 1 else 0.5 * (v + xs[k + 1])
+        if flag[v] and start is None:
+            start = lo
+        if start is not None and (not flag[v] or k == len(xs) - 1):
+            spans.append((start, hi if flag[v] else lo))
+            start = None
+    return spans
+
+
 def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
     """Figure of a sweep table as ``[sweep.plot]`` asks: ``kind = "heatmap"`` or ``"lines"``.
+
+    Axes are labelled with names and units (:func:`axis_label`); a boolean metric of a ``"lines"``
+    plot is drawn as markers at false / true, each series offset a little, so none hides another;
+    where the desired reference was projected (``reference_projected``: it is not reachable, the
+    target moved), a ``"lines"`` plot shades that range; a heatmap of labelled cases names every case.
 
     Parameters
     ----------
@@ -211,21 +371,23 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
     facet = plot.get("facet")
     facets = list(dict.fromkeys(r[facet] for r in rows)) if facet else [None]
     n_y = len(set(r[plot["y"]] for r in rows)) if kind == "heatmap" and plot.get("y") else 0
-    height = max(3.6, 0.075 * min(n_y, 30) + 1.5)
-    fig, axes = plt.subplots(len(facets), len(values), figsize=(4.6 * len(values), height * len(facets)),
+    labelled_y = kind == "heatmap" and any(isinstance(r[plot["y"]], str) for r in rows)
+    height = max(3.6, (0.12 * n_y if labelled_y else 0.075 * min(n_y, 30)) + 1.5)
+    width = 4.6 + (1.6 if labelled_y else 0.0)
+    fig, axes = plt.subplots(len(facets), len(values), figsize=(width * len(values), height * len(facets)),
                              squeeze=False)
     x = plot["x"]
     for i, fv in enumerate(facets):
         sub = [r for r in rows if facet is None or r[facet] == fv]
         for j, metric in enumerate(values):
             ax = axes[i, j]
+            boolean = all(isinstance(r.get(metric), bool) for r in sub)
             if kind == "heatmap":
                 y = plot["y"]
                 # labelled axes (cases, kinds) keep the file's order; numbers are sorted
                 xs = _axis_values([r[x] for r in sub])
                 ys = _axis_values([r[y] for r in sub])
                 Z = np.full((len(ys), len(xs)), np.nan)
-                boolean = all(isinstance(r.get(metric), bool) for r in sub)
                 for r in sub:
                     Z[ys.index(r[y]), xs.index(r[x])] = _as_float(r.get(metric))
                 if boolean:
@@ -235,34 +397,59 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
                                          shading="nearest", cmap=cmap, vmin=0, vmax=1)
                     cb = fig.colorbar(mesh, ax=ax, ticks=[0.25, 0.75])
                     cb.ax.set_yticklabels(["false", "true"])
-                    ax.set_title(f"{metric}: {int(np.nansum(Z))} of {np.isfinite(Z).sum()} true", fontsize=9)
+                    ax.set_title(f"{axis_label(metric)}: {int(np.nansum(Z))} of {np.isfinite(Z).sum()} true",
+                                 fontsize=9)
                 else:
                     mesh = ax.pcolormesh(range(len(xs)) if isinstance(xs[0], str) else xs,
                                          range(len(ys)) if isinstance(ys[0], str) else ys, Z,
                                          shading="nearest", cmap="viridis")
-                    fig.colorbar(mesh, ax=ax)
+                    fig.colorbar(mesh, ax=ax, label=axis_label(metric))
                 if isinstance(xs[0], str):
                     ax.set_xticks(range(len(xs)), xs, rotation=30, fontsize=7)
                 if isinstance(ys[0], str):
-                    # at most about 30 labels, so that long case lists stay legible
-                    every = max(1, -(-len(ys) // 30))
-                    ax.set_yticks(range(0, len(ys), every), ys[::every], fontsize=7 if every == 1 else 6)
-                ax.set_ylabel(y)
+                    ax.set_yticks(range(len(ys)), ys, fontsize=6 if len(ys) > 30 else 7)
+                ax.set_ylabel(axis_label(y))
             else:
                 series = plot.get("series")
                 groups = list(dict.fromkeys(r[series] for r in sub)) if series else [None]
-                for g in groups:
-                    pts = sorted((r[x], _as_float(r.get(metric))) for r in sub if series is None or r[series] == g)
-                    ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=3, label=str(g))
-                if series:
-                    ax.legend(fontsize=7)
-                ax.set_ylabel(metric)
+                for a, b in _projected_spans(sub, x):
+                    ax.axvspan(a, b, color="0.88", zorder=0, gid="projected",
+                               label="desired reference projected: unreachable, the target moved")
+                for k, g in enumerate(groups):
+                    pts = sorted((r[x], _as_float(r.get(metric)), bool(r.get("reference_projected")))
+                                 for r in sub if series is None or r[series] == g)
+                    px, py = np.array([p[0] for p in pts]), np.array([p[1] for p in pts])
+                    color = RUN_COLORS[k % len(RUN_COLORS)]
+                    if boolean:
+                        # markers, each series a little apart; hollow where the target is a projection
+                        offset = 0.08 * (k - 0.5 * (len(groups) - 1))
+                        moved = np.array([p[2] for p in pts], dtype=bool)
+                        ax.plot(px[~moved], py[~moved] + offset, "o", ms=4, color=color, label=str(g), gid="series")
+                        if moved.any():
+                            ax.plot(px[moved], py[moved] + offset, "o", ms=4, mfc="none", color=color,
+                                    label="_nolegend_", gid="series")
+                    else:
+                        ax.plot(px, py, "o-", ms=3, color=color, label=str(g), gid="series")
+                if boolean:
+                    ax.set_yticks([0, 1], ["false", "true"])
+                    ax.set_ylim(-0.5, 1.5)
+                ax.set_ylabel(axis_label(metric))
                 ax.grid(alpha=0.3)
-            ax.set_xlabel(x)
-            head = ax.get_title() or metric
-            ax.set_title(head + (f" ({facet} = {fv})" if facet else ""), fontsize=9)
+            ax.set_xlabel(axis_label(x))
+            head = ax.get_title() or axis_label(metric)
+            ax.set_title(head + (f" ({axis_label(facet)} = {fv})" if facet else ""), fontsize=9)
     if title:
         fig.suptitle(title)
+    if kind != "heatmap":
+        # one legend for every panel, under them, so that it hides no marker
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        if any(p.get_gid() == "projected" for ax in axes.flat for p in ax.patches):
+            handles.append(matplotlib.lines.Line2D([], [], ls="none", marker="o", mfc="none", color="k"))
+            labels.append("hollow marker: the run's target is the projection, not the desired reference")
+        if handles:
+            fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels)), fontsize=7, frameon=False)
+            fig.tight_layout(rect=(0, 0.06 * (1 + (len(labels) - 1) // 4), 1, 1))
+            return fig
     fig.tight_layout()
     return fig
 

@@ -116,7 +116,8 @@ def _reproduce(args: argparse.Namespace, out: Path, target: OutputFolder) -> int
         return 2
     labels = {"no_feedforward": "No feedforward", "feedforward": "Feedforward", "no_rg": "No RG", "rg": "RG"}
     fig = plot_states([(labels[n], runs[n]) for n in PAPER_CASES],
-                      "Numerical simulations (the paper's Fig. 3)")
+                      "Numerical simulations (the paper's Fig. 3): solid states, dashed the RG's applied "
+                      "reference", details=False)
     save_figure(fig, out / "fig_simulations", ("png", "pdf"))
     save_figure(ft_cot_theta_figure(runs["feedforward"].experiment.model), out / "fig_ft_cot_theta",
                 ("png", "pdf"))
