@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import matplotlib
 
@@ -13,10 +14,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import BoundaryNorm, ListedColormap  # noqa: E402
 
-from .model import IA, IB, IX  # noqa: E402
-
-if TYPE_CHECKING:
-    from .config import Experiment
+from .config import Experiment, UncertaintyConfig  # noqa: E402
+from .constraints import CONSTRAINT_NAMES, DISABLED  # noqa: E402
+from .kernel import SIGNAL_NAMES  # noqa: E402
+from .model import IA, IB, IX, ModelParams  # noqa: E402
+from .simulation import signals_at  # noqa: E402
 
 __all__ = ["plot_states", "save_figure", "experiment_caption", "governor_caption", "figure_title"]
 
@@ -143,10 +145,6 @@ def plot_states(runs: Sequence[tuple[str, object]], title: str = "", details: bo
         Add the binding margins (the alpha margin and the f_t margin against time, 0 marked) and the
         inputs (u1, u2, u3 over their saturations).
     """
-    from .constraints import CONSTRAINT_NAMES, DISABLED
-    from .kernel import SIGNAL_NAMES
-    from .simulation import signals_at
-
     n = 5 if details else 3
     fig, axes = plt.subplots(n, 1, figsize=(9.5, 2.2 * n + 0.8), sharex=True)
     limits: list[tuple[float, float, list[str]]] = []  # (alpha_max, T_max, run labels)
@@ -313,11 +311,6 @@ def axis_label(key: str) -> str:
         return "robust governor (uncertainty.enabled)"
     parts = key.split(".")
     if len(parts) == 2:
-        import dataclasses
-
-        from .config import Experiment, UncertaintyConfig
-        from .model import ModelParams
-
         section, name = parts
         cls = {"controller_model": ModelParams, "nominal_model": ModelParams,
                "uncertainty": UncertaintyConfig}.get(section)
@@ -437,9 +430,9 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
                 ax.grid(alpha=0.3)
             ax.set_xlabel(axis_label(x))
             head = ax.get_title() or axis_label(metric)
-            ax.set_title(head + (f" ({axis_label(facet)} = {fv})" if facet else ""), fontsize=9)
+            ax.set_title(head + (f"\n{axis_label(facet)} = {fv}" if facet else ""), fontsize=9)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, y=1.0 - 0.25 / fig.get_figheight(), va="top")
     if kind != "heatmap":
         # one legend for every panel, under them, so that it hides no marker
         handles, labels = axes[0, 0].get_legend_handles_labels()
@@ -448,9 +441,10 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
             labels.append("hollow marker: the run's target is the projection, not the desired reference")
         if handles:
             fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels)), fontsize=7, frameon=False)
-            fig.tight_layout(rect=(0, 0.06 * (1 + (len(labels) - 1) // 4), 1, 1))
+            fig.tight_layout(rect=(0, 0.06 * (1 + (len(labels) - 1) // 4), 1, 1.0 - (0.5 / fig.get_figheight()
+                                                                                      if title else 0.0)))
             return fig
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1.0 - (0.5 / fig.get_figheight() if title else 0.0)))
     return fig
 
 
