@@ -186,13 +186,17 @@ def plot_states(runs: Sequence[tuple[str, object]], title: str = "", details: bo
             for sym, lim, ls in (("u1", m.T_max, "-"), ("u2", m.tau_max, "--"), ("u3", m.F_max, ":")):
                 axes[4].plot(t[::stride], sig[:, SIGNAL_NAMES.index(sym)] / lim, color=c, ls=ls, lw=1,
                              label=f"{label}: {sym} / {lim:g} {'N m' if sym == 'u2' else 'N'}", gid="input")
+    ungoverned = [label for label, traj in runs if traj.experiment.governor.kind == "none"]
+    note = f" (applied{' in ' + ', '.join(ungoverned) if len(ungoverned) < len(runs) else ''}: no governor)"
     for k, sym in ((0, "x_d"), (1, "alpha_d")):
         for v in _distinct(desired[k]):
             unit = "m" if k == 0 else "rad"
-            axes[k].axhline(v, color="k", ls=":", lw=1, label=f"desired {sym} = {v:.4g} {unit}", gid="desired")
-    for a_max, T_max, labels in limits:
+            axes[k].axhline(v, color="k", ls=":", lw=1, gid="desired",
+                            label=f"desired {sym} = {v:.4g} {unit}" + (note if ungoverned else ""))
+    limit_styles = ("-.", (0, (6, 2)), (0, (1, 1)), (0, (3, 1, 1, 1, 1, 1)))
+    for k, (a_max, T_max, labels) in enumerate(limits):
         which = ", ".join(labels) if len(limits) > 1 else "all runs" if len(labels) > 1 else labels[0]
-        axes[1].axhline(a_max, color=LIMIT_COLOR, ls="-.", lw=1.2, gid="limit",
+        axes[1].axhline(a_max, color=LIMIT_COLOR, ls=limit_styles[k % len(limit_styles)], lw=1.2, gid="limit",
                         label=rf"$\alpha_{{max}}$ = {a_max:.4g} rad (T_max = {T_max:g} N: {which})")
     axes[0].set_ylabel("x [m]")
     axes[1].set_ylabel(r"$\alpha$ [rad]")
@@ -451,25 +455,28 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
 def plot_overlay(runs: list[tuple[str, np.ndarray]], alpha_max: float | None, title: str = "") -> plt.Figure:
     """alpha(t) (solid) and alpha_applied(t) (dashed) of several runs from their trajectory tables.
 
+    Every line is in the legend (each run's applied reference too; without a governor it is the
+    desired reference) and alpha_max is red with its value, in a colour no run uses.
+
     Parameters
     ----------
     runs
         (label, trajectory table with columns t, ..., alpha (index 3), ..., alpha_applied (index 8)).
     """
-    fig, ax = plt.subplots(figsize=(7.5, 4))
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, ax = plt.subplots(figsize=(9.5, 4))
     for k, (label, table) in enumerate(runs):
-        c = colors[k % len(colors)]
-        ax.plot(table[:, 0], table[:, 3], color=c, label=label)
-        ax.plot(table[:, 0], table[:, 8], color=c, ls="--", lw=1)
+        c = RUN_COLORS[k % len(RUN_COLORS)]
+        ax.plot(table[:, 0], table[:, 3], color=c, label=f"{label}: alpha", gid="state")
+        ax.plot(table[:, 0], table[:, 8], color=c, ls="--", lw=1, label=f"{label}: applied alpha_a", gid="applied")
     if alpha_max is not None and alpha_max < np.pi:
-        ax.axhline(alpha_max, color="red", ls="-.", lw=1.2, label=r"$\alpha_{max}$")
+        ax.axhline(alpha_max, color=LIMIT_COLOR, ls="-.", lw=1.2, label=rf"$\alpha_{{max}}$ = {alpha_max:.4g} rad",
+                   gid="limit")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$\alpha$ [rad]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend_outside(ax)
     if title:
-        ax.set_title(title)
+        ax.set_title(title, fontsize=10)
     fig.tight_layout()
     return fig
 

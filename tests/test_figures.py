@@ -15,7 +15,14 @@ matplotlib.use("Agg")
 
 from coopctl.config import load_experiment  # noqa: E402
 from coopctl.model import ModelParams  # noqa: E402
-from coopctl.plotting import axis_label, figure_title, governor_caption, plot_states, plot_sweep  # noqa: E402
+from coopctl.plotting import (  # noqa: E402
+    axis_label,
+    figure_title,
+    governor_caption,
+    plot_overlay,
+    plot_states,
+    plot_sweep,
+)
 from coopctl.simulation import simulate  # noqa: E402
 from paper_repro import experiments_dir  # noqa: E402
 from paper_repro.figures import ft_cot_theta_figure, governor_comparison_figure, system_figure  # noqa: E402
@@ -161,3 +168,29 @@ def test_heatmap_of_cases_labels_every_case():
     ax = fig.axes[0]
     assert [t.get_text() for t in ax.get_yticklabels()] == cases
     assert ax.get_xlabel() == "governor" and ax.get_ylabel() == "case"
+
+
+def test_overlay_legends_every_applied_reference_and_the_limit(runs):
+    import numpy as np
+
+    tables = []
+    for name in ("no_rg", "rg"):
+        traj = runs[name]
+        table = np.zeros((len(traj.t), 13))
+        table[:, 0], table[:, 3], table[:, 8] = traj.t, traj.states[:, 2], traj.applied[:, 1]
+        tables.append((name, table))
+    fig = plot_overlay(tables, 2.4241, "Study 1")
+    ax = fig.axes[0]
+    labels = legend_texts(ax)
+    for line in drawn(ax, "applied", "limit"):
+        assert line.get_label() in labels
+    assert "rg: applied alpha_a" in labels and any("2.424 rad" in t for t in labels)
+    limit = drawn(ax, "limit")[0]
+    assert all(matplotlib.colors.to_hex(line.get_color()) != matplotlib.colors.to_hex(limit.get_color())
+               for line in drawn(ax, "state"))
+    assert ax.get_xlabel() == "t [s]" and UNIT.search(ax.get_ylabel())
+
+
+def test_an_ungoverned_runs_desired_reference_says_it_is_the_applied_one(runs):
+    fig = plot_states([("No RG", runs["no_rg"])], "", details=False)
+    assert any(t.startswith("desired alpha_d") and "applied" in t for t in legend_texts(fig.axes[1]))
