@@ -37,8 +37,8 @@ from ..control_laws import CONTROLLER_PARAM_NAMES
 from ..kernel import CERT_FIRST_STEPS, SUBSTEPS, native_functions
 from ..spec import ConfigError
 
-__all__ = ["BACKENDS", "DRIVER_FILES", "Library", "cache_dir", "check_backend", "compiled_backend", "generated_source",
-           "library", "warm_up"]
+__all__ = ["BACKENDS", "DRIVER_FILES", "SHARED_FILES", "Library", "cache_dir", "check_backend", "compiled_backend",
+           "generated_source", "library", "warm_up"]
 
 
 _CFLAGS = ("-O2", "-ffp-contract=off", "-fno-semantic-interposition", "-fPIC", "-shared", "-pthread")
@@ -61,14 +61,20 @@ def cache_dir() -> Path:
     return path
 
 
-DRIVER_FILES = ("step.c", "certificate.c", "rollout.c", "ensemble.c", "batch.c", "erg.c", "search.c")
+DRIVER_FILES = ("step.c", "certificate.c", "rollout.c", "ensemble.c", "batch.c", "erg.c", "search.c", "library.c")
 """The C driver's files, in the order :func:`generated_source` joins them: the dependency order.  They
 become one translation unit after the generated code, so a file uses what the files before it define
-(``static`` functions and thread-local workspaces included) and none compiles alone: ``step.c`` the step
-helpers and the FSAL advance, ``certificate.c`` the early termination's certificate (Newton, the Lyapunov
-solve, the checks, the cache), ``rollout.c`` ``coop_rollout``, ``ensemble.c`` ensembles, threads and
+(``static`` functions included) and none compiles alone: ``step.c`` the step helpers and the FSAL
+advance, ``certificate.c`` the early termination's certificate (Newton, the Lyapunov solve, the checks,
+the caller-owned cache), ``rollout.c`` ``coop_rollout_in``, ``ensemble.c`` ensembles, threads and
 sampled rollouts, ``batch.c`` margins, rest points and linearization in batches, ``erg.c`` the Lyapunov
-ERG's update, ``search.c`` the bisection search."""
+ERG's update, ``search.c`` the bisection search (``coop_bisection_in``), ``library.c`` the library's
+entry points ``coop_rollout`` and ``coop_bisection`` with a certificate cache per thread (and the test
+build's counters).  :data:`SHARED_FILES` are also the C export's, the same text."""
+
+SHARED_FILES = ("step.c", "certificate.c", "rollout.c", "search.c")
+"""The files the C export copies (:mod:`coopctl.export`), in this order: no mutable static state, C99,
+``-Wall -Wextra -Werror`` clean."""
 
 
 def generated_source() -> str:

@@ -2,14 +2,13 @@
  * linearization, the reference integrator's right-hand side.  Uses the generated code only.  Joined
  * after ensemble.c (see step.c). */
 
-static __thread casadi_real coop_w5[COOP_SZ_W5];
-static __thread casadi_int coop_iw5[COOP_SZ_IW5 + 1];
-
 /* The rest-point residual and margins (coop_rest) at n points: alpha[i], z[i],
    V[2i..], PM row i, PK row i, the controller pc shared; outputs by point. */
 void coop_rest_batch(int n, const double* alpha, const double* z, const double* V, const double* PM,
                      const double* pc, const double* PK, double* acc, double* dacc, double* dz,
                      double* ratio, double* G) {
+  casadi_real coop_w5[COOP_SZ_W5];
+  casadi_int coop_iw5[COOP_SZ_IW5 + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   int i;
@@ -21,12 +20,11 @@ void coop_rest_batch(int n, const double* alpha, const double* z, const double* 
   }
 }
 
-static __thread casadi_real coop_w6[COOP_SZ_W6];
-static __thread casadi_int coop_iw6[COOP_SZ_IW6 + 1];
-
 /* The constraint margins at n states (rows of S) with one reference and parameter set. */
 void coop_margins_batch(int n, const double* S, const double* v, const double* pm, const double* pc,
                         const double* pk, double* G) {
+  casadi_real coop_w6[COOP_SZ_W6];
+  casadi_int coop_iw6[COOP_SZ_IW6 + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   int i;
@@ -38,12 +36,11 @@ void coop_margins_batch(int n, const double* S, const double* v, const double* p
   }
 }
 
-static __thread casadi_real coop_w4[COOP_SZ_W4];
-static __thread casadi_int coop_iw4[COOP_SZ_IW4 + 1];
-
 /* the dense linearization of coop_lin into caller arrays (column-major) */
 int coop_linearize(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
                    double* A, double* B, double* f, double* g, double* Gs, double* Gv) {
+  casadi_real coop_w4[COOP_SZ_W4];
+  casadi_int coop_iw4[COOP_SZ_IW4 + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;
@@ -51,12 +48,11 @@ int coop_linearize(const double* s, const double* v, const double* pm, const dou
   return coop_lin(arg, res, coop_iw4, coop_w4, 0);
 }
 
-static __thread casadi_real coop_w_rhs[COOP_SZ_W_RHS];
-static __thread casadi_int coop_iw_rhs[COOP_SZ_IW_RHS + 1];
-
 /* the closed loop with ground contact and its Jacobian (coop_rhs), for the reference integrator */
 int coop_reference_rhs(const double* s, const double* v, const double* pm, const double* pc, double* f,
                        double* J) {
+  casadi_real coop_w_rhs[COOP_SZ_W_RHS];
+  casadi_int coop_iw_rhs[COOP_SZ_IW_RHS + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc;

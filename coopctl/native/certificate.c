@@ -67,9 +67,6 @@ static const double COOP_CERT_BOX[COOP_CN] = {0.3, 1.0, 0.3, 2.0, 0.3, 30.0};
 #define COOP_TEST_COUNT(n) ((void)0)
 #endif
 
-static __thread casadi_real coop_wc[COOP_SZ_W4];
-static __thread casadi_int coop_iwc[COOP_SZ_IW4 + 1];
-
 typedef struct {
   int ready, tried_at, pending;    /* pending: xbar found (from the guess), the rest not yet set up */
   int checked;                     /* ready: P and the first-order c* known; checked: step 4 passed at c_star */
@@ -87,8 +84,31 @@ typedef struct {
   double pinv_diag[COOP_CN];       /* (P^-1)_jj: E_c spans |e_j| <= sqrt(c (P^-1)_jj) */
 } coop_cert;
 
+/* Certificates by (v, pm, pc, pk), bit for bit: the certificate from the guess is a function of these
+   alone, so a cached one is the one a fresh set-up would give (the rollouts' results do not depend on
+   what ran before with the same cache).  The bisection RG's holds and its target recur across updates.
+   Caller-owned: this file keeps no state (the library gives each thread one, library.c; the C export
+   keeps one in its coopgov_state).  Zero-initialized it is empty. */
+#define COOP_CERT_CACHE 8
+#define COOP_KEY (3 + COOP_NPM + COOP_NPC + COOP_NPK)   /* v, pm, pc, pk and the level scale */
+typedef struct {
+  double key[COOP_KEY];
+  int status;          /* 1 set up (cert.checked: its nonlinear checks passed), -1 not certifiable, 0 guess failed */
+  coop_cert cert;
+} coop_cert_entry;
+typedef struct {
+  coop_cert_entry entry[COOP_CERT_CACHE];
+  int n, next;
+#ifdef COOP_TEST_BUILD
+  long hits;        /* cache hits, read by coop_cert_cache_clear */
+  long quartered;   /* levels the nonlinear checks quartered, read by coop_cert_shrinks */
+#endif
+} coop_cert_cache;
+
 static void coop_lin_at(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
                         double* A, double* f, double* g, double* Gs) {
+  casadi_real coop_wc[COOP_SZ_W4];
+  casadi_int coop_iwc[COOP_SZ_IW4 + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   double B[COOP_NS * 2], Gv[COOP_NG * 2];
@@ -97,13 +117,12 @@ static void coop_lin_at(const double* s, const double* v, const double* pm, cons
   coop_lin(arg, res, coop_iwc, coop_wc, 0);
 }
 
-static __thread casadi_real coop_wbr[COOP_SZ_W_BR];
-static __thread casadi_int coop_iwbr[COOP_SZ_IW_BR + 1];
-
 /* The branch margins at s (coop_branch, kernel.branch_margins_function): h, and dh/ds column-major
    (COOP_NH x COOP_NS) when H is not NULL. */
 static void coop_branch_at(const double* s, const double* v, const double* pm, const double* pc, double* h,
                            double* H) {
+  casadi_real coop_wbr[COOP_SZ_W_BR];
+  casadi_int coop_iwbr[COOP_SZ_IW_BR + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc;
@@ -310,38 +329,28 @@ static int coop_cert_at(coop_cert* c, const double* x, const double* v, const do
   return 1;
 }
 
-#ifdef COOP_TEST_BUILD
-static __thread long coop_cert_quartered;
-
-/* For the tests: the levels the calling thread's nonlinear checks have quartered since the last call. */
-long coop_cert_shrinks(void) {
-  long n = coop_cert_quartered;
-  coop_cert_quartered = 0;
-  return n;
-}
-#endif
-
 /* Step 4 of a ready certificate: the nonlinear checks, the level quartered where they fail.  They
    depend on the certificate alone, not on the state, so running them when the prediction first
    reaches V <= c* (a prediction that never gets there, such as a rejected one, never pays for
    them) gives the level, and so the stop, that running them at set-up gives.  1: checked, c_star
    the level they passed at; -1: not certifiable. */
-static int coop_cert_verify(coop_cert* c, const double* v, const double* pm, const double* pc, const double* pk) {
+static int coop_cert_verify(coop_cert_cache* cache, coop_cert* c, const double* v, const double* pm, const double* pc,
+                            const double* pk) {
   int it;
-  for (it = 0; it < COOP_CERT_SHRINK; ++it, c->c_star *= 0.25, COOP_TEST_COUNT(coop_cert_quartered))
+  (void)cache;   /* (its counter only, in the test build) */
+  for (it = 0; it < COOP_CERT_SHRINK; ++it, c->c_star *= 0.25, COOP_TEST_COUNT(cache->quartered))
     if (coop_cert_check(c->xbar, c->L, c->P, c->g, c->active, c->wz, c->z, c->c_star, v, pm, pc, pk)) break;
   if (it == COOP_CERT_SHRINK) { c->ready = c->checked = 0; return -1; }
   c->checked = 1;
   return 1;
 }
 
-static __thread casadi_real coop_wbd[COOP_SZ_W_BD];
-static __thread casadi_int coop_iwbd[COOP_SZ_IW_BD + 1];
-
 /* The equilibrium's first guess for v: the reference itself at rest (x = x_a, alpha = alpha_a), at the
    attitude the controller commands there (coop_beta_d).  Exact when the controller's model is the
    prediction's; otherwise Newton corrects the offset. */
 static void coop_equilibrium_guess(const double* v, const double* pm, const double* pc, double* x) {
+  casadi_real coop_wbd[COOP_SZ_W_BD];
+  casadi_int coop_iwbd[COOP_SZ_IW_BD + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   double beta;
@@ -354,30 +363,6 @@ static void coop_equilibrium_guess(const double* v, const double* pm, const doub
   x[4] = beta;
 }
 
-/* Certificates by (v, pm, pc, pk), bit for bit: the certificate from the guess is a function of these
-   alone, so a cached one is the one a fresh set-up would give (the rollouts' results do not depend on
-   what ran before in the thread).  The bisection RG's holds and its target recur across updates. */
-#define COOP_CERT_CACHE 8
-#define COOP_KEY (3 + COOP_NPM + COOP_NPC + COOP_NPK)   /* v, pm, pc, pk and the level scale */
-typedef struct {
-  double key[COOP_KEY];
-  int status;          /* 1 set up (cert.checked: its nonlinear checks passed), -1 not certifiable, 0 guess failed */
-  coop_cert cert;
-} coop_cert_entry;
-static __thread coop_cert_entry coop_cert_cache[COOP_CERT_CACHE];
-static __thread int coop_cert_cache_n, coop_cert_cache_next;
-#ifdef COOP_TEST_BUILD
-static __thread long coop_cert_cache_hits;
-
-/* For the tests: empties the calling thread's cache, and returns the hits it had counted. */
-long coop_cert_cache_clear(void) {
-  long hits = coop_cert_cache_hits;
-  coop_cert_cache_n = coop_cert_cache_next = 0;
-  coop_cert_cache_hits = 0;
-  return hits;
-}
-#endif
-
 static void coop_cert_key(double* key, const coop_cert* c, const double* v, const double* pm, const double* pc,
                           const double* pk) {
   memcpy(key, v, 2 * sizeof(double));
@@ -389,15 +374,15 @@ static void coop_cert_key(double* key, const coop_cert* c, const double* v, cons
 
 /* Stores what is known of key's certificate, over its entry if it has one (a certificate cached before
    its checks ran is brought up to date once they have). */
-static void coop_cert_store(const double* key, int status, const coop_cert* c) {
+static void coop_cert_store(coop_cert_cache* cache, const double* key, int status, const coop_cert* c) {
   coop_cert_entry* e = 0;
   int i;
-  for (i = 0; i < coop_cert_cache_n && !e; ++i)
-    if (memcmp(coop_cert_cache[i].key, key, COOP_KEY * sizeof(double)) == 0) e = &coop_cert_cache[i];
+  for (i = 0; i < cache->n && !e; ++i)
+    if (memcmp(cache->entry[i].key, key, COOP_KEY * sizeof(double)) == 0) e = &cache->entry[i];
   if (!e) {
-    e = &coop_cert_cache[coop_cert_cache_next];
-    coop_cert_cache_next = (coop_cert_cache_next + 1) % COOP_CERT_CACHE;
-    if (coop_cert_cache_n < COOP_CERT_CACHE) ++coop_cert_cache_n;
+    e = &cache->entry[cache->next];
+    cache->next = (cache->next + 1) % COOP_CERT_CACHE;
+    if (cache->n < COOP_CERT_CACHE) ++cache->n;
   }
   memcpy(e->key, key, COOP_KEY * sizeof(double));
   e->status = status;
@@ -413,17 +398,17 @@ static void coop_cert_store(const double* key, int status, const coop_cert* c) {
    guess is set up whole at once, its nonlinear checks (coop_cert_verify) included.  Returns 1
    (ready), 2 (pending), 0 when Newton did not converge from s either (worth a retry later, from a
    later state), -1 when the equilibrium cannot be certified. */
-static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const double* pm, const double* pc,
-                           const double* pk) {
+static int coop_cert_setup(coop_cert_cache* cache, coop_cert* c, const double* s, const double* v, const double* pm,
+                           const double* pc, const double* pk) {
   double key[COOP_KEY], x[COOP_NS];
   int i, status = -2;
   coop_cert_key(key, c, v, pm, pc, pk);
-  for (i = 0; COOP_CERT_LAZY(c) && i < coop_cert_cache_n; ++i) {
-    const coop_cert_entry* e = &coop_cert_cache[i];
+  for (i = 0; COOP_CERT_LAZY(c) && i < cache->n; ++i) {
+    const coop_cert_entry* e = &cache->entry[i];
     if (memcmp(e->key, key, sizeof(key)) == 0) {
       status = e->status;
       if (status == 1) *c = e->cert;
-      COOP_TEST_COUNT(coop_cert_cache_hits);
+      COOP_TEST_COUNT(cache->hits);
       break;
     }
   }
@@ -434,7 +419,7 @@ static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const
       c->from_guess = 1;
       if (!COOP_CERT_LAZY(c)) {
         status = coop_cert_at(c, x, v, pm, pc, pk);
-        if (status == 1) status = coop_cert_verify(c, v, pm, pc, pk);
+        if (status == 1) status = coop_cert_verify(cache, c, v, pm, pc, pk);
         c->ready = status == 1;
         return status;
       }
@@ -442,13 +427,13 @@ static int coop_cert_setup(coop_cert* c, const double* s, const double* v, const
       c->pending = 1;
       return 2;
     }
-    if (COOP_CERT_LAZY(c)) coop_cert_store(key, 0, c);
+    if (COOP_CERT_LAZY(c)) coop_cert_store(cache, key, 0, c);
   }
   c->from_guess = 0;
   memcpy(x, s, sizeof(x));
   if (!coop_newton(x, v, pm, pc, pk)) return 0;
   status = coop_cert_at(c, x, v, pm, pc, pk);
-  if (status == 1 && !COOP_CERT_LAZY(c)) status = coop_cert_verify(c, v, pm, pc, pk);
+  if (status == 1 && !COOP_CERT_LAZY(c)) status = coop_cert_verify(cache, c, v, pm, pc, pk);
   c->ready = status == 1;
   return status;
 }
@@ -464,7 +449,8 @@ static int coop_cert_in_box(const coop_cert* c, const double* s) {
 
 /* Finishes a pending certificate (its xbar from the guess) to first order (coop_cert_at) and caches it
    (unless COOP_CERT_LAZY(c) is 0): 1 ready (its nonlinear checks still to run), -1 not certifiable. */
-static int coop_cert_finish(coop_cert* c, const double* v, const double* pm, const double* pc, const double* pk) {
+static int coop_cert_finish(coop_cert_cache* cache, coop_cert* c, const double* v, const double* pm, const double* pc,
+                            const double* pk) {
   double key[COOP_KEY], x[COOP_NS];
   int status;
   memcpy(x, c->xbar, sizeof(x));
@@ -472,7 +458,7 @@ static int coop_cert_finish(coop_cert* c, const double* v, const double* pm, con
   status = coop_cert_at(c, x, v, pm, pc, pk);
   c->ready = status == 1;
   coop_cert_key(key, c, v, pm, pc, pk);
-  if (COOP_CERT_LAZY(c)) coop_cert_store(key, status, c);
+  if (COOP_CERT_LAZY(c)) coop_cert_store(cache, key, status, c);
   return status;
 }
 

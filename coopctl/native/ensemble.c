@@ -3,6 +3,10 @@
  * (see step.c). */
 #include <pthread.h>
 
+/* the library's rollout with its thread's certificate cache (library.c) */
+int coop_rollout(const double* s0, const double* v, const double* pm, const double* pc, const double* pk, double h,
+                 int n_steps, double* S_out, double* G_out, double* gmin, double* s_end, int flags);
+
 /* Ensemble: n_scen scenarios, each with its own initial state (row of S0),
    plant and constraint vectors (rows of PM, PK), the controller pc shared,
    rolled out with v held, one after the other in the given order.  With
@@ -24,11 +28,6 @@ int coop_ensemble(const double* S0, const double* v, const double* PM, const dou
   }
   return -1;
 }
-
-static __thread casadi_real coop_w2[COOP_SZ_W2];
-static __thread casadi_int coop_iw2[COOP_SZ_IW2 + 1];
-static __thread casadi_real coop_w3[COOP_SZ_W3];
-static __thread casadi_int coop_iw3[COOP_SZ_IW3 + 1];
 
 /* Threads over the scenarios: each worker takes every n_threads-th scenario
    of the order; a shared flag stops every worker at the first violation.
@@ -107,11 +106,16 @@ int coop_ensemble_mt(const double* S0, const double* v, const double* PM, const 
    steps) and last states; flags bit 0 (stop on violation) stops the call at the first
    violation in any scenario; bit 1 applies the terminal condition to the continuous rest (it
    must enter the continuous loop's certified set, coop_rollout's bit 1: evidence, not proof,
-   that the sampled loop stays there), bit 4 runs that rest on past entry (coop_rollout's bit 4).  Returns the violating scenario or -1. */
+   that the sampled loop stays there), bit 4 runs that rest on past entry (coop_rollout's bit 4).
+   Returns the violating scenario or -1. */
 int coop_ensemble_sampled(const double* S0, const double* v, const double* PM, const double* pc,
                           const double* PK, const int* order, int n_scen, double h, int n_sub, int n_samples,
                           const double* wbuf0, int wpos0, int delay, double h_cont, int n_cont,
                           double* GMIN, int* steps, double* S_END, int flags) {
+  casadi_real coop_w2[COOP_SZ_W2];
+  casadi_int coop_iw2[COOP_SZ_IW2 + 1];
+  casadi_real coop_w3[COOP_SZ_W3];
+  casadi_int coop_iw3[COOP_SZ_IW3 + 1];
   double s[COOP_NS], sn[COOP_NS], g[COOP_NG], w[4], buf[4 * (COOP_MAX_DELAY + 1)], gc[COOP_NG];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
@@ -174,6 +178,10 @@ int coop_sampled_rollout(const double* s0, const double* v, const double* pm, co
                          const double* pk, double h, int n_sub, int n_samples, const double* noise,
                          int delay, double* wbuf, int* wpos, double* S_out, double* G_out,
                          double* gmin, double* s_end) {
+  casadi_real coop_w2[COOP_SZ_W2];
+  casadi_int coop_iw2[COOP_SZ_IW2 + 1];
+  casadi_real coop_w3[COOP_SZ_W3];
+  casadi_int coop_iw3[COOP_SZ_IW3 + 1];
   double s[COOP_NS], sn[COOP_NS], y[COOP_NS], g[COOP_NG], w[4];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];

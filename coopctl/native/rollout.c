@@ -25,11 +25,12 @@
    change nothing, and bit 3 starts the nonlinear checks at 16 times the
    first-order level (cached apart), so that they quarter it (twice, where the
    level itself passes), which no certificate of the tests' distributions
-   otherwise does.  Returns the number of steps taken. */
+   otherwise does.  cache: the certificates' cache (certificate.c), caller-owned.  Returns the number
+   of steps taken.  (The library's entry point coop_rollout, library.c, passes its thread's cache.) */
 #define COOP_NOT_ENTERED (-1e-300)
-int coop_rollout(const double* s0, const double* v, const double* pm, const double* pc,
-                 const double* pk, double h, int n_steps, double* S_out, double* G_out,
-                 double* gmin, double* s_end, int flags) {
+int coop_rollout_in(coop_cert_cache* cache, const double* s0, const double* v, const double* pm,
+                    const double* pc, const double* pk, double h, int n_steps, double* S_out, double* G_out,
+                    double* gmin, double* s_end, int flags) {
   /* two buffers each for the state and the first stage, swapped after every step rather than copied */
   double sb[2][COOP_NS], fb[2][COOP_NS + 2], g[COOP_NG], g0[COOP_NG], q[COOP_NQ], x;
   double *s = sb[0], *sn = sb[1], *fst = fb[0], *fst_next = fb[1], *t;
@@ -75,9 +76,9 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
     if (violated && stop_on_violation) { ++k; break; }
     if (certify && !entered && !violated && k + 1 >= COOP_CERT_FIRST && k + 1 < n_steps) {
       if (!cert.ready && !cert.pending && k - cert.tried_at >= COOP_CERT_RETRY) {
-        cert.tried_at = coop_cert_setup(&cert, s, v, pm, pc, pk) < 0 ? n_steps : k;
+        cert.tried_at = coop_cert_setup(cache, &cert, s, v, pm, pc, pk) < 0 ? n_steps : k;
       }
-      if (cert.pending && coop_cert_in_box(&cert, s) && coop_cert_finish(&cert, v, pm, pc, pk) < 0)
+      if (cert.pending && coop_cert_in_box(&cert, s) && coop_cert_finish(cache, &cert, v, pm, pc, pk) < 0)
         cert.tried_at = n_steps;
       if (cert.ready && coop_cert_holds(&cert, s)) {
         if (cert.checked) {
@@ -86,10 +87,10 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
           continue;
         }
         /* first time inside: the nonlinear checks now (the level they pass at may be lower) */
-        status = coop_cert_verify(&cert, v, pm, pc, pk);
+        status = coop_cert_verify(cache, &cert, v, pm, pc, pk);
         if (cert.from_guess && COOP_CERT_LAZY(&cert)) {
           coop_cert_key(key, &cert, v, pm, pc, pk);
-          coop_cert_store(key, status, &cert);
+          coop_cert_store(cache, key, status, &cert);
         }
         if (status < 0) cert.tried_at = n_steps;
         else if (coop_cert_holds(&cert, s)) {

@@ -8,8 +8,11 @@
  * bit 3 the terminal condition (coop_rollout's bit 1), bit 4 it held the reference (last_hold: c = 0),
  * bit 5 run on past entry (coop_rollout's bit 4: early_termination = false).  Writes c (1: the
  * target itself) and the rollouts run; returns 1
- * when nothing, not even v, is admissible (the inadmissible hold), 0 otherwise, -1 for a grid < 1. */
+ * when nothing, not even v, is admissible (the inadmissible hold), 0 otherwise, -1 for a grid < 1.
+ * cache: the certificates' cache for the rollouts (caller-owned; the library's coop_bisection,
+ * library.c, passes its thread's). */
 typedef struct {
+  coop_cert_cache* cache;
   const double *s, *v, *target, *pm, *pc, *pk;
   double d[2], h;
   int n_steps, rollout_flags, rollouts;
@@ -19,7 +22,8 @@ static int coop_bis_check(coop_bis* b, const double* cand) {
   double gmin[COOP_NG], s_end[COOP_NS];
   int i;
   ++b->rollouts;
-  coop_rollout(b->s, cand, b->pm, b->pc, b->pk, b->h, b->n_steps, 0, 0, gmin, s_end, b->rollout_flags);
+  coop_rollout_in(b->cache, b->s, cand, b->pm, b->pc, b->pk, b->h, b->n_steps, 0, 0, gmin, s_end,
+                  b->rollout_flags);
   for (i = 0; i < COOP_NG; ++i) if (!(gmin[i] >= 0.0)) return 0;
   return 1;
 }
@@ -40,15 +44,16 @@ static int coop_geometric_steps(double hi, double span, double min_step, double*
   return n;
 }
 
-int coop_bisection(const double* s, const double* v, const double* target, const double* pm, const double* pc,
-                   const double* pk, double h, int n_steps, int flags, int grid, double tol, double min_step,
-                   double* c_out, int* rollouts) {
+int coop_bisection_in(coop_cert_cache* cache, const double* s, const double* v, const double* target,
+                      const double* pm, const double* pc, const double* pk, double h, int n_steps, int flags,
+                      int grid, double tol, double min_step, double* c_out, int* rollouts) {
   coop_bis b;
   int warm = flags & 1, last_small = flags & 2, last_partial = flags & 4, last_hold = flags & 16, full_last;
   int smallest_ok = 0;
   double lo, hi, mid, span, steps[1100];
   int n = 0, k, klo, khi, stride, kmid, ok, bad, j;
   if (grid < 1) return -1;
+  b.cache = cache;
   b.s = s; b.v = v; b.target = target; b.pm = pm; b.pc = pc; b.pk = pk; b.h = h; b.n_steps = n_steps;
   b.rollout_flags = 1 | ((flags & 8) ? 2 : 0) | ((flags & 32) ? 16 : 0);
   b.rollouts = 0;

@@ -1,12 +1,15 @@
 /* step.c -- one step of the closed loop, and what a step needs: coopctl's C driver, first of its files.
  *
  * The native layer's C is these files joined in the order of coopctl.native.DRIVER_FILES (step.c,
- * certificate.c, rollout.c, ensemble.c, batch.c, erg.c, search.c) after CasADi's generated functions
- * (coop_step, coop_ctrl, coop_plant_step, coop_lin, coop_rest, coop_rhs, coop_margins,
+ * certificate.c, rollout.c, ensemble.c, batch.c, erg.c, search.c, library.c) after CasADi's generated
+ * functions (coop_step, coop_ctrl, coop_plant_step, coop_lin, coop_rest, coop_rhs, coop_margins,
  * coop_fsal_feedforward, coop_fsal_nominal, coop_first, coop_beta_d, coop_branch, coop_branch_h,
  * coop_pre_feedforward, coop_pre_nominal) and the COOP_* size macros, into one translation unit:
- * a file may use what the files before it define, static functions and thread-local workspaces
- * included (the join order is the dependency order), and none is compiled alone.
+ * a file may use what the files before it define (the join order is the dependency order), and none
+ * is compiled alone.  step.c, certificate.c, rollout.c and search.c are also the C export's
+ * (coopctl.export: the same text in its coopgov_native.c), so they follow its rules: C99,
+ * -Wall -Wextra -Werror clean, no malloc, no mutable static state (CasADi's work arrays are each
+ * caller's stack arrays, the certificates' cache is passed in).
  *
  * Here: the NaN rule for margins, the step with its substep redo (coop_advance), the first stage and
  * the per-rollout step constants, the FSAL step (coop_advance_fsal) and the margins at a state. */
@@ -21,13 +24,12 @@ static void coop_nan_low(double* g) {
   for (i = 0; i < COOP_NG; ++i) if (g[i] != g[i]) g[i] = -1e300;
 }
 
-static __thread casadi_real coop_w[COOP_SZ_W];
-static __thread casadi_int coop_iw[COOP_SZ_IW + 1];
-
 /* one step of length h; redone in COOP_SUB substeps when the torque
    saturation regime changes inside it */
 static void coop_advance(const double* s, const double* v, const double* pm, const double* pc,
                          const double* pk, double h, double* sn, double* g, double* g0) {
+  casadi_real coop_w[COOP_SZ_W];
+  casadi_int coop_iw[COOP_SZ_IW + 1];
   const casadi_real* arg[COOP_SZ_ARG];
   casadi_real* res[COOP_SZ_RES];
   double sw, hs = h / COOP_SUB, tmp[COOP_NS];
@@ -44,14 +46,11 @@ static void coop_advance(const double* s, const double* v, const double* pm, con
   }
 }
 
-static __thread casadi_real coop_w7[COOP_SZ_W7];
-static __thread casadi_int coop_iw7[COOP_SZ_IW7 + 1];
-static __thread casadi_real coop_w8[COOP_SZ_W8];
-static __thread casadi_int coop_iw8[COOP_SZ_IW8 + 1];
-
 /* the first stage at s (coop_first): the right-hand side f, stiff rate and regime a step from s starts with;
    fst holds f (COOP_NS values), then lambda, then the regime */
 static void coop_first_stage(const double* s, const double* v, const double* pm, const double* pc, double* fst) {
+  casadi_real coop_w8[COOP_SZ_W8];
+  casadi_int coop_iw8[COOP_SZ_IW8 + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc;
@@ -59,13 +58,12 @@ static void coop_first_stage(const double* s, const double* v, const double* pm,
   coop_first(arg, res, coop_iw8, coop_w8, 0);
 }
 
-static __thread casadi_real coop_w_pre[COOP_SZ_W_PRE];
-static __thread casadi_int coop_iw_pre[COOP_SZ_IW_PRE + 1];
-
 /* what the FSAL step of pc's thrust law needs of (v, pm, pc, pk, h) alone (coop_pre_<law>, see
    kernel.hoisted_fsal_functions): computed once per rollout, read by every step */
 static void coop_step_constants(const double* v, const double* pm, const double* pc, const double* pk, double h,
                                 double* q) {
+  casadi_real coop_w_pre[COOP_SZ_W_PRE];
+  casadi_int coop_iw_pre[COOP_SZ_IW_PRE + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   arg[0] = v; arg[1] = pm; arg[2] = pc; arg[3] = pk; arg[4] = &h;
@@ -80,6 +78,8 @@ static void coop_step_constants(const double* v, const double* pm, const double*
 static void coop_advance_fsal(const double* s, const double* v, const double* pm, const double* pc,
                               const double* pk, double h, const double* q, double* sn, double* g,
                               const double* fst, double* fst_next) {
+  casadi_real coop_w7[COOP_SZ_W7];
+  casadi_int coop_iw7[COOP_SZ_IW7 + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   double sw;
@@ -96,12 +96,11 @@ static void coop_advance_fsal(const double* s, const double* v, const double* pm
   coop_first_stage(sn, v, pm, pc, fst_next);
 }
 
-static __thread casadi_real coop_w9[COOP_SZ_W6];
-static __thread casadi_int coop_iw9[COOP_SZ_IW6 + 1];
-
 /* the constraint margins at s (coop_margins) */
 static void coop_margins_at(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
                             double* g) {
+  casadi_real coop_w9[COOP_SZ_W6];
+  casadi_int coop_iw9[COOP_SZ_IW6 + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
   arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;

@@ -1,0 +1,37 @@
+/* library.c -- the library's own entry points over the shared algorithms: coop_rollout and
+ * coop_bisection with the calling thread's certificate cache, and the test build's counters.
+ * Library-only, joined last (see step.c).  The files the C export copies (step.c, certificate.c,
+ * rollout.c, search.c) keep no state of their own: their workspaces are on the stack and the
+ * certificates' cache is the caller's (coop_rollout_in, coop_bisection_in); the library keeps
+ * one cache per thread here, the export one per coopgov_state. */
+
+static __thread coop_cert_cache coop_thread_cache;
+
+int coop_rollout(const double* s0, const double* v, const double* pm, const double* pc, const double* pk, double h,
+                 int n_steps, double* S_out, double* G_out, double* gmin, double* s_end, int flags) {
+  return coop_rollout_in(&coop_thread_cache, s0, v, pm, pc, pk, h, n_steps, S_out, G_out, gmin, s_end, flags);
+}
+
+int coop_bisection(const double* s, const double* v, const double* target, const double* pm, const double* pc,
+                   const double* pk, double h, int n_steps, int flags, int grid, double tol, double min_step,
+                   double* c_out, int* rollouts) {
+  return coop_bisection_in(&coop_thread_cache, s, v, target, pm, pc, pk, h, n_steps, flags, grid, tol, min_step,
+                           c_out, rollouts);
+}
+
+#ifdef COOP_TEST_BUILD
+/* For the tests: the levels the calling thread's nonlinear checks have quartered since the last call. */
+long coop_cert_shrinks(void) {
+  long n = coop_thread_cache.quartered;
+  coop_thread_cache.quartered = 0;
+  return n;
+}
+
+/* For the tests: empties the calling thread's cache, and returns the hits it had counted. */
+long coop_cert_cache_clear(void) {
+  long hits = coop_thread_cache.hits;
+  coop_thread_cache.n = coop_thread_cache.next = 0;
+  coop_thread_cache.hits = 0;
+  return hits;
+}
+#endif
