@@ -1,4 +1,4 @@
-"""The exported C governors beside the Python governors, in one run (``coopctl export``).
+"""The exported C governors beside the library's governors, in one run (``coopctl export``).
 
 For ``experiments/paper/rg.toml`` (bisection) and ``erg_trajectory.toml`` (trajectory ERG):
 
@@ -27,7 +27,6 @@ import numpy as np
 
 from coopctl.config import load_experiment
 from coopctl.export import ExportedGovernor, compile_export, export_experiment
-from coopctl.kernel import SUBSTEPS
 from coopctl.simulation import build_context, build_governor, simulate
 from paper_repro import experiments_dir
 
@@ -39,23 +38,23 @@ def _stats(updates: list[tuple]) -> dict[str, float]:
     active = [u[1] for u in updates if u[2] > 0]
     idle = [u[1] for u in updates if u[2] == 0]
     return {"mean": statistics.fmean(times), "max": max(times), "active": statistics.fmean(active),
-            "idle": statistics.fmean(idle) if idle else float("nan"), "n": len(times), "n_active": len(active),
+            "idle": statistics.fmean(idle) if idle else None, "n": len(times), "n_active": len(active),
             "rollouts": sum(u[2] for u in updates)}
 
 
 def bench_case(case: str) -> None:
     """Print the side-by-side timings of one paper case."""
-    # the export has the finite-horizon verdict only (issue 28): compared with the library run alike
-    exp = load_experiment(experiments_dir() / "paper" / f"{case}.toml", ["governor.terminal_condition=false"])
+    # the case as it is (the terminal condition on, the default search): the export runs the library's C
+    exp = load_experiment(experiments_dir() / "paper" / f"{case}.toml")
     with tempfile.TemporaryDirectory() as tmp:
         res = export_experiment(exp, Path(tmp) / case, f"experiments/paper/{case}.toml")
         built = compile_export(res.out)
-        py_updates, c_updates, same, evals = [], [], True, []
+        py_updates, c_updates, same, most = [], [], True, 0
         for _ in range(REPEAT):
             py = simulate(exp, governor=build_governor(exp))
             gov = ExportedGovernor(built.library, build_context(exp))
             c = simulate(exp, governor=gov)
-            evals += [steps + SUBSTEPS * redone for _, steps, redone in gov.work]
+            most = max(most, *(rollouts for rollouts, _, _ in gov.work))
             py_updates += py.updates
             c_updates += c.updates
             same &= bool(np.array_equal(py.applied, c.applied))
@@ -63,11 +62,12 @@ def bench_case(case: str) -> None:
         print(f"\n{case}.toml ({exp.governor.kind}), {REPEAT} runs x {p['n'] // REPEAT} updates each "
               f"({p['n_active'] // REPEAT} active); applied references bit-identical: {same}")
         print(f"{'':10s} {'mean':>10s} {'worst':>10s} {'active':>10s} {'idle':>10s} {'rollouts/run':>13s}")
-        for name, st in (("Python", p), ("C (ctypes)", q)):
+        for name, st in (("library", p), ("C (ctypes)", q)):
+            idle = f"{st['idle'] * 1e6:8.2f}us" if st["idle"] is not None else f"{'(none)':>10s}"
             print(f"{name:10s} {st['mean'] * 1e3:8.4f}ms {st['max'] * 1e3:8.4f}ms {st['active'] * 1e3:8.4f}ms "
-                  f"{st['idle'] * 1e6:8.2f}us {st['rollouts'] / REPEAT:13.1f}")
-        print(f"speed-up C / Python: mean {p['mean'] / q['mean']:.2f}x, active {p['active'] / q['active']:.2f}x, "
-              f"worst {p['max'] / q['max']:.2f}x")
+                  f"{idle} {st['rollouts'] / REPEAT:13.1f}")
+        print(f"C / library: mean {q['mean'] / p['mean']:.2f}x, active {q['active'] / p['active']:.2f}x, "
+              f"worst {q['max'] / p['max']:.2f}x (the acceptance: mean at most 1.2x)")
 
         # one full rollout in C: the cost of a step evaluation
         lib = ctypes.CDLL(str(built.library))
@@ -91,8 +91,8 @@ def bench_case(case: str) -> None:
               f"({per_step * 1e6:.3f} us per step, no substep redo)")
         print(f"header worst case: {w.rollouts} rollouts x {w.horizon_steps} steps x {w.evals_per_step} evaluations "
               f"= {w.step_evals} step evaluations, about {w.step_evals * per_step * 1e3:.1f} ms at that rate "
-              f"(governor period {exp.governor.period:g} s); most evaluations in one update observed: "
-              f"{max(evals)} ({max(evals) / w.step_evals:.1%} of the bound)")
+              f"(governor period {exp.governor.period:g} s); most rollouts in one update observed: "
+              f"{most} of the bound's {w.rollouts}")
 
 
 def main() -> None:

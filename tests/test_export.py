@@ -1,18 +1,25 @@
-"""``coopctl export``: the C library compiles strictly, allocates nothing, matches the Python governor bit for bit."""
+"""``coopctl export``: the C library compiles strictly, allocates nothing, matches the library's governor bit for bit.
+
+The export runs the library's own C (``coopctl/native``'s shared files, copied into ``coopgov_model.c``): the
+rollout with the terminal condition and its early termination, and the bisection search with its orders; the
+tests compare its decisions with the library's for every value of the options (``warm_start``,
+``terminal_condition``, ``early_termination``)."""
 
 import ctypes
 import math
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from coopctl import native
+from coopctl import export, native
 from coopctl.cli import main
 from coopctl.config import load_experiment
 from coopctl.export import (
+    EXPORT_FUNCTIONS,
     LIBRARY_SOURCES,
     STRICT_CFLAGS,
     TABLE_FIELDS,
@@ -33,9 +40,12 @@ pytestmark = pytest.mark.skipif(CC is None, reason="needs a C compiler")
 FORBIDDEN = {"malloc", "calloc", "realloc", "free", "printf", "puts", "fprintf", "fopen"}
 
 FINITE = "governor.terminal_condition=false"
-"""The export has the finite-horizon verdict only (issue 28 brought the terminal condition to the
-library; issue 30 brings it to the export): its decisions are compared with the library's run with
-the same verdict."""
+"""The finite-horizon verdict (the default is the terminal condition): exported alike."""
+OPTIONS = {"default": (), "plain": ("governor.bisection.warm_start=false",), "finite": (FINITE,),
+           "finite-plain": (FINITE, "governor.bisection.warm_start=false"),
+           "run_on": ("governor.early_termination=false",),
+           "run_on-plain": ("governor.early_termination=false", "governor.bisection.warm_start=false")}
+"""Every value of the options the export takes (bisection; the ERG has no search option)."""
 
 # the paper's RG case and the governor suite's scenarios (tests/test_governors.py), both thrust laws,
 # plus a mismatched prediction model (hold branch) and a mismatched controller model
@@ -66,7 +76,7 @@ CASES += [pytest.param("feedforward", X_BOUNDS, id="feedforward-x_bounds"),
 def base(tmp_path_factory, paper_dir):
     """The paper's RG case exported and compiled with the strict flags."""
     folder = tmp_path_factory.mktemp("export_rg")
-    exp = load_experiment(paper_dir / "rg.toml", [FINITE])
+    exp = load_experiment(paper_dir / "rg.toml")
     res = export_experiment(exp, folder, "rg.toml")
     return res, compile_export(folder)
 
@@ -108,10 +118,12 @@ def test_objects_allocate_nothing_and_prefix_every_symbol(base):
         defined |= {line.split()[-1] for line in out.splitlines() if line.strip()}
     assert not undefined & FORBIDDEN, undefined & FORBIDDEN
     assert undefined - {"_GLOBAL_OFFSET_TABLE_"} <= {"atan", "cos", "sin", "sincos", "exp", "fmax", "fmin", "fabs",
-                                                      "sqrt", "frexp", "ldexp",
-                                                      "memcpy", "memset", "coopgov_model_step", "coopgov_params"}
+                                                      "sqrt", "frexp", "ldexp", "memcpy", "memset", "memcmp",
+                                                      "coopgov_model_step", "coopgov_params", "coopgov_native_rollout",
+                                                      "coopgov_native_bisection", "coopgov_native_at_rest"}
     assert defined and all(s.startswith("coopgov_") for s in defined), defined
-    # CasADi's work arrays live in the caller's struct: no writable data in the objects
+    # no mutable static state: the certificates' cache lives in the caller's struct, CasADi's work arrays
+    # on the stack: no writable data in the objects
     for obj in built.objects:
         out = subprocess.run(["nm", str(obj)], capture_output=True, text=True, check=True).stdout
         assert not re.search(r" [bBdD] ", out), out
@@ -123,38 +135,74 @@ def test_step_is_the_backends_step():
         casadi_step_body(native.generated_source())
 
 
-@pytest.mark.parametrize("law,sets", CASES)
-def test_bit_identical_applied_references(paper_dir, base, tmp_path, law, sets):
-    exp = load_experiment(paper_dir / "rg.toml", [FINITE, f"controller.thrust_law={law!r}", *sets])
-    lib = _library_for(exp, base, tmp_path)
-    # the export runs the plain bisection (its rollout bound is the plain search's): the Python
-    # governor with warm_start = false takes the same rollouts, the default one the same decisions
-    plain = load_experiment(paper_dir / "rg.toml", [FINITE, f"controller.thrust_law={law!r}", *sets,
-                                                    "governor.bisection.warm_start=false"])
-    py = simulate(plain)
-    gov = ExportedGovernor(lib, build_context(exp))
-    c = simulate(exp, governor=gov)
+def test_runs_the_librarys_source():
+    """One source per algorithm: the export's model holds the library's shared files verbatim (the rollout,
+    the certificate and terminal condition, the bisection search), and every CasADi body it calls is the
+    library's text; coopgov.c has no search or rollout loop of its own."""
+    model = model_source()[0]
+    library = native.generated_source()
+    assert native.driver_source(native.SHARED_FILES) in model
+    assert all(native.driver_source((name,)) in library for name in native.SHARED_FILES)
+    bodies = re.findall(r"static int casadi_f\d+\(.*?\n}\n", model, flags=re.S)
+    assert len(bodies) == len(EXPORT_FUNCTIONS)
+    for body in bodies:
+        body = body.replace("  (void)iw; (void)w; (void)mem;\n", "")
+        assert re.sub(r"casadi_f\d+", "F", body.split("\n", 1)[1]) in re.sub(r"casadi_f\d+", "F", library)
+    gov = (Path(export.__file__).parent / "c_export" / "coopgov.c").read_text()
+    assert "while (hi - lo" not in gov and "coopgov_model_step" not in gov
+    for name in native.SHARED_FILES:
+        assert "__thread" not in (Path(native.__file__).parent / name).read_text(), name
+
+
+def _same_decisions(exp, lib, tmp_path=None):
+    """The export's run and the library's: every applied reference, rollout count, status and event equal."""
+    py = simulate(exp)
+    c = simulate(exp, governor=ExportedGovernor(lib, build_context(exp)))
     assert len(py.updates) == len(c.updates) > 0
     # every update's applied reference, compared exactly (the fine grid holds v over each period)
     assert np.array_equal(py.applied, c.applied)
-    if exp.governor.kind == "bisection":  # the default search order: the same decisions (other kinds: exp is plain)
-        assert np.array_equal(simulate(exp).applied, c.applied)
     assert [u[2:] for u in py.updates] == [u[2:] for u in c.updates]  # rollouts, status, events
-    res, _ = base
-    max_rollouts = int(re.search(r"#define COOPGOV_MAX_ROLLOUTS (\d+)", (res.out / "coopgov.h").read_text())[1])
-    assert max(u[2] for u in c.updates) <= max_rollouts
+    return c
 
 
-def test_prediction_margins_bit_identical(paper_dir, base):
-    """The rollout itself: running margin minima, steps and verdicts equal to the Python backend's, bit for bit.
+def _max_rollouts(folder):
+    return int(re.search(r"#define COOPGOV_MAX_ROLLOUTS (\d+)", (folder / "coopgov.h").read_text())[1])
+
+
+@pytest.mark.parametrize("law,sets", CASES)
+def test_bit_identical_applied_references(paper_dir, base, tmp_path, law, sets):
+    """The default options (the terminal condition, the warm-started search) on every case."""
+    exp = load_experiment(paper_dir / "rg.toml", [f"controller.thrust_law={law!r}", *sets])
+    c = _same_decisions(exp, _library_for(exp, base, tmp_path))
+    assert max(u[2] for u in c.updates) <= _max_rollouts(tmp_path / "export")
+
+
+@pytest.mark.parametrize("options", list(OPTIONS), ids=list(OPTIONS))
+@pytest.mark.parametrize("case", ["rg", "unreachable_2.6", "mismatch_hold", "erg"])
+def test_bit_identical_for_every_option(paper_dir, base, tmp_path, options, case):
+    """warm_start true and false, the terminal condition on and off, early termination on and off."""
+    sets = {"rg": (), "unreachable_2.6": SCENARIOS["unreachable_2.6"],
+            "mismatch_hold": ("governor.prediction_model.T_max=0.95",), "erg": ERG}[case]
+    if case == "erg" and "warm_start" in " ".join(OPTIONS[options]):
+        pytest.skip("the ERG has no search option")
+    exp = load_experiment(paper_dir / "rg.toml", [*sets, *OPTIONS[options]])
+    c = _same_decisions(exp, _library_for(exp, base, tmp_path))
+    assert max(u[2] for u in c.updates) <= _max_rollouts(tmp_path / "export")
+
+
+@pytest.mark.parametrize("sets", [(), (FINITE,), ("governor.early_termination=false",)],
+                         ids=["terminal", "finite", "run_on"])
+def test_prediction_margins_bit_identical(paper_dir, base, tmp_path, sets):
+    """The rollout itself: running margin minima, steps and verdicts equal to the library's, bit for bit.
 
     Applied references only move when a verdict flips; the margins show every last bit of the
     arithmetic (a -ffast-math or FMA-contracted build fails here while its references may still agree).
+    With the terminal condition the rollout stops at entry into the certified set, as the library's.
     """
-    exp = load_experiment(paper_dir / "rg.toml", [FINITE])
+    exp = load_experiment(paper_dir / "rg.toml", list(sets))
     ctx = build_context(exp)
     traj = simulate(exp)
-    lib = ctypes.CDLL(str(base[1].library))
+    lib = ctypes.CDLL(str(_library_for(exp, base, tmp_path)))
     dp = ctypes.POINTER(ctypes.c_double)
     lib.coopgov_state_size.restype = ctypes.c_size_t
     lib.coopgov_init.argtypes = [ctypes.c_void_p, ctypes.c_void_p, dp, dp]
@@ -167,7 +215,8 @@ def test_prediction_margins_bit_identical(paper_dir, base):
         s = np.ascontiguousarray(traj.states[k])
         for v in (traj.applied[k], exp.reference.vector(), np.array([0.4, 2.2])):
             v = np.ascontiguousarray(v, dtype=float)
-            ref = ctx.predict(s, v)
+            ref = ctx.rollout.run(s, v, ctx.horizon_steps, stop_on_violation=True, certify=ctx.terminal,
+                                  run_on=ctx.terminal and not ctx.early_termination)
             g, n = np.empty(8), ctypes.c_long()
             ok = lib.coopgov_admissible(st, s.ctypes.data_as(dp), v.ctypes.data_as(dp), g.ctypes.data_as(dp),
                                         ctypes.byref(n))
@@ -178,7 +227,7 @@ def test_prediction_margins_bit_identical(paper_dir, base):
 
 def test_runtime_table(paper_dir, base):
     """coopgov_init with a table built at run time (the library's code is the same for every experiment)."""
-    exp = load_experiment(paper_dir / "rg.toml", [FINITE, "controller.thrust_law='nominal'"])
+    exp = load_experiment(paper_dir / "rg.toml", ["controller.thrust_law='nominal'"])
     gov = ExportedGovernor(base[1].library, build_context(exp), table=table_values(exp))
     assert np.array_equal(simulate(exp).applied, simulate(exp, governor=gov).applied)
 
@@ -186,7 +235,7 @@ def test_runtime_table(paper_dir, base):
 @pytest.mark.parametrize("sets", [(), ERG], ids=["bisection", "erg"])
 def test_compiled_table_is_the_python_context(paper_dir, base, tmp_path, sets):
     """Every value of the compiled coopgov_params equals the Python governor's, bit for bit."""
-    exp = load_experiment(paper_dir / "rg.toml", [FINITE, *sets])
+    exp = load_experiment(paper_dir / "rg.toml", list(sets))
     lib = ctypes.CDLL(str(_library_for(exp, base, tmp_path)))
     table = _Table.in_dll(lib, "coopgov_params")
     values = table_values(exp)
@@ -212,7 +261,7 @@ def test_hypot_is_pythons(base):
 
 
 def test_bad_input_holds_and_reports(paper_dir, base):
-    exp = load_experiment(paper_dir / "rg.toml", [FINITE])
+    exp = load_experiment(paper_dir / "rg.toml")
     gov = ExportedGovernor(base[1].library, build_context(exp))
     s0 = exp.initial.vector()
     v0 = gov.reset(0.0, s0, exp.reference.vector())
@@ -223,7 +272,7 @@ def test_bad_input_holds_and_reports(paper_dir, base):
 
 
 def test_replay_example(paper_dir, base, tmp_path):
-    exp = load_experiment(paper_dir / "rg.toml", [FINITE])
+    exp = load_experiment(paper_dir / "rg.toml")
     write_run(simulate(exp), tmp_path, figure=False)
     out = subprocess.run([str(base[1].library.parent / "coopgov_replay"), str(tmp_path / "trajectory.csv")],
                          capture_output=True, text=True, check=True)
@@ -237,12 +286,9 @@ def test_replay_example(paper_dir, base, tmp_path):
     (["governor.kind='erg'", "governor.erg.dsm='lyapunov'"], "governor.erg.dsm = 'lyapunov' cannot be exported"),
     (["governor.kind='none'"], "cannot be exported"),
     (["uncertainty.model.T_max=[0.8, 0.9]"], r"\[uncertainty\]"),
-    ([], r"governor.terminal_condition = true: the exported governor has the finite-horizon verdict only"),
 ])
 def test_refuses_what_it_cannot_export(paper_dir, tmp_path, capsys, sets, match):
     argv = ["export", str(paper_dir / "rg.toml"), "--out", str(tmp_path / "out")]
-    if sets:
-        argv += ["--set", FINITE]
     for s in sets:
         argv += ["--set", s]
     assert main(argv) == 2
@@ -251,10 +297,15 @@ def test_refuses_what_it_cannot_export(paper_dir, tmp_path, capsys, sets, match)
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("case,bound", [("rg", "19 rollouts x 1500 steps x 17 step evaluations = 484500"),
-                                        ("erg_trajectory", "1 rollouts x 1500 steps x 17 step evaluations = 25500")])
-def test_cli_export(paper_dir, tmp_path, capsys, case, bound):
-    assert main(["export", str(paper_dir / f"{case}.toml"), "--out", str(tmp_path / "out"), "--set", FINITE]) == 0
+@pytest.mark.parametrize("case,sets,bound", [
+    ("rg", (), "28 rollouts x 1500 steps x 17 step evaluations = 714000"),
+    ("rg", ("governor.bisection.warm_start=false",), "19 rollouts x 1500 steps x 17 step evaluations = 484500"),
+    ("erg_trajectory", (), "1 rollouts x 1500 steps x 17 step evaluations = 25500")])
+def test_cli_export(paper_dir, tmp_path, capsys, case, sets, bound):
+    argv = ["export", str(paper_dir / f"{case}.toml"), "--out", str(tmp_path / "out")]
+    for s in sets:
+        argv += ["--set", s]
+    assert main(argv) == 0
     assert f"worst case per update {bound}" in capsys.readouterr().out
     header = (tmp_path / "out" / "coopgov.h").read_text()
     assert f"#define COOPGOV_MAX_STEP_EVALS {bound.split()[-1]}L" in header

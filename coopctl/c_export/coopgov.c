@@ -1,11 +1,12 @@
 /* coopgov.c -- the bisection reference governor and the trajectory ERG (see coopgov.h).
  *
  * Part of the folder written by `coopctl export`; the same file for every
- * experiment (the experiment lives in coopgov_table.c, the model in
- * coopgov_model.c).  Every floating-point operation mirrors coopctl's Python
- * governors (governors/bisection.py, governors/erg.py; Python's math.hypot is
- * ported below) and its compiled rollout driver (coopctl/native/: coop_advance
- * of step.c, coop_rollout of rollout.c), in the same order, so that the results are
+ * experiment (the experiment lives in coopgov_table.c; the model, the rollout and
+ * the search in coopgov_model.c, which is coopctl's own C: the rollout with the
+ * terminal condition and the bisection search run the library's text).  What is
+ * here mirrors coopctl's Python governors (governors/bisection.py: the update
+ * around the search; governors/erg.py: the trajectory ERG; Python's math.hypot is
+ * ported below) operation for operation, so that the results are
  * bit-identical: do not reorder them.  Compile without
  * -ffast-math and without FMA contraction (-std=c99 implies -ffp-contract=off
  * in GCC).
@@ -16,66 +17,30 @@
 #include <math.h>
 #include <string.h>
 
-/* one step of length h; redone in COOPGOV_SUBSTEPS substeps when the torque
-   saturation regime changes (or the rod reaches the ground) inside it */
-static void coopgov_advance(coopgov_state* st, const double* s, const double* v, double h, double* sn,
-                            double* g, double* g0, long* redone) {
-  const coopgov_table* p = st->table;
-  const double* arg[COOPGOV_SZ_ARG];
-  double* res[COOPGOV_SZ_RES];
-  double sw, hs = h / COOPGOV_SUBSTEPS, tmp[COOPGOV_NS];
-  int j;
-  arg[0] = s; arg[1] = v; arg[2] = p->pm; arg[3] = p->pc; arg[4] = p->pk; arg[5] = &h;
-  res[0] = sn; res[1] = g; res[2] = &sw; res[3] = g0;
-  coopgov_model_step(arg, res, st->iw, st->w);
-  if (sw == 0.0) return;
-  ++*redone;
-  memcpy(tmp, s, sizeof(tmp));
-  arg[0] = tmp; arg[5] = &hs; res[3] = 0;
-  for (j = 0; j < COOPGOV_SUBSTEPS; ++j) {
-    coopgov_model_step(arg, res, st->iw, st->w);
-    memcpy(tmp, sn, sizeof(tmp));
-  }
+/* The rollout flags of coopctl/native/rollout.c for an admissibility check: stop at the first violation,
+   with the terminal condition when the table has it (run on past entry when early_termination = false):
+   as governors.base.GovernorContext.admissible and predict_robust(certify=True). */
+static int coopgov_flags(const coopgov_table* p) {
+  return 1 | (p->terminal ? 2 : 0) | (p->terminal && p->run_on ? 16 : 0);
 }
 
-/* the rollout with the reference v held, stopping after the first violation */
-static int coopgov_rollout(coopgov_state* st, const double* s0, const double* v, double* gmin, long* steps,
-                           long* redone) {
-  const coopgov_table* p = st->table;
-  double s[COOPGOV_NS], sn[COOPGOV_NS], g[COOPGOV_NG], g0[COOPGOV_NG];
-  int k, i, violated, n_steps = p->horizon_steps;
-  memcpy(s, s0, sizeof(s));
-  for (i = 0; i < COOPGOV_NG; ++i) gmin[i] = 1e300;
-  for (k = 0; k < n_steps; ++k) {
-    coopgov_advance(st, s, v, p->h, sn, g, k == 0 ? g0 : 0, redone);
-    if (k == 0) for (i = 0; i < COOPGOV_NG; ++i) if (g0[i] < gmin[i]) gmin[i] = g0[i];
-    memcpy(s, sn, sizeof(s));
-    violated = 0;
-    for (i = 0; i < COOPGOV_NG; ++i) {
-      if (g[i] < gmin[i]) gmin[i] = g[i];
-      if (g[i] < 0) violated = 1;
-    }
-    if (violated) { ++k; break; }
-  }
-  *steps += k;
+/* the rollout with the reference v held (coopgov_native_rollout: the library's coop_rollout_in) */
+static int coopgov_rollout(coopgov_state* st, const double* s0, const double* v, int flags, double* gmin,
+                           long* steps) {
+  int i;
+  *steps += coopgov_native_rollout(st, s0, v, flags, gmin);
   /* the verdict of RolloutResult.admissible: every running minimum >= 0 */
   for (i = 0; i < COOPGOV_NG; ++i) if (!(gmin[i] >= 0.0)) return 0;
   return 1;
 }
 
-static int coopgov_check(coopgov_state* st, const double* s, const double* v, coopgov_info* info) {
-  double gmin[COOPGOV_NG];
-  ++info->rollouts;
-  return coopgov_rollout(st, s, v, gmin, &info->steps, &info->redone_steps);
-}
-
 int coopgov_admissible(coopgov_state* st, const double s[COOPGOV_NS], const double v[COOPGOV_NREF],
                        double gmin[COOPGOV_NG], long* steps) {
   double g[COOPGOV_NG];
-  long n = 0, redone = 0;
+  long n = 0;
   int ok;
   if (!st || !st->table || !s || !v) return 0;
-  ok = coopgov_rollout(st, s, v, gmin ? gmin : g, &n, &redone);
+  ok = coopgov_rollout(st, s, v, coopgov_flags(st->table), gmin ? gmin : g, &n);
   if (steps) *steps = n;
   return ok;
 }
@@ -194,7 +159,7 @@ static int coopgov_erg_update(coopgov_state* st, const double* s, const double* 
     for (i = 0; i < COOPGOV_NREF; ++i) cand[i] = st->v[i] + step[i];
   }
   ++info->rollouts;
-  if (coopgov_rollout(st, s, cand, gmin, &info->steps, &info->redone_steps)) {
+  if (coopgov_rollout(st, s, cand, coopgov_flags(p), gmin, &info->steps)) {
     st->v[0] = cand[0]; st->v[1] = cand[1];
     st->delta = p->kappa * coopgov_min_margin(gmin);
     st->backoff = coopgov_pymin(1.0, 2.0 * st->backoff);
@@ -216,18 +181,31 @@ static int coopgov_finite(const double* a, int n) {
 
 int coopgov_init(coopgov_state* st, const coopgov_table* table, const double s0[COOPGOV_NS],
                  double v_out[COOPGOV_NREF]) {
+  const coopgov_table* p;
   double gmin[COOPGOV_NG];
+  long steps = 0;
+  int ok;
   if (!st || !s0) return COOPGOV_ERR_BAD_INPUT;
   memset(st, 0, sizeof(*st));
-  st->table = table ? table : &coopgov_params;
+  st->table = p = table ? table : &coopgov_params;
   if (!coopgov_finite(s0, COOPGOV_NS)) return COOPGOV_ERR_BAD_INPUT;
   st->v[0] = s0[0];
   st->v[1] = s0[2];
   st->initialized = 1;
   st->backoff = 1.0;
   if (v_out) { v_out[0] = st->v[0]; v_out[1] = st->v[1]; }
-  if (!coopgov_admissible(st, s0, st->v, gmin, 0)) return COOPGOV_ERR_INADMISSIBLE_START;
-  st->delta = st->table->kind == COOPGOV_ERG_TRAJECTORY ? st->table->kappa * coopgov_min_margin(gmin) : 0.0;
+  /* Governor.reset: admissible by the terminal condition, or (where v0 has no certified set, as the
+     paper's upright start) at rest at an equilibrium of v0 with every margin kept over the horizon */
+  ok = coopgov_rollout(st, s0, st->v, coopgov_flags(p), gmin, &steps);
+  if (!ok && p->terminal) {
+    double plain[COOPGOV_NG];
+    if (coopgov_rollout(st, s0, st->v, 1, plain, &steps) && coopgov_native_at_rest(st, s0, st->v)) {
+      memcpy(gmin, plain, sizeof(plain));
+      ok = 1;
+    }
+  }
+  if (!ok) return COOPGOV_ERR_INADMISSIBLE_START;
+  st->delta = p->kind == COOPGOV_ERG_TRAJECTORY ? p->kappa * coopgov_min_margin(gmin) : 0.0;
   return COOPGOV_OK;
 }
 
@@ -235,9 +213,8 @@ int coopgov_update(coopgov_state* st, double t, const double s[COOPGOV_NS], cons
                    double v_out[COOPGOV_NREF], coopgov_info* info) {
   coopgov_info local;
   const coopgov_table* p;
-  double target[COOPGOV_NREF], dir[COOPGOV_NREF], cand[COOPGOV_NREF];
-  double lo, hi, mid, c, span;
-  int i, status = COOPGOV_OK;
+  double target[COOPGOV_NREF], dir[COOPGOV_NREF], c = 0.0;
+  int i, status = COOPGOV_OK, flags, hold;
   (void)t;
   if (!info) info = &local;
   info->rollouts = 0; info->steps = 0; info->redone_steps = 0; info->projected = 0; info->c = 0.0;
@@ -261,38 +238,19 @@ int coopgov_update(coopgov_state* st, double t, const double s[COOPGOV_NS], cons
     info->c = 1.0;
     return COOPGOV_AT_TARGET;
   }
-  if (coopgov_check(st, s, target, info)) {
-    st->v[0] = target[0]; st->v[1] = target[1];
-    v_out[0] = st->v[0]; v_out[1] = st->v[1];
-    info->c = 1.0;
-    return COOPGOV_OK;
-  }
-  lo = 0.0;
-  hi = 1.0;
-  while (hi - lo > p->tolerance) {
-    mid = 0.5 * (lo + hi);
-    for (i = 0; i < COOPGOV_NREF; ++i) cand[i] = st->v[i] + mid * dir[i];
-    if (coopgov_check(st, s, cand, info)) lo = mid;
-    else hi = mid;
-  }
-  if (lo == 0.0) {
-    /* geometric bracket towards 0 */
-    span = fabs(dir[0]) >= fabs(dir[1]) ? fabs(dir[0]) : fabs(dir[1]);
-    c = 0.5 * hi;
-    while (c * span >= p->min_step && c > 0.0) {
-      for (i = 0; i < COOPGOV_NREF; ++i) cand[i] = st->v[i] + c * dir[i];
-      if (coopgov_check(st, s, cand, info)) {
-        lo = c;
-        break;
-      }
-      c *= 0.5;
-    }
-  }
-  if (lo == 0.0) {
-    if (!coopgov_check(st, s, st->v, info)) status = COOPGOV_HOLD;
-  }
-  for (i = 0; i < COOPGOV_NREF; ++i) st->v[i] = st->v[i] + lo * dir[i];
+  /* BisectionRG._update: the search of coopctl/native/search.c, with the flags of
+     coopctl.rollout.Rollout.bisection_search */
+  flags = (p->warm_start ? 1 : 0) | (st->last_small ? 2 : 0) | (st->last_partial ? 4 : 0) | (p->terminal ? 8 : 0)
+          | (st->last_hold ? 16 : 0) | (p->terminal && p->run_on ? 32 : 0);
+  hold = coopgov_native_bisection(st, s, target, flags, &c, &info->rollouts);
+  if (hold < 0) return COOPGOV_ERR_BAD_INPUT;   /* a grid < 1: a broken table */
+  /* BisectionRG._moved: v + c (target - v), the target itself for c = 1 */
+  if (c == 1.0) { st->v[0] = target[0]; st->v[1] = target[1]; }
+  else for (i = 0; i < COOPGOV_NREF; ++i) st->v[i] = st->v[i] + c * dir[i];
+  st->last_small = c * p->grid < 1.0;
+  st->last_partial = c < 1.0;
+  st->last_hold = c == 0.0 && !hold;
   v_out[0] = st->v[0]; v_out[1] = st->v[1];
-  info->c = lo;
-  return status;
+  info->c = c;
+  return hold ? COOPGOV_HOLD : COOPGOV_OK;
 }

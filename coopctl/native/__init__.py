@@ -81,44 +81,68 @@ def generated_source() -> str:
     """The C source of the native layer: CasADi's code for :func:`coopctl.kernel.native_functions`,
     the size macros, and the files of :data:`DRIVER_FILES` in their order."""
     funs = native_functions()
-    (fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal, beta_d, branch, branch_h,
-     pre, pre_nominal) = funs
+    return casadi_source(funs) + "\n" + size_defines(funs) + driver_source(DRIVER_FILES)
+
+
+def casadi_source(funs) -> str:
+    """CasADi's C for the functions ``funs`` (one code generator, in that order), min and max inlined."""
     cg = ca.CodeGenerator("coop_step.c", {"with_header": False, "casadi_real": "double"})
     for f in funs:
         cg.add(f)
     with tempfile.TemporaryDirectory() as tmp:
         # a prefix, not a chdir: the working directory is process-wide state
         source = Path(cg.generate(tmp + os.sep)).read_text()
+    return _inline_min_max(source)
+
+
+def driver_source(names: tuple[str, ...]) -> str:
+    """The driver files ``names`` joined in that order (package data of this folder)."""
+    package = resources.files(__package__)
+    return "\n".join(package.joinpath(name).read_text() for name in names)
+
+
+def size_defines(funs=None) -> str:
+    """The ``COOP_*`` size macros the driver files use, for :func:`coopctl.kernel.native_functions`."""
+    funs = native_functions() if funs is None else funs
+    (fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal, beta_d, branch, branch_h,
+     pre, pre_nominal) = funs
     sz_arg, sz_res, sz_iw, sz_w = fun.sz_arg(), fun.sz_res(), fun.sz_iw(), fun.sz_w()
     others = funs[1:]
-    defines = (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n"
-               f"#define COOP_PC_KI {CONTROLLER_PARAM_NAMES.index('k_i')}\n"
-               f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n#define COOP_NPC {N_PC}\n"
-               f"#define COOP_SZ_W_BD {max(beta_d.sz_w(), 1)}\n#define COOP_SZ_IW_BD {beta_d.sz_iw()}\n"
-               f"#define COOP_NH {branch.size1_out(0)}\n"
-               f"#define COOP_SZ_W_BR {max(branch.sz_w(), branch_h.sz_w(), 1)}\n"
-               f"#define COOP_SZ_IW_BR {max(branch.sz_iw(), branch_h.sz_iw())}\n"
-               f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
-               f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"
-               f"#define COOP_SUB {SUBSTEPS}\n#define COOP_CERT_FIRST {CERT_FIRST_STEPS}\n"
-               f"#define COOP_SZ_W2 {max(ctrl.sz_w(), 1)}\n#define COOP_SZ_IW2 {ctrl.sz_iw()}\n"
-               f"#define COOP_SZ_W3 {max(pstep.sz_w(), 1)}\n#define COOP_SZ_IW3 {pstep.sz_iw()}\n"
-               f"#define COOP_SZ_W4 {max(lin.sz_w(), 1)}\n#define COOP_SZ_IW4 {lin.sz_iw()}\n"
-               f"#define COOP_SZ_W5 {max(rest.sz_w(), 1)}\n#define COOP_SZ_IW5 {rest.sz_iw()}\n"
-               f"#define COOP_SZ_W6 {max(marg.sz_w(), 1)}\n#define COOP_SZ_IW6 {marg.sz_iw()}\n"
-               f"#define COOP_SZ_W7 {max(fsal.sz_w(), fsal_nominal.sz_w(), 1)}\n"
-               f"#define COOP_SZ_IW7 {max(fsal.sz_iw(), fsal_nominal.sz_iw())}\n"
-               f"#define COOP_PC_FF {CONTROLLER_PARAM_NAMES.index('feedforward')}\n"
-               f"#define COOP_NQ {max(pre.size1_out(0), pre_nominal.size1_out(0), 1)}\n"
-               f"#define COOP_SZ_W_PRE {max(pre.sz_w(), pre_nominal.sz_w(), 1)}\n"
-               f"#define COOP_SZ_IW_PRE {max(pre.sz_iw(), pre_nominal.sz_iw())}\n"
-               f"#define COOP_SZ_W8 {max(first.sz_w(), 1)}\n#define COOP_SZ_IW8 {first.sz_iw()}\n"
-               f"#define COOP_SZ_W_RHS {max(rhs.sz_w(), 1)}\n#define COOP_SZ_IW_RHS {rhs.sz_iw()}\n"
-               f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in others), 8)}\n"
-               f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in others), 8)}\n")
-    package = resources.files(__package__)
-    driver = "\n".join(package.joinpath(name).read_text() for name in DRIVER_FILES)
-    return _inline_min_max(source) + "\n" + defines + driver
+    return (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n"
+            f"#define COOP_PC_KI {CONTROLLER_PARAM_NAMES.index('k_i')}\n"
+            f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n#define COOP_NPC {N_PC}\n"
+            f"#define COOP_SZ_W_BD {max(beta_d.sz_w(), 1)}\n#define COOP_SZ_IW_BD {beta_d.sz_iw()}\n"
+            f"#define COOP_NH {branch.size1_out(0)}\n"
+            f"#define COOP_SZ_W_BR {max(branch.sz_w(), branch_h.sz_w(), 1)}\n"
+            f"#define COOP_SZ_IW_BR {max(branch.sz_iw(), branch_h.sz_iw())}\n"
+            f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
+            f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"
+            f"#define COOP_SUB {SUBSTEPS}\n#define COOP_CERT_FIRST {CERT_FIRST_STEPS}\n"
+            f"#define COOP_SZ_W2 {max(ctrl.sz_w(), 1)}\n#define COOP_SZ_IW2 {ctrl.sz_iw()}\n"
+            f"#define COOP_SZ_W3 {max(pstep.sz_w(), 1)}\n#define COOP_SZ_IW3 {pstep.sz_iw()}\n"
+            f"#define COOP_SZ_W4 {max(lin.sz_w(), 1)}\n#define COOP_SZ_IW4 {lin.sz_iw()}\n"
+            f"#define COOP_SZ_W5 {max(rest.sz_w(), 1)}\n#define COOP_SZ_IW5 {rest.sz_iw()}\n"
+            f"#define COOP_SZ_W6 {max(marg.sz_w(), 1)}\n#define COOP_SZ_IW6 {marg.sz_iw()}\n"
+            f"#define COOP_SZ_W7 {max(fsal.sz_w(), fsal_nominal.sz_w(), 1)}\n"
+            f"#define COOP_SZ_IW7 {max(fsal.sz_iw(), fsal_nominal.sz_iw())}\n"
+            f"#define COOP_PC_FF {CONTROLLER_PARAM_NAMES.index('feedforward')}\n"
+            f"#define COOP_NQ {max(pre.size1_out(0), pre_nominal.size1_out(0), 1)}\n"
+            f"#define COOP_SZ_W_PRE {max(pre.sz_w(), pre_nominal.sz_w(), 1)}\n"
+            f"#define COOP_SZ_IW_PRE {max(pre.sz_iw(), pre_nominal.sz_iw())}\n"
+            f"#define COOP_SZ_W8 {max(first.sz_w(), 1)}\n#define COOP_SZ_IW8 {first.sz_iw()}\n"
+            f"#define COOP_SZ_W_RHS {max(rhs.sz_w(), 1)}\n#define COOP_SZ_IW_RHS {rhs.sz_iw()}\n"
+            f"#define COOP_SZ_ARG_MAX {max(*(f.sz_arg() for f in others), 8)}\n"
+            f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in others), 8)}\n")
+
+
+def cert_cache_bound() -> int:
+    """Doubles that certainly hold certificate.c's ``coop_cert_cache`` (outside the test build): every
+    ``int`` counted as a double, so padding cannot exceed it (the C export's state holds it; its
+    source checks the bound at compile time)."""
+    n_t = N_CONSTRAINTS + native_functions()[11].size1_out(0)   # COOP_NT: the margins and branch margins
+    cert = 5 + n_t + N_STATE + 36 + 1 + 36 + n_t + n_t + 6 * n_t + 6 + 2
+    entry = (3 + N_PM + N_PC + N_PK) + 1 + cert
+    return 8 * entry + 2
 
 
 def _inline_min_max(source: str) -> str:

@@ -182,7 +182,7 @@ static void coop_chol_solve(const double* L, double* u) {
 /* One test point xbar + e of the level-c ellipsoid: every margin (constraint and branch) >= 0 there
    (the one whose critical point it is, index crit, at least half its first-order bound), and V
    decreasing there along the nonlinear closed loop. */
-static int coop_cert_point(const double* xbar, const double* e, const double* P, const double* g, const int* active,
+static int coop_cert_point(const double* xbar, const double* e, const double* P, const int* active,
                            int crit, double bound, const double* v, const double* pm, const double* pc,
                            const double* pk) {
   double x[COOP_NS], gx[COOP_NT], fst[COOP_NS + 2], Vdot = 0.0, r;
@@ -218,7 +218,7 @@ static int coop_cert_check(const double* xbar, const double* L, const double* P,
     if (j >= COOP_NG && sqrt(c * wz[j]) <= 0.5 * g[j]) continue;
     s = sqrt(c / wz[j]);
     for (i = 0; i < COOP_CN; ++i) e[i] = -s * z[j][i];
-    if (!coop_cert_point(xbar, e, P, g, active, j, g[j] - sqrt(c * wz[j]), v, pm, pc, pk)) return 0;
+    if (!coop_cert_point(xbar, e, P, active, j, g[j] - sqrt(c * wz[j]), v, pm, pc, pk)) return 0;
   }
   for (k = 0; k < COOP_CN; ++k)
     for (sign = -1; sign <= 1; sign += 2) {
@@ -230,7 +230,7 @@ static int coop_cert_check(const double* xbar, const double* L, const double* P,
         for (j = i + 1; j < COOP_CN; ++j) s -= L[j * COOP_CN + i] * e[j];
         e[i] = s / L[i * COOP_CN + i];
       }
-      if (!coop_cert_point(xbar, e, P, g, active, -1, 0.0, v, pm, pc, pk)) return 0;
+      if (!coop_cert_point(xbar, e, P, active, -1, 0.0, v, pm, pc, pk)) return 0;
     }
   return 1;
 }

@@ -28,9 +28,9 @@
    otherwise does.  cache: the certificates' cache (certificate.c), caller-owned.  Returns the number
    of steps taken.  (The library's entry point coop_rollout, library.c, passes its thread's cache.) */
 #define COOP_NOT_ENTERED (-1e-300)
-int coop_rollout_in(coop_cert_cache* cache, const double* s0, const double* v, const double* pm,
-                    const double* pc, const double* pk, double h, int n_steps, double* S_out, double* G_out,
-                    double* gmin, double* s_end, int flags) {
+static int coop_rollout_in(coop_cert_cache* cache, const double* s0, const double* v, const double* pm,
+                           const double* pc, const double* pk, double h, int n_steps, double* S_out,
+                           double* G_out, double* gmin, double* s_end, int flags) {
   /* two buffers each for the state and the first stage, swapped after every step rather than copied */
   double sb[2][COOP_NS], fb[2][COOP_NS + 2], g[COOP_NG], g0[COOP_NG], q[COOP_NQ], x;
   double *s = sb[0], *sn = sb[1], *fst = fb[0], *fst_next = fb[1], *t;

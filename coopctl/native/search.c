@@ -44,9 +44,9 @@ static int coop_geometric_steps(double hi, double span, double min_step, double*
   return n;
 }
 
-int coop_bisection_in(coop_cert_cache* cache, const double* s, const double* v, const double* target,
-                      const double* pm, const double* pc, const double* pk, double h, int n_steps, int flags,
-                      int grid, double tol, double min_step, double* c_out, int* rollouts) {
+static int coop_bisection_in(coop_cert_cache* cache, const double* s, const double* v, const double* target,
+                             const double* pm, const double* pc, const double* pk, double h, int n_steps,
+                             int flags, int grid, double tol, double min_step, double* c_out, int* rollouts) {
   coop_bis b;
   int warm = flags & 1, last_small = flags & 2, last_partial = flags & 4, last_hold = flags & 16, full_last;
   int smallest_ok = 0;

@@ -7,7 +7,7 @@
  * coop_pre_feedforward, coop_pre_nominal) and the COOP_* size macros, into one translation unit:
  * a file may use what the files before it define (the join order is the dependency order), and none
  * is compiled alone.  step.c, certificate.c, rollout.c and search.c are also the C export's
- * (coopctl.export: the same text in its coopgov_native.c), so they follow its rules: C99,
+ * (coopctl.export: the same text in its coopgov_model.c), so they follow its rules: C99,
  * -Wall -Wextra -Werror clean, no malloc, no mutable static state (CasADi's work arrays are each
  * caller's stack arrays, the certificates' cache is passed in).
  *
