@@ -31,9 +31,10 @@ and each update costs at most one rollout.
 
 The Lyapunov update runs compiled (``coop_lyapunov_update`` in ``native/erg.c``, the
 Python ``_update_python`` ported line by line), except on the CasADi backend.  The two agree to
-rounding, not bit for bit (C's ``hypot`` and CPython's ``math.hypot`` can differ by one ulp, and so
-can the matrix-vector products and, from Python 3.12, ``sum``), so a decision can differ only where
-a candidate's DSM or step length lies within rounding of its threshold.
+rounding, not bit for bit (its norms use ``native/navigation.c``'s port of CPython's ``math.hypot``,
+the navigation field the C export's trajectory ERG runs too, but the matrix-vector products and,
+from Python 3.12, ``sum`` can differ by one ulp), so a decision can differ only where a candidate's
+DSM or step length lies within rounding of its threshold.
 
 The two DSMs are two classes, :class:`LyapunovERG` and :class:`TrajectoryERG`,
 sharing the navigation field of :class:`ExplicitRG`; ``kind = "erg"`` with

@@ -120,7 +120,8 @@ def test_objects_allocate_nothing_and_prefix_every_symbol(base):
     assert undefined - {"_GLOBAL_OFFSET_TABLE_"} <= {"atan", "cos", "sin", "sincos", "exp", "fmax", "fmin", "fabs",
                                                       "sqrt", "frexp", "ldexp", "memcpy", "memset", "memcmp",
                                                       "coopgov_model_step", "coopgov_params", "coopgov_native_rollout",
-                                                      "coopgov_native_bisection", "coopgov_native_at_rest"}
+                                                      "coopgov_native_bisection", "coopgov_native_at_rest",
+                                                      "coopgov_native_erg_candidate"}
     assert defined and all(s.startswith("coopgov_") for s in defined), defined
     # no mutable static state: the certificates' cache lives in the caller's struct, CasADi's work arrays
     # on the stack: no writable data in the objects
@@ -149,7 +150,7 @@ def test_runs_the_librarys_source():
         body = body.replace("  (void)iw; (void)w; (void)mem;\n", "")
         assert re.sub(r"casadi_f\d+", "F", body.split("\n", 1)[1]) in re.sub(r"casadi_f\d+", "F", library)
     gov = (Path(export.__file__).parent / "c_export" / "coopgov.c").read_text()
-    assert "while (hi - lo" not in gov and "coopgov_model_step" not in gov
+    assert "while (hi - lo" not in gov and "coopgov_model_step" not in gov and "hypot" not in gov
     for name in native.SHARED_FILES:
         assert "__thread" not in (Path(native.__file__).parent / name).read_text(), name
 

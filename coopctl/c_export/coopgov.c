@@ -5,15 +5,14 @@
  * the search in coopgov_model.c, which is coopctl's own C: the rollout with the
  * terminal condition and the bisection search run the library's text).  What is
  * here mirrors coopctl's Python governors (governors/bisection.py: the update
- * around the search; governors/erg.py: the trajectory ERG; Python's math.hypot is
- * ported below) operation for operation, so that the results are
+ * around the search; governors/erg.py: the trajectory ERG around its navigation
+ * field, navigation.c in coopgov_model.c) operation for operation, so that the results are
  * bit-identical: do not reorder them.  Compile without
  * -ffast-math and without FMA contraction (-std=c99 implies -ffp-contract=off
  * in GCC).
  */
 #include "coopgov.h"
 
-#include <float.h>
 #include <math.h>
 #include <string.h>
 
@@ -58,80 +57,8 @@ void coopgov_project(const coopgov_table* p, const double r[COOPGOV_NREF], doubl
   target[1] = a;
 }
 
-/* Python's max(a, b) and min(a, b): the first argument unless the second is strictly beyond it */
-static double coopgov_pymax(double a, double b) { return b > a ? b : a; }
+/* Python's min(a, b): the first argument unless the second is strictly below it */
 static double coopgov_pymin(double a, double b) { return b < a ? b : a; }
-
-/* CPython 3.11's math.hypot for two finite arguments (Modules/mathmodule.c, vector_norm):
-   lossless scaling, Veltkamp-Dekker squaring, Neumaier summation and a differential
-   correction of the square root.  The C library's hypot differs from it in the last bit
-   for about 0.2 % of arguments, which would break bit identity. */
-static double coopgov_vector_norm(double* vec, double max) {
-  const double T27 = 134217729.0;  /* ldexp(1.0, 27) + 1.0 */
-  double x, scale, oldcsum, csum = 1.0, frac = 0.0, t, hi, lo, h;
-  int max_e, i;
-  if (max == 0.0) return max;
-  frexp(max, &max_e);
-  if (max_e < -1023) {  /* subnormals: ldexp(1.0, -max_e) would overflow */
-    for (i = 0; i < 2; ++i) vec[i] /= DBL_MIN;
-    return DBL_MIN * coopgov_vector_norm(vec, max / DBL_MIN);
-  }
-  scale = ldexp(1.0, -max_e);
-  for (i = 0; i < 2; ++i) {
-    x = vec[i];
-    x *= scale;
-    t = x * T27;
-    hi = t - (t - x);
-    lo = x - hi;
-    x = hi * hi;
-    oldcsum = csum; csum += x; frac += (oldcsum - csum) + x;
-    x = 2.0 * hi * lo;
-    oldcsum = csum; csum += x; frac += (oldcsum - csum) + x;
-    frac += lo * lo;
-  }
-  h = sqrt(csum - 1.0 + frac);
-  x = h;
-  t = x * T27;
-  hi = t - (t - x);
-  lo = x - hi;
-  x = -hi * hi;
-  oldcsum = csum; csum += x; frac += (oldcsum - csum) + x;
-  x = -2.0 * hi * lo;
-  oldcsum = csum; csum += x; frac += (oldcsum - csum) + x;
-  x = -lo * lo;
-  oldcsum = csum; csum += x; frac += (oldcsum - csum) + x;
-  x = csum - 1.0 + frac;
-  return (h + x / (2.0 * h)) / scale;
-}
-
-static double coopgov_hypot(double a, double b) {
-  double vec[2], max;
-  vec[0] = fabs(a);
-  vec[1] = fabs(b);
-  max = vec[0] > vec[1] ? vec[0] : vec[1];
-  if (isinf(vec[0]) || isinf(vec[1])) return HUGE_VAL;
-  if (isnan(vec[0]) || isnan(vec[1])) return vec[0] + vec[1];
-  return coopgov_vector_norm(vec, max);
-}
-
-/* exported for tests: coopgov_hypot(a, b) == math.hypot(a, b) */
-double coopgov_py_hypot(double a, double b) { return coopgov_hypot(a, b); }
-
-/* ExplicitRG.navigation: rho(r, v) */
-static void coopgov_navigation(const coopgov_table* p, const double* r, const double* v, double* rho) {
-  double vx = v[0], va = v[1], dx = r[0] - vx, da = r[1] - va, scale, rx, ra, span;
-  scale = coopgov_pymax(coopgov_hypot(dx, da), p->eta);
-  rx = dx / scale;
-  ra = da / scale;
-  span = p->influence - p->static_margin;
-  ra += coopgov_pymax((p->influence - (va - p->alpha_lo)) / span, 0.0)
-        - coopgov_pymax((p->influence - (p->alpha_hi - va)) / span, 0.0);
-  if (p->x_bounds)
-    rx += coopgov_pymax((p->influence - (vx - p->x_lo)) / span, 0.0)
-          - coopgov_pymax((p->influence - (p->x_hi - vx)) / span, 0.0);
-  rho[0] = rx;
-  rho[1] = ra;
-}
 
 static double coopgov_min_margin(const double* gmin) {
   double m = gmin[0];
@@ -140,24 +67,12 @@ static double coopgov_min_margin(const double* gmin) {
   return m;
 }
 
-/* ExplicitRG.update with dsm = "trajectory" */
+/* ExplicitRG.update with dsm = "trajectory" (the navigation field and the clip: coopctl/native/navigation.c,
+   the library's text, through coopgov_native_erg_candidate) */
 static int coopgov_erg_update(coopgov_state* st, const double* s, const double* target, coopgov_info* info) {
   const coopgov_table* p = st->table;
-  double rho[COOPGOV_NREF], step[COOPGOV_NREF], cand[COOPGOV_NREF], gmin[COOPGOV_NG];
-  double k, dx, da, dist;
-  int i;
-  coopgov_navigation(p, target, st->v, rho);
-  k = p->period * st->backoff * st->delta;
-  for (i = 0; i < COOPGOV_NREF; ++i) step[i] = k * rho[i];
-  /* _clip_step: never overshoot the target along the attraction direction */
-  dx = target[0] - st->v[0];
-  da = target[1] - st->v[1];
-  dist = coopgov_hypot(dx, da);
-  if (coopgov_hypot(step[0], step[1]) > dist && dist > 0 && step[0] * dx + step[1] * da > 0) {
-    cand[0] = target[0]; cand[1] = target[1];
-  } else {
-    for (i = 0; i < COOPGOV_NREF; ++i) cand[i] = st->v[i] + step[i];
-  }
+  double cand[COOPGOV_NREF], gmin[COOPGOV_NG];
+  coopgov_native_erg_candidate(st, target, p->period * st->backoff * st->delta, cand);
   ++info->rollouts;
   if (coopgov_rollout(st, s, cand, coopgov_flags(p), gmin, &info->steps)) {
     st->v[0] = cand[0]; st->v[1] = cand[1];

@@ -35,3 +35,14 @@ int coopgov_native_at_rest(coopgov_state* st, const double* s, const double* v) 
   for (i = 0; i < COOP_NS; ++i) if (!(fabs(fst[i]) <= p->at_rest_tol)) return 0;
   return 1;
 }
+
+void coopgov_native_erg_candidate(coopgov_state* st, const double* target, double k, double* cand) {
+  const coopgov_table* p = st->table;
+  double rho[2];
+  coop_navigation(target[0], target[1], st->v[0], st->v[1], p->eta, p->influence, p->static_margin, p->alpha_lo,
+                  p->alpha_hi, p->x_bounds, p->x_lo, p->x_hi, rho);
+  coop_clip_step(st->v[0], st->v[1], k * rho[0], k * rho[1], target[0], target[1], cand);
+}
+
+/* exported for tests: coopgov_py_hypot(a, b) == math.hypot(a, b) */
+double coopgov_py_hypot(double a, double b) { return coop_py_hypot(a, b); }

@@ -61,18 +61,20 @@ def cache_dir() -> Path:
     return path
 
 
-DRIVER_FILES = ("step.c", "certificate.c", "rollout.c", "ensemble.c", "batch.c", "erg.c", "search.c", "library.c")
+DRIVER_FILES = ("step.c", "certificate.c", "rollout.c", "ensemble.c", "batch.c", "navigation.c", "erg.c", "search.c",
+                "library.c")
 """The C driver's files, in the order :func:`generated_source` joins them: the dependency order.  They
 become one translation unit after the generated code, so a file uses what the files before it define
 (``static`` functions included) and none compiles alone: ``step.c`` the step helpers and the FSAL
 advance, ``certificate.c`` the early termination's certificate (Newton, the Lyapunov solve, the checks,
 the caller-owned cache), ``rollout.c`` ``coop_rollout_in``, ``ensemble.c`` ensembles, threads and
-sampled rollouts, ``batch.c`` margins, rest points and linearization in batches, ``erg.c`` the Lyapunov
-ERG's update, ``search.c`` the bisection search (``coop_bisection_in``), ``library.c`` the library's
-entry points ``coop_rollout`` and ``coop_bisection`` with a certificate cache per thread (and the test
-build's counters).  :data:`SHARED_FILES` are also the C export's, the same text."""
+sampled rollouts, ``batch.c`` margins, rest points and linearization in batches, ``navigation.c`` the
+ERG's navigation field and step clip with Python's hypot, ``erg.c`` the Lyapunov ERG's update,
+``search.c`` the bisection search (``coop_bisection_in``), ``library.c`` the library's entry points
+``coop_rollout`` and ``coop_bisection`` with a certificate cache per thread (and the test build's
+counters).  :data:`SHARED_FILES` are also the C export's, the same text."""
 
-SHARED_FILES = ("step.c", "certificate.c", "rollout.c", "search.c")
+SHARED_FILES = ("step.c", "certificate.c", "rollout.c", "search.c", "navigation.c")
 """The files the C export copies (:mod:`coopctl.export`), in this order: no mutable static state, C99,
 ``-Wall -Wextra -Werror`` clean."""
 

@@ -1,9 +1,9 @@
 /* erg.c -- the Lyapunov ERG's update (coop_lyapunov_update) and its dynamic safety margin.  Uses
- * no other file.  Joined after batch.c (see step.c). */
+ * navigation.c (the navigation field, the clip, Python's hypot).  Joined after navigation.c (see step.c). */
 
 /* The Lyapunov ERG's update (governors/erg.py: LyapunovERG._update_python and _delta, the same arithmetic
- * in the same order; equal to rounding, since libm's hypot, these sums and numpy's BLAS products may
- * differ in the last bit).
+ * in the same order, Python's hypot included; equal to rounding, since these sums and numpy's BLAS
+ * products may differ in the last bit).
  * n states, G grid points; cells holds per cell j (G - 1 of them), COOP_ERG_STRIDE(n) values:
  * s_bar_j (n), [P_j; dP_j] row-major (2 n x n), the slope d_j with d_j[0] = 0 (n), and the constants
  * (d'P_j d, P_j[0][0], (P_j d)[0], d'dP_j d, dP_j[0][0], (dP_j d)[0]).
@@ -57,35 +57,24 @@ static double coop_erg_delta(int n, int G, const double* grid, const double* Gam
   return kappa * gb * lo_g / Gam;
 }
 
-static double coop_ramp(double x) { return (0.0 > x) ? 0.0 : x; }  /* Python's max(x, 0.0) */
-
 int coop_lyapunov_update(int n, int G, const double* grid, const double* Gamma, const double* gbar,
                          const double* cells, const double* opt, const double* s, double* io) {
   double kappa = opt[0], eta = opt[1], infl = opt[2], sm = opt[3], lo = opt[4], hi = opt[5];
   double xlo = opt[6], xhi = opt[7], period = opt[8];
   double vx = io[0], va = io[1], tx = io[2], ta = io[3], backoff = io[4];
-  double delta, dx, da, scale, rx, ra, span, kk, sx, sa, dist, cx, ca;
+  double delta, rho[2], kk, sx, sa, cand[2];
   int it;
   if (n > 16) return -1;
   delta = coop_erg_delta(n, G, grid, Gamma, gbar, cells, kappa, s, vx, va);
   io[5] = delta;
-  /* the navigation field (ExplicitRG._navigation) */
-  dx = tx - vx; da = ta - va;
-  scale = hypot(dx, da);
-  if (eta > scale) scale = eta;
-  rx = dx / scale; ra = da / scale;
-  span = infl - sm;
-  ra += coop_ramp((infl - (va - lo)) / span) - coop_ramp((infl - (hi - va)) / span);
-  if (isfinite(xlo))
-    rx += coop_ramp((infl - (vx - xlo)) / span) - coop_ramp((infl - (xhi - vx)) / span);
+  /* the navigation field (ExplicitRG._navigation, navigation.c) */
+  coop_navigation(tx, ta, vx, va, eta, infl, sm, lo, hi, isfinite(xlo), xlo, xhi, rho);
   kk = period * delta * backoff;
-  sx = kk * rx; sa = kk * ra;
-  dist = hypot(dx, da);
+  sx = kk * rho[0]; sa = kk * rho[1];
   for (it = 0; it < 12; ++it) {
-    if (hypot(sx, sa) > dist && dist > 0 && sx * dx + sa * da > 0) { cx = tx; ca = ta; }
-    else { cx = vx + sx; ca = va + sa; }
-    if (coop_erg_delta(n, G, grid, Gamma, gbar, cells, kappa, s, cx, ca) > 0) {
-      io[0] = cx; io[1] = ca;
+    coop_clip_step(vx, va, sx, sa, tx, ta, cand);   /* (ExplicitRG._clip_step) */
+    if (coop_erg_delta(n, G, grid, Gamma, gbar, cells, kappa, s, cand[0], cand[1]) > 0) {
+      io[0] = cand[0]; io[1] = cand[1];
       io[4] = (2.0 * backoff < 1.0) ? 2.0 * backoff : 1.0;
       return 1;
     }
