@@ -153,6 +153,11 @@ def test_runs_the_librarys_source():
     assert "while (hi - lo" not in gov and "coopgov_model_step" not in gov and "hypot" not in gov
     for name in native.SHARED_FILES:
         assert "__thread" not in (Path(native.__file__).parent / name).read_text(), name
+    # one copy in the package's C of the search loop, the hypot port and the navigation field
+    texts = {path.name: path.read_text() for path in Path(export.__file__).parent.rglob("*.c")}
+    for needle, home in (("while (hi - lo > tol)", "search.c"), ("static double coop_vector_norm(", "navigation.c"),
+                         ("static void coop_navigation(", "navigation.c")):
+        assert [name for name, text in texts.items() if needle in text] == [home], needle
 
 
 def _same_decisions(exp, lib, tmp_path=None):
