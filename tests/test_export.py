@@ -183,6 +183,17 @@ def test_bit_identical_applied_references(paper_dir, base, tmp_path, law, sets):
     assert max(u[2] for u in c.updates) <= _max_rollouts(tmp_path / "export")
 
 
+@pytest.mark.parametrize("sets", [(), ("governor.kind='erg'", "governor.erg.dsm='trajectory'"),
+                                  ("governor.horizon=100.0", "simulation.duration=100.0")],
+                         ids=["bisection", "erg", "bisection-horizon100"])
+def test_bit_identical_on_the_lightly_damped_rod(base, tmp_path, sets):
+    """Issue 30: case A of issue 28 (experiments/sound/case_a.toml: I_b = 30, the exact model; cases B-D
+    are robust, which the export refuses): the export holds where the library holds (15 s) and moves
+    where it moves (100 s horizon), decision for decision."""
+    exp = load_experiment(Path(__file__).resolve().parent.parent / "experiments" / "sound" / "case_a.toml", list(sets))
+    _same_decisions(exp, _library_for(exp, base, tmp_path))
+
+
 @pytest.mark.parametrize("options", list(OPTIONS), ids=list(OPTIONS))
 @pytest.mark.parametrize("case", ["rg", "unreachable_2.6", "mismatch_hold", "erg"])
 def test_bit_identical_for_every_option(paper_dir, base, tmp_path, options, case):
