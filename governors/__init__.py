@@ -37,8 +37,8 @@ c* chosen so that every margin and every branch margin stays positive on it to f
 - Sampled, delayed predictions (``predict_sampled``): the condition on the continuous rest of the
   prediction; the set is the continuous loop's, so that the sampled loop keeps it is evidence.
 - Not covered (the finite-horizon verdict, said in one line where it applies): loops with integral
-  action (k_i > 0: the certificate leaves the integral state out), the C export (refuses the
-  terminal condition) and the CasADi-VM fallback (refuses governed runs with it).
+  action (k_i > 0: the certificate leaves the integral state out) and the CasADi-VM fallback
+  (refuses governed runs with it).  The C export compiles the library's own C: the same condition.
 - No certified set exists for a reference whose inclination is exactly pi/2 under the feedforward
   law (the equilibrium is the law's 0/0 point): such a reference is never accepted, only held as the
   start.
