@@ -183,11 +183,13 @@ def worst_case(tolerance: float, min_step: float, span: float, horizon_steps: in
         The search ordered by the last update (the c = 1 check moved last while the reference is
         led, which it replaces; after a hold the bracket's smallest step first; the small-first search).
     """
-    lo, hi, n_bis = 0.0, 1.0, 0
-    while hi - lo > tolerance:   # every candidate rejected: hi halves (any path takes as many steps)
-        hi = 0.5 * (lo + hi)
+    # every candidate rejected: the bracket [0, width] halves down to the tolerance (any path takes as
+    # many steps), then the geometric bracket below it
+    width, n_bis = 1.0, 0
+    while width > tolerance:
+        width *= 0.5
         n_bis += 1
-    c, n_geo = 0.5 * hi, 0
+    c, n_geo = 0.5 * width, 0
     while c * span >= min_step and c > 0.0:
         n_geo += 1
         c *= 0.5

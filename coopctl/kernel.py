@@ -19,8 +19,8 @@ The builders, by job:
   :func:`rest_integral_function`, :func:`rest_batch_function`;
 - the stability analysis' loop splits, which linearize other systems than the
   closed loop (:func:`outer_loop_functions`, :func:`sampled_jacobian_functions`);
-- the compiled rollout's integrator: :func:`step_function`,
-  :func:`fsal_step_function`, its per-rollout split :func:`hoisted_fsal_functions`,
+- the compiled rollout's integrator: :func:`step_function`, the FSAL step
+  (:func:`_fsal_graph`) in its per-rollout split :func:`hoisted_fsal_functions`,
   :func:`first_stage_function`, :func:`plant_step_function`, and
   :func:`native_functions`, the list the C driver is generated from.
 
@@ -63,7 +63,7 @@ __all__ = [
     "branch_values_function",
     "rest_function", "rest_integral_function", "rest_batch_function",
     "outer_loop_functions", "sampled_jacobian_functions",
-    "step_function", "fsal_step_function", "hoisted_fsal_functions", "first_stage_function", "plant_step_function",
+    "step_function", "hoisted_fsal_functions", "first_stage_function", "plant_step_function",
     "native_functions",
 ]
 
@@ -482,30 +482,14 @@ def step_function() -> ca.Function:
                        ["s", "v", "pm", "pc", "pk", "h"], ["s_next", "margins", "switched", "margins_start"])
 
 
-@functools.lru_cache(maxsize=3)
-def fsal_step_function(law: str | None = None) -> ca.Function:
-    """:func:`step_function` with its first stage passed in and the next step's handed out ("first same as last").
-
-    ``(s, v, pm, pc, pk, h, f0[7], lam, mode) -> (s_next[7], margins[8], switched, f_next[7], lam_next,
-    mode_next)``, where ``f0, lam, mode`` are the regime at ``s`` and the right-hand side and stiff
-    rate in it (:func:`first_stage_function`), and the outputs are the same at ``s_next``.  The
-    regime and the right-hand side at the end of a step are those the next step starts with, and
-    share the controller's signals (the trigonometry) with the margins there: a step costs two
-    evaluations of the closed loop instead of three.  The numbers are :func:`step_function`'s,
-    bit for bit: the same expressions of the same inputs.  With ``law`` (one of
-    :data:`~coopctl.control_laws.THRUST_LAWS`) the function is specialized to that thrust law
-    (the ``feedforward`` entry of ``pc`` is then ignored); the driver runs its
-    :func:`hoisted_fsal_functions` form for the law that ``pc`` names.
-    """
-    ins, outs = _fsal_graph(law, phi_by_regime=False)
-    return ca.Function("coop_fsal" if law is None else f"coop_fsal_{law}", ins, ca.cse(outs))
-
-
 def _fsal_graph(law: str | None, phi_by_regime: bool) -> tuple[list[ca.SX], list[ca.SX]]:
     """The FSAL step's inputs ``(s, v, pm, pc, pk, h, f0, lam, mode)`` and outputs, for ``law`` (or either).
 
-    Shared by :func:`fsal_step_function` and :func:`hoisted_fsal_functions`; ``phi_by_regime`` as
-    in :func:`_advance`.
+    The FSAL step: :func:`step_function` with its first stage passed in and the next step's handed out
+    ("first same as last"): ``(s, v, pm, pc, pk, h, f0[7], lam, mode) -> (s_next[7], margins[8],
+    switched, f_next[7], lam_next, mode_next)``, the numbers :func:`step_function`'s, bit for bit.
+    With ``law`` specialized to that thrust law.  :func:`hoisted_fsal_functions` splits it;
+    ``phi_by_regime`` as in :func:`_advance`.
     """
     y, h, pk, regime, f, gfun = _scheme()
     s0 = ca.SX.sym("s0", N_STATE)
@@ -528,7 +512,7 @@ def _fsal_graph(law: str | None, phi_by_regime: bool) -> tuple[list[ca.SX], list
 
 @functools.lru_cache(maxsize=2)
 def hoisted_fsal_functions(law: str) -> tuple[ca.Function, ca.Function]:
-    """:func:`fsal_step_function` for ``law`` split into what a rollout computes once and what each step does.
+    """The FSAL step (:func:`_fsal_graph`) for ``law`` split into what a rollout computes once and what each step does.
 
     A rollout holds ``v, pm, pc, pk`` and ``h``; about a seventh of a step's instructions depend on
     them only (gamma's arctan, the phi functions of the stiff rate with their exponential, the
@@ -536,7 +520,7 @@ def hoisted_fsal_functions(law: str) -> tuple[ca.Function, ca.Function]:
     arctan, the exponential and 16 divisions fewer).  CasADi's ``extract_parametric`` cuts those out of the expression
     graph: ``pre(v, pm, pc, pk, h) -> q`` computes them, and ``step(s, v, pm, pc, pk, h, f0, lam, mode, q)``
     is the FSAL step with them read from ``q``.  The same operations on the same values: the
-    numbers are :func:`fsal_step_function`'s, bit for bit, for every input whose ``lam`` is the
+    numbers are the unsplit FSAL step's, bit for bit, for every input whose ``lam`` is the
     stiff rate of ``mode``, as the driver's always are (both come from :func:`first_stage_function`
     or the previous step): the phi functions are taken by ``mode`` from the rates written from the
     parameters, and ``lam`` itself enters only the rest of the step.

@@ -328,35 +328,44 @@ class Rollout:
                                           (3 | (16 if run_on else 0)) if certify else 1)
         return bool((self._gmin >= 0.0).all())
 
-    def bisection_search(self, s0: np.ndarray, v: np.ndarray, target: np.ndarray, n_steps: int, certify: bool,
-                         warm_start: bool, last_small: bool, last_partial: bool, grid: int, tolerance: float,
-                         min_step: float, last_hold: bool = False,
-                         run_on: bool = False) -> tuple[float, int, bool] | None:
-        """The bisection RG's whole search in one compiled call (``coop_bisection`` in ``native/search.c``).
+    def bisection_update(self, s0: np.ndarray, v: np.ndarray, target: np.ndarray, n_steps: int, certify: bool,
+                         run_on: bool, warm_start: bool, grid: int, tolerance: float, min_step: float,
+                         memory: np.ndarray) -> tuple[int, float, int, np.ndarray] | None:
+        """The bisection RG's update over this rollout, in one compiled call (``coop_bisection``, ``library.c``).
 
-        Every candidate is checked as :meth:`admissible` checks it (``n_steps`` steps, stopped at a
-        violation; with ``certify`` the terminal condition, ``run_on`` past entry); the search is ``BisectionRG``'s (see
-        ``governors/bisection.py``), ported with the same candidates in the same order.
+        The search of ``native/search.c`` (``coop_bisection_update``, documented in
+        :mod:`governors.bisection`) with every candidate checked as :meth:`admissible` checks it
+        (``n_steps`` steps, stopped at a violation; with ``certify`` the terminal condition, ``run_on``
+        past entry).
+
+        Parameters
+        ----------
+        s0, v, target
+            The state (7,), the applied reference (2,) and the projected desired reference (2,).
+        memory
+            The last update's ``(last_small, last_partial, last_hold)``, a C-int array (3,), updated.
 
         Returns
         -------
-        (c, rollouts, inadmissible) or None
-            The accepted fraction c of ``target - v`` (1.0: the target itself), the candidates checked,
-            and whether not even ``v`` was admissible; ``None`` without the compiled library.
+        (outcome, c, checks, v_new) or None
+            ``COOP_BIS_*`` of ``search.c`` (0 moved, 1 the inadmissible hold, 2 at the target), the
+            accepted fraction c of ``target - v``, the candidates checked and the new reference (2,):
+            ``target`` for c = 1, else ``v + c (target - v)``.  ``None`` without the compiled library.
         """
         if self._native is None:
             return None
+        if not 1 <= grid <= 2**30:
+            raise ValueError(f"grid = {grid!r}: allowed 1 to 2**30 points (a C int)")
         self._s0[:] = s0
         self._v[:] = v
         self._target[:] = target
-        flags = (int(warm_start) | (2 if last_small else 0) | (4 if last_partial else 0) | (8 if certify else 0)
-                 | (16 if last_hold else 0) | (32 if run_on else 0))
-        if not 1 <= grid <= 2**30:
-            raise ValueError(f"grid = {grid!r}: allowed 1 to 2**30 points (a C int)")
-        hold = self._native.bisection(self._addr[0], self._addr[1], self._target_addr, *self._addr[2:], self.h,
-                                      int(n_steps), flags, int(grid), float(tolerance), float(min_step),
-                                      self._c_addr, self._rollouts_addr)
-        return float(self._c[0]), int(self._rollouts[0]), bool(hold)
+        outcome = self._native.bisection(self._addr[0], self._addr[1], self._target_addr, *self._addr[2:], self.h,
+                                         int(n_steps), (2 if certify else 0) | (16 if run_on else 0),
+                                         int(warm_start), int(grid), float(tolerance), float(min_step),
+                                         memory.ctypes.data, self._c_addr, self._rollouts_addr)
+        if outcome < 0:
+            raise RuntimeError(f"coop_bisection: outcome {outcome} (grid {grid})")
+        return int(outcome), float(self._c[0]), int(self._rollouts[0]), self._v.copy()
 
     def run_sampled(self, s0: np.ndarray, v: np.ndarray, n_samples: int, n_sub: int, delay: DelayLine,
                     noise: np.ndarray | None = None) -> RolloutResult:

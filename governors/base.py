@@ -34,7 +34,7 @@ import numpy as np
 from coopctl.constraints import DISABLED
 from coopctl.equilibria import equilibrium_state, jacobians
 from coopctl.kernel import closed_loop_rhs, margin_jacobian_function
-from coopctl.native import library
+from coopctl.native import CHECK_FN, algorithms
 from coopctl.params import ClosedLoopParams
 from coopctl.rollout import (
     DelayLine,
@@ -357,8 +357,14 @@ class LinearModel:
 
 
 class CompiledSearches:
-    """Whole governor updates in one compiled call, as ``context.compiled``: the bisection RG's search
-    and the Lyapunov ERG's update, used where the context's checks are the library's own.
+    """The governors' algorithms, each once in C, as ``context.compiled``: the bisection RG's update
+    (``native/search.c``), the trajectory ERG's (``native/trajectory.c``) and the Lyapunov ERG's
+    (``native/erg.c``).
+
+    A search runs over a check: the compiled rollout itself where the check is the context's own
+    nominal one (one C call per update, no Python between candidates), else a Python callback (a
+    robust ensemble, a sampled prediction, the CasADi backend's rollout, a subclass's own check).  The
+    search is the same text either way.
 
     Parameters
     ----------
@@ -369,38 +375,134 @@ class CompiledSearches:
     def __init__(self, context: GovernorContext) -> None:
         self._ctx = context
 
-    def bisection(self, s: np.ndarray, v: np.ndarray, target: np.ndarray, warm_start: bool,
-                  last_small: bool, last_partial: bool, grid: int, tolerance: float,
-                  min_step: float, last_hold: bool = False) -> tuple[float, int, bool] | None:
-        """The bisection RG's search as one compiled call, when its checks are the context's nominal ones.
+    @staticmethod
+    def algorithms() -> Any:
+        """The compiled algorithms (:func:`coopctl.native.algorithms`); a :class:`GovernorError` without a C
+        compiler (the governors' algorithms exist in C only)."""
+        algo = algorithms()
+        if algo is None:
+            raise GovernorError("the governors' searches are compiled C (coopctl/native/search.c, trajectory.c, "
+                                "erg.c) and no C compiler was found: install one (cc, gcc or clang, or set CC)")
+        return algo
 
-        Returns ``(c, rollouts, inadmissible)`` (see :meth:`coopctl.rollout.Rollout.bisection_search`),
-        or ``None`` where the search must run in Python: robust or sampled predictions, the CasADi
-        backend, a grid finer than 2**30 points, or an :meth:`GovernorContext.admissible` or
-        :meth:`GovernorContext.predict_robust` replaced on the context or its class (a test's, a
-        study's or a subclass's hook).
+    def bisection(self, s: np.ndarray, v: np.ndarray, target: np.ndarray, warm_start: bool, grid: int,
+                  tolerance: float, min_step: float, memory: np.ndarray, split: float = 0.5,
+                  check: Any = None) -> tuple[int, float, int, np.ndarray]:
+        """The bisection RG's update (``coop_bisection_update`` of ``native/search.c``).
+
+        Parameters
+        ----------
+        s, v, target
+            The state (7,), the applied reference (2,) and the projected desired reference (2,).
+        warm_start, grid, tolerance, min_step
+            The search's options (:class:`governors.bisection.BisectionOptions`; grid 2**n points).
+        memory
+            The last update's ``(last_small, last_partial, last_hold)``, a C-int array (3,), updated.
+        split
+            Where a bracket splits: 0.5, or the robust split in (0.5, 1).
+        check
+            ``check(candidate) -> bool``; ``None``: the context's :meth:`GovernorContext.admissible` at ``s``,
+            through the compiled rollout where that is the library's nominal check.
+
+        Returns
+        -------
+        (outcome, c, checks, v_new)
+            0 moved (c = 0: held with v admissible), 1 the inadmissible hold, 2 at the target; the
+            fraction c of ``target - v``; the candidates checked; the new reference (2,).
         """
         ctx = self._ctx
-        if (ctx.ensemble is not None or ctx.sampled is not None or not self.checks_are_the_library_ones()
-                or grid > 2**30):  # (grid is a C int)
-            return None
-        return ctx.rollout.bisection_search(s, v, target, ctx.horizon_steps, ctx.terminal, warm_start,
-                                            last_small, last_partial, grid, tolerance, min_step, last_hold,
-                                            run_on=ctx.terminal and not ctx.early_termination)
+        if not 1 <= grid <= 2**30:  # (a C int)
+            raise GovernorError(f"grid = {grid!r}: allowed 1 to 2**30 points")
+        if check is None and split == 0.5 and self.checks_are_nominal_compiled():
+            return ctx.rollout.bisection_update(s, v, target, ctx.horizon_steps, ctx.terminal,
+                                                ctx.terminal and not ctx.early_termination, warm_start, grid,
+                                                tolerance, min_step, memory)
+        if check is None:
+            def check(cand: np.ndarray) -> bool:
+                return ctx.admissible(s, cand)
+        fn, errors = _callback(lambda cand: (bool(check(cand)), 0.0), len(v))
+        v_new = np.array(v, dtype=float)
+        c, checks = np.zeros(1), np.zeros(1, dtype=np.intc)
+        outcome = self.algorithms().bisection(fn, None, len(v_new), v_new.ctypes.data,
+                                              np.ascontiguousarray(target, dtype=float).ctypes.data,
+                                              int(warm_start), int(grid), float(tolerance), float(min_step),
+                                              memory.ctypes.data, float(split), c.ctypes.data, checks.ctypes.data)
+        _raise_from(errors, outcome, "coop_bisection_cb")
+        return outcome, float(c[0]), int(checks[0]), v_new
 
-    def checks_are_the_library_ones(self) -> bool:
-        """True unless the context's ``admissible`` or ``predict_robust`` was replaced (instance, subclass or patch)."""
+    def trajectory(self, v: np.ndarray, target: np.ndarray, navigation: np.ndarray, period: float, kappa: float,
+                   delta: float, backoff: float, check: Any) -> tuple[bool, np.ndarray, float, float]:
+        """The trajectory ERG's update (``coop_trajectory_update`` of ``native/trajectory.c``).
+
+        Parameters
+        ----------
+        v, target
+            The applied and the projected desired reference, shape (2,).
+        navigation
+            The navigation field's constants (:meth:`governors.erg.ExplicitRG.navigation_constants`), (8,).
+        period, kappa, delta, backoff
+            The governor period [s], the DSM gain [1/s], the DSM [1/s] and the back-off of the last update.
+        check
+            ``check(candidate) -> (admissible, smallest margin)``: the candidate's prediction.
+
+        Returns
+        -------
+        (accepted, v_new, delta, backoff)
+        """
+        fn, errors = _callback(check, len(v))
+        v_new = np.array(v, dtype=float)
+        io = np.array([delta, backoff], dtype=float)
+        nav = np.ascontiguousarray(navigation, dtype=float)
+        outcome = self.algorithms().trajectory(fn, None, v_new.ctypes.data,
+                                               np.ascontiguousarray(target, dtype=float).ctypes.data,
+                                               nav.ctypes.data, float(period), float(kappa), io.ctypes.data)
+        _raise_from(errors, outcome, "coop_trajectory_cb")
+        return bool(outcome), v_new, float(io[0]), float(io[1])
+
+    def checks_are_nominal_compiled(self) -> bool:
+        """Whether :meth:`GovernorContext.admissible` is the compiled nominal rollout's check: the library
+        is loaded, no ensemble, no sampled prediction, and neither ``admissible`` nor ``predict_robust``
+        replaced (instance, subclass or patch)."""
         ctx = self._ctx
         cls = type(ctx)
-        return ("admissible" not in ctx.__dict__ and "predict_robust" not in ctx.__dict__
+        return (ctx.rollout._native is not None and ctx.ensemble is None and ctx.sampled is None
+                and "admissible" not in ctx.__dict__ and "predict_robust" not in ctx.__dict__
                 and cls.admissible is _LIBRARY_CHECKS[0] and cls.predict_robust is _LIBRARY_CHECKS[1])
 
     @property
     def lyapunov_update(self) -> Any:
         """The compiled Lyapunov ERG update (``coop_lyapunov_update`` of ``native/erg.c``, a ctypes
-        function; see :class:`governors.erg.LyapunovERG`), or ``None`` on the CasADi backend."""
-        lib = library()
-        return None if lib is None else lib.lyapunov
+        function; see :class:`governors.erg.LyapunovERG`)."""
+        return self.algorithms().lyapunov
+
+
+def _callback(check: Any, nref: int) -> tuple[Any, list[BaseException]]:
+    """A :data:`coopctl.native.CHECK_FN` calling ``check(candidate) -> (admissible, smallest margin)``,
+    the candidate an array (nref,).
+
+    An exception raised by ``check`` aborts the C update (the callback returns -1, ctypes would print
+    and swallow it otherwise); it is kept in the list, for :func:`_raise_from` to raise after the call.
+    """
+    errors: list[BaseException] = []
+
+    def fn(_ctx: Any, cand: Any, min_margin: Any) -> int:
+        try:
+            ok, g = check(np.array(cand[:nref]))
+            if min_margin:
+                min_margin[0] = g
+            return 1 if ok else 0
+        except BaseException as e:  # noqa: BLE001 -- re-raised by _raise_from, KeyboardInterrupt included
+            errors.append(e)
+            return -1
+
+    return CHECK_FN(fn), errors
+
+
+def _raise_from(errors: list[BaseException], outcome: int, name: str) -> None:
+    if errors:
+        raise errors[0]
+    if outcome < 0:
+        raise RuntimeError(f"{name}: outcome {outcome}")
 
 
 class _GovernorMeta(abc.ABCMeta):

@@ -29,12 +29,10 @@ admissible (its smallest margin gives the next Delta, and the back-off b
 doubles back towards 1), else v is held and b is halved.  So no applied reference is ever unchecked,
 and each update costs at most one rollout.
 
-The Lyapunov update runs compiled (``coop_lyapunov_update`` in ``native/erg.c``, the
-Python ``_update_python`` ported line by line), except on the CasADi backend.  The two agree to
-rounding, not bit for bit (its norms use ``native/navigation.c``'s port of CPython's ``math.hypot``,
-the navigation field the C export's trajectory ERG runs too, but the matrix-vector products and,
-from Python 3.12, ``sum`` can differ by one ulp), so a decision can differ only where a candidate's
-DSM or step length lies within rounding of its threshold.
+Each update exists once, in C: the navigation field and its clip in ``native/navigation.c`` (with
+CPython's ``math.hypot`` ported), the Lyapunov update in ``native/erg.c``, the trajectory update in
+``native/trajectory.c`` (the C export's text too; its check, the candidate's prediction, is called
+back).  Their Python oracles are in ``tests/oracles/erg.py``.
 
 The two DSMs are two classes, :class:`LyapunovERG` and :class:`TrajectoryERG`,
 sharing the navigation field of :class:`ExplicitRG`; ``kind = "erg"`` with
@@ -43,10 +41,8 @@ sharing the navigation field of :class:`ExplicitRG`; ``kind = "erg"`` with
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import math
-import operator
 from typing import Any, ClassVar
 
 import numpy as np
@@ -123,37 +119,27 @@ class ExplicitRG(Governor):
             raise ConfigError(_LYAPUNOV_ROBUST)
 
     # navigation field ----------------------------------------------------
-    def navigation(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """rho(r, v) in reference space (x [m], alpha [rad]), shape (2,)."""
-        return np.array(self._navigation(float(r[0]), float(r[1]), float(v[0]), float(v[1])))
-
-    def _navigation(self, r_x: float, r_alpha: float, vx: float, va: float) -> tuple[float, float]:
-        # plain floats: two components do not pay for numpy's per-call overhead
+    def navigation_constants(self) -> np.ndarray:
+        """The navigation field's constants as the C updates take them, shape (8,): eta, influence and
+        static margin [rad], the admissible alpha_v interval [rad], the x bounds [m], and 1.0 where the x
+        bounds repel (finite), else 0.0."""
         o = self.options
-        dx, da = r_x - vx, r_alpha - va
-        scale = max(math.hypot(dx, da), o.attraction_smoothing)
-        rx, ra = dx / scale, da / scale
         lo, hi = self.alpha_range
-        span = o.influence - o.static_margin
-        ra += max((o.influence - (va - lo)) / span, 0.0) - max((o.influence - (hi - va)) / span, 0.0)
         xlo, xhi = self._x_bounds
-        if math.isfinite(xlo):
-            rx += max((o.influence - (vx - xlo)) / span, 0.0) - max((o.influence - (xhi - vx)) / span, 0.0)
-        return rx, ra
+        return np.array([o.attraction_smoothing, o.influence, o.static_margin, lo, hi, xlo, xhi,
+                         1.0 if math.isfinite(xlo) else 0.0])
+
+    def navigation(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """rho(r, v) in reference space (x [m], alpha [rad]), shape (2,): ``native/navigation.c``'s field."""
+        rho = np.empty(2)
+        args = [np.ascontiguousarray(a, dtype=float) for a in (r, v, self.navigation_constants())]
+        self.context.compiled.algorithms().navigation(*(a.ctypes.data for a in args), rho.ctypes.data)
+        return rho
 
     @property
     def projection_inset(self) -> float:
         """The desired reference is projected inside the repulsion zone, so attraction alone brings v there."""
         return self.options.influence
-
-    @staticmethod
-    def _clip_step(v: np.ndarray, step: np.ndarray, target: np.ndarray) -> np.ndarray:
-        # never overshoot the target along the attraction direction
-        dx, da = target[0] - v[0], target[1] - v[1]
-        dist = math.hypot(dx, da)
-        if math.hypot(step[0], step[1]) > dist > 0 and step[0] * dx + step[1] * da > 0:
-            return target.copy()
-        return v + step
 
 
 _LYAPUNOV_ROBUST = ("governor.erg.dsm = 'lyapunov' does not support [uncertainty]: its P and "
@@ -201,11 +187,8 @@ class LyapunovERG(ExplicitRG):
         # slopes for the linear interpolation in alpha_v
         self.ds_bar = np.diff(self.s_bar[:, :keep], axis=0)
         self.dP = np.diff(self.P, axis=0)
-        self._grid_list = [float(a) for a in grid]
-        self._Gamma_list = [float(g) for g in self.Gamma]
-        self._g_bar_list = [float(g) for g in self.g_bar]
-        # per cell j, what the hot path reads: s_bar_j, P_j over dP_j, and the constants of the
-        # quadratic forms in the slope d_j (see _cell_forms); d_j[0] is 0 since e_0 = x - x_v
+        # per cell j, what the update reads: s_bar_j, P_j over dP_j, and the constants of the
+        # quadratic forms in the slope d_j (erg.c's coop_erg_delta); d_j[0] is 0 since e_0 = x - x_v
         self._cells = []
         for j in range(len(grid) - 1):
             d = self.ds_bar[j].copy()
@@ -218,13 +201,9 @@ class LyapunovERG(ExplicitRG):
     def _setup_native(self) -> None:
         """The tables packed for the compiled update (``coop_lyapunov_update`` in ``native/erg.c``).
 
-        The compiled update is the Python one (:meth:`_update_python`, kept as the reference and
-        for the CasADi backend) in C: about 3x less time per update, equal to rounding (see the
-        module docstring).
+        The update exists in C only (its Python oracle is ``tests/oracles/erg.py``).
         """
         self._native_update = self.context.compiled.lyapunov_update
-        if self._native_update is None:
-            return
         o = self.options
         cells = np.concatenate([np.concatenate([sb, PdP.ravel(), d, np.ravel(consts)])
                                 for sb, PdP, d, consts in self._cells])
@@ -250,57 +229,10 @@ class LyapunovERG(ExplicitRG):
                                 f"{ev.min():.3g}; of A'P + PA up to {decay.max():.3g}): refusing to use it")
         return P
 
-    def _lyapunov_delta(self, s: np.ndarray, v: np.ndarray) -> float:
-        """Delta(s, v) of the Lyapunov DSM (see the module docstring)."""
-        return self._delta(np.asarray(s, dtype=float)[: self.n], float(v[0]), float(v[1]), {})
-
-    def _cell_forms(self, s_n: np.ndarray, j: int) -> tuple[float, ...]:
-        """The parts of V in cell j that depend on the state only, for every v in that cell.
-
-        With ``f = s - s_bar_j`` (``f_0 = 0``), slope ``d`` (``d_0 = 0``) and ``e_0 = x - x_v``,
-        the error is ``e = f - w d + e_0 u_0`` and, for M = P_j and M = dP_j (symmetric),
-        ``e'Me = f'Mf - 2 w f'Md + w^2 d'Md + 2 e_0 ((Mf)_0 - w (Md)_0) + e_0^2 M_00``.
-        One matrix product per update and cell gives ``f'Mf``, ``f'Md`` and ``(Mf)_0``; each
-        candidate v then costs a few float operations.  e_0 is formed directly (no cancellation
-        of x against x_v); the other terms carry rounding of the order of the original's.
-        """
-        s_bar, PdP, d, consts = self._cells[j]
-        f = s_n - s_bar
-        f[0] = 0.0
-        y = (PdP @ f).tolist()
-        fl = f.tolist()
-        n = self.n
-        out = []
-        for yM, (dd, m00, md0) in ((y[:n], consts[0]), (y[n:], consts[1])):
-            out += [sum(map(operator.mul, yM, fl)), sum(map(operator.mul, yM, d)), yM[0], dd, m00, md0]
-        return tuple(out)
-
-    def _delta(self, s_n: np.ndarray, vx: float, va: float, forms: dict[int, tuple[float, ...]]) -> float:
-        # the hot path of this governor: plain floats where numpy would only add overhead; s_n
-        # (the state's first n entries) and the per-cell forms are shared by one update's checks
-        grid = self._grid_list
-        a = min(max(va, grid[0]), grid[-1])
-        j = min(max(bisect.bisect_right(grid, a) - 1, 0), len(grid) - 2)
-        w = (a - grid[j]) / (grid[j + 1] - grid[j])
-        c = forms.get(j)
-        if c is None:
-            c = forms[j] = self._cell_forms(s_n, j)
-        e0 = float(s_n[0]) - vx
-        ww = w * w
-        VP = c[0] - 2.0 * w * c[1] + ww * c[3] + 2.0 * e0 * (c[2] - w * c[5]) + e0 * e0 * c[4]
-        VdP = c[6] - 2.0 * w * c[7] + ww * c[9] + 2.0 * e0 * (c[8] - w * c[11]) + e0 * e0 * c[10]
-        V = VP + w * VdP
-        G, gb = self._Gamma_list, self._g_bar_list
-        Gamma = G[j] + w * (G[j + 1] - G[j])
-        g_bar = gb[j] + w * (gb[j + 1] - gb[j])
-        return self.options.kappa * g_bar * max(Gamma - V, 0.0) / Gamma
-
     def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: Any) -> None:
         self.backoff = 1.0
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
-        if self._native_update is None:
-            return self._update_python(t, s, target)
         io = self._io
         self._s_buf[:] = s[: self.n]
         io[0], io[1] = self.v
@@ -315,35 +247,6 @@ class LyapunovERG(ExplicitRG):
             return UpdateInfo(rollouts=0, extra={"delta": float(io[5])})
         return UpdateInfo(rollouts=0, status=Status.HOLD, extra={"delta": float(io[5])})
 
-    def _update_python(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
-        """:meth:`_update` in Python: the reference of the compiled update, and the CasADi backend's."""
-        s_n = np.asarray(s, dtype=float)[: self.n]
-        forms: dict[int, tuple[float, ...]] = {}
-        vx, va = float(self.v[0]), float(self.v[1])
-        delta = self._delta(s_n, vx, va, forms)
-        # start from the fraction of the full step that worked last time (halved
-        # on every failed check, doubled back on success), so one check usually suffices
-        # (plain floats: the same arithmetic as v + step on arrays, without their overhead)
-        rx, ra = self._navigation(float(target[0]), float(target[1]), vx, va)
-        k = self.context.period * delta * self.backoff
-        sx, sa = k * rx, k * ra
-        tx, ta = float(target[0]), float(target[1])
-        dx, da = tx - vx, ta - va
-        dist = math.hypot(dx, da)
-        for _ in range(12):
-            # never overshoot the target along the attraction direction (ExplicitRG._clip_step)
-            if math.hypot(sx, sa) > dist > 0 and sx * dx + sa * da > 0:
-                cx, ca = tx, ta
-            else:
-                cx, ca = vx + sx, va + sa
-            if self._delta(s_n, cx, ca, forms) > 0:
-                self.v = np.array([cx, ca])
-                self.backoff = min(1.0, 2.0 * self.backoff)
-                return UpdateInfo(rollouts=0, extra={"delta": delta})
-            sx, sa = 0.5 * sx, 0.5 * sa
-            self.backoff = max(0.5 * self.backoff, 1e-4)
-        return UpdateInfo(rollouts=0, status=Status.HOLD, extra={"delta": delta})
-
 
 class TrajectoryERG(ExplicitRG):
     """The ERG with the trajectory DSM: one rollout per update (every scenario's, if robust)."""
@@ -357,26 +260,29 @@ class TrajectoryERG(ExplicitRG):
                               "governor.predict_sampled = true: the sampled prediction spans the horizon")
         self.delta = 0.0
         """The DSM: kappa times the smallest margin of the last accepted rollout [1/s]."""
+        self._nav = self.navigation_constants()
 
     def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: Any) -> None:
         self.delta = self.options.kappa * float(start.min_margins.min())
         self.backoff = 1.0
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
-        step = self.context.period * self.backoff * self.delta * self.navigation(target, self.v)
-        cand = self._clip_step(self.v, step, target)
+        ctx = self.context
+
         # with [uncertainty], every scenario: the DSM is the worst margin over them.  The candidate is
         # accepted only if its prediction enters its certified set (the terminal condition): that is
         # the safety rule; the DSM, the smallest margin up to entry, only sizes the next step
-        res = self.context.predict_robust(s, cand, steps=self.prediction_steps, certify=True)
-        if res.admissible:
-            self.v = cand
-            self.delta = self.options.kappa * float(res.min_margins.min())
-            self.backoff = min(1.0, 2.0 * self.backoff)
+        def check(cand: np.ndarray) -> tuple[bool, float]:
+            res = ctx.predict_robust(s, cand, steps=self.prediction_steps, certify=True)
+            return res.admissible, float(res.min_margins.min())
+
+        accepted, v, self.delta, self.backoff = ctx.compiled.trajectory(
+            self.v, target, self._nav, ctx.period, self.options.kappa, self.delta, self.backoff, check)
+        if accepted:
+            self.v = v
             return UpdateInfo(rollouts=1, extra={"delta": self.delta})
-        # the rollout found the candidate inadmissible: hold v (admissible by
-        # induction) and try a shorter step next period
-        self.backoff *= 0.5
+        # the rollout found the candidate inadmissible: v held (admissible by induction), and a
+        # shorter step next period
         return UpdateInfo(rollouts=1, status=Status.HOLD, events=(Event.REJECTED_REFERENCE,),
                           extra={"delta": self.delta, "backoff": self.backoff})
 

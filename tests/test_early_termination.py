@@ -271,7 +271,7 @@ def test_no_certificate_reaches_into_a_saturated_branch(paper_dir, monkeypatch):
     accepts keeps every margin over 5 horizons, and every one the full prediction rejects is rejected."""
     _skip_without_compiler(paper_dir)
     from coopctl.simulation import simulate
-    from governors.base import CompiledSearches, GovernorContext
+    from governors.base import GovernorContext
 
     exp = load_experiment(paper_dir / "rg.toml", ["governor.prediction_model.T_max=0.95",
                                                   "governor.bisection.warm_start=false"])
@@ -284,8 +284,7 @@ def test_no_certificate_reaches_into_a_saturated_branch(paper_dir, monkeypatch):
         checks.append((ok, full.admissible))
         return ok
 
-    monkeypatch.setattr(GovernorContext, "admissible", admissible)
-    monkeypatch.setattr(CompiledSearches, "bisection", lambda self, *a, **k: None)
+    monkeypatch.setattr(GovernorContext, "admissible", admissible)  # (the search calls it back)
     simulate(exp)
     assert len(checks) > 100
     assert all(full for ok, full in checks if ok)

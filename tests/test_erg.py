@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from judge import alpha_bounds, assert_independently_safe, recompute_signals
+from oracles.erg import LyapunovOracle, clip_step, navigation
 
 from coopctl.config import load_experiment, parse_experiment
 from coopctl.metrics import compute_metrics
@@ -71,8 +72,9 @@ def test_lyapunov_tables_are_sound(paper_dir):
     # linear interpolation of the equilibrium attitude)
     v = np.array([0.5, 2.0])
     s = gov.context.equilibrium(v)
-    assert gov._lyapunov_delta(s, v) == pytest.approx(gov.options.kappa * np.interp(2.0, gov.grid, gov.g_bar),
-                                                      rel=1e-3)
+    delta = LyapunovOracle(gov).delta(s[:gov.n], float(v[0]), float(v[1]), {})
+    assert delta == pytest.approx(gov.options.kappa * np.interp(2.0, gov.grid, gov.g_bar),
+                                  rel=1e-3)
 
 
 def test_lyapunov_tables_with_an_integral_term(paper_dir):
@@ -94,30 +96,49 @@ def test_lyapunov_tables_with_an_integral_term(paper_dir):
     ((0.4, -0.31), "step"),        # long and (just) away from the target sideways: taken as is
 ])
 def test_clip_step_never_overshoots_the_target(step, expected):
-    from governors.erg import ExplicitRG
+    """The C clip (navigation.c) on hand-made cases, and equal to its oracle bit for bit."""
+    from coopctl.native import algorithms
+
+    algo = algorithms()
+
+    def clip(v, step, target):
+        out = np.empty(2)
+        args = [np.ascontiguousarray(a, dtype=float) for a in (v, step, target)]
+        algo.clip_step(*(a.ctypes.data for a in args), out.ctypes.data)
+        return out
 
     v, target = np.array([0.1, 1.0]), np.array([0.25, 1.2])
-    out = ExplicitRG._clip_step(v, np.array(step), target)
+    out = clip(v, np.array(step), target)
     want = target if expected == "target" else v + np.array(step)
     np.testing.assert_allclose(out, want, rtol=0, atol=1e-15)
+    assert np.array_equal(out, clip_step(v, np.array(step), target))
     # at the target already (distance 0) any step is taken as is
-    np.testing.assert_allclose(ExplicitRG._clip_step(target, np.array(step), target), target + np.array(step))
+    np.testing.assert_allclose(clip(target, np.array(step), target), target + np.array(step))
+
+
+def test_navigation_field_is_its_oracle(paper_dir):
+    """rho(r, v) of the C field (navigation.c) equals the Python oracle bit for bit on 2,000 random pairs,
+    both edges of the repulsion zone and the x bounds included."""
+    exp = load_experiment(paper_dir / "erg_trajectory.toml", ["constraints.x_bounds=true", "constraints.x_max=1.0"])
+    gov = build_governor(exp)
+    lo, hi = gov.alpha_range
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        r = np.array([rng.uniform(-1.5, 1.5), rng.uniform(lo, hi)])
+        v = np.array([rng.uniform(-1.05, 1.05), rng.uniform(lo - 0.01, hi + 0.01)])
+        assert tuple(gov.navigation(r, v)) == navigation(gov, *r, *v)
 
 
 @pytest.mark.parametrize("sets", [[], ["constraints.x_bounds=true", "constraints.x_max=1.0", "reference.x=3.0"],
                                   ["controller.k_i=0.5"]], ids=["paper", "x_bounds", "integral"])
-def test_compiled_lyapunov_update_is_the_python_one(paper_dir, sets):
-    """The compiled Lyapunov update (native/erg.c) against the Python one it ports: a whole run takes
+def test_compiled_lyapunov_update_is_its_oracle(paper_dir, sets):
+    """The Lyapunov update (native/erg.c) against its Python oracle (tests/oracles/erg.py): a whole run takes
     the same decisions with references equal to 1e-12, and so do 2,000 random (state, reference, target,
     back-off) updates, spread over every cell, both edges of the repulsion zone and the x bounds."""
-    from coopctl.native import library
-
-    if library() is None:
-        pytest.skip("no C compiler: the Python update is the only one")
     exp = load_experiment(paper_dir / "erg_lyapunov.toml", sets)
     native, python = build_governor(exp), build_governor(exp)
-    python._native_update = None
-    assert native._native_update is not None
+    oracle = LyapunovOracle(python)
+    python._update = lambda t, s, target: oracle.update(s, target)
     runs = [simulate(exp, governor=g) for g in (native, python)]
     assert [(u[3], u[4]) for u in runs[0].updates] == [(u[3], u[4]) for u in runs[1].updates]
     np.testing.assert_allclose(runs[0].applied, runs[1].applied, rtol=0, atol=1e-12)

@@ -121,7 +121,7 @@ def test_objects_allocate_nothing_and_prefix_every_symbol(base):
                                                       "sqrt", "frexp", "ldexp", "memcpy", "memset", "memcmp",
                                                       "coopgov_model_step", "coopgov_params", "coopgov_native_rollout",
                                                       "coopgov_native_bisection", "coopgov_native_at_rest",
-                                                      "coopgov_native_erg_candidate"}
+                                                      "coopgov_native_trajectory"}
     assert defined and all(s.startswith("coopgov_") for s in defined), defined
     # no mutable static state: the certificates' cache lives in the caller's struct, CasADi's work arrays
     # on the stack: no writable data in the objects
@@ -153,11 +153,7 @@ def test_runs_the_librarys_source():
     assert "while (hi - lo" not in gov and "coopgov_model_step" not in gov and "hypot" not in gov
     for name in native.SHARED_FILES:
         assert "__thread" not in (Path(native.__file__).parent / name).read_text(), name
-    # one copy in the package's C of the search loop, the hypot port and the navigation field
-    texts = {path.name: path.read_text() for path in Path(export.__file__).parent.rglob("*.c")}
-    for needle, home in (("while (hi - lo > tol)", "search.c"), ("static double coop_vector_norm(", "navigation.c"),
-                         ("static void coop_navigation(", "navigation.c")):
-        assert [name for name, text in texts.items() if needle in text] == [home], needle
+    # one copy of each algorithm in the package: tests/test_one_implementation.py
 
 
 def _same_decisions(exp, lib, tmp_path=None):

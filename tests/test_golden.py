@@ -226,7 +226,7 @@ def test_reordered_search_costs_less(name, monkeypatch):
     steps), counted by the context, not timed."""
     from coopctl.rollout import Rollout
     from coopctl.simulation import simulate
-    from governors.base import CompiledSearches, GovernorContext
+    from governors.base import GovernorContext
 
     counted: list[int] = []
     original = GovernorContext.predict_robust
@@ -244,9 +244,8 @@ def test_reordered_search_costs_less(name, monkeypatch):
     original_nominal = Rollout.admissible
     monkeypatch.setattr(GovernorContext, "predict_robust", counting)
     monkeypatch.setattr(Rollout, "admissible", counting_nominal)
-    # the checks counted one by one: the search in Python (the compiled one takes the same candidates,
-    # tests/test_governors.py::test_compiled_bisection_search_is_the_python_one)
-    monkeypatch.setattr(CompiledSearches, "bisection", lambda self, *a, **k: None)
+    # the checks counted one by one: with predict_robust replaced the search calls each check back
+    # (the same search as the one compiled call: tests/test_governors.py::test_the_one_search_is_its_python_oracle)
     steps = {}
     source, sets = CASES[name]
     for warm in (True, False):

@@ -14,7 +14,8 @@ from coopctl.equilibria import equilibrium_state
 from coopctl.metrics import compute_metrics
 from coopctl.simulation import build_governor, simulate
 from governors import REGISTRY, Governor, GovernorError, UpdateInfo, register, resolve_kind
-from governors.base import CompiledSearches, GovernorContext
+from governors.base import GovernorContext
+from governors.bisection import BisectionRG
 
 
 def _configs():
@@ -232,29 +233,45 @@ def test_forced_hold_count_is_known_from_the_setup(paper_dir):
     assert np.all(traj.applied[k0 + 1:k1 + 1] == traj.applied[k0 + 1])
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_a_repeated_hold_costs_two_rollouts(paper_dir, monkeypatch, compiled):
+@pytest.mark.parametrize("path", ["compiled", "callback", "oracle"])
+def test_a_repeated_hold_costs_two_rollouts(paper_dir, path):
     """rg.toml holds (c = 0) at a run of updates from 0.8 s on: after a hold, the next update tries the
     geometric bracket's smallest step first, and when that is rejected it holds at once (that step, then
-    v itself: two rollouts, not three).  The decisions are the plain search's (tests/test_golden.py)."""
-    if not compiled:
-        monkeypatch.setattr(CompiledSearches, "bisection", lambda self, *a, **k: None)
+    v itself: two rollouts, not three).  The same through the compiled check, a Python check called back,
+    and the Python oracle of the search."""
+    from oracles.bisection import PythonSearchRG
+
     exp = load_experiment(paper_dir / "rg.toml")
     gov = build_governor(exp)
+    if path == "callback":
+        gov = _Delegating(gov.context, gov.options)
+    elif path == "oracle":
+        gov = PythonSearchRG(gov.context, gov.options)
     cs = []
-    real = gov._moved
+    real = gov._update
 
-    def moved(c, grid, rollouts, *rest):
-        cs.append((c, rollouts))
-        return real(c, grid, rollouts, *rest)
+    def update(t, s, target):
+        info = real(t, s, target)
+        cs.append((info.extra["c"], info.rollouts))
+        return info
 
-    gov._moved = moved
+    gov._update = update
     simulate(exp, governor=gov)
     after_hold = [(c, n) for (c0, _), (c, n) in zip(cs[:-1], cs[1:], strict=True) if c0 == 0.0]
     repeated = [n for c, n in after_hold if c == 0.0]
     assert len(repeated) >= 8 and set(repeated) == {2}, after_hold
     # a hold that ends: the smallest step accepted first, then the search as before (4 rollouts here)
     assert any(c > 0.0 for c, _ in after_hold)
+
+
+class _Delegating(BisectionRG):
+    """A subclass with its own check (the base class's): the search calls it back for every candidate."""
+
+    calls = 0
+
+    def _admissible(self, s, v):
+        type(self).calls += 1
+        return super()._admissible(s, v)
 
 
 def test_mismatch_hold_is_recorded(paper_dir):
@@ -325,54 +342,58 @@ def test_default_options_are_valid(kind):
     ("constraints.x_bounds=true", "constraints.x_max=1.0", "reference.x=3.0"),
     ("governor.prediction_model.m_a=0.08",),                # mismatch: inadmissible holds after the fall
     ("governor.early_termination=false", "simulation.duration=10.0"),
-], ids=["paper", "plain", "nominal_law_projected", "x_bounds", "mismatch_holds", "no_early_termination"])
-def test_compiled_bisection_search_is_the_python_one(paper_dir, sets):
-    """The bisection RG's search runs as one compiled call (coop_bisection) wherever its checks are the
-    nominal prediction; against the Python search it ports, the same status, events and rollout count at
-    every update, and the same applied references, bit for bit."""
+    ("governor.bisection.tolerance=1e-9", "simulation.duration=6.0"),   # the finest grid, 2**30 points
+], ids=["paper", "plain", "nominal_law_projected", "x_bounds", "mismatch_holds", "no_early_termination", "finest"])
+def test_the_one_search_is_its_python_oracle(paper_dir, sets):
+    """The bisection RG's search (native/search.c) against its Python oracle (tests/oracles/bisection.py):
+    through the compiled check and through a subclass's check called back, the same status, events and
+    rollout count at every update, and the same applied references, bit for bit."""
+    from oracles.bisection import PythonSearchRG
+
     exp = load_experiment(paper_dir / "rg.toml", ["governor.kind='bisection'", *sets])
-    compiled, python = build_governor(exp), build_governor(exp)
-    python.context.compiled.bisection = lambda *a, **k: None
-    probe = compiled.context.compiled.bisection(exp.initial.vector(), np.zeros(2), np.ones(2), True, False, False,
-                                              128, 0.01, 1e-4)
-    if probe is None:
-        pytest.skip("no C compiler: the Python search is the only one")
-    runs = [simulate(exp, governor=g) for g in (compiled, python)]
-    assert [(u[2], u[3], u[4]) for u in runs[0].updates] == [(u[2], u[3], u[4]) for u in runs[1].updates]
-    assert np.array_equal(runs[0].applied, runs[1].applied)
+    govs = [build_governor(exp) for _ in range(3)]
+    assert govs[0].context.compiled.checks_are_nominal_compiled()
+    oracle = PythonSearchRG(govs[1].context, govs[1].options)
+    _Delegating.calls = 0
+    called_back = _Delegating(govs[2].context, govs[2].options)
+    runs = [simulate(exp, governor=g) for g in (govs[0], oracle, called_back)]
+    decisions = [[(u[2], u[3], u[4]) for u in r.updates] for r in runs]
+    assert decisions[0] == decisions[1] == decisions[2]
+    assert np.array_equal(runs[0].applied, runs[1].applied) and np.array_equal(runs[0].applied, runs[2].applied)
+    # the callback ran once per candidate, plus each start check's
+    assert _Delegating.calls == sum(u[2] for u in runs[2].updates)
     if "mismatch" in " ".join(sets):
         assert any("inadmissible_hold" in u[4] for u in runs[0].updates)
 
 
-def test_compiled_bisection_search_only_where_it_is_the_python_one(paper_dir, monkeypatch):
-    """The compiled search steps aside, and the Python search runs, for a grid beyond a C int (tolerance
-    1e-10: 2**34 points), for a subclass with its own ``_admissible`` and for a context whose checks were
-    replaced on the class; each run stays finite and takes the Python search's decisions."""
-    from governors.bisection import BisectionRG
+def test_a_finer_tolerance_than_the_c_grid_is_refused_naming_the_key(paper_dir):
+    from coopctl.spec import ConfigError
 
-    fine = load_experiment(paper_dir / "rg.toml", ["governor.kind='bisection'", "governor.bisection.tolerance=1e-10",
-                                                   "simulation.duration=8.0"])
-    gov = build_governor(fine)
-    assert gov.context.compiled.bisection(fine.initial.vector(), np.zeros(2), np.ones(2), True, True, False,
-                                        gov._grid(), 1e-10, 1e-4) is None
-    python = build_governor(fine)
-    python.context.compiled.bisection = lambda *a, **k: None
-    runs = [simulate(fine, governor=g) for g in (gov, python)]
-    assert np.all(np.isfinite(runs[0].applied)) and np.array_equal(runs[0].applied, runs[1].applied)
+    with pytest.raises(ConfigError, match=r"governor\.bisection\.tolerance.*1e-09"):
+        load_experiment(paper_dir / "rg.toml", ["governor.kind='bisection'", "governor.bisection.tolerance=1e-10"])
 
-    exp = load_experiment(paper_dir / "rg.toml", ["governor.kind='bisection'", "simulation.duration=4.0"])
-    checked = []
 
-    class Counting(BisectionRG):
+def test_an_exception_in_a_called_back_check_propagates(paper_dir):
+    """A check that raises aborts the C search (it does not read as a rejection) and the exception
+    reaches the caller, the governor's reference unchanged."""
+
+    class Broken(BisectionRG):
         def _admissible(self, s, v):
-            checked.append(1)
-            return super()._admissible(s, v)
+            raise ZeroDivisionError("the user's check")
 
+    exp = load_experiment(paper_dir / "rg.toml", ["simulation.duration=1.0"])
     gov = build_governor(exp)
-    sub = Counting(gov.context, gov.options)
-    simulate(exp, governor=sub)
-    assert len(checked) > 0  # the subclass's own check ran for every candidate
+    broken = Broken(gov.context, gov.options)
+    broken.reset(0.0, exp.initial.vector(), exp.reference.vector())
+    v = broken.v.copy()
+    with pytest.raises(ZeroDivisionError, match="the user's check"):
+        broken._update(0.2, exp.initial.vector(), exp.reference.vector())
+    assert np.array_equal(broken.v, v)
 
+
+def test_the_context_hooks_route_through_the_one_search(paper_dir, monkeypatch):
+    """A context whose check was replaced on its class is called back by the same search."""
+    exp = load_experiment(paper_dir / "rg.toml", ["governor.kind='bisection'", "simulation.duration=4.0"])
     original = GovernorContext.admissible
     seen = []
     monkeypatch.setattr(GovernorContext, "admissible", lambda self, s, v: seen.append(1) or original(self, s, v))

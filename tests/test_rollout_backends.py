@@ -117,7 +117,13 @@ def test_law_specialized_fsal_step_is_the_general_one(paper_dir, law):
     (``hoisted_fsal_functions``): at 300 random states, references, rates, regimes and step lengths,
     the general, the specialized and the hoisted function give the same numbers, bit for bit (up to
     the sign of a zero); both torque regimes and both branches of the phi functions occur."""
-    from coopctl.kernel import first_stage_function, fsal_step_function, hoisted_fsal_functions
+    import casadi as ca
+
+    from coopctl.kernel import _fsal_graph, first_stage_function, hoisted_fsal_functions
+
+    def fsal_step_function(law=None):  # the unsplit FSAL step, the hoisted split's reference
+        ins, outs = _fsal_graph(law, phi_by_regime=False)
+        return ca.Function("fsal", ins, ca.cse(outs))
 
     exp = load_experiment(paper_dir / "rg.toml", [f"controller.thrust_law='{law}'"])
     cset = ConstraintSet.build(exp.constraints, exp.model)
@@ -184,3 +190,21 @@ def test_the_driver_is_every_native_c_file_in_its_join_order():
     source = generated_source()
     positions = [source.index(text) for text in texts]
     assert positions == sorted(positions)
+
+
+@pytest.mark.parametrize("case", ["rg.toml", "erg_trajectory.toml"])
+def test_governed_run_on_the_vm_is_the_compiled_one(paper_dir, case):
+    """The CasADi backend runs the same compiled search and ERG update over the VM's rollouts (called
+    back): with the finite-horizon verdict (the VM has no terminal condition), the same decisions and
+    rollout counts at every update as the compiled path, the applied references equal to 1e-9."""
+    from coopctl.simulation import build_governor, simulate
+
+    exp = load_experiment(paper_dir / case, ["simulation.duration=3.0", "governor.terminal_condition=false"])
+    compiled, vm = build_governor(exp), build_governor(exp)
+    if compiled.context.rollout._native is None:
+        pytest.skip("no C compiler: nothing to compare the fallback against")
+    vm.context.rollout._native = None
+    assert not vm.context.compiled.checks_are_nominal_compiled()
+    runs = [simulate(exp, governor=g) for g in (compiled, vm)]
+    assert [u[2:] for u in runs[0].updates] == [u[2:] for u in runs[1].updates]
+    np.testing.assert_allclose(runs[0].applied, runs[1].applied, rtol=0, atol=1e-9)

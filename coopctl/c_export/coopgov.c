@@ -1,13 +1,11 @@
 /* coopgov.c -- the bisection reference governor and the trajectory ERG (see coopgov.h).
  *
  * Part of the folder written by `coopctl export`; the same file for every
- * experiment (the experiment lives in coopgov_table.c; the model, the rollout and
- * the search in coopgov_model.c, which is coopctl's own C: the rollout with the
- * terminal condition and the bisection search run the library's text).  What is
- * here mirrors coopctl's Python governors (governors/bisection.py: the update
- * around the search; governors/erg.py: the trajectory ERG around its navigation
- * field, navigation.c in coopgov_model.c) operation for operation, so that the results are
- * bit-identical: do not reorder them.  Compile without
+ * experiment (the experiment lives in coopgov_table.c; the model, the rollout,
+ * the bisection search and the trajectory ERG's update in coopgov_model.c, which
+ * is coopctl's own C, the library's text).  What is here is the interface around
+ * them: the input checks, the projection of r, the start check and the status
+ * codes; the decisions are the library's, bit for bit.  Compile without
  * -ffast-math and without FMA contraction (-std=c99 implies -ffp-contract=off
  * in GCC).
  */
@@ -57,33 +55,11 @@ void coopgov_project(const coopgov_table* p, const double r[COOPGOV_NREF], doubl
   target[1] = a;
 }
 
-/* Python's min(a, b): the first argument unless the second is strictly below it */
-static double coopgov_pymin(double a, double b) { return b < a ? b : a; }
-
 static double coopgov_min_margin(const double* gmin) {
   double m = gmin[0];
   int i;
   for (i = 1; i < COOPGOV_NG; ++i) if (gmin[i] < m) m = gmin[i];
   return m;
-}
-
-/* ExplicitRG.update with dsm = "trajectory" (the navigation field and the clip: coopctl/native/navigation.c,
-   the library's text, through coopgov_native_erg_candidate) */
-static int coopgov_erg_update(coopgov_state* st, const double* s, const double* target, coopgov_info* info) {
-  const coopgov_table* p = st->table;
-  double cand[COOPGOV_NREF], gmin[COOPGOV_NG];
-  coopgov_native_erg_candidate(st, target, p->period * st->backoff * st->delta, cand);
-  ++info->rollouts;
-  if (coopgov_rollout(st, s, cand, coopgov_flags(p), gmin, &info->steps)) {
-    st->v[0] = cand[0]; st->v[1] = cand[1];
-    st->delta = p->kappa * coopgov_min_margin(gmin);
-    st->backoff = coopgov_pymin(1.0, 2.0 * st->backoff);
-    info->delta = st->delta;
-    return COOPGOV_OK;
-  }
-  st->backoff *= 0.5;
-  info->delta = st->delta;
-  return COOPGOV_HOLD;
 }
 
 size_t coopgov_state_size(void) { return sizeof(coopgov_state); }
@@ -128,8 +104,8 @@ int coopgov_update(coopgov_state* st, double t, const double s[COOPGOV_NS], cons
                    double v_out[COOPGOV_NREF], coopgov_info* info) {
   coopgov_info local;
   const coopgov_table* p;
-  double target[COOPGOV_NREF], dir[COOPGOV_NREF], c = 0.0;
-  int i, status = COOPGOV_OK, flags, hold;
+  double target[COOPGOV_NREF], c = 0.0;
+  int i, status = COOPGOV_OK, outcome;
   (void)t;
   if (!info) info = &local;
   info->rollouts = 0; info->steps = 0; info->redone_steps = 0; info->projected = 0; info->c = 0.0;
@@ -141,31 +117,21 @@ int coopgov_update(coopgov_state* st, double t, const double s[COOPGOV_NS], cons
   p = st->table;
   coopgov_project(p, r, target);
   if (p->kind == COOPGOV_ERG_TRAJECTORY) {
+    /* TrajectoryERG._update: coopctl/native/trajectory.c */
     info->projected = target[0] != r[0] || target[1] != r[1];
-    status = coopgov_erg_update(st, s, target, info);
+    info->rollouts = 1;
+    status = coopgov_native_trajectory(st, s, target, &info->steps) ? COOPGOV_OK : COOPGOV_HOLD;
+    info->delta = st->delta;
     v_out[0] = st->v[0]; v_out[1] = st->v[1];
     return status;
   }
   for (i = 0; i < COOPGOV_NREF; ++i)  /* numpy.allclose(target, r) */
     if (!(fabs(target[i] - r[i]) <= 1e-08 + 1e-05 * fabs(r[i]))) info->projected = 1;
-  for (i = 0; i < COOPGOV_NREF; ++i) dir[i] = target[i] - st->v[i];
-  if (dir[0] == 0.0 && dir[1] == 0.0) {
-    info->c = 1.0;
-    return COOPGOV_AT_TARGET;
-  }
-  /* BisectionRG._update: the search of coopctl/native/search.c, with the flags of
-     coopctl.rollout.Rollout.bisection_search */
-  flags = (p->warm_start ? 1 : 0) | (st->last_small ? 2 : 0) | (st->last_partial ? 4 : 0) | (p->terminal ? 8 : 0)
-          | (st->last_hold ? 16 : 0) | (p->terminal && p->run_on ? 32 : 0);
-  hold = coopgov_native_bisection(st, s, target, flags, &c, &info->rollouts);
-  if (hold < 0) return COOPGOV_ERR_BAD_INPUT;   /* a grid < 1: a broken table */
-  /* BisectionRG._moved: v + c (target - v), the target itself for c = 1 */
-  if (c == 1.0) { st->v[0] = target[0]; st->v[1] = target[1]; }
-  else for (i = 0; i < COOPGOV_NREF; ++i) st->v[i] = st->v[i] + c * dir[i];
-  st->last_small = c * p->grid < 1.0;
-  st->last_partial = c < 1.0;
-  st->last_hold = c == 0.0 && !hold;
+  /* BisectionRG._update: coopctl/native/search.c */
+  outcome = coopgov_native_bisection(st, s, target, &c, &info->rollouts, &info->steps);
+  if (outcome < 0) return COOPGOV_ERR_BAD_INPUT;   /* a grid < 1: a broken table */
   v_out[0] = st->v[0]; v_out[1] = st->v[1];
   info->c = c;
-  return hold ? COOPGOV_HOLD : COOPGOV_OK;
+  if (outcome == 2) return COOPGOV_AT_TARGET;
+  return outcome == 1 ? COOPGOV_HOLD : COOPGOV_OK;
 }

@@ -20,11 +20,41 @@ int coopgov_native_rollout(coopgov_state* st, const double* s0, const double* v,
                          flags);
 }
 
-int coopgov_native_bisection(coopgov_state* st, const double* s, const double* target, int flags, double* c_out,
-                             int* rollouts) {
+/* the check of the shared searches (search.c, trajectory.c): the rollout over the table's horizon */
+static void coopgov_check(coopgov_state* st, const double* s, int flags, coop_rollout_check* chk) {
   const coopgov_table* p = st->table;
-  return coop_bisection_in(coopgov_cache(st), s, st->v, target, p->pm, p->pc, p->pk, p->h, p->horizon_steps, flags,
-                           p->grid, p->tolerance, p->min_step, c_out, rollouts);
+  chk->cache = coopgov_cache(st); chk->s = s; chk->pm = p->pm; chk->pc = p->pc; chk->pk = p->pk; chk->h = p->h;
+  chk->n_steps = p->horizon_steps; chk->flags = flags; chk->steps = 0;
+}
+
+int coopgov_native_bisection(coopgov_state* st, const double* s, const double* target, double* c_out,
+                             int* rollouts, long* steps) {
+  const coopgov_table* p = st->table;
+  coop_rollout_check chk;
+  coop_bis_memory m;
+  int outcome;
+  coopgov_check(st, s, (p->terminal ? 2 : 0) | (p->terminal && p->run_on ? 16 : 0), &chk);
+  m.last_small = st->last_small; m.last_partial = st->last_partial; m.last_hold = st->last_hold;
+  outcome = coop_bisection_update(coop_rollout_check_fn, &chk, COOP_NREF, st->v, target, p->warm_start, p->grid,
+                                  p->tolerance, p->min_step, &m, 0.5, c_out, rollouts);
+  st->last_small = m.last_small; st->last_partial = m.last_partial; st->last_hold = m.last_hold;
+  *steps = chk.steps;
+  return outcome;
+}
+
+int coopgov_native_trajectory(coopgov_state* st, const double* s, const double* target, long* steps) {
+  const coopgov_table* p = st->table;
+  coop_rollout_check chk;
+  coop_nav nav;
+  int accepted;
+  coopgov_check(st, s, (p->terminal ? 2 : 0) | (p->terminal && p->run_on ? 16 : 0), &chk);
+  nav.eta = p->eta; nav.influence = p->influence; nav.static_margin = p->static_margin;
+  nav.alpha_lo = p->alpha_lo; nav.alpha_hi = p->alpha_hi; nav.x_bounds = p->x_bounds;
+  nav.x_lo = p->x_lo; nav.x_hi = p->x_hi;
+  accepted = coop_trajectory_update(coop_rollout_check_fn, &chk, st->v, target, &nav, p->period, p->kappa,
+                                    &st->delta, &st->backoff);
+  *steps = chk.steps;
+  return accepted;
 }
 
 int coopgov_native_at_rest(coopgov_state* st, const double* s, const double* v) {
@@ -34,14 +64,6 @@ int coopgov_native_at_rest(coopgov_state* st, const double* s, const double* v) 
   coop_first_stage(s, v, p->pm, p->pc, fst);
   for (i = 0; i < COOP_NS; ++i) if (!(fabs(fst[i]) <= p->at_rest_tol)) return 0;
   return 1;
-}
-
-void coopgov_native_erg_candidate(coopgov_state* st, const double* target, double k, double* cand) {
-  const coopgov_table* p = st->table;
-  double rho[2];
-  coop_navigation(target[0], target[1], st->v[0], st->v[1], p->eta, p->influence, p->static_margin, p->alpha_lo,
-                  p->alpha_hi, p->x_bounds, p->x_lo, p->x_hi, rho);
-  coop_clip_step(st->v[0], st->v[1], k * rho[0], k * rho[1], target[0], target[1], cand);
 }
 
 /* exported for tests: coopgov_py_hypot(a, b) == math.hypot(a, b) */

@@ -31,13 +31,14 @@ from pathlib import Path
 import casadi as ca
 import platformdirs
 
-from ..closed_loop import N_PC, N_PM, N_STATE
+from ..closed_loop import N_PC, N_PM, N_REF, N_STATE
 from ..constraints import N_CONSTRAINTS, N_PK
 from ..control_laws import CONTROLLER_PARAM_NAMES
 from ..kernel import CERT_FIRST_STEPS, SUBSTEPS, native_functions
 from ..spec import ConfigError
 
-__all__ = ["BACKENDS", "DRIVER_FILES", "SHARED_FILES", "Library", "cache_dir", "check_backend", "compiled_backend",
+__all__ = ["ALGORITHM_FILES", "BACKENDS", "CHECK_FN", "DRIVER_FILES", "SHARED_FILES", "Algorithms", "Library",
+           "algorithms", "cache_dir", "check_backend", "compiled_backend",
            "generated_source", "library", "warm_up"]
 
 
@@ -53,6 +54,12 @@ _TEST_CFLAGS = (*_CFLAGS, "-DCOOP_TEST_BUILD")
 (``certificate.c``): ``coop_rollout``'s flag bits 2 and 3, ``coop_cert_shrinks``, ``coop_cert_cache_clear``."""
 
 
+ALGORITHM_FILES = ("navigation.c", "erg.c", "search.c", "trajectory.c", "entry.c")
+"""The files of the governors' algorithms, which use nothing of the plant: with the CasADi backend
+(``COOPCTL_BACKEND=casadi``: predictions on CasADi's VM) they are compiled alone into
+:func:`algorithms`, and the governors run the same search and updates over the VM's checks."""
+
+
 def cache_dir() -> Path:
     """Where compiled libraries are kept: ``$COOPCTL_CACHE``, else the user cache folder of ``platformdirs``."""
     root = os.environ.get("COOPCTL_CACHE") or platformdirs.user_cache_dir("coopctl", appauthor=False)
@@ -62,7 +69,7 @@ def cache_dir() -> Path:
 
 
 DRIVER_FILES = ("step.c", "certificate.c", "rollout.c", "ensemble.c", "batch.c", "navigation.c", "erg.c", "search.c",
-                "library.c")
+                "trajectory.c", "entry.c", "library.c")
 """The C driver's files, in the order :func:`generated_source` joins them: the dependency order.  They
 become one translation unit after the generated code, so a file uses what the files before it define
 (``static`` functions included) and none compiles alone: ``step.c`` the step helpers and the FSAL
@@ -70,11 +77,13 @@ advance, ``certificate.c`` the early termination's certificate (Newton, the Lyap
 the caller-owned cache), ``rollout.c`` ``coop_rollout_in``, ``ensemble.c`` ensembles, threads and
 sampled rollouts, ``batch.c`` margins, rest points and linearization in batches, ``navigation.c`` the
 ERG's navigation field and step clip with Python's hypot, ``erg.c`` the Lyapunov ERG's update,
-``search.c`` the bisection search (``coop_bisection_in``), ``library.c`` the library's entry points
-``coop_rollout`` and ``coop_bisection`` with a certificate cache per thread (and the test build's
-counters).  :data:`SHARED_FILES` are also the C export's, the same text."""
+``search.c`` the bisection RG's update over any check (``coop_bisection_update``), ``trajectory.c`` the
+trajectory ERG's update over any check, ``entry.c`` their entry points for a Python check,
+``library.c`` the library's entry points ``coop_rollout`` and ``coop_bisection`` (the search over the
+compiled rollout) with a certificate cache per thread (and the test build's counters).
+:data:`SHARED_FILES` are also the C export's, the same text; :data:`ALGORITHM_FILES` need no plant."""
 
-SHARED_FILES = ("step.c", "certificate.c", "rollout.c", "search.c", "navigation.c")
+SHARED_FILES = ("step.c", "certificate.c", "rollout.c", "search.c", "navigation.c", "trajectory.c")
 """The files the C export copies (:mod:`coopctl.export`), in this order: no mutable static state, C99,
 ``-Wall -Wextra -Werror`` clean."""
 
@@ -110,7 +119,7 @@ def size_defines(funs=None) -> str:
      pre, pre_nominal) = funs
     sz_arg, sz_res, sz_iw, sz_w = fun.sz_arg(), fun.sz_res(), fun.sz_iw(), fun.sz_w()
     others = funs[1:]
-    return (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n"
+    return (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n#define COOP_NREF {N_REF}\n"
             f"#define COOP_PC_KI {CONTROLLER_PARAM_NAMES.index('k_i')}\n"
             f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n#define COOP_NPC {N_PC}\n"
             f"#define COOP_SZ_W_BD {max(beta_d.sz_w(), 1)}\n#define COOP_SZ_IW_BD {beta_d.sz_iw()}\n"
@@ -160,7 +169,8 @@ def _inline_min_max(source: str) -> str:
             .replace("  return fmax(x, y);", "  return x>y ? x : y;"))
 
 
-def _compile(source: str, cflags: tuple[str, ...] = _CFLAGS) -> Path | None:
+def _compile(source: str, cflags: tuple[str, ...] = _CFLAGS,
+             what: str = "the rollout, using CasADi's VM") -> Path | None:
     digest = hashlib.sha256((source + ca.__version__ + " ".join(cflags)).encode()).hexdigest()[:16]
     target = cache_dir() / f"coop_step_{digest}.so"
     if target.exists():
@@ -175,7 +185,7 @@ def _compile(source: str, cflags: tuple[str, ...] = _CFLAGS) -> Path | None:
         cmd = [cc, *cflags, "-o", str(out), str(src), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
-            warnings.warn(f"compiling the rollout failed, using CasADi's VM: {proc.stderr[:500]}",
+            warnings.warn(f"compiling {what} failed: {proc.stderr[:500]}",
                           RuntimeWarning, stacklevel=3)
             return None
         # atomic publish, so that parallel processes never load a half-written file
@@ -193,7 +203,6 @@ class Library:
     fn: object
     sampled: object
     linearize: object
-    ensemble: object
     rest: object
     ensemble_sampled: object
     margins: object
@@ -201,6 +210,8 @@ class Library:
     rhs: object
     lyapunov: object
     bisection: object
+    """The bisection RG's update over the compiled rollout (``coop_bisection``, library.c)."""
+    algorithms: Algorithms
     cert_cache_clear: object | None
     """Empties the calling thread's cache of early-termination certificates; returns its hit count
     (the test build's only, else ``None``)."""
@@ -210,7 +221,9 @@ class Library:
 
 
 BACKENDS = ("auto", "native", "casadi")
-"""Values of ``COOPCTL_BACKEND`` (unset or empty means ``auto``)."""
+"""Values of ``COOPCTL_BACKEND`` (unset or empty means ``auto``): ``auto`` the compiled library where a C
+compiler builds it, else CasADi's VM; ``native`` the compiled library or an error; ``casadi`` the
+predictions on CasADi's VM (the governors' algorithms still compiled, :func:`algorithms`)."""
 
 
 def check_backend() -> str:
@@ -234,10 +247,14 @@ def library(test_build: bool = False) -> Library | None:
 
 @functools.lru_cache(maxsize=2)
 def _library(test_build: bool) -> Library | None:
-    if check_backend() == "casadi":
+    backend = check_backend()
+    if backend == "casadi":
         return None
     path = _compile(generated_source(), _TEST_CFLAGS if test_build else _CFLAGS)
     if path is None:
+        if backend == "native":  # asked for the compiled library: never the VM in its place
+            raise ConfigError("COOPCTL_BACKEND = 'native': the compiled library could not be built (no C compiler "
+                              "found as $CC, cc, gcc or clang, or it failed: see the warning); unset it for the VM")
         return None
     lib = ctypes.CDLL(str(path))
     fn = lib.coop_rollout
@@ -253,11 +270,9 @@ def _library(test_build: bool) -> Library | None:
     lin = lib.coop_linearize
     lin.argtypes = [dp] * 11
     lin.restype = ctypes.c_int
-    ens = lib.coop_ensemble
-    ens.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int]
-    ens.restype = ctypes.c_int
     ens_mt = lib.coop_ensemble_mt
-    ens_mt.argtypes = [*ens.argtypes, ctypes.c_int]
+    ens_mt.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ip, dp, ctypes.c_int,
+                       ctypes.c_int]
     ens_mt.restype = ctypes.c_int
     ens_s = lib.coop_ensemble_sampled
     ens_s.argtypes = [dp, dp, dp, dp, dp, ip, ctypes.c_int, ctypes.c_double, ctypes.c_int, ctypes.c_int, dp,
@@ -272,12 +287,9 @@ def _library(test_build: bool) -> Library | None:
     rhs = lib.coop_reference_rhs
     rhs.argtypes = [dp] * 6
     rhs.restype = ctypes.c_int
-    lyap = lib.coop_lyapunov_update
-    lyap.argtypes = [ctypes.c_int, ctypes.c_int] + [dp] * 7
-    lyap.restype = ctypes.c_int
     bis = lib.coop_bisection
-    bis.argtypes = [dp] * 6 + [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_double,
-                               ctypes.c_double, dp, ip]
+    bis.argtypes = [dp] * 6 + [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int,
+                               ctypes.c_double, ctypes.c_double, ip, dp, ip]
     bis.restype = ctypes.c_int
     clear = shrinks = None
     if test_build:
@@ -287,9 +299,75 @@ def _library(test_build: bool) -> Library | None:
         shrinks = lib.coop_cert_shrinks
         shrinks.argtypes = []
         shrinks.restype = ctypes.c_long
-    return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, ensemble=ens, rest=rest,
-                   ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=lyap,
-                   bisection=bis, cert_cache_clear=clear, cert_shrinks=shrinks)
+    algo = _algorithm_entries(lib)
+    return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, rest=rest,
+                   ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=algo.lyapunov,
+                   bisection=bis, algorithms=algo, cert_cache_clear=clear, cert_shrinks=shrinks)
+
+
+CHECK_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_double),
+                            ctypes.POINTER(ctypes.c_double))
+"""The C type of a candidate's check (``coop_check_fn`` of ``search.c``): ``(ctx, cand, min_margin) -> int``,
+1 admissible, 0 not, negative to abort the update."""
+
+
+@dataclass
+class Algorithms:
+    """The governors' algorithms (:data:`ALGORITHM_FILES`) as typed entry points: from the library, or
+    compiled alone (:func:`algorithms`)."""
+
+    lib: ctypes.CDLL
+    bisection: object
+    """``coop_bisection_cb``: the bisection RG's update over a :data:`CHECK_FN`."""
+    trajectory: object
+    """``coop_trajectory_cb``: the trajectory ERG's update over a :data:`CHECK_FN`."""
+    lyapunov: object
+    """``coop_lyapunov_update``: the Lyapunov ERG's update."""
+    navigation: object
+    """``coop_navigation_at``: the navigation field rho(target, v)."""
+    clip_step: object
+    """``coop_clip_step_at``: the clipped candidate."""
+    py_hypot: object
+    """``coop_py_hypot_at``: Python's ``math.hypot`` as the navigation field computes it."""
+
+
+def _algorithm_entries(lib: ctypes.CDLL) -> Algorithms:
+    dp, ip = ctypes.c_void_p, ctypes.c_void_p
+    bis = lib.coop_bisection_cb
+    bis.argtypes = [CHECK_FN, dp, ctypes.c_int, dp, dp, ctypes.c_int, ctypes.c_int, ctypes.c_double,
+                    ctypes.c_double, ip, ctypes.c_double, dp, ip]
+    bis.restype = ctypes.c_int
+    traj = lib.coop_trajectory_cb
+    traj.argtypes = [CHECK_FN, dp, dp, dp, dp, ctypes.c_double, ctypes.c_double, dp]
+    traj.restype = ctypes.c_int
+    lyap = lib.coop_lyapunov_update
+    lyap.argtypes = [ctypes.c_int, ctypes.c_int] + [dp] * 7
+    lyap.restype = ctypes.c_int
+    nav = lib.coop_navigation_at
+    nav.argtypes = [dp] * 4
+    nav.restype = None
+    clip = lib.coop_clip_step_at
+    clip.argtypes = [dp] * 4
+    clip.restype = None
+    hyp = lib.coop_py_hypot_at
+    hyp.argtypes = [ctypes.c_double, ctypes.c_double]
+    hyp.restype = ctypes.c_double
+    return Algorithms(lib=lib, bisection=bis, trajectory=traj, lyapunov=lyap, navigation=nav, clip_step=clip,
+                      py_hypot=hyp)
+
+
+def algorithms() -> Algorithms | None:
+    """The governors' algorithms compiled: the library's (:func:`library`), else, with the CasADi backend,
+    :data:`ALGORITHM_FILES` compiled alone (they need no plant); ``None`` without a C compiler."""
+    lib = library()
+    return lib.algorithms if lib is not None else _algorithms_alone()
+
+
+@functools.lru_cache(maxsize=1)
+def _algorithms_alone() -> Algorithms | None:
+    source = "#include <math.h>\n#include <float.h>\n#include <stddef.h>\n" + driver_source(ALGORITHM_FILES)
+    path = _compile(source, _CFLAGS, "the governors' algorithms (without them the governors refuse to run)")
+    return None if path is None else _algorithm_entries(ctypes.CDLL(str(path)))
 
 
 def compiled_backend() -> str:

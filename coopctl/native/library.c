@@ -1,5 +1,6 @@
 /* library.c -- the library's own entry points over the shared algorithms: coop_rollout and
- * coop_bisection with the calling thread's certificate cache, and the test build's counters.
+ * coop_bisection (the search of search.c over the compiled rollout) with the calling thread's certificate
+ * cache, and the test build's counters.
  * Library-only, joined last (see step.c).  The files the C export copies (step.c, certificate.c,
  * rollout.c, search.c) keep no state of their own: their workspaces are on the stack and the
  * certificates' cache is the caller's (coop_rollout_in, coop_bisection_in); the library keeps
@@ -12,11 +13,17 @@ int coop_rollout(const double* s0, const double* v, const double* pm, const doub
   return coop_rollout_in(&coop_thread_cache, s0, v, pm, pc, pk, h, n_steps, S_out, G_out, gmin, s_end, flags);
 }
 
-int coop_bisection(const double* s, const double* v, const double* target, const double* pm, const double* pc,
-                   const double* pk, double h, int n_steps, int flags, int grid, double tol, double min_step,
-                   double* c_out, int* rollouts) {
-  return coop_bisection_in(&coop_thread_cache, s, v, target, pm, pc, pk, h, n_steps, flags, grid, tol, min_step,
-                           c_out, rollouts);
+/* The bisection RG's update (search.c) with the compiled rollout as its check: n_steps steps from s,
+   rollout_flags coop_rollout_in's bits 1 and 4 (the terminal condition, its run-on).  v, memory
+   (last_small, last_partial, last_hold) in and out, as coop_bisection_cb. */
+int coop_bisection(const double* s, double* v, const double* target, const double* pm, const double* pc,
+                   const double* pk, double h, int n_steps, int rollout_flags, int warm_start, int grid,
+                   double tolerance, double min_step, int* memory, double* c_out, int* checks) {
+  coop_rollout_check chk;
+  chk.cache = &coop_thread_cache; chk.s = s; chk.pm = pm; chk.pc = pc; chk.pk = pk; chk.h = h;
+  chk.n_steps = n_steps; chk.flags = rollout_flags & 18; chk.steps = 0;
+  return coop_bisection_cb(coop_rollout_check_fn, &chk, COOP_NREF, v, target, warm_start, grid, tolerance,
+                           min_step, memory, 0.5, c_out, checks);
 }
 
 #ifdef COOP_TEST_BUILD

@@ -105,3 +105,30 @@ static int coop_rollout_in(coop_cert_cache* cache, const double* s0, const doubl
   memcpy(s_end, s, COOP_NS * sizeof(double));
   return k;
 }
+
+/* The check of a candidate reference by the rollout (search.c's coop_check_fn, ctx a coop_rollout_check):
+   n_steps steps from s with cand held, stopped at the first violation, with the terminal condition and
+   its run-on as flags ask (coop_rollout_in's bits 1 and 4); admissible when every running minimum is
+   >= 0 (RolloutResult.admissible).  Sums the steps run; min_margin, when asked, the smallest margin. */
+typedef struct {
+  coop_cert_cache* cache;
+  const double *s, *pm, *pc, *pk;
+  double h;
+  int n_steps, flags;
+  long steps;
+} coop_rollout_check;
+
+static int coop_rollout_check_fn(void* ctx, const double* cand, double* min_margin) {
+  coop_rollout_check* c = (coop_rollout_check*)ctx;
+  double gmin[COOP_NG], s_end[COOP_NS], m;
+  int i, ok = 1;
+  c->steps += coop_rollout_in(c->cache, c->s, cand, c->pm, c->pc, c->pk, c->h, c->n_steps, 0, 0, gmin, s_end,
+                              1 | c->flags);
+  m = gmin[0];
+  for (i = 0; i < COOP_NG; ++i) {
+    if (!(gmin[i] >= 0.0)) ok = 0;
+    if (gmin[i] < m) m = gmin[i];   /* numpy's min: gmin holds no NaN (the rollout makes them -1e300) */
+  }
+  if (min_margin) *min_margin = m;
+  return ok;
+}

@@ -1,0 +1,52 @@
+/* entry.c -- the algorithms' entry points for ctypes, over a caller's check: coop_bisection_cb and
+ * coop_trajectory_cb (the check a Python callback: a robust ensemble, a sampled prediction, the CasADi
+ * VM's rollout, a subclass's own check), coop_navigation_at (the navigation field, for Python's
+ * ExplicitRG.navigation) and coop_py_hypot_at.  Joined after search.c, trajectory.c and erg.c; in the
+ * library (after the plant's files) and in the algorithms library that needs no plant
+ * (coopctl.native.algorithms: navigation.c, erg.c, search.c, trajectory.c, this file), for the
+ * CasADi backend.  Not the export's. */
+
+/* coop_bisection_update (search.c) over check.  memory: last_small, last_partial, last_hold (in, out). */
+int coop_bisection_cb(coop_check_fn check, void* ctx, int nref, double* v, const double* target, int warm_start,
+                      int grid, double tolerance, double min_step, int* memory, double split, double* c_out,
+                      int* checks) {
+  coop_bis_memory m;
+  int status;
+  m.last_small = memory[0]; m.last_partial = memory[1]; m.last_hold = memory[2];
+  status = coop_bisection_update(check, ctx, nref, v, target, warm_start, grid, tolerance, min_step, &m, split,
+                                 c_out, checks);
+  memory[0] = m.last_small; memory[1] = m.last_partial; memory[2] = m.last_hold;
+  return status;
+}
+
+/* the navigation constants in one array: eta, influence, static_margin, alpha_lo, alpha_hi, x_lo, x_hi,
+   x_bounds (0 or 1) */
+static void coop_nav_from(const double* opt, coop_nav* nav) {
+  nav->eta = opt[0]; nav->influence = opt[1]; nav->static_margin = opt[2];
+  nav->alpha_lo = opt[3]; nav->alpha_hi = opt[4]; nav->x_lo = opt[5]; nav->x_hi = opt[6];
+  nav->x_bounds = opt[7] != 0.0;
+}
+
+/* coop_trajectory_update (trajectory.c) over check.  nav: see coop_nav_from; io: delta, backoff (in, out). */
+int coop_trajectory_cb(coop_check_fn check, void* ctx, double* v, const double* target, const double* nav,
+                       double period, double kappa, double* io) {
+  coop_nav n;
+  coop_nav_from(nav, &n);
+  return coop_trajectory_update(check, ctx, v, target, &n, period, kappa, io, io + 1);
+}
+
+/* rho(target, v) of the navigation field (navigation.c), nav as for coop_trajectory_cb */
+void coop_navigation_at(const double* target, const double* v, const double* nav, double* rho) {
+  coop_nav n;
+  coop_nav_from(nav, &n);
+  coop_navigation(target[0], target[1], v[0], v[1], n.eta, n.influence, n.static_margin, n.alpha_lo, n.alpha_hi,
+                  n.x_bounds, n.x_lo, n.x_hi, rho);
+}
+
+/* the candidate of the clip (navigation.c's coop_clip_step), for the tests */
+void coop_clip_step_at(const double* v, const double* step, const double* target, double* cand) {
+  coop_clip_step(v[0], v[1], step[0], step[1], target[0], target[1], cand);
+}
+
+/* Python's math.hypot(a, b) as navigation.c computes it, for the tests */
+double coop_py_hypot_at(double a, double b) { return coop_py_hypot(a, b); }

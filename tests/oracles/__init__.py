@@ -1,0 +1,1 @@
+"""Python oracles of the package's C algorithms (tests only)."""
