@@ -367,6 +367,26 @@ class Rollout:
             raise RuntimeError(f"coop_bisection: outcome {outcome} (grid {grid})")
         return int(outcome), float(self._c[0]), int(self._rollouts[0]), self._v.copy()
 
+    def trajectory_update(self, s0: np.ndarray, v: np.ndarray, target: np.ndarray, n_steps: int, certify: bool,
+                          run_on: bool, navigation: np.ndarray, period: float, kappa: float,
+                          io: np.ndarray) -> tuple[bool, np.ndarray] | None:
+        """The trajectory ERG's update over this rollout, in one compiled call (``coop_trajectory``, ``library.c``).
+
+        ``native/trajectory.c``'s update, the candidate checked as :meth:`run` checks it with
+        ``stop_on_violation`` (``n_steps`` steps; ``certify``, ``run_on`` the terminal condition).
+        ``navigation`` the field's constants (8,); ``io`` the DSM [1/s] and back-off, (2,), updated.
+        Returns ``(accepted, v_new)``, or ``None`` without the compiled library.
+        """
+        if self._native is None:
+            return None
+        self._s0[:] = s0
+        self._v[:] = v
+        self._target[:] = target
+        accepted = self._native.trajectory(self._addr[0], self._addr[1], self._target_addr, *self._addr[2:], self.h,
+                                           int(n_steps), (2 if certify else 0) | (16 if run_on else 0),
+                                           navigation.ctypes.data, float(period), float(kappa), io.ctypes.data)
+        return bool(accepted), self._v.copy()
+
     def run_sampled(self, s0: np.ndarray, v: np.ndarray, n_samples: int, n_sub: int, delay: DelayLine,
                     noise: np.ndarray | None = None) -> RolloutResult:
         """Sampled-data controller: ``n_samples`` samples of ``n_sub`` plant steps each, states recorded.

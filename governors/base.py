@@ -430,29 +430,44 @@ class CompiledSearches:
         _raise_from(errors, outcome, "coop_bisection_cb")
         return outcome, float(c[0]), int(checks[0]), v_new
 
-    def trajectory(self, v: np.ndarray, target: np.ndarray, navigation: np.ndarray, period: float, kappa: float,
-                   delta: float, backoff: float, check: Any) -> tuple[bool, np.ndarray, float, float]:
+    def trajectory(self, s: np.ndarray, v: np.ndarray, target: np.ndarray, steps: int, navigation: np.ndarray,
+                   period: float, kappa: float, delta: float, backoff: float) -> tuple[bool, np.ndarray, float, float]:
         """The trajectory ERG's update (``coop_trajectory_update`` of ``native/trajectory.c``).
+
+        The candidate's check is the context's prediction over ``steps`` steps with the terminal
+        condition (:meth:`GovernorContext.predict_robust` with ``certify``; every scenario's, if robust):
+        the compiled rollout inside the C update where that is the library's nominal one, else called back.
 
         Parameters
         ----------
-        v, target
-            The applied and the projected desired reference, shape (2,).
+        s, v, target
+            The state (7,), the applied and the projected desired reference (2,).
+        steps
+            The prediction's steps.
         navigation
             The navigation field's constants (:meth:`governors.erg.ExplicitRG.navigation_constants`), (8,).
         period, kappa, delta, backoff
             The governor period [s], the DSM gain [1/s], the DSM [1/s] and the back-off of the last update.
-        check
-            ``check(candidate) -> (admissible, smallest margin)``: the candidate's prediction.
 
         Returns
         -------
         (accepted, v_new, delta, backoff)
         """
-        fn, errors = _callback(check, len(v))
-        v_new = np.array(v, dtype=float)
+        ctx = self._ctx
         io = np.array([delta, backoff], dtype=float)
         nav = np.ascontiguousarray(navigation, dtype=float)
+        if self.checks_are_nominal_compiled():
+            accepted, v_new = ctx.rollout.trajectory_update(s, v, target, steps, ctx.terminal,
+                                                            ctx.terminal and not ctx.early_termination, nav,
+                                                            period, kappa, io)
+            return accepted, v_new, float(io[0]), float(io[1])
+
+        def check(cand: np.ndarray) -> tuple[bool, float]:
+            res = ctx.predict_robust(s, cand, steps=steps, certify=True)
+            return res.admissible, float(res.min_margins.min())
+
+        fn, errors = _callback(check, len(v))
+        v_new = np.array(v, dtype=float)
         outcome = self.algorithms().trajectory(fn, None, v_new.ctypes.data,
                                                np.ascontiguousarray(target, dtype=float).ctypes.data,
                                                nav.ctypes.data, float(period), float(kappa), io.ctypes.data)

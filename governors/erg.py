@@ -267,17 +267,13 @@ class TrajectoryERG(ExplicitRG):
         self.backoff = 1.0
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
-        ctx = self.context
-
         # with [uncertainty], every scenario: the DSM is the worst margin over them.  The candidate is
         # accepted only if its prediction enters its certified set (the terminal condition): that is
         # the safety rule; the DSM, the smallest margin up to entry, only sizes the next step
-        def check(cand: np.ndarray) -> tuple[bool, float]:
-            res = ctx.predict_robust(s, cand, steps=self.prediction_steps, certify=True)
-            return res.admissible, float(res.min_margins.min())
-
+        ctx = self.context
         accepted, v, self.delta, self.backoff = ctx.compiled.trajectory(
-            self.v, target, self._nav, ctx.period, self.options.kappa, self.delta, self.backoff, check)
+            s, self.v, target, self.prediction_steps, self._nav, ctx.period, self.options.kappa, self.delta,
+            self.backoff)
         if accepted:
             self.v = v
             return UpdateInfo(rollouts=1, extra={"delta": self.delta})

@@ -161,3 +161,23 @@ def test_compiled_lyapunov_update_is_its_oracle(paper_dir, sets):
         assert abs(native.backoff - python.backoff) <= 1e-15
         assert abs(infos[0].extra["delta"] - infos[1].extra["delta"]) <= 1e-12
     assert 0 < held < 2000  # both outcomes are exercised
+
+
+@pytest.mark.parametrize("sets", [[], ["constraints.x_bounds=true", "constraints.x_max=1.0", "reference.x=3.0"],
+                                  ["governor.early_termination=false"]], ids=["paper", "x_bounds", "run_on"])
+def test_trajectory_update_is_its_oracle_compiled_and_called_back(paper_dir, sets):
+    """The trajectory ERG's update (native/trajectory.c) in one compiled call, the same C with the check
+    called back, and the Python oracle (tests/oracles/erg.py): the same decisions and applied references,
+    bit for bit, over a whole run."""
+    from oracles.erg import trajectory_update
+
+    exp = load_experiment(paper_dir / "erg_trajectory.toml", [*sets, "simulation.duration=12.0"])
+    compiled, called_back, oracle = (build_governor(exp) for _ in range(3))
+    called_back.context.predict_robust = called_back.context.predict_robust  # a replaced check: called back
+    assert compiled.context.compiled.checks_are_nominal_compiled()
+    assert not called_back.context.compiled.checks_are_nominal_compiled()
+    oracle._update = lambda t, s, target: trajectory_update(oracle, s, target)
+    runs = [simulate(exp, governor=g) for g in (compiled, called_back, oracle)]
+    assert [u[2:] for u in runs[0].updates] == [u[2:] for u in runs[1].updates] == [u[2:] for u in runs[2].updates]
+    assert np.array_equal(runs[0].applied, runs[1].applied) and np.array_equal(runs[0].applied, runs[2].applied)
+    assert len({tuple(v) for v in runs[0].applied}) > 50  # the reference moved: the update ran, not held

@@ -211,6 +211,8 @@ class Library:
     lyapunov: object
     bisection: object
     """The bisection RG's update over the compiled rollout (``coop_bisection``, library.c)."""
+    trajectory: object
+    """The trajectory ERG's update over the compiled rollout (``coop_trajectory``, library.c)."""
     algorithms: Algorithms
     cert_cache_clear: object | None
     """Empties the calling thread's cache of early-termination certificates; returns its hit count
@@ -291,6 +293,10 @@ def _library(test_build: bool) -> Library | None:
     bis.argtypes = [dp] * 6 + [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int,
                                ctypes.c_double, ctypes.c_double, ip, dp, ip]
     bis.restype = ctypes.c_int
+    traj = lib.coop_trajectory
+    traj.argtypes = [dp] * 6 + [ctypes.c_double, ctypes.c_int, ctypes.c_int, dp, ctypes.c_double, ctypes.c_double,
+                                dp]
+    traj.restype = ctypes.c_int
     clear = shrinks = None
     if test_build:
         clear = lib.coop_cert_cache_clear
@@ -302,7 +308,7 @@ def _library(test_build: bool) -> Library | None:
     algo = _algorithm_entries(lib)
     return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, rest=rest,
                    ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=algo.lyapunov,
-                   bisection=bis, algorithms=algo, cert_cache_clear=clear, cert_shrinks=shrinks)
+                   bisection=bis, trajectory=traj, algorithms=algo, cert_cache_clear=clear, cert_shrinks=shrinks)
 
 
 CHECK_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_double),

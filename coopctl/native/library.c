@@ -1,5 +1,5 @@
 /* library.c -- the library's own entry points over the shared algorithms: coop_rollout and
- * coop_bisection (the search of search.c over the compiled rollout) with the calling thread's certificate
+ * coop_bisection and coop_trajectory (search.c's and trajectory.c's updates over the compiled rollout) with the calling thread's certificate
  * cache, and the test build's counters.
  * Library-only, joined last (see step.c).  The files the C export copies (step.c, certificate.c,
  * rollout.c, search.c) keep no state of their own: their workspaces are on the stack and the
@@ -24,6 +24,17 @@ int coop_bisection(const double* s, double* v, const double* target, const doubl
   chk.n_steps = n_steps; chk.flags = rollout_flags & 18; chk.steps = 0;
   return coop_bisection_cb(coop_rollout_check_fn, &chk, COOP_NREF, v, target, warm_start, grid, tolerance,
                            min_step, memory, 0.5, c_out, checks);
+}
+
+/* The trajectory ERG's update (trajectory.c) with the compiled rollout as its check (flags as for
+   coop_bisection).  nav and io (delta, backoff in and out) as coop_trajectory_cb; returns 1 accepted, 0 held. */
+int coop_trajectory(const double* s, double* v, const double* target, const double* pm, const double* pc,
+                    const double* pk, double h, int n_steps, int rollout_flags, const double* nav, double period,
+                    double kappa, double* io) {
+  coop_rollout_check chk;
+  chk.cache = &coop_thread_cache; chk.s = s; chk.pm = pm; chk.pc = pc; chk.pk = pk; chk.h = h;
+  chk.n_steps = n_steps; chk.flags = rollout_flags & 18; chk.steps = 0;
+  return coop_trajectory_cb(coop_rollout_check_fn, &chk, v, target, nav, period, kappa, io);
 }
 
 #ifdef COOP_TEST_BUILD

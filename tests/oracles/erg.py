@@ -106,3 +106,21 @@ class LyapunovOracle:
             sx, sa = 0.5 * sx, 0.5 * sa
             gov.backoff = max(0.5 * gov.backoff, 1e-4)
         return UpdateInfo(rollouts=0, status=Status.HOLD, extra={"delta": delta})
+
+
+def trajectory_update(gov, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
+    """One update of ``gov`` (a :class:`governors.erg.TrajectoryERG`) as ``coop_trajectory_update``."""
+    from governors.base import Event
+
+    rho = np.array(navigation(gov, float(target[0]), float(target[1]), float(gov.v[0]), float(gov.v[1])))
+    step = gov.context.period * gov.backoff * gov.delta * rho
+    cand = clip_step(gov.v, step, target)
+    res = gov.context.predict_robust(s, cand, steps=gov.prediction_steps, certify=True)
+    if res.admissible:
+        gov.v = cand
+        gov.delta = gov.options.kappa * float(res.min_margins.min())
+        gov.backoff = min(1.0, 2.0 * gov.backoff)
+        return UpdateInfo(rollouts=1, extra={"delta": gov.delta})
+    gov.backoff *= 0.5
+    return UpdateInfo(rollouts=1, status=Status.HOLD, events=(Event.REJECTED_REFERENCE,),
+                      extra={"delta": gov.delta, "backoff": gov.backoff})
