@@ -374,6 +374,7 @@ class CompiledSearches:
 
     def __init__(self, context: GovernorContext) -> None:
         self._ctx = context
+        self._callback = _Callback()
 
     @staticmethod
     def algorithms() -> Any:
@@ -420,14 +421,14 @@ class CompiledSearches:
         if check is None:
             def check(cand: np.ndarray) -> bool:
                 return ctx.admissible(s, cand)
-        fn, errors = _callback(lambda cand: (bool(check(cand)), 0.0), len(v))
+        fn = self._callback.arm(lambda cand: (bool(check(cand)), 0.0), len(v))
         v_new = np.array(v, dtype=float)
         c, checks = np.zeros(1), np.zeros(1, dtype=np.intc)
         outcome = self.algorithms().bisection(fn, None, len(v_new), v_new.ctypes.data,
                                               np.ascontiguousarray(target, dtype=float).ctypes.data,
                                               int(warm_start), int(grid), float(tolerance), float(min_step),
                                               memory.ctypes.data, float(split), c.ctypes.data, checks.ctypes.data)
-        _raise_from(errors, outcome, "coop_bisection_cb")
+        self._callback.raise_from(outcome, "coop_bisection_cb")
         return outcome, float(c[0]), int(checks[0]), v_new
 
     def trajectory(self, s: np.ndarray, v: np.ndarray, target: np.ndarray, steps: int, navigation: np.ndarray,
@@ -466,12 +467,12 @@ class CompiledSearches:
             res = ctx.predict_robust(s, cand, steps=steps, certify=True)
             return res.admissible, float(res.min_margins.min())
 
-        fn, errors = _callback(check, len(v))
+        fn = self._callback.arm(check, len(v))
         v_new = np.array(v, dtype=float)
         outcome = self.algorithms().trajectory(fn, None, v_new.ctypes.data,
                                                np.ascontiguousarray(target, dtype=float).ctypes.data,
                                                nav.ctypes.data, float(period), float(kappa), io.ctypes.data)
-        _raise_from(errors, outcome, "coop_trajectory_cb")
+        self._callback.raise_from(outcome, "coop_trajectory_cb")
         return bool(outcome), v_new, float(io[0]), float(io[1])
 
     def checks_are_nominal_compiled(self) -> bool:
@@ -491,33 +492,40 @@ class CompiledSearches:
         return self.algorithms().lyapunov
 
 
-def _callback(check: Any, nref: int) -> tuple[Any, list[BaseException]]:
-    """A :data:`coopctl.native.CHECK_FN` calling ``check(candidate) -> (admissible, smallest margin)``,
-    the candidate an array (nref,).
+class _Callback:
+    """A :data:`coopctl.native.CHECK_FN` built once, calling whichever ``check(candidate) -> (admissible,
+    smallest margin)`` :meth:`arm` set last, the candidate an array (nref,).
 
-    An exception raised by ``check`` aborts the C update (the callback returns -1, ctypes would print
-    and swallow it otherwise); it is kept in the list, for :func:`_raise_from` to raise after the call.
+    An exception raised by the check aborts the C update (the callback returns -1: ctypes would print
+    and swallow it otherwise); :meth:`raise_from` raises it after the call.
     """
-    errors: list[BaseException] = []
 
-    def fn(_ctx: Any, cand: Any, min_margin: Any) -> int:
+    def __init__(self) -> None:
+        self._check: Any = None
+        self._nref = 0
+        self._errors: list[BaseException] = []
+        self.fn = CHECK_FN(self._call)
+
+    def arm(self, check: Any, nref: int) -> Any:
+        self._check, self._nref, self._errors = check, nref, []
+        return self.fn
+
+    def _call(self, _ctx: Any, cand: Any, min_margin: Any) -> int:
         try:
-            ok, g = check(np.array(cand[:nref]))
+            ok, g = self._check(np.array(cand[:self._nref]))
             if min_margin:
                 min_margin[0] = g
             return 1 if ok else 0
-        except BaseException as e:  # noqa: BLE001 -- re-raised by _raise_from, KeyboardInterrupt included
-            errors.append(e)
+        except BaseException as e:  # noqa: BLE001 -- re-raised by raise_from, KeyboardInterrupt included
+            self._errors.append(e)
             return -1
 
-    return CHECK_FN(fn), errors
-
-
-def _raise_from(errors: list[BaseException], outcome: int, name: str) -> None:
-    if errors:
-        raise errors[0]
-    if outcome < 0:
-        raise RuntimeError(f"{name}: outcome {outcome}")
+    def raise_from(self, outcome: int, name: str) -> None:
+        errors, self._check, self._errors = self._errors, None, []
+        if errors:
+            raise errors[0]
+        if outcome < 0:
+            raise RuntimeError(f"{name}: outcome {outcome}")
 
 
 class _GovernorMeta(abc.ABCMeta):

@@ -68,6 +68,7 @@ class BisectionRG(Governor):
         # what one update leaves for the next one's order (search.c's coop_bis_memory: last_small,
         # last_partial, last_hold), read and written by the compiled search
         self._memory = np.zeros(3, dtype=np.intc)
+        self._grid_points = self._grid()
         # where the search splits its bracket: at half for a nominal check; for a robust one, whose
         # acceptance rolls every scenario out (to its certificate) and rejection usually one, at
         # the x that minimizes the expected cost per bit, ((1 - x) r + x) / H(x), with r the
@@ -108,6 +109,8 @@ class BisectionRG(Governor):
         return 2**n
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
+        if target[0] == self.v[0] and target[1] == self.v[1]:  # (the C update's first test, without the call)
+            return UpdateInfo(rollouts=0, status=Status.AT_TARGET, extra={"c": 1.0})
         if self._split != 0.5:
             self._split = self._best_split()
         # the context's own nominal check runs inside the compiled search; a robust one (which records
@@ -115,7 +118,7 @@ class BisectionRG(Governor):
         own = type(self)._admissible is _OWN_CHECK and not self.context.robust
         o = self.options
         outcome, c, checks, v = self.context.compiled.bisection(
-            s, self.v, target, o.warm_start, self._grid(), o.tolerance, o.min_step, self._memory, self._split,
+            s, self.v, target, o.warm_start, self._grid_points, o.tolerance, o.min_step, self._memory, self._split,
             check=None if own else (lambda cand: self._admissible(s, cand)))
         if outcome == AT_TARGET:
             return UpdateInfo(rollouts=0, status=Status.AT_TARGET, extra={"c": 1.0})
