@@ -6,8 +6,9 @@ sampled with an actuator FIFO (:class:`DelayLine`); :class:`EnsembleRollout`
 and :class:`SampledEnsemble` run many scenario plants in one call (the
 robust governors); :class:`Linearizer` gives the compiled Jacobians;
 :func:`margins_batch` and :func:`rest_batch` evaluate many points at once.
-Without the compiled library every class runs the same CasADi functions on
-CasADi's virtual machine.
+Every class holds one backend, chosen once (:func:`coopctl.native.kernels`): the compiled
+library, or without one CasADi's virtual machine running the same CasADi functions behind the
+same entry points (:class:`coopctl.native.vm.VMKernels`); none branches on which.
 """
 
 from __future__ import annotations
@@ -20,17 +21,7 @@ import numpy as np
 
 from .closed_loop import N_PC, N_PM, N_REF, N_STATE
 from .constraints import N_CONSTRAINTS, N_PK
-from .kernel import (
-    SUBSTEPS,
-    linearization_function,
-    margin_function,
-    plant_step_function,
-    reference_rhs_function,
-    rest_batch_function,
-    sampled_functions,
-    step_function,
-)
-from .native import library
+from .native import kernels
 
 __all__ = ["NOT_ENTERED", "Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble",
            "Linearizer", "DelayLine", "MarginsAt", "ReferenceRhs", "ensemble_threads", "margins_batch", "rest_batch"]
@@ -39,13 +30,11 @@ __all__ = ["NOT_ENTERED", "Rollout", "RolloutResult", "EnsembleRollout", "Ensemb
 def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> np.ndarray:
     """Constraint margins at the states ``S`` (n, 7) with the reference ``v`` held, shape (n, 8).
 
-    Compiled (one C call for all states); CasADi's VM without a compiler.
+    One backend call for all states.
     """
     S = np.ascontiguousarray(S, dtype=float)
     n = S.shape[0]
-    native = library()
-    if native is None:
-        return np.asarray(margin_function().map(n)(S.T, v, pm, pc, pk)).T
+    native = kernels()
     G = np.empty((n, N_CONSTRAINTS))
     vv, pmv, pcv, pkv = (np.ascontiguousarray(a, dtype=float) for a in (v, pm, pc, pk))
     native.margins(n, _ptr(S), _ptr(vv), _ptr(pmv), _ptr(pcv), _ptr(pkv), _ptr(G))
@@ -66,14 +55,12 @@ class MarginsAt:
 
     def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> None:
         self.pm, self.pc, self.pk = (np.ascontiguousarray(a, dtype=float) for a in (pm, pc, pk))
-        self._native = library()
+        self._native = kernels()
         self._s, self._v, self._g = np.empty(N_STATE), np.empty(N_REF), np.empty(N_CONSTRAINTS)
         self._addr = tuple(_ptr(a) for a in (self._s, self._v, self.pm, self.pc, self.pk, self._g))
 
     def __call__(self, s: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The margins at state ``s`` (7,) with reference ``v`` (2,) held, shape (8,)."""
-        if self._native is None:
-            return margins_batch(np.asarray(s, dtype=float)[None, :], v, self.pm, self.pc, self.pk)[0]
         self._s[:] = s
         self._v[:] = v
         self._native.margins(1, *self._addr)
@@ -99,17 +86,13 @@ class ReferenceRhs:
         for name, a, n in (("v", self.v, N_REF), ("pm", self.pm, N_PM), ("pc", self.pc, N_PC)):
             if a.size != n:  # the C layer reads exactly n values through a raw pointer
                 raise ValueError(f"ReferenceRhs: {name} has {a.size} values, expected {n}")
-        self._native = library()
-        self._fun = reference_rhs_function()
+        self._native = kernels()
         self._s = np.empty(N_STATE)
         self._f, self._J = np.empty(N_STATE), np.empty((N_STATE, N_STATE), order="F")
         self._addr = tuple(_ptr(a) for a in (self._s, self.v, self.pm, self.pc, self._f, self._J))
 
     def __call__(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(s_dot, J)`` at state ``s`` (7,): copies, shapes (7,) [SI rates] and (7, 7)."""
-        if self._native is None:
-            f, J = self._fun(s, self.v, self.pm, self.pc)
-            return np.asarray(f).ravel(), np.asarray(J)
         self._s[:] = s
         if self._native.rhs(*self._addr) != 0:
             raise RuntimeError("the compiled closed-loop right-hand side failed")
@@ -138,11 +121,7 @@ def rest_batch(alphas: np.ndarray, Z: np.ndarray, V: np.ndarray, PM: np.ndarray,
         margins, shape (n, 8).
     """
     n = alphas.size
-    native = library()
-    if native is None:
-        out = rest_batch_function().map(n)(alphas, Z, V, PM.T, pc, PK.T)
-        acc, dacc, dz, ratio, g = (np.asarray(o) for o in out)
-        return acc.ravel(), dacc.ravel(), dz.ravel(), ratio.ravel(), g.T
+    native = kernels()
     a = np.ascontiguousarray(alphas, dtype=float)
     z = np.ascontiguousarray(Z, dtype=float)
     v = np.ascontiguousarray(np.asarray(V, dtype=float).T)
@@ -244,8 +223,7 @@ class Rollout:
         if not h > 0:
             raise ValueError(f"integrator step h = {h!r} s must be > 0")
         self.h = float(h)
-        self._native = library()
-        self._step = step_function()
+        self._native = kernels()
         self._gmin = np.empty(N_CONSTRAINTS)
         self._s_end = np.empty(N_STATE)
         # the inputs are copied into buffers whose addresses are taken once: a numpy array's
@@ -293,22 +271,20 @@ class Rollout:
         if s0.shape != (N_STATE,) or v.shape != (N_REF,):
             raise ValueError(f"s0 must have shape (7,) and v shape (2,), got {s0.shape}, {v.shape}")
         n_steps = int(n_steps)
-        if certify and (record or self._native is None):
-            # the terminal condition exists in the compiled rollout without recording only: never let
-            # a caller get the finite-horizon verdict where it asked for the terminal one
+        if certify and record:
+            # the terminal condition exists without recording only (and in the compiled rollout only:
+            # the VM's raises): never let a caller get the finite-horizon verdict where it asked for it
             raise ValueError("certify (the terminal condition) needs the compiled library and record=False")
-        if self._native is not None:
-            S = np.empty((n_steps, N_STATE)) if record else None
-            G = np.empty((n_steps, N_CONSTRAINTS)) if record else None
-            self._s0[:] = s0
-            self._v[:] = v
-            k = self._native.fn(*self._addr, self.h, n_steps, _ptr(S) if record else None,
-                                _ptr(G) if record else None, *self._out,
-                                int(stop_on_violation) | (2 if certify else 0) | (16 if run_on else 0))
-            if record:
-                S, G = S[:k], G[:k]
-            return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
-        return self._run_vm(s0, v, n_steps, record, stop_on_violation)
+        S = np.empty((n_steps, N_STATE)) if record else None
+        G = np.empty((n_steps, N_CONSTRAINTS)) if record else None
+        self._s0[:] = s0
+        self._v[:] = v
+        k = self._native.fn(*self._addr, self.h, n_steps, _ptr(S) if record else None,
+                            _ptr(G) if record else None, *self._out,
+                            int(stop_on_violation) | (2 if certify else 0) | (16 if run_on else 0))
+        if record:
+            S, G = S[:k], G[:k]
+        return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
 
     def admissible(self, s0: np.ndarray, v: np.ndarray, n_steps: int, certify: bool = False,
                    run_on: bool = False) -> bool:
@@ -318,7 +294,7 @@ class Rollout:
         and copying a :class:`RolloutResult` costs several microseconds of a rejected candidate's ~30.
         The steps it took are left in :attr:`last_steps`.
         """
-        if self._native is None or np.shape(s0) != (N_STATE,) or np.shape(v) != (N_REF,):
+        if np.shape(s0) != (N_STATE,) or np.shape(v) != (N_REF,):
             res = self.run(s0, v, n_steps, stop_on_violation=True, certify=certify, run_on=run_on)
             self.last_steps = res.steps
             return res.admissible
@@ -350,9 +326,10 @@ class Rollout:
         (outcome, c, checks, v_new) or None
             ``COOP_BIS_*`` of ``search.c`` (0 moved, 1 the inadmissible hold, 2 at the target), the
             accepted fraction c of ``target - v``, the candidates checked and the new reference (2,):
-            ``target`` for c = 1, else ``v + c (target - v)``.  ``None`` without the compiled library.
+            ``target`` for c = 1, else ``v + c (target - v)``.  ``None`` on the VM (no compiled rollout
+            to run the search over in one call: the governors call its checks back instead).
         """
-        if self._native is None:
+        if not self._native.compiled:
             return None
         if not 1 <= grid <= 2**30:
             raise ValueError(f"grid = {grid!r}: allowed 1 to 2**30 points (a C int)")
@@ -375,9 +352,9 @@ class Rollout:
         ``native/trajectory.c``'s update, the candidate checked as :meth:`run` checks it with
         ``stop_on_violation`` (``n_steps`` steps; ``certify``, ``run_on`` the terminal condition).
         ``navigation`` the field's constants (8,); ``io`` the DSM [1/s] and back-off, (2,), updated.
-        Returns ``(accepted, v_new)``, or ``None`` without the compiled library.
+        Returns ``(accepted, v_new)``, or ``None`` on the VM (see :meth:`bisection_update`).
         """
-        if self._native is None:
+        if not self._native.compiled:
             return None
         self._s0[:] = s0
         self._v[:] = v
@@ -411,58 +388,13 @@ class Rollout:
             noise = np.ascontiguousarray(noise, dtype=float)
             if noise.shape != (n_samples, N_STATE):
                 raise ValueError(f"noise must have shape ({n_samples}, 7)")
-        if self._native is None:
-            return self._run_sampled_vm(s0, v, n_samples, n_sub, delay, noise, S, G)
-        null = None
         pos = ctypes.c_int(delay.pos)
         k = self._native.sampled(_ptr(s0), _ptr(v), _ptr(self.pm), _ptr(self.pc), _ptr(self.pk), self.h, n_sub,
-                                 n_samples, _ptr(noise) if noise is not None else null, delay.samples,
-                                 _ptr(delay.buffer), ctypes.byref(pos), _ptr(S), _ptr(G), _ptr(self._gmin),
+                                 n_samples, _ptr(noise) if noise is not None else None, delay.samples,
+                                 _ptr(delay.buffer), ctypes.pointer(pos), _ptr(S), _ptr(G), _ptr(self._gmin),
                                  _ptr(self._s_end))
         delay.pos = pos.value
         return RolloutResult(k, self._s_end.copy(), self._gmin.copy(), S, G)
-
-    def _run_sampled_vm(self, s, v, n_samples, n_sub, delay, noise, S, G) -> RolloutResult:
-        ctrl, _ = sampled_functions()
-        pstep = plant_step_function()
-        step = 0
-        for k in range(n_samples):
-            y = s if noise is None else s + noise[k]
-            w = np.asarray(ctrl(y, v, self.pm, self.pc)).ravel()
-            w = delay.push(w)
-            for _ in range(n_sub):
-                s_next, g = pstep(s, w, v, self.pm, self.pc, self.pk, self.h)
-                s = np.asarray(s_next).ravel()
-                S[step], G[step] = s, np.asarray(g).ravel()
-                step += 1
-        return RolloutResult(step, s.copy(), G.min(axis=0), S, G)
-
-    def _run_vm(self, s0: np.ndarray, v: np.ndarray, n_steps: int, record: bool,
-                stop_on_violation: bool) -> RolloutResult:
-        s = s0
-        gmin = np.full(N_CONSTRAINTS, 1e300)
-        S, G = [], []
-        done = 0
-        for _ in range(n_steps):
-            done += 1
-            s_next, g, switched, g0 = self._step(s, v, self.pm, self.pc, self.pk, self.h)
-            if done == 1:
-                gmin = np.minimum(gmin, np.asarray(g0).ravel())
-            if float(switched):
-                s_next = s
-                for _ in range(SUBSTEPS):
-                    s_next, g, _, _ = self._step(s_next, v, self.pm, self.pc, self.pk, self.h / SUBSTEPS)
-            s = np.asarray(s_next).ravel()
-            g = np.asarray(g).ravel()
-            gmin = np.minimum(gmin, g)
-            if record:
-                S.append(s)
-                G.append(g)
-            if stop_on_violation and np.any(g < 0):
-                break
-        return RolloutResult(done, s.copy(), gmin,
-                             np.array(S).reshape(-1, N_STATE) if record else None,
-                             np.array(G).reshape(-1, N_CONSTRAINTS) if record else None)
 
 
 def ensemble_threads() -> int:
@@ -559,7 +491,7 @@ class EnsembleRollout:
             raise ValueError(f"integrator step h = {h!r} s must be > 0")
         self.n = n
         self.h = float(h)
-        self._native = library()
+        self._native = kernels()
         self.threads = ensemble_threads()
         """Threads over the scenarios (:func:`ensemble_threads`)."""
         self.order = np.arange(n, dtype=np.intc)
@@ -572,8 +504,6 @@ class EnsembleRollout:
         # addresses taken once (see Rollout): S0, v, PM, pc, PK, order / GMIN, steps, S_END
         self._addr = (_ptr(self._S0), _ptr(self._v), *self._fixed, _ptr(self.order))
         self._out = (_ptr(self._gmin), _ptr(self._steps), _ptr(self._s_end))
-        self._rollouts = None if self._native is not None else [
-            Rollout(self.PM[j], self.pc, self.PK[j], h) for j in range(n)]
 
     def run(self, s0: np.ndarray, v: np.ndarray, n_steps: int, stop_on_violation: bool = True,
             certify: bool = False, run_on: bool = False) -> EnsembleResult:
@@ -609,21 +539,10 @@ class EnsembleRollout:
             raise ValueError(f"n_steps = {n_steps!r} must be >= 1")
         self._gmin.fill(np.inf)
         self._steps.fill(0)
-        if self._native is not None:
-            self._v[:] = v
-            bad = self._native.ensemble_mt(*self._addr, self.n, self.h, int(n_steps), *self._out,
-                                           int(stop_on_violation) | (2 if certify else 0) | (16 if run_on else 0),
-                                           self.threads)
-        else:
-            if certify:  # see Rollout.run: no silent finite-horizon verdict
-                raise ValueError("certify (the terminal condition) needs the compiled library")
-            bad = -1
-            for j in self.order:
-                res = self._rollouts[j].run(self._S0[j], v, n_steps, stop_on_violation=stop_on_violation)
-                self._gmin[j], self._steps[j], self._s_end[j] = res.min_margins, res.steps, res.s_end
-                if stop_on_violation and not res.admissible:
-                    bad = int(j)
-                    break
+        self._v[:] = v
+        bad = self._native.ensemble_mt(*self._addr, self.n, self.h, int(n_steps), *self._out,
+                                       int(stop_on_violation) | (2 if certify else 0) | (16 if run_on else 0),
+                                       self.threads)
         return self._finish(bad)
 
     def _finish(self, bad: int) -> EnsembleResult:
@@ -676,8 +595,6 @@ class SampledEnsemble:
         v = np.ascontiguousarray(v, dtype=float)
         e._gmin.fill(np.inf)
         e._steps.fill(0)
-        if e._native is None:
-            raise RuntimeError("sampled prediction needs the compiled backend (a C compiler)")
         buf = np.ascontiguousarray(delay.buffer, dtype=float)
         bad = e._native.ensemble_sampled(_ptr(e._S0), _ptr(v), e._fixed[0], e._fixed[1], e._fixed[2],
                                          e.order.ctypes.data, e.n, self.h, self.n_sub, self.n_samples,
@@ -706,8 +623,7 @@ class Linearizer:
         self.pm = np.ascontiguousarray(pm, dtype=float)
         self.pc = np.ascontiguousarray(pc, dtype=float)
         self.pk = np.ascontiguousarray(pk, dtype=float)
-        self._native = library()
-        self._fun = linearization_function()
+        self._native = kernels()
         # casadi's dense outputs are column-major: Fortran-ordered buffers read them as is
         self._bufs = [np.empty((N_STATE, N_STATE), order="F"), np.empty((N_STATE, N_REF), order="F"),
                       np.empty(N_STATE), np.empty(N_CONSTRAINTS), np.empty((N_CONSTRAINTS, N_STATE), order="F"),
@@ -720,9 +636,6 @@ class Linearizer:
         """``(A, B, f, g, Gs, Gv)`` at (s, v); copies, shapes (7,7), (7,2), (7,), (8,), (8,7), (8,2)."""
         s = np.ascontiguousarray(s, dtype=float)
         v = np.ascontiguousarray(v, dtype=float)
-        if self._native is None:
-            return tuple(np.asarray(o).reshape(b.shape) if b.ndim > 1 else np.asarray(o).ravel()
-                         for o, b in zip(self._fun(s, v, self.pm, self.pc, self.pk), self._bufs, strict=True))
         self._native.linearize(_ptr(s), _ptr(v), *self._fixed, *self._outs)
         return tuple(b.copy() for b in self._bufs)
 

@@ -224,7 +224,7 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
                       "the terminal condition: integral action (controller.k_i > 0: the certified set leaves the "
                       "integral state out); set governor.terminal_condition = false to say so",
                       UserWarning, stacklevel=2)
-    if ctx.terminal and gov.kind != "none" and ctx.rollout._native is None:
+    if ctx.terminal and gov.kind != "none" and not ctx.rollout._native.compiled:
         raise ConfigError("governor.terminal_condition = true needs the compiled library (no C compiler, or "
                           "COOPCTL_BACKEND=casadi): CasADi's VM fallback has the finite-horizon verdict only; "
                           "install a C compiler, or set governor.terminal_condition = false for that verdict")

@@ -481,7 +481,7 @@ class CompiledSearches:
         replaced (instance, subclass or patch)."""
         ctx = self._ctx
         cls = type(ctx)
-        return (ctx.rollout._native is not None and ctx.ensemble is None and ctx.sampled is None
+        return (ctx.rollout._native.compiled and ctx.ensemble is None and ctx.sampled is None
                 and "admissible" not in ctx.__dict__ and "predict_robust" not in ctx.__dict__
                 and cls.admissible is _LIBRARY_CHECKS[0] and cls.predict_robust is _LIBRARY_CHECKS[1])
 

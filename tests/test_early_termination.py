@@ -105,7 +105,7 @@ def _skip_without_compiler(paper_dir):
     exp = load_experiment(paper_dir / "rg.toml")
     r = Rollout(exp.model.vector(), controller_vector(exp.controller, exp.model),
                 ConstraintSet.build(exp.constraints, exp.model).vector(), 0.01)
-    if r._native is None:
+    if not r._native.compiled:
         pytest.skip("early termination is a feature of the compiled backend")
 
 

@@ -22,6 +22,7 @@ from coopctl.control_laws import ControllerParams, controller_vector
 from coopctl.equilibria import equilibrium_state
 from coopctl.metrics import compute_metrics
 from coopctl.model import ModelParams
+from coopctl.native.vm import VMKernels
 from coopctl.rollout import EnsembleRollout, Rollout
 from coopctl.simulation import build_context, build_governor, simulate
 from coopctl.spec import ConfigError
@@ -237,10 +238,7 @@ def test_ensemble_fallback_matches_compiled():
     compiled = EnsembleRollout(PM[:3], pc, PK[:3], 0.01)
     compiled.threads = 1
     fallback = EnsembleRollout(PM[:3], pc, PK[:3], 0.01)
-    fallback._native = None
-    fallback._rollouts = [Rollout(PM[j], pc, PK[j], 0.01) for j in range(3)]
-    for r in fallback._rollouts:
-        r._native = None
+    fallback._native = VMKernels()
     s0 = np.array([0.0, 0.0, 1.6, 0.0, 1.6, 0.0, 0.0])
     for v in (np.array([0.5, 1.8]), np.array([0.5, 2.3])):
         a, b = compiled.run(s0, v, 300), fallback.run(s0, v, 300)

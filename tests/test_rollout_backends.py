@@ -15,6 +15,7 @@ from coopctl.config import load_experiment
 from coopctl.constraints import ConstraintSet
 from coopctl.control_laws import controller_vector
 from coopctl.native import DRIVER_FILES, generated_source
+from coopctl.native.vm import VMKernels
 from coopctl.rollout import DelayLine, Rollout
 
 
@@ -23,14 +24,14 @@ def _rollout(paper_dir, name, h):
     cset = ConstraintSet.build(exp.constraints, exp.model)
     pc = controller_vector(exp.controller, exp.model)
     r = Rollout(exp.model.vector(), pc, cset.vector(), h)
-    if r._native is None:
+    if not r._native.compiled:
         pytest.skip("no C compiler: nothing to compare the fallback against")
     return exp, r
 
 
 def _vm(r: Rollout) -> Rollout:
     vm = Rollout(r.pm, r.pc, r.pk, r.h)
-    vm._native = None
+    vm._native = VMKernels()
     return vm
 
 
@@ -92,7 +93,7 @@ def test_reference_rhs_compiled_equals_the_closed_loop(paper_dir):
     p = ClosedLoopParams.from_experiment(exp)
     v = exp.reference.vector()
     compiled = ReferenceRhs(v, p.pm, p.pc)
-    if compiled._native is None:
+    if not compiled._native.compiled:
         pytest.skip("no C compiler: nothing to compare the fallback against")
     traj = simulate(exp)
     states = traj.states[:: len(traj.t) // 40]
@@ -102,7 +103,7 @@ def test_reference_rhs_compiled_equals_the_closed_loop(paper_dir):
         got_f, got_J = compiled(s)
         np.testing.assert_allclose(got_f, np.asarray(f(s, v, p.pm, p.pc)).ravel(), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(got_J, np.asarray(jac(s, v, p.pm, p.pc)), rtol=1e-12, atol=1e-12)
-    compiled._native = None  # the VM path of the same class
+    compiled._native = VMKernels()  # the VM backend, the same class
     vm_f, vm_J = compiled(states[3])
     np.testing.assert_allclose(vm_f, np.asarray(f(states[3], v, p.pm, p.pc)).ravel(), rtol=0, atol=0)
     np.testing.assert_allclose(vm_J, np.asarray(jac(states[3], v, p.pm, p.pc)), rtol=0, atol=1e-13)
@@ -201,10 +202,38 @@ def test_governed_run_on_the_vm_is_the_compiled_one(paper_dir, case):
 
     exp = load_experiment(paper_dir / case, ["simulation.duration=3.0", "governor.terminal_condition=false"])
     compiled, vm = build_governor(exp), build_governor(exp)
-    if compiled.context.rollout._native is None:
+    if not compiled.context.rollout._native.compiled:
         pytest.skip("no C compiler: nothing to compare the fallback against")
-    vm.context.rollout._native = None
+    vm.context.rollout._native = VMKernels()
     assert not vm.context.compiled.checks_are_nominal_compiled()
     runs = [simulate(exp, governor=g) for g in (compiled, vm)]
     assert [u[2:] for u in runs[0].updates] == [u[2:] for u in runs[1].updates]
     np.testing.assert_allclose(runs[0].applied, runs[1].applied, rtol=0, atol=1e-9)
+
+
+def test_every_entry_point_of_the_vm_backend_is_the_compiled_ones(paper_dir, monkeypatch):
+    """The one seam (coopctl.native.kernels): margins in a batch and at one state, rest points in a batch
+    and the linearization give the compiled library's numbers on the VM backend, to 1e-10."""
+    import coopctl.rollout as rollout
+    from coopctl.equilibria import equilibrium_state
+    from coopctl.rollout import Linearizer, MarginsAt, margins_batch, rest_batch
+
+    exp, r = _rollout(paper_dir, "rg.toml", 0.01)
+    pm, pc, pk = r.pm, r.pc, r.pk
+    S = r.run(exp.initial.vector(), exp.reference.vector(), 300, record=True).states[::30]
+    v = exp.reference.vector()
+    alphas = np.linspace(1.0, 2.5, 5)
+    V = np.vstack([np.zeros(5), alphas])
+    PM, PK = np.tile(pm, (5, 1)), np.tile(pk, (5, 1))
+    s_eq = equilibrium_state(v, exp.model, exp.controller)
+
+    def everything():
+        return (margins_batch(S, v, pm, pc, pk), MarginsAt(pm, pc, pk)(S[3], v),
+                *rest_batch(alphas, np.zeros(5), V, PM, pc, PK), *Linearizer(pm, pc, pk)(s_eq, v))
+
+    compiled = everything()
+    monkeypatch.setattr(rollout, "kernels", VMKernels)
+    vm = everything()
+    assert len(compiled) == len(vm) == 13
+    for a, b in zip(compiled, vm, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)

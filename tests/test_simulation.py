@@ -10,6 +10,7 @@ from coopctl.constraints import ConstraintSet
 from coopctl.control_laws import controller_vector
 from coopctl.metrics import compute_metrics
 from coopctl.model import IA
+from coopctl.native.vm import VMKernels
 from coopctl.rollout import Rollout
 from coopctl.simulation import reference_solution, simulate
 
@@ -63,9 +64,13 @@ def test_vm_backend_matches_compiled(paper_dir):
     r = Rollout(exp.model.vector(), controller_vector(exp.controller, exp.model), cset.vector(), 0.005)
     s0, v = exp.initial.vector(), exp.reference.vector()
     fast = r.run(s0, v, 200, record=True)
-    slow = r._run_vm(s0, v, 200, True, False)
+    vm = Rollout(r.pm, r.pc, r.pk, r.h)
+    vm._native = VMKernels()
+    slow = vm.run(s0, v, 200, record=True)
     assert np.allclose(fast.states, slow.states, rtol=1e-10, atol=1e-12)
     assert np.allclose(fast.min_margins, slow.min_margins)
+    with pytest.raises(ValueError, match="terminal condition"):  # never the finite verdict in its place
+        vm.run(s0, v, 200, certify=True)
 
 
 def test_stop_on_violation_stops_early(paper_dir):

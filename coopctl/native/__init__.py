@@ -36,9 +36,10 @@ from ..constraints import N_CONSTRAINTS, N_PK
 from ..control_laws import CONTROLLER_PARAM_NAMES
 from ..kernel import CERT_FIRST_STEPS, SUBSTEPS, native_functions
 from ..spec import ConfigError
+from .vm import VMKernels
 
 __all__ = ["ALGORITHM_FILES", "BACKENDS", "CHECK_FN", "DRIVER_FILES", "SHARED_FILES", "Algorithms", "Library",
-           "algorithms", "cache_dir", "check_backend", "compiled_backend",
+           "algorithms", "kernels", "cache_dir", "check_backend", "compiled_backend",
            "generated_source", "library", "warm_up"]
 
 
@@ -198,6 +199,9 @@ def _compile(source: str, cflags: tuple[str, ...] = _CFLAGS,
 @dataclass
 class Library:
     """The loaded shared library and its typed entry points."""
+
+    compiled = True
+    """The compiled library (:class:`coopctl.native.vm.VMKernels` has the same entry points on CasADi's VM)."""
 
     lib: ctypes.CDLL
     fn: object
@@ -374,6 +378,18 @@ def _algorithms_alone() -> Algorithms | None:
     source = "#include <math.h>\n#include <float.h>\n#include <stddef.h>\n" + driver_source(ALGORITHM_FILES)
     path = _compile(source, _CFLAGS, "the governors' algorithms (without them the governors refuse to run)")
     return None if path is None else _algorithm_entries(ctypes.CDLL(str(path)))
+
+
+def kernels() -> Library | VMKernels:
+    """The rollouts' backend, chosen once: the compiled library (:func:`library`), else CasADi's VM
+    (:class:`coopctl.native.vm.VMKernels`, the same entry points)."""
+    lib = library()
+    return lib if lib is not None else _vm_kernels()
+
+
+@functools.lru_cache(maxsize=1)
+def _vm_kernels() -> VMKernels:
+    return VMKernels()
 
 
 def compiled_backend() -> str:
