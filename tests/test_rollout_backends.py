@@ -150,7 +150,7 @@ def test_law_specialized_fsal_step_is_the_general_one(paper_dir, law):
     assert regimes == {-1.0, 0.0, 1.0}
     assert taylor > 0
     with pytest.raises(ValueError, match="law = 'bang_bang'"):
-        fsal_step_function("bang_bang")
+        _fsal_graph("bang_bang", phi_by_regime=False)
     with pytest.raises(ValueError, match="law = 'bang_bang'"):
         hoisted_fsal_functions("bang_bang")
 
@@ -237,3 +237,25 @@ def test_every_entry_point_of_the_vm_backend_is_the_compiled_ones(paper_dir, mon
     assert len(compiled) == len(vm) == 13
     for a, b in zip(compiled, vm, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+
+
+def test_the_algorithms_need_no_plant(tmp_path):
+    """The governors' algorithms (ALGORITHM_FILES, in the driver's order) compile alone, without the
+    generated CasADi code or the plant's size macros, under -std=c99 -Wall -Wextra -Werror: the CasADi
+    backend's algorithms library, and what a plant other than the rod reuses unchanged."""
+    import shutil
+    import subprocess
+
+    from coopctl.native import ALGORITHM_FILES, driver_source
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    assert [f for f in DRIVER_FILES if f in ALGORITHM_FILES] == list(ALGORITHM_FILES)
+    source = tmp_path / "algorithms.c"
+    source.write_text("#include <math.h>\n#include <float.h>\n#include <stddef.h>\n" + driver_source(ALGORITHM_FILES))
+    text = source.read_text()
+    assert "COOP_NS" not in text and "COOP_NG" not in text and "casadi" not in text
+    proc = subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-c", str(source), "-o",
+                           str(tmp_path / "a.o")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr

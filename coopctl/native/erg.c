@@ -1,7 +1,7 @@
 /* erg.c -- the Lyapunov ERG's update (coop_lyapunov_update) and its dynamic safety margin.  Uses
  * navigation.c (the navigation field, the clip, Python's hypot).  Joined after navigation.c (see step.c). */
 
-/* The Lyapunov ERG's update (governors/erg.py: LyapunovERG._update_python and _delta, the same arithmetic
+/* The Lyapunov ERG's update (its Python oracle: tests/oracles/erg.py, LyapunovOracle; the same arithmetic
  * in the same order, Python's hypot included; equal to rounding, since these sums and numpy's BLAS
  * products may differ in the last bit).
  * n states, G grid points; cells holds per cell j (G - 1 of them), COOP_ERG_STRIDE(n) values:

@@ -1,9 +1,9 @@
-/* library.c -- the library's own entry points over the shared algorithms: coop_rollout and
- * coop_bisection and coop_trajectory (search.c's and trajectory.c's updates over the compiled rollout) with the calling thread's certificate
- * cache, and the test build's counters.
+/* library.c -- the library's own entry points over the shared algorithms: coop_rollout, and
+ * coop_bisection and coop_trajectory (search.c's and trajectory.c's updates over the compiled
+ * rollout), with the calling thread's certificate cache; and the test build's counters.
  * Library-only, joined last (see step.c).  The files the C export copies (step.c, certificate.c,
- * rollout.c, search.c) keep no state of their own: their workspaces are on the stack and the
- * certificates' cache is the caller's (coop_rollout_in, coop_bisection_in); the library keeps
+ * rollout.c, search.c, navigation.c, trajectory.c) keep no state of their own: their workspaces are on the stack and the
+ * certificates' cache is the caller's (coop_rollout_in, coop_rollout_check); the library keeps
  * one cache per thread here, the export one per coopgov_state. */
 
 static __thread coop_cert_cache coop_thread_cache;
