@@ -421,14 +421,19 @@ class CompiledSearches:
         if check is None:
             def check(cand: np.ndarray) -> bool:
                 return ctx.admissible(s, cand)
-        fn = self._callback.arm(lambda cand: (bool(check(cand)), 0.0), len(v))
+        key = self._callback.arm(lambda cand: (bool(check(cand)), 0.0), len(v))
         v_new = np.array(v, dtype=float)
         c, checks = np.zeros(1), np.zeros(1, dtype=np.intc)
-        outcome = self.algorithms().bisection(fn, None, len(v_new), v_new.ctypes.data,
-                                              np.ascontiguousarray(target, dtype=float).ctypes.data,
-                                              int(warm_start), int(grid), float(tolerance), float(min_step),
-                                              memory.ctypes.data, float(split), c.ctypes.data, checks.ctypes.data)
-        self._callback.raise_from(outcome, "coop_bisection_cb")
+        try:
+            outcome = self.algorithms().bisection(self._callback.fn, key, len(v_new), v_new.ctypes.data,
+                                                  np.ascontiguousarray(target, dtype=float).ctypes.data,
+                                                  int(warm_start), int(grid), float(tolerance), float(min_step),
+                                                  memory.ctypes.data, float(split), c.ctypes.data,
+                                                  checks.ctypes.data)
+        except BaseException:
+            self._callback.done(key, 0, "coop_bisection_cb")
+            raise
+        self._callback.done(key, outcome, "coop_bisection_cb")
         return outcome, float(c[0]), int(checks[0]), v_new
 
     def trajectory(self, s: np.ndarray, v: np.ndarray, target: np.ndarray, steps: int, navigation: np.ndarray,
@@ -467,12 +472,16 @@ class CompiledSearches:
             res = ctx.predict_robust(s, cand, steps=steps, certify=True)
             return res.admissible, float(res.min_margins.min())
 
-        fn = self._callback.arm(check, len(v))
+        key = self._callback.arm(check, len(v))
         v_new = np.array(v, dtype=float)
-        outcome = self.algorithms().trajectory(fn, None, v_new.ctypes.data,
-                                               np.ascontiguousarray(target, dtype=float).ctypes.data,
-                                               nav.ctypes.data, float(period), float(kappa), io.ctypes.data)
-        self._callback.raise_from(outcome, "coop_trajectory_cb")
+        try:
+            outcome = self.algorithms().trajectory(self._callback.fn, key, v_new.ctypes.data,
+                                                   np.ascontiguousarray(target, dtype=float).ctypes.data,
+                                                   nav.ctypes.data, float(period), float(kappa), io.ctypes.data)
+        except BaseException:
+            self._callback.done(key, 0, "coop_trajectory_cb")
+            raise
+        self._callback.done(key, outcome, "coop_trajectory_cb")
         return bool(outcome), v_new, float(io[0]), float(io[1])
 
     def checks_are_nominal_compiled(self) -> bool:
@@ -493,39 +502,42 @@ class CompiledSearches:
 
 
 class _Callback:
-    """A :data:`coopctl.native.CHECK_FN` built once, calling whichever ``check(candidate) -> (admissible,
-    smallest margin)`` :meth:`arm` set last, the candidate an array (nref,).
+    """A :data:`coopctl.native.CHECK_FN` built once per context, calling the check armed for each C update.
 
-    An exception raised by the check aborts the C update (the callback returns -1: ctypes would print
-    and swallow it otherwise); :meth:`raise_from` raises it after the call.
+    :meth:`arm` pushes ``check(candidate) -> (admissible, smallest margin)`` (the candidate an array
+    (nref,)) and returns the key that the C update passes back to every call; :meth:`done` pops it.  So
+    a check that itself runs an update on the same context (a nested search) has its own entry.  An
+    exception raised by a check is kept and raised by :meth:`done`; the verdict is written last, so a
+    check that raises (or is interrupted before its handler runs, where ctypes swallows the
+    exception) leaves the C side's preset -1, which aborts the update rather than reading as a verdict.
     """
 
     def __init__(self) -> None:
-        self._check: Any = None
-        self._nref = 0
-        self._errors: list[BaseException] = []
+        self._armed: list[tuple[Any, int, list[BaseException]]] = []
         self.fn = CHECK_FN(self._call)
 
-    def arm(self, check: Any, nref: int) -> Any:
-        self._check, self._nref, self._errors = check, nref, []
-        return self.fn
+    def arm(self, check: Any, nref: int) -> int:
+        self._armed.append((check, nref, []))
+        return len(self._armed)
 
-    def _call(self, _ctx: Any, cand: Any, min_margin: Any) -> int:
+    def _call(self, key: int, cand: Any, min_margin: Any, verdict: Any) -> None:
+        check, nref, errors = self._armed[key - 1]
         try:
-            ok, g = self._check(np.array(cand[:self._nref]))
-            if min_margin:
-                min_margin[0] = g
-            return 1 if ok else 0
-        except BaseException as e:  # noqa: BLE001 -- re-raised by raise_from, KeyboardInterrupt included
-            self._errors.append(e)
-            return -1
+            ok, g = check(np.array(cand[:nref]))
+            min_margin[0] = g
+            verdict[0] = 1 if ok else 0
+        except BaseException as e:  # noqa: BLE001 -- re-raised by done(), KeyboardInterrupt included
+            errors.append(e)
 
-    def raise_from(self, outcome: int, name: str) -> None:
-        errors, self._check, self._errors = self._errors, None, []
+    def done(self, key: int, outcome: int, name: str) -> None:
+        _, _, errors = self._armed.pop()
+        if len(self._armed) != key - 1:
+            raise RuntimeError(f"{name}: callback {key} finished out of order")
         if errors:
             raise errors[0]
         if outcome < 0:
-            raise RuntimeError(f"{name}: outcome {outcome}")
+            raise RuntimeError(f"{name}: outcome {outcome} (a check aborted the update: interrupted, or "
+                               "failed where its exception could not be kept)")
 
 
 class _GovernorMeta(abc.ABCMeta):

@@ -64,6 +64,10 @@ class BisectionRG(Governor):
     name = "bisection"
     Options = BisectionOptions
 
+    def __init__(self, context, options: BisectionOptions) -> None:
+        super().__init__(context, options)
+        context.compiled.algorithms()  # the search is compiled C: without a compiler, refused here, not later
+
     def _reset(self, t0, s0, r, start) -> None:
         # what one update leaves for the next one's order (search.c's coop_bis_memory: last_small,
         # last_partial, last_hold), read and written by the compiled search

@@ -106,6 +106,7 @@ class ExplicitRG(Governor):
 
     def __init__(self, context: Any, options: ErgOptions) -> None:
         super().__init__(context, options)
+        context.compiled.algorithms()  # the updates are compiled C: without a compiler, refused here, not later
         cs = context.constraints
         lo, hi = cs.admissible_reference_alpha()
         self.alpha_range = (lo, hi)
@@ -260,7 +261,6 @@ class TrajectoryERG(ExplicitRG):
                               "governor.predict_sampled = true: the sampled prediction spans the horizon")
         self.delta = 0.0
         """The DSM: kappa times the smallest margin of the last accepted rollout [1/s]."""
-        self._nav = self.navigation_constants()
 
     def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: Any) -> None:
         self.delta = self.options.kappa * float(start.min_margins.min())
@@ -272,8 +272,8 @@ class TrajectoryERG(ExplicitRG):
         # the safety rule; the DSM, the smallest margin up to entry, only sizes the next step
         ctx = self.context
         accepted, v, self.delta, self.backoff = ctx.compiled.trajectory(
-            s, self.v, target, self.prediction_steps, self._nav, ctx.period, self.options.kappa, self.delta,
-            self.backoff)
+            s, self.v, target, self.prediction_steps, self.navigation_constants(), ctx.period, self.options.kappa,
+            self.delta, self.backoff)
         if accepted:
             self.v = v
             return UpdateInfo(rollouts=1, extra={"delta": self.delta})

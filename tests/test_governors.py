@@ -399,3 +399,48 @@ def test_the_context_hooks_route_through_the_one_search(paper_dir, monkeypatch):
     monkeypatch.setattr(GovernorContext, "admissible", lambda self, s, v: seen.append(1) or original(self, s, v))
     simulate(exp)
     assert len(seen) > 0
+
+
+def test_a_check_that_writes_no_verdict_aborts_the_search():
+    """A Python check whose verdict is never written (as when ctypes swallows an exception raised before
+    the callback's handler) aborts the C search: outcome -2, v and the memory unchanged; never a verdict."""
+    from coopctl.native import CHECK_FN, algorithms
+
+    algo = algorithms()
+    calls = []
+    silent = CHECK_FN(lambda key, cand, g, verdict: calls.append(1))
+    v, target = np.array([0.0, 1.6]), np.array([0.5, 2.3])
+    memory = np.array([0, 1, 0], dtype=np.intc)
+    c, checks = np.zeros(1), np.zeros(1, dtype=np.intc)
+    v_before = v.copy()
+    outcome = algo.bisection(silent, 1, 2, v.ctypes.data, target.ctypes.data, 1, 128, 0.01, 1e-4, memory.ctypes.data,
+                             0.5, c.ctypes.data, checks.ctypes.data)
+    assert outcome == -2 and calls == [1] and checks[0] == 1
+    assert np.array_equal(v, v_before) and list(memory) == [0, 1, 0]
+    # and a grid beyond 2**30 is refused by the C search itself (its gallop's sums are C ints)
+    outcome = algo.bisection(silent, 1, 2, v.ctypes.data, target.ctypes.data, 1, 2**30 + 1, 1e-9, 1e-4,
+                             memory.ctypes.data, 0.5, c.ctypes.data, checks.ctypes.data)
+    assert outcome == -1 and calls == [1]
+
+
+def test_a_check_may_run_a_search_of_its_own_on_the_same_context(paper_dir):
+    """A subclass's check that runs another search on the same context (a nested C call through the same
+    callback) leaves the outer search intact: the same decisions as without the inner search."""
+    exp = load_experiment(paper_dir / "rg.toml", ["simulation.duration=4.0"])
+    plain = build_governor(exp)
+    inner_runs = []
+
+    class Nested(BisectionRG):
+        def _admissible(self, s, v):
+            memory = np.zeros(3, dtype=np.intc)
+            inner = self.context.compiled.bisection(s, v, v + 0.01, True, 128, 0.01, 1e-4, memory,
+                                                    check=lambda cand: self.context.admissible(s, cand))
+            inner_runs.append(inner[0])
+            return super()._admissible(s, v)
+
+    gov = build_governor(exp)
+    nested = Nested(gov.context, gov.options)
+    runs = [simulate(exp, governor=g) for g in (plain, nested)]
+    assert len(inner_runs) > 10
+    assert [u[2:] for u in runs[0].updates] == [u[2:] for u in runs[1].updates]
+    assert np.array_equal(runs[0].applied, runs[1].applied)

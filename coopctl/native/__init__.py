@@ -315,10 +315,11 @@ def _library(test_build: bool) -> Library | None:
                    bisection=bis, trajectory=traj, algorithms=algo, cert_cache_clear=clear, cert_shrinks=shrinks)
 
 
-CHECK_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_double),
-                            ctypes.POINTER(ctypes.c_double))
-"""The C type of a candidate's check (``coop_check_fn`` of ``search.c``): ``(ctx, cand, min_margin) -> int``,
-1 admissible, 0 not, negative to abort the update."""
+CHECK_FN = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
+                            ctypes.POINTER(ctypes.c_int))
+"""The C type of a check written in Python (``coop_py_check_fn`` of ``entry.c``): ``(key, cand, min_margin,
+verdict) -> None``, writing 1 (admissible) or 0 into ``verdict[0]``; a verdict not written (preset to -1)
+aborts the update."""
 
 
 @dataclass

@@ -6,15 +6,38 @@
  * (coopctl.native.algorithms: navigation.c, erg.c, search.c, trajectory.c, this file), for the
  * CasADi backend.  Not the export's. */
 
-/* coop_bisection_update (search.c) over check.  memory: last_small, last_partial, last_hold (in, out). */
-int coop_bisection_cb(coop_check_fn check, void* ctx, int nref, double* v, const double* target, int warm_start,
+/* A check written in Python (ctypes): it writes its verdict (1 admissible, 0 not) into *verdict and the
+   prediction's smallest margin into *min_margin.  The verdict is preset to -1 (abort) before each call,
+   so a callback that never writes it (an exception ctypes swallowed, such as a KeyboardInterrupt that
+   arrived before the callback's own handler) aborts the update: it never reads as a verdict. */
+typedef void (*coop_py_check_fn)(void* key, const double* cand, double* min_margin, int* verdict);
+
+typedef struct {
+  coop_py_check_fn fn;
+  void* key;
+} coop_py_check;
+
+static int coop_py_trampoline(void* ctx, const double* cand, double* min_margin) {
+  coop_py_check* c = (coop_py_check*)ctx;
+  int verdict = -1;
+  double g = 0.0;
+  c->fn(c->key, cand, &g, &verdict);
+  if (min_margin) *min_margin = g;
+  return verdict == 0 || verdict == 1 ? verdict : -1;
+}
+
+/* coop_bisection_update (search.c) over a Python check (fn, key).  memory: last_small, last_partial,
+   last_hold (in, out). */
+int coop_bisection_cb(coop_py_check_fn fn, void* key, int nref, double* v, const double* target, int warm_start,
                       int grid, double tolerance, double min_step, int* memory, double split, double* c_out,
                       int* checks) {
   coop_bis_memory m;
+  coop_py_check c;
   int status;
+  c.fn = fn; c.key = key;
   m.last_small = memory[0]; m.last_partial = memory[1]; m.last_hold = memory[2];
-  status = coop_bisection_update(check, ctx, nref, v, target, warm_start, grid, tolerance, min_step, &m, split,
-                                 c_out, checks);
+  status = coop_bisection_update(coop_py_trampoline, &c, nref, v, target, warm_start, grid, tolerance, min_step,
+                                 &m, split, c_out, checks);
   memory[0] = m.last_small; memory[1] = m.last_partial; memory[2] = m.last_hold;
   return status;
 }
@@ -27,12 +50,15 @@ static void coop_nav_from(const double* opt, coop_nav* nav) {
   nav->x_bounds = opt[7] != 0.0;
 }
 
-/* coop_trajectory_update (trajectory.c) over check.  nav: see coop_nav_from; io: delta, backoff (in, out). */
-int coop_trajectory_cb(coop_check_fn check, void* ctx, double* v, const double* target, const double* nav,
+/* coop_trajectory_update (trajectory.c) over a Python check.  nav: see coop_nav_from; io: delta, backoff (in,
+   out). */
+int coop_trajectory_cb(coop_py_check_fn fn, void* key, double* v, const double* target, const double* nav,
                        double period, double kappa, double* io) {
   coop_nav n;
+  coop_py_check c;
+  c.fn = fn; c.key = key;
   coop_nav_from(nav, &n);
-  return coop_trajectory_update(check, ctx, v, target, &n, period, kappa, io, io + 1);
+  return coop_trajectory_update(coop_py_trampoline, &c, v, target, &n, period, kappa, io, io + 1);
 }
 
 /* rho(target, v) of the navigation field (navigation.c), nav as for coop_trajectory_cb */

@@ -22,8 +22,13 @@ int coop_bisection(const double* s, double* v, const double* target, const doubl
   coop_rollout_check chk;
   chk.cache = &coop_thread_cache; chk.s = s; chk.pm = pm; chk.pc = pc; chk.pk = pk; chk.h = h;
   chk.n_steps = n_steps; chk.flags = rollout_flags & 18; chk.steps = 0;
-  return coop_bisection_cb(coop_rollout_check_fn, &chk, COOP_NREF, v, target, warm_start, grid, tolerance,
-                           min_step, memory, 0.5, c_out, checks);
+  coop_bis_memory m;
+  int status;
+  m.last_small = memory[0]; m.last_partial = memory[1]; m.last_hold = memory[2];
+  status = coop_bisection_update(coop_rollout_check_fn, &chk, COOP_NREF, v, target, warm_start, grid, tolerance,
+                                 min_step, &m, 0.5, c_out, checks);
+  memory[0] = m.last_small; memory[1] = m.last_partial; memory[2] = m.last_hold;
+  return status;
 }
 
 /* The trajectory ERG's update (trajectory.c) with the compiled rollout as its check (flags as for
@@ -34,7 +39,9 @@ int coop_trajectory(const double* s, double* v, const double* target, const doub
   coop_rollout_check chk;
   chk.cache = &coop_thread_cache; chk.s = s; chk.pm = pm; chk.pc = pc; chk.pk = pk; chk.h = h;
   chk.n_steps = n_steps; chk.flags = rollout_flags & 18; chk.steps = 0;
-  return coop_trajectory_cb(coop_rollout_check_fn, &chk, v, target, nav, period, kappa, io);
+  coop_nav n;
+  coop_nav_from(nav, &n);
+  return coop_trajectory_update(coop_rollout_check_fn, &chk, v, target, &n, period, kappa, io, io + 1);
 }
 
 #ifdef COOP_TEST_BUILD

@@ -39,7 +39,8 @@ typedef struct {
 #define COOP_BIS_MOVED 0          /* v moved by c (c = 0: held, v admissible) */
 #define COOP_BIS_INADMISSIBLE 1   /* nothing, not even v, admissible: v held */
 #define COOP_BIS_AT_TARGET 2      /* v is the target already: nothing checked */
-#define COOP_BIS_BAD_INPUT (-1)   /* a grid < 1 or nref outside 1..COOP_MAXREF */
+#define COOP_BIS_BAD_INPUT (-1)   /* a grid outside 1..2^30 (the gallop's sums stay ints) or nref outside
+                                     1..COOP_MAXREF */
 #define COOP_BIS_ABORTED (-2)     /* the check aborted (returned < 0): v and memory unchanged */
 
 typedef struct {
@@ -119,7 +120,7 @@ static int coop_bisection_update(coop_check_fn check, void* ctx, int nref, doubl
   int n, k, j, ok, bad, kmid, i;
   *checks = 0;
   *c_out = 1.0;
-  if (grid < 1 || nref < 1 || nref > COOP_MAXREF) return COOP_BIS_BAD_INPUT;
+  if (grid < 1 || grid > (1 << 30) || nref < 1 || nref > COOP_MAXREF) return COOP_BIS_BAD_INPUT;
   for (i = 0; i < nref; ++i) {
     d[i] = target[i] - v[i];
     if (d[i] != 0.0) zero = 0;
