@@ -20,11 +20,13 @@ int coopgov_native_rollout(coopgov_state* st, const double* s0, const double* v,
                          flags);
 }
 
-/* the check of the shared searches (search.c, trajectory.c): the rollout over the table's horizon */
-static void coopgov_check(coopgov_state* st, const double* s, int flags, coop_rollout_check* chk) {
+/* the check of the shared searches (search.c, trajectory.c): the rollout over the table's horizon, with the
+   terminal condition when the table has it (run on past entry when early_termination = false) */
+static void coopgov_check(coopgov_state* st, const double* s, coop_rollout_check* chk) {
   const coopgov_table* p = st->table;
   chk->cache = coopgov_cache(st); chk->s = s; chk->pm = p->pm; chk->pc = p->pc; chk->pk = p->pk; chk->h = p->h;
-  chk->n_steps = p->horizon_steps; chk->flags = flags; chk->steps = 0;
+  chk->n_steps = p->horizon_steps; chk->steps = 0;
+  chk->flags = (p->terminal ? 2 : 0) | (p->terminal && p->run_on ? 16 : 0);
 }
 
 int coopgov_native_bisection(coopgov_state* st, const double* s, const double* target, double* c_out,
@@ -33,7 +35,7 @@ int coopgov_native_bisection(coopgov_state* st, const double* s, const double* t
   coop_rollout_check chk;
   coop_bis_memory m;
   int outcome;
-  coopgov_check(st, s, (p->terminal ? 2 : 0) | (p->terminal && p->run_on ? 16 : 0), &chk);
+  coopgov_check(st, s, &chk);
   m.last_small = st->last_small; m.last_partial = st->last_partial; m.last_hold = st->last_hold;
   outcome = coop_bisection_update(coop_rollout_check_fn, &chk, COOP_NREF, st->v, target, p->warm_start, p->grid,
                                   p->tolerance, p->min_step, &m, 0.5, c_out, rollouts);
@@ -47,7 +49,7 @@ int coopgov_native_trajectory(coopgov_state* st, const double* s, const double* 
   coop_rollout_check chk;
   coop_nav nav;
   int accepted;
-  coopgov_check(st, s, (p->terminal ? 2 : 0) | (p->terminal && p->run_on ? 16 : 0), &chk);
+  coopgov_check(st, s, &chk);
   nav.eta = p->eta; nav.influence = p->influence; nav.static_margin = p->static_margin;
   nav.alpha_lo = p->alpha_lo; nav.alpha_hi = p->alpha_hi; nav.x_bounds = p->x_bounds;
   nav.x_lo = p->x_lo; nav.x_hi = p->x_hi;
