@@ -26,12 +26,12 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from coopctl.config import load_experiment
-from coopctl.constraints import ConstraintSet
-from coopctl.control_laws import controller_vector
 from coopctl.kernel import closed_loop_rhs
 from coopctl.metrics import compute_metrics
-from coopctl.model import IA
 from coopctl.native import compiled_backend, warm_up
+from coopctl.plants.rod.constraints import ConstraintSet
+from coopctl.plants.rod.control_laws import controller_vector
+from coopctl.plants.rod.model import IA
 from coopctl.rollout import Rollout
 from coopctl.simulation import reference_solution, simulate
 from paper_repro import GOVERNOR_CASES, experiments_dir

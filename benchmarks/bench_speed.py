@@ -153,8 +153,8 @@ def lsoda_yardstick() -> float:
     from scipy.integrate import solve_ivp
 
     from coopctl.config import load_experiment
-    from coopctl.control_laws import controller_vector
     from coopctl.kernel import closed_loop_rhs
+    from coopctl.plants.rod.control_laws import controller_vector
 
     exp = load_experiment(ROOT / "experiments" / "paper" / "feedforward.toml")
     f = closed_loop_rhs()  # the CasADi model's closed loop, frozen at this experiment's parameters

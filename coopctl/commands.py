@@ -311,7 +311,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def _cmd_animate(args: argparse.Namespace) -> int:
     # lazy: the animation loads matplotlib's pyplot and PIL (about 0.5 s), which no other command needs
-    from .animation import animate_run
+    from .plants.rod.animation import animate_run
 
     path = animate_run(args.run, fps=args.fps, speed=args.speed, progress=True)
     print(f"wrote {path}")

@@ -2,14 +2,17 @@
 
 Sections and keys (defaults are the paper's):
 
-- ``[model]``: :class:`coopctl.model.ModelParams`
-- ``[controller]``: :class:`coopctl.control_laws.ControllerParams`
+- ``[plant]``: :class:`PlantConfig`, which plant (:mod:`coopctl.plants.registry`; default the rod)
+- ``[model]``: the selected plant's ``Params`` record (the rod's:
+  :class:`coopctl.plants.rod.model.ModelParams`); so are ``[nominal_model]``,
+  ``[controller_model]``, ``[governor.prediction_model]`` and the keys of ``[uncertainty.model]``
+- ``[controller]``: :class:`coopctl.plants.rod.control_laws.ControllerParams`
 - ``[initial]``: :class:`InitialState`
 - ``[reference]``: :class:`Reference` (the desired set-point)
 - ``[governor]``: :class:`GovernorConfig`; each kind's own keys go in
   ``[governor.<kind>]`` and ``[governor.prediction_model]`` overrides model
   keys for the governor's prediction
-- ``[constraints]``: :class:`coopctl.constraints.ConstraintConfig`
+- ``[constraints]``: :class:`coopctl.plants.rod.constraints.ConstraintConfig`
 - ``[simulation]``: :class:`SimulationConfig`
 - ``[nominal_model]``: the model the controller and the governor believe in;
   when present, ``[model]`` (the true plant), ``[controller_model]`` and
@@ -41,12 +44,16 @@ import tomli_w
 
 from governors import REGISTRY, options_class, options_for, resolve_kind
 
-from .constraints import ConstraintConfig
-from .control_laws import ControllerParams
-from .equilibria import check_attainable, equilibrium_state
 from .kernel import CERT_FIRST_STEPS, beta_d_function
-from .model import MEASURED_STATES, ModelParams
 from .params import loop_vectors
+from .plants import Plant
+from .plants.registry import DEFAULT as DEFAULT_PLANT
+from .plants.registry import check_runnable
+from .plants.registry import resolve_kind as resolve_plant
+from .plants.rod.constraints import ConstraintConfig
+from .plants.rod.control_laws import ControllerParams
+from .plants.rod.equilibria import check_attainable, equilibrium_state
+from .plants.rod.model import MEASURED_STATES, ModelParams
 from .spec import ConfigError, from_mapping, param, state_bounds, table_value, to_mapping, to_table, validate
 from .uncertainty import (
     UncertaintyConfig,
@@ -57,12 +64,12 @@ from .uncertainty import (
 )
 
 __all__ = [
-    "Experiment", "InitialState", "Reference", "GovernorConfig", "SimulationConfig", "DisturbanceConfig",
+    "Experiment", "PlantConfig", "InitialState", "Reference", "GovernorConfig", "SimulationConfig", "DisturbanceConfig",
     "load_experiment", "parse_experiment", "apply_overrides", "parse_set", "dump_experiment",
 ]
 
-SECTIONS = ("title", "model", "nominal_model", "controller", "controller_model", "initial", "reference", "governor",
-            "constraints", "disturbances", "uncertainty", "simulation", "sweep")
+SECTIONS = ("title", "plant", "model", "nominal_model", "controller", "controller_model", "initial", "reference",
+            "governor", "constraints", "disturbances", "uncertainty", "simulation", "sweep")
 
 
 EQUILIBRIUM_DERIVED = ("beta", "x_dot", "alpha_dot", "beta_dot")
@@ -168,6 +175,28 @@ class GovernorConfig:
         table.pop("options")
         table.update((kind, to_table(opts)) for kind, opts in self.options.items())
         return table
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantConfig:
+    """The ``[plant]`` section: which plant the experiment runs (its ``[model]`` keys are that plant's)."""
+
+    kind: str = param(DEFAULT_PLANT, "plant name in the registry, or 'package.module:ClassName'")
+    plugin_path: tuple = param((), "folders searched for a 'module:Class' kind's module before the installed "
+                                   "import path (relative: to the experiment file's folder); the current "
+                                   "directory is never searched unless listed here")
+
+    def __post_init__(self) -> None:
+        validate(self, "plant")
+        for p in self.plugin_path:
+            if not isinstance(p, str) or not p:
+                raise ConfigError(f"plant.plugin_path: {p!r} is not a folder name; allowed a list of folder paths")
+        object.__setattr__(self, "plugin_path", tuple(os.path.abspath(p) for p in self.plugin_path))
+
+    @property
+    def definition(self) -> type[Plant]:
+        """The plant's class (:func:`coopctl.plants.registry.resolve_kind`)."""
+        return resolve_plant(self.kind, self.plugin_path)
 
 
 MIN_STEP = 1e-5
@@ -350,6 +379,7 @@ class Experiment:
     """A fully resolved experiment."""
 
     title: str = ""
+    plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
     model: ModelParams = dataclasses.field(default_factory=ModelParams)
     controller: ControllerParams = dataclasses.field(default_factory=ControllerParams)
     initial: InitialState = dataclasses.field(default_factory=InitialState)
@@ -455,14 +485,14 @@ class Experiment:
         return out
 
 
-def _governor_from_table(table: Mapping[str, Any] | None, model: ModelParams) -> GovernorConfig:
+def _governor_from_table(table: Mapping[str, Any] | None, model: ModelParams, plant: type[Plant]) -> GovernorConfig:
     table = dict(table or {})
     if not isinstance(table, dict):
         raise ConfigError("[governor] must be a table")
     sub = {k: v for k, v in table.items() if isinstance(v, dict)}
     flat = {k: v for k, v in table.items() if not isinstance(v, dict)}
     pred = sub.pop("prediction_model", None)
-    prediction_model = from_mapping(ModelParams, pred, "governor.prediction_model",
+    prediction_model = from_mapping(plant.Params, pred, "governor.prediction_model", owner=_owner(plant),
                                     **to_mapping(model)) if pred is not None else None
     known = {f.name for f in dataclasses.fields(GovernorConfig) if f.name not in ("options", "prediction_model")}
     unknown = sorted(set(flat) - known)
@@ -483,6 +513,23 @@ def _governor_from_table(table: Mapping[str, Any] | None, model: ModelParams) ->
         cls = options_class(name, kind_class)
         options[name] = from_mapping(cls, opts, f"governor.{name}")
     return dataclasses.replace(config, options=options)
+
+
+def _owner(plant: type[Plant]) -> str:
+    return f"plant {plant.name!r}"
+
+
+def _plant_from_table(table: Mapping[str, Any] | None) -> PlantConfig:
+    table = dict(table or {})
+    kind = table.get("kind", DEFAULT_PLANT)
+    if not isinstance(kind, str):
+        raise ConfigError(f"plant.kind: expected a string, got {kind!r}")
+    if isinstance(table.get("plugin_path"), str):
+        raise ConfigError(f"plant.plugin_path = {table['plugin_path']!r}: expected a list of folders, "
+                          f"e.g. [{table['plugin_path']!r}]")
+    config = from_mapping(PlantConfig, table, "plant")
+    config.definition  # noqa: B018 -- resolved here so that an unknown kind is the file's error
+    return config
 
 
 def _check_governor_options(governor: GovernorConfig, robust: bool) -> None:
@@ -512,6 +559,9 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
         raise ConfigError(f"title: expected a string, got {title!r}")
     # first: the size guards of [simulation] refuse a run before the governors (scipy) load
     simulation = from_mapping(SimulationConfig, data.get("simulation"), "simulation")
+    plant_config = _plant_from_table(data.get("plant"))
+    plant = plant_config.definition
+    owner = _owner(plant)
     for section in ("model", "nominal_model", "controller_model"):
         if isinstance(data.get(section), dict) and "rod_torque" in data[section]:
             raise ConfigError(f"{section}.rod_torque: set the plant's rod torque with disturbances.rod_torque "
@@ -522,20 +572,23 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
         raise ConfigError("governor.prediction_model.rod_torque: the governor's rod torque is the interval "
                           "uncertainty.disturbance_torque")
     nm = data.get("nominal_model")
-    nominal = from_mapping(ModelParams, nm, "nominal_model") if nm is not None else None
-    model = from_mapping(ModelParams, data.get("model"), "model", **(to_mapping(nominal) if nominal else {}))
+    nominal = from_mapping(plant.Params, nm, "nominal_model", owner=owner) if nm is not None else None
+    model = from_mapping(plant.Params, data.get("model"), "model", owner=owner,
+                         **(to_mapping(nominal) if nominal else {}))
     # the beliefs start from the nominal model when there is one, else (older files) from the plant
     belief = nominal or model
     cm = data.get("controller_model")
-    controller_model = (from_mapping(ModelParams, cm, "controller_model", **to_mapping(belief))
+    controller_model = (from_mapping(plant.Params, cm, "controller_model", owner=owner, **to_mapping(belief))
                         if cm is not None else nominal)
+    # the plant's records are validated above; what follows runs it, which needs its compiled kernel
+    check_runnable(plant)
     controller = from_mapping(ControllerParams, data.get("controller"), "controller")
     initial = from_mapping(InitialState, data.get("initial"), "initial")
     if initial.at_equilibrium:
         initial = _initial_at_equilibrium(initial, data.get("initial") or {}, model, controller,
                                           controller_model or model)
     disturbances = from_mapping(DisturbanceConfig, data.get("disturbances"), "disturbances")
-    governor = _governor_from_table(data.get("governor"), belief)
+    governor = _governor_from_table(data.get("governor"), belief, plant)
     if nominal is not None and governor.prediction_model is None:
         governor = dataclasses.replace(governor, prediction_model=nominal)
     if disturbances.rod_torque != 0.0:
@@ -562,6 +615,7 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
     _check_governor_options(governor, uncertainty is not None and uncertainty.enabled)
     return Experiment(
         title=title,
+        plant=plant_config,
         model=model,
         nominal_model=nominal,
         uncertainty=uncertainty,
@@ -698,13 +752,15 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
 
 
 def read_experiment_data(path: str | Path) -> dict[str, Any]:
-    """:func:`read_toml`, with the file's relative ``governor.plugin_path`` folders made absolute."""
+    """:func:`read_toml`, with the file's relative ``governor.plugin_path`` and ``plant.plugin_path``
+    folders made absolute."""
     data = read_toml(path)
-    gov = data.get("governor")
-    if isinstance(gov, dict) and isinstance(gov.get("plugin_path"), list):
-        base = Path(path).resolve().parent
-        gov["plugin_path"] = [str(base / p) if isinstance(p, str) and p and not os.path.isabs(p) else p
-                              for p in gov["plugin_path"]]
+    for section in ("governor", "plant"):
+        table = data.get(section)
+        if isinstance(table, dict) and isinstance(table.get("plugin_path"), list):
+            base = Path(path).resolve().parent
+            table["plugin_path"] = [str(base / p) if isinstance(p, str) and p and not os.path.isabs(p) else p
+                                    for p in table["plugin_path"]]
     return data
 
 

@@ -48,12 +48,12 @@ import numpy as np
 from governors import REGISTRY, Event, Governor, GovernorError, NoOptions, Status, UpdateInfo, options_for, resolve_kind
 
 from . import __version__, native
-from .closed_loop import N_PC, N_PM
 from .config import Experiment
-from .constraints import CONSTRAINT_NAMES, CONSTRAINT_PARAM_NAMES, N_BOUNDS, N_PK
-from .control_laws import CONTROLLER_PARAM_NAMES
 from .kernel import SUBSTEPS, native_functions
-from .model import MODEL_PARAM_NAMES
+from .plants.rod.closed_loop import N_PC, N_PM
+from .plants.rod.constraints import CONSTRAINT_NAMES, CONSTRAINT_PARAM_NAMES, N_BOUNDS, N_PK
+from .plants.rod.control_laws import CONTROLLER_PARAM_NAMES
+from .plants.rod.model import MODEL_PARAM_NAMES
 from .simulation import build_context
 from .spec import ConfigError
 

@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 
 from .config import Experiment
-from .equilibria import jacobians
 from .native import library
+from .plants.rod.equilibria import jacobians
 from .rollout import NOT_ENTERED
 from .simulation import build_context, build_governor
 from .spec import ConfigError

@@ -1,6 +1,6 @@
 """Every CasADi function of the project, built from the one symbolic closed loop.
 
-:func:`coopctl.closed_loop.symbols` assembles the model and the control laws
+:func:`coopctl.plants.rod.closed_loop.symbols` assembles the model and the control laws
 into symbolic expressions; this module is the only place that turns them into
 ``casadi.Function`` objects.  Each builder is cached (built once per process).
 The builders, by job:
@@ -31,7 +31,7 @@ while every other mode is slower than about 10 1/s.  The scheme is a
 second-order exponential Runge-Kutta method (ETD2RK of Cox and Matthews) with
 the linear part ``-lambda beta_dot`` of the beta equation treated exactly
 (lambda by saturation regime, frozen over the step, taken from the Jacobian of
-the modal right-hand side: :func:`coopctl.closed_loop.attitude_relaxation_rate`)
+the modal right-hand side: :func:`coopctl.plants.rod.closed_loop.attitude_relaxation_rate`)
 and Heun's method on the other states.  It is L-stable in the stiff mode, so
 steps of a few ms are accurate where explicit schemes need less than 1 ms.
 Ground contact is a projection after each stage (no bounce).
@@ -47,10 +47,10 @@ import math
 
 import casadi as ca
 
-from .closed_loop import N_PC, N_PM, N_REF, N_STATE, dynamics, symbols
-from .constraints import N_PK, margins_expr
-from .control_laws import CONTROLLER_PARAM_NAMES, THRUST_LAWS
-from .model import IA, IAD, IB, IBD, II, IX, IXD, accelerations, input_map
+from .plants.rod.closed_loop import N_PC, N_PM, N_REF, N_STATE, dynamics, symbols
+from .plants.rod.constraints import N_PK, margins_expr
+from .plants.rod.control_laws import CONTROLLER_PARAM_NAMES, THRUST_LAWS
+from .plants.rod.model import IA, IAD, IB, IBD, II, IX, IXD, accelerations, input_map
 
 __all__ = [
     "SUBSTEPS", "CERT_FIRST_STEPS", "SIGNAL_NAMES", "OUTER_STATES",
@@ -140,7 +140,8 @@ def sampled_functions() -> tuple[ca.Function, ca.Function]:
 
 @functools.lru_cache(maxsize=1)
 def margin_function() -> ca.Function:
-    """``(s, v, pm, pc, pk) -> margins[8]``: the constraint set's margins (:func:`coopctl.constraints.margins_expr`)."""
+    """``(s, v, pm, pc, pk) -> margins[8]``: the constraint set's margins
+    (:func:`coopctl.plants.rod.constraints.margins_expr`)."""
     y = symbols()
     pk = ca.SX.sym("pk", N_PK)
     return ca.Function("margins", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])
@@ -163,7 +164,7 @@ def linearization_function() -> ca.Function:
     regular, unsaturated branch, which also covers theta_bar = 0) and the
     constraint margins with their Jacobians.  The project's one linearization:
     the MPC calls it compiled at every period (:class:`coopctl.rollout.Linearizer`),
-    the ERG, :func:`coopctl.equilibria.jacobians` and the analysis call its
+    the ERG, :func:`coopctl.plants.rod.equilibria.jacobians` and the analysis call its
     halves :func:`state_linearization_function` and :func:`margin_jacobian_function`.
     """
     y = symbols()
@@ -493,7 +494,7 @@ def fsal_step_function(law: str | None = None) -> ca.Function:
     share the controller's signals (the trigonometry) with the margins there: a step costs two
     evaluations of the closed loop instead of three.  The numbers are :func:`step_function`'s,
     bit for bit: the same expressions of the same inputs.  With ``law`` (one of
-    :data:`~coopctl.control_laws.THRUST_LAWS`) the function is specialized to that thrust law
+    :data:`~coopctl.plants.rod.control_laws.THRUST_LAWS`) the function is specialized to that thrust law
     (the ``feedforward`` entry of ``pc`` is then ignored); the driver runs its
     :func:`hoisted_fsal_functions` form for the law that ``pc`` names.
     """

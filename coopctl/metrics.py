@@ -28,8 +28,8 @@ import numpy as np
 from governors import Event
 
 from . import __version__
-from .constraints import CONSTRAINT_NAMES, DISABLED
-from .model import IA, IAD, IX, IXD
+from .plants.rod.constraints import CONSTRAINT_NAMES, DISABLED
+from .plants.rod.model import IA, IAD, IX, IXD
 
 __all__ = ["compute_metrics", "settling_time", "version_info"]
 

@@ -21,19 +21,19 @@ from typing import Protocol
 
 import numpy as np
 
-from .attainable import attainable_interval
-from .constraints import CONSTRAINT_PARAM_INDEX, ConstraintConfig, ConstraintSet
-from .control_laws import CONTROLLER_PARAM_INDEX, ControllerParams, controller_vector
-from .model import MODEL_PARAM_INDEX, ModelParams
+from .plants.rod.attainable import attainable_interval
+from .plants.rod.constraints import CONSTRAINT_PARAM_INDEX, ConstraintConfig, ConstraintSet
+from .plants.rod.control_laws import CONTROLLER_PARAM_INDEX, ControllerParams, controller_vector
+from .plants.rod.model import MODEL_PARAM_INDEX, ModelParams
 
 __all__ = ["ClosedLoopParams", "loop_vectors", "PM_INDEX", "PC_INDEX", "PK_INDEX"]
 
 PM_INDEX = MODEL_PARAM_INDEX
-"""Model vector ``pm``: name to position (the fields of :class:`coopctl.model.ModelParams`)."""
+"""Model vector ``pm``: name to position (the fields of :class:`coopctl.plants.rod.model.ModelParams`)."""
 PC_INDEX = CONTROLLER_PARAM_INDEX
-"""Controller vector ``pc``: name to position (see :data:`coopctl.control_laws.CONTROLLER_PARAM_NAMES`)."""
+"""Controller vector ``pc``: name to position (see :data:`coopctl.plants.rod.control_laws.CONTROLLER_PARAM_NAMES`)."""
 PK_INDEX = CONSTRAINT_PARAM_INDEX
-"""Constraint vector ``pk``: name to position (see :data:`coopctl.constraints.CONSTRAINT_PARAM_NAMES`)."""
+"""Constraint vector ``pk``: name to position (see :data:`coopctl.plants.rod.constraints.CONSTRAINT_PARAM_NAMES`)."""
 
 
 class _PredictionSection(Protocol):
@@ -193,7 +193,7 @@ def loop_vectors(model: ModelParams, controller: ControllerParams,
     """``(pm, pc)`` of a loop given by its parts, read-only, built once per process per loop.
 
     For the functions called with a model and a controller rather than a run
-    (the analysis, the linearizations of :mod:`coopctl.equilibria`): a report
+    (the analysis, the linearizations of :mod:`coopctl.plants.rod.equilibria`): a report
     calls a dozen of them on the same loop, and they share these vectors.
 
     Returns

@@ -15,9 +15,9 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import BoundaryNorm, ListedColormap  # noqa: E402
 
 from .config import Experiment, UncertaintyConfig  # noqa: E402
-from .constraints import CONSTRAINT_NAMES, DISABLED  # noqa: E402
 from .kernel import SIGNAL_NAMES  # noqa: E402
-from .model import IA, IB, IX, ModelParams  # noqa: E402
+from .plants.rod.constraints import CONSTRAINT_NAMES, DISABLED  # noqa: E402
+from .plants.rod.model import IA, IB, IX, ModelParams  # noqa: E402
 from .simulation import signals_at  # noqa: E402
 
 __all__ = ["plot_states", "save_figure", "experiment_caption", "governor_caption", "figure_title"]

@@ -19,7 +19,7 @@ from .config import dump_experiment
 from .horizon import horizon_verdict
 from .kernel import SIGNAL_NAMES
 from .metrics import compute_metrics
-from .model import II, INPUTS, MEASURED_STATES, STATE
+from .plants.rod.model import II, INPUTS, MEASURED_STATES, STATE
 from .simulation import signals_at
 
 __all__ = ["write_run", "write_analysis", "write_sampled_map", "sampled_loop_stable", "json_safe",

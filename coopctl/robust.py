@@ -41,12 +41,12 @@ import functools
 
 import numpy as np
 
-from .constraints import COMMAND_ROWS, CONSTRAINT_NAMES, DISABLED, ConstraintSet
-from .control_laws import ControllerParams
-from .equilibria import equilibrium_state
 from .kernel import mapped_margin_jacobian_function
-from .model import STATE, ModelParams
 from .params import loop_vectors
+from .plants.rod.constraints import COMMAND_ROWS, CONSTRAINT_NAMES, DISABLED, ConstraintSet
+from .plants.rod.control_laws import ControllerParams
+from .plants.rod.equilibria import equilibrium_state
+from .plants.rod.model import STATE, ModelParams
 from .rollout import Rollout
 
 __all__ = ["noise_tightening", "tighten", "SAFETY"]

@@ -18,8 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .closed_loop import N_PC, N_PM, N_REF, N_STATE
-from .constraints import N_CONSTRAINTS, N_PK
 from .kernel import (
     SUBSTEPS,
     linearization_function,
@@ -31,6 +29,8 @@ from .kernel import (
     step_function,
 )
 from .native import library
+from .plants.rod.closed_loop import N_PC, N_PM, N_REF, N_STATE
+from .plants.rod.constraints import N_CONSTRAINTS, N_PK
 
 __all__ = ["NOT_ENTERED", "Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble",
            "Linearizer", "DelayLine", "MarginsAt", "ReferenceRhs", "ensemble_threads", "margins_batch", "rest_batch"]
@@ -664,7 +664,7 @@ class Linearizer:
     """Dense closed-loop and margin Jacobians at any (s, v), compiled (see :func:`linearization_function`).
 
     The project's one linearization (:func:`coopctl.kernel.linearization_function`) in the native
-    library; :func:`coopctl.equilibria.jacobians` and the governors' context evaluate its halves on
+    library; :func:`coopctl.plants.rod.equilibria.jacobians` and the governors' context evaluate its halves on
     CasADi's VM.
 
     Parameters

@@ -23,11 +23,11 @@ from scipy.integrate import solve_ivp
 from governors import GovernorContext, options_for, resolve_kind
 
 from .config import Experiment
-from .constraints import COMMAND_ROWS, ConstraintSet
-from .equilibria import steady_reference_intervals
 from .kernel import sampled_functions, signal_function
-from .model import IA, IAD, STATE
 from .params import ClosedLoopParams
+from .plants.rod.constraints import COMMAND_ROWS, ConstraintSet
+from .plants.rod.equilibria import steady_reference_intervals
+from .plants.rod.model import IA, IAD, STATE
 from .robust import noise_tightening, tighten
 from .rollout import DelayLine, MarginsAt, ReferenceRhs, Rollout, margins_batch
 from .spec import ConfigError
@@ -66,12 +66,12 @@ class Trajectory:
     t
         Times [s], shape (N+1,).
     states
-        States, shape (N+1, 7) (see :data:`coopctl.model.STATE`).
+        States, shape (N+1, 7) (see :data:`coopctl.plants.rod.model.STATE`).
     applied
         Applied reference (x_a, alpha_a), shape (N+1, 2).
     margins
         Constraint margins, shape (N+1, 8), in
-        :data:`coopctl.constraints.CONSTRAINT_NAMES` order.
+        :data:`coopctl.plants.rod.constraints.CONSTRAINT_NAMES` order.
     desired
         Desired reference (x_d, alpha_d), shape (2,).
     switch_margins

@@ -136,7 +136,7 @@ def validate(obj: Any, section: str) -> None:
         object.__setattr__(obj, f.name, value)
 
 
-def from_mapping(cls: type[T], table: Mapping[str, Any] | None, section: str,
+def from_mapping(cls: type[T], table: Mapping[str, Any] | None, section: str, *, owner: str = "",
                  **overrides: Any) -> T:
     """Build the dataclass ``cls`` from a TOML table.
 
@@ -148,6 +148,8 @@ def from_mapping(cls: type[T], table: Mapping[str, Any] | None, section: str,
         The TOML table (``None`` means all defaults).
     section
         Dotted name of the table, used in error messages.
+    owner
+        Who declares the table's keys (e.g. ``"plant 'rod'"``), named in the message of an unknown key.
     overrides
         Values used in place of the field defaults for keys the table omits.
 
@@ -165,8 +167,9 @@ def from_mapping(cls: type[T], table: Mapping[str, Any] | None, section: str,
     known = {f.name for f in dataclasses.fields(cls) if f.init} - set(getattr(cls, "NOT_IN_FILES", ()))
     unknown = sorted(set(table) - known)
     if unknown:
+        of = f" of {owner}" if owner else ""
         raise ConfigError(
-            f"unknown key {section}.{unknown[0]}; known keys of [{section}]: {', '.join(sorted(known))}"
+            f"unknown key {section}.{unknown[0]}{of}; known keys of [{section}]: {', '.join(sorted(known))}"
         )
     kwargs = {**overrides, **table}
     try:
@@ -236,7 +239,7 @@ def state_bounds(table: Any, key: str, names: tuple[str, ...]) -> dict[str, floa
     key
         Its dotted name, used in the messages.
     names
-        The names allowed as keys (e.g. :data:`coopctl.model.MEASURED_STATES`).
+        The names allowed as keys (e.g. :data:`coopctl.plants.rod.model.MEASURED_STATES`).
 
     Raises
     ------

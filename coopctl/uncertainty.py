@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from .model import MEASURED_STATES, ModelParams
+from .plants.rod.model import MEASURED_STATES, ModelParams
 from .spec import ConfigError, param, state_bounds, validate
 
 __all__ = ["UncertaintyConfig", "scenario_models", "check_plant_in_box", "SCENARIO_MODES"]

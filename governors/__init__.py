@@ -66,20 +66,12 @@ built-in kinds (:data:`BUILTIN`).
 
 from __future__ import annotations
 
-import ast
-import importlib
-import importlib.machinery
-import importlib.metadata
-import importlib.util
 import inspect
-import keyword
-import os
-import re
-import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from coopctl.plugins import load_class, load_entry_point, locate, plugin_search_path, valid_kind
 from coopctl.spec import ConfigError
 
 from .base import Event, Governor, GovernorContext, GovernorError, NoOptions, Status, UpdateInfo
@@ -106,9 +98,6 @@ REGISTRY: dict[str, type[Governor]] = dict(BUILTIN)
 ENTRY_POINT_GROUP = "coopctl.governors"
 """The entry-point group of installed governor plug-ins."""
 
-_ENTRY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*\Z")
-
-
 def register(cls: type[Governor]) -> type[Governor]:
     """Add a governor class to :data:`REGISTRY` under ``cls.name`` (usable as a decorator).
 
@@ -128,29 +117,16 @@ def register(cls: type[Governor]) -> type[Governor]:
     return cls
 
 
-def plugin_search_path(plugin_path: Iterable[str] = ()) -> list[str]:
-    """Where a ``module:Class`` kind's top-level module is looked for, in order.
-
-    The folders of ``plugin_path``, then ``sys.path`` without the current directory (``""``, ``"."``
-    or any entry that is the current directory: ``python -m`` and ``python -c`` put it there, a
-    console script does not; leaving it out makes both behave the same).
-    """
-    cwd = os.path.realpath(os.getcwd())
-    explicit = [os.path.abspath(p) for p in plugin_path]
-    installed = [p for p in sys.path if isinstance(p, str) and p not in ("", ".")
-                 and os.path.realpath(p) != cwd]
-    return [*explicit, *(p for p in installed if p not in explicit)]
-
-
 def resolve_kind(kind: str, plugin_path: Sequence[str] = ()) -> type[Governor]:
     """The governor class of a kind: a registry name, an entry point, or ``"package.module:ClassName"``.
 
-    Everything that can be checked without importing is checked first: the string's form; for a bare
-    name, that an entry point of that name exists in :data:`ENTRY_POINT_GROUP`; for ``module:Class``,
-    the module's location (found without executing it or its parent packages, on
-    :func:`plugin_search_path`: ``plugin_path`` and the installed import path, never the current
-    directory) and, in its source, a top-level ``class ClassName``.  Only then is the module imported,
-    so that a wrong kind such as ``"this:x"`` never runs a module merely to be rejected.
+    Everything that can be checked without importing is checked first (:mod:`coopctl.plugins`, the
+    rules the plant registry shares): the string's form; for a bare name, that an entry point of that
+    name exists in :data:`ENTRY_POINT_GROUP`; for ``module:Class``, the module's location (found
+    without executing it or its parent packages, on :func:`plugin_search_path`: ``plugin_path`` and
+    the installed import path, never the current directory) and, in its source, a top-level
+    ``class ClassName``.  Only then is the module imported, so that a wrong kind such as ``"this:x"``
+    never runs a module merely to be rejected.
 
     Parameters
     ----------
@@ -171,22 +147,10 @@ def resolve_kind(kind: str, plugin_path: Sequence[str] = ()) -> type[Governor]:
         return REGISTRY[kind]
     if ":" not in kind:
         return _from_entry_point(kind)
-    module_name, _, attr = kind.partition(":")
-    parts = module_name.split(".")
-    if not (all(p.isidentifier() and not keyword.iskeyword(p) for p in parts)
-            and attr.isidentifier() and not keyword.iskeyword(attr)):
+    if not valid_kind(kind):
         raise ConfigError(f"governor.kind = {kind!r}: allowed a registry name ({', '.join(sorted(REGISTRY))}) or "
                           "'package.module:ClassName' (dotted Python names, one colon, a class name)")
-    search = plugin_search_path(plugin_path)
-    spec, source = _module_source(kind, module_name, search)
-    if not _defines_class(source, attr):
-        raise ConfigError(f"governor.kind = {kind!r}: module {module_name!r} defines no top-level class {attr!r}")
-    try:
-        cls: Any = getattr(_import(module_name, spec, search), attr)
-    except Exception as exc:  # any failure of the plug-in's own code is a configuration error here
-        raise ConfigError(f"governor.kind = {kind!r}: cannot load it ({type(exc).__name__}: "
-                          f"{' '.join(str(exc).split())})") from None
-    return _check_plugin(kind, cls)
+    return _check_plugin(kind, load_class(kind, plugin_path, "governor"))
 
 
 def _known_text() -> str:
@@ -195,25 +159,13 @@ def _known_text() -> str:
 
 
 def _from_entry_point(kind: str) -> type[Governor]:
-    if not _ENTRY_NAME.match(kind):
+    found = load_entry_point(kind, ENTRY_POINT_GROUP, "governor", _known_text())
+    if found is None:
         raise ConfigError(f"unknown governor.kind = {kind!r}; {_known_text()}")
-    found = [ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP) if ep.name == kind]
-    if not found:
-        raise ConfigError(f"unknown governor.kind = {kind!r}; {_known_text()}")
-    if len({ep.value for ep in found}) > 1:
-        raise ConfigError(f"governor.kind = {kind!r}: {len(found)} installed entry points of that name in "
-                          f"{ENTRY_POINT_GROUP!r} ({', '.join(sorted({ep.value for ep in found}))}); allowed one")
-    ep = found[0]
-    if not re.fullmatch(r"[\w.]+:[\w]+", ep.value.replace(" ", "")):
-        raise ConfigError(f"governor.kind = {kind!r}: its entry point {ep.value!r} is not 'package.module:Class'")
-    try:
-        cls = ep.load()
-    except Exception as exc:  # the plug-in's own failure, reported as configuration
-        raise ConfigError(f"governor.kind = {kind!r}: cannot load its entry point {ep.value!r} "
-                          f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+    value, cls = found
     cls = _check_plugin(kind, cls)
     if cls.name != kind:
-        raise ConfigError(f"governor.kind = {kind!r}: the entry point's class {ep.value!r} is named {cls.name!r}; "
+        raise ConfigError(f"governor.kind = {kind!r}: the entry point's class {value!r} is named {cls.name!r}; "
                           "allowed an entry point named as its class's `name` (its [governor.<name>] table)")
     return cls
 
@@ -237,79 +189,7 @@ def _check_plugin(kind: str, cls: Any) -> type[Governor]:
 def locate_kind(kind: str, plugin_path: Sequence[str] = ()) -> Path | None:
     """The source file of a ``module:Class`` kind's module, located as :func:`resolve_kind` does
     (nothing imported); ``None`` for a registry name, an entry point or a module not found."""
-    if ":" not in kind:
-        return None
-    module_name = kind.partition(":")[0]
-    try:
-        spec, _ = _module_source(kind, module_name, plugin_search_path(plugin_path))
-    except ConfigError:
-        return None
-    return Path(spec.origin) if spec is not None and spec.origin else None
-
-
-def _module_source(kind: str, module_name: str, search: list[str]) -> tuple[Any, str]:
-    """The spec and source text of ``module_name``, located on ``search`` without executing it or its
-    parent packages (already imported ones are taken as they are: nothing new runs)."""
-    if module_name in sys.modules:
-        spec = getattr(sys.modules[module_name], "__spec__", None)
-    else:
-        spec, path = None, search
-        parts = module_name.split(".")
-        for i in range(len(parts)):
-            name = ".".join(parts[: i + 1])
-            if name in sys.modules:
-                spec = getattr(sys.modules[name], "__spec__", None)
-            else:
-                # PathFinder only looks at files: unlike importlib.util.find_spec it never imports
-                # the parent package to read its __path__
-                spec = importlib.machinery.PathFinder.find_spec(name, path)
-            if spec is None:
-                where = "the plug-in path or the installed import path" if i == 0 else f"package {parts[i - 1]!r}"
-                raise ConfigError(f"governor.kind = {kind!r}: cannot load it (no module {name!r} on {where}; "
-                                  "the current directory is not searched: give its folder with "
-                                  "--plugin-path DIR or governor.plugin_path)")
-            path = spec.submodule_search_locations
-            if i < len(parts) - 1 and path is None:
-                raise ConfigError(f"governor.kind = {kind!r}: {name!r} is a module, not a package")
-    origin = getattr(spec, "origin", None) if spec is not None else None
-    if not origin or not str(origin).endswith(".py"):
-        raise ConfigError(f"governor.kind = {kind!r}: module {module_name!r} has no Python source file; "
-                          "a governor plug-in is a .py module")
-    try:
-        with open(origin, "rb") as fh:
-            return spec, fh.read().decode("utf-8", errors="replace")
-    except OSError as exc:
-        raise ConfigError(f"governor.kind = {kind!r}: cannot read {origin} ({exc.strerror})") from None
-
-
-def _import(module_name: str, spec: Any, search: list[str]) -> Any:
-    """Import ``module_name`` from where :func:`_module_source` found it.
-
-    Its top-level package is loaded from the spec found on ``search`` (so a plug-in folder need not be
-    on ``sys.path``, and the current directory is never consulted); the rest of the dotted name then
-    imports through that package's ``__path__`` as usual.
-    """
-    if module_name in sys.modules:
-        return sys.modules[module_name]
-    top = module_name.split(".")[0]
-    if top not in sys.modules:
-        top_spec = spec if top == module_name else importlib.machinery.PathFinder.find_spec(top, search)
-        module = importlib.util.module_from_spec(top_spec)
-        sys.modules[top] = module
-        try:
-            top_spec.loader.exec_module(module)
-        except BaseException:
-            sys.modules.pop(top, None)
-            raise
-    return importlib.import_module(module_name)  # a plug-in: its module is named by the experiment file
-
-
-def _defines_class(source: str, name: str) -> bool:
-    try:
-        tree = ast.parse(source)
-    except (SyntaxError, ValueError, RecursionError):
-        return False
-    return any(isinstance(node, ast.ClassDef) and node.name == name for node in tree.body)
+    return locate(kind, plugin_path, "governor")
 
 
 def options_class(name: str, kind_class: type[Governor] | None = None) -> type:

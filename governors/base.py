@@ -31,11 +31,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from coopctl.constraints import DISABLED
-from coopctl.equilibria import equilibrium_state, jacobians
 from coopctl.kernel import closed_loop_rhs, margin_jacobian_function
 from coopctl.native import library
 from coopctl.params import ClosedLoopParams
+from coopctl.plants.rod.constraints import DISABLED
+from coopctl.plants.rod.equilibria import equilibrium_state, jacobians
 from coopctl.rollout import (
     DelayLine,
     EnsembleResult,
@@ -309,7 +309,7 @@ class LinearModel:
 
     @property
     def enabled_constraints(self) -> np.ndarray:
-        """Indices of the enabled constraints, in :data:`coopctl.constraints.CONSTRAINT_NAMES` order."""
+        """Indices of the enabled constraints, in :data:`coopctl.plants.rod.constraints.CONSTRAINT_NAMES` order."""
         return np.flatnonzero(np.asarray(self._ctx.constraints.enabled, dtype=bool))
 
     @property

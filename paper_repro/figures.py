@@ -10,10 +10,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from coopctl.animation import draw_system
-from coopctl.control_laws import ControllerParams, gamma_of, theta_d_of  # noqa: E402
-from coopctl.equilibria import equilibrium_state, steady_state_inputs
-from coopctl.model import ModelParams
+from coopctl.plants.rod.animation import draw_system
+from coopctl.plants.rod.control_laws import ControllerParams, gamma_of, theta_d_of  # noqa: E402
+from coopctl.plants.rod.equilibria import equilibrium_state, steady_state_inputs
+from coopctl.plants.rod.model import ModelParams
 from coopctl.plotting import THRUST_LAW_EQUATIONS, governor_caption, plot_states
 
 __all__ = ["ft_cot_theta_figure", "governor_comparison_figure", "system_figure"]

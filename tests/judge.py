@@ -1,5 +1,5 @@
 """An independent judge of a run: every constraint recomputed from the recorded signals with the
-test's own arithmetic, never with the project's margin function (``coopctl.constraints``).
+test's own arithmetic, never with the project's margin function (``coopctl.plants.rod.constraints``).
 
 The bounds come from their closed forms (section "Attainable Configurations of Equilibrium" and
 PAPER_NOTES.md): alpha in [acos(c) + m, acos(-c) - m] with c = min(1, T_max / (M_a g)), and

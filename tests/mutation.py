@@ -26,14 +26,14 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # module -> the tests relevant to it (kept small: the machine has 2 cores)
 MODULES = {
-    "model": ("coopctl/model.py", "tests/test_model.py tests/test_controllers.py tests/test_analysis.py"),
-    "control_laws": ("coopctl/control_laws.py",
+    "model": ("coopctl/plants/rod/model.py", "tests/test_model.py tests/test_controllers.py tests/test_analysis.py"),
+    "control_laws": ("coopctl/plants/rod/control_laws.py",
                      "tests/test_controllers.py tests/test_model.py tests/test_simulation.py"),
-    "constraints": ("coopctl/constraints.py",
+    "constraints": ("coopctl/plants/rod/constraints.py",
                     "tests/test_governors.py tests/test_config.py -k 'not property and not mpc and not erg'"),
     "metrics": ("coopctl/metrics.py", "tests/test_simulation.py tests/test_disturbances.py "
                 "tests/test_governors.py -k 'not property and not mpc and not erg'"),
-    "small_gain": ("coopctl/analysis/small_gain.py", "tests/test_analysis.py tests/test_sampled_analysis.py"),
+    "small_gain": ("coopctl/plants/rod/small_gain.py", "tests/test_analysis.py tests/test_sampled_analysis.py"),
     "sampled": ("coopctl/analysis/sampled.py", "tests/test_sampled_analysis.py tests/test_analysis.py"),
     "bisection": ("governors/bisection.py", "tests/test_governors.py -k 'not property and not mpc and not erg'"),
     "erg": ("governors/erg.py", "tests/test_erg.py tests/test_governors.py -k 'not property and not mpc "

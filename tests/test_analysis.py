@@ -18,8 +18,8 @@ from coopctl.analysis import (
 )
 from coopctl.cli import main
 from coopctl.config import parse_experiment
-from coopctl.control_laws import ControllerParams
-from coopctl.model import ModelParams, mass_matrix
+from coopctl.plants.rod.control_laws import ControllerParams
+from coopctl.plants.rod.model import ModelParams, mass_matrix
 from coopctl.spec import ConfigError
 
 ALPHA_D = 3 * math.pi / 4

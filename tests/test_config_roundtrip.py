@@ -20,7 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from coopctl.config import Experiment, dump_experiment, parse_experiment
-from coopctl.model import MEASURED_STATES
+from coopctl.plants.rod.model import MEASURED_STATES
 from coopctl.spec import ConfigError
 from coopctl.sweep.grid import resolve_point
 from coopctl.sweep.keys import point_key

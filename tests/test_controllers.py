@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from coopctl.closed_loop import symbols
-from coopctl.control_laws import ControllerParams, controller_vector, gamma_of
-from coopctl.model import ModelParams
+from coopctl.plants.rod.closed_loop import symbols
+from coopctl.plants.rod.control_laws import ControllerParams, controller_vector, gamma_of
+from coopctl.plants.rod.model import ModelParams
 
 MODEL = ModelParams()
 

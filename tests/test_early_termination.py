@@ -26,9 +26,9 @@ import numpy as np
 import pytest
 
 from coopctl.config import load_experiment
-from coopctl.constraints import ConstraintSet
-from coopctl.control_laws import controller_vector
-from coopctl.equilibria import equilibrium_state
+from coopctl.plants.rod.constraints import ConstraintSet
+from coopctl.plants.rod.control_laws import controller_vector
+from coopctl.plants.rod.equilibria import equilibrium_state
 from coopctl.rollout import Rollout
 from coopctl.spec import ConfigError
 

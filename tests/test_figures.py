@@ -14,7 +14,7 @@ import pytest
 matplotlib.use("Agg")
 
 from coopctl.config import load_experiment  # noqa: E402
-from coopctl.model import ModelParams  # noqa: E402
+from coopctl.plants.rod.model import ModelParams  # noqa: E402
 from coopctl.plotting import (  # noqa: E402
     axis_label,
     figure_title,

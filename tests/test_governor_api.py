@@ -59,8 +59,8 @@ def test_governor_modules_import_only_spec_from_coopctl(path):
 
 def test_the_import_check_can_fail(tmp_path):
     bad = tmp_path / "bad.py"
-    bad.write_text("import numpy\nfrom coopctl.constraints import DISABLED\nimport coopctl.rollout as i\n")
-    assert _coopctl_imports(bad) == ["coopctl.constraints", "coopctl.rollout"]
+    bad.write_text("import numpy\nfrom coopctl.plants.rod.constraints import DISABLED\nimport coopctl.rollout as i\n")
+    assert _coopctl_imports(bad) == ["coopctl.plants.rod.constraints", "coopctl.rollout"]
 
 
 # --- the period belongs to the governor --------------------------------------------------------------

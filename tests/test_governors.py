@@ -9,9 +9,9 @@ from hypothesis import strategies as st
 from judge import alpha_bounds, apparent_mass, assert_independently_safe, independent_margins
 
 from coopctl.config import load_experiment
-from coopctl.constraints import ConstraintSet
-from coopctl.equilibria import equilibrium_state
 from coopctl.metrics import compute_metrics
+from coopctl.plants.rod.constraints import ConstraintSet
+from coopctl.plants.rod.equilibria import equilibrium_state
 from coopctl.simulation import build_governor, simulate
 from governors import REGISTRY, Governor, GovernorError, UpdateInfo, register, resolve_kind
 from governors.base import CompiledSearches, GovernorContext

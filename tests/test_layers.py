@@ -171,7 +171,7 @@ def test_the_import_graph_has_no_circle():
 
 def test_the_reader_sees_the_lazy_imports():
     """The module ``__getattr__`` of coopctl.analysis and the commands of coopctl.cli are edges."""
-    assert "coopctl.analysis.small_gain" in _imports("coopctl.analysis")
+    assert "coopctl.plants.rod.small_gain" in _imports("coopctl.analysis")
     assert "coopctl.commands" in _imports("coopctl.cli")
 
 

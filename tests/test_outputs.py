@@ -43,7 +43,7 @@ def test_animate_bad_folder(tmp_path, capsys):
 
 
 def test_system_figure_is_to_scale():
-    from coopctl.model import ModelParams
+    from coopctl.plants.rod.model import ModelParams
 
     fig = system_figure(ModelParams())
     ax = fig.axes[0]

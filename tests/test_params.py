@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 
 import coopctl
-import coopctl.control_laws as control_laws
+import coopctl.plants.rod.control_laws as control_laws
 from coopctl.config import load_experiment
-from coopctl.constraints import CONSTRAINT_NAMES, CONSTRAINT_PARAM_NAMES, ConstraintSet
-from coopctl.control_laws import CONTROLLER_PARAM_NAMES, ControllerParams
-from coopctl.model import (
+from coopctl.params import PC_INDEX, PK_INDEX, PM_INDEX, ClosedLoopParams
+from coopctl.plants.rod.constraints import CONSTRAINT_NAMES, CONSTRAINT_PARAM_NAMES, ConstraintSet
+from coopctl.plants.rod.control_laws import CONTROLLER_PARAM_NAMES, ControllerParams
+from coopctl.plants.rod.model import (
     IA,
     IAD,
     IXD,
@@ -33,7 +34,6 @@ from coopctl.model import (
     gravity_vector,
     mass_matrix,
 )
-from coopctl.params import PC_INDEX, PK_INDEX, PM_INDEX, ClosedLoopParams
 from coopctl.simulation import simulate
 
 RG = Path(__file__).resolve().parents[1] / "experiments" / "paper" / "rg.toml"
@@ -43,7 +43,7 @@ def _cached_builders() -> dict[str, functools._lru_cache_wrapper]:
     """Every ``lru_cache``d function defined in a coopctl module, by qualified name."""
     out = {}
     for info in pkgutil.walk_packages(coopctl.__path__, "coopctl."):
-        if info.name.startswith(("coopctl.sweep", "coopctl.cli", "coopctl.animation", "coopctl.__main__")):
+        if info.name.startswith(("coopctl.sweep", "coopctl.cli", "coopctl.plants.rod.animation", "coopctl.__main__")):
             continue
         mod = importlib.import_module(info.name)
         for name, obj in vars(mod).items():

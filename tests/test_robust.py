@@ -17,11 +17,11 @@ import pytest
 from scipy.optimize import brentq
 
 from coopctl.config import load_experiment, parse_experiment
-from coopctl.constraints import ConstraintConfig, ConstraintSet
-from coopctl.control_laws import ControllerParams, controller_vector
-from coopctl.equilibria import equilibrium_state
 from coopctl.metrics import compute_metrics
-from coopctl.model import ModelParams
+from coopctl.plants.rod.constraints import ConstraintConfig, ConstraintSet
+from coopctl.plants.rod.control_laws import ControllerParams, controller_vector
+from coopctl.plants.rod.equilibria import equilibrium_state
+from coopctl.plants.rod.model import ModelParams
 from coopctl.rollout import EnsembleRollout, Rollout
 from coopctl.simulation import build_context, build_governor, simulate
 from coopctl.spec import ConfigError
@@ -330,7 +330,7 @@ def test_robust_projection_is_near_the_exact_robust_boundary():
 
 def test_nominal_steady_set_agrees_with_the_general_solver():
     """Without mismatch the closed-form steady set (v = alpha) and the general solver agree."""
-    from coopctl.equilibria import steady_reference_intervals
+    from coopctl.plants.rod.equilibria import steady_reference_intervals
 
     m = ModelParams(T_max=0.85)
     cs = ConstraintSet.build(ConstraintConfig(), m)
@@ -409,7 +409,7 @@ def test_without_uncertainty_the_paper_rg_case_is_unchanged(paper_dir):
 def test_geometric_bracket_removes_the_edge_stall(paper_dir):
     """At rest 0.005 rad inside the admissible edge the largest admissible first step is about
     c = 2e-3, below what tolerance 0.01 can return: plain bisection holds forever."""
-    from coopctl.equilibria import attainable_interval
+    from coopctl.plants.rod.equilibria import attainable_interval
 
     lo, _ = attainable_interval(ModelParams(T_max=0.85))
     sets = [f"initial.alpha={lo + 0.025!r}", "reference.alpha=1.6", "governor.kind='bisection'",

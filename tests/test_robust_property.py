@@ -14,7 +14,7 @@ from test_robust import true_plant_checks
 
 from coopctl.config import parse_experiment
 from coopctl.metrics import compute_metrics
-from coopctl.model import ModelParams
+from coopctl.plants.rod.model import ModelParams
 from coopctl.simulation import build_context, simulate
 
 # --- property test ------------------------------------------------------------------------------

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from coopctl.config import load_experiment
-from coopctl.constraints import ConstraintSet
-from coopctl.control_laws import controller_vector
 from coopctl.native import DRIVER_FILES, generated_source
+from coopctl.plants.rod.constraints import ConstraintSet
+from coopctl.plants.rod.control_laws import controller_vector
 from coopctl.rollout import DelayLine, Rollout
 
 
@@ -83,8 +83,8 @@ def test_reference_rhs_compiled_equals_the_closed_loop(paper_dir):
     """The reference integrator's compiled right-hand side and Jacobian against the closed loop's own
     CasADi functions (VM), in flight, on the ground at pi (contact branch) and saturating (no_rg)."""
     from coopctl.kernel import closed_loop_rhs, closed_loop_rhs_jacobian_function
-    from coopctl.model import IA
     from coopctl.params import ClosedLoopParams
+    from coopctl.plants.rod.model import IA
     from coopctl.rollout import ReferenceRhs
     from coopctl.simulation import simulate
 

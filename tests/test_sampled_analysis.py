@@ -28,8 +28,8 @@ from coopctl.analysis import (
 )
 from coopctl.cli import main
 from coopctl.config import parse_experiment
-from coopctl.equilibria import equilibrium_state, jacobians
-from coopctl.model import ModelParams
+from coopctl.plants.rod.equilibria import equilibrium_state, jacobians
+from coopctl.plants.rod.model import ModelParams
 from coopctl.simulation import simulate
 from coopctl.spec import ConfigError
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from coopctl.config import load_experiment
-from coopctl.constraints import ConstraintSet
-from coopctl.control_laws import controller_vector
 from coopctl.metrics import compute_metrics
-from coopctl.model import IA
+from coopctl.plants.rod.constraints import ConstraintSet
+from coopctl.plants.rod.control_laws import controller_vector
+from coopctl.plants.rod.model import IA
 from coopctl.rollout import Rollout
 from coopctl.simulation import reference_solution, simulate
 

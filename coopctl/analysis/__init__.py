@@ -1,6 +1,6 @@
 """Stability analysis, by job: continuous small gain, sampled data, and the report of both.
 
-- :mod:`coopctl.analysis.small_gain`: the paper's small-gain argument with
+- :mod:`coopctl.plants.rod.small_gain`: the paper's small-gain argument with
   python-control (loop gains, margins, eigenvalues, the analytic bound).
 - :mod:`coopctl.analysis.sampled`: the sampled controller with actuator delay
   (NumPy and SciPy only: ``coopctl run`` checks its sampled loop with it).
@@ -29,7 +29,7 @@ from .sampled import (
 _LAZY = {
     **dict.fromkeys(("closed_loop_system", "linearized_closed_loop", "eigenvalue_check", "inner_loop", "gamma_in",
                      "gamma_in_closed_form", "outer_loop", "gamma_out_linearized", "loop_transfer_functions",
-                     "loop_margins", "delay_margin", "analytic_bounds", "gain_sweep"), "coopctl.analysis.small_gain"),
+                     "loop_margins", "delay_margin", "analytic_bounds", "gain_sweep"), "coopctl.plants.rod.small_gain"),
     **dict.fromkeys(("sampled_analysis", "analyze"), "coopctl.analysis.report"),
 }
 """Name to the module that defines it, for the names imported on first use."""

@@ -1,6 +1,6 @@
 """The stability report of an experiment: what ``coopctl analyze`` writes to ``analysis.json``.
 
-The continuous small-gain quantities (:mod:`coopctl.analysis.small_gain`) and the
+The continuous small-gain quantities (:mod:`coopctl.plants.rod.small_gain`) and the
 sampled-data ones (:mod:`coopctl.analysis.sampled`) at the experiment's
 reference, with python-control's cross-checks, as JSON-able data.
 """
@@ -13,12 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from ..attainable import check_attainable
 from ..config import Experiment
-from ..equilibria import equilibrium_state
-from ..model import IA, IB, IX
-from .sampled import check_analysable_delay, max_stable_sample_time, sampled_loops, unstable_delay_samples
-from .small_gain import (
+from ..plants.rod.attainable import check_attainable
+from ..plants.rod.equilibria import equilibrium_state
+from ..plants.rod.model import IA, IB, IX
+from ..plants.rod.small_gain import (
     analytic_bounds,
     delay_margin,
     eigenvalue_check,
@@ -28,6 +27,7 @@ from .small_gain import (
     loop_margins,
     loop_transfer_functions,
 )
+from .sampled import check_analysable_delay, max_stable_sample_time, sampled_loops, unstable_delay_samples
 
 __all__ = ["sampled_analysis", "analyze"]
 

@@ -18,13 +18,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.linalg import expm
 
-from ..attainable import attainable_interval
 from ..config import Experiment
-from ..control_laws import ControllerParams
-from ..equilibria import equilibrium_state
 from ..kernel import sampled_jacobian_functions
-from ..model import IA, IB, IBD, STATE, ModelParams
 from ..params import loop_vectors
+from ..plants.rod.attainable import attainable_interval
+from ..plants.rod.control_laws import ControllerParams
+from ..plants.rod.equilibria import equilibrium_state
+from ..plants.rod.model import IA, IB, IBD, STATE, ModelParams
 from ..spec import ConfigError
 
 if TYPE_CHECKING:

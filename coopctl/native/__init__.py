@@ -31,10 +31,10 @@ from pathlib import Path
 import casadi as ca
 import platformdirs
 
-from ..closed_loop import N_PC, N_PM, N_STATE
-from ..constraints import N_CONSTRAINTS, N_PK
-from ..control_laws import CONTROLLER_PARAM_NAMES
 from ..kernel import CERT_FIRST_STEPS, SUBSTEPS, native_functions
+from ..plants.rod.closed_loop import N_PC, N_PM, N_STATE
+from ..plants.rod.constraints import N_CONSTRAINTS, N_PK
+from ..plants.rod.control_laws import CONTROLLER_PARAM_NAMES
 from ..spec import ConfigError
 
 __all__ = ["BACKENDS", "DRIVER_FILES", "SHARED_FILES", "Library", "cache_dir", "check_backend", "compiled_backend",

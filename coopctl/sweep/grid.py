@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from ..attainable import attainable_interval
 from ..config import Experiment, apply_overrides, parse_experiment
+from ..plants.rod.attainable import attainable_interval
 from ..results import json_safe
 from ..spec import ConfigError
 

@@ -14,7 +14,7 @@ from types import MappingProxyType
 from typing import Any
 
 from ..config import apply_overrides, parse_experiment
-from ..constraints import CONSTRAINT_NAMES
+from ..plants.rod.constraints import CONSTRAINT_NAMES
 from ..spec import ConfigError, from_mapping, param, validate
 from .grid import count_points, grid_values, iter_assignments, parse_cases, point_data
 

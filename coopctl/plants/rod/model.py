@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .spec import ConfigError, param, validate
+from ...spec import ConfigError, param, validate
 
 __all__ = [
     "STATE",
@@ -280,7 +280,7 @@ def accelerations(state: Any, force_x: Any, torque_alpha: Any, u2: Any, p: Any) 
 def input_map(state: Any, u1: Any, u3: Any, p: Any) -> tuple[Any, Any]:
     """Generalized forces of the plant's inputs, the one place the input map is written.
 
-    Both the continuous closed loop (:func:`coopctl.control_laws.control_signals`)
+    Both the continuous closed loop (:func:`coopctl.plants.rod.control_laws.control_signals`)
     and the sampled plant with held inputs (:func:`coopctl.kernel.sampled_functions`)
     go through it, so that they cannot drift apart.
 

@@ -22,8 +22,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ...spec import param, validate
 from .model import IA, IAD, IB, IBD, II, IX, IXD, STATE, ModelParams, Named, as_named, derived, input_map
-from .spec import param, validate
 
 __all__ = ["ControllerParams", "controller_vector", "CONTROLLER_PARAM_NAMES", "CONTROLLER_PARAM_INDEX",
            "gamma_of", "theta_d_of", "control_signals"]
@@ -58,7 +58,7 @@ class ControllerParams:
 
     @property
     def n_states(self) -> int:
-        """States of the closed loop that feed back: all of :data:`coopctl.model.STATE` with integral
+        """States of the closed loop that feed back: all of :data:`coopctl.plants.rod.model.STATE` with integral
         action, else without ``alpha_integral`` (with ``k_i = 0`` a pure integrator that feeds nothing back)."""
         return len(STATE) if self.integral_action else II
 

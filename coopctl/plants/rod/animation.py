@@ -23,12 +23,12 @@ from matplotlib.patches import FancyArrowPatch, Rectangle  # noqa: E402
 from PIL import Image
 from tqdm import tqdm
 
-from .config import load_experiment
+from ...config import load_experiment
+from ...outdir import record_file
+from ...plotting import figure_title
+from ...results import atomic_path
+from ...spec import ConfigError
 from .model import ModelParams  # noqa: E402
-from .outdir import record_file
-from .plotting import figure_title
-from .results import atomic_path
-from .spec import ConfigError
 
 __all__ = ["draw_system", "animate_run"]
 

@@ -5,7 +5,7 @@ the controller's), the steady references of a run's scenarios, and the
 closed-loop Jacobians at an equilibrium, from the compiled functions of
 :mod:`coopctl.kernel` and the batched rest evaluations of
 :mod:`coopctl.rollout`.  The closed-form attainable set is in
-:mod:`coopctl.attainable` (re-exported here).
+:mod:`coopctl.plants.rod.attainable` (re-exported here).
 """
 
 from __future__ import annotations
@@ -15,6 +15,10 @@ import math
 import numpy as np
 from scipy.optimize import brentq
 
+from ...kernel import beta_d_function, rest_function, state_linearization_function
+from ...params import loop_vectors
+from ...rollout import rest_batch
+from ...spec import ConfigError
 from .attainable import (
     attainable_interval,
     beta_interval,
@@ -25,11 +29,7 @@ from .attainable import (
 )
 from .constraints import CONSTRAINT_PARAM_INDEX, N_PK
 from .control_laws import ControllerParams
-from .kernel import beta_d_function, rest_function, state_linearization_function
 from .model import IA, IB, II, IX, ModelParams
-from .params import loop_vectors
-from .rollout import rest_batch
-from .spec import ConfigError
 
 __all__ = [
     "attainable_interval",

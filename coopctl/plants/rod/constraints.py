@@ -24,9 +24,9 @@ import math
 import casadi as ca
 import numpy as np
 
+from ...spec import ConfigError, param, validate
 from .attainable import attainable_interval
 from .model import IA, IX, ModelParams, Named, as_named, derived
-from .spec import ConfigError, param, validate
 
 __all__ = ["ConstraintConfig", "ConstraintSet", "CONSTRAINT_NAMES", "COMMAND_ROWS", "CONSTRAINT_PARAM_NAMES",
            "CONSTRAINT_PARAM_INDEX", "DISABLED", "margins_expr"]
@@ -194,7 +194,7 @@ def margins_expr(s: ca.SX, signals: dict, pm: ca.SX, pk: ca.SX) -> ca.SX:
     s
         State, shape (7,).
     signals
-        Output of :func:`coopctl.control_laws.control_signals` at ``s``.
+        Output of :func:`coopctl.plants.rod.control_laws.control_signals` at ``s``.
     pm
         Plant parameter vector (for the saturation levels).
     pk

@@ -10,7 +10,7 @@ interval corrected on the ``alpha_bar > pi/2`` side: from
 Pure arithmetic on the parameter records: the constraint set and the run's
 parameters build on it; the numerical rest points under a mismatched
 controller, which need the compiled closed loop, are in
-:mod:`coopctl.equilibria`.
+:mod:`coopctl.plants.rod.equilibria`.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import math
 
 import numpy as np
 
+from ...spec import ConfigError
 from .control_laws import ControllerParams, gamma_of, theta_d_of
 from .model import ModelParams, derived
-from .spec import ConfigError
 
 __all__ = [
     "attainable_interval",

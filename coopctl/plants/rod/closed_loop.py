@@ -1,6 +1,6 @@
 """The pre-stabilized closed loop as CasADi expressions.
 
-Assembles :mod:`coopctl.model` and :mod:`coopctl.control_laws` into one
+Assembles :mod:`coopctl.plants.rod.model` and :mod:`coopctl.plants.rod.control_laws` into one
 right-hand side ``s_dot = f(s, v, p_model, p_ctrl)`` with ground contact, and
 exposes the symbols so that the integrator, the Jacobians, the constraint set
 and the ``control`` systems all derive from this single expression.  The

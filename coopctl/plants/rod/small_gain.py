@@ -7,11 +7,11 @@ gain gamma_out from beta_tilde to beta_d_dot (Lemma outerloopISS), and
 gamma_in * gamma_out < 1 closes the argument (Theorem smallgainproposition).
 
 Everything here derives from the single CasADi closed loop
-(:mod:`coopctl.closed_loop`): the ``control`` systems are built from its
+(:mod:`coopctl.plants.rod.closed_loop`): the ``control`` systems are built from its
 expressions and Jacobians, never from re-typed equations.  The closed loop's
 Jacobians are the project's one linearization
 (:func:`coopctl.kernel.linearization_function`, through
-:func:`coopctl.equilibria.jacobians`), the one the governors use; the outer-loop
+:func:`coopctl.plants.rod.equilibria.jacobians`), the one the governors use; the outer-loop
 and sampled-data splits are other systems, linearized by their own kernel
 functions (:func:`coopctl.kernel.outer_loop_functions`; the sampled split's in
 :mod:`coopctl.analysis.sampled`).  Two estimates of
@@ -28,13 +28,13 @@ from typing import Any
 import control
 import numpy as np
 
-from ..attainable import check_attainable
-from ..control_laws import ControllerParams
-from ..equilibria import equilibrium_state, jacobians
-from ..kernel import OUTER_STATES, closed_loop_rhs, outer_loop_functions
-from ..model import IA, IAD, IB, IBD, II, IX, IXD, STATE, ModelParams, derived, mass_matrix
-from ..params import loop_vectors
-from .sampled import sampled_loops
+from ...analysis.sampled import sampled_loops
+from ...kernel import OUTER_STATES, closed_loop_rhs, outer_loop_functions
+from ...params import loop_vectors
+from .attainable import check_attainable
+from .control_laws import ControllerParams
+from .equilibria import equilibrium_state, jacobians
+from .model import IA, IAD, IB, IBD, II, IX, IXD, STATE, ModelParams, derived, mass_matrix
 
 __all__ = [
     "closed_loop_system", "linearized_closed_loop", "eigenvalue_check", "inner_loop", "gamma_in",

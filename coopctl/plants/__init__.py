@@ -1,0 +1,156 @@
+"""The plant interface: what the framework needs to know of a pre-stabilized plant.
+
+A plant is a subclass of :class:`Plant`, in the style of the governors' plug-ins
+(:class:`governors.base.Governor`): a class with a ``name``, declared records and a few
+methods, registered by name in :mod:`coopctl.plants.registry` and selected by an
+experiment file's ``[plant] kind`` (default ``"rod"``, the paper's UAV-UGV rod, in
+:mod:`coopctl.plants.rod`).  It carries
+
+- its named states, references and inputs, each with a unit (:class:`Quantity`);
+- its parameter record ``Params``: a frozen dataclass of :func:`coopctl.spec.param` fields,
+  so that the ``[model]`` tables, ``--set model.KEY=...``, the ``[uncertainty.model]`` box
+  and sweeps work over any of its parameters, validated by the plant's own declarations;
+  and the pre-stabilizing controller's record ``Controller`` (``[controller]``);
+- the closed-loop dynamics in CasADi, the pre-stabilizing controller included
+  (:meth:`Plant.closed_loop`), and optionally the plant and the controller apart
+  (:meth:`Plant.parts`, for sampled-data runs, noise and delay);
+- its named constraint margins (:attr:`Plant.constraint_names`, :meth:`Plant.margins`);
+- the steady-state map (the equilibrium at a constant reference, :meth:`Plant.steady_state`)
+  and the admissible steady-state set the projection of the desired reference uses
+  (:meth:`Plant.steady_references`);
+- optional hints: the state whose mode is stiff (:attr:`Plant.stiff_state`, treated exactly by
+  the exponential integrator) and the certificate's box (:attr:`Plant.certificate_box`).
+
+This module holds the interface only and imports nothing of any plant: a plant's own modules
+live below ``coopctl.plants`` and are imported from low layers, which runs this file first.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+
+__all__ = ["Plant", "Quantity"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Quantity:
+    """A named, unit-carrying component of a plant's state, reference or input.
+
+    Attributes
+    ----------
+    name
+        The identifier used in files, tables and trajectory columns.
+    unit
+        SI unit (``"rad/s"``); empty for dimensionless quantities.
+    doc
+        One-line description.
+    """
+
+    name: str
+    unit: str
+    doc: str = ""
+
+
+class Plant(ABC):
+    """A pre-stabilized plant: the records, the symbolic closed loop and the maps the governors use.
+
+    Subclass it, set the class attributes and implement the abstract methods; register the class
+    with :func:`coopctl.plants.registry.register` (or an entry point of the group
+    ``coopctl.plants``, or ``[plant] kind = "package.module:ClassName"``).  Every method is a
+    class method: a plant holds no state of its own; its numbers come in as records or vectors.
+
+    Attributes
+    ----------
+    name
+        The kind an experiment file's ``[plant] kind`` names.
+    states, references, inputs
+        The closed loop's state (shape (n,)), the applied reference (shape (m,)) and the plant's
+        inputs, in vector order, each a :class:`Quantity`.
+    measured
+        The names of the states a sensor reads (the keys of the noise tables).
+    Params
+        The ``[model]`` record (frozen dataclass of :func:`coopctl.spec.param` fields, with a
+        ``vector()`` method in field order).  Its ``NOT_IN_FILES`` fields are set by the code only.
+    Controller
+        The ``[controller]`` record of the pre-stabilizing controller.
+    constraint_names
+        The names of the margins :meth:`margins` returns, in order (>= 0 admissible).
+    projected_reference
+        The reference component the steady-state admissible set bounds (:meth:`steady_references`).
+    stiff_state
+        Optional hint: the state whose relaxation is stiff (the exponential integrator treats its
+        linear part exactly); ``None`` for none.
+    certificate_box
+        Optional hint: half-widths around an equilibrium, one per fed-back state, inside which the
+        terminal condition's certified set is looked for; ``None`` for none.
+    """
+
+    name: ClassVar[str] = ""
+    states: ClassVar[tuple[Quantity, ...]] = ()
+    references: ClassVar[tuple[Quantity, ...]] = ()
+    inputs: ClassVar[tuple[Quantity, ...]] = ()
+    measured: ClassVar[tuple[str, ...]] = ()
+    Params: ClassVar[type]
+    Controller: ClassVar[type]
+    constraint_names: ClassVar[tuple[str, ...]] = ()
+    projected_reference: ClassVar[str] = ""
+    stiff_state: ClassVar[str | None] = None
+    certificate_box: ClassVar[tuple[float, ...] | None] = None
+
+    @classmethod
+    def state_names(cls) -> tuple[str, ...]:
+        """The names of :attr:`states`, in order."""
+        return tuple(q.name for q in cls.states)
+
+    @classmethod
+    def reference_names(cls) -> tuple[str, ...]:
+        """The names of :attr:`references`, in order."""
+        return tuple(q.name for q in cls.references)
+
+    @classmethod
+    def param_names(cls) -> tuple[str, ...]:
+        """The ``[model]`` keys a file may set: the fields of :attr:`Params` less its ``NOT_IN_FILES``."""
+        hidden = set(getattr(cls.Params, "NOT_IN_FILES", ()))
+        return tuple(f.name for f in dataclasses.fields(cls.Params) if f.init and f.name not in hidden)
+
+    @classmethod
+    def param_vector(cls, params: Any) -> np.ndarray:
+        """The parameter vector ``pm`` of the compiled functions, shape (len(fields of Params),)."""
+        return np.asarray(params.vector(), dtype=float)
+
+    @classmethod
+    @abstractmethod
+    def closed_loop(cls) -> Any:
+        """The pre-stabilized closed loop as a ``casadi.Function``
+        ``f(s[n], v[m], pm, pc) -> s_dot[n]`` (units of :attr:`states` per second)."""
+
+    @classmethod
+    def parts(cls) -> tuple[Any, Any] | None:
+        """Optionally the plant and the controller apart (``casadi.Function`` each), for sampled-data
+        runs, noise and delay: the controller ``(s, v, pm, pc) -> u`` and the plant
+        ``(s, u, pm) -> s_dot``; ``None`` when the plant offers only the closed loop."""
+        return None
+
+    @classmethod
+    @abstractmethod
+    def margins(cls) -> Any:
+        """The constraint margins as a ``casadi.Function`` ``(s, v, pm, pc, pk) -> margins``, one per
+        :attr:`constraint_names` entry, >= 0 where the constraint holds."""
+
+    @classmethod
+    @abstractmethod
+    def steady_state(cls, v: np.ndarray, params: Any, controller: Any, estimate: Any = None) -> np.ndarray:
+        """The steady-state map: the closed loop's equilibrium at the constant reference ``v`` (m,),
+        shape (n,), for the plant ``params`` under ``controller`` (believing ``estimate``)."""
+
+    @classmethod
+    @abstractmethod
+    def steady_references(cls, pm_rows: np.ndarray, pk_rows: np.ndarray, controller: Any, estimate: Any,
+                          pc: np.ndarray | None = None) -> np.ndarray:
+        """The admissible steady-state set the projection uses: per plant (row of ``pm_rows``, with its
+        constraint vector, row of ``pk_rows``), the interval of :attr:`projected_reference` whose
+        equilibrium keeps every margin, shape (N, 2)."""

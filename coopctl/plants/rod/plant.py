@@ -1,0 +1,85 @@
+"""The rod behind the plant interface: :class:`RodPlant`, ``[plant] kind = "rod"``.
+
+It names what the rod's modules define (:mod:`coopctl.plants.rod`): the records, the
+symbolic closed loop compiled by :mod:`coopctl.kernel`, the margins and the steady-state
+maps of :mod:`coopctl.plants.rod.equilibria`.  Nothing is computed here.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ...kernel import closed_loop_rhs, margin_function, sampled_functions
+from .. import Plant, Quantity
+from .constraints import CONSTRAINT_NAMES
+from .control_laws import ControllerParams
+from .equilibria import equilibrium_state, steady_reference_intervals
+from .model import INPUTS, MEASURED_STATES, REFERENCE, STATE, ModelParams
+
+__all__ = ["RodPlant", "CERTIFICATE_BOX"]
+
+_UNITS = {"x": "m", "x_dot": "m/s", "alpha": "rad", "alpha_dot": "rad/s", "beta": "rad", "beta_dot": "rad/s",
+          "alpha_integral": "rad s", "u1": "N", "u2": "N m", "u3": "N"}
+_DOCS = {"x": "object (UGV joint) position", "x_dot": "object velocity", "alpha": "object inclination",
+         "alpha_dot": "inclination rate", "beta": "UAV attitude", "beta_dot": "UAV attitude rate",
+         "alpha_integral": "the controller's integral of the inclination error", "u1": "UAV thrust",
+         "u2": "UAV torque", "u3": "UGV force"}
+
+CERTIFICATE_BOX = (0.3, 1.0, 0.3, 2.0, 0.3, 30.0)
+"""Half-widths around an equilibrium (x, x_dot, alpha, alpha_dot, beta, beta_dot; SI units) inside
+which the terminal condition's certified set is looked for.  The compiled driver holds the same
+numbers (``COOP_CERT_BOX`` of ``coopctl/native/certificate.c``; ``tests/test_plant_boundary.py``
+checks that they agree until the driver takes them from the plant)."""
+
+
+def _quantities(names: tuple[str, ...]) -> tuple[Quantity, ...]:
+    return tuple(Quantity(n, _UNITS[n], _DOCS[n]) for n in names)
+
+
+class RodPlant(Plant):
+    """The UAV-UGV rod of the paper, pre-stabilized by its inner attitude and outer rod loops."""
+
+    name: ClassVar[str] = "rod"
+    states: ClassVar[tuple[Quantity, ...]] = _quantities(STATE)
+    references: ClassVar[tuple[Quantity, ...]] = _quantities(REFERENCE)
+    inputs: ClassVar[tuple[Quantity, ...]] = _quantities(INPUTS)
+    measured: ClassVar[tuple[str, ...]] = MEASURED_STATES
+    Params: ClassVar[type] = ModelParams
+    Controller: ClassVar[type] = ControllerParams
+    constraint_names: ClassVar[tuple[str, ...]] = CONSTRAINT_NAMES
+    projected_reference: ClassVar[str] = REFERENCE[1]
+    # the inner attitude loop relaxes at about 2860 1/s (kernel.attitude_relaxation_rate)
+    stiff_state: ClassVar[str | None] = STATE[5]
+    certificate_box: ClassVar[tuple[float, ...] | None] = CERTIFICATE_BOX
+
+    @classmethod
+    def closed_loop(cls) -> Any:
+        """``f(s[7], v[2], pm[15], pc[14]) -> s_dot[7]``: the closed loop with ground contact
+        (:func:`coopctl.kernel.closed_loop_rhs`)."""
+        return closed_loop_rhs()
+
+    @classmethod
+    def parts(cls) -> tuple[Any, Any]:
+        """The controller ``(s, v, pm, pc) -> w[4]`` and the plant ``(s, w, pm) -> s_dot[7]``
+        (:func:`coopctl.kernel.sampled_functions`)."""
+        return sampled_functions()
+
+    @classmethod
+    def margins(cls) -> Any:
+        """``(s, v, pm, pc, pk) -> margins[8]`` (:func:`coopctl.kernel.margin_function`)."""
+        return margin_function()
+
+    @classmethod
+    def steady_state(cls, v: np.ndarray, params: Any, controller: Any, estimate: Any = None) -> np.ndarray:
+        """The equilibrium at ``v`` = (x_a [m], alpha_a [rad]), shape (7,)
+        (:func:`coopctl.plants.rod.equilibria.equilibrium_state`)."""
+        return equilibrium_state(v, params, controller, estimate)
+
+    @classmethod
+    def steady_references(cls, pm_rows: np.ndarray, pk_rows: np.ndarray, controller: Any, estimate: Any,
+                          pc: np.ndarray | None = None) -> np.ndarray:
+        """Admissible applied inclinations [rad] per plant, shape (N, 2)
+        (:func:`coopctl.plants.rod.equilibria.steady_reference_intervals`)."""
+        return steady_reference_intervals(pm_rows, pk_rows, controller, estimate, pc=pc)

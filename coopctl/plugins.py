@@ -1,0 +1,205 @@
+"""Finding a plug-in class named by an experiment file, without running anything merely to reject it.
+
+The governors (``[governor] kind``) and the plants (``[plant] kind``) are plug-ins named the same three
+ways: a registry name, an installed entry point, or ``"package.module:ClassName"``.  This module holds
+the rules they share, written once, so that both kinds of plug-in are found under the same rules:
+
+- a ``module:Class`` kind's module is located on :func:`plugin_search_path` (the folders given, then
+  the installed import path, never the current directory) without executing it or its parent
+  packages, and its source must define a top-level ``class ClassName`` before it is imported;
+- an entry point must be unique in its group and of the form ``package.module:Class``.
+
+Every failure is a one-line :class:`coopctl.spec.ConfigError` naming the key (``governor.kind``,
+``plant.kind``).
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import importlib.machinery
+import importlib.metadata
+import importlib.util
+import keyword
+import os
+import re
+import sys
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from .spec import ConfigError
+
+__all__ = ["plugin_search_path", "load_class", "load_entry_point", "locate", "valid_kind", "ENTRY_NAME"]
+
+ENTRY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*\Z")
+"""The form of a bare (entry-point) kind name."""
+
+
+def plugin_search_path(plugin_path: Iterable[str] = ()) -> list[str]:
+    """Where a ``module:Class`` kind's top-level module is looked for, in order.
+
+    The folders of ``plugin_path``, then ``sys.path`` without the current directory (``""``, ``"."``
+    or any entry that is the current directory: ``python -m`` and ``python -c`` put it there, a
+    console script does not; leaving it out makes both behave the same).
+    """
+    cwd = os.path.realpath(os.getcwd())
+    explicit = [os.path.abspath(p) for p in plugin_path]
+    installed = [p for p in sys.path if isinstance(p, str) and p not in ("", ".")
+                 and os.path.realpath(p) != cwd]
+    return [*explicit, *(p for p in installed if p not in explicit)]
+
+
+def valid_kind(kind: str) -> bool:
+    """True when ``kind`` has the form ``package.module:ClassName`` (dotted Python names, one colon)."""
+    module_name, _, attr = kind.partition(":")
+    parts = module_name.split(".")
+    return (all(p.isidentifier() and not keyword.iskeyword(p) for p in parts)
+            and attr.isidentifier() and not keyword.iskeyword(attr))
+
+
+def load_class(kind: str, plugin_path: Sequence[str], section: str) -> Any:
+    """The object ``ClassName`` of a ``"package.module:ClassName"`` kind, checked before it is imported.
+
+    Parameters
+    ----------
+    kind
+        The kind string; :func:`valid_kind` must hold.
+    plugin_path
+        Folders searched first (``<section>.plugin_path``, ``--plugin-path``).
+    section
+        The experiment file's section that names the kind (``"governor"``, ``"plant"``): the messages
+        name ``<section>.kind``.
+
+    Raises
+    ------
+    ConfigError
+        A module that cannot be found or has no Python source, a source without that class, or a
+        module that fails to import.
+    """
+    module_name, _, attr = kind.partition(":")
+    search = plugin_search_path(plugin_path)
+    spec, source = _module_source(kind, module_name, search, section)
+    if not _defines_class(source, attr):
+        raise ConfigError(f"{section}.kind = {kind!r}: module {module_name!r} defines no top-level class {attr!r}")
+    try:
+        return getattr(_import(module_name, spec, search), attr)
+    except Exception as exc:  # any failure of the plug-in's own code is a configuration error here
+        raise ConfigError(f"{section}.kind = {kind!r}: cannot load it ({type(exc).__name__}: "
+                          f"{' '.join(str(exc).split())})") from None
+
+
+def load_entry_point(kind: str, group: str, section: str, known: str) -> tuple[str, Any] | None:
+    """``(value, object)`` of the installed entry point named ``kind`` in ``group``; ``None`` when there is none.
+
+    Parameters
+    ----------
+    kind
+        A bare name.
+    group
+        The entry-point group (``"coopctl.governors"``, ``"coopctl.plants"``).
+    section
+        The section naming the kind, for the messages.
+    known
+        The text listing the known kinds, for the message of a malformed name.
+
+    Raises
+    ------
+    ConfigError
+        A malformed name, several entry points of that name, one not of the form
+        ``package.module:Class``, or one that fails to load.
+    """
+    if not ENTRY_NAME.match(kind):
+        raise ConfigError(f"unknown {section}.kind = {kind!r}; {known}")
+    found = [ep for ep in importlib.metadata.entry_points(group=group) if ep.name == kind]
+    if not found:
+        return None
+    if len({ep.value for ep in found}) > 1:
+        raise ConfigError(f"{section}.kind = {kind!r}: {len(found)} installed entry points of that name in "
+                          f"{group!r} ({', '.join(sorted({ep.value for ep in found}))}); allowed one")
+    ep = found[0]
+    if not re.fullmatch(r"[\w.]+:[\w]+", ep.value.replace(" ", "")):
+        raise ConfigError(f"{section}.kind = {kind!r}: its entry point {ep.value!r} is not 'package.module:Class'")
+    try:
+        return ep.value, ep.load()
+    except Exception as exc:  # the plug-in's own failure, reported as configuration
+        raise ConfigError(f"{section}.kind = {kind!r}: cannot load its entry point {ep.value!r} "
+                          f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+
+
+def locate(kind: str, plugin_path: Sequence[str] = (), section: str = "governor") -> Path | None:
+    """The source file of a ``module:Class`` kind's module, located as :func:`load_class` does
+    (nothing imported); ``None`` for a registry name, an entry point or a module not found."""
+    if ":" not in kind:
+        return None
+    module_name = kind.partition(":")[0]
+    try:
+        spec, _ = _module_source(kind, module_name, plugin_search_path(plugin_path), section)
+    except ConfigError:
+        return None
+    return Path(spec.origin) if spec is not None and spec.origin else None
+
+
+def _module_source(kind: str, module_name: str, search: list[str], section: str) -> tuple[Any, str]:
+    """The spec and source text of ``module_name``, located on ``search`` without executing it or its
+    parent packages (already imported ones are taken as they are: nothing new runs)."""
+    if module_name in sys.modules:
+        spec = getattr(sys.modules[module_name], "__spec__", None)
+    else:
+        spec, path = None, search
+        parts = module_name.split(".")
+        for i in range(len(parts)):
+            name = ".".join(parts[: i + 1])
+            if name in sys.modules:
+                spec = getattr(sys.modules[name], "__spec__", None)
+            else:
+                # PathFinder only looks at files: unlike importlib.util.find_spec it never imports
+                # the parent package to read its __path__
+                spec = importlib.machinery.PathFinder.find_spec(name, path)
+            if spec is None:
+                where = "the plug-in path or the installed import path" if i == 0 else f"package {parts[i - 1]!r}"
+                raise ConfigError(f"{section}.kind = {kind!r}: cannot load it (no module {name!r} on {where}; "
+                                  "the current directory is not searched: give its folder with "
+                                  f"--plugin-path DIR or {section}.plugin_path)")
+            path = spec.submodule_search_locations
+            if i < len(parts) - 1 and path is None:
+                raise ConfigError(f"{section}.kind = {kind!r}: {name!r} is a module, not a package")
+    origin = getattr(spec, "origin", None) if spec is not None else None
+    if not origin or not str(origin).endswith(".py"):
+        raise ConfigError(f"{section}.kind = {kind!r}: module {module_name!r} has no Python source file; "
+                          f"a {section} plug-in is a .py module")
+    try:
+        with open(origin, "rb") as fh:
+            return spec, fh.read().decode("utf-8", errors="replace")
+    except OSError as exc:
+        raise ConfigError(f"{section}.kind = {kind!r}: cannot read {origin} ({exc.strerror})") from None
+
+
+def _import(module_name: str, spec: Any, search: list[str]) -> Any:
+    """Import ``module_name`` from where :func:`_module_source` found it.
+
+    Its top-level package is loaded from the spec found on ``search`` (so a plug-in folder need not be
+    on ``sys.path``, and the current directory is never consulted); the rest of the dotted name then
+    imports through that package's ``__path__`` as usual.
+    """
+    if module_name in sys.modules:
+        return sys.modules[module_name]
+    top = module_name.split(".")[0]
+    if top not in sys.modules:
+        top_spec = spec if top == module_name else importlib.machinery.PathFinder.find_spec(top, search)
+        module = importlib.util.module_from_spec(top_spec)
+        sys.modules[top] = module
+        try:
+            top_spec.loader.exec_module(module)
+        except BaseException:
+            sys.modules.pop(top, None)
+            raise
+    return importlib.import_module(module_name)  # a plug-in: its module is named by the experiment file
+
+
+def _defines_class(source: str, name: str) -> bool:
+    try:
+        tree = ast.parse(source)
+    except (SyntaxError, ValueError, RecursionError):
+        return False
+    return any(isinstance(node, ast.ClassDef) and node.name == name for node in tree.body)
