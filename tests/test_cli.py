@@ -496,7 +496,7 @@ def _exit_code(argv):
      ["<kind>"]),
     ({"model": {"T_maxx": 1.0}}, ["unknown key model.T_maxx", "tau_max"], ["rod_torque"]),
     ({"nominal_model": {"T_maxx": 1.0}}, ["unknown key nominal_model.T_maxx"], ["rod_torque"]),
-    ({"modell": {}}, ["unknown section [modell]; known sections: model,", "top-level key title"],
+    ({"modell": {}}, ["unknown section [modell]; known sections: plant, model,", "top-level key title"],
      ["sections: title"]),
 ])
 def test_unknown_key_messages_list_what_a_file_may_hold(data, present, absent):

@@ -66,6 +66,7 @@ def _rich_base(plugin_dir: str, kind: str) -> dict[str, Any]:
     """An experiment with every section present, so that every field can be varied on its own."""
     return {
         "title": "round trip",
+        "plant": {"kind": "rod", "plugin_path": [plugin_dir]},
         "nominal_model": {"T_max": 0.9, "I_b": 2.5},
         "model": {"I_b": 2.2, "zeta_alpha": 0.12},
         "controller_model": {"m_a": 0.105},
@@ -231,8 +232,10 @@ def test_every_field_of_a_full_experiment_moves_the_key(plugin_dir):
     for required in ("governor.early_termination", "governor.plugin_path", "governor.rtgov.count",
                      "governor.bisection.tolerance", "uncertainty.noise", "disturbances.noise_bound"):
         assert required in names
-    assert stuck == [], f"fields no single valid change was found for: {stuck}"
-    assert varied == len(names) > 120
+    # plant.kind has no other valid value yet: the rod is the only plant that runs (plug-in plants are
+    # validated and refused, part 1 of plants as plug-ins); its dump and reparse are checked above
+    assert stuck == ["plant.kind"], f"fields no single valid change was found for: {stuck}"
+    assert varied == len(names) - 1 > 120
 
 
 @st.composite

@@ -49,12 +49,14 @@ def _coopctl_imports(path: Path) -> list[str]:
 @pytest.mark.parametrize("path", sorted(GOVERNORS.glob("*.py")), ids=lambda p: p.name)
 def test_governor_modules_import_only_spec_from_coopctl(path):
     """The governors reach the core through GovernorContext (base.py, the door itself) only; they
-    import nothing from coopctl but the options machinery in coopctl.spec."""
+    import nothing from coopctl but the options machinery in coopctl.spec (and the registry, the
+    plug-in finder it shares with the plants' registry, coopctl.plugins)."""
     imports = _coopctl_imports(path)
     if path.name == "base.py":
         assert imports, "base.py holds GovernorContext, the one module that wraps the core"
         return
-    assert set(imports) <= {"coopctl.spec"}, imports
+    allowed = {"coopctl.spec", *(("coopctl.plugins",) if path.name == "__init__.py" else ())}
+    assert set(imports) <= allowed, imports
 
 
 def test_the_import_check_can_fail(tmp_path):
