@@ -83,7 +83,8 @@ def _experiment_data(args: argparse.Namespace) -> dict:
     """The experiment file's data with its ``--set`` overrides and ``--plugin-path`` folders.
 
     ``--plugin-path`` folders (relative: to the current directory) come after the file's own
-    ``governor.plugin_path`` (relative: to the file's folder).
+    ``governor.plugin_path`` (relative: to the file's folder), and after ``plant.plugin_path`` when
+    the file has a ``[plant]`` section (without one the plant is the built-in default).
     """
     data = apply_overrides(read_experiment_data(args.experiment), args.set or ())
     folders = getattr(args, "plugin_path", None) or ()
@@ -91,13 +92,14 @@ def _experiment_data(args: argparse.Namespace) -> dict:
         if not os.path.isdir(folder):
             raise ConfigError(f"--plugin-path {folder}: not a folder; allowed an existing folder of plug-in modules")
     if folders:
-        gov = data.setdefault("governor", {})
-        if not isinstance(gov, dict):
-            raise ConfigError("[governor] must be a table")
-        given = gov.get("plugin_path", [])
-        if not isinstance(given, list):
-            raise ConfigError(f"governor.plugin_path = {given!r}: expected a list of folders")
-        gov["plugin_path"] = [*given, *(os.path.abspath(f) for f in folders)]
+        for section in ("governor", *(("plant",) if "plant" in data else ())):
+            table = data.setdefault(section, {})
+            if not isinstance(table, dict):
+                raise ConfigError(f"[{section}] must be a table")
+            given = table.get("plugin_path", [])
+            if not isinstance(given, list):
+                raise ConfigError(f"{section}.plugin_path = {given!r}: expected a list of folders")
+            table["plugin_path"] = [*given, *(os.path.abspath(f) for f in folders)]
     return data
 
 
