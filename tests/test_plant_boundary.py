@@ -1,0 +1,163 @@
+"""No module outside the rod's package names the rod's states, parameters or constraints.
+
+Every module of the installed packages (``coopctl``, ``governors``, ``paper_repro``) outside
+``coopctl/plants/rod/`` is read with ``ast`` (nothing is imported from it) and fails the test if it
+
+- names one of the rod's declared names: its states, references and inputs, the fields of its
+  ``[model]``, ``[controller]`` and ``[constraints]`` records, its constraint margins and its
+  controller's signals, all taken from the rod's own records (:class:`RodPlant` and the records and
+  symbols it declares), never from a list written here.  A name counts as an identifier (a variable,
+  an attribute, an argument, a keyword) or as a string constant equal to it (a table key, a
+  ``getattr`` name); prose in docstrings and messages does not;
+- or imports a module of the rod's package, or names one in a string (a lazy import's table); the
+  registry, which lists the built-in plants, excepted.
+
+One-letter names (the rod's ``x``, ``g`` and ``L``) are left out of the first check: they are every
+module's loop variables and math symbols, and an identifier check cannot tell them apart; the import
+check catches the modules that use the rod's ``x``.
+
+:data:`ALLOWED` holds the modules that are not plant-agnostic yet, each with its reason; the test
+prints it, and fails as well when a listed module has become plant-agnostic (so the list only shrinks).
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+from pathlib import Path
+
+from coopctl.plants.rod.closed_loop import symbols
+from coopctl.plants.rod.constraints import ConstraintConfig
+from coopctl.plants.rod.plant import RodPlant
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("coopctl", "governors", "paper_repro")
+ROD = "coopctl/plants/rod/"
+ROD_MODULE = "coopctl.plants.rod"
+MAY_IMPORT_ROD = {"coopctl/plants/registry.py": "the registry lists the built-in plants"}
+
+ALLOWED = {
+    # the compiled stack: issue 29's files, generated from the rod's modules until part 2
+    "coopctl/kernel.py": "builds every CasADi function and the integrator from the rod's closed loop",
+    "coopctl/native/__init__.py": "the C driver's sizes and the rod's generated functions (issue 29's file)",
+    "coopctl/rollout.py": "the compiled rollouts' vector sizes are the rod's (issue 29's file)",
+    "coopctl/export.py": "the C export writes the rod's vectors and constraint names (issue 29's file)",
+    "coopctl/robust.py": "the noise tightening maps the rod's margins to its measured states",
+    # the run's records and the run
+    "coopctl/params.py": "ClosedLoopParams holds the rod's model, controller and constraint records",
+    "coopctl/uncertainty.py": "the box's keys and the disturbance torque are the rod's",
+    "coopctl/config.py": "[initial], [reference], [disturbances] and [controller] are still the rod's records",
+    "coopctl/simulation.py": "the simulator's noise, delay and reference projection index the rod's state",
+    "coopctl/horizon.py": "the horizon estimate starts from the rod's equilibria",
+    "governors/base.py": "the governors' context linearizes and projects through the rod's equilibria",
+    # outputs and analysis
+    "coopctl/metrics.py": "the paper's metrics (ISE/IAE on alpha, settling, the fall) are the rod's",
+    "coopctl/plotting.py": "the figures draw the rod's states, margins and inputs",
+    "coopctl/results.py": "trajectory.csv's columns and the run's summary line are the rod's",
+    "coopctl/analysis/__init__.py": "re-exports the rod's small-gain analysis",
+    "coopctl/analysis/report.py": "the analysis report is the rod's (small gain, both thrust laws)",
+    "coopctl/analysis/sampled.py": "the sampled-data split holds the rod's inputs and attitude loop",
+    "coopctl/commands.py": "the commands' warnings name the rod's attitude loop",
+    "coopctl/sweep/grid.py": "sweep plots shade the rod's attainable interval",
+    "coopctl/sweep/spec.py": "a sweep's default columns are the rod's metrics",
+    # the paper's own application
+    "paper_repro/__main__.py": "the paper's reproduction: the rod's own application",
+    "paper_repro/figures.py": "the paper's figures: the rod's own application",
+}
+"""Modules outside the rod's package that still name it, with the reason."""
+
+
+def rod_names() -> set[str]:
+    """Every name the rod declares, from its own records (more than one letter; see the module's doc)."""
+    names = {*RodPlant.state_names(), *RodPlant.reference_names(), *(q.name for q in RodPlant.inputs),
+             *RodPlant.constraint_names, *symbols().signals}
+    for record in (RodPlant.Params, RodPlant.Controller, ConstraintConfig):
+        names |= {f.name for f in dataclasses.fields(record)}
+    return {n for n in names if len(n) > 1}
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for top in PACKAGES:
+        for path in sorted((ROOT / top).rglob("*.py")):
+            rel = path.relative_to(ROOT).as_posix()
+            if "__pycache__" not in path.parts and not rel.startswith(ROD):
+                out[rel] = path
+    return out
+
+
+def _resolve(node: ast.ImportFrom, rel: str) -> str:
+    if node.level == 0:
+        return node.module or ""
+    parts = rel[:-3].split("/")
+    if parts[-1] == "__init__":
+        parts.pop()
+    base = parts[:len(parts) - node.level]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def violations(rel: str, source: str, names: set[str]) -> list[str]:
+    """What module ``rel`` names of the rod (sorted names, then ``import <module>`` entries)."""
+    tree = ast.parse(source)
+    found: set[str] = set()
+    imports: set[str] = set()
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Name):
+            hit = n.id
+        elif isinstance(n, ast.Attribute):
+            hit = n.attr
+        elif isinstance(n, (ast.keyword, ast.arg)):
+            hit = n.arg
+        elif isinstance(n, ast.Constant) and isinstance(n.value, str):
+            hit = n.value
+            if hit.startswith(ROD_MODULE + "."):  # a module named for a lazy import (a table of modules)
+                imports.add(hit)
+        elif isinstance(n, ast.ImportFrom):
+            mod = _resolve(n, rel)
+            if mod == ROD_MODULE or mod.startswith(ROD_MODULE + "."):
+                imports.add(mod)
+            elif mod == ROD_MODULE.rpartition(".")[0] and any(a.name == "rod" for a in n.names):
+                imports.add(ROD_MODULE)
+            continue
+        elif isinstance(n, ast.Import):
+            imports |= {a.name for a in n.names if a.name.startswith(ROD_MODULE)}
+            continue
+        else:
+            continue
+        if hit in names:
+            found.add(hit)
+    if rel in MAY_IMPORT_ROD:
+        imports = set()
+    return [*sorted(found), *(f"import {m}" for m in sorted(imports))]
+
+
+def test_the_names_come_from_the_rod_s_records():
+    names = rod_names()
+    for expected in ("alpha", "beta", "T_max", "m_a", "f_t", "alpha_upper", "tangential_margin", "k_pbeta"):
+        assert expected in names
+
+
+def test_the_check_can_fail():
+    names = rod_names()
+    assert violations("coopctl/x.py", "def f(p):\n    return p.T_max\n", names) == ["T_max"]
+    assert violations("coopctl/x.py", "d = {'alpha': 1}\n", names) == ["alpha"]
+    assert violations("coopctl/x.py", "from .plants.rod.model import STATE\n", names) == [
+        "import coopctl.plants.rod.model"]
+    assert violations("coopctl/x.py", '"""alpha and beta in prose."""\nmsg = "max alpha"\n', names) == []
+
+
+def test_no_module_outside_the_rod_package_names_the_rod():
+    names = rod_names()
+    print("\nmodules outside coopctl/plants/rod/ allowed to name the rod (not plant-agnostic yet):")
+    for rel, why in ALLOWED.items():
+        print(f"  {rel}: {why}")
+    bad, stale = {}, []
+    for rel, path in _modules().items():
+        found = violations(rel, path.read_text(encoding="utf-8"), names)
+        if found and rel not in ALLOWED:
+            bad[rel] = found
+        elif not found and rel in ALLOWED:
+            stale.append(rel)
+    assert not bad, f"modules outside {ROD} that name the rod's states, parameters or constraints: {bad}"
+    assert not stale, f"plant-agnostic now: remove from ALLOWED: {stale}"
+    assert set(ALLOWED) <= set(_modules()), "ALLOWED names a module that does not exist"
