@@ -9,6 +9,7 @@ Each ``_cmd_*`` takes the parsed arguments and returns the exit code.
 from __future__ import annotations
 
 import argparse
+import importlib
 import importlib.util
 import math
 import os
@@ -24,7 +25,7 @@ from governors import GovernorError
 
 from . import simulation
 from .analysis import sampled_loop_check
-from .config import apply_overrides, parse_experiment, read_experiment_data, read_toml
+from .config import apply_overrides, parse_experiment, read_experiment_data, read_toml, run_plant
 from .export import export_experiment
 from .horizon import LONGEST, held_for_the_horizon
 from .native import check_backend
@@ -312,9 +313,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_animate(args: argparse.Namespace) -> int:
-    # lazy: the animation loads matplotlib's pyplot and PIL (about 0.5 s), which no other command needs
-    from .plants.rod.animation import animate_run
-
+    plant = run_plant(args.run)
+    if plant.animation is None:
+        raise ConfigError(f"plant {plant.name!r} has no animation (its `animation` is None)")
+    module, _, function = plant.animation.partition(":")
+    # named by the plant at run time; lazy as well: an animation loads matplotlib's pyplot and PIL
+    # (about 0.5 s), which no other command needs
+    animate_run = getattr(importlib.import_module(module), function)
     path = animate_run(args.run, fps=args.fps, speed=args.speed, progress=True)
     print(f"wrote {path}")
     return 0

@@ -65,7 +65,7 @@ from .uncertainty import (
 
 __all__ = [
     "Experiment", "PlantConfig", "InitialState", "Reference", "GovernorConfig", "SimulationConfig", "DisturbanceConfig",
-    "load_experiment", "parse_experiment", "apply_overrides", "parse_set", "dump_experiment",
+    "load_experiment", "parse_experiment", "plant_of", "run_plant", "apply_overrides", "parse_set", "dump_experiment",
 ]
 
 SECTIONS = ("title", "plant", "model", "nominal_model", "controller", "controller_model", "initial", "reference",
@@ -530,6 +530,27 @@ def _plant_from_table(table: Mapping[str, Any] | None) -> PlantConfig:
     config = from_mapping(PlantConfig, table, "plant")
     config.definition  # noqa: B018 -- resolved here so that an unknown kind is the file's error
     return config
+
+
+def plant_of(data: Mapping[str, Any]) -> type[Plant]:
+    """The plant class of experiment data (its ``[plant]`` section, or the default plant).
+
+    Raises
+    ------
+    ConfigError
+        For a ``[plant]`` section that is not valid (an unknown kind, an unknown key).
+    """
+    table = data.get("plant")
+    if table is not None and not isinstance(table, dict):
+        raise ConfigError(f"[plant] must be a table, got {type(table).__name__}")
+    return _plant_from_table(table).definition
+
+
+def run_plant(run_dir: str | Path) -> type[Plant]:
+    """The plant of a run folder: the ``[plant]`` of its ``config.toml`` (the default plant when the
+    file is absent: the caller's own checks then name what is missing)."""
+    path = Path(run_dir) / "config.toml"
+    return plant_of(read_toml(path) if path.is_file() else {})
 
 
 def _check_governor_options(governor: GovernorConfig, robust: bool) -> None:

@@ -51,15 +51,11 @@ ALLOWED = {
     "coopctl/horizon.py": "the horizon estimate starts from the rod's equilibria",
     "governors/base.py": "the governors' context linearizes and projects through the rod's equilibria",
     # outputs and analysis
-    "coopctl/metrics.py": "the paper's metrics (ISE/IAE on alpha, settling, the fall) are the rod's",
     "coopctl/plotting.py": "the figures draw the rod's states, margins and inputs",
     "coopctl/results.py": "trajectory.csv's columns and the run's summary line are the rod's",
     "coopctl/analysis/__init__.py": "re-exports the rod's small-gain analysis",
     "coopctl/analysis/report.py": "the analysis report is the rod's (small gain, both thrust laws)",
     "coopctl/analysis/sampled.py": "the sampled-data split holds the rod's inputs and attitude loop",
-    "coopctl/commands.py": "the commands' warnings name the rod's attitude loop",
-    "coopctl/sweep/grid.py": "sweep plots shade the rod's attainable interval",
-    "coopctl/sweep/spec.py": "a sweep's default columns are the rod's metrics",
     # the paper's own application
     "paper_repro/__main__.py": "the paper's reproduction: the rod's own application",
     "paper_repro/figures.py": "the paper's figures: the rod's own application",

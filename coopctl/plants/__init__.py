@@ -19,7 +19,8 @@ experiment file's ``[plant] kind`` (default ``"rod"``, the paper's UAV-UGV rod, 
   and the admissible steady-state set the projection of the desired reference uses
   (:meth:`Plant.steady_references`);
 - optional hints: the state whose mode is stiff (:attr:`Plant.stiff_state`, treated exactly by
-  the exponential integrator) and the certificate's box (:attr:`Plant.certificate_box`).
+  the exponential integrator) and the certificate's box (:attr:`Plant.certificate_box`); and
+  optionally its animation (:attr:`Plant.animation`).
 
 This module holds the interface only and imports nothing of any plant: a plant's own modules
 live below ``coopctl.plants`` and are imported from low layers, which runs this file first.
@@ -33,7 +34,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["Plant", "Quantity"]
+__all__ = ["Plant", "Quantity", "PlantMetrics", "DISABLED_MARGIN"]
+
+DISABLED_MARGIN = 1.0e3
+"""The value a disabled constraint's margin takes, in every plant's margin vector (far above any
+enabled margin: a consumer tells them apart by ``margin < DISABLED_MARGIN / 2``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +58,26 @@ class Quantity:
     name: str
     unit: str
     doc: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantMetrics:
+    """A plant's own metrics of a run (:meth:`Plant.metrics`), merged into ``metrics.json``.
+
+    Attributes
+    ----------
+    values
+        The plant's metrics, first in ``metrics.json`` (JSON-able values).
+    robust_values
+        With a robust governor: the plant's metrics of the robust target.
+    success
+        The plant's part of the run's ``success``: settled on the target, nothing physical broken
+        (``success`` also needs every enabled constraint margin >= 0).
+    """
+
+    values: dict[str, Any]
+    robust_values: dict[str, Any]
+    success: bool
 
 
 class Plant(ABC):
@@ -87,6 +112,12 @@ class Plant(ABC):
     certificate_box
         Optional hint: half-widths around an equilibrium, one per fed-back state, inside which the
         terminal condition's certified set is looked for; ``None`` for none.
+    metric_names
+        The keys of the plant's own metrics (:meth:`metrics`: its values, then its robust values).
+    animation
+        Optional: ``"package.module:function"`` that animates a run folder (``coopctl animate``), called
+        as ``function(run_dir, fps=, speed=, progress=) -> Path``; named, not imported, since a drawing
+        stands above the plant's layer; ``None`` for none.
     """
 
     name: ClassVar[str] = ""
@@ -100,6 +131,8 @@ class Plant(ABC):
     projected_reference: ClassVar[str] = ""
     stiff_state: ClassVar[str | None] = None
     certificate_box: ClassVar[tuple[float, ...] | None] = None
+    animation: ClassVar[str | None] = None
+    metric_names: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
     def state_names(cls) -> tuple[str, ...]:
@@ -121,6 +154,20 @@ class Plant(ABC):
     def param_vector(cls, params: Any) -> np.ndarray:
         """The parameter vector ``pm`` of the compiled functions, shape (len(fields of Params),)."""
         return np.asarray(params.vector(), dtype=float)
+
+    @classmethod
+    def named_values(cls, params: Any) -> dict[str, tuple[float, int]]:
+        """Values a sweep grid's ``linspace`` may name instead of a number, for the plant ``params``:
+        ``{name: (value, inward)}``, where ``inward`` (+1 a lower end, -1 an upper end) is the direction
+        a grid's ``inset`` moves it.  None by default."""
+        return {}
+
+    @classmethod
+    def metrics(cls, traj: Any, target: np.ndarray, robust: bool) -> PlantMetrics:
+        """The plant's own metrics of a run (:class:`coopctl.simulation.Trajectory` ``traj``) against
+        the projected ``target`` reference (m,); ``robust`` when a robust governor ran.  By default
+        none, and the run's success is the constraint margins' alone."""
+        return PlantMetrics({}, {}, True)
 
     @classmethod
     @abstractmethod

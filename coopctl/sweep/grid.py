@@ -1,9 +1,9 @@
 """Grid expansion: ``[sweep.grid]`` values, ``[[sweep.cases]]`` and the resolved points.
 
 A grid value is a list, or ``{linspace = [start, stop, n], inset = ...}`` where
-``"alpha_min"`` / ``"alpha_max"`` stand for the attainable interval of the base
-experiment's model.  Every point is the base experiment with the case's and
-the grid's values applied, resolved once into a frozen
+start and stop may be values the base experiment's plant names (the rod's ``"alpha_min"`` /
+``"alpha_max"``: the attainable interval of its model; :meth:`coopctl.plants.Plant.named_values`).
+Every point is the base experiment with the case's and the grid's values applied, resolved once into a frozen
 :class:`coopctl.config.Experiment`.
 """
 
@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 
 from ..config import Experiment, apply_overrides, parse_experiment
-from ..plants.rod.attainable import attainable_interval
 from ..results import json_safe
 from ..spec import ConfigError
 
@@ -86,21 +85,31 @@ def grid_values(key: str, spec: Any, base: Mapping[str, Any]) -> list[Any]:
             raise ConfigError(f"sweep.grid.{key}.inset = {inset!r}: expected a finite number")
         ends = []
         for end, sign in ((lin[0], 1), (lin[1], -1)):
-            if end in ("alpha_min", "alpha_max"):
-                # only the model decides the attainable interval: parse just that section
-                model = parse_experiment({k: v for k, v in base.items() if k == "model"}).model
-                lo, hi = attainable_interval(model)
-                ends.append(lo + inset if end == "alpha_min" else hi - inset)
-            elif isinstance(end, (int, float)) and not isinstance(end, bool):
+            if isinstance(end, (int, float)) and not isinstance(end, bool):
                 ends.append(float(end) + sign * inset)
+                continue
+            named = _named_values(base)
+            if isinstance(end, str) and end in named:
+                value, inward = named[end]
+                ends.append(value + inward * inset)
             else:
-                raise ConfigError(f"sweep.grid.{key}.linspace: {end!r} is not a number, 'alpha_min' or 'alpha_max'")
+                names = [repr(n) for n in named]
+                allowed = ", ".join(names[:-1]) + " or " + names[-1] if len(names) > 1 else "".join(names)
+                raise ConfigError(f"sweep.grid.{key}.linspace: {end!r} is not a number"
+                                  + (f", {allowed}" if allowed else ""))
         values = [float(x) for x in np.linspace(ends[0], ends[1], lin[2])]
     else:
         raise ConfigError(f"sweep.grid.{key}: expected a list of values, got {spec!r}")
     if not values:
         raise ConfigError(f"sweep.grid.{key} is empty: a grid needs at least one value per key")
     return values
+
+
+def _named_values(base: Mapping[str, Any]) -> dict[str, tuple[float, int]]:
+    """The values the base experiment's plant lets a grid name (:meth:`coopctl.plants.Plant.named_values`)."""
+    # only the plant and its model decide them: parse just those sections
+    exp = parse_experiment({k: v for k, v in base.items() if k in ("plant", "model")})
+    return exp.plant.definition.named_values(exp.model)
 
 
 def parse_cases(cases: Any) -> list[tuple[str, dict[str, Any]]] | None:

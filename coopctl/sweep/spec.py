@@ -13,30 +13,38 @@ from collections.abc import Mapping, Sequence
 from types import MappingProxyType
 from typing import Any
 
-from ..config import apply_overrides, parse_experiment
-from ..plants.rod.constraints import CONSTRAINT_NAMES
+from ..config import apply_overrides, parse_experiment, plant_of
+from ..plants import Plant
+from ..plants.registry import DEFAULT as DEFAULT_PLANT
+from ..plants.registry import REGISTRY as PLANTS
 from ..spec import ConfigError, from_mapping, param, validate
 from .grid import count_points, grid_values, iter_assignments, parse_cases, point_data
 
-__all__ = ["SweepOptions", "PlotSpec", "SweepSpec", "parse_sweep", "METRIC_NAMES", "TIMING_COLUMNS"]
+__all__ = ["SweepOptions", "PlotSpec", "SweepSpec", "parse_sweep", "METRIC_NAMES", "TIMING_COLUMNS", "metric_names"]
 
 TIMING_COLUMNS = ("wall_s", "governor_update_mean_s", "governor_update_max_s")
 """Columns that vary from run to run (excluded when comparing tables)."""
 
-# The table's metric columns (coopctl.metrics.compute_metrics, flattened); [sweep.plot] values must be
-# one of them.  tests/test_sweep.py checks that this list covers what compute_metrics returns, so a new
-# metric fails that test until it is added here.
-METRIC_NAMES = (
-    "ise_alpha", "iae_alpha", "max_alpha", "min_alpha", "alpha_min", "alpha_max", "final_x", "final_alpha",
-    "final_error_x", "final_error_alpha", "settling_time", "target_alpha", "target_x", "reference_projected",
-    "settled_on_target", "fell", "fall_time",
-    "violated", "max_violation", "constraint_violated", "min_constraint_margin", "fine_step_s", "governor",
+SHARED_METRIC_NAMES = (
+    "constraint_violated", "min_constraint_margin", "fine_step_s", "governor",
     "success", "wall_s", "governor_updates", "governor_update_mean_s", "governor_update_max_s",
     "governor_rollouts_mean", "governor_rollouts_max", "inadmissible_events", "projected_reference_events",
     "rejected_references", "qp_unsolved_events", "coopctl_version", "git_commit",
-    "time_in_violation_s", "robust_target_x", "robust_target_alpha", "settled_on_robust_target", "scenarios",
-    "scenario_steps",
-) + tuple(f"min_margins.{name}" for name in CONSTRAINT_NAMES)
+    "time_in_violation_s", "scenarios", "scenario_steps",
+)
+"""The metrics every plant's runs have (:func:`coopctl.metrics.compute_metrics`), besides its own."""
+
+
+def metric_names(plant: type[Plant]) -> tuple[str, ...]:
+    """The table's metric columns of a plant's runs (``compute_metrics``, flattened): the plant's own
+    (its ``metric_names``), the shared ones and each constraint's smallest margin.  ``[sweep.plot]``
+    values must be one of them; tests/test_sweep.py checks that they cover what ``compute_metrics``
+    returns, so a new metric fails that test until it is declared."""
+    return (*plant.metric_names, *SHARED_METRIC_NAMES, *(f"min_margins.{name}" for name in plant.constraint_names))
+
+
+METRIC_NAMES = metric_names(PLANTS[DEFAULT_PLANT])
+"""The metric columns of the default plant's runs (:func:`metric_names`)."""
 
 PLOT_KINDS = ("heatmap", "lines", "overlay")
 # which [sweep.plot] keys each kind reads (a key a kind ignores is an error, not silently dropped)
@@ -136,7 +144,7 @@ class SweepSpec:
         return point_data(self.base, self.keys, values, self.cases)
 
 
-def _parse_plot(table: Any, keys: list[str], options: SweepOptions) -> PlotSpec | None:
+def _parse_plot(table: Any, keys: list[str], options: SweepOptions, names: tuple[str, ...]) -> PlotSpec | None:
     if table is None:
         return None
     if not isinstance(table, dict):
@@ -160,8 +168,8 @@ def _parse_plot(table: Any, keys: list[str], options: SweepOptions) -> PlotSpec 
         if not plot.values:
             raise ConfigError("sweep.plot.values is empty: give at least one metric, e.g. [\"success\"]")
         for v in plot.values:
-            if v not in METRIC_NAMES:
-                raise ConfigError(f"sweep.plot.values: {v!r} is not a metric; allowed: {', '.join(METRIC_NAMES)}")
+            if v not in names:
+                raise ConfigError(f"sweep.plot.values: {v!r} is not a metric; allowed: {', '.join(names)}")
     if plot.kind == "overlay" and not options.save_trajectories:
         raise ConfigError("sweep.plot.kind = 'overlay' reads every point's trajectory: it needs "
                           "sweep.save_trajectories = true")
@@ -203,5 +211,5 @@ def parse_sweep(data: Mapping[str, Any]) -> SweepSpec:
         except ConfigError as exc:
             raise ConfigError(f"sweep.grid key {key!r} is not valid: {exc}") from None
     keys = (["case"] if cases else []) + list(grid)
-    plot = _parse_plot(table.get("plot"), keys, options)
+    plot = _parse_plot(table.get("plot"), keys, options, metric_names(plant_of(base)))
     return SweepSpec(base, grid, options, plot, cases)

@@ -25,6 +25,7 @@ import casadi as ca
 import numpy as np
 
 from ...spec import ConfigError, param, validate
+from .. import DISABLED_MARGIN
 from .attainable import attainable_interval
 from .model import IA, IX, ModelParams, Named, as_named, derived
 
@@ -40,8 +41,8 @@ COMMAND_ROWS = tuple(CONSTRAINT_NAMES.index(n) for n in
                      ("tangential_force", "thrust_request", "torque_request", "force_request"))
 """Rows of the margins of the controller's commands (f_t and the input requests): a sampled
 controller's held, delayed commands are judged on these."""
-DISABLED = 1.0e3
-"""Value a disabled margin takes."""
+DISABLED = DISABLED_MARGIN
+"""Value a disabled margin takes (the plant interface's :data:`coopctl.plants.DISABLED_MARGIN`)."""
 N_CONSTRAINTS = len(CONSTRAINT_NAMES)
 
 

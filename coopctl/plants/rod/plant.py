@@ -12,10 +12,12 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ...kernel import closed_loop_rhs, margin_function, sampled_functions
-from .. import Plant, Quantity
+from .. import Plant, PlantMetrics, Quantity
+from .attainable import attainable_interval
 from .constraints import CONSTRAINT_NAMES
 from .control_laws import ControllerParams
 from .equilibria import equilibrium_state, steady_reference_intervals
+from .metrics import METRIC_NAMES, ROBUST_METRIC_NAMES, rod_metrics
 from .model import INPUTS, MEASURED_STATES, REFERENCE, STATE, ModelParams
 
 __all__ = ["RodPlant", "CERTIFICATE_BOX"]
@@ -53,6 +55,20 @@ class RodPlant(Plant):
     # the inner attitude loop relaxes at about 2860 1/s (kernel.attitude_relaxation_rate)
     stiff_state: ClassVar[str | None] = STATE[5]
     certificate_box: ClassVar[tuple[float, ...] | None] = CERTIFICATE_BOX
+    animation: ClassVar[str | None] = "coopctl.plants.rod.animation:animate_run"
+    metric_names: ClassVar[tuple[str, ...]] = (*METRIC_NAMES, *ROBUST_METRIC_NAMES)
+
+    @classmethod
+    def named_values(cls, params: Any) -> dict[str, tuple[float, int]]:
+        """``alpha_min`` and ``alpha_max``: the attainable interval of inclinations [rad]
+        (:func:`coopctl.plants.rod.attainable.attainable_interval`)."""
+        lo, hi = attainable_interval(params)
+        return {"alpha_min": (lo, 1), "alpha_max": (hi, -1)}
+
+    @classmethod
+    def metrics(cls, traj: Any, target: np.ndarray, robust: bool) -> PlantMetrics:
+        """The paper's metrics of the rod (:func:`coopctl.plants.rod.metrics.rod_metrics`)."""
+        return rod_metrics(traj, target, robust)
 
     @classmethod
     def closed_loop(cls) -> Any:
