@@ -29,7 +29,6 @@ import numpy as np
 
 from .config import Experiment
 from .native import library
-from .plants.rod.equilibria import jacobians
 from .rollout import NOT_ENTERED
 from .simulation import build_context, build_governor
 from .spec import ConfigError
@@ -100,15 +99,24 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
     reason = _not_applying(exp)
     governor = build_governor(_predicting(exp, finite=reason is not None))
     ctx = governor.context
+    plant = ctx.plant
     lo, hi = ctx.constraints.admissible_reference_alpha()
     target = governor.target(exp.reference.vector())
+    # the component the steady-state admissible set bounds; the others stay at the target's
+    at = plant.reference_names().index(plant.projected_reference)
+
+    def reference(value: float) -> np.ndarray:
+        v = np.array(target, dtype=float)
+        v[at] = value
+        return v
+
     slowest = None
     models = [ctx.model, *(m for m, _ in ctx.scenarios)]  # robust: every scenario plant
     for model in models:
         for a in np.linspace(lo, hi, n_alpha):
             try:
-                A, _ = jacobians(np.array([target[0], a]), model, ctx.controller, ctx.controller_estimate,
-                                 include_integral=ctx.linear.integral_action)
+                A, _ = plant.linearization(reference(a), model, ctx.controller, ctx.controller_estimate,
+                                           include_integral=ctx.linear.integral_action)
             except ConfigError:  # a scenario without a rest point there
                 continue
             ev = np.linalg.eigvals(A)
@@ -122,7 +130,7 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
         out.update(entry_s={}, needed_horizon_s=None, covers=None)
         return out
     s0 = exp.initial.vector()
-    v0 = np.array([s0[0], s0[2]])
+    v0 = plant.reference_of(s0)
     entries: dict[str, float | None] = {}
     # the governor may take any of these steps first: the soonest entry is the horizon it needs to move
     times = [entry_time(ctx, s0, v0 + c * (target - v0), longest) for c in STEPS]
@@ -130,10 +138,10 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
     entries["start"] = min(finite) if finite else None
     width = hi - lo
     for name, edge, sign in (("lower_extreme", lo, 1.0), ("upper_extreme", hi, -1.0)):
-        s_edge = ctx.equilibrium(np.array([target[0], edge]))
+        s_edge = ctx.equilibrium(reference(edge))
         t = None
         for frac in (0.1, 0.05, 0.025, 0.01, 0.005, 0.0025, 0.001):
-            t = entry_time(ctx, s_edge, np.array([target[0], edge + sign * frac * width]), longest)
+            t = entry_time(ctx, s_edge, reference(edge + sign * frac * width), longest)
             if t is not None:
                 break
         entries[name] = t

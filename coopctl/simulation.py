@@ -217,7 +217,8 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
     cset = dataclasses.replace(cset, steady_alpha=(lo + inset, hi - inset))
     ctx = GovernorContext(nominal.with_constraints(cset), period=gov.period, horizon=gov.horizon,
                           prediction_step=gov.prediction_step, scenarios=scenarios,
-                          early_termination=gov.early_termination, terminal=gov.terminal_condition)
+                          early_termination=gov.early_termination, terminal=gov.terminal_condition,
+                          plant=exp.plant.definition)
     if gov.kind != "none" and gov.terminal_condition and exp.controller.integral_action:
         # never silent: the terminal condition was asked for and cannot apply
         warnings.warn(f"the governor's verdict is the finite horizon's (governor.horizon = {gov.horizon:g} s), not "

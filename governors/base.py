@@ -34,8 +34,9 @@ import numpy as np
 from coopctl.kernel import closed_loop_rhs, margin_jacobian_function
 from coopctl.native import library
 from coopctl.params import ClosedLoopParams
-from coopctl.plants.rod.constraints import DISABLED
-from coopctl.plants.rod.equilibria import equilibrium_state, jacobians
+from coopctl.plants import DISABLED_MARGIN, Plant
+from coopctl.plants.registry import DEFAULT as DEFAULT_PLANT
+from coopctl.plants.registry import REGISTRY as PLANTS
 from coopctl.rollout import (
     DelayLine,
     EnsembleResult,
@@ -150,11 +151,15 @@ class GovernorContext:
     terminal
         Apply the terminal condition (``governor.terminal_condition``); ``False``: the finite-horizon
         verdict over ``horizon``.
+    plant
+        The plant's definition (:class:`coopctl.plants.Plant`): its steady-state map and
+        linearization; default the registry's default plant.
     """
 
     def __init__(self, params: ClosedLoopParams, period: float, horizon: float, prediction_step: float,
                  scenarios: tuple[ClosedLoopParams, ...] = (), early_termination: bool = True,
-                 terminal: bool = True) -> None:
+                 terminal: bool = True, plant: type[Plant] | None = None) -> None:
+        self.plant = plant or PLANTS[DEFAULT_PLANT]
         self.params = params
         self.model = params.model
         self.controller = params.controller
@@ -274,8 +279,8 @@ class GovernorContext:
 
     def equilibrium(self, v: np.ndarray) -> np.ndarray:
         """Equilibrium state of the prediction model for the reference ``v``, shape (7,)."""
-        return equilibrium_state(v, self.model, self.controller, self.controller_estimate,
-                                 (self.params.pm, self.params.pc))
+        return self.plant.steady_state(v, self.model, self.controller, self.controller_estimate,
+                                       (self.params.pm, self.params.pc))
 
     def project(self, r: np.ndarray, inset: float = 0.0) -> np.ndarray:
         """The desired reference projected on the (robust) steady-state admissible set, shape (2,)."""
@@ -309,7 +314,7 @@ class LinearModel:
 
     @property
     def enabled_constraints(self) -> np.ndarray:
-        """Indices of the enabled constraints, in :data:`coopctl.plants.rod.constraints.CONSTRAINT_NAMES` order."""
+        """Indices of the enabled constraints, in the order of the plant's ``constraint_names``."""
         return np.flatnonzero(np.asarray(self._ctx.constraints.enabled, dtype=bool))
 
     @property
@@ -336,8 +341,8 @@ class LinearModel:
         through its closed-loop half on CasADi's VM.
         """
         ctx = self._ctx
-        A, _ = jacobians(v, ctx.model, ctx.controller, ctx.controller_estimate,
-                         include_integral=self.integral_action, vectors=(ctx.params.pm, ctx.params.pc))
+        A, _ = ctx.plant.linearization(v, ctx.model, ctx.controller, ctx.controller_estimate,
+                                       include_integral=self.integral_action, vectors=(ctx.params.pm, ctx.params.pc))
         return A
 
     def active_margins(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -351,8 +356,8 @@ class LinearModel:
         r = self._ctx.rollout
         g, dg, _ = self._margin_jacobian(s, v, r.pm, r.pc, r.pk)
         g, dg = np.asarray(g).ravel(), np.asarray(dg)
-        # a disabled margin is a large constant (DISABLED), not a constraint
-        active = g < DISABLED * 0.5
+        # a disabled margin is a large constant (DISABLED_MARGIN), not a constraint
+        active = g < DISABLED_MARGIN * 0.5
         return g[active], dg[active]
 
 

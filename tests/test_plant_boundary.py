@@ -48,8 +48,6 @@ ALLOWED = {
     "coopctl/uncertainty.py": "the box's keys and the disturbance torque are the rod's",
     "coopctl/config.py": "[initial], [reference], [disturbances] and [controller] are still the rod's records",
     "coopctl/simulation.py": "the simulator's noise, delay and reference projection index the rod's state",
-    "coopctl/horizon.py": "the horizon estimate starts from the rod's equilibria",
-    "governors/base.py": "the governors' context linearizes and projects through the rod's equilibria",
     # outputs and analysis
     "coopctl/plotting.py": "the figures draw the rod's states, margins and inputs",
     "coopctl/results.py": "trajectory.csv's columns and the run's summary line are the rod's",

@@ -190,9 +190,27 @@ class Plant(ABC):
 
     @classmethod
     @abstractmethod
-    def steady_state(cls, v: np.ndarray, params: Any, controller: Any, estimate: Any = None) -> np.ndarray:
+    def steady_state(cls, v: np.ndarray, params: Any, controller: Any, estimate: Any = None,
+                     vectors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """The steady-state map: the closed loop's equilibrium at the constant reference ``v`` (m,),
-        shape (n,), for the plant ``params`` under ``controller`` (believing ``estimate``)."""
+        shape (n,), for the plant ``params`` under ``controller`` (believing ``estimate``); ``vectors``
+        are their ``(pm, pc)`` when the caller holds them."""
+
+    @classmethod
+    @abstractmethod
+    def linearization(cls, v: np.ndarray, params: Any, controller: Any, estimate: Any = None, *,
+                      include_integral: bool | None = None,
+                      vectors: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The closed loop's Jacobians ``d s_dot / d s`` (k, k) and ``d s_dot / d v`` (k, m) at the
+        equilibrium of ``v``, over the k states that feed back (``include_integral``: keep a
+        controller's integral states; default when the controller has integral action)."""
+
+    @classmethod
+    def reference_of(cls, s: np.ndarray) -> np.ndarray:
+        """The reference (m,) that a state ``s`` (n,) holds at: by default the states named like the
+        references (a reference component sets the state it is named after)."""
+        names = cls.state_names()
+        return np.asarray([s[names.index(r)] for r in cls.reference_names()], dtype=float)
 
     @classmethod
     @abstractmethod

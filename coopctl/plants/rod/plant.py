@@ -16,7 +16,7 @@ from .. import Plant, PlantMetrics, Quantity
 from .attainable import attainable_interval
 from .constraints import CONSTRAINT_NAMES
 from .control_laws import ControllerParams
-from .equilibria import equilibrium_state, steady_reference_intervals
+from .equilibria import equilibrium_state, jacobians, steady_reference_intervals
 from .metrics import METRIC_NAMES, ROBUST_METRIC_NAMES, rod_metrics
 from .model import INPUTS, MEASURED_STATES, REFERENCE, STATE, ModelParams
 
@@ -88,10 +88,19 @@ class RodPlant(Plant):
         return margin_function()
 
     @classmethod
-    def steady_state(cls, v: np.ndarray, params: Any, controller: Any, estimate: Any = None) -> np.ndarray:
+    def steady_state(cls, v: np.ndarray, params: Any, controller: Any, estimate: Any = None,
+                     vectors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """The equilibrium at ``v`` = (x_a [m], alpha_a [rad]), shape (7,)
         (:func:`coopctl.plants.rod.equilibria.equilibrium_state`)."""
-        return equilibrium_state(v, params, controller, estimate)
+        return equilibrium_state(v, params, controller, estimate, vectors)
+
+    @classmethod
+    def linearization(cls, v: np.ndarray, params: Any, controller: Any, estimate: Any = None, *,
+                      include_integral: bool | None = None,
+                      vectors: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``A`` (6, 6) or (7, 7) and ``B`` (6, 2) or (7, 2) at the equilibrium of ``v``
+        (:func:`coopctl.plants.rod.equilibria.jacobians`)."""
+        return jacobians(v, params, controller, estimate, include_integral=include_integral, vectors=vectors)
 
     @classmethod
     def steady_references(cls, pm_rows: np.ndarray, pk_rows: np.ndarray, controller: Any, estimate: Any,
