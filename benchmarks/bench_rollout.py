@@ -32,8 +32,9 @@ from coopctl.native import compiled_backend, warm_up
 from coopctl.plants.rod.constraints import ConstraintSet
 from coopctl.plants.rod.control_laws import controller_vector
 from coopctl.plants.rod.model import IA
+from coopctl.plants.rod.reference import reference_solution
 from coopctl.rollout import Rollout
-from coopctl.simulation import reference_solution, simulate
+from coopctl.simulation import simulate
 from paper_repro import GOVERNOR_CASES, experiments_dir
 
 

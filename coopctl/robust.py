@@ -43,16 +43,30 @@ import numpy as np
 
 from .kernel import mapped_margin_jacobian_function
 from .params import loop_vectors
-from .plants.rod.constraints import COMMAND_ROWS, CONSTRAINT_NAMES, DISABLED, ConstraintSet
+from .plants.rod.constraints import COMMAND_ROWS, CONSTRAINT_NAMES, DISABLED, ConstraintConfig, ConstraintSet
 from .plants.rod.control_laws import ControllerParams
 from .plants.rod.equilibria import equilibrium_state
 from .plants.rod.model import STATE, ModelParams
 from .rollout import Rollout
+from .spec import ConfigError
 
-__all__ = ["noise_tightening", "tighten", "SAFETY"]
+__all__ = ["noise_tightening", "check_noise_tightening", "tighten", "SAFETY"]
 
 SAFETY = 1.5
 """Factor on the first-order tightening, for the second-order remainder."""
+
+
+def check_noise_tightening(config: ConstraintConfig) -> None:
+    """Refuse a ``[constraints]`` section whose margins the noise tightening cannot bound.
+
+    Raises
+    ------
+    ConfigError
+        With ``input_requests = true``: the request margins have no bound to tighten for the noise.
+    """
+    if config.input_requests:
+        raise ConfigError("constraints.input_requests = true with [uncertainty.noise]: the request margins "
+                          "have no bound to tighten for the noise; allowed false")
 
 
 def noise_tightening(model: ModelParams, ctrl: ControllerParams, estimate: ModelParams, cset: ConstraintSet,

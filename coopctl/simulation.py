@@ -3,9 +3,11 @@
 The applied reference is piecewise constant: a governor changes it at its
 period; without one it is the desired reference.  The plant runs on the
 compiled stiff-aware rollout (:mod:`coopctl.rollout`), whose steps are the
-fine grid on which constraints and metrics are evaluated.
-:func:`reference_solution` integrates the same closed loop with scipy's Radau
-at tight tolerance, with the ground contact as an event, for accuracy checks.
+fine grid on which constraints and metrics are evaluated.  What the simulator
+knows of the plant comes from the run's plant definition (``exp.plant.definition``,
+:class:`coopctl.plants.Plant`): its state names, its command margins, its constraint
+set and its steady-state admissible set.  (The rod's tight-tolerance reference
+solution, for accuracy checks, is :func:`coopctl.plants.rod.reference.reference_solution`.)
 """
 
 from __future__ import annotations
@@ -18,22 +20,18 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from governors import GovernorContext, options_for, resolve_kind
 
 from .config import Experiment
 from .kernel import sampled_functions, signal_function
 from .params import ClosedLoopParams
-from .plants.rod.constraints import COMMAND_ROWS, ConstraintSet
-from .plants.rod.equilibria import steady_reference_intervals
-from .plants.rod.model import IA, IAD, STATE
-from .robust import noise_tightening, tighten
-from .rollout import DelayLine, MarginsAt, ReferenceRhs, Rollout, margins_batch
+from .robust import check_noise_tightening, noise_tightening, tighten
+from .rollout import DelayLine, MarginsAt, Rollout, margins_batch
 from .spec import ConfigError
 from .uncertainty import scenario_models
 
-__all__ = ["Trajectory", "Update", "simulate", "reference_solution", "build_governor", "signals_at"]
+__all__ = ["Trajectory", "Update", "simulate", "build_governor", "signals_at"]
 
 
 class Update(NamedTuple):
@@ -66,7 +64,7 @@ class Trajectory:
     t
         Times [s], shape (N+1,).
     states
-        States, shape (N+1, 7) (see :data:`coopctl.plants.rod.model.STATE`).
+        States, shape (N+1, n) (in the order of the plant's ``states``).
     applied
         Applied reference (x_a, alpha_a), shape (N+1, 2).
     margins
@@ -116,12 +114,13 @@ class MeasurementNoise:
 
     def __init__(self, exp: Experiment, stream: int = 0) -> None:
         d = exp.disturbances
-        self.std = np.zeros(7)
+        names = exp.plant.definition.state_names()
+        self.std = np.zeros(len(names))
         for name, sd in zip(d.noise_states, d.noise_std, strict=True):
-            self.std[STATE.index(name)] = sd
-        self.bound = np.zeros(7)
+            self.std[names.index(name)] = sd
+        self.bound = np.zeros(len(names))
         for name, b in d.noise_bound.items():
-            self.bound[STATE.index(name)] = b
+            self.bound[names.index(name)] = b
         # independent streams for the governor's and the controller's readings
         self.rng = np.random.default_rng([d.noise_seed, stream])
         self.rng_uniform = np.random.default_rng([d.noise_seed, stream, 1])
@@ -172,6 +171,7 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
     """
     if params is None:
         params = ClosedLoopParams.from_experiment(exp)
+    plant = exp.plant.definition
     nominal = params.predicted
     pred = nominal.model
     gov = exp.governor
@@ -182,18 +182,16 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
     unc = exp.robust
 
     def steady(loops) -> tuple[float, float]:
-        iv = steady_reference_intervals(np.array([p.pm for p in loops]), np.array([p.pk for p in loops]),
-                                        exp.controller, estimate, pc=nominal.pc)
+        iv = plant.steady_references(np.array([p.pm for p in loops]), np.array([p.pk for p in loops]),
+                                     exp.controller, estimate, pc=nominal.pc)
         return float(iv[:, 0].max()), float(iv[:, 1].min())
 
     if unc is not None:
-        scenarios = tuple(nominal.with_model(m, ConstraintSet.build(exp.constraints, m).tightened(delta))
+        scenarios = tuple(nominal.with_model(m, plant.constraint_set(exp.constraints, m).tightened(delta))
                           for m in scenario_models(unc, pred))
         inset = unc.inset
         if unc.noise:
-            if exp.constraints.input_requests:
-                raise ConfigError("constraints.input_requests = true with [uncertainty.noise]: the request margins "
-                                  "have no bound to tighten for the noise; allowed false")
+            check_noise_tightening(exp.constraints)
             # sample the transients where the governor works: the robust set before the noise
             lo0, hi0 = steady([nominal.with_constraints(cset), *scenarios])
             dn = noise_tightening(pred, exp.controller, estimate, cset, (lo0, hi0), dict(unc.noise),
@@ -218,7 +216,7 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
     ctx = GovernorContext(nominal.with_constraints(cset), period=gov.period, horizon=gov.horizon,
                           prediction_step=gov.prediction_step, scenarios=scenarios,
                           early_termination=gov.early_termination, terminal=gov.terminal_condition,
-                          plant=exp.plant.definition)
+                          plant=plant)
     if gov.kind != "none" and gov.terminal_condition and exp.controller.integral_action:
         # never silent: the terminal condition was asked for and cannot apply
         warnings.warn(f"the governor's verdict is the finite horizon's (governor.horizon = {gov.horizon:g} s), not "
@@ -329,7 +327,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
         ctrl, _ = sampled_functions()
         d_samples = int(round(dist.actuator_delay / dist.controller_sample_time))
         # before the start the controller held (x(0), alpha(0)), the v0 of every governor
-        v_pre = np.array([y0[0], y0[2]])
+        v_pre = exp.plant.definition.reference_of(y0)
         delay = DelayLine(d_samples, np.asarray(ctrl(s, v_pre, pm, pc)).ravel())
         ctrl_noise = MeasurementNoise(exp, stream=1)
         if ctx is not None:
@@ -341,7 +339,8 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             delay.restart(np.asarray(ctrl(s, v, pm, pc)).ravel())  # in place: the governor holds this FIFO
         # the command margins of what the FIFO holds at the start (applied during the first samples)
         g_pre = margins_batch(s[None, :], v_pre, pm, pc, pk)[0]
-        cmd_tail = np.repeat(g_pre[None, list(COMMAND_ROWS)], d_samples, axis=0)
+        rows = command_rows(exp)
+        cmd_tail = np.repeat(g_pre[None, rows], d_samples, axis=0)
     # the compiled margins (one C call): the VM's call costs about 150 us, once per period
     margins_at = MarginsAt(pm, pc, pk)
 
@@ -362,7 +361,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             reading_noise = ctrl_noise.draw(samples) if ctrl_noise.on else None
             res = plant.run_sampled(s, v, samples, n_sub, delay, reading_noise)
             n = samples * n_sub
-            cmd_tail = _command_margins(res, s, v, n_sub, reading_noise, pm, pc, pk, cmd_tail)
+            cmd_tail = _command_margins(res, s, v, n_sub, reading_noise, pm, pc, pk, cmd_tail, rows)
         else:
             res = plant.run(s, v, n, record=True)
         switch.append(margins_at(s, v))
@@ -382,8 +381,15 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
                       scenario_steps=getattr(ctx, "scenario_steps", 0), params=params)
 
 
+def command_rows(exp: Experiment) -> list[int]:
+    """Rows of the plant's command margins (its ``command_margins``) in its margin vector."""
+    plant = exp.plant.definition
+    return [plant.constraint_names.index(n) for n in plant.command_margins]
+
+
 def _command_margins(res, s0: np.ndarray, v: np.ndarray, n_sub: int, reading_noise: np.ndarray | None,
-                     pm: np.ndarray, pc: np.ndarray, pk: np.ndarray, tail: np.ndarray) -> np.ndarray:
+                     pm: np.ndarray, pc: np.ndarray, pk: np.ndarray, tail: np.ndarray,
+                     rows: list[int]) -> np.ndarray:
     """Judge the command margins of a sampled run on the controller's actual commands.
 
     A sampled controller computes f_t and its requests from its reading (the
@@ -393,83 +399,14 @@ def _command_margins(res, s0: np.ndarray, v: np.ndarray, n_sub: int, reading_noi
     smaller of the two, the command's held over the sample it is applied in
     (``res.margins`` in place).  ``tail``, shape (d, 4), holds the margins of
     the commands computed but not yet applied (carried across calls); the new
-    tail is returned.
+    tail is returned.  ``rows``: the command margins' rows (:func:`command_rows`).
     """
     n_samples = res.states.shape[0] // n_sub
     at_sample = np.vstack([s0[None, :], res.states[n_sub - 1:-1:n_sub]])[:n_samples]
     reading = at_sample if reading_noise is None else at_sample + reading_noise
-    g = margins_batch(reading, v, pm, pc, pk)[:, COMMAND_ROWS]
+    g = margins_batch(reading, v, pm, pc, pk)[:, rows]
     queue = np.vstack([tail, g])
     applied, tail = queue[:n_samples], queue[n_samples:]
     held = np.repeat(applied, n_sub, axis=0)
-    rows = list(COMMAND_ROWS)
     res.margins[:, rows] = np.minimum(res.margins[:, rows], held)
     return tail
-
-
-def reference_solution(exp: Experiment, t_eval: np.ndarray, rtol: float = 1e-10,
-                       atol: float = 1e-12, v: np.ndarray | None = None) -> np.ndarray:
-    """Tight-tolerance solution of the ungoverned closed loop with scipy's Radau.
-
-    The ground contact is an event: at alpha = 0 or pi the integration stops,
-    the rod is set at rest on the ground and integration resumes; the resting
-    dynamics come from the same closed-loop expression.
-
-    Parameters
-    ----------
-    exp
-        The experiment (its reference is held, or ``v``).
-    t_eval
-        Output times [s], increasing, starting at 0.
-    rtol, atol
-        Tolerances of Radau.
-
-    Returns
-    -------
-    np.ndarray
-        States at ``t_eval``, shape (len(t_eval), 7).
-    """
-    params = ClosedLoopParams.from_experiment(exp)
-    closed_loop = ReferenceRhs(exp.reference.vector() if v is None else v, params.pm, params.pc)
-
-    def rhs(_t, s):
-        return closed_loop(s)[0]
-
-    def jacobian(_t, s):
-        return closed_loop(s)[1]
-
-    def hit_top(_t, s):
-        return s[IA] - math.pi
-
-    def hit_bottom(_t, s):
-        return s[IA]
-
-    for ev in (hit_top, hit_bottom):
-        ev.terminal = True
-    hit_top.direction = 1
-    hit_bottom.direction = -1
-
-    out = np.empty((len(t_eval), 7))
-    t0, s0 = 0.0, exp.initial.vector()
-    t_end = float(t_eval[-1])
-    resting = False
-    while True:
-        mask = (t_eval >= t0) & (t_eval <= t_end)
-        events = () if resting else (hit_top, hit_bottom)
-        sol = solve_ivp(rhs, (t0, t_end), s0, method="Radau", rtol=rtol, atol=atol,
-                        t_eval=t_eval[mask], jac=jacobian, events=events or None)
-        out[mask] = sol.y.T[: mask.sum()] if sol.status == 0 else np.nan
-        if sol.status != 1:
-            if sol.status == 0:
-                break
-            raise RuntimeError(f"reference solution failed: {sol.message}")
-        # contact: put the rod at rest on the ground, then continue (the
-        # contact logic of the right-hand side keeps it there or lifts it off)
-        t_hit = float(sol.t_events[0][0] if sol.t_events[0].size else sol.t_events[1][0])
-        s_hit = (sol.y_events[0][0] if sol.t_events[0].size else sol.y_events[1][0]).copy()
-        done = t_eval[mask] <= t_hit
-        out[np.flatnonzero(mask)[done]] = sol.y.T[: done.sum()]
-        s_hit[IA] = math.pi if s_hit[IA] > 1.0 else 0.0
-        s_hit[IAD] = 0.0
-        t0, s0, resting = t_hit, s_hit, True
-    return out

@@ -47,7 +47,6 @@ ALLOWED = {
     "coopctl/params.py": "ClosedLoopParams holds the rod's model, controller and constraint records",
     "coopctl/uncertainty.py": "the box's keys and the disturbance torque are the rod's",
     "coopctl/config.py": "[initial], [reference], [disturbances] and [controller] are still the rod's records",
-    "coopctl/simulation.py": "the simulator's noise, delay and reference projection index the rod's state",
     # outputs and analysis
     "coopctl/plotting.py": "the figures draw the rod's states, margins and inputs",
     "coopctl/results.py": "trajectory.csv's columns and the run's summary line are the rod's",

@@ -10,8 +10,9 @@ from coopctl.metrics import compute_metrics
 from coopctl.plants.rod.constraints import ConstraintSet
 from coopctl.plants.rod.control_laws import controller_vector
 from coopctl.plants.rod.model import IA
+from coopctl.plants.rod.reference import reference_solution
 from coopctl.rollout import Rollout
-from coopctl.simulation import reference_solution, simulate
+from coopctl.simulation import simulate
 
 UNGOVERNED = ["no_feedforward", "feedforward", "no_rg"]
 

@@ -104,6 +104,9 @@ class Plant(ABC):
         The ``[controller]`` record of the pre-stabilizing controller.
     constraint_names
         The names of the margins :meth:`margins` returns, in order (>= 0 admissible).
+    command_margins
+        The names (among :attr:`constraint_names`) of the margins on the controller's commands: a
+        sampled controller's held, delayed commands are judged on these.
     projected_reference
         The reference component the steady-state admissible set bounds (:meth:`steady_references`).
     stiff_state
@@ -128,6 +131,7 @@ class Plant(ABC):
     Params: ClassVar[type]
     Controller: ClassVar[type]
     constraint_names: ClassVar[tuple[str, ...]] = ()
+    command_margins: ClassVar[tuple[str, ...]] = ()
     projected_reference: ClassVar[str] = ""
     stiff_state: ClassVar[str | None] = None
     certificate_box: ClassVar[tuple[float, ...] | None] = None
@@ -211,6 +215,12 @@ class Plant(ABC):
         references (a reference component sets the state it is named after)."""
         names = cls.state_names()
         return np.asarray([s[names.index(r)] for r in cls.reference_names()], dtype=float)
+
+    @classmethod
+    @abstractmethod
+    def constraint_set(cls, config: Any, params: Any) -> Any:
+        """The constraint set of the ``[constraints]`` record ``config`` resolved for the plant ``params``:
+        an object with ``vector()`` (the ``pk`` of :meth:`margins`) and ``tightened(delta)``."""
 
     @classmethod
     @abstractmethod

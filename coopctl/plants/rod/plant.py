@@ -14,7 +14,7 @@ import numpy as np
 from ...kernel import closed_loop_rhs, margin_function, sampled_functions
 from .. import Plant, PlantMetrics, Quantity
 from .attainable import attainable_interval
-from .constraints import CONSTRAINT_NAMES
+from .constraints import COMMAND_ROWS, CONSTRAINT_NAMES, ConstraintSet
 from .control_laws import ControllerParams
 from .equilibria import equilibrium_state, jacobians, steady_reference_intervals
 from .metrics import METRIC_NAMES, ROBUST_METRIC_NAMES, rod_metrics
@@ -51,6 +51,7 @@ class RodPlant(Plant):
     Params: ClassVar[type] = ModelParams
     Controller: ClassVar[type] = ControllerParams
     constraint_names: ClassVar[tuple[str, ...]] = CONSTRAINT_NAMES
+    command_margins: ClassVar[tuple[str, ...]] = tuple(CONSTRAINT_NAMES[i] for i in COMMAND_ROWS)
     projected_reference: ClassVar[str] = REFERENCE[1]
     # the inner attitude loop relaxes at about 2860 1/s (kernel.attitude_relaxation_rate)
     stiff_state: ClassVar[str | None] = STATE[5]
@@ -101,6 +102,11 @@ class RodPlant(Plant):
         """``A`` (6, 6) or (7, 7) and ``B`` (6, 2) or (7, 2) at the equilibrium of ``v``
         (:func:`coopctl.plants.rod.equilibria.jacobians`)."""
         return jacobians(v, params, controller, estimate, include_integral=include_integral, vectors=vectors)
+
+    @classmethod
+    def constraint_set(cls, config: Any, params: Any) -> ConstraintSet:
+        """:meth:`coopctl.plants.rod.constraints.ConstraintSet.build` for the plant ``params``."""
+        return ConstraintSet.build(config, params)
 
     @classmethod
     def steady_references(cls, pm_rows: np.ndarray, pk_rows: np.ndarray, controller: Any, estimate: Any,
