@@ -70,6 +70,19 @@ class Pendulum(Plant):
     @classmethod
     def steady_references(cls, pm_rows, pk_rows, controller, estimate, pc=None):
         return [[-1.0, 1.0] for _ in pm_rows]
+
+    @classmethod
+    def linearization(cls, v, params, controller, estimate=None, *, include_integral=None, vectors=None):
+        return [[0.0, 1.0], [-1.0, -1.0]], [[0.0], [1.0]]
+
+    @classmethod
+    def constraint_set(cls, config, params):
+        return None
+
+
+class HalfPendulum(Plant):
+    name = "half_pendulum"
+    Params = PendulumParams
 '''
 
 
@@ -156,6 +169,8 @@ def test_a_plug_in_plant_validates_its_own_model_then_is_refused(pendulum_dir):
     # a module not on the plug-in path: the message says where to put it, as for governors
     with pytest.raises(ConfigError, match="current directory is not searched.*plant.plugin_path"):
         parse_experiment({"plant": {"kind": f"{name}_absent:Pendulum"}})
+    with pytest.raises(ConfigError, match=r"is an abstract class \(does not implement closed_loop, constraint_set"):
+        parse_experiment({"plant": {"kind": f"{name}:HalfPendulum", "plugin_path": [str(tmp / "plants")]}})
     with pytest.raises(ConfigError, match="defines no top-level class 'Nope'"):
         parse_experiment({"plant": {"kind": f"{name}:Nope", "plugin_path": [str(tmp / "plants")]}})
 
@@ -187,3 +202,53 @@ def test_the_rod_s_certificate_box_is_the_compiled_driver_s():
     c = (ROOT / "coopctl" / "native" / "certificate.c").read_text()
     m = re.search(r"COOP_CERT_BOX\[COOP_CN\]\s*=\s*\{([^}]*)\}", c)
     assert m and tuple(float(z) for z in m[1].split(",")) == RodPlant.certificate_box
+
+
+def test_the_stiff_hint_is_the_mode_the_integrator_treats_exactly():
+    """The rod's stiff_state is the state whose rate the kernel's exponential integrator takes from the
+    model (closed_loop.attitude_relaxation_rate differentiates that state's equation in that state)."""
+    import casadi as ca
+
+    from coopctl.plants.rod.closed_loop import attitude_relaxation_rate, symbols
+
+    y = symbols()
+    i = RodPlant.state_names().index(RodPlant.stiff_state)
+    by_hint = ca.Function("h", [y.s, y.mode, y.pm, y.pc], [-ca.jacobian(y.rhs_modal[i], y.s[i])])
+    kernel = ca.Function("k", [y.s, y.mode, y.pm, y.pc], [attitude_relaxation_rate(y.rhs_modal, y.s)])
+    exp = load_experiment(RG)
+    from coopctl.params import loop_vectors
+    pm, pc = loop_vectors(exp.model, exp.controller)
+    s = RodPlant.steady_state(np.array([0.5, 2.0]), exp.model, exp.controller)
+    for mode in (-1.0, 0.0, 1.0):
+        assert float(by_hint(s, mode, pm, pc)) == float(kernel(s, mode, pm, pc)) > 0
+
+
+def test_rod_hooks_match_the_library():
+    exp = load_experiment(RG)
+    from coopctl.plants.rod.attainable import attainable_interval
+    lo, hi = attainable_interval(exp.model)
+    assert RodPlant.named_values(exp.model) == {"alpha_min": (lo, 1), "alpha_max": (hi, -1)}
+    assert set(RodPlant.command_margins) <= set(RodPlant.constraint_names)
+    s = RodPlant.steady_state(np.array([0.3, 2.0]), exp.model, exp.controller)
+    assert np.array_equal(RodPlant.reference_of(s), [0.3, 2.0])
+    A, B = RodPlant.linearization(np.array([0.3, 2.0]), exp.model, exp.controller)
+    assert A.shape == (6, 6) and B.shape == (6, 2)
+    iv = RodPlant.steady_references(exp.model.vector()[None, :], RodPlant.constraint_set(exp.constraints,
+                                    exp.model).vector()[None, :], exp.controller, exp.model)
+    assert iv.shape == (1, 2) and iv[0, 0] < 2.0 < iv[0, 1]
+    module, _, function = RodPlant.animation.partition(":")
+    import importlib
+    assert callable(getattr(importlib.import_module(module), function))
+
+
+def test_a_plant_without_animation_is_one_line(tmp_path, monkeypatch):
+    """coopctl animate asks the run's plant for its animation; one without says so in one line."""
+    from coopctl import commands
+
+    class Still(RodPlant):
+        name = "still_rod"
+        animation = None
+
+    monkeypatch.setattr(commands, "run_plant", lambda _run: Still)
+    with pytest.raises(ConfigError, match="plant 'still_rod' has no animation"):
+        commands._cmd_animate(type("A", (), {"run": str(tmp_path), "fps": 20, "speed": 2.0})())
