@@ -5,22 +5,24 @@ Sections and keys (defaults are the paper's):
 - ``[plant]``: :class:`PlantConfig`, which plant (:mod:`coopctl.plants.registry`; default the rod)
 - ``[model]``: the selected plant's ``Params`` record (the rod's:
   :class:`coopctl.plants.rod.model.ModelParams`); so are ``[nominal_model]``,
-  ``[controller_model]``, ``[governor.prediction_model]`` and the keys of ``[uncertainty.model]``
-- ``[controller]``: :class:`coopctl.plants.rod.control_laws.ControllerParams`
-- ``[initial]``: :class:`InitialState`
-- ``[reference]``: :class:`Reference` (the desired set-point)
+  ``[controller_model]``, ``[governor.prediction_model]`` and the keys of ``[uncertainty.model]``;
+  ``[controller]``, ``[initial]``, ``[reference]``, ``[constraints]``, ``[disturbances]`` and
+  ``[uncertainty]`` are the plant's records too (the rod's: :mod:`coopctl.plants.rod.records`)
+- ``[controller]``: the plant's ``Controller`` (the rod's:
+  :class:`coopctl.plants.rod.control_laws.ControllerParams`)
+- ``[initial]``, ``[reference]``: the plant's ``Initial`` and ``Reference`` (the desired set-point)
 - ``[governor]``: :class:`GovernorConfig`; each kind's own keys go in
   ``[governor.<kind>]`` and ``[governor.prediction_model]`` overrides model
   keys for the governor's prediction
-- ``[constraints]``: :class:`coopctl.plants.rod.constraints.ConstraintConfig`
+- ``[constraints]``, ``[disturbances]``: the plant's ``Constraints`` and ``Disturbances``
 - ``[simulation]``: :class:`SimulationConfig`
 - ``[nominal_model]``: the model the controller and the governor believe in;
   when present, ``[model]`` (the true plant), ``[controller_model]`` and
   ``[governor.prediction_model]`` each start from it, so varying a ``[model]``
   key changes the plant only.  When absent (older files), all three start from
   ``[model]``: the beliefs then inherit every plant key they do not list.
-- ``[uncertainty]``: :class:`coopctl.uncertainty.UncertaintyConfig`, the box a
-  robust governor predicts over
+- ``[uncertainty]``: the plant's ``Uncertainty`` (a :class:`coopctl.uncertainty.UncertaintyConfig`),
+  the box a robust governor predicts over
 
 Unknown sections or keys, wrong types and out-of-range values raise
 :class:`coopctl.spec.ConfigError` naming the key and its allowed range.
@@ -39,22 +41,20 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import numpy as np
 import tomli_w
 
 from governors import REGISTRY, options_class, options_for, resolve_kind
 
-from .kernel import CERT_FIRST_STEPS, beta_d_function
+from .disturbances import MAX_DELAY_SAMPLES, MIN_STEP, DisturbanceConfig
+from .disturbances import check_multiple as _check_multiple
+from .kernel import CERT_FIRST_STEPS
 from .params import loop_vectors
 from .plants import Plant
 from .plants.registry import DEFAULT as DEFAULT_PLANT
+from .plants.registry import REGISTRY as PLANTS
 from .plants.registry import check_runnable
 from .plants.registry import resolve_kind as resolve_plant
-from .plants.rod.constraints import ConstraintConfig
-from .plants.rod.control_laws import ControllerParams
-from .plants.rod.equilibria import check_attainable, equilibrium_state
-from .plants.rod.model import MEASURED_STATES, ModelParams
-from .spec import ConfigError, from_mapping, param, state_bounds, table_value, to_mapping, to_table, validate
+from .spec import ConfigError, from_mapping, param, table_value, to_mapping, to_table, validate
 from .uncertainty import (
     UncertaintyConfig,
     check_noise_in_box,
@@ -64,57 +64,12 @@ from .uncertainty import (
 )
 
 __all__ = [
-    "Experiment", "PlantConfig", "InitialState", "Reference", "GovernorConfig", "SimulationConfig", "DisturbanceConfig",
+    "Experiment", "PlantConfig", "GovernorConfig", "SimulationConfig", "DisturbanceConfig",
     "load_experiment", "parse_experiment", "plant_of", "run_plant", "apply_overrides", "parse_set", "dump_experiment",
 ]
 
 SECTIONS = ("title", "plant", "model", "nominal_model", "controller", "controller_model", "initial", "reference",
             "governor", "constraints", "disturbances", "uncertainty", "simulation", "sweep")
-
-
-EQUILIBRIUM_DERIVED = ("beta", "x_dot", "alpha_dot", "beta_dot")
-"""The ``[initial]`` keys that ``at_equilibrium = true`` derives (and that may not be given with it)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class InitialState:
-    """The ``[initial]`` section: the initial state, defaults from section "Simulations"."""
-
-    x: float = param(0.0, "object position", unit="m")
-    x_dot: float = param(0.0, "object velocity", unit="m/s")
-    alpha: float = param(math.pi / 2, "object inclination, in [0, pi]", unit="rad", ge=0, le=math.pi)
-    alpha_dot: float = param(0.0, "inclination rate", unit="rad/s")
-    beta: float = param(math.pi / 2, "UAV attitude", unit="rad", ge=-2 * math.pi, le=2 * math.pi)
-    beta_dot: float = param(0.0, "UAV attitude rate", unit="rad/s")
-    at_equilibrium: bool = param(False, "start at rest at the closed-loop equilibrium of (x, alpha): beta "
-                                        "and the rates are derived, and must not be given")
-
-    def __post_init__(self) -> None:
-        validate(self, "initial")
-
-    def derived_keys(self) -> tuple[str, ...]:
-        """Fields derived from the equilibrium when ``at_equilibrium`` (the file may not set them)."""
-        return EQUILIBRIUM_DERIVED if self.at_equilibrium else ()
-
-    def vector(self) -> Any:
-        """The closed-loop initial state, shape (7,) (integral state 0)."""
-        return np.array([self.x, self.x_dot, self.alpha, self.alpha_dot, self.beta, self.beta_dot, 0.0])
-
-
-@dataclasses.dataclass(frozen=True)
-class Reference:
-    """The ``[reference]`` section: the desired set-point (x_d, alpha_d)."""
-
-    x: float = param(0.5, "desired object position x_d", unit="m")
-    alpha: float = param(3 * math.pi / 4, "desired inclination alpha_d, in [0, pi]", unit="rad",
-                         ge=0, le=math.pi)
-
-    def __post_init__(self) -> None:
-        validate(self, "reference")
-
-    def vector(self) -> Any:
-        """(x_d [m], alpha_d [rad]), shape (2,)."""
-        return np.array([self.x, self.alpha])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,7 +109,7 @@ class GovernorConfig:
                                    "import path (relative: to the experiment file's folder); the current "
                                    "directory is never searched unless listed here")
     options: Mapping[str, Any] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
-    prediction_model: ModelParams | None = None
+    prediction_model: Any | None = None
 
     def __post_init__(self) -> None:
         validate(self, "governor")
@@ -175,6 +130,10 @@ class GovernorConfig:
         table.pop("options")
         table.update((kind, to_table(opts)) for kind, opts in self.options.items())
         return table
+
+
+def _default_plant() -> type[Plant]:
+    return PLANTS[DEFAULT_PLANT]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,8 +158,6 @@ class PlantConfig:
         return resolve_plant(self.kind, self.plugin_path)
 
 
-MIN_STEP = 1e-5
-"""Smallest integrator step [s]: below it a run's step count (and the float grid) stops making sense."""
 FINE_STEP_BYTES = 360
 """Estimated peak memory per fine-grid step [bytes]: the recorded states, applied reference and
 margins (18 doubles), their stacking copy and the metrics' temporaries (measured: 310 B)."""
@@ -266,12 +223,6 @@ def check_run_size(sim: SimulationConfig, fine_step: float, what: str = "simulat
             f"{sim.max_memory_gib / per_s:.6g} s (or a larger output_step, or set simulation.max_memory_gib)")
 
 
-def _check_multiple(name: str, value: float, base_name: str, base: float) -> None:
-    ratio = value / base
-    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
-        raise ConfigError(f"{name} = {value!r} s must be a whole multiple of {base_name} = {base!r} s")
-
-
 def _check_experiment_size(exp: Experiment) -> None:
     """The size guards that need more than ``[simulation]``: a sampled controller's finer plant
     step, and the governor's predictions (about one horizon per update)."""
@@ -290,106 +241,27 @@ def _check_experiment_size(exp: Experiment) -> None:
                 "(or set simulation.max_steps explicitly)")
 
 
-MAX_DELAY_SAMPLES = 256
-"""Most samples of actuator delay that ``governor.predict_sampled`` and the sampled-loop analysis
-(``coopctl analyze``, ``coopctl run``'s post-run check) handle.  The analysis' closed-loop matrix gains
-three states (u1, u2, u3) per sample of delay and its eigenvalues cost the cube of that: 256 samples
-take about 2 s, 4,000 samples (1 s at 0.25 ms) hours and gigabytes."""
-
-
-@dataclasses.dataclass(frozen=True)
-class DisturbanceConfig:
-    """The ``[disturbances]`` section: measurement noise, actuator delay, a sampled controller."""
-
-    noise_states: tuple = param((), "states with seeded Gaussian measurement noise (names from "
-                                    f"{', '.join(MEASURED_STATES)})")
-    noise_std: tuple = param((), "standard deviation of each noisy state, in its unit")
-    noise_seed: int = param(0, "seed of the measurement noise", ge=0)
-    actuator_delay: float = param(0.0, "delay of every actuator command; needs a sampled controller",
-                                  unit="s", ge=0)
-    controller_sample_time: float = param(0.0, "controller sample time; 0 = continuous", unit="s", ge=0)
-    rod_torque: float = param(0.0, "constant unmodelled torque on the rod joint of the simulated plant, "
-                                   "positive towards larger alpha", unit="N m")
-    noise_bound: Mapping[str, float] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
-    """``{state: bound}``: seeded uniform measurement noise within +-bound (the state's unit)."""
-
-    def __post_init__(self) -> None:
-        validate(self, "disturbances")
-        names = MEASURED_STATES
-        object.__setattr__(self, "noise_bound", MappingProxyType(
-            state_bounds(self.noise_bound, "disturbances.noise_bound", MEASURED_STATES)))
-        both = sorted(set(self.noise_bound) & set(self.noise_states))
-        if both:
-            raise ConfigError(f"disturbances.noise_bound.{both[0]}: the state already has Gaussian noise "
-                              "(disturbances.noise_states / noise_std); allowed one noise model per state")
-        for n in self.noise_states:
-            if n not in names:
-                raise ConfigError(f"disturbances.noise_states: unknown state {n!r}; allowed {', '.join(names)}")
-        if len(self.noise_std) != len(self.noise_states):
-            raise ConfigError(f"disturbances.noise_std must have one value per noise state "
-                              f"({len(self.noise_states)}), got {len(self.noise_std)}")
-        for v in self.noise_std:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or not math.isfinite(v):
-                raise ConfigError(f"disturbances.noise_std: {v!r} must be a finite number >= 0")
-        if 0 < self.controller_sample_time < MIN_STEP:
-            raise ConfigError(f"disturbances.controller_sample_time = {self.controller_sample_time!r} s: "
-                              f"out of range, allowed 0 (continuous) or [{MIN_STEP:g}, inf) s")
-        if self.actuator_delay > 0 and self.controller_sample_time == 0:
-            raise ConfigError("disturbances.actuator_delay > 0 needs disturbances.controller_sample_time > 0 "
-                              "(the delay, in seconds, is a whole number of controller samples)")
-        if self.controller_sample_time > 0:
-            _check_multiple("disturbances.actuator_delay", self.actuator_delay or self.controller_sample_time,
-                            "disturbances.controller_sample_time", self.controller_sample_time)
-
-    @property
-    def sampled(self) -> bool:
-        """True when the controller runs at a sample rate (with optional delay and noise)."""
-        return self.controller_sample_time > 0
-
-    @property
-    def delay_samples(self) -> int:
-        """The actuator delay in whole controller samples (0 for a continuous controller)."""
-        if not self.sampled:
-            return 0
-        return int(round(self.actuator_delay / self.controller_sample_time))
-
-    def delay_too_long(self, what: str) -> str | None:
-        """Why ``what`` cannot handle this delay (more than :data:`MAX_DELAY_SAMPLES` samples), or ``None``.
-
-        Parameters
-        ----------
-        what
-            Who refuses, e.g. ``"coopctl analyze"``: the message names it.
-        """
-        d = self.delay_samples
-        if d <= MAX_DELAY_SAMPLES:
-            return None
-        return (f"disturbances.actuator_delay = {self.actuator_delay!r} s is {d} samples of "
-                f"controller_sample_time = {self.controller_sample_time!r} s; {what} allows at most "
-                f"{MAX_DELAY_SAMPLES} samples of delay (actuator_delay is in seconds)")
-
-    @property
-    def noisy(self) -> bool:
-        """True when any measurement noise is on."""
-        return any(v > 0 for v in self.noise_std) or any(v > 0 for v in self.noise_bound.values())
-
-
 @dataclasses.dataclass(frozen=True)
 class Experiment:
-    """A fully resolved experiment."""
+    """A fully resolved experiment.
+
+    The plant's sections (``model``, ``controller``, ``initial``, ``reference``, ``constraints``,
+    ``disturbances``, ``uncertainty`` and the model variants) are the records of ``plant.definition``
+    (:class:`coopctl.plants.Plant`); their defaults are the default plant's.
+    """
 
     title: str = ""
     plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
-    model: ModelParams = dataclasses.field(default_factory=ModelParams)
-    controller: ControllerParams = dataclasses.field(default_factory=ControllerParams)
-    initial: InitialState = dataclasses.field(default_factory=InitialState)
-    reference: Reference = dataclasses.field(default_factory=Reference)
+    model: Any = dataclasses.field(default_factory=lambda: _default_plant().Params())
+    controller: Any = dataclasses.field(default_factory=lambda: _default_plant().Controller())
+    initial: Any = dataclasses.field(default_factory=lambda: _default_plant().Initial())
+    reference: Any = dataclasses.field(default_factory=lambda: _default_plant().Reference())
     governor: GovernorConfig = dataclasses.field(default_factory=GovernorConfig)
-    constraints: ConstraintConfig = dataclasses.field(default_factory=ConstraintConfig)
-    disturbances: DisturbanceConfig = dataclasses.field(default_factory=DisturbanceConfig)
+    constraints: Any = dataclasses.field(default_factory=lambda: _default_plant().Constraints())
+    disturbances: DisturbanceConfig = dataclasses.field(default_factory=lambda: _default_plant().Disturbances())
     simulation: SimulationConfig = dataclasses.field(default_factory=SimulationConfig)
-    controller_model: ModelParams | None = None
-    nominal_model: ModelParams | None = None
+    controller_model: Any | None = None
+    nominal_model: Any | None = None
     uncertainty: UncertaintyConfig | None = None
 
     def __post_init__(self) -> None:
@@ -453,7 +325,7 @@ class Experiment:
         return ts / math.ceil(ts / self.simulation.step - 1e-9)
 
     @property
-    def controller_estimate(self) -> ModelParams:
+    def controller_estimate(self) -> Any:
         """The model the controller uses for gravity compensation and gamma (the plant unless overridden)."""
         return self.controller_model or self.model
 
@@ -465,7 +337,7 @@ class Experiment:
         return loop_vectors(self.model, self.controller, self.controller_estimate)[1]
 
     @property
-    def prediction_model(self) -> ModelParams:
+    def prediction_model(self) -> Any:
         """The governor's prediction model (the plant unless overridden)."""
         return self.governor.prediction_model or self.model
 
@@ -485,7 +357,7 @@ class Experiment:
         return out
 
 
-def _governor_from_table(table: Mapping[str, Any] | None, model: ModelParams, plant: type[Plant]) -> GovernorConfig:
+def _governor_from_table(table: Mapping[str, Any] | None, model: Any, plant: type[Plant]) -> GovernorConfig:
     table = dict(table or {})
     if not isinstance(table, dict):
         raise ConfigError("[governor] must be a table")
@@ -583,15 +455,15 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
     plant_config = _plant_from_table(data.get("plant"))
     plant = plant_config.definition
     owner = _owner(plant)
-    for section in ("model", "nominal_model", "controller_model"):
-        if isinstance(data.get(section), dict) and "rod_torque" in data[section]:
-            raise ConfigError(f"{section}.rod_torque: set the plant's rod torque with disturbances.rod_torque "
-                              "and the governor's interval with uncertainty.disturbance_torque")
+    # the plant's parameters set only by the code (its Params' NOT_IN_FILES, each with where it is set)
+    hidden = getattr(plant.Params, "NOT_IN_FILES", {})
     gtable = data.get("governor")
-    if isinstance(gtable, dict) and isinstance(gtable.get("prediction_model"), dict) \
-            and "rod_torque" in gtable["prediction_model"]:
-        raise ConfigError("governor.prediction_model.rod_torque: the governor's rod torque is the interval "
-                          "uncertainty.disturbance_torque")
+    tables = {section: data.get(section) for section in ("model", "nominal_model", "controller_model")}
+    tables["governor.prediction_model"] = gtable.get("prediction_model") if isinstance(gtable, dict) else None
+    for section, table in tables.items():
+        for key in (k for k in hidden if isinstance(table, dict) and k in table):
+            why = hidden[key] if isinstance(hidden, Mapping) else "set by the code, not in a model table"
+            raise ConfigError(f"{section}.{key}: {why}")
     nm = data.get("nominal_model")
     nominal = from_mapping(plant.Params, nm, "nominal_model", owner=owner) if nm is not None else None
     model = from_mapping(plant.Params, data.get("model"), "model", owner=owner,
@@ -603,23 +475,25 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
                         if cm is not None else nominal)
     # the plant's records are validated above; what follows runs it, which needs its compiled kernel
     check_runnable(plant)
-    controller = from_mapping(ControllerParams, data.get("controller"), "controller")
-    initial = from_mapping(InitialState, data.get("initial"), "initial")
-    if initial.at_equilibrium:
-        initial = _initial_at_equilibrium(initial, data.get("initial") or {}, model, controller,
-                                          controller_model or model)
-    disturbances = from_mapping(DisturbanceConfig, data.get("disturbances"), "disturbances")
+    controller = from_mapping(plant.Controller, data.get("controller"), "controller")
+    initial = from_mapping(plant.Initial, data.get("initial"), "initial")
+    initial = plant.initial_state(initial, data.get("initial") or {}, model, controller, controller_model or model)
+    disturbances = from_mapping(plant.Disturbances, data.get("disturbances"), "disturbances")
     governor = _governor_from_table(data.get("governor"), belief, plant)
     if nominal is not None and governor.prediction_model is None:
         governor = dataclasses.replace(governor, prediction_model=nominal)
-    if disturbances.rod_torque != 0.0:
-        # the torque is a disturbance of the plant only: the beliefs keep the model without it
+    # [disturbances] keys named like a hidden parameter set it on the simulated plant (the rod's torque)
+    disturbed = {k: getattr(disturbances, k) for k in hidden
+                 if hasattr(disturbances, k) and getattr(disturbances, k) != getattr(model, k)}
+    if disturbed:
+        # a disturbance of the plant only: the beliefs keep the model without it
         if governor.prediction_model is None:
             governor = dataclasses.replace(governor, prediction_model=belief)
         if controller_model is None:
             controller_model = belief
-        model = model.replace(rod_torque=disturbances.rod_torque)
-    uncertainty = uncertainty_from_table(data["uncertainty"]) if "uncertainty" in data else None
+        model = model.replace(**disturbed)
+    uncertainty = (uncertainty_from_table(data["uncertainty"], plant.Uncertainty) if "uncertainty" in data
+                   else None)
     if uncertainty is not None and nominal is None and governor.prediction_model is None:
         raise ConfigError("[uncertainty] needs the governor's nominal model: add [nominal_model] (or "
                           "[governor.prediction_model]); without it the true plant's [model] would be the "
@@ -643,32 +517,12 @@ def parse_experiment(data: Mapping[str, Any]) -> Experiment:
         controller=controller,
         controller_model=controller_model,
         initial=initial,
-        reference=from_mapping(Reference, data.get("reference"), "reference"),
+        reference=from_mapping(plant.Reference, data.get("reference"), "reference"),
         governor=governor,
-        constraints=from_mapping(ConstraintConfig, data.get("constraints"), "constraints"),
+        constraints=from_mapping(plant.Constraints, data.get("constraints"), "constraints"),
         disturbances=disturbances,
         simulation=simulation,
     )
-
-
-def _initial_at_equilibrium(initial: InitialState, table: Mapping[str, Any], model: ModelParams,
-                            controller: ControllerParams, estimate: ModelParams) -> InitialState:
-    given = sorted(set(table) & set(EQUILIBRIUM_DERIVED))
-    if given:
-        raise ConfigError(f"initial.{given[0]} cannot be given with initial.at_equilibrium = true "
-                          "(it is derived from the equilibrium)")
-    # checked first so that the message names initial.alpha, not the reference
-    check_attainable(initial.alpha, model, "initial.alpha (with initial.at_equilibrium = true)")
-    v = np.array([initial.x, initial.alpha])
-    if estimate == model:
-        beta = float(equilibrium_state(v, model, controller, estimate)[4])
-    else:
-        # under a mismatched controller the rest point of v = (x, alpha) lies elsewhere
-        # (equilibria.equilibrium_alpha); the run starts at alpha at rest with the attitude
-        # loop settled (beta = beta_d, u2 = 0), and the rod moves towards that rest point
-        s = np.array([initial.x, 0.0, initial.alpha, 0.0, 0.0, 0.0, 0.0])
-        beta = float(beta_d_function()(s, v, *loop_vectors(model, controller, estimate)))
-    return dataclasses.replace(initial, beta=beta, x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
 
 
 def parse_set(assignment: str) -> tuple[list[str], Any]:

@@ -27,28 +27,40 @@ import itertools
 import math
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from .plants.rod.model import MEASURED_STATES, ModelParams
 from .spec import ConfigError, param, state_bounds, validate
 
 __all__ = ["UncertaintyConfig", "scenario_models", "check_plant_in_box", "SCENARIO_MODES"]
 
 SCENARIO_MODES = ("vertices", "samples", "vertices+samples")
-MODEL_KEYS = tuple(f.name for f in dataclasses.fields(ModelParams))
 
 
 @dataclasses.dataclass(frozen=True)
 class UncertaintyConfig:
-    """The ``[uncertainty]`` section (absent: no robustness, today's nominal governors).
+    """The ``[uncertainty]`` section (absent: no robustness, today's nominal governors): its keys every
+    plant shares.
+
+    A plant's own record (its ``Uncertainty``, e.g. the rod's
+    :class:`coopctl.plants.rod.records.RodUncertainty`) subclasses it: it sets :attr:`PARAMS` (its
+    ``[model]`` record, whose keys the box takes), :attr:`MEASURED` (the noise table's names) and
+    :attr:`DISTURBANCES`, and adds one interval field per disturbance parameter.
 
     Attributes
     ----------
     model
         ``{key: (lo, hi)}``: absolute intervals on ``[model]`` keys, in each key's unit.
     """
+
+    PARAMS: ClassVar[type | None] = None
+    """The plant's ``[model]`` record: the keys ``[uncertainty.model]`` takes (its fields less ``NOT_IN_FILES``)."""
+    MEASURED: ClassVar[tuple[str, ...]] = ()
+    """The states a sensor reads: the names ``noise`` takes."""
+    DISTURBANCES: ClassVar[dict[str, str]] = {}
+    """Interval field of this record to the ``PARAMS`` field it bounds (a parameter the model tables do not
+    take, set on the simulated plant by the ``[disturbances]`` key of the same name)."""
 
     enabled: bool = param(True, "the governor predicts over the box; false keeps the box declared (e.g. for "
                                 "a study's plants) and runs the nominal governor")
@@ -62,9 +74,6 @@ class UncertaintyConfig:
     inset: float = param(0.03, "inset of the robust projection of the desired reference inside the robust "
                                "steady-state admissible set; covers the transients between scenarios",
                          unit="rad", ge=0, lt=0.5)
-    disturbance_torque: tuple = param((), "interval [lo, hi] of a constant torque on the rod joint that the "
-                                          "governor must be robust to (a box key, like [uncertainty.model])",
-                                      unit="N m")
     model: Mapping[str, tuple[float, float]] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
     noise: Mapping[str, float] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
     """``{state: bound}``: the measurement-noise bound the governor assumes (the state's unit)."""
@@ -72,23 +81,29 @@ class UncertaintyConfig:
     def __post_init__(self) -> None:
         validate(self, "uncertainty")
         object.__setattr__(self, "noise", MappingProxyType(state_bounds(self.noise, "uncertainty.noise",
-                                                                        MEASURED_STATES)))
-        if self.disturbance_torque:
-            dt = self.disturbance_torque
+                                                                        self.MEASURED)))
+        for key in self.DISTURBANCES:
+            dt = getattr(self, key)
+            if not dt:
+                continue
+            unit = next(f.metadata["unit"] for f in dataclasses.fields(self) if f.name == key)
             if (len(dt) != 2 or any(isinstance(z, bool) or not isinstance(z, (int, float)) or not math.isfinite(z)
                                     for z in dt)):
-                raise ConfigError(f"uncertainty.disturbance_torque: expected an interval [lo, hi] of two finite "
-                                  f"numbers in N m, got {list(dt)!r}")
+                raise ConfigError(f"uncertainty.{key}: expected an interval [lo, hi] of two finite "
+                                  f"numbers in {unit}, got {list(dt)!r}")
             if dt[0] > dt[1]:
-                raise ConfigError(f"uncertainty.disturbance_torque = {list(dt)!r}: lo > hi; allowed lo <= hi")
-            object.__setattr__(self, "disturbance_torque", (float(dt[0]), float(dt[1])))
+                raise ConfigError(f"uncertainty.{key} = {list(dt)!r}: lo > hi; allowed lo <= hi")
+            object.__setattr__(self, key, (float(dt[0]), float(dt[1])))
+        hidden = set(getattr(self.PARAMS, "NOT_IN_FILES", ()))
+        model_keys = tuple(f.name for f in dataclasses.fields(self.PARAMS)) if self.PARAMS is not None else ()
+        by_param = {v: k for k, v in self.DISTURBANCES.items()}
         box = {}
         for key, value in dict(self.model).items():
             name = f"uncertainty.model.{key}"
-            if key not in MODEL_KEYS:
-                listed = ", ".join(k for k in MODEL_KEYS if k not in ModelParams.NOT_IN_FILES)
-                raise ConfigError(f"unknown key {name}; known keys of [uncertainty.model]: {listed} (the rod "
-                                  "torque's interval is uncertainty.disturbance_torque)")
+            if key not in model_keys:
+                listed = ", ".join(k for k in model_keys if k not in hidden)
+                also = "".join(f" (the {p} interval is uncertainty.{k})" for p, k in by_param.items())
+                raise ConfigError(f"unknown key {name}; known keys of [uncertainty.model]: {listed}{also}")
             if (not isinstance(value, (list, tuple)) or len(value) != 2
                     or any(isinstance(z, bool) or not isinstance(z, (int, float)) for z in value)):
                 raise ConfigError(f"{name}: expected an interval [lo, hi] of two numbers, got {value!r}")
@@ -98,9 +113,9 @@ class UncertaintyConfig:
             if lo > hi:
                 raise ConfigError(f"{name} = {list(value)!r}: lo > hi; allowed lo <= hi")
             box[key] = (lo, hi)
-        if "rod_torque" in box:
-            raise ConfigError("uncertainty.model.rod_torque: give the rod torque's interval as "
-                              "uncertainty.disturbance_torque")
+        for param_name, key in by_param.items():
+            if param_name in box:
+                raise ConfigError(f"uncertainty.model.{param_name}: give its interval as uncertainty.{key}")
         object.__setattr__(self, "model", MappingProxyType(box))
         if self.scenarios == "vertices" and self.samples > 0:
             raise ConfigError(f"uncertainty.samples = {self.samples!r} is used only with scenarios = 'samples' "
@@ -116,10 +131,11 @@ class UncertaintyConfig:
 
     @property
     def box(self) -> dict[str, tuple[float, float]]:
-        """Every interval of the box by model key (the disturbance torque as ``rod_torque``)."""
+        """Every interval of the box by model key (a disturbance interval by the parameter it bounds)."""
         out = dict(self.model)
-        if self.disturbance_torque:
-            out["rod_torque"] = self.disturbance_torque
+        for key, param_name in self.DISTURBANCES.items():
+            if getattr(self, key):
+                out[param_name] = getattr(self, key)
         return out
 
     def _free_keys(self) -> list[str]:
@@ -143,11 +159,12 @@ class UncertaintyConfig:
         return n
 
 
-def uncertainty_from_table(table: Mapping[str, Any]) -> UncertaintyConfig:
-    """Build :class:`UncertaintyConfig` from the TOML table (unknown keys are errors naming the key)."""
+def uncertainty_from_table(table: Mapping[str, Any], cls: type[UncertaintyConfig]) -> UncertaintyConfig:
+    """Build the plant's uncertainty record ``cls`` (its ``Uncertainty``) from the TOML table (unknown keys
+    are errors naming the key)."""
     if not isinstance(table, Mapping):
         raise ConfigError("[uncertainty] must be a table")
-    known = {f.name for f in dataclasses.fields(UncertaintyConfig)}
+    known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(table) - known)
     if unknown:
         raise ConfigError(f"unknown key uncertainty.{unknown[0]}; known keys of [uncertainty]: "
@@ -156,10 +173,10 @@ def uncertainty_from_table(table: Mapping[str, Any]) -> UncertaintyConfig:
     if not isinstance(model, Mapping):
         raise ConfigError("[uncertainty.model] must be a table of key = [lo, hi]")
     noise = table.get("noise", {})
-    return UncertaintyConfig(**{**dict(table), "model": dict(model), "noise": noise})
+    return cls(**{**dict(table), "model": dict(model), "noise": noise})
 
 
-def scenario_models(unc: UncertaintyConfig, nominal: ModelParams) -> tuple[ModelParams, ...]:
+def scenario_models(unc: UncertaintyConfig, nominal: Any) -> tuple[Any, ...]:
     """The scenario plants: the box's vertices and/or seeded draws, other keys from ``nominal``.
 
     Parameters
@@ -171,7 +188,7 @@ def scenario_models(unc: UncertaintyConfig, nominal: ModelParams) -> tuple[Model
 
     Returns
     -------
-    tuple of ModelParams
+    tuple of the nominal's record type
         Vertices first (in binary order of the box's keys, lo before hi), then the draws.
 
     Raises
@@ -181,7 +198,7 @@ def scenario_models(unc: UncertaintyConfig, nominal: ModelParams) -> tuple[Model
     """
     box = unc.box
     keys = list(box)
-    out: list[ModelParams] = []
+    out: list[Any] = []
     points: list[dict[str, float]] = []
     if "vertices" in unc.scenarios:
         free = [k for k in keys if box[k][1] > box[k][0]]
@@ -200,7 +217,7 @@ def scenario_models(unc: UncertaintyConfig, nominal: ModelParams) -> tuple[Model
     return tuple(out)
 
 
-def check_plant_in_box(unc: UncertaintyConfig, plant: ModelParams, nominal: ModelParams) -> list[str]:
+def check_plant_in_box(unc: UncertaintyConfig, plant: Any, nominal: Any) -> list[str]:
     """Warn (and return the messages) where the true plant lies outside the declared box.
 
     A key the box declares must lie in its interval; a key it does not declare
@@ -209,17 +226,18 @@ def check_plant_in_box(unc: UncertaintyConfig, plant: ModelParams, nominal: Mode
     """
     messages = []
     box = unc.box
-    for key in MODEL_KEYS:
+    by_param = {v: k for k, v in unc.DISTURBANCES.items()}
+    for key in (f.name for f in dataclasses.fields(plant)):
         value = getattr(plant, key)
-        name = "disturbance_torque" if key == "rod_torque" else f"model.{key}"
+        # a disturbance parameter: its interval is the record's own key, its value [disturbances]'
+        name = by_param.get(key, f"model.{key}")
+        plant_key = f"disturbances.{key}" if key in by_param else f"model.{key}"
         if key in box:
             lo, hi = box[key]
             if not lo - 1e-12 * max(1.0, abs(lo)) <= value <= hi + 1e-12 * max(1.0, abs(hi)):
-                plant_key = "disturbances.rod_torque" if key == "rod_torque" else f"model.{key}"
                 messages.append(f"{plant_key} = {value!r} lies outside uncertainty.{name} = [{lo!r}, {hi!r}]: "
                                 "the robust guarantee does not cover this plant")
         elif value != getattr(nominal, key):
-            plant_key = "disturbances.rod_torque" if key == "rod_torque" else f"model.{key}"
             messages.append(f"{plant_key} = {value!r} differs from the governor's nominal value "
                             f"{getattr(nominal, key)!r} and is not in [uncertainty.model]: the robust guarantee "
                             "does not cover this plant")

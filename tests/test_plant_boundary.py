@@ -45,8 +45,6 @@ ALLOWED = {
     "coopctl/robust.py": "the noise tightening maps the rod's margins to its measured states",
     # the run's records and the run
     "coopctl/params.py": "ClosedLoopParams holds the rod's model, controller and constraint records",
-    "coopctl/uncertainty.py": "the box's keys and the disturbance torque are the rod's",
-    "coopctl/config.py": "[initial], [reference], [disturbances] and [controller] are still the rod's records",
     # outputs and analysis
     "coopctl/plotting.py": "the figures draw the rod's states, margins and inputs",
     "coopctl/results.py": "trajectory.csv's columns and the run's summary line are the rod's",

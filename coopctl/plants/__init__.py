@@ -102,6 +102,13 @@ class Plant(ABC):
         ``vector()`` method in field order).  Its ``NOT_IN_FILES`` fields are set by the code only.
     Controller
         The ``[controller]`` record of the pre-stabilizing controller.
+    Constraints, Initial, Reference
+        The ``[constraints]``, ``[initial]`` and ``[reference]`` records (``Initial`` and ``Reference``
+        with a ``vector()`` method: the start state (n,) and the desired reference (m,)).
+    Disturbances, Uncertainty
+        The ``[disturbances]`` and ``[uncertainty]`` records: subclasses of
+        :class:`coopctl.disturbances.DisturbanceConfig` and :class:`coopctl.uncertainty.UncertaintyConfig`
+        with the plant's measured states and disturbance parameters.
     constraint_names
         The names of the margins :meth:`margins` returns, in order (>= 0 admissible).
     command_margins
@@ -130,6 +137,11 @@ class Plant(ABC):
     measured: ClassVar[tuple[str, ...]] = ()
     Params: ClassVar[type]
     Controller: ClassVar[type]
+    Constraints: ClassVar[type]
+    Initial: ClassVar[type]
+    Reference: ClassVar[type]
+    Disturbances: ClassVar[type]
+    Uncertainty: ClassVar[type]
     constraint_names: ClassVar[tuple[str, ...]] = ()
     command_margins: ClassVar[tuple[str, ...]] = ()
     projected_reference: ClassVar[str] = ""
@@ -158,6 +170,12 @@ class Plant(ABC):
     def param_vector(cls, params: Any) -> np.ndarray:
         """The parameter vector ``pm`` of the compiled functions, shape (len(fields of Params),)."""
         return np.asarray(params.vector(), dtype=float)
+
+    @classmethod
+    def initial_state(cls, initial: Any, table: dict[str, Any], params: Any, controller: Any, estimate: Any) -> Any:
+        """The ``[initial]`` record resolved against the loop (e.g. derived at an equilibrium); ``table``
+        is the file's ``[initial]`` table.  By default the record as it is."""
+        return initial
 
     @classmethod
     def named_values(cls, params: Any) -> dict[str, tuple[float, int]]:

@@ -55,9 +55,10 @@ MIN_THRUST_RATIO = 1e-6
 class ModelParams:
     """Physical parameters of the plant, defaults from section "Simulations"."""
 
-    NOT_IN_FILES = ("rod_torque",)
-    """Fields an experiment file's model tables do not take (nor list): the plant's rod torque is set
-    with ``disturbances.rod_torque``."""
+    NOT_IN_FILES = {"rod_torque": "set the plant's rod torque with disturbances.rod_torque and the governor's "
+                                  "interval with uncertainty.disturbance_torque"}
+    """Fields an experiment file's model tables do not take (nor list), each with where it is set: the
+    plant's rod torque with ``disturbances.rod_torque``."""
 
     m_a: float = param(0.1, "UAV mass", unit="kg", gt=0)
     I_a: float = param(1.014e-3, "UAV moment of inertia", unit="kg m^2", gt=0)

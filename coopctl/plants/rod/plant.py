@@ -7,18 +7,23 @@ maps of :mod:`coopctl.plants.rod.equilibria`.  Nothing is computed here.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, ClassVar
 
 import numpy as np
 
-from ...kernel import closed_loop_rhs, margin_function, sampled_functions
+from ...kernel import beta_d_function, closed_loop_rhs, margin_function, sampled_functions
+from ...params import loop_vectors
+from ...spec import ConfigError
 from .. import Plant, PlantMetrics, Quantity
 from .attainable import attainable_interval
-from .constraints import COMMAND_ROWS, CONSTRAINT_NAMES, ConstraintSet
+from .constraints import COMMAND_ROWS, CONSTRAINT_NAMES, ConstraintConfig, ConstraintSet
 from .control_laws import ControllerParams
-from .equilibria import equilibrium_state, jacobians, steady_reference_intervals
+from .equilibria import check_attainable, equilibrium_state, jacobians, steady_reference_intervals
 from .metrics import METRIC_NAMES, ROBUST_METRIC_NAMES, rod_metrics
 from .model import INPUTS, MEASURED_STATES, REFERENCE, STATE, ModelParams
+from .records import EQUILIBRIUM_DERIVED, InitialState, RodDisturbances, RodUncertainty
+from .records import Reference as RodReference
 
 __all__ = ["RodPlant", "CERTIFICATE_BOX"]
 
@@ -50,6 +55,11 @@ class RodPlant(Plant):
     measured: ClassVar[tuple[str, ...]] = MEASURED_STATES
     Params: ClassVar[type] = ModelParams
     Controller: ClassVar[type] = ControllerParams
+    Constraints: ClassVar[type] = ConstraintConfig
+    Initial: ClassVar[type] = InitialState
+    Reference: ClassVar[type] = RodReference
+    Disturbances: ClassVar[type] = RodDisturbances
+    Uncertainty: ClassVar[type] = RodUncertainty
     constraint_names: ClassVar[tuple[str, ...]] = CONSTRAINT_NAMES
     command_margins: ClassVar[tuple[str, ...]] = tuple(CONSTRAINT_NAMES[i] for i in COMMAND_ROWS)
     projected_reference: ClassVar[str] = REFERENCE[1]
@@ -58,6 +68,30 @@ class RodPlant(Plant):
     certificate_box: ClassVar[tuple[float, ...] | None] = CERTIFICATE_BOX
     animation: ClassVar[str | None] = "coopctl.plants.rod.animation:animate_run"
     metric_names: ClassVar[tuple[str, ...]] = (*METRIC_NAMES, *ROBUST_METRIC_NAMES)
+
+    @classmethod
+    def initial_state(cls, initial: Any, table: dict[str, Any], params: Any, controller: Any, estimate: Any) -> Any:
+        """With ``initial.at_equilibrium = true``: beta and the rates derived at the equilibrium of
+        (x, alpha) (under a mismatched controller: at rest with the attitude loop settled)."""
+        if not initial.at_equilibrium:
+            return initial
+        model = params
+        given = sorted(set(table) & set(EQUILIBRIUM_DERIVED))
+        if given:
+            raise ConfigError(f"initial.{given[0]} cannot be given with initial.at_equilibrium = true "
+                              "(it is derived from the equilibrium)")
+        # checked first so that the message names initial.alpha, not the reference
+        check_attainable(initial.alpha, model, "initial.alpha (with initial.at_equilibrium = true)")
+        v = np.array([initial.x, initial.alpha])
+        if estimate == model:
+            beta = float(equilibrium_state(v, model, controller, estimate)[4])
+        else:
+            # under a mismatched controller the rest point of v = (x, alpha) lies elsewhere
+            # (equilibria.equilibrium_alpha); the run starts at alpha at rest with the attitude
+            # loop settled (beta = beta_d, u2 = 0), and the rod moves towards that rest point
+            s = np.array([initial.x, 0.0, initial.alpha, 0.0, 0.0, 0.0, 0.0])
+            beta = float(beta_d_function()(s, v, *loop_vectors(model, controller, estimate)))
+        return dataclasses.replace(initial, beta=beta, x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
 
     @classmethod
     def named_values(cls, params: Any) -> dict[str, tuple[float, int]]:
