@@ -8,32 +8,23 @@ functions (``pm``, ``pc``, ``pk``) as read-only arrays.  The simulator, the
 governor's context, the metrics, plots and the analysis take the vectors from
 here, so that each is built once (``tests/test_params.py`` counts the builders).
 
-The vectors' layouts are the name-to-index maps generated from the dataclass
-fields (:data:`PM_INDEX`, :data:`PC_INDEX`, :data:`PK_INDEX`, re-exported from
-the modules that own them); index a vector by name, never by number.
+The records are the plant's (:class:`coopctl.plants.Plant`): this module only calls their
+methods, ``model.vector()``, ``controller.vector(estimate)``, ``section.resolve(model)`` (a
+``[constraints]`` record to its resolved set) and ``constraints.vector()``.  The vectors' layouts
+are the plant's, generated from its records' fields (the rod's: ``MODEL_PARAM_INDEX`` of
+:mod:`coopctl.plants.rod.model`, ``CONTROLLER_PARAM_INDEX``, ``CONSTRAINT_PARAM_INDEX``); index a
+vector by name, never by number.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
-from .plants.rod.attainable import attainable_interval
-from .plants.rod.constraints import CONSTRAINT_PARAM_INDEX, ConstraintConfig, ConstraintSet
-from .plants.rod.control_laws import CONTROLLER_PARAM_INDEX, ControllerParams, controller_vector
-from .plants.rod.model import MODEL_PARAM_INDEX, ModelParams
-
-__all__ = ["ClosedLoopParams", "loop_vectors", "PM_INDEX", "PC_INDEX", "PK_INDEX"]
-
-PM_INDEX = MODEL_PARAM_INDEX
-"""Model vector ``pm``: name to position (the fields of :class:`coopctl.plants.rod.model.ModelParams`)."""
-PC_INDEX = CONTROLLER_PARAM_INDEX
-"""Controller vector ``pc``: name to position (see :data:`coopctl.plants.rod.control_laws.CONTROLLER_PARAM_NAMES`)."""
-PK_INDEX = CONSTRAINT_PARAM_INDEX
-"""Constraint vector ``pk``: name to position (see :data:`coopctl.plants.rod.constraints.CONSTRAINT_PARAM_NAMES`)."""
+__all__ = ["ClosedLoopParams", "loop_vectors"]
 
 
 class _PredictionSection(Protocol):
@@ -47,18 +38,18 @@ class RunParts(Protocol):
     (which knows the governors' options) stands above this one.
     """
 
-    model: ModelParams
-    controller: ControllerParams
-    constraints: ConstraintConfig
+    model: Any
+    controller: Any
+    constraints: Any
 
     @property
     def fine_step(self) -> float: ...
 
     @property
-    def controller_estimate(self) -> ModelParams: ...
+    def controller_estimate(self) -> Any: ...
 
     @property
-    def prediction_model(self) -> ModelParams: ...
+    def prediction_model(self) -> Any: ...
 
     @property
     def governor(self) -> _PredictionSection: ...
@@ -82,17 +73,15 @@ class ClosedLoopParams:
     Attributes
     ----------
     model
-        The plant (its physics and saturations).
+        The plant's parameters (its ``Params`` record: physics and saturations).
     controller
-        The pre-stabilizing controller's gains and thrust law.
+        The pre-stabilizing controller's record (its ``Controller``).
     estimate
-        The model the controller believes in (gravity compensation, gamma).
+        The model the controller believes in.
     constraints
         The constraint set resolved for ``model``.
     pm, pc, pk
-        The model (15,), controller (14,) and constraint (13,) vectors, read-only.
-    attainable
-        ``(alpha_min, alpha_max)`` [rad], the plant's attainable equilibrium inclinations.
+        The model, controller and constraint vectors, read-only (the rod's: (15,), (14,) and (13,)).
     fine_step
         The plant's integrator step [s] (``Experiment.fine_step``); ``None`` outside a run.
     prediction_step
@@ -102,22 +91,20 @@ class ClosedLoopParams:
         for it, untightened): ``None`` when it is this loop (see :attr:`predicted`).
     """
 
-    model: ModelParams
-    controller: ControllerParams
-    estimate: ModelParams
-    constraints: ConstraintSet
+    model: Any
+    controller: Any
+    estimate: Any
+    constraints: Any
     pm: np.ndarray
     pc: np.ndarray
     pk: np.ndarray
-    attainable: tuple[float, float]
     fine_step: float | None = None
     prediction_step: float | None = None
     prediction: ClosedLoopParams | None = None
 
     @classmethod
-    def build(cls, model: ModelParams, controller: ControllerParams, estimate: ModelParams | None = None,
-              constraints: ConstraintSet | ConstraintConfig | None = None, *, fine_step: float | None = None,
-              prediction_step: float | None = None) -> ClosedLoopParams:
+    def build(cls, model: Any, controller: Any, estimate: Any = None, constraints: Any = None, *,
+              fine_step: float | None = None, prediction_step: float | None = None) -> ClosedLoopParams:
         """Assemble a loop from its parts, building each vector once.
 
         Parameters
@@ -127,19 +114,24 @@ class ClosedLoopParams:
         estimate
             The controller's model; default the plant.
         constraints
-            A resolved set, or a ``[constraints]`` section to resolve for ``model``
-            (default: the default section).
+            A resolved set (with ``vector()``), or a ``[constraints]`` record to resolve for ``model``
+            (with ``resolve(model)``).
         fine_step, prediction_step
             Plant and prediction integrator steps [s], if known.
+
+        Raises
+        ------
+        TypeError
+            Without ``constraints``.
         """
         estimate = estimate or model
-        attainable = attainable_interval(model)
-        if not isinstance(constraints, ConstraintSet):
-            constraints = ConstraintSet.build(constraints or ConstraintConfig(), model, attainable)
+        if constraints is None:
+            raise TypeError("ClosedLoopParams.build needs the constraints: a resolved set or a [constraints] record")
+        if not hasattr(constraints, "vector"):
+            constraints = constraints.resolve(model)
         return cls(model=model, controller=controller, estimate=estimate, constraints=constraints,
-                   pm=_frozen(model.vector()), pc=_frozen(controller_vector(controller, estimate)),
-                   pk=_frozen(constraints.vector()), attainable=attainable,
-                   fine_step=fine_step, prediction_step=prediction_step)
+                   pm=_frozen(model.vector()), pc=_frozen(controller.vector(estimate)),
+                   pk=_frozen(constraints.vector()), fine_step=fine_step, prediction_step=prediction_step)
 
     @classmethod
     def from_experiment(cls, exp: RunParts) -> ClosedLoopParams:
@@ -153,7 +145,7 @@ class ClosedLoopParams:
         pred = exp.prediction_model
         if pred != exp.model:
             out = dataclasses.replace(
-                out, prediction=out.with_model(pred, ConstraintSet.build(exp.constraints, pred)))
+                out, prediction=out.with_model(pred, exp.constraints.resolve(pred)))
         return out
 
     @property
@@ -161,20 +153,19 @@ class ClosedLoopParams:
         """The governor's prediction loop: :attr:`prediction`, or this loop when the governor predicts the plant."""
         return self.prediction or self
 
-    def with_constraints(self, constraints: ConstraintSet) -> ClosedLoopParams:
+    def with_constraints(self, constraints: Any) -> ClosedLoopParams:
         """This loop with another constraint set (e.g. tightened): only ``pk`` is built anew."""
         if constraints == self.constraints:
             return self
         return dataclasses.replace(self, constraints=constraints, pk=_frozen(constraints.vector()), prediction=None)
 
-    def with_model(self, model: ModelParams, constraints: ConstraintSet) -> ClosedLoopParams:
+    def with_model(self, model: Any, constraints: Any) -> ClosedLoopParams:
         """The same controller (and controller model) on another plant, e.g. a scenario of ``[uncertainty]``.
 
         ``pc`` is shared; ``pm`` and ``pk`` are built for the new plant and set.
         """
         return dataclasses.replace(self, model=model, constraints=constraints, pm=_frozen(model.vector()),
-                                   pk=_frozen(constraints.vector()), attainable=attainable_interval(model),
-                                   prediction=None)
+                                   pk=_frozen(constraints.vector()), prediction=None)
 
     @property
     def integral_action(self) -> bool:
@@ -183,13 +174,13 @@ class ClosedLoopParams:
 
     @property
     def n_states(self) -> int:
-        """States of the loop that feed back: 7 with integral action, else 6 (see :attr:`ControllerParams.n_states`)."""
+        """States of the loop that feed back (the controller's ``n_states``; the rod's: 7 with integral action,
+        else 6)."""
         return self.controller.n_states
 
 
 @functools.lru_cache(maxsize=32)
-def loop_vectors(model: ModelParams, controller: ControllerParams,
-                 estimate: ModelParams | None = None) -> tuple[np.ndarray, np.ndarray]:
+def loop_vectors(model: Any, controller: Any, estimate: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """``(pm, pc)`` of a loop given by its parts, read-only, built once per process per loop.
 
     For the functions called with a model and a controller rather than a run
@@ -199,6 +190,6 @@ def loop_vectors(model: ModelParams, controller: ControllerParams,
     Returns
     -------
     pm, pc
-        Shapes (15,) and (14,).
+        The plant's vectors (the rod's: shapes (15,) and (14,)).
     """
-    return _frozen(model.vector()), _frozen(controller_vector(controller, estimate or model))
+    return _frozen(model.vector()), _frozen(controller.vector(estimate or model))

@@ -164,7 +164,7 @@ def plot_states(runs: Sequence[tuple[str, object]], title: str = "", details: bo
         axes[2].plot(t, S[:, IB], color=c, label=name, gid="state")
         desired[0].append(float(traj.desired[0]))
         desired[1].append(float(traj.desired[1]))
-        _, a_max = traj.loop.attainable
+        _, a_max = traj.loop.constraints.attainable
         for entry in limits:
             if abs(entry[0] - a_max) < 1e-9:
                 entry[2].append(label)

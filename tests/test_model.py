@@ -9,9 +9,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from coopctl.kernel import closed_loop_rhs, first_stage_function, margin_jacobian_function
-from coopctl.params import PC_INDEX, PM_INDEX
 from coopctl.plants.rod.closed_loop import dynamics, symbols
 from coopctl.plants.rod.constraints import ConstraintConfig, ConstraintSet
+from coopctl.plants.rod.control_laws import CONTROLLER_PARAM_INDEX as PC_INDEX
 from coopctl.plants.rod.control_laws import ControllerParams, controller_vector, gamma_of, theta_d_of
 from coopctl.plants.rod.equilibria import (
     attainable_interval,
@@ -22,6 +22,7 @@ from coopctl.plants.rod.equilibria import (
     steady_state_inputs,
     theta_interval,
 )
+from coopctl.plants.rod.model import MODEL_PARAM_INDEX as PM_INDEX
 from coopctl.plants.rod.model import ModelParams, accelerations, coriolis_matrix, derived, gravity_vector, mass_matrix
 from coopctl.rollout import Linearizer
 from coopctl.spec import ConfigError

@@ -20,8 +20,10 @@ import pytest
 import coopctl
 import coopctl.plants.rod.control_laws as control_laws
 from coopctl.config import load_experiment
-from coopctl.params import PC_INDEX, PK_INDEX, PM_INDEX, ClosedLoopParams
-from coopctl.plants.rod.constraints import CONSTRAINT_NAMES, CONSTRAINT_PARAM_NAMES, ConstraintSet
+from coopctl.params import ClosedLoopParams
+from coopctl.plants.rod.constraints import CONSTRAINT_NAMES, CONSTRAINT_PARAM_NAMES, ConstraintConfig, ConstraintSet
+from coopctl.plants.rod.constraints import CONSTRAINT_PARAM_INDEX as PK_INDEX
+from coopctl.plants.rod.control_laws import CONTROLLER_PARAM_INDEX as PC_INDEX
 from coopctl.plants.rod.control_laws import CONTROLLER_PARAM_NAMES, ControllerParams
 from coopctl.plants.rod.model import (
     IA,
@@ -34,6 +36,7 @@ from coopctl.plants.rod.model import (
     gravity_vector,
     mass_matrix,
 )
+from coopctl.plants.rod.model import MODEL_PARAM_INDEX as PM_INDEX
 from coopctl.simulation import simulate
 
 RG = Path(__file__).resolve().parents[1] / "experiments" / "paper" / "rg.toml"
@@ -136,7 +139,7 @@ def test_vectors_read_by_name():
     model = ModelParams(T_max=0.85, L=1.1)
     estimate = ModelParams(T_max=0.9, L=1.3)
     ctrl = ControllerParams(k_i=0.3, thrust_law="nominal")
-    p = ClosedLoopParams.build(model, ctrl, estimate)
+    p = ClosedLoopParams.build(model, ctrl, estimate, ConstraintConfig())
     for a in (p.pm, p.pc, p.pk):
         assert not a.flags.writeable
         with pytest.raises(ValueError):
@@ -148,8 +151,8 @@ def test_vectors_read_by_name():
     assert p.pc[PC_INDEX["M_a_hat"]] == estimate.M_a
     assert p.pk[PK_INDEX["alpha_lo"]] == p.constraints.alpha_lo
     assert p.pk[PK_INDEX["f_t_limit"]] == p.constraints.f_t_limit
-    assert p.attainable == pytest.approx((p.constraints.alpha_lo - 0.02, p.constraints.alpha_hi + 0.02))
-    assert p.n_states == 7 and ClosedLoopParams.build(model, ControllerParams()).n_states == 6
+    assert p.constraints.attainable == pytest.approx((p.constraints.alpha_lo - 0.02, p.constraints.alpha_hi + 0.02))
+    assert p.n_states == 7 and ClosedLoopParams.build(model, ControllerParams(), None, ConstraintConfig()).n_states == 6
     # a derived loop shares what does not change
     tight = p.with_constraints(p.constraints.tightened(1e-3))
     assert tight.pc is p.pc and tight.pm is p.pm and tight.pk is not p.pk

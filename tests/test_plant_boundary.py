@@ -44,7 +44,6 @@ ALLOWED = {
     "coopctl/export.py": "the C export writes the rod's vectors and constraint names (issue 29's file)",
     "coopctl/robust.py": "the noise tightening maps the rod's margins to its measured states",
     # the run's records and the run
-    "coopctl/params.py": "ClosedLoopParams holds the rod's model, controller and constraint records",
     # outputs and analysis
     "coopctl/plotting.py": "the figures draw the rod's states, margins and inputs",
     "coopctl/results.py": "trajectory.csv's columns and the run's summary line are the rod's",

@@ -67,6 +67,10 @@ class ConstraintConfig:
             raise ConfigError(f"constraints.x_min = {self.x_min!r} must be below constraints.x_max = "
                               f"{self.x_max!r}")
 
+    def resolve(self, model: ModelParams, attainable: tuple[float, float] | None = None) -> ConstraintSet:
+        """This section resolved for the plant ``model`` (:meth:`ConstraintSet.build`)."""
+        return ConstraintSet.build(self, model, attainable)
+
 
 @dataclasses.dataclass(frozen=True)
 class ConstraintSet:
@@ -80,6 +84,9 @@ class ConstraintSet:
         Bound on |f_t| [N m].
     enabled
         Which margins are active, shape (8,), in :data:`CONSTRAINT_NAMES` order.
+    attainable
+        ``(alpha_min, alpha_max)`` [rad], the plant's attainable equilibrium inclinations the set was
+        resolved from (not in the constraint vector).
     """
 
     config: ConstraintConfig
@@ -90,6 +97,7 @@ class ConstraintSet:
     x_hi: float
     enabled: tuple[bool, ...]
     steady_alpha: tuple[float, float]
+    attainable: tuple[float, float]
 
     @classmethod
     def build(cls, config: ConstraintConfig, model: ModelParams,
@@ -120,7 +128,8 @@ class ConstraintSet:
             c = min(1.0, f_t_limit / (derived(model)["M_a"] * model.L * model.g))
             ss_lo, ss_hi = max(ss_lo, math.acos(c)), min(ss_hi, math.acos(-c))
         return cls(config=config, alpha_lo=lo + m, alpha_hi=hi - m, f_t_limit=f_t_limit,
-                   x_lo=config.x_min, x_hi=config.x_max, enabled=enabled, steady_alpha=(ss_lo, ss_hi))
+                   x_lo=config.x_min, x_hi=config.x_max, enabled=enabled, steady_alpha=(ss_lo, ss_hi),
+                   attainable=(lo, hi))
 
     @classmethod
     def vector_names(cls) -> tuple[str, ...]:

@@ -62,6 +62,10 @@ class ControllerParams:
         action, else without ``alpha_integral`` (with ``k_i = 0`` a pure integrator that feeds nothing back)."""
         return len(STATE) if self.integral_action else II
 
+    def vector(self, estimate: ModelParams) -> np.ndarray:
+        """The controller vector ``pc`` under the model ``estimate``, shape (14,) (:func:`controller_vector`)."""
+        return controller_vector(self, estimate)
+
 
 GAIN_NAMES = tuple(f.name for f in dataclasses.fields(ControllerParams) if f.name != "thrust_law")
 """The numeric fields of :class:`ControllerParams`, in field order (the thrust law enters as a flag)."""

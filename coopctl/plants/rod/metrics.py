@@ -64,7 +64,7 @@ def rod_metrics(traj: Any, target: np.ndarray, robust: bool) -> PlantMetrics:
     alpha, x = S[:, IA], S[:, IX]
     x_d, alpha_d = float(traj.desired[0]), float(traj.desired[1])
     err = alpha - alpha_d
-    a_min, a_max = traj.loop.attainable  # the run's parameters: not recomputed
+    a_min, a_max = traj.loop.constraints.attainable  # the run's parameters: not recomputed
     over = np.maximum(alpha - a_max, 0.0)
     under = np.maximum(a_min - alpha, 0.0)
     max_violation = float(max(over.max(), under.max()))
