@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import importlib
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -14,17 +15,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import BoundaryNorm, ListedColormap  # noqa: E402
 
-from .config import Experiment, UncertaintyConfig  # noqa: E402
-from .kernel import SIGNAL_NAMES  # noqa: E402
-from .plants.rod.constraints import CONSTRAINT_NAMES, DISABLED  # noqa: E402
-from .plants.rod.model import IA, IB, IX, ModelParams  # noqa: E402
-from .simulation import signals_at  # noqa: E402
+from .config import Experiment  # noqa: E402
+from .plants import Plant  # noqa: E402
+from .spec import ConfigError  # noqa: E402
 
-__all__ = ["plot_states", "save_figure", "experiment_caption", "governor_caption", "figure_title"]
-
-THRUST_LAW_EQUATIONS = {"nominal": "eq. (10)", "feedforward": "eq. (16)"}
-"""The paper's equation of each thrust law (its published numbering: ``mapu1`` is (10), ``u1new`` (16))."""
-
+__all__ = ["save_figure", "experiment_caption", "governor_caption", "figure_title", "plant_figure", "plot_sweep",
+           "plot_sampled_map", "RUN_COLORS", "LIMIT_COLOR", "distinct", "legend_outside"]
 
 def governor_caption(exp: Experiment) -> str:
     """What governs the resolved experiment, in words.
@@ -58,7 +54,8 @@ def governor_caption(exp: Experiment) -> str:
 
 
 def experiment_caption(exp: Experiment) -> str:
-    """One line describing the resolved experiment: T_max, thrust law, governor.
+    """One line describing the resolved experiment: the plant's caption (:meth:`coopctl.plants.Plant.caption`,
+    the rod's: T_max and the thrust law), then the governor (:func:`governor_caption`).
 
     Built from the experiment as run (``--set`` overrides included), never from the file's free-text
     ``title``, so a figure cannot claim a governor or a law the run did not use.
@@ -73,9 +70,7 @@ def experiment_caption(exp: Experiment) -> str:
     str
         E.g. ``"T_max = 0.85 N, feedforward thrust law (eq. (16)), bisection reference governor"``.
     """
-    law = exp.controller.thrust_law
-    return (f"T_max = {exp.model.T_max:g} N, {law} thrust law ({THRUST_LAW_EQUATIONS.get(law, law)}), "
-            f"{governor_caption(exp)}")
+    return ", ".join(p for p in (exp.plant.definition.caption(exp), governor_caption(exp)) if p)
 
 
 def figure_title(exp: Experiment) -> str:
@@ -95,6 +90,23 @@ def figure_title(exp: Experiment) -> str:
     return f"{exp.title}: {caption}" if exp.title else caption
 
 
+def plant_figure(plant: type[Plant], role: str) -> Callable[..., plt.Figure]:
+    """The plant's figure function for ``role`` (:attr:`coopctl.plants.Plant.figures`: ``"run"``, a run's
+    states; ``"overlay"``, a sweep's runs from their trajectory tables).
+
+    Raises
+    ------
+    ConfigError
+        When the plant draws no such figure.
+    """
+    named = plant.figures.get(role)
+    if named is None:
+        raise ConfigError(f"plant {plant.name!r} draws no {role!r} figure (its `figures` has none)")
+    module, _, function = named.partition(":")
+    # named by the plant at run time: its figures stand in its own package
+    return getattr(importlib.import_module(module), function)
+
+
 def save_figure(fig: plt.Figure, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:
     """Save ``fig`` as ``stem.<fmt>`` for each format; return the paths."""
     paths = []
@@ -112,7 +124,8 @@ RUN_COLORS = ("tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", 
 LIMIT_COLOR = "tab:red"
 
 
-def _distinct(values: Sequence[float]) -> list[float]:
+def distinct(values: Sequence[float]) -> list[float]:
+    """``values`` without repeats (within 1e-9), in first-seen order."""
     out: list[float] = []
     for v in values:
         if all(abs(v - w) > 1e-9 for w in out):
@@ -120,143 +133,10 @@ def _distinct(values: Sequence[float]) -> list[float]:
     return out
 
 
-def _legend_outside(ax: plt.Axes) -> None:
+def legend_outside(ax: plt.Axes) -> None:
+    """The panel's legend to the right of it, when it has a labelled line."""
     if any(not h.get_label().startswith("_") for h in ax.get_lines()):
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
-
-
-def plot_states(runs: Sequence[tuple[str, object]], title: str = "", details: bool = True) -> plt.Figure:
-    """A plot in the style of the paper's Fig. 3: x, alpha, beta against time (and margins, inputs).
-
-    Each run's states are solid lines, its applied reference (x_a, alpha_a) dashed in the same
-    colour (drawn for governed runs; without a governor it is the desired reference), the desired
-    references black dotted, each distinct attainable alpha_max red dash-dot with the T_max and the
-    runs it belongs to.  Every line but the states' of the beta panel is in its panel's legend; the
-    lines carry a ``gid`` (``"state"``, ``"applied"``, ``"desired"``, ``"limit"``, ``"margin"``,
-    ``"input"``) that the tests read.
-
-    Parameters
-    ----------
-    runs
-        (label, :class:`coopctl.simulation.Trajectory`) pairs; each label gets its run's T_max.
-    title
-        The figure's title (:func:`figure_title` of the resolved experiment for a single run).
-    details
-        Add the binding margins (the alpha margin and the f_t margin against time, 0 marked) and the
-        inputs (u1, u2, u3 over their saturations).
-    """
-    n = 5 if details else 3
-    fig, axes = plt.subplots(n, 1, figsize=(9.5, 2.2 * n + 0.8), sharex=True)
-    limits: list[tuple[float, float, list[str]]] = []  # (alpha_max, T_max, run labels)
-    desired: dict[int, list[float]] = {0: [], 1: []}
-    for i, (label, traj) in enumerate(runs):
-        c = RUN_COLORS[i % len(RUN_COLORS)]
-        exp = traj.experiment
-        T_max = exp.model.T_max
-        name = label if "T_max" in label else f"{label} (T_max = {T_max:g} N)"
-        t, S, V = traj.t, traj.states, traj.applied
-        governed = exp.governor.kind != "none"
-        axes[0].plot(t, S[:, IX], color=c, label=f"{name}: x", gid="state")
-        axes[1].plot(t, S[:, IA], color=c, label=f"{name}: alpha", gid="state")
-        if governed:
-            axes[0].plot(t, V[:, 0], color=c, ls="--", lw=1, label=f"{label}: applied x_a", gid="applied")
-            axes[1].plot(t, V[:, 1], color=c, ls="--", lw=1, label=f"{label}: applied alpha_a", gid="applied")
-        axes[2].plot(t, S[:, IB], color=c, label=name, gid="state")
-        desired[0].append(float(traj.desired[0]))
-        desired[1].append(float(traj.desired[1]))
-        _, a_max = traj.loop.constraints.attainable
-        for entry in limits:
-            if abs(entry[0] - a_max) < 1e-9:
-                entry[2].append(label)
-                break
-        else:
-            limits.append((a_max, T_max, [label]))
-        if details:
-            M = traj.margins
-            ia, ib, it = (CONSTRAINT_NAMES.index(k) for k in ("alpha_upper", "alpha_lower", "tangential_force"))
-            if np.all(M[:, ia] < DISABLED) or np.all(M[:, ib] < DISABLED):
-                axes[3].plot(t, np.minimum(M[:, ia], M[:, ib]), color=c, lw=1.2,
-                             label=f"{label}: alpha margin [rad]", gid="margin")
-            if np.all(M[:, it] < DISABLED):
-                axes[3].plot(t, M[:, it], color=c, ls="--", lw=1.2, label=f"{label}: f_t margin [N m]",
-                             gid="margin")
-            stride = max(1, len(t) // 3000)
-            sig = signals_at(S[::stride], V[::stride], traj.loop)
-            m = exp.model
-            for sym, lim, ls in (("u1", m.T_max, "-"), ("u2", m.tau_max, "--"), ("u3", m.F_max, ":")):
-                axes[4].plot(t[::stride], sig[:, SIGNAL_NAMES.index(sym)] / lim, color=c, ls=ls, lw=1,
-                             label=f"{label}: {sym} / {lim:g} {'N m' if sym == 'u2' else 'N'}", gid="input")
-    ungoverned = [label for label, traj in runs if traj.experiment.governor.kind == "none"]
-    note = f" (applied{' in ' + ', '.join(ungoverned) if len(ungoverned) < len(runs) else ''}: no governor)"
-    for k, sym in ((0, "x_d"), (1, "alpha_d")):
-        for v in _distinct(desired[k]):
-            unit = "m" if k == 0 else "rad"
-            axes[k].axhline(v, color="k", ls=":", lw=1, gid="desired",
-                            label=f"desired {sym} = {v:.4g} {unit}" + (note if ungoverned else ""))
-    limit_styles = ("-.", (0, (6, 2)), (0, (1, 1)), (0, (3, 1, 1, 1, 1, 1)))
-    for k, (a_max, T_max, labels) in enumerate(limits):
-        which = ", ".join(labels) if len(limits) > 1 else "all runs" if len(labels) > 1 else labels[0]
-        axes[1].axhline(a_max, color=LIMIT_COLOR, ls=limit_styles[k % len(limit_styles)], lw=1.2, gid="limit",
-                        label=rf"$\alpha_{{max}}$ = {a_max:.4g} rad (T_max = {T_max:g} N: {which})")
-    axes[0].set_ylabel("x [m]")
-    axes[1].set_ylabel(r"$\alpha$ [rad]")
-    axes[2].set_ylabel(r"$\beta$ [rad]")
-    if details:
-        axes[3].axhline(0.0, color=LIMIT_COLOR, lw=1, label="margin = 0 (the bound)", gid="limit")
-        axes[3].set_ylabel("margin [rad | N m]")
-        axes[3].set_title("binding margins: alpha (solid, rad) and f_t (dashed, N m); below 0 is a violation",
-                          fontsize=8)
-        for v in (-1.0, 1.0):
-            axes[4].axhline(v, color=LIMIT_COLOR, lw=0.8, ls="-",
-                            label="saturation (input = its limit)" if v > 0 else "_nolegend_", gid="limit")
-        axes[4].set_ylabel("input / its limit [-]")
-        axes[4].set_title("inputs over their saturations: u1 / T_max (solid), u2 / tau_max (dashed), "
-                          "u3 / F_max (dotted)", fontsize=8)
-    axes[-1].set_xlabel("t [s]")
-    for k, ax in enumerate(axes):
-        ax.grid(alpha=0.3)
-        if k != 2:
-            _legend_outside(ax)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    return fig
-
-
-def plot_gain_map(k_pbeta: np.ndarray, k_vbeta: np.ndarray, gamma_in: np.ndarray, gamma_out: float,
-                  paper_gains: tuple[float, float], title: str = "") -> plt.Figure:
-    """Map of gamma_in over attitude gains with the small-gain boundary gamma_in * gamma_out = 1.
-
-    Parameters
-    ----------
-    gamma_in
-        Shape (len(k_vbeta), len(k_pbeta)).
-    gamma_out
-        The outer-loop gain at the equilibrium (0: the test holds everywhere).
-    paper_gains
-        (k_pbeta, k_vbeta) to mark.
-    """
-    fig, ax = plt.subplots(figsize=(6.5, 5))
-    KP, KV = np.meshgrid(k_pbeta, k_vbeta)
-    mesh = ax.pcolormesh(KP, KV, np.log10(gamma_in), shading="auto", cmap="viridis")
-    fig.colorbar(mesh, ax=ax, label=r"$\log_{10}\gamma_{in}$")
-    if gamma_out > 0:
-        prod = gamma_in * gamma_out
-        cs = ax.contour(KP, KV, prod, levels=[1.0], colors="red", linewidths=1.5)
-        ax.clabel(cs, fmt={1.0: r"$\gamma_{in}\gamma_{out}=1$"}, fontsize=8)
-        ax.contourf(KP, KV, prod, levels=[1.0, np.inf], colors="none", hatches=["//"])
-        subtitle = rf"$\gamma_{{out}}$ = {gamma_out:.3g}; hatched: small gain fails"
-    else:
-        subtitle = r"$\gamma_{out}$ = 0 (feedforward law): the linearized test holds everywhere"
-    ax.plot(*paper_gains, "w*", ms=12, mec="k", label="paper gains")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(r"$k_{p,\beta}$ [N m/rad]")
-    ax.set_ylabel(r"$k_{v,\beta}$ [N m s/rad]")
-    ax.set_title((title + "\n" if title else "") + subtitle, fontsize=9)
-    ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
-    return fig
 
 
 def _as_float(v) -> float:
@@ -277,36 +157,32 @@ def _axis_values(values: list) -> list:
 METRIC_LABELS = {
     "success": "success (settled, no violation, no fall)",
     "constraint_violated": "a constraint violated",
-    "violated": "violated (alpha left [alpha_min, alpha_max])",
-    "fell": "the rod fell",
-    "settled_on_target": "settled on its target",
-    "settled_on_robust_target": "settled on the robust target",
-    "reference_projected": "desired reference projected",
-    "settling_time": "settling time [s]",
-    "fall_time": "fall time [s]",
-    "max_alpha": "max alpha [rad]",
     "min_constraint_margin": "smallest margin [rad | N m]",
-    "ise_alpha": "ISE of alpha [rad^2 s]",
-    "iae_alpha": "IAE of alpha [rad s]",
     "governor_update_mean_s": "mean governor update [s]",
     "governor_rollouts_mean": "rollouts per update",
 }
-"""Axis labels of the metrics a sweep figure may plot (names and units, not the table's keys)."""
+"""Axis labels of the shared metrics a sweep figure may plot (names and units, not the table's keys); a
+plant labels its own (:attr:`coopctl.plants.Plant.metric_labels`)."""
 
 SECTION_WORDS = {"reference": "desired", "initial": "initial", "model": "", "controller": "",
                  "governor": "governor", "uncertainty": "uncertainty", "disturbances": "", "constraints": ""}
 
 
-def axis_label(key: str) -> str:
+def axis_label(key: str, plant: type[Plant] | None = None) -> str:
     """A sweep key or metric as an axis label: its name and unit (``"model.T_max"`` -> ``"T_max [N]"``).
 
     Parameters
     ----------
     key
         A metric column, ``"case"``, or a dotted experiment key (its unit read from its declaration).
+    plant
+        The plant whose metrics and records the key names (default: the default plant's).
     """
-    if key in METRIC_LABELS:
-        return METRIC_LABELS[key]
+    if plant is None:
+        plant = Experiment().plant.definition  # the default plant
+    labels = {**METRIC_LABELS, **plant.metric_labels}
+    if key in labels:
+        return labels[key]
     if key == "case":
         return "case"
     if key == "governor.kind":
@@ -316,9 +192,11 @@ def axis_label(key: str) -> str:
     parts = key.split(".")
     if len(parts) == 2:
         section, name = parts
-        cls = {"controller_model": ModelParams, "nominal_model": ModelParams,
-               "uncertainty": UncertaintyConfig}.get(section)
-        if cls is None:
+        cls = {"controller_model": plant.Params, "nominal_model": plant.Params, "model": plant.Params,
+               "uncertainty": plant.Uncertainty, "controller": plant.Controller, "initial": plant.Initial,
+               "reference": plant.Reference, "constraints": plant.Constraints,
+               "disturbances": plant.Disturbances}.get(section)
+        if cls is None:  # a section of every plant's ([governor], [simulation], [plant])
             default = getattr(Experiment(), section, None)
             cls = type(default) if dataclasses.is_dataclass(default) else None
         unit = ""
@@ -347,7 +225,7 @@ def _projected_spans(sub: list[dict], x: str) -> list[tuple[float, float]]:
     return spans
 
 
-def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
+def plot_sweep(rows: list[dict], plot: dict, title: str = "", plant: type[Plant] | None = None) -> plt.Figure:
     """Figure of a sweep table as ``[sweep.plot]`` asks: ``kind = "heatmap"`` or ``"lines"``.
 
     Axes are labelled with names and units (:func:`axis_label`); a boolean metric of a ``"lines"``
@@ -394,18 +272,18 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
                                          shading="nearest", cmap=cmap, vmin=0, vmax=1)
                     cb = fig.colorbar(mesh, ax=ax, ticks=[0.25, 0.75])
                     cb.ax.set_yticklabels(["false", "true"])
-                    ax.set_title(f"{axis_label(metric)}: {int(np.nansum(Z))} of {np.isfinite(Z).sum()} true",
+                    ax.set_title(f"{axis_label(metric, plant)}: {int(np.nansum(Z))} of {np.isfinite(Z).sum()} true",
                                  fontsize=9)
                 else:
                     mesh = ax.pcolormesh(range(len(xs)) if isinstance(xs[0], str) else xs,
                                          range(len(ys)) if isinstance(ys[0], str) else ys, Z,
                                          shading="nearest", cmap="viridis")
-                    fig.colorbar(mesh, ax=ax, label=axis_label(metric))
+                    fig.colorbar(mesh, ax=ax, label=axis_label(metric, plant))
                 if isinstance(xs[0], str):
                     ax.set_xticks(range(len(xs)), xs, rotation=30, fontsize=7)
                 if isinstance(ys[0], str):
                     ax.set_yticks(range(len(ys)), ys, fontsize=6 if len(ys) > 30 else 7)
-                ax.set_ylabel(axis_label(y))
+                ax.set_ylabel(axis_label(y, plant))
             else:
                 series = plot.get("series")
                 groups = list(dict.fromkeys(r[series] for r in sub)) if series else [None]
@@ -430,11 +308,11 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
                 if boolean:
                     ax.set_yticks([0, 1], ["false", "true"])
                     ax.set_ylim(-0.5, 1.5)
-                ax.set_ylabel(axis_label(metric))
+                ax.set_ylabel(axis_label(metric, plant))
                 ax.grid(alpha=0.3)
-            ax.set_xlabel(axis_label(x))
-            head = ax.get_title() or axis_label(metric)
-            ax.set_title(head + (f"\n{axis_label(facet)} = {fv}" if facet else ""), fontsize=9)
+            ax.set_xlabel(axis_label(x, plant))
+            head = ax.get_title() or axis_label(metric, plant)
+            ax.set_title(head + (f"\n{axis_label(facet, plant)} = {fv}" if facet else ""), fontsize=9)
     if title:
         fig.suptitle(title, y=1.0 - 0.25 / fig.get_figheight(), va="top")
     if kind != "heatmap":
@@ -449,35 +327,6 @@ def plot_sweep(rows: list[dict], plot: dict, title: str = "") -> plt.Figure:
                                                                                       if title else 0.0)))
             return fig
     fig.tight_layout(rect=(0, 0, 1, 1.0 - (0.5 / fig.get_figheight() if title else 0.0)))
-    return fig
-
-
-def plot_overlay(runs: list[tuple[str, np.ndarray]], alpha_max: float | None, title: str = "") -> plt.Figure:
-    """alpha(t) (solid) and alpha_applied(t) (dashed) of several runs from their trajectory tables.
-
-    Every line is in the legend (each run's applied reference too; without a governor it is the
-    desired reference) and alpha_max is red with its value, in a colour no run uses.
-
-    Parameters
-    ----------
-    runs
-        (label, trajectory table with columns t, ..., alpha (index 3), ..., alpha_applied (index 8)).
-    """
-    fig, ax = plt.subplots(figsize=(9.5, 4))
-    for k, (label, table) in enumerate(runs):
-        c = RUN_COLORS[k % len(RUN_COLORS)]
-        ax.plot(table[:, 0], table[:, 3], color=c, label=f"{label}: alpha", gid="state")
-        ax.plot(table[:, 0], table[:, 8], color=c, ls="--", lw=1, label=f"{label}: applied alpha_a", gid="applied")
-    if alpha_max is not None and alpha_max < np.pi:
-        ax.axhline(alpha_max, color=LIMIT_COLOR, ls="-.", lw=1.2, label=rf"$\alpha_{{max}}$ = {alpha_max:.4g} rad",
-                   gid="limit")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel(r"$\alpha$ [rad]")
-    ax.grid(alpha=0.3)
-    _legend_outside(ax)
-    if title:
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
     return fig
 
 

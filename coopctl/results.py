@@ -98,7 +98,8 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
         np.savetxt(tmp, table, delimiter=",", header=header, comments="", fmt="%.10g")
     if figure:
         plotting = _plotting()
-        fig = plotting.plot_states([(plotting.governor_caption(exp), traj)], plotting.figure_title(exp))
+        draw = plotting.plant_figure(exp.plant.definition, "run")
+        fig = draw([(plotting.governor_caption(exp), traj)], plotting.figure_title(exp))
         with atomic_path(out / "states.png") as tmp:
             plotting.save_figure(fig, tmp.with_suffix(""))
     return metrics
@@ -234,9 +235,10 @@ def write_analysis(exp, out: str | Path, figure: bool = True,
         step("small-gain figure")
         g_out = analysis.gamma_out_linearized(exp.reference.vector(), exp.model, exp.controller)
         plotting = _plotting()
-        fig = plotting.plot_gain_map(k_p, k_v, sweep, g_out, (exp.controller.k_pbeta, exp.controller.k_vbeta),
-                            f"{exp.controller.thrust_law} law, T_max = {exp.model.T_max:g} N, "
-                            f"alpha_d = {exp.reference.alpha:.4g} rad")
+        gain_map = plotting.plant_figure(exp.plant.definition, "gain_map")
+        fig = gain_map(k_p, k_v, sweep, g_out, (exp.controller.k_pbeta, exp.controller.k_vbeta),
+                       f"{exp.controller.thrust_law} law, T_max = {exp.model.T_max:g} N, "
+                       f"alpha_d = {exp.reference.alpha:.4g} rad")
         with atomic_path(out / "small_gain_map.png") as tmp:
             plotting.save_figure(fig, tmp.with_suffix(""))
     return report

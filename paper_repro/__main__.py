@@ -10,7 +10,8 @@ from pathlib import Path
 
 from coopctl.config import load_experiment, read_toml
 from coopctl.outdir import OutputFolder, staged_output
-from coopctl.plotting import plot_states, save_figure
+from coopctl.plants.rod.figures import plot_states
+from coopctl.plotting import save_figure
 from coopctl.results import json_safe, write_analysis, write_run
 from coopctl.simulation import simulate
 from coopctl.spec import ConfigError

@@ -11,10 +11,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from coopctl.plants.rod.animation import draw_system
-from coopctl.plants.rod.control_laws import ControllerParams, gamma_of, theta_d_of  # noqa: E402
+from coopctl.plants.rod.control_laws import THRUST_LAW_EQUATIONS, ControllerParams, gamma_of, theta_d_of  # noqa: E402
 from coopctl.plants.rod.equilibria import equilibrium_state, steady_state_inputs
+from coopctl.plants.rod.figures import plot_states
 from coopctl.plants.rod.model import ModelParams
-from coopctl.plotting import THRUST_LAW_EQUATIONS, governor_caption, plot_states
+from coopctl.plotting import governor_caption
 
 __all__ = ["ft_cot_theta_figure", "governor_comparison_figure", "system_figure"]
 

@@ -14,13 +14,12 @@ import pytest
 matplotlib.use("Agg")
 
 from coopctl.config import load_experiment  # noqa: E402
+from coopctl.plants.rod.figures import plot_overlay, plot_states  # noqa: E402
 from coopctl.plants.rod.model import ModelParams  # noqa: E402
 from coopctl.plotting import (  # noqa: E402
     axis_label,
     figure_title,
     governor_caption,
-    plot_overlay,
-    plot_states,
     plot_sweep,
 )
 from coopctl.simulation import simulate  # noqa: E402

@@ -45,7 +45,7 @@ ALLOWED = {
     "coopctl/robust.py": "the noise tightening maps the rod's margins to its measured states",
     # the run's records and the run
     # outputs and analysis
-    "coopctl/plotting.py": "the figures draw the rod's states, margins and inputs",
+    "coopctl/plotting.py": "plant-agnostic, but matplotlib's alpha= keyword (transparency) is the rod's name",
     "coopctl/results.py": "trajectory.csv's columns and the run's summary line are the rod's",
     "coopctl/analysis/__init__.py": "re-exports the rod's small-gain analysis",
     "coopctl/analysis/report.py": "the analysis report is the rod's (small gain, both thrust laws)",

@@ -124,6 +124,13 @@ class Plant(ABC):
         terminal condition's certified set is looked for; ``None`` for none.
     metric_names
         The keys of the plant's own metrics (:meth:`metrics`: its values, then its robust values).
+    metric_labels
+        Axis labels (with units) of its metrics in a sweep's figure, by metric key.
+    figures
+        Optional: the plant's figures by role, each ``"package.module:function"`` (named, not imported:
+        figures stand above the plant's layer): ``"run"`` draws a run's states
+        (``function(runs, title) -> Figure``, runs as ``(label, Trajectory)`` pairs), ``"overlay"`` a
+        sweep's runs from their trajectory tables (``function(runs, first_row, title)``).
     animation
         Optional: ``"package.module:function"`` that animates a run folder (``coopctl animate``), called
         as ``function(run_dir, fps=, speed=, progress=) -> Path``; named, not imported, since a drawing
@@ -149,6 +156,8 @@ class Plant(ABC):
     certificate_box: ClassVar[tuple[float, ...] | None] = None
     animation: ClassVar[str | None] = None
     metric_names: ClassVar[tuple[str, ...]] = ()
+    figures: ClassVar[dict[str, str]] = {}
+    metric_labels: ClassVar[dict[str, str]] = {}
 
     @classmethod
     def state_names(cls) -> tuple[str, ...]:
@@ -176,6 +185,12 @@ class Plant(ABC):
         """The ``[initial]`` record resolved against the loop (e.g. derived at an equilibrium); ``table``
         is the file's ``[initial]`` table.  By default the record as it is."""
         return initial
+
+    @classmethod
+    def caption(cls, exp: Any) -> str:
+        """What a figure's title says of the plant's records in the resolved experiment ``exp`` (one
+        phrase, e.g. the rod's thrust limit and thrust law); empty by default."""
+        return ""
 
     @classmethod
     def named_values(cls, params: Any) -> dict[str, tuple[float, int]]:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import plant_of
 from .spec import SweepSpec
 from .store import atomic_write
 
@@ -82,7 +83,7 @@ def write_table(rows: Sequence[Mapping[str, Any]], out: Path) -> None:
 
 def write_outputs(spec: SweepSpec, rows: Sequence[Mapping[str, Any]], out: str | Path, title: str = "") -> int:
     """Write the sweep's figure (as ``[sweep.plot]`` asks) and ``sweep.json``; return the failed count."""
-    from ..plotting import plot_overlay, plot_sweep, save_figure  # lazy: matplotlib (0.7 s), in no worker
+    from ..plotting import plant_figure, plot_sweep, save_figure  # lazy: matplotlib (0.7 s), in no worker
 
     out = Path(out)
     failed = sum(r["status"] == "failed" for r in rows)
@@ -95,11 +96,11 @@ def write_outputs(spec: SweepSpec, rows: Sequence[Mapping[str, Any]], out: str |
                 path = out / "points" / r["point"] / "trajectory.csv"
                 if path.exists():
                     runs.append((str(r[series]), np.loadtxt(path, delimiter=",", skiprows=1)))
-            # the first point's attainable alpha_max, as its metrics recorded it (no experiment to re-parse)
-            a_max = float(ok[0]["alpha_max"]) if "alpha_max" in ok[0] else None
-            save_figure(plot_overlay(runs, a_max, title), out / "figure")
+            # the base experiment's plant draws it; its limits from the first point's metrics row
+            overlay = plant_figure(plant_of(spec.base), "overlay")
+            save_figure(overlay(runs, ok[0], title), out / "figure")
         else:
-            save_figure(plot_sweep(ok, spec.plot, title), out / "figure")
+            save_figure(plot_sweep(ok, spec.plot, title, plant_of(spec.base)), out / "figure")
     atomic_write(out / "sweep.json", json.dumps({"title": title, "keys": spec.keys, "points": len(rows),
                                                  "failed": failed}, indent=2) + "\n")
     return failed

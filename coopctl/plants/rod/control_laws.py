@@ -29,6 +29,8 @@ __all__ = ["ControllerParams", "controller_vector", "CONTROLLER_PARAM_NAMES", "C
            "gamma_of", "theta_d_of", "control_signals"]
 
 THRUST_LAWS = ("nominal", "feedforward")
+THRUST_LAW_EQUATIONS = {"nominal": "eq. (10)", "feedforward": "eq. (16)"}
+"""The paper's equation of each thrust law (its published numbering: ``mapu1`` is (10), ``u1new`` (16))."""
 
 
 @dataclasses.dataclass(frozen=True)

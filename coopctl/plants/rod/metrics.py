@@ -20,7 +20,7 @@ import numpy as np
 from .. import PlantMetrics
 from .model import IA, IAD, IX, IXD
 
-__all__ = ["rod_metrics", "settling_time", "METRIC_NAMES", "ROBUST_METRIC_NAMES"]
+__all__ = ["rod_metrics", "settling_time", "METRIC_NAMES", "ROBUST_METRIC_NAMES", "METRIC_LABELS"]
 
 SETTLE_ALPHA = 0.01
 """Settling band on alpha [rad]."""
@@ -39,6 +39,19 @@ METRIC_NAMES = (
 """The keys of :func:`rod_metrics`' values, in order."""
 ROBUST_METRIC_NAMES = ("robust_target_x", "robust_target_alpha", "settled_on_robust_target")
 """The keys of its robust values, in order."""
+METRIC_LABELS = {
+    "violated": "violated (alpha left [alpha_min, alpha_max])",
+    "fell": "the rod fell",
+    "settled_on_target": "settled on its target",
+    "settled_on_robust_target": "settled on the robust target",
+    "reference_projected": "desired reference projected",
+    "settling_time": "settling time [s]",
+    "fall_time": "fall time [s]",
+    "max_alpha": "max alpha [rad]",
+    "ise_alpha": "ISE of alpha [rad^2 s]",
+    "iae_alpha": "IAE of alpha [rad s]",
+}
+"""Axis labels of the rod's metrics in a sweep's figure."""
 
 
 def settling_time(t: np.ndarray, alpha: np.ndarray, x: np.ndarray, alpha_d: float, x_d: float) -> float | None:

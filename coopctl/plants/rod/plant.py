@@ -18,9 +18,9 @@ from ...spec import ConfigError
 from .. import Plant, PlantMetrics, Quantity
 from .attainable import attainable_interval
 from .constraints import COMMAND_ROWS, CONSTRAINT_NAMES, ConstraintConfig, ConstraintSet
-from .control_laws import ControllerParams
+from .control_laws import THRUST_LAW_EQUATIONS, ControllerParams
 from .equilibria import check_attainable, equilibrium_state, jacobians, steady_reference_intervals
-from .metrics import METRIC_NAMES, ROBUST_METRIC_NAMES, rod_metrics
+from .metrics import METRIC_LABELS, METRIC_NAMES, ROBUST_METRIC_NAMES, rod_metrics
 from .model import INPUTS, MEASURED_STATES, REFERENCE, STATE, ModelParams
 from .records import EQUILIBRIUM_DERIVED, InitialState, RodDisturbances, RodUncertainty
 from .records import Reference as RodReference
@@ -67,7 +67,11 @@ class RodPlant(Plant):
     stiff_state: ClassVar[str | None] = STATE[5]
     certificate_box: ClassVar[tuple[float, ...] | None] = CERTIFICATE_BOX
     animation: ClassVar[str | None] = "coopctl.plants.rod.animation:animate_run"
+    figures: ClassVar[dict[str, str]] = {"run": "coopctl.plants.rod.figures:plot_states",
+                                         "overlay": "coopctl.plants.rod.figures:overlay_figure",
+                                         "gain_map": "coopctl.plants.rod.figures:plot_gain_map"}
     metric_names: ClassVar[tuple[str, ...]] = (*METRIC_NAMES, *ROBUST_METRIC_NAMES)
+    metric_labels: ClassVar[dict[str, str]] = METRIC_LABELS
 
     @classmethod
     def initial_state(cls, initial: Any, table: dict[str, Any], params: Any, controller: Any, estimate: Any) -> Any:
@@ -92,6 +96,12 @@ class RodPlant(Plant):
             s = np.array([initial.x, 0.0, initial.alpha, 0.0, 0.0, 0.0, 0.0])
             beta = float(beta_d_function()(s, v, *loop_vectors(model, controller, estimate)))
         return dataclasses.replace(initial, beta=beta, x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
+
+    @classmethod
+    def caption(cls, exp: Any) -> str:
+        """``"T_max = 0.85 N, feedforward thrust law (eq. (16))"``: the run's thrust limit and law."""
+        law = exp.controller.thrust_law
+        return f"T_max = {exp.model.T_max:g} N, {law} thrust law ({THRUST_LAW_EQUATIONS.get(law, law)})"
 
     @classmethod
     def named_values(cls, params: Any) -> dict[str, tuple[float, int]]:
