@@ -30,7 +30,7 @@ from .export import export_experiment
 from .horizon import LONGEST, held_for_the_horizon
 from .native import check_backend
 from .outdir import OutputFolder, check_writable_folder, staged_output
-from .results import ANALYSIS_STEPS, write_analysis, write_run
+from .results import write_run
 from .spec import ConfigError
 from .sweep import SweepOptions, parse_sweep, run_sweep, write_outputs
 
@@ -178,15 +178,20 @@ def _warn_if_governor_held(traj) -> None:
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     exp = _load(args)
+    plant = exp.plant.definition
+    if plant.analysis is None:
+        raise ConfigError(f"plant {plant.name!r} has no analysis (its `analysis` is None)")
     # refused before anything slow is computed: the analysis' cost grows as the cube of the delay
     too_long = exp.disturbances.delay_too_long("coopctl analyze")
     if too_long:
         raise ConfigError(too_long)
     out = OutputFolder(args.out, "analyze")
     out.check()
+    # named by the plant at run time (its analysis stands above its layer); lazy as well: python-control
+    analysis = importlib.import_module(plant.analysis)
     # every step that can take a second shows on a terminal: the sampled loop's searches (0.5-2 s),
     # the horizon verdict's predictions, the figures
-    bar = tqdm(total=len(ANALYSIS_STEPS), desc="analyze", unit="step", leave=False,
+    bar = tqdm(total=len(analysis.STEPS), desc="analyze", unit="step", leave=False,
                disable=not sys.stderr.isatty())
 
     def step(name: str) -> None:
@@ -195,13 +200,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
     try:
         with staged_output(out, "analyze") as stage:
-            r = write_analysis(exp, stage, progress=step)
+            r = analysis.write_analysis(exp, stage, progress=step)
     finally:
         bar.close()
     _warn_ignored_sweep(args.experiment, "analyze")
-    print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
-          f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "
-          f"linearized {r['small_gain_holds_linearized']}, bound {r['small_gain_holds_bound']}")
+    print(f"wrote {args.out}: {analysis.summary(r)}")
     hz = r["horizon"]
     if hz["applies"]:
         entry = ", ".join(f"{k} {v:.4g} s" if v is not None else f"{k} violates" for k, v in hz["entry_s"].items())

@@ -10,9 +10,10 @@ from pathlib import Path
 
 from coopctl.config import load_experiment, read_toml
 from coopctl.outdir import OutputFolder, staged_output
+from coopctl.plants.rod.analysis import write_analysis
 from coopctl.plants.rod.figures import plot_states
 from coopctl.plotting import save_figure
-from coopctl.results import json_safe, write_analysis, write_run
+from coopctl.results import json_safe, write_run
 from coopctl.simulation import simulate
 from coopctl.spec import ConfigError
 from coopctl.sweep import parse_sweep, run_sweep, write_outputs

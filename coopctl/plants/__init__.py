@@ -131,6 +131,11 @@ class Plant(ABC):
         figures stand above the plant's layer): ``"run"`` draws a run's states
         (``function(runs, title) -> Figure``, runs as ``(label, Trajectory)`` pairs), ``"overlay"`` a
         sweep's runs from their trajectory tables (``function(runs, first_row, title)``).
+    analysis
+        Optional: the module of its analysis (``coopctl analyze``), named, not imported: it holds
+        ``STEPS`` (the progress steps' names), ``write_analysis(exp, out, figure=True, progress=None)
+        -> dict`` (writes the folder, returns the report) and ``summary(report) -> str`` (the command's
+        line); ``None`` for none.
     animation
         Optional: ``"package.module:function"`` that animates a run folder (``coopctl animate``), called
         as ``function(run_dir, fps=, speed=, progress=) -> Path``; named, not imported, since a drawing
@@ -155,6 +160,7 @@ class Plant(ABC):
     stiff_state: ClassVar[str | None] = None
     certificate_box: ClassVar[tuple[float, ...] | None] = None
     animation: ClassVar[str | None] = None
+    analysis: ClassVar[str | None] = None
     metric_names: ClassVar[tuple[str, ...]] = ()
     figures: ClassVar[dict[str, str]] = {}
     metric_labels: ClassVar[dict[str, str]] = {}

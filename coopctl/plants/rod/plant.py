@@ -67,9 +67,9 @@ class RodPlant(Plant):
     stiff_state: ClassVar[str | None] = STATE[5]
     certificate_box: ClassVar[tuple[float, ...] | None] = CERTIFICATE_BOX
     animation: ClassVar[str | None] = "coopctl.plants.rod.animation:animate_run"
+    analysis: ClassVar[str | None] = "coopctl.plants.rod.analysis"
     figures: ClassVar[dict[str, str]] = {"run": "coopctl.plants.rod.figures:plot_states",
-                                         "overlay": "coopctl.plants.rod.figures:overlay_figure",
-                                         "gain_map": "coopctl.plants.rod.figures:plot_gain_map"}
+                                         "overlay": "coopctl.plants.rod.figures:overlay_figure"}
     metric_names: ClassVar[tuple[str, ...]] = (*METRIC_NAMES, *ROBUST_METRIC_NAMES)
     metric_labels: ClassVar[dict[str, str]] = METRIC_LABELS
 
