@@ -343,7 +343,8 @@ def plot_sampled_map(T: np.ndarray, delays: np.ndarray, rho: np.ndarray, limits:
     limits
         ``(first unstable T [s], delay)`` per delay row that has one.
     report
-        The :func:`coopctl.analysis.analyze` report (its limits, delay margin and the experiment's sampling).
+        The plant's analysis report (the rod's: :func:`coopctl.plants.rod.report.analyze`): its limits,
+        delay margin and the experiment's sampling.
     exp
         The experiment (its title from the resolved experiment, :func:`figure_title`).
     """

@@ -6,9 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from coopctl.analysis import (
+from coopctl.cli import main
+from coopctl.config import parse_experiment
+from coopctl.plants.rod.control_laws import ControllerParams
+from coopctl.plants.rod.model import ModelParams, mass_matrix
+from coopctl.plants.rod.report import analyze
+from coopctl.plants.rod.small_gain import (
     analytic_bounds,
-    analyze,
     eigenvalue_check,
     gamma_in,
     gamma_in_closed_form,
@@ -16,10 +20,6 @@ from coopctl.analysis import (
     linearized_closed_loop,
     loop_margins,
 )
-from coopctl.cli import main
-from coopctl.config import parse_experiment
-from coopctl.plants.rod.control_laws import ControllerParams
-from coopctl.plants.rod.model import ModelParams, mass_matrix
 from coopctl.spec import ConfigError
 
 ALPHA_D = 3 * math.pi / 4
@@ -189,7 +189,7 @@ def test_gain_sweep_is_the_closed_form_pointwise_and_the_hinf_norm():
 
     import control
 
-    from coopctl.analysis import gain_sweep
+    from coopctl.plants.rod.small_gain import gain_sweep
 
     model, ctrl = ModelParams(), ControllerParams()
     kp = np.array([0.2, 1.0, 5.0]) * ctrl.k_pbeta

@@ -169,9 +169,14 @@ def test_the_import_graph_has_no_circle():
             visit(name)
 
 
-def test_the_reader_sees_the_lazy_imports():
-    """The module ``__getattr__`` of coopctl.analysis and the commands of coopctl.cli are edges."""
-    assert "coopctl.plants.rod.small_gain" in _imports("coopctl.analysis")
+def test_the_reader_sees_the_lazy_imports(tmp_path, monkeypatch):
+    """A module ``__getattr__`` over a table of module names (a probe module) and the commands of
+    coopctl.cli are edges."""
+    probe = tmp_path / "probe.py"
+    probe.write_text('import importlib\n_LAZY = {"gain_sweep": "coopctl.plants.rod.small_gain"}\n\n\n'
+                     'def __getattr__(name):\n    return getattr(importlib.import_module(_LAZY[name]), name)\n')
+    monkeypatch.setitem(MODULES, "coopctl.probe", probe)
+    assert "coopctl.plants.rod.small_gain" in _imports("coopctl.probe")
     assert "coopctl.commands" in _imports("coopctl.cli")
 
 

@@ -2,7 +2,7 @@
 
 The rod's plant names this module (:attr:`coopctl.plants.rod.plant.RodPlant.analysis`): the command
 reads :data:`STEPS`, calls :func:`write_analysis` and prints :func:`summary`.  The continuous small-gain
-report is :mod:`coopctl.analysis.report`'s, the sampled loops :mod:`coopctl.analysis.sampled`'s.
+report is :mod:`coopctl.plants.rod.report`'s, the sampled loops :mod:`coopctl.analysis.sampled`'s.
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 
 from ...analysis import sampled_loops, sampled_stability_map
-from ...analysis.report import analyze
 from ...config import dump_experiment
 from ...horizon import horizon_verdict
 from ...results import atomic_path, json_safe, plotting_module, write_text
 from .figures import plot_gain_map
+from .report import analyze
 from .small_gain import gain_sweep, gamma_out_linearized
 
 __all__ = ["write_analysis", "write_sampled_map", "summary", "STEPS", "SAMPLED_MAP_COLUMNS"]
@@ -51,7 +51,7 @@ def write_sampled_map(exp, report: dict[str, Any], out: str | Path, figure: bool
     exp
         The experiment (its operating point and controller model).
     report
-        Its :func:`coopctl.analysis.analyze` report (the limits and the experiment's point).
+        Its :func:`coopctl.plants.rod.report.analyze` report (the limits and the experiment's point).
     out
         Output folder.
 
@@ -115,7 +115,7 @@ def write_analysis(exp, out: str | Path, figure: bool = True,
     Returns
     -------
     dict
-        The report of :func:`coopctl.analysis.analyze`, with ``gain_sweep`` and ``horizon``
+        The report of :func:`coopctl.plants.rod.report.analyze`, with ``gain_sweep`` and ``horizon``
         (:func:`coopctl.horizon.horizon_verdict`).
     """
     step = progress or (lambda _name: None)

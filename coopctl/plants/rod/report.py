@@ -13,11 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Experiment
-from ..plants.rod.attainable import check_attainable
-from ..plants.rod.equilibria import equilibrium_state
-from ..plants.rod.model import IA, IB, IX
-from ..plants.rod.small_gain import (
+from ...analysis.sampled import check_analysable_delay, max_stable_sample_time, sampled_loops, unstable_delay_samples
+from ...config import Experiment
+from .attainable import check_attainable
+from .equilibria import equilibrium_state
+from .model import IA, IB, IX
+from .small_gain import (
     analytic_bounds,
     delay_margin,
     eigenvalue_check,
@@ -27,7 +28,6 @@ from ..plants.rod.small_gain import (
     loop_margins,
     loop_transfer_functions,
 )
-from .sampled import check_analysable_delay, max_stable_sample_time, sampled_loops, unstable_delay_samples
 
 __all__ = ["sampled_analysis", "analyze"]
 
