@@ -26,7 +26,6 @@ from governors import GovernorContext, options_for, resolve_kind
 from .config import Experiment
 from .kernel import sampled_functions, signal_function
 from .params import ClosedLoopParams
-from .robust import check_noise_tightening, noise_tightening, tighten
 from .rollout import DelayLine, MarginsAt, Rollout, margins_batch
 from .spec import ConfigError
 from .uncertainty import scenario_models
@@ -191,15 +190,14 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
                           for m in scenario_models(unc, pred))
         inset = unc.inset
         if unc.noise:
-            check_noise_tightening(exp.constraints)
             # sample the transients where the governor works: the robust set before the noise
             lo0, hi0 = steady([nominal.with_constraints(cset), *scenarios])
-            dn = noise_tightening(pred, exp.controller, estimate, cset, (lo0, hi0), dict(unc.noise),
-                                  gov.prediction_step, int(round(gov.horizon / gov.prediction_step)),
-                                  noisy_controller=exp.disturbances.sampled,
-                                  scenarios=[(p.model, p.constraints) for p in scenarios])
-            cset = tighten(cset, dn)
-            scenarios = tuple(p.with_constraints(tighten(p.constraints, dn)) for p in scenarios)
+            dn = plant.noise_tightening(pred, exp.controller, estimate, cset, (lo0, hi0), dict(unc.noise),
+                                        gov.prediction_step, int(round(gov.horizon / gov.prediction_step)),
+                                        noisy_controller=exp.disturbances.sampled,
+                                        scenarios=[(p.model, p.constraints) for p in scenarios])
+            cset = plant.tighten(cset, dn)
+            scenarios = tuple(p.with_constraints(plant.tighten(p.constraints, dn)) for p in scenarios)
     else:
         inset = gov.projection_inset
     if scenarios or estimate != pred or unc is not None:

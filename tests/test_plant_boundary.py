@@ -42,7 +42,6 @@ ALLOWED = {
     "coopctl/native/__init__.py": "the C driver's sizes and the rod's generated functions (issue 29's file)",
     "coopctl/rollout.py": "the compiled rollouts' vector sizes are the rod's (issue 29's file)",
     "coopctl/export.py": "the C export writes the rod's vectors and constraint names (issue 29's file)",
-    "coopctl/robust.py": "the noise tightening maps the rod's margins to its measured states",
     # the run's records and the run
     # outputs and analysis
     "coopctl/plotting.py": "plant-agnostic, but matplotlib's alpha= keyword (transparency) is the rod's name",

@@ -34,6 +34,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..spec import ConfigError
+
 __all__ = ["Plant", "Quantity", "PlantMetrics", "DISABLED_MARGIN"]
 
 DISABLED_MARGIN = 1.0e3
@@ -191,6 +193,22 @@ class Plant(ABC):
         """The ``[initial]`` record resolved against the loop (e.g. derived at an equilibrium); ``table``
         is the file's ``[initial]`` table.  By default the record as it is."""
         return initial
+
+    @classmethod
+    def noise_tightening(cls, params: Any, controller: Any, estimate: Any, constraints: Any,
+                         interval: tuple[float, float], bounds: dict[str, float], h: float, n_steps: int, *,
+                         noisy_controller: bool, scenarios: list[tuple[Any, Any]]) -> np.ndarray:
+        """Optional: how much each margin must be tightened for bounded measurement noise
+        (``[uncertainty.noise]``: ``bounds`` by state), one entry per :attr:`constraint_names`;
+        ``interval``: the steady-state admissible interval of :attr:`projected_reference`; ``h``,
+        ``n_steps``: the predictions' step [s] and length.  By default the plant has none."""
+        raise ConfigError(f"plant {cls.name!r} has no noise tightening: [uncertainty.noise] is not available for it")
+
+    @classmethod
+    def tighten(cls, constraints: Any, delta: np.ndarray) -> Any:
+        """The constraint set with each bound moved inwards by its margin's entry of ``delta``
+        (:meth:`noise_tightening`)."""
+        raise ConfigError(f"plant {cls.name!r} has no noise tightening: [uncertainty.noise] is not available for it")
 
     @classmethod
     def caption(cls, exp: Any) -> str:

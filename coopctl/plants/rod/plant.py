@@ -22,6 +22,7 @@ from .control_laws import THRUST_LAW_EQUATIONS, ControllerParams
 from .equilibria import check_attainable, equilibrium_state, jacobians, steady_reference_intervals
 from .metrics import METRIC_LABELS, METRIC_NAMES, ROBUST_METRIC_NAMES, rod_metrics
 from .model import INPUTS, MEASURED_STATES, REFERENCE, STATE, ModelParams
+from .noise import check_noise_tightening, noise_tightening, tighten
 from .records import EQUILIBRIUM_DERIVED, InitialState, RodDisturbances, RodUncertainty
 from .records import Reference as RodReference
 
@@ -96,6 +97,21 @@ class RodPlant(Plant):
             s = np.array([initial.x, 0.0, initial.alpha, 0.0, 0.0, 0.0, 0.0])
             beta = float(beta_d_function()(s, v, *loop_vectors(model, controller, estimate)))
         return dataclasses.replace(initial, beta=beta, x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
+
+    @classmethod
+    def noise_tightening(cls, params: Any, controller: Any, estimate: Any, constraints: Any,
+                         interval: tuple[float, float], bounds: dict[str, float], h: float, n_steps: int, *,
+                         noisy_controller: bool, scenarios: list[tuple[Any, Any]]) -> np.ndarray:
+        """:func:`coopctl.plants.rod.noise.noise_tightening` (8,), after its check of the
+        ``[constraints]`` section (:func:`~coopctl.plants.rod.noise.check_noise_tightening`)."""
+        check_noise_tightening(constraints.config)
+        return noise_tightening(params, controller, estimate, constraints, interval, bounds, h, n_steps,
+                                noisy_controller=noisy_controller, scenarios=scenarios)
+
+    @classmethod
+    def tighten(cls, constraints: Any, delta: np.ndarray) -> Any:
+        """:func:`coopctl.plants.rod.noise.tighten`."""
+        return tighten(constraints, delta)
 
     @classmethod
     def caption(cls, exp: Any) -> str:

@@ -1,4 +1,4 @@
-"""Constraint tightening for bounded measurement noise (``[uncertainty.noise]``).
+"""The rod's constraint tightening for bounded measurement noise (``[uncertainty.noise]``).
 
 A governor predicts from the *measured* state; the true state lies in the
 noise box ``|s_i - y_i| <= b_i`` around it.  Rolling every corner of that box
@@ -41,14 +41,14 @@ import functools
 
 import numpy as np
 
-from .kernel import mapped_margin_jacobian_function
-from .params import loop_vectors
-from .plants.rod.constraints import COMMAND_ROWS, CONSTRAINT_NAMES, DISABLED, ConstraintConfig, ConstraintSet
-from .plants.rod.control_laws import ControllerParams
-from .plants.rod.equilibria import equilibrium_state
-from .plants.rod.model import STATE, ModelParams
-from .rollout import Rollout
-from .spec import ConfigError
+from ...kernel import mapped_margin_jacobian_function
+from ...params import loop_vectors
+from ...rollout import Rollout
+from ...spec import ConfigError
+from .constraints import COMMAND_ROWS, CONSTRAINT_NAMES, DISABLED, ConstraintConfig, ConstraintSet
+from .control_laws import ControllerParams
+from .equilibria import equilibrium_state
+from .model import STATE, ModelParams
 
 __all__ = ["noise_tightening", "check_noise_tightening", "tighten", "SAFETY"]
 
