@@ -24,7 +24,6 @@ from tqdm import tqdm
 from governors import GovernorError
 
 from . import simulation
-from .analysis import sampled_loop_check
 from .config import apply_overrides, parse_experiment, read_experiment_data, read_toml, run_plant
 from .export import export_experiment
 from .horizon import LONGEST, held_for_the_horizon
@@ -66,7 +65,7 @@ def _warn_unstable_sampling(exp) -> None:
     if skipped:
         _warn(f"sampled-loop check skipped: {skipped}")
         return
-    check = sampled_loop_check(exp)
+    check = exp.plant.definition.sampled_check(exp)
     if check is None or check["stable"]:
         return
     lim = check["max_stable_sample_time_s"]

@@ -269,7 +269,7 @@ def outer_loop_functions() -> tuple[ca.Function, ca.Function]:
     """The outer loop with the attitude error as input, and the outer loop broken at f_t.
 
     Not the closed loop's linearization (:func:`linearization_function`): the
-    small-gain argument of :mod:`coopctl.analysis` needs the outer loop on its
+    small-gain argument of :mod:`coopctl.plants.rod.small_gain` needs the outer loop on its
     own, with the attitude loop cut out, so these linearize other systems.
 
     Returns

@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from .analysis import sampled_loop_check
 from .config import dump_experiment
 from .kernel import SIGNAL_NAMES
 from .metrics import compute_metrics
@@ -122,13 +121,14 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
 def sampled_loop_stable(exp) -> bool | None:
     """``sampled_loop_stable`` of metrics.json: the sampled loop's linear verdict, ``None`` if continuous.
 
-    See :func:`coopctl.analysis.sampled_loop_check`.
+    See the plant's :meth:`~coopctl.plants.Plant.sampled_check` (the rod's:
+    :func:`coopctl.plants.rod.sampled.sampled_loop_check`).
     """
     if not exp.disturbances.sampled or exp.disturbances.delay_too_long("the sampled-loop check"):
         # a delay too long for the analysis is no verdict (the command line says so in a warning)
         return None
     try:
-        check = sampled_loop_check(exp, limits=False)
+        check = exp.plant.definition.sampled_check(exp, limits=False)
     except (FloatingPointError, np.linalg.LinAlgError):
         # no linearization there: the run's own metrics still get written
         return None

@@ -34,7 +34,7 @@ MODULES = {
     "metrics": ("coopctl/metrics.py", "tests/test_simulation.py tests/test_disturbances.py "
                 "tests/test_governors.py -k 'not property and not mpc and not erg'"),
     "small_gain": ("coopctl/plants/rod/small_gain.py", "tests/test_analysis.py tests/test_sampled_analysis.py"),
-    "sampled": ("coopctl/analysis/sampled.py", "tests/test_sampled_analysis.py tests/test_analysis.py"),
+    "sampled": ("coopctl/plants/rod/sampled.py", "tests/test_sampled_analysis.py tests/test_analysis.py"),
     "bisection": ("governors/bisection.py", "tests/test_governors.py -k 'not property and not mpc and not erg'"),
     "erg": ("governors/erg.py", "tests/test_erg.py tests/test_governors.py -k 'not property and not mpc "
             "and not bisection'"),

@@ -45,7 +45,6 @@ ALLOWED = {
     # the run's records and the run
     # outputs and analysis
     "coopctl/plotting.py": "plant-agnostic, but matplotlib's alpha= keyword (transparency) is the rod's name",
-    "coopctl/analysis/sampled.py": "the sampled-data split holds the rod's inputs and attitude loop",
     # the paper's own application
     "paper_repro/__main__.py": "the paper's reproduction: the rod's own application",
     "paper_repro/figures.py": "the paper's figures: the rod's own application",

@@ -17,12 +17,12 @@ import pytest
 import scipy.linalg
 from scipy.optimize import brentq
 
-from coopctl.analysis import max_stable_sample_time, sampled_loop_check, sampled_loops
 from coopctl.cli import main
 from coopctl.config import parse_experiment
 from coopctl.plants.rod.equilibria import equilibrium_state, jacobians
 from coopctl.plants.rod.model import ModelParams
 from coopctl.plants.rod.report import analyze, sampled_analysis
+from coopctl.plants.rod.sampled import max_stable_sample_time, sampled_loop_check, sampled_loops
 from coopctl.plants.rod.small_gain import delay_margin, loop_transfer_functions
 from coopctl.simulation import simulate
 from coopctl.spec import ConfigError

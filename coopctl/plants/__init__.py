@@ -195,6 +195,13 @@ class Plant(ABC):
         return initial
 
     @classmethod
+    def sampled_check(cls, exp: Any, limits: bool = True) -> dict[str, Any] | None:
+        """Optional: the sampled-data verdict of the resolved experiment ``exp`` (its controller sampled,
+        its commands delayed): a dict with at least ``stable`` (bool), or ``None`` (a continuous
+        controller, or no verdict: the default).  ``limits``: also the largest stable sample times."""
+        return None
+
+    @classmethod
     def noise_tightening(cls, params: Any, controller: Any, estimate: Any, constraints: Any,
                          interval: tuple[float, float], bounds: dict[str, float], h: float, n_steps: int, *,
                          noisy_controller: bool, scenarios: list[tuple[Any, Any]]) -> np.ndarray:

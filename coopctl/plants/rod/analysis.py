@@ -2,7 +2,7 @@
 
 The rod's plant names this module (:attr:`coopctl.plants.rod.plant.RodPlant.analysis`): the command
 reads :data:`STEPS`, calls :func:`write_analysis` and prints :func:`summary`.  The continuous small-gain
-report is :mod:`coopctl.plants.rod.report`'s, the sampled loops :mod:`coopctl.analysis.sampled`'s.
+report is :mod:`coopctl.plants.rod.report`'s, the sampled loops :mod:`coopctl.plants.rod.sampled`'s.
 """
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ from typing import Any
 
 import numpy as np
 
-from ...analysis import sampled_loops, sampled_stability_map
 from ...config import dump_experiment
 from ...horizon import horizon_verdict
 from ...results import atomic_path, json_safe, plotting_module, write_text
 from .figures import plot_gain_map
 from .report import analyze
+from .sampled import sampled_loops, sampled_stability_map
 from .small_gain import gain_sweep, gamma_out_linearized
 
 __all__ = ["write_analysis", "write_sampled_map", "summary", "STEPS", "SAMPLED_MAP_COLUMNS"]

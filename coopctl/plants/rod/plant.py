@@ -25,6 +25,7 @@ from .model import INPUTS, MEASURED_STATES, REFERENCE, STATE, ModelParams
 from .noise import check_noise_tightening, noise_tightening, tighten
 from .records import EQUILIBRIUM_DERIVED, InitialState, RodDisturbances, RodUncertainty
 from .records import Reference as RodReference
+from .sampled import sampled_loop_check
 
 __all__ = ["RodPlant", "CERTIFICATE_BOX"]
 
@@ -97,6 +98,11 @@ class RodPlant(Plant):
             s = np.array([initial.x, 0.0, initial.alpha, 0.0, 0.0, 0.0, 0.0])
             beta = float(beta_d_function()(s, v, *loop_vectors(model, controller, estimate)))
         return dataclasses.replace(initial, beta=beta, x_dot=0.0, alpha_dot=0.0, beta_dot=0.0)
+
+    @classmethod
+    def sampled_check(cls, exp: Any, limits: bool = True) -> dict[str, Any] | None:
+        """:func:`coopctl.plants.rod.sampled.sampled_loop_check`: the linearized sampled loop's verdict."""
+        return sampled_loop_check(exp, limits=limits)
 
     @classmethod
     def noise_tightening(cls, params: Any, controller: Any, estimate: Any, constraints: Any,

@@ -1,7 +1,7 @@
 """The stability report of an experiment: what ``coopctl analyze`` writes to ``analysis.json``.
 
 The continuous small-gain quantities (:mod:`coopctl.plants.rod.small_gain`) and the
-sampled-data ones (:mod:`coopctl.analysis.sampled`) at the experiment's
+sampled-data ones (:mod:`coopctl.plants.rod.sampled`) at the experiment's
 reference, with python-control's cross-checks, as JSON-able data.
 """
 
@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from ...analysis.sampled import check_analysable_delay, max_stable_sample_time, sampled_loops, unstable_delay_samples
 from ...config import Experiment
 from .attainable import check_attainable
 from .equilibria import equilibrium_state
 from .model import IA, IB, IX
+from .sampled import check_analysable_delay, max_stable_sample_time, sampled_loops, unstable_delay_samples
 from .small_gain import (
     analytic_bounds,
     delay_margin,

@@ -14,7 +14,7 @@ Jacobians are the project's one linearization
 :func:`coopctl.plants.rod.equilibria.jacobians`), the one the governors use; the outer-loop
 and sampled-data splits are other systems, linearized by their own kernel
 functions (:func:`coopctl.kernel.outer_loop_functions`; the sampled split's in
-:mod:`coopctl.analysis.sampled`).  Two estimates of
+:mod:`coopctl.plants.rod.sampled`).  Two estimates of
 gamma_out are given: the H-infinity norm of the outer loop linearized at the
 equilibrium, and the paper's analytic bound (eq. (C.77), ``gammaout``) with its free
 choices made by the rule of :func:`analytic_bounds`.
@@ -28,13 +28,13 @@ from typing import Any
 import control
 import numpy as np
 
-from ...analysis.sampled import sampled_loops
 from ...kernel import OUTER_STATES, closed_loop_rhs, outer_loop_functions
 from ...params import loop_vectors
 from .attainable import check_attainable
 from .control_laws import ControllerParams
 from .equilibria import equilibrium_state, jacobians
 from .model import IA, IAD, IB, IBD, II, IX, IXD, STATE, ModelParams, derived, mass_matrix
+from .sampled import sampled_loops
 
 __all__ = [
     "closed_loop_system", "linearized_closed_loop", "eigenvalue_check", "inner_loop", "gamma_in",

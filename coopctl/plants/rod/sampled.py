@@ -18,14 +18,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.linalg import expm
 
-from ..config import Experiment
-from ..kernel import sampled_jacobian_functions
-from ..params import loop_vectors
-from ..plants.rod.attainable import attainable_interval
-from ..plants.rod.control_laws import ControllerParams
-from ..plants.rod.equilibria import equilibrium_state
-from ..plants.rod.model import IA, IB, IBD, STATE, ModelParams
-from ..spec import ConfigError
+from ...kernel import sampled_jacobian_functions
+from ...params import loop_vectors
+from ...spec import ConfigError
+from .attainable import attainable_interval
+from .control_laws import ControllerParams
+from .equilibria import equilibrium_state
+from .model import IA, IB, IBD, STATE, ModelParams
 
 if TYPE_CHECKING:
     import control
@@ -288,7 +287,7 @@ def sampled_stability_map(loop: SampledLoop, sample_times: np.ndarray, delays: n
     return out
 
 
-def sampled_loop_check(exp: Experiment, limits: bool = True) -> dict[str, Any] | None:
+def sampled_loop_check(exp: Any, limits: bool = True) -> dict[str, Any] | None:
     """Is the experiment's sampled loop linearly stable?  ``None`` for a continuous controller.
 
     Linearized at the experiment's reference; when that is not an attainable
@@ -341,7 +340,7 @@ def sampled_loop_check(exp: Experiment, limits: bool = True) -> dict[str, Any] |
     return out
 
 
-def check_analysable_delay(exp: Experiment, what: str = "the sampled-loop analysis") -> None:
+def check_analysable_delay(exp: Any, what: str = "the sampled-loop analysis") -> None:
     """Refuse an actuator delay of more than :data:`coopctl.config.MAX_DELAY_SAMPLES` samples.
 
     Raises
