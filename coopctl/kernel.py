@@ -47,12 +47,15 @@ import math
 
 import casadi as ca
 
+# the sizes of the compiled functions' arguments (state, reference, model, controller and constraint
+# vectors, margins) are re-exported: the rollouts read them from the kernel they run, not from a plant
 from .plants.rod.closed_loop import N_PC, N_PM, N_REF, N_STATE, dynamics, symbols
-from .plants.rod.constraints import N_PK, margins_expr
+from .plants.rod.constraints import N_CONSTRAINTS, N_PK, margins_expr
 from .plants.rod.control_laws import CONTROLLER_PARAM_NAMES, THRUST_LAWS
 from .plants.rod.model import IA, IAD, IB, IBD, II, IX, IXD, accelerations, input_map
 
 __all__ = [
+    "N_STATE", "N_REF", "N_PM", "N_PC", "N_PK", "N_CONSTRAINTS",
     "SUBSTEPS", "CERT_FIRST_STEPS", "SIGNAL_NAMES", "OUTER_STATES",
     "closed_loop_rhs", "closed_loop_rhs_jacobian_function", "reference_rhs_function", "signal_function",
     "beta_d_function",

@@ -19,6 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kernel import (
+    N_CONSTRAINTS,
+    N_PC,
+    N_PK,
+    N_PM,
+    N_REF,
+    N_STATE,
     SUBSTEPS,
     linearization_function,
     margin_function,
@@ -29,8 +35,6 @@ from .kernel import (
     step_function,
 )
 from .native import library
-from .plants.rod.closed_loop import N_PC, N_PM, N_REF, N_STATE
-from .plants.rod.constraints import N_CONSTRAINTS, N_PK
 
 __all__ = ["NOT_ENTERED", "Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble",
            "Linearizer", "DelayLine", "MarginsAt", "ReferenceRhs", "ensemble_threads", "margins_batch", "rest_batch"]

@@ -40,7 +40,6 @@ ALLOWED = {
     # the compiled stack: issue 29's files, generated from the rod's modules until part 2
     "coopctl/kernel.py": "builds every CasADi function and the integrator from the rod's closed loop",
     "coopctl/native/__init__.py": "the C driver's sizes and the rod's generated functions (issue 29's file)",
-    "coopctl/rollout.py": "the compiled rollouts' vector sizes are the rod's (issue 29's file)",
     "coopctl/export.py": "the C export writes the rod's vectors and constraint names (issue 29's file)",
     # the run's records and the run
     # outputs and analysis
