@@ -4,17 +4,20 @@ Every module of the installed packages (``coopctl``, ``governors``, ``paper_repr
 ``coopctl/plants/rod/`` is read with ``ast`` (nothing is imported from it) and fails the test if it
 
 - names one of the rod's declared names: its states, references and inputs, the fields of its
-  ``[model]``, ``[controller]`` and ``[constraints]`` records, its constraint margins and its
-  controller's signals, all taken from the rod's own records (:class:`RodPlant` and the records and
-  symbols it declares), never from a list written here.  A name counts as an identifier (a variable,
-  an attribute, an argument, a keyword) or as a string constant equal to it (a table key, a
-  ``getattr`` name); prose in docstrings and messages does not;
+  ``[model]``, ``[controller]``, ``[constraints]``, ``[initial]`` and ``[reference]`` records and
+  the fields its ``[disturbances]`` and ``[uncertainty]`` records add to the shared ones, its
+  constraint margins and its controller's signals, all taken from the rod's own records
+  (:class:`RodPlant` and the records and symbols it declares), never from a list written here.  A
+  name counts as an identifier (a variable, an attribute, an argument, a keyword) or as a string
+  constant equal to it (a table key, a ``getattr`` name); prose in docstrings and messages does not;
 - or imports a module of the rod's package, or names one in a string (a lazy import's table); the
   registry, which lists the built-in plants, excepted.
 
 One-letter names (the rod's ``x``, ``g`` and ``L``) are left out of the first check: they are every
 module's loop variables and math symbols, and an identifier check cannot tell them apart; the import
-check catches the modules that use the rod's ``x``.
+check catches the modules that use the rod's ``x``.  Neither check sees a module that indexes the
+rod's vectors by number without importing the rod (none is known; the modules outside the rod take
+indices from the plant's names).
 
 :data:`ALLOWED` holds the modules that are not plant-agnostic yet, each with its reason; the test
 prints it, and fails as well when a listed module has become plant-agnostic (so the list only shrinks).
@@ -26,9 +29,10 @@ import ast
 import dataclasses
 from pathlib import Path
 
+from coopctl.disturbances import DisturbanceConfig
 from coopctl.plants.rod.closed_loop import symbols
-from coopctl.plants.rod.constraints import ConstraintConfig
 from coopctl.plants.rod.plant import RodPlant
+from coopctl.uncertainty import UncertaintyConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("coopctl", "governors", "paper_repro")
@@ -37,12 +41,11 @@ ROD_MODULE = "coopctl.plants.rod"
 MAY_IMPORT_ROD = {"coopctl/plants/registry.py": "the registry lists the built-in plants"}
 
 ALLOWED = {
-    # the compiled stack: issue 29's files, generated from the rod's modules until part 2
+    # the compiled stack, generated from the rod's modules until part 2 (native and export: issue 29's files)
     "coopctl/kernel.py": "builds every CasADi function and the integrator from the rod's closed loop",
     "coopctl/native/__init__.py": "the C driver's sizes and the rod's generated functions (issue 29's file)",
     "coopctl/export.py": "the C export writes the rod's vectors and constraint names (issue 29's file)",
-    # the run's records and the run
-    # outputs and analysis
+    # a false positive of the identifier check
     "coopctl/plotting.py": "plant-agnostic, but matplotlib's alpha= keyword (transparency) is the rod's name",
     # the paper's own application
     "paper_repro/__main__.py": "the paper's reproduction: the rod's own application",
@@ -55,8 +58,10 @@ def rod_names() -> set[str]:
     """Every name the rod declares, from its own records (more than one letter; see the module's doc)."""
     names = {*RodPlant.state_names(), *RodPlant.reference_names(), *(q.name for q in RodPlant.inputs),
              *RodPlant.constraint_names, *symbols().signals}
-    for record in (RodPlant.Params, RodPlant.Controller, ConstraintConfig):
+    for record in (RodPlant.Params, RodPlant.Controller, RodPlant.Constraints, RodPlant.Initial, RodPlant.Reference):
         names |= {f.name for f in dataclasses.fields(record)}
+    for record, shared in ((RodPlant.Disturbances, DisturbanceConfig), (RodPlant.Uncertainty, UncertaintyConfig)):
+        names |= {f.name for f in dataclasses.fields(record)} - {f.name for f in dataclasses.fields(shared)}
     return {n for n in names if len(n) > 1}
 
 
