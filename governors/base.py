@@ -523,8 +523,8 @@ class Governor(ABC, metaclass=_GovernorMeta):
             If neither holds.
         """
         s0 = np.asarray(s0, dtype=float)
-        v0 = np.array([s0[0], s0[2]], dtype=float)
         ctx = self.context
+        v0 = ctx.plant.reference_of(s0)  # the reference that holds the start where it is
         res = ctx.predict_robust(s0, v0, steps=self.prediction_steps, certify=True)
         if not res.admissible and ctx.terminal:
             plain = ctx.predict_robust(s0, v0, steps=self.prediction_steps)

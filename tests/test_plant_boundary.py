@@ -15,9 +15,10 @@ Every module of the installed packages (``coopctl``, ``governors``, ``paper_repr
 
 One-letter names (the rod's ``x``, ``g`` and ``L``) are left out of the first check: they are every
 module's loop variables and math symbols, and an identifier check cannot tell them apart; the import
-check catches the modules that use the rod's ``x``.  Neither check sees a module that indexes the
-rod's vectors by number without importing the rod (none is known; the modules outside the rod take
-indices from the plant's names).
+check catches the modules that use the rod's ``x``.  Neither check sees a module that relies on the
+rod's structure without naming it: the ERG and the MPC governors (``governors/erg.py``,
+``governors/mpc.py``) still index a two-component reference (x_a, alpha_a) by number and use the
+rod loop's invariance in x; the check cannot see that, and says so here.
 
 :data:`ALLOWED` holds the modules that are not plant-agnostic yet, each with its reason; the test
 prints it, and fails as well when a listed module has become plant-agnostic (so the list only shrinks).
