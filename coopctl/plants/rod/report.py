@@ -132,7 +132,7 @@ def analyze(exp: Experiment, progress: Callable[[str], None] | None = None) -> d
     Raises
     ------
     ConfigError
-        An unattainable reference, or an actuator delay longer than :data:`coopctl.config.MAX_DELAY_SAMPLES`
+        An unattainable reference, or an actuator delay longer than :data:`coopctl.disturbances.MAX_DELAY_SAMPLES`
         samples (refused before any work: the sampled loop's eigenvalues cost the cube of the delay).
     """
     check_analysable_delay(exp)

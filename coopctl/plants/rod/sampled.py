@@ -312,8 +312,8 @@ def sampled_loop_check(exp: Any, limits: bool = True) -> dict[str, Any] | None:
     Raises
     ------
     ConfigError
-        A delay of more than :data:`coopctl.config.MAX_DELAY_SAMPLES` samples (callers that only
-        inform, such as ``coopctl run``, test :meth:`~coopctl.config.DisturbanceConfig.delay_too_long`
+        A delay of more than :data:`coopctl.disturbances.MAX_DELAY_SAMPLES` samples (callers that only
+        inform, such as ``coopctl run``, test :meth:`~coopctl.disturbances.DisturbanceConfig.delay_too_long`
         first and skip the check).
     """
     dist = exp.disturbances
@@ -341,7 +341,7 @@ def sampled_loop_check(exp: Any, limits: bool = True) -> dict[str, Any] | None:
 
 
 def check_analysable_delay(exp: Any, what: str = "the sampled-loop analysis") -> None:
-    """Refuse an actuator delay of more than :data:`coopctl.config.MAX_DELAY_SAMPLES` samples.
+    """Refuse an actuator delay of more than :data:`coopctl.disturbances.MAX_DELAY_SAMPLES` samples.
 
     Raises
     ------
