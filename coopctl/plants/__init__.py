@@ -10,7 +10,9 @@ experiment file's ``[plant] kind`` (default ``"rod"``, the paper's UAV-UGV rod, 
 - its parameter record ``Params``: a frozen dataclass of :func:`coopctl.spec.param` fields,
   so that the ``[model]`` tables, ``--set model.KEY=...``, the ``[uncertainty.model]`` box
   and sweeps work over any of its parameters, validated by the plant's own declarations;
-  and the pre-stabilizing controller's record ``Controller`` (``[controller]``);
+  the pre-stabilizing controller's record ``Controller`` (``[controller]``) and the records
+  of the other sections that are the plant's (``[constraints]``, ``[initial]``,
+  ``[reference]``, ``[disturbances]``, ``[uncertainty]``);
 - the closed-loop dynamics in CasADi, the pre-stabilizing controller included
   (:meth:`Plant.closed_loop`), and optionally the plant and the controller apart
   (:meth:`Plant.parts`, for sampled-data runs, noise and delay);
@@ -19,8 +21,14 @@ experiment file's ``[plant] kind`` (default ``"rod"``, the paper's UAV-UGV rod, 
   and the admissible steady-state set the projection of the desired reference uses
   (:meth:`Plant.steady_references`);
 - optional hints: the state whose mode is stiff (:attr:`Plant.stiff_state`, treated exactly by
-  the exponential integrator) and the certificate's box (:attr:`Plant.certificate_box`); and
-  optionally its animation (:attr:`Plant.animation`).
+  the exponential integrator) and the certificate's box (:attr:`Plant.certificate_box`);
+- optionally its own metrics, figures, analysis, animation, sampled-data verdict and noise
+  tightening (:meth:`Plant.metrics`, :attr:`Plant.figures`, :attr:`Plant.analysis`,
+  :attr:`Plant.animation`, :meth:`Plant.sampled_check`, :meth:`Plant.noise_tightening`).
+
+The compiled kernel (:mod:`coopctl.kernel`, :mod:`coopctl.native`) is still generated from the
+rod's modules: a plug-in plant is found and its records validated, then refused
+(:func:`coopctl.plants.registry.check_runnable`) until the kernel is generated per plant.
 
 This module holds the interface only and imports nothing of any plant: a plant's own modules
 live below ``coopctl.plants`` and are imported from low layers, which runs this file first.
