@@ -9,6 +9,7 @@ Each ``_cmd_*`` takes the parsed arguments and returns the exit code.
 from __future__ import annotations
 
 import argparse
+import importlib
 import importlib.util
 import math
 import os
@@ -23,13 +24,12 @@ from tqdm import tqdm
 from governors import GovernorError
 
 from . import simulation
-from .analysis import sampled_loop_check
-from .config import apply_overrides, parse_experiment, read_experiment_data, read_toml
+from .config import apply_overrides, parse_experiment, read_experiment_data, read_toml, run_plant
 from .export import export_experiment
 from .horizon import LONGEST, held_for_the_horizon
 from .native import check_backend
 from .outdir import OutputFolder, check_writable_folder, staged_output
-from .results import ANALYSIS_STEPS, write_analysis, write_run
+from .results import write_run
 from .spec import ConfigError
 from .sweep import SweepOptions, parse_sweep, run_sweep, write_outputs
 
@@ -65,7 +65,7 @@ def _warn_unstable_sampling(exp) -> None:
     if skipped:
         _warn(f"sampled-loop check skipped: {skipped}")
         return
-    check = sampled_loop_check(exp)
+    check = exp.plant.definition.sampled_check(exp)
     if check is None or check["stable"]:
         return
     lim = check["max_stable_sample_time_s"]
@@ -83,7 +83,8 @@ def _experiment_data(args: argparse.Namespace) -> dict:
     """The experiment file's data with its ``--set`` overrides and ``--plugin-path`` folders.
 
     ``--plugin-path`` folders (relative: to the current directory) come after the file's own
-    ``governor.plugin_path`` (relative: to the file's folder).
+    ``governor.plugin_path`` (relative: to the file's folder), and after ``plant.plugin_path`` when
+    the file has a ``[plant]`` section (without one the plant is the built-in default).
     """
     data = apply_overrides(read_experiment_data(args.experiment), args.set or ())
     folders = getattr(args, "plugin_path", None) or ()
@@ -91,13 +92,14 @@ def _experiment_data(args: argparse.Namespace) -> dict:
         if not os.path.isdir(folder):
             raise ConfigError(f"--plugin-path {folder}: not a folder; allowed an existing folder of plug-in modules")
     if folders:
-        gov = data.setdefault("governor", {})
-        if not isinstance(gov, dict):
-            raise ConfigError("[governor] must be a table")
-        given = gov.get("plugin_path", [])
-        if not isinstance(given, list):
-            raise ConfigError(f"governor.plugin_path = {given!r}: expected a list of folders")
-        gov["plugin_path"] = [*given, *(os.path.abspath(f) for f in folders)]
+        for section in ("governor", *(("plant",) if "plant" in data else ())):
+            table = data.setdefault(section, {})
+            if not isinstance(table, dict):
+                raise ConfigError(f"[{section}] must be a table")
+            given = table.get("plugin_path", [])
+            if not isinstance(given, list):
+                raise ConfigError(f"{section}.plugin_path = {given!r}: expected a list of folders")
+            table["plugin_path"] = [*given, *(os.path.abspath(f) for f in folders)]
     return data
 
 
@@ -175,15 +177,20 @@ def _warn_if_governor_held(traj) -> None:
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     exp = _load(args)
+    plant = exp.plant.definition
+    if plant.analysis is None:
+        raise ConfigError(f"plant {plant.name!r} has no analysis (its `analysis` is None)")
     # refused before anything slow is computed: the analysis' cost grows as the cube of the delay
     too_long = exp.disturbances.delay_too_long("coopctl analyze")
     if too_long:
         raise ConfigError(too_long)
     out = OutputFolder(args.out, "analyze")
     out.check()
+    # named by the plant at run time (its analysis stands above its layer); lazy as well: python-control
+    analysis = importlib.import_module(plant.analysis)
     # every step that can take a second shows on a terminal: the sampled loop's searches (0.5-2 s),
     # the horizon verdict's predictions, the figures
-    bar = tqdm(total=len(ANALYSIS_STEPS), desc="analyze", unit="step", leave=False,
+    bar = tqdm(total=len(analysis.STEPS), desc="analyze", unit="step", leave=False,
                disable=not sys.stderr.isatty())
 
     def step(name: str) -> None:
@@ -192,13 +199,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
     try:
         with staged_output(out, "analyze") as stage:
-            r = write_analysis(exp, stage, progress=step)
+            r = analysis.write_analysis(exp, stage, progress=step)
     finally:
         bar.close()
     _warn_ignored_sweep(args.experiment, "analyze")
-    print(f"wrote {args.out}: gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = "
-          f"{r['gamma_out_linearized']:.4g}, gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: "
-          f"linearized {r['small_gain_holds_linearized']}, bound {r['small_gain_holds_bound']}")
+    print(f"wrote {args.out}: {analysis.summary(r)}")
     hz = r["horizon"]
     if hz["applies"]:
         entry = ", ".join(f"{k} {v:.4g} s" if v is not None else f"{k} violates" for k, v in hz["entry_s"].items())
@@ -310,9 +315,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_animate(args: argparse.Namespace) -> int:
-    # lazy: the animation loads matplotlib's pyplot and PIL (about 0.5 s), which no other command needs
-    from .animation import animate_run
-
+    plant = run_plant(args.run)
+    if plant.animation is None:
+        raise ConfigError(f"plant {plant.name!r} has no animation (its `animation` is None)")
+    module, _, function = plant.animation.partition(":")
+    # named by the plant at run time; lazy as well: an animation loads matplotlib's pyplot and PIL
+    # (about 0.5 s), which no other command needs
+    animate_run = getattr(importlib.import_module(module), function)
     path = animate_run(args.run, fps=args.fps, speed=args.speed, progress=True)
     print(f"wrote {path}")
     return 0

@@ -1,6 +1,6 @@
 """Every CasADi function of the project, built from the one symbolic closed loop.
 
-:func:`coopctl.closed_loop.symbols` assembles the model and the control laws
+:func:`coopctl.plants.rod.closed_loop.symbols` assembles the model and the control laws
 into symbolic expressions; this module is the only place that turns them into
 ``casadi.Function`` objects.  Each builder is cached (built once per process).
 The builders, by job:
@@ -31,7 +31,7 @@ while every other mode is slower than about 10 1/s.  The scheme is a
 second-order exponential Runge-Kutta method (ETD2RK of Cox and Matthews) with
 the linear part ``-lambda beta_dot`` of the beta equation treated exactly
 (lambda by saturation regime, frozen over the step, taken from the Jacobian of
-the modal right-hand side: :func:`coopctl.closed_loop.attitude_relaxation_rate`)
+the modal right-hand side: :func:`coopctl.plants.rod.closed_loop.attitude_relaxation_rate`)
 and Heun's method on the other states.  It is L-stable in the stiff mode, so
 steps of a few ms are accurate where explicit schemes need less than 1 ms.
 Ground contact is a projection after each stage (no bounce).
@@ -47,12 +47,15 @@ import math
 
 import casadi as ca
 
-from .closed_loop import N_PC, N_PM, N_REF, N_STATE, dynamics, symbols
-from .constraints import N_PK, margins_expr
-from .control_laws import CONTROLLER_PARAM_NAMES, THRUST_LAWS
-from .model import IA, IAD, IB, IBD, II, IX, IXD, accelerations, input_map
+# the sizes of the compiled functions' arguments (state, reference, model, controller and constraint
+# vectors, margins) are re-exported: the rollouts read them from the kernel they run, not from a plant
+from .plants.rod.closed_loop import N_PC, N_PM, N_REF, N_STATE, dynamics, symbols
+from .plants.rod.constraints import N_CONSTRAINTS, N_PK, margins_expr
+from .plants.rod.control_laws import CONTROLLER_PARAM_NAMES, THRUST_LAWS
+from .plants.rod.model import IA, IAD, IB, IBD, II, IX, IXD, accelerations, input_map
 
 __all__ = [
+    "N_STATE", "N_REF", "N_PM", "N_PC", "N_PK", "N_CONSTRAINTS",
     "SUBSTEPS", "CERT_FIRST_STEPS", "SIGNAL_NAMES", "OUTER_STATES",
     "closed_loop_rhs", "closed_loop_rhs_jacobian_function", "reference_rhs_function", "signal_function",
     "beta_d_function",
@@ -140,7 +143,8 @@ def sampled_functions() -> tuple[ca.Function, ca.Function]:
 
 @functools.lru_cache(maxsize=1)
 def margin_function() -> ca.Function:
-    """``(s, v, pm, pc, pk) -> margins[8]``: the constraint set's margins (:func:`coopctl.constraints.margins_expr`)."""
+    """``(s, v, pm, pc, pk) -> margins[8]``: the constraint set's margins
+    (:func:`coopctl.plants.rod.constraints.margins_expr`)."""
     y = symbols()
     pk = ca.SX.sym("pk", N_PK)
     return ca.Function("margins", [y.s, y.v, y.pm, y.pc, pk], [margins_expr(y.s, y.signals, y.pm, pk)])
@@ -163,7 +167,7 @@ def linearization_function() -> ca.Function:
     regular, unsaturated branch, which also covers theta_bar = 0) and the
     constraint margins with their Jacobians.  The project's one linearization:
     the MPC calls it compiled at every period (:class:`coopctl.rollout.Linearizer`),
-    the ERG, :func:`coopctl.equilibria.jacobians` and the analysis call its
+    the ERG, :func:`coopctl.plants.rod.equilibria.jacobians` and the analysis call its
     halves :func:`state_linearization_function` and :func:`margin_jacobian_function`.
     """
     y = symbols()
@@ -268,7 +272,7 @@ def outer_loop_functions() -> tuple[ca.Function, ca.Function]:
     """The outer loop with the attitude error as input, and the outer loop broken at f_t.
 
     Not the closed loop's linearization (:func:`linearization_function`): the
-    small-gain argument of :mod:`coopctl.analysis` needs the outer loop on its
+    small-gain argument of :mod:`coopctl.plants.rod.small_gain` needs the outer loop on its
     own, with the attitude loop cut out, so these linearize other systems.
 
     Returns

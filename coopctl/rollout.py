@@ -19,8 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .closed_loop import N_PC, N_PM, N_REF, N_STATE
-from .constraints import N_CONSTRAINTS, N_PK
+from .kernel import N_CONSTRAINTS, N_PC, N_PK, N_PM, N_REF, N_STATE
 from .native import kernels
 
 __all__ = ["NOT_ENTERED", "Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble",
@@ -610,7 +609,7 @@ class Linearizer:
     """Dense closed-loop and margin Jacobians at any (s, v), compiled (see :func:`linearization_function`).
 
     The project's one linearization (:func:`coopctl.kernel.linearization_function`) in the native
-    library; :func:`coopctl.equilibria.jacobians` and the governors' context evaluate its halves on
+    library; :func:`coopctl.plants.rod.equilibria.jacobians` and the governors' context evaluate its halves on
     CasADi's VM.
 
     Parameters

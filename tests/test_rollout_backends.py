@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from coopctl.config import load_experiment
-from coopctl.constraints import ConstraintSet
-from coopctl.control_laws import controller_vector
 from coopctl.native import DRIVER_FILES, generated_source
 from coopctl.native.vm import VMKernels
+from coopctl.plants.rod.constraints import ConstraintSet
+from coopctl.plants.rod.control_laws import controller_vector
 from coopctl.rollout import DelayLine, Rollout
 
 
@@ -84,8 +84,8 @@ def test_reference_rhs_compiled_equals_the_closed_loop(paper_dir):
     """The reference integrator's compiled right-hand side and Jacobian against the closed loop's own
     CasADi functions (VM), in flight, on the ground at pi (contact branch) and saturating (no_rg)."""
     from coopctl.kernel import closed_loop_rhs, closed_loop_rhs_jacobian_function
-    from coopctl.model import IA
     from coopctl.params import ClosedLoopParams
+    from coopctl.plants.rod.model import IA
     from coopctl.rollout import ReferenceRhs
     from coopctl.simulation import simulate
 
@@ -214,8 +214,9 @@ def test_governed_run_on_the_vm_is_the_compiled_one(paper_dir, case):
 def test_every_entry_point_of_the_vm_backend_is_the_compiled_ones(paper_dir, monkeypatch):
     """The one seam (coopctl.native.kernels): margins in a batch and at one state, rest points in a batch
     and the linearization give the compiled library's numbers on the VM backend, to 1e-10."""
+    from coopctl.plants.rod.equilibria import equilibrium_state
+
     import coopctl.rollout as rollout
-    from coopctl.equilibria import equilibrium_state
     from coopctl.rollout import Linearizer, MarginsAt, margins_batch, rest_batch
 
     exp, r = _rollout(paper_dir, "rg.toml", 0.01)

@@ -16,9 +16,13 @@ import ctypes
 
 import numpy as np
 
-from ..closed_loop import N_PC, N_PM, N_REF, N_STATE
-from ..constraints import N_CONSTRAINTS, N_PK
 from ..kernel import (
+    N_CONSTRAINTS,
+    N_PC,
+    N_PK,
+    N_PM,
+    N_REF,
+    N_STATE,
     SUBSTEPS,
     linearization_function,
     margin_function,

@@ -24,9 +24,10 @@ import math
 import casadi as ca
 import numpy as np
 
+from ...spec import ConfigError, param, validate
+from .. import DISABLED_MARGIN
 from .attainable import attainable_interval
 from .model import IA, IX, ModelParams, Named, as_named, derived
-from .spec import ConfigError, param, validate
 
 __all__ = ["ConstraintConfig", "ConstraintSet", "CONSTRAINT_NAMES", "COMMAND_ROWS", "CONSTRAINT_PARAM_NAMES",
            "CONSTRAINT_PARAM_INDEX", "DISABLED", "margins_expr"]
@@ -40,8 +41,8 @@ COMMAND_ROWS = tuple(CONSTRAINT_NAMES.index(n) for n in
                      ("tangential_force", "thrust_request", "torque_request", "force_request"))
 """Rows of the margins of the controller's commands (f_t and the input requests): a sampled
 controller's held, delayed commands are judged on these."""
-DISABLED = 1.0e3
-"""Value a disabled margin takes."""
+DISABLED = DISABLED_MARGIN
+"""Value a disabled margin takes (the plant interface's :data:`coopctl.plants.DISABLED_MARGIN`)."""
 N_CONSTRAINTS = len(CONSTRAINT_NAMES)
 
 
@@ -66,6 +67,10 @@ class ConstraintConfig:
             raise ConfigError(f"constraints.x_min = {self.x_min!r} must be below constraints.x_max = "
                               f"{self.x_max!r}")
 
+    def resolve(self, model: ModelParams, attainable: tuple[float, float] | None = None) -> ConstraintSet:
+        """This section resolved for the plant ``model`` (:meth:`ConstraintSet.build`)."""
+        return ConstraintSet.build(self, model, attainable)
+
 
 @dataclasses.dataclass(frozen=True)
 class ConstraintSet:
@@ -79,6 +84,9 @@ class ConstraintSet:
         Bound on |f_t| [N m].
     enabled
         Which margins are active, shape (8,), in :data:`CONSTRAINT_NAMES` order.
+    attainable
+        ``(alpha_min, alpha_max)`` [rad], the plant's attainable equilibrium inclinations the set was
+        resolved from (not in the constraint vector).
     """
 
     config: ConstraintConfig
@@ -89,6 +97,7 @@ class ConstraintSet:
     x_hi: float
     enabled: tuple[bool, ...]
     steady_alpha: tuple[float, float]
+    attainable: tuple[float, float]
 
     @classmethod
     def build(cls, config: ConstraintConfig, model: ModelParams,
@@ -119,7 +128,8 @@ class ConstraintSet:
             c = min(1.0, f_t_limit / (derived(model)["M_a"] * model.L * model.g))
             ss_lo, ss_hi = max(ss_lo, math.acos(c)), min(ss_hi, math.acos(-c))
         return cls(config=config, alpha_lo=lo + m, alpha_hi=hi - m, f_t_limit=f_t_limit,
-                   x_lo=config.x_min, x_hi=config.x_max, enabled=enabled, steady_alpha=(ss_lo, ss_hi))
+                   x_lo=config.x_min, x_hi=config.x_max, enabled=enabled, steady_alpha=(ss_lo, ss_hi),
+                   attainable=(lo, hi))
 
     @classmethod
     def vector_names(cls) -> tuple[str, ...]:
@@ -194,7 +204,7 @@ def margins_expr(s: ca.SX, signals: dict, pm: ca.SX, pk: ca.SX) -> ca.SX:
     s
         State, shape (7,).
     signals
-        Output of :func:`coopctl.control_laws.control_signals` at ``s``.
+        Output of :func:`coopctl.plants.rod.control_laws.control_signals` at ``s``.
     pm
         Plant parameter vector (for the saturation levels).
     pk

@@ -18,14 +18,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.linalg import expm
 
-from ..attainable import attainable_interval
-from ..config import Experiment
-from ..control_laws import ControllerParams
-from ..equilibria import equilibrium_state
-from ..kernel import sampled_jacobian_functions
-from ..model import IA, IB, IBD, STATE, ModelParams
-from ..params import loop_vectors
-from ..spec import ConfigError
+from ...kernel import sampled_jacobian_functions
+from ...params import loop_vectors
+from ...spec import ConfigError
+from .attainable import attainable_interval
+from .control_laws import ControllerParams
+from .equilibria import equilibrium_state
+from .model import IA, IB, IBD, STATE, ModelParams
 
 if TYPE_CHECKING:
     import control
@@ -288,7 +287,7 @@ def sampled_stability_map(loop: SampledLoop, sample_times: np.ndarray, delays: n
     return out
 
 
-def sampled_loop_check(exp: Experiment, limits: bool = True) -> dict[str, Any] | None:
+def sampled_loop_check(exp: Any, limits: bool = True) -> dict[str, Any] | None:
     """Is the experiment's sampled loop linearly stable?  ``None`` for a continuous controller.
 
     Linearized at the experiment's reference; when that is not an attainable
@@ -313,8 +312,8 @@ def sampled_loop_check(exp: Experiment, limits: bool = True) -> dict[str, Any] |
     Raises
     ------
     ConfigError
-        A delay of more than :data:`coopctl.config.MAX_DELAY_SAMPLES` samples (callers that only
-        inform, such as ``coopctl run``, test :meth:`~coopctl.config.DisturbanceConfig.delay_too_long`
+        A delay of more than :data:`coopctl.disturbances.MAX_DELAY_SAMPLES` samples (callers that only
+        inform, such as ``coopctl run``, test :meth:`~coopctl.disturbances.DisturbanceConfig.delay_too_long`
         first and skip the check).
     """
     dist = exp.disturbances
@@ -341,8 +340,8 @@ def sampled_loop_check(exp: Experiment, limits: bool = True) -> dict[str, Any] |
     return out
 
 
-def check_analysable_delay(exp: Experiment, what: str = "the sampled-loop analysis") -> None:
-    """Refuse an actuator delay of more than :data:`coopctl.config.MAX_DELAY_SAMPLES` samples.
+def check_analysable_delay(exp: Any, what: str = "the sampled-loop analysis") -> None:
+    """Refuse an actuator delay of more than :data:`coopctl.disturbances.MAX_DELAY_SAMPLES` samples.
 
     Raises
     ------

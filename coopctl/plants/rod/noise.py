@@ -1,4 +1,4 @@
-"""Constraint tightening for bounded measurement noise (``[uncertainty.noise]``).
+"""The rod's constraint tightening for bounded measurement noise (``[uncertainty.noise]``).
 
 A governor predicts from the *measured* state; the true state lies in the
 noise box ``|s_i - y_i| <= b_i`` around it.  Rolling every corner of that box
@@ -41,18 +41,32 @@ import functools
 
 import numpy as np
 
-from .constraints import COMMAND_ROWS, CONSTRAINT_NAMES, DISABLED, ConstraintSet
+from ...kernel import mapped_margin_jacobian_function
+from ...params import loop_vectors
+from ...rollout import Rollout
+from ...spec import ConfigError
+from .constraints import COMMAND_ROWS, CONSTRAINT_NAMES, DISABLED, ConstraintConfig, ConstraintSet
 from .control_laws import ControllerParams
 from .equilibria import equilibrium_state
-from .kernel import mapped_margin_jacobian_function
 from .model import STATE, ModelParams
-from .params import loop_vectors
-from .rollout import Rollout
 
-__all__ = ["noise_tightening", "tighten", "SAFETY"]
+__all__ = ["noise_tightening", "check_noise_tightening", "tighten", "SAFETY"]
 
 SAFETY = 1.5
 """Factor on the first-order tightening, for the second-order remainder."""
+
+
+def check_noise_tightening(config: ConstraintConfig) -> None:
+    """Refuse a ``[constraints]`` section whose margins the noise tightening cannot bound.
+
+    Raises
+    ------
+    ConfigError
+        With ``input_requests = true``: the request margins have no bound to tighten for the noise.
+    """
+    if config.input_requests:
+        raise ConfigError("constraints.input_requests = true with [uncertainty.noise]: the request margins "
+                          "have no bound to tighten for the noise; allowed false")
 
 
 def noise_tightening(model: ModelParams, ctrl: ControllerParams, estimate: ModelParams, cset: ConstraintSet,

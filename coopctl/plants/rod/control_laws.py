@@ -22,13 +22,15 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ...spec import param, validate
 from .model import IA, IAD, IB, IBD, II, IX, IXD, STATE, ModelParams, Named, as_named, derived, input_map
-from .spec import param, validate
 
 __all__ = ["ControllerParams", "controller_vector", "CONTROLLER_PARAM_NAMES", "CONTROLLER_PARAM_INDEX",
            "gamma_of", "theta_d_of", "control_signals"]
 
 THRUST_LAWS = ("nominal", "feedforward")
+THRUST_LAW_EQUATIONS = {"nominal": "eq. (10)", "feedforward": "eq. (16)"}
+"""The paper's equation of each thrust law (its published numbering: ``mapu1`` is (10), ``u1new`` (16))."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,9 +60,13 @@ class ControllerParams:
 
     @property
     def n_states(self) -> int:
-        """States of the closed loop that feed back: all of :data:`coopctl.model.STATE` with integral
+        """States of the closed loop that feed back: all of :data:`coopctl.plants.rod.model.STATE` with integral
         action, else without ``alpha_integral`` (with ``k_i = 0`` a pure integrator that feeds nothing back)."""
         return len(STATE) if self.integral_action else II
+
+    def vector(self, estimate: ModelParams) -> np.ndarray:
+        """The controller vector ``pc`` under the model ``estimate``, shape (14,) (:func:`controller_vector`)."""
+        return controller_vector(self, estimate)
 
 
 GAIN_NAMES = tuple(f.name for f in dataclasses.fields(ControllerParams) if f.name != "thrust_law")

@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .spec import ConfigError, param, validate
+from ...spec import ConfigError, param, validate
 
 __all__ = [
     "STATE",
@@ -55,9 +55,10 @@ MIN_THRUST_RATIO = 1e-6
 class ModelParams:
     """Physical parameters of the plant, defaults from section "Simulations"."""
 
-    NOT_IN_FILES = ("rod_torque",)
-    """Fields an experiment file's model tables do not take (nor list): the plant's rod torque is set
-    with ``disturbances.rod_torque``."""
+    NOT_IN_FILES = {"rod_torque": "set the plant's rod torque with disturbances.rod_torque and the governor's "
+                                  "interval with uncertainty.disturbance_torque"}
+    """Fields an experiment file's model tables do not take (nor list), each with where it is set: the
+    plant's rod torque with ``disturbances.rod_torque``."""
 
     m_a: float = param(0.1, "UAV mass", unit="kg", gt=0)
     I_a: float = param(1.014e-3, "UAV moment of inertia", unit="kg m^2", gt=0)
@@ -280,7 +281,7 @@ def accelerations(state: Any, force_x: Any, torque_alpha: Any, u2: Any, p: Any) 
 def input_map(state: Any, u1: Any, u3: Any, p: Any) -> tuple[Any, Any]:
     """Generalized forces of the plant's inputs, the one place the input map is written.
 
-    Both the continuous closed loop (:func:`coopctl.control_laws.control_signals`)
+    Both the continuous closed loop (:func:`coopctl.plants.rod.control_laws.control_signals`)
     and the sampled plant with held inputs (:func:`coopctl.kernel.sampled_functions`)
     go through it, so that they cannot drift apart.
 

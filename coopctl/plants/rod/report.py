@@ -1,7 +1,7 @@
 """The stability report of an experiment: what ``coopctl analyze`` writes to ``analysis.json``.
 
-The continuous small-gain quantities (:mod:`coopctl.analysis.small_gain`) and the
-sampled-data ones (:mod:`coopctl.analysis.sampled`) at the experiment's
+The continuous small-gain quantities (:mod:`coopctl.plants.rod.small_gain`) and the
+sampled-data ones (:mod:`coopctl.plants.rod.sampled`) at the experiment's
 reference, with python-control's cross-checks, as JSON-able data.
 """
 
@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from ..attainable import check_attainable
-from ..config import Experiment
-from ..equilibria import equilibrium_state
-from ..model import IA, IB, IX
+from ...config import Experiment
+from .attainable import check_attainable
+from .equilibria import equilibrium_state
+from .model import IA, IB, IX
 from .sampled import check_analysable_delay, max_stable_sample_time, sampled_loops, unstable_delay_samples
 from .small_gain import (
     analytic_bounds,
@@ -132,7 +132,7 @@ def analyze(exp: Experiment, progress: Callable[[str], None] | None = None) -> d
     Raises
     ------
     ConfigError
-        An unattainable reference, or an actuator delay longer than :data:`coopctl.config.MAX_DELAY_SAMPLES`
+        An unattainable reference, or an actuator delay longer than :data:`coopctl.disturbances.MAX_DELAY_SAMPLES`
         samples (refused before any work: the sampled loop's eigenvalues cost the cube of the delay).
     """
     check_analysable_delay(exp)
