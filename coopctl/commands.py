@@ -17,6 +17,7 @@ import shutil
 import sys
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -127,16 +128,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _warn_ignored_sweep(args.experiment, "run")
     if not _warn_if_horizon_short(traj):
         _warn_if_governor_held(traj)
-    print(f"wrote {args.out}: {_summary(m)}")
+    print(f"wrote {args.out}: {_summary(m, exp.plant.definition)}")
     return 0
 
 
-def _summary(m: Mapping) -> str:
-    """The run's one-line summary: ISE/IAE, max alpha, settling, fall, violations and success."""
-    settle = "never" if m["settling_time"] is None else f"{m['settling_time']:.3f} s"
-    fell = f"at t = {m['fall_time']:.3f} s" if m.get("fall_time") is not None else "no"
-    return (f"ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, max alpha = {m['max_alpha']:.4f} rad, "
-            f"settling time = {settle}, fell = {fell}, violated = {m['violated']}, "
+def _summary(m: Mapping, plant: Any) -> str:
+    """The run's one-line summary: the plant's part (:meth:`coopctl.plants.Plant.run_summary`), the
+    violations and success."""
+    return (f"{plant.run_summary(m)}, violated = {m['violated']}, "
             f"constraint_violated = {m['constraint_violated']}, success = {m['success']}")
 
 

@@ -100,7 +100,7 @@ def horizon_verdict(exp: Experiment, longest: float = LONGEST, n_alpha: int = 9)
     governor = build_governor(_predicting(exp, finite=reason is not None))
     ctx = governor.context
     plant = ctx.plant
-    lo, hi = ctx.constraints.admissible_reference_alpha()
+    lo, hi = plant.reference_interval(ctx.constraints)
     target = governor.target(exp.reference.vector())
     # the component the steady-state admissible set bounds; the others stay at the target's
     at = plant.reference_names().index(plant.projected_reference)

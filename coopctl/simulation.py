@@ -128,19 +128,21 @@ class MeasurementNoise:
         self.on = self.gaussian or self.uniform
 
     def draw(self, n: int) -> np.ndarray:
-        """``n`` noise vectors, shape (n, 7)."""
-        out = self.std * self.rng.standard_normal((n, 7)) if self.gaussian else np.zeros((n, 7))
+        """``n`` noise vectors, shape (n, n_states)."""
+        k = len(self.std)
+        out = self.std * self.rng.standard_normal((n, k)) if self.gaussian else np.zeros((n, k))
         if self.uniform:
-            out += self.bound * self.rng_uniform.uniform(-1.0, 1.0, (n, 7))
+            out += self.bound * self.rng_uniform.uniform(-1.0, 1.0, (n, k))
         return out
 
     def measure(self, s: np.ndarray) -> np.ndarray:
-        """The measured state: ``s`` plus a fresh noise draw, shape (7,)."""
+        """The measured state: ``s`` plus a fresh noise draw, shape (n_states,)."""
         if not self.on:
             return s.copy()
-        out = s + self.std * self.rng.standard_normal(7) if self.gaussian else s.copy()
+        k = len(self.std)
+        out = s + self.std * self.rng.standard_normal(k) if self.gaussian else s.copy()
         if self.uniform:
-            out += self.bound * self.rng_uniform.uniform(-1.0, 1.0, 7)
+            out += self.bound * self.rng_uniform.uniform(-1.0, 1.0, k)
         return out
 
 
@@ -203,14 +205,15 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
     if scenarios or estimate != pred or unc is not None:
         lo, hi = steady([nominal.with_constraints(cset), *scenarios])
     else:
-        lo, hi = cset.steady_alpha
+        lo, hi = plant.reference_interval(cset)
     if not lo + inset <= hi - inset:
         what = "robust " if scenarios else ""
-        raise ConfigError(f"the {what}steady-state admissible set of applied inclinations is empty "
-                          f"([{lo:.4g}, {hi:.4g}] rad before the inset of {inset:g} rad): narrow "
+        ref = next(q for q in plant.references if q.name == plant.projected_reference)
+        raise ConfigError(f"the {what}steady-state admissible set of applied {ref.name} is empty "
+                          f"([{lo:.4g}, {hi:.4g}] {ref.unit} before the inset of {inset:g} {ref.unit}): narrow "
                           "[uncertainty.model] or lower uncertainty.inset / governor.projection_inset")
     # the steady interval does not enter the constraint vector: the vector of the tightened set is reused
-    cset = dataclasses.replace(cset, steady_alpha=(lo + inset, hi - inset))
+    cset = plant.with_reference_interval(cset, (lo + inset, hi - inset))
     ctx = GovernorContext(nominal.with_constraints(cset), period=gov.period, horizon=gov.horizon,
                           prediction_step=gov.prediction_step, scenarios=scenarios,
                           early_termination=gov.early_termination, terminal=gov.terminal_condition,

@@ -668,14 +668,17 @@ class Governor(ABC, metaclass=_GovernorMeta):
             if plain.admissible and ctx.at_rest(s0, v0):
                 res = plain
         if not res.admissible:
-            lo, hi = ctx.constraints.admissible_reference_alpha()
+            plant = ctx.plant
+            lo, hi = plant.reference_interval(ctx.constraints)
+            refs = plant.references
+            unit = next(q.unit for q in refs if q.name == plant.projected_reference)
             raise GovernorError(
-                "the initial state is not admissible for v0 = (x(0), alpha(0)) = "
-                f"({v0[0]:.4g} m, {v0[1]:.4g} rad): the prediction from it violates a constraint or never "
-                f"enters a certified set of v0, and the state given is not at rest there (measurement noise "
-                f"on a velocity makes an upright start look moving; tightened alpha interval "
-                f"[{lo:.4g}, {hi:.4g}] rad); start from an admissible equilibrium, or set "
-                "governor.terminal_condition = false"
+                f"the initial state is not admissible for v0 = ({', '.join(f'{q.name}(0)' for q in refs)}) = "
+                f"({', '.join(f'{x:.4g} {q.unit}' for x, q in zip(v0, refs, strict=True))}): the prediction from "
+                "it violates a constraint or never enters a certified set of v0, and the state given is not at "
+                "rest there (measurement noise on a velocity makes a start at rest look moving; tightened "
+                f"{plant.projected_reference} interval [{lo:.4g}, {hi:.4g}] {unit}); start from an admissible "
+                "equilibrium, or set governor.terminal_condition = false"
             )
         self.v = v0
         self._reset(t0, s0, r, res)

@@ -18,7 +18,13 @@ module's loop variables and math symbols, and an identifier check cannot tell th
 check catches the modules that use the rod's ``x``.  Neither check sees a module that relies on the
 rod's structure without naming it: the ERG and the MPC governors (``governors/erg.py``,
 ``governors/mpc.py``) still index a two-component reference (x_a, alpha_a) by number and use the
-rod loop's invariance in x; the check cannot see that, and says so here.
+rod loop's invariance in x; ``coopctl analyze`` prints the rod report's keys; ``plotting.py`` draws
+the rod's sampled-stability map with its unit labels.  The check cannot see those, and says so here.
+
+Besides the declared names it takes the rod package's own upper-case module constants (its indices
+and sizes, such as ``IA`` and ``N_STATE``, wherever they are re-exported from; a namesake defined
+outside the package too is left out), the members of its constraint set beyond what the plant
+interface promises of one, and its metrics named after its states (``ise_alpha``).
 
 :data:`ALLOWED` holds the modules that are not plant-agnostic yet, each with its reason; the test
 prints it, and fails as well when a listed module has become plant-agnostic (so the list only shrinks).
@@ -32,6 +38,8 @@ from pathlib import Path
 
 from coopctl.disturbances import DisturbanceConfig
 from coopctl.plants.rod.closed_loop import symbols
+from coopctl.plants.rod.constraints import ConstraintSet
+from coopctl.plants.rod.metrics import ROBUST_METRIC_NAMES
 from coopctl.plants.rod.plant import RodPlant
 from coopctl.uncertainty import UncertaintyConfig
 
@@ -44,13 +52,20 @@ MAY_IMPORT_ROD = {"coopctl/plants/registry.py": "the registry lists the built-in
 ALLOWED = {
     # the compiled stack, generated from the rod's modules until part 2 (native and export: issue 29's files)
     "coopctl/kernel.py": "builds every CasADi function and the integrator from the rod's closed loop",
-    "coopctl/native/__init__.py": "the C driver's sizes and the rod's generated functions (issue 29's file)",
-    "coopctl/export.py": "the C export writes the rod's vectors and constraint names (issue 29's file)",
+    "coopctl/native/__init__.py": "the C driver's sizes and the rod's generated functions (per plant: issue 35)",
+    "coopctl/export.py": "the C export writes the rod's vectors and constraint names (per plant: issue 35)",
+    # the prediction layer's sizes, the rod's until the native layer is generated per plant (issue 35)
+    "coopctl/rollout.py": "its buffers take the rod's sizes (N_STATE, N_PM, ...) from the kernel",
+    "coopctl/native/vm.py": "the VM backend's buffers take the rod's sizes from the kernel",
+    # the governors that move the reference in the rod's two components, bounded by its intervals
+    "governors/erg.py": "the navigation field repels from the rod's alpha interval and x bounds",
+    "governors/mpc.py": "the QP bounds the reference by the rod's alpha interval and x bounds",
     # a false positive of the identifier check
     "coopctl/plotting.py": "plant-agnostic, but matplotlib's alpha= keyword (transparency) is the rod's name",
     # the paper's own application
     "paper_repro/__main__.py": "the paper's reproduction: the rod's own application",
     "paper_repro/figures.py": "the paper's figures: the rod's own application",
+    "paper_repro/__init__.py": "the paper's published metrics, the rod's ISE/IAE of alpha",
 }
 """Modules outside the rod's package that still name it, with the reason."""
 
@@ -63,7 +78,46 @@ def rod_names() -> set[str]:
         names |= {f.name for f in dataclasses.fields(record)}
     for record, shared in ((RodPlant.Disturbances, DisturbanceConfig), (RodPlant.Uncertainty, UncertaintyConfig)):
         names |= {f.name for f in dataclasses.fields(record)} - {f.name for f in dataclasses.fields(shared)}
-    return {n for n in names if len(n) > 1}
+    names = {n for n in names if len(n) > 1}
+    names |= rod_module_names() | rod_class_members()
+    # the rod's metrics named after its states (ise_alpha, max_alpha, ...; not the shared settling_time)
+    names |= {m for m in (*RodPlant.metric_names, *ROBUST_METRIC_NAMES) if set(m.split("_")) & names}
+    return names
+
+
+def _constants(paths) -> set[str]:
+    out: set[str] = set()
+    for path in paths:
+        for node in ast.parse(path.read_text(encoding="utf-8")).body:
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(
+                node, ast.AnnAssign) else []
+            for target in targets:
+                for n in ast.walk(target):
+                    if isinstance(n, ast.Name) and n.id.isupper() and not n.id.startswith("_"):
+                        out.add(n.id)
+    return out
+
+
+def rod_module_names() -> set[str]:
+    """The rod package's module-level constants (upper-case names: its indices, sizes and name tables,
+    ``IA``, ``N_STATE``, ``SIGNAL_NAMES``, ...), read from its sources with ``ast``: a module that
+    imports one of them (through a re-export, too) depends on the rod's layout.  Names that a module
+    outside the package defines too (``STEPS``, ``METRIC_NAMES``, ...) are namesakes, left out."""
+    return _constants(sorted((ROOT / ROD).glob("*.py"))) - _constants(_modules().values())
+
+
+def rod_class_members() -> set[str]:
+    """Fields and public methods of the rod's constraint set beyond what the plant interface promises
+    of it (``vector``, ``tightened``, ``build``, ``config``, ``project_reference``): ``steady_alpha``,
+    ``admissible_reference_alpha``, ..."""
+    members = {f.name for f in dataclasses.fields(ConstraintSet)}
+    members |= {n for n, v in vars(ConstraintSet).items() if callable(v) or isinstance(v, (classmethod, property))}
+    return {n for n in members if not n.startswith("_")} - PROMISED
+
+
+PROMISED = {"vector", "tightened", "build", "config", "vector_names", "enabled", "project_reference"}
+"""What the plant interface promises of a constraint set (``Plant.constraint_set``, ``Plant.tighten``; its
+steady-state interval through ``Plant.reference_interval`` and ``Plant.with_reference_interval``)."""
 
 
 def _modules() -> dict[str, Path]:
@@ -134,6 +188,12 @@ def test_the_check_can_fail():
     assert violations("coopctl/x.py", "from .plants.rod.model import STATE\n", names) == [
         "import coopctl.plants.rod.model"]
     assert violations("coopctl/x.py", '"""alpha and beta in prose."""\nmsg = "max alpha"\n', names) == []
+    # the rod's layout through a re-export, its constraint set's own members, its metrics by key
+    assert violations("coopctl/x.py", "from .kernel import IA\ny = s[IA]\n", names) == ["IA"]
+    assert violations("coopctl/x.py", "lo, hi = cset.steady_alpha\n", names) == ["steady_alpha"]
+    assert violations("coopctl/x.py", "e = m['ise_alpha']\n", names) == ["ise_alpha"]
+    # not the interface's promises, nor a namesake constant defined outside the package too
+    assert violations("coopctl/x.py", "g = cset.vector(); STEPS = 3\n", names) == []
 
 
 def test_no_module_outside_the_rod_package_names_the_rod():

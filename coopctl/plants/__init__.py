@@ -239,6 +239,26 @@ class Plant(ABC):
         return {}
 
     @classmethod
+    def reference_interval(cls, constraints: Any) -> tuple[float, float]:
+        """The steady-state admissible interval of :attr:`projected_reference` in the constraint set
+        ``constraints`` (:meth:`constraint_set`'s), in that reference's unit: where a held reference
+        may rest (the projection's interval)."""
+        raise NotImplementedError(f"plant {cls.name!r} declares no steady-state reference interval")
+
+    @classmethod
+    def with_reference_interval(cls, constraints: Any, interval: tuple[float, float]) -> Any:
+        """``constraints`` with its steady-state interval of :attr:`projected_reference` replaced by
+        ``interval`` (the robust or inset projection's); its constraint vector unchanged."""
+        raise NotImplementedError(f"plant {cls.name!r} declares no steady-state reference interval")
+
+    @classmethod
+    def run_summary(cls, metrics: dict[str, Any]) -> str:
+        """The plant's part of ``coopctl run``'s one-line summary, from the run's ``metrics`` (``metrics.json``'s
+        table): by default the settling time; the shared part (violations, success) follows it."""
+        settle = metrics.get("settling_time")
+        return f"settling time = {'never' if settle is None else f'{settle:.3f} s'}"
+
+    @classmethod
     def metrics(cls, traj: Any, target: np.ndarray, robust: bool) -> PlantMetrics:
         """The plant's own metrics of a run (:class:`coopctl.simulation.Trajectory` ``traj``) against
         the projected ``target`` reference (m,); ``robust`` when a robust governor ran.  By default

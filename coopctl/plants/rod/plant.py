@@ -120,6 +120,25 @@ class RodPlant(Plant):
         return tighten(constraints, delta)
 
     @classmethod
+    def reference_interval(cls, constraints: Any) -> tuple[float, float]:
+        """The steady-state admissible inclinations [rad] (``ConstraintSet.steady_alpha``)."""
+        return constraints.steady_alpha
+
+    @classmethod
+    def with_reference_interval(cls, constraints: Any, interval: tuple[float, float]) -> Any:
+        """``constraints`` with ``steady_alpha = interval`` [rad] (not in the constraint vector)."""
+        return dataclasses.replace(constraints, steady_alpha=(float(interval[0]), float(interval[1])))
+
+    @classmethod
+    def run_summary(cls, metrics: dict[str, Any]) -> str:
+        """ISE/IAE of alpha, its maximum, the settling time and the fall (see :meth:`Plant.run_summary`)."""
+        m = metrics
+        settle = "never" if m["settling_time"] is None else f"{m['settling_time']:.3f} s"
+        fell = f"at t = {m['fall_time']:.3f} s" if m.get("fall_time") is not None else "no"
+        return (f"ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, max alpha = {m['max_alpha']:.4f} rad, "
+                f"settling time = {settle}, fell = {fell}")
+
+    @classmethod
     def caption(cls, exp: Any) -> str:
         """``"T_max = 0.85 N, feedforward thrust law (eq. (16))"``: the run's thrust limit and law."""
         law = exp.controller.thrust_law
