@@ -20,6 +20,7 @@ import importlib
 import importlib.machinery
 import importlib.metadata
 import importlib.util
+import inspect
 import keyword
 import os
 import re
@@ -30,7 +31,7 @@ from typing import Any
 
 from .spec import ConfigError
 
-__all__ = ["plugin_search_path", "load_class", "load_entry_point", "locate", "valid_kind", "ENTRY_NAME"]
+__all__ = ["Registry", "plugin_search_path", "load_class", "load_entry_point", "locate", "valid_kind", "ENTRY_NAME"]
 
 ENTRY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*\Z")
 """The form of a bare (entry-point) kind name."""
@@ -203,3 +204,104 @@ def _defines_class(source: str, name: str) -> bool:
     except (SyntaxError, ValueError, RecursionError):
         return False
     return any(isinstance(node, ast.ClassDef) and node.name == name for node in tree.body)
+
+
+class Registry:
+    """Kinds of one plug-in section by name: the built-ins, those registered from Python, installed entry
+    points and ``"package.module:ClassName"`` (the rules of this module), for ``[governor]`` and ``[plant]``.
+
+    Parameters
+    ----------
+    section
+        The file's section, as messages name it (``"governor"``: ``governor.kind``).
+    base, base_name
+        The class every kind must subclass, and how messages name it.
+    builtin
+        The built-in kinds, ``{name: class}``; no plug-in may take one of these names.
+    group
+        The entry-point group of installed plug-ins.
+    entry_hint
+        What a message about an entry point named unlike its class adds (why the names must agree).
+    clashes
+        ``clashes(cls, builtin_cls)``: whether a plug-in ``cls`` whose ``name`` is a built-in's takes that
+        name from it (by default: any other class does).
+    """
+
+    def __init__(self, section: str, base: type, base_name: str, builtin: dict[str, type], group: str,
+                 entry_hint: str = "", clashes: Any = None) -> None:
+        self.section, self.base, self.base_name, self.group, self.entry_hint = (section, base, base_name, group,
+                                                                                entry_hint)
+        self.builtin = dict(builtin)
+        """The built-in kinds."""
+        self.kinds = dict(builtin)
+        """Every kind known by name in this process: the built-ins and those added by :meth:`register`."""
+        self._clashes = clashes or (lambda cls, builtin_cls: cls is not builtin_cls)
+
+    def register(self, cls: type) -> type:
+        """Add a class under ``cls.name`` (usable as a decorator).
+
+        Raises
+        ------
+        TypeError
+            If ``cls`` is not a named subclass of the base.
+        ValueError
+            If ``cls.name`` is a built-in kind of another class.
+        """
+        if not (isinstance(cls, type) and issubclass(cls, self.base)) or not getattr(cls, "name", ""):
+            raise TypeError(f"a {self.section} must subclass {self.base_name} and set a name")
+        if cls.name in self.builtin and self.builtin[cls.name] is not cls:
+            raise ValueError(f"{self.section} name {cls.name!r} is a built-in kind; allowed any other name "
+                             f"(built-in: {', '.join(sorted(self.builtin))})")
+        self.kinds[cls.name] = cls
+        return cls
+
+    def known_text(self) -> str:
+        """The known kinds, as an unknown kind's message lists them."""
+        return (f"known kinds: {', '.join(sorted(self.kinds))}, an installed plug-in (entry-point group "
+                f"{self.group!r}), or 'package.module:ClassName'")
+
+    def resolve(self, kind: str, plugin_path: Sequence[str] = ()) -> type:
+        """The class of a kind: a registered name, an entry point, or ``"package.module:ClassName"``.
+
+        Raises
+        ------
+        ConfigError
+            One line naming ``<section>.kind``: an unknown kind (listing the known ones), a malformed
+            string, a module that cannot be found or loaded, a class that is not a concrete subclass of
+            the base, or a plug-in named like a built-in.
+        """
+        if kind in self.kinds:
+            return self.kinds[kind]
+        key = f"{self.section}.kind = {kind!r}"
+        if ":" not in kind:
+            found = load_entry_point(kind, self.group, self.section, self.known_text())
+            if found is None:
+                raise ConfigError(f"unknown {key}; {self.known_text()}")
+            value, cls = found
+            cls = self.check(kind, cls)
+            if cls.name != kind:
+                raise ConfigError(f"{key}: the entry point's class {value!r} is named {cls.name!r}; allowed an "
+                                  f"entry point named as its class's `name`{self.entry_hint}")
+            return cls
+        if not valid_kind(kind):
+            raise ConfigError(f"{key}: allowed a registry name ({', '.join(sorted(self.kinds))}) or "
+                              "'package.module:ClassName' (dotted Python names, one colon, a class name)")
+        return self.check(kind, load_class(kind, plugin_path, self.section))
+
+    def check(self, kind: str, cls: Any) -> type:
+        """``cls``, a plug-in loaded for ``kind``, if it is a concrete, named subclass of the base that
+        takes no built-in's name; else a :class:`ConfigError` naming ``<section>.kind``."""
+        key = f"{self.section}.kind = {kind!r}"
+        if not (isinstance(cls, type) and issubclass(cls, self.base)):
+            raise ConfigError(f"{key} does not subclass {self.base_name}")
+        if inspect.isabstract(cls):
+            missing = ", ".join(sorted(getattr(cls, "__abstractmethods__", ())))
+            raise ConfigError(f"{key} is an abstract class (does not implement {missing}): allowed a concrete "
+                              f"subclass of {self.base_name}")
+        if not getattr(cls, "name", ""):
+            raise ConfigError(f"{key}: the class sets no `name`; allowed a named {self.section}")
+        builtin = self.builtin.get(cls.name)
+        if builtin is not None and self._clashes(cls, builtin):
+            raise ConfigError(f"{key}: its name {cls.name!r} is a built-in kind; allowed any other name "
+                              f"(built-in: {', '.join(sorted(self.builtin))})")
+        return cls

@@ -66,12 +66,11 @@ built-in kinds (:data:`BUILTIN`).
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from coopctl.plugins import load_class, load_entry_point, locate, plugin_search_path, valid_kind
+from coopctl.plugins import Registry, locate, plugin_search_path
 from coopctl.spec import ConfigError
 
 from .base import Event, Governor, GovernorContext, GovernorError, NoOptions, Status, UpdateInfo
@@ -92,29 +91,25 @@ BUILTIN: dict[str, type[Governor]] = {
 }
 """The built-in kinds; no plug-in may take one of these names."""
 
-REGISTRY: dict[str, type[Governor]] = dict(BUILTIN)
-"""Every kind known by name in this process: the built-ins and those added by :func:`register`."""
-
 ENTRY_POINT_GROUP = "coopctl.governors"
 """The entry-point group of installed governor plug-ins."""
 
-def register(cls: type[Governor]) -> type[Governor]:
-    """Add a governor class to :data:`REGISTRY` under ``cls.name`` (usable as a decorator).
 
-    Raises
-    ------
-    TypeError
-        If ``cls`` is not a named :class:`~governors.base.Governor` subclass.
-    ValueError
-        If ``cls.name`` is a built-in kind of another class.
-    """
-    if not (isinstance(cls, type) and issubclass(cls, Governor)) or not cls.name:
-        raise TypeError("a governor must subclass governors.base.Governor and set a name")
-    if cls.name in BUILTIN and BUILTIN[cls.name] is not cls:
-        raise ValueError(f"governor name {cls.name!r} is a built-in kind; allowed any other name "
-                         f"(built-in: {', '.join(sorted(BUILTIN))})")
-    REGISTRY[cls.name] = cls
-    return cls
+def _clashes(cls: type[Governor], builtin: type[Governor]) -> bool:
+    # a subclass that inherits a built-in's name and options (a variant of it) is no clash: its
+    # [governor.<name>] table means the same; one that names itself like a built-in is
+    return cls is not builtin and ("name" in vars(cls) or cls.Options is not builtin.Options)
+
+
+_KINDS = Registry("governor", Governor, "governors.base.Governor", BUILTIN, ENTRY_POINT_GROUP,
+                  entry_hint=" (its [governor.<name>] table)", clashes=_clashes)
+
+REGISTRY: dict[str, type[Governor]] = _KINDS.kinds
+"""Every kind known by name in this process: the built-ins and those added by :func:`register`."""
+
+register = _KINDS.register
+"""Add a governor class to :data:`REGISTRY` under ``cls.name`` (usable as a decorator); see
+:meth:`coopctl.plugins.Registry.register`."""
 
 
 def resolve_kind(kind: str, plugin_path: Sequence[str] = ()) -> type[Governor]:
@@ -143,47 +138,7 @@ def resolve_kind(kind: str, plugin_path: Sequence[str] = ()) -> type[Governor]:
         that does not implement the interface (or is abstract), or a plug-in whose name is a built-in
         kind.
     """
-    if kind in REGISTRY:
-        return REGISTRY[kind]
-    if ":" not in kind:
-        return _from_entry_point(kind)
-    if not valid_kind(kind):
-        raise ConfigError(f"governor.kind = {kind!r}: allowed a registry name ({', '.join(sorted(REGISTRY))}) or "
-                          "'package.module:ClassName' (dotted Python names, one colon, a class name)")
-    return _check_plugin(kind, load_class(kind, plugin_path, "governor"))
-
-
-def _known_text() -> str:
-    return (f"known kinds: {', '.join(sorted(REGISTRY))}, an installed plug-in (entry-point group "
-            f"{ENTRY_POINT_GROUP!r}), or 'package.module:ClassName'")
-
-
-def _from_entry_point(kind: str) -> type[Governor]:
-    found = load_entry_point(kind, ENTRY_POINT_GROUP, "governor", _known_text())
-    if found is None:
-        raise ConfigError(f"unknown governor.kind = {kind!r}; {_known_text()}")
-    value, cls = found
-    cls = _check_plugin(kind, cls)
-    if cls.name != kind:
-        raise ConfigError(f"governor.kind = {kind!r}: the entry point's class {value!r} is named {cls.name!r}; "
-                          "allowed an entry point named as its class's `name` (its [governor.<name>] table)")
-    return cls
-
-
-def _check_plugin(kind: str, cls: Any) -> type[Governor]:
-    if not (isinstance(cls, type) and issubclass(cls, Governor)):
-        raise ConfigError(f"governor.kind = {kind!r} does not subclass governors.base.Governor")
-    if inspect.isabstract(cls):
-        missing = ", ".join(sorted(getattr(cls, "__abstractmethods__", ())))
-        raise ConfigError(f"governor.kind = {kind!r} is an abstract class (does not implement {missing}): "
-                          "allowed a concrete subclass of governors.base.Governor")
-    builtin = BUILTIN.get(cls.name)
-    # a subclass that inherits a built-in's name and options (a variant of it) is no clash: its
-    # [governor.<name>] table means the same; one that names itself like a built-in is
-    if builtin is not None and cls is not builtin and ("name" in vars(cls) or cls.Options is not builtin.Options):
-        raise ConfigError(f"governor.kind = {kind!r}: its name {cls.name!r} is a built-in kind; allowed any "
-                          f"other name (built-in: {', '.join(sorted(BUILTIN))})")
-    return cls
+    return _KINDS.resolve(kind, plugin_path)
 
 
 def locate_kind(kind: str, plugin_path: Sequence[str] = ()) -> Path | None:
