@@ -32,7 +32,7 @@ SIGNATURES = [
     ("the clip at the target", r"hypot\(\s*(step\[0\]|sx)\s*,\s*(step\[1\]|sa)\s*\)\s*>\s*dist",
      "coopctl/native/navigation.c", "erg.py"),
     ("the Lyapunov DSM's quadratic form", r"VdP\s*=", "coopctl/native/erg.c", "erg.py"),
-    ("the trajectory ERG's back-off halving", r"backoff\s*\*=\s*0\.5", "coopctl/native/trajectory.c", None),
+    ("the trajectory ERG's back-off halving", r"backoff\s*\*=\s*0\.5", "coopctl/native/trajectory.c", "erg.py"),
 ]
 
 
