@@ -42,17 +42,20 @@ compiler is available).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
 import casadi as ca
+import numpy as np
 
 # the sizes of the compiled functions' arguments (state, reference, model, controller and constraint
 # vectors, margins) are re-exported: the rollouts read them from the kernel they run, not from a plant
-from .plants.rod.closed_loop import N_PC, N_PM, N_REF, N_STATE, dynamics, symbols
+from .plants.rod.closed_loop import CERTIFICATE_BOX, N_PC, N_PM, N_REF, N_STATE, dynamics, symbols
 from .plants.rod.constraints import N_CONSTRAINTS, N_PK, margins_expr
 from .plants.rod.control_laws import CONTROLLER_PARAM_NAMES, THRUST_LAWS
 from .plants.rod.model import IA, IAD, IB, IBD, II, IX, IXD, accelerations, input_map
+from .spec import ConfigError
 
 __all__ = [
     "N_STATE", "N_REF", "N_PM", "N_PC", "N_PK", "N_CONSTRAINTS",
@@ -68,6 +71,8 @@ __all__ = [
     "outer_loop_functions", "sampled_jacobian_functions",
     "step_function", "hoisted_fsal_functions", "first_stage_function", "plant_step_function",
     "native_functions",
+    "PlantKernel", "RK4_STEP_BOUND", "RK4_MAX_SUBSTEPS", "rod_kernel", "plant_kernel", "run_kernel", "rk4_substeps",
+    "rk4_functions",
 ]
 
 
@@ -593,3 +598,257 @@ def native_functions() -> tuple[ca.Function, ...]:
             margins_named_function(), fsal_ff, first_stage_function(), reference_rhs_function(), fsal_nominal,
             ca.Function("coop_beta_d", beta_d.sx_in(), beta_d.call(beta_d.sx_in())), branch_margins_function(),
             branch_values_function(), pre_ff, pre_nominal)
+
+
+# the kernel of a run's plant ---------------------------------------------------------------------
+
+RK4_STEP_BOUND = 1.0
+"""The largest ``|lambda| h_sub`` the general integrator allows (lambda the fastest eigenvalue of the
+closed loop's linearization, ``h_sub`` its substep): the left half-disk ``|z| <= 2.6`` lies inside RK4's
+stability region, so this keeps a factor 2.6 from its edge, and the local error (``(lambda h_sub)^5 / 120``
+per substep for a linear mode) at most 1 % of a mode's own decay."""
+
+RK4_MAX_SUBSTEPS = 4096
+"""The most substeps a step of the general integrator may take (a stiffer plant is refused: it needs a
+stiff-mode hint and an implicit or exponential scheme)."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PlantKernel:
+    """The compiled layer's view of one plant: its generated functions, their sizes and constants.
+
+    :func:`coopctl.native.generated_source` generates the C driver from it (the functions of
+    :attr:`functions` under the names the driver calls, the ``COOP_*`` sizes from the others), so
+    the compile cache, keyed by that source, holds one library per plant kernel.
+
+    Attributes
+    ----------
+    plant
+        The plant's name (:attr:`coopctl.plants.Plant.name`).
+    integrator
+        ``"etd2rk"`` (the rod's exponential integrator, its stiff mode exact) or ``"rk4"`` (the
+        general explicit integrator of :func:`rk4_functions`).
+    functions
+        The 15 ``casadi.Function`` objects the driver calls, in :func:`native_functions` order.
+    n_state, n_ref, n_pm, n_pc, n_pk, n_constraints
+        The sizes of ``s`` (n,), ``v`` (m,), ``pm``, ``pc``, ``pk`` and the margins.
+    substeps
+        ``COOP_SUB``: the rod's substeps of a step in which its regime changes (:data:`SUBSTEPS`); for
+        RK4 the substeps every step takes (:func:`rk4_substeps`).
+    certificate_box
+        The terminal condition's box (the plant's hint), or ``None``: then no certificate is generated
+        and the terminal condition is refused (:attr:`certifies` is false).
+    law_index, integral_index
+        Indices in ``pc`` of the rod's thrust-law flag and integral gain (``COOP_PC_FF``,
+        ``COOP_PC_KI``); ``None`` for a plant without them.
+    """
+
+    plant: str
+    integrator: str
+    functions: tuple
+    n_state: int
+    n_ref: int
+    n_pm: int
+    n_pc: int
+    n_pk: int
+    n_constraints: int
+    substeps: int
+    certificate_box: tuple[float, ...] | None
+    law_index: int | None
+    integral_index: int | None
+
+    @property
+    def certifies(self) -> bool:
+        """Whether the compiled terminal condition (``native/certificate.c``) exists for this plant: the
+        rod's only, whose certificate is written for its six fed-back states and attitude guess."""
+        return self.integrator == "etd2rk" and self.certificate_box is not None
+
+
+@functools.lru_cache(maxsize=1)
+def rod_kernel() -> PlantKernel:
+    """The rod's kernel: :func:`native_functions` (the ETD2RK step) and the rod's sizes and certificate box."""
+    return PlantKernel(plant="rod", integrator="etd2rk", functions=native_functions(), n_state=N_STATE,
+                       n_ref=N_REF, n_pm=N_PM, n_pc=N_PC, n_pk=N_PK, n_constraints=N_CONSTRAINTS,
+                       substeps=SUBSTEPS, certificate_box=tuple(CERTIFICATE_BOX),
+                       law_index=CONTROLLER_PARAM_NAMES.index("feedforward"),
+                       integral_index=CONTROLLER_PARAM_NAMES.index("k_i"))
+
+
+def _plant_functions(plant) -> tuple[ca.Function, ca.Function]:
+    """The plant's closed loop ``(s, v, pm, pc) -> s_dot`` and margins ``(s, v, pm, pc, pk) -> g``, checked."""
+    f, g = plant.closed_loop(), plant.margins()
+    for what, fun, n_in in (("closed_loop()", f, 4), ("margins()", g, 5)):
+        if not isinstance(fun, ca.Function) or fun.n_in() != n_in or fun.n_out() != 1:
+            raise ConfigError(f"plant.kind = {plant.name!r}: its {what} must return a casadi.Function with {n_in} "
+                              f"inputs and one output, got {type(fun).__name__}")
+    n = len(plant.states)
+    if f.size1_in(0) != n or f.size1_out(0) != n or f.size1_in(1) != len(plant.references):
+        raise ConfigError(f"plant.kind = {plant.name!r}: closed_loop() maps s[{f.size1_in(0)}], v[{f.size1_in(1)}] "
+                          f"to s_dot[{f.size1_out(0)}]; allowed s and s_dot of its {n} states, v of its "
+                          f"{len(plant.references)} references")
+    if g.size1_out(0) != len(plant.constraint_names):
+        raise ConfigError(f"plant.kind = {plant.name!r}: margins() returns {g.size1_out(0)} margins; allowed one per "
+                          f"constraint_names entry ({len(plant.constraint_names)})")
+    return f, g
+
+
+def rk4_substeps(plant, v, params, h: float) -> int:
+    """The substeps of one RK4 step of length ``h`` [s]: ``ceil(|lambda_max| h / RK4_STEP_BOUND)``, at least 1.
+
+    ``lambda_max`` is the closed loop's fastest eigenvalue, of its Jacobian ``d s_dot / d s`` (n, n) at
+    the steady state of the reference ``v`` (m,) for the loop ``params``
+    (:class:`coopctl.params.ClosedLoopParams`).  Exact for a linear plant; for a nonlinear one the
+    linearization at that equilibrium (a stiffer region elsewhere is not seen: give such a plant a
+    stiff-mode hint).
+
+    Raises
+    ------
+    ConfigError
+        Naming the plant, when more than :data:`RK4_MAX_SUBSTEPS` would be needed, or the Jacobian is not
+        finite.
+    """
+    f, _ = _plant_functions(plant)
+    s = ca.SX.sym("s", f.size1_in(0))
+    rest = f.sx_in()[1:]
+    jac = ca.Function("coop_jac", [s, *rest], [ca.jacobian(f(s, *rest), s)])
+    v = np.asarray(v, dtype=float)
+    s_bar = np.asarray(plant.steady_state(v, params.model, params.controller, params.estimate,
+                                          vectors=(params.pm, params.pc)), dtype=float)
+    A = np.asarray(jac(s_bar, v, params.pm, params.pc), dtype=float)
+    if not np.isfinite(A).all():
+        raise ConfigError(f"plant.kind = {plant.name!r}: the closed loop's Jacobian at the steady state of v = "
+                          f"{v.tolist()} is not finite")
+    rate = float(np.abs(np.linalg.eigvals(A)).max()) if A.size else 0.0
+    m = max(1, math.ceil(rate * float(h) / RK4_STEP_BOUND - 1e-12))
+    if m > RK4_MAX_SUBSTEPS:
+        raise ConfigError(f"plant.kind = {plant.name!r}: its fastest mode ({rate:.3g} 1/s) needs {m} RK4 substeps of a "
+                          f"{h:g} s step (allowed at most {RK4_MAX_SUBSTEPS}); give the plant a stiff_state hint or "
+                          "shorten the steps")
+    return m
+
+
+def rk4_functions(plant, substeps: int) -> tuple[ca.Function, ...]:
+    """The driver's 15 functions for a plant without a stiff-mode hint: RK4 in ``substeps`` substeps a step.
+
+    The same names, inputs and outputs as :func:`native_functions` (the C driver calls them alike):
+    ``coop_step``, ``coop_fsal_*`` (both laws the same step: ``f0`` is the first stage, ``lam`` and
+    ``mode`` are 0, ``switched`` is 0, so the driver never redoes a step), ``coop_first``,
+    ``coop_margins``, ``coop_lin`` (the closed loop's and the margins' Jacobians), ``coop_rhs`` (the
+    reference integrator's right-hand side and Jacobian).  What the plant does not have is generated as
+    NaN (the rod's rest points, attitude guess and branch margins, the sampled split ``coop_ctrl`` and
+    ``coop_plant_step``): the configuration refuses what would call them (the terminal condition,
+    sampled runs), and a NaN margin counts as a violation if anything did.
+    """
+    f, gfun = _plant_functions(plant)
+    n, m = f.size1_in(0), f.size1_in(1)
+    npm, npc = f.size1_in(2), f.size1_in(3)
+    npk = gfun.size1_in(4)
+    ng = gfun.size1_out(0)
+    s, v = ca.SX.sym("s", n), ca.SX.sym("v", m)
+    pm, pc, pk = ca.SX.sym("pm", npm), ca.SX.sym("pc", npc), ca.SX.sym("pk", npk)
+    h = ca.SX.sym("h")
+    nan = ca.SX(float("nan"))
+
+    def rhs(x):
+        return f(x, v, pm, pc)
+
+    def advance(x, k1):
+        hs = h / substeps
+        for i in range(substeps):
+            k1 = rhs(x) if i > 0 else k1
+            k2 = rhs(x + 0.5 * hs * k1)
+            k3 = rhs(x + 0.5 * hs * k2)
+            k4 = rhs(x + hs * k3)
+            x = x + hs / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return x
+
+    f0_s = rhs(s)
+    s1 = advance(s, f0_s)
+    g1, g0 = gfun(s1, v, pm, pc, pk), gfun(s, v, pm, pc, pk)
+    step = ca.Function("coop_step", [s, v, pm, pc, pk, h], ca.cse([s1, g1, ca.SX(0.0), g0]),
+                       ["s", "v", "pm", "pc", "pk", "h"], ["s_next", "margins", "switched", "margins_start"])
+    f0, lam, mode = ca.SX.sym("f0", n), ca.SX.sym("lam"), ca.SX.sym("mode")
+    q = ca.SX.sym("q", 1)
+    s1f = advance(s, f0)
+    fsal_outs = ca.cse([s1f, gfun(s1f, v, pm, pc, pk), ca.SX(0.0), rhs(s1f), ca.SX(0.0), ca.SX(0.0)])
+    fsal = [ca.Function(f"coop_fsal_{law}", [s, v, pm, pc, pk, h, f0, lam, mode, q], fsal_outs)
+            for law in ("feedforward", "nominal")]
+    pre = [ca.Function(f"coop_pre_{law}", [v, pm, pc, pk, h], [ca.SX(0.0)], ["v", "pm", "pc", "pk", "h"], ["q"])
+           for law in ("feedforward", "nominal")]
+    first = ca.Function("coop_first", [s, v, pm, pc], ca.cse([f0_s, ca.SX(0.0), ca.SX(0.0)]))
+    w = ca.SX.sym("w", 4)  # the driver's held command has 4 values (the sampled split: not generated)
+    ctrl = ca.Function("coop_ctrl", [s, v, pm, pc], [ca.repmat(nan, 4, 1)])
+    pstep = ca.Function("coop_plant_step", [s, w, v, pm, pc, pk, h], [ca.repmat(nan, n, 1), ca.repmat(nan, ng, 1)])
+    g = gfun(s, v, pm, pc, pk)
+    rhs_s = rhs(s)
+    lin = ca.Function("coop_lin", [s, v, pm, pc, pk],
+                      ca.cse([ca.densify(o) for o in (ca.jacobian(rhs_s, s), ca.jacobian(rhs_s, v), rhs_s, g,
+                                                      ca.jacobian(g, s), ca.jacobian(g, v))]))
+    alpha, z = ca.SX.sym("alpha"), ca.SX.sym("z")
+    v2 = ca.SX.sym("v", 2)  # batch.c's rest points stride their references by 2 (the rod's): not generated
+    rest = ca.Function("coop_rest", [alpha, z, v2, pm, pc, pk], [nan, nan, nan, nan, ca.repmat(nan, ng, 1)])
+    marg = ca.Function("coop_margins", [s, v, pm, pc, pk], [g])
+    ref = ca.Function("coop_rhs", [s, v, pm, pc], ca.cse([ca.densify(rhs_s), ca.densify(ca.jacobian(rhs_s, s))]))
+    beta_d = ca.Function("coop_beta_d", [s, v, pm, pc], [nan])
+    branch = ca.Function("coop_branch", [s, v, pm, pc], [ca.SX(1.0), ca.SX(1, n)])
+    branch_h = ca.Function("coop_branch_h", [s, v, pm, pc], [ca.SX(1.0)])
+    return (step, ctrl, pstep, lin, rest, marg, fsal[0], first, ref, fsal[1], beta_d, branch, branch_h,
+            pre[0], pre[1])
+
+
+@functools.lru_cache(maxsize=32)
+def _rk4_kernel(plant, substeps: int) -> PlantKernel:
+    f, g = _plant_functions(plant)
+    return PlantKernel(plant=plant.name, integrator="rk4", functions=rk4_functions(plant, substeps),
+                       n_state=f.size1_in(0), n_ref=f.size1_in(1), n_pm=f.size1_in(2), n_pc=f.size1_in(3),
+                       n_pk=g.size1_in(4), n_constraints=g.size1_out(0), substeps=substeps,
+                       certificate_box=None, law_index=None, integral_index=None)
+
+
+def plant_kernel(plant=None, substeps: int = 1) -> PlantKernel:
+    """The kernel of a plant class (:class:`coopctl.plants.Plant`); ``None``: the rod's.
+
+    A plant whose closed loop is the rod's (:func:`closed_loop_rhs`) gets :func:`rod_kernel`, its
+    exponential integrator and certificate (``substeps`` ignored); a plant without a stiff-mode hint the
+    general RK4 kernel (:func:`rk4_functions`) in ``substeps`` substeps a step, built once per plant and
+    count.
+
+    Raises
+    ------
+    ConfigError
+        Naming the plant: a stiff-mode hint on another closed loop than the rod's (the exponential
+        integrator is written for the rod's attitude mode), or a closed loop or margins of the wrong form.
+    """
+    if plant is None or plant.closed_loop() is closed_loop_rhs():
+        return rod_kernel()
+    if plant.stiff_state is not None:
+        raise ConfigError(f"plant.kind = {plant.name!r}: stiff_state = {plant.stiff_state!r}, but the exponential "
+                          "integrator is the rod's (its attitude mode); allowed stiff_state = None (the general RK4 "
+                          "integrator)")
+    return _rk4_kernel(plant, int(substeps))
+
+
+def run_kernel(plant, params, h: float | None = None, v=None) -> PlantKernel:
+    """The kernel of a run: :func:`plant_kernel` with the RK4 substeps of the run's longest step.
+
+    Parameters
+    ----------
+    plant
+        The plant class (``None``: the rod's kernel).
+    params
+        The run's loop (:class:`coopctl.params.ClosedLoopParams`): its records, ``pm``, ``pc`` and its
+        steps ``fine_step`` and ``prediction_step`` [s] (the longer sets the substeps; one library serves
+        both).
+    h
+        Another step the caller takes [s] (a governor's prediction step outside a run), or ``None``.
+    v
+        The reference (m,) whose steady state is linearized; default the plant's default ``[reference]``.
+    """
+    if plant is None or plant.closed_loop() is closed_loop_rhs():
+        return rod_kernel()
+    if v is None:
+        v = plant.Reference().vector()
+    steps = [x for x in (params.fine_step, params.prediction_step, h) if x is not None]
+    if not steps:
+        raise ValueError("run_kernel: the loop has no integrator step (ClosedLoopParams.fine_step)")
+    return plant_kernel(plant, rk4_substeps(plant, v, params, max(steps)))

@@ -19,22 +19,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernel import N_CONSTRAINTS, N_PC, N_PK, N_PM, N_REF, N_STATE
+from .kernel import N_CONSTRAINTS, PlantKernel
 from .native import kernels
 
 __all__ = ["NOT_ENTERED", "Rollout", "RolloutResult", "EnsembleRollout", "EnsembleResult", "SampledEnsemble",
            "Linearizer", "DelayLine", "MarginsAt", "ReferenceRhs", "ensemble_threads", "margins_batch", "rest_batch"]
 
 
-def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> np.ndarray:
-    """Constraint margins at the states ``S`` (n, 7) with the reference ``v`` held, shape (n, 8).
+def margins_batch(S: np.ndarray, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray,
+                  kernel: PlantKernel | None = None) -> np.ndarray:
+    """Constraint margins at the states ``S`` (n, n_state) with the reference ``v`` held, shape (n, n_margins).
 
-    One backend call for all states.
+    One backend call for all states; ``kernel`` the plant's (:func:`coopctl.kernel.run_kernel`), default
+    the rod's (7 states, 8 margins).
     """
     S = np.ascontiguousarray(S, dtype=float)
     n = S.shape[0]
-    native = kernels()
-    G = np.empty((n, N_CONSTRAINTS))
+    native = kernels(kernel)
+    if S.ndim != 2 or S.shape[1] != native.kernel.n_state:
+        raise ValueError(f"margins_batch: S has shape {S.shape}, expected (n, {native.kernel.n_state})")
+    G = np.empty((n, native.kernel.n_constraints))
     vv, pmv, pcv, pkv = (np.ascontiguousarray(a, dtype=float) for a in (v, pm, pc, pk))
     native.margins(n, _ptr(S), _ptr(vv), _ptr(pmv), _ptr(pcv), _ptr(pkv), _ptr(G))
     return G
@@ -49,13 +53,17 @@ class MarginsAt:
     Parameters
     ----------
     pm, pc, pk
-        Plant (15,), controller (14,) and constraint (13,) parameter vectors.
+        Plant (15,), controller (14,) and constraint (13,) parameter vectors (the rod's sizes).
+    kernel
+        The plant's kernel (:func:`coopctl.kernel.run_kernel`); default the rod's.
     """
 
-    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> None:
+    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray, kernel: PlantKernel | None = None) -> None:
         self.pm, self.pc, self.pk = (np.ascontiguousarray(a, dtype=float) for a in (pm, pc, pk))
-        self._native = kernels()
-        self._s, self._v, self._g = np.empty(N_STATE), np.empty(N_REF), np.empty(N_CONSTRAINTS)
+        self._native = kernels(kernel)
+        k = self._native.kernel
+        _check_vectors("MarginsAt", k, pm=self.pm, pc=self.pc, pk=self.pk)
+        self._s, self._v, self._g = np.empty(k.n_state), np.empty(k.n_ref), np.empty(k.n_constraints)
         self._addr = tuple(_ptr(a) for a in (self._s, self._v, self.pm, self.pc, self.pk, self._g))
 
     def __call__(self, s: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -80,14 +88,15 @@ class ReferenceRhs:
         Plant (15,) and controller (14,) parameter vectors.
     """
 
-    def __init__(self, v: np.ndarray, pm: np.ndarray, pc: np.ndarray) -> None:
+    def __init__(self, v: np.ndarray, pm: np.ndarray, pc: np.ndarray, kernel: PlantKernel | None = None) -> None:
         self.v, self.pm, self.pc = (np.ascontiguousarray(a, dtype=float).ravel() for a in (v, pm, pc))
-        for name, a, n in (("v", self.v, N_REF), ("pm", self.pm, N_PM), ("pc", self.pc, N_PC)):
+        self._native = kernels(kernel)
+        k = self._native.kernel
+        for name, a, n in (("v", self.v, k.n_ref), ("pm", self.pm, k.n_pm), ("pc", self.pc, k.n_pc)):
             if a.size != n:  # the C layer reads exactly n values through a raw pointer
                 raise ValueError(f"ReferenceRhs: {name} has {a.size} values, expected {n}")
-        self._native = kernels()
-        self._s = np.empty(N_STATE)
-        self._f, self._J = np.empty(N_STATE), np.empty((N_STATE, N_STATE), order="F")
+        self._s = np.empty(k.n_state)
+        self._f, self._J = np.empty(k.n_state), np.empty((k.n_state, k.n_state), order="F")
         self._addr = tuple(_ptr(a) for a in (self._s, self.v, self.pm, self.pc, self._f, self._J))
 
     def __call__(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -197,6 +206,15 @@ class DelayLine:
         return self.buffer[4 * self.pos: 4 * self.pos + 4].copy()
 
 
+def _check_vectors(who: str, kernel: PlantKernel, **vectors: np.ndarray) -> None:
+    """Raise ``ValueError`` unless each of ``pm``, ``pc``, ``pk`` has the kernel's size (the C layer reads
+    exactly that many values through a raw pointer)."""
+    for name, a in vectors.items():
+        n = getattr(kernel, f"n_{name}")
+        if a.shape != (n,):
+            raise ValueError(f"{who}: {name} has shape {a.shape}, expected ({n},) for plant {kernel.plant!r}")
+
+
 def _ptr(a: np.ndarray) -> int:
     """The address of a contiguous array's data, as the native layer's ``c_void_p`` arguments take it."""
     return a.ctypes.data
@@ -211,29 +229,35 @@ class Rollout:
         Plant (15,), controller (14,) and constraint (13,) parameter vectors.
     h
         Integrator step [s].
+    kernel
+        The plant's kernel (:func:`coopctl.kernel.run_kernel`); default the rod's.  Its sizes are
+        :attr:`n_state`, :attr:`n_ref` and :attr:`n_margins`.
     """
 
-    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray, h: float) -> None:
+    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray, h: float,
+                 kernel: PlantKernel | None = None) -> None:
         self.pm = np.ascontiguousarray(pm, dtype=float)
         self.pc = np.ascontiguousarray(pc, dtype=float)
         self.pk = np.ascontiguousarray(pk, dtype=float)
-        if self.pm.shape != (N_PM,) or self.pc.shape != (N_PC,) or self.pk.shape != (N_PK,):
-            raise ValueError("parameter vectors have the wrong shapes")
         if not h > 0:
             raise ValueError(f"integrator step h = {h!r} s must be > 0")
         self.h = float(h)
-        self._native = kernels()
-        self._gmin = np.empty(N_CONSTRAINTS)
-        self._s_end = np.empty(N_STATE)
+        self._native = kernels(kernel)
+        k = self._native.kernel
+        if self.pm.shape != (k.n_pm,) or self.pc.shape != (k.n_pc,) or self.pk.shape != (k.n_pk,):
+            raise ValueError("parameter vectors have the wrong shapes")
+        self.n_state, self.n_ref, self.n_margins = k.n_state, k.n_ref, k.n_constraints
+        self._gmin = np.empty(k.n_constraints)
+        self._s_end = np.empty(k.n_state)
         # the inputs are copied into buffers whose addresses are taken once: a numpy array's
         # ``ctypes`` attribute costs about a microsecond, the rollout of a rejected candidate ~100
-        self._s0 = np.empty(N_STATE)
-        self._v = np.empty(N_REF)
+        self._s0 = np.empty(k.n_state)
+        self._v = np.empty(k.n_ref)
         self._addr = tuple(_ptr(a) for a in (self._s0, self._v, self.pm, self.pc, self.pk))
         self._out = (_ptr(self._gmin), _ptr(self._s_end))
         self.last_steps = 0
         """Steps taken by the last :meth:`admissible` call."""
-        self._target = np.empty(N_REF)
+        self._target = np.empty(k.n_ref)
         self._c = np.zeros(1)
         self._rollouts = np.zeros(1, dtype=np.intc)
         self._target_addr, self._c_addr, self._rollouts_addr = (_ptr(a) for a in (self._target, self._c,
@@ -267,15 +291,16 @@ class Rollout:
         """
         s0 = np.ascontiguousarray(s0, dtype=float)
         v = np.ascontiguousarray(v, dtype=float)
-        if s0.shape != (N_STATE,) or v.shape != (N_REF,):
-            raise ValueError(f"s0 must have shape (7,) and v shape (2,), got {s0.shape}, {v.shape}")
+        if s0.shape != (self.n_state,) or v.shape != (self.n_ref,):
+            raise ValueError(f"s0 must have shape ({self.n_state},) and v shape ({self.n_ref},), got {s0.shape}, "
+                             f"{v.shape}")
         n_steps = int(n_steps)
         if certify and record:
             # the terminal condition exists without recording only (and in the compiled rollout only:
             # the VM's raises): never let a caller get the finite-horizon verdict where it asked for it
             raise ValueError("certify (the terminal condition) needs the compiled library and record=False")
-        S = np.empty((n_steps, N_STATE)) if record else None
-        G = np.empty((n_steps, N_CONSTRAINTS)) if record else None
+        S = np.empty((n_steps, self.n_state)) if record else None
+        G = np.empty((n_steps, self.n_margins)) if record else None
         self._s0[:] = s0
         self._v[:] = v
         k = self._native.fn(*self._addr, self.h, n_steps, _ptr(S) if record else None,
@@ -293,7 +318,7 @@ class Rollout:
         and copying a :class:`RolloutResult` costs several microseconds of a rejected candidate's ~30.
         The steps it took are left in :attr:`last_steps`.
         """
-        if np.shape(s0) != (N_STATE,) or np.shape(v) != (N_REF,):
+        if np.shape(s0) != (self.n_state,) or np.shape(v) != (self.n_ref,):
             res = self.run(s0, v, n_steps, stop_on_violation=True, certify=certify, run_on=run_on)
             self.last_steps = res.steps
             return res.admissible
@@ -381,11 +406,11 @@ class Rollout:
         s0 = np.ascontiguousarray(s0, dtype=float)
         v = np.ascontiguousarray(v, dtype=float)
         n = n_samples * n_sub
-        S = np.empty((n, N_STATE))
-        G = np.empty((n, N_CONSTRAINTS))
+        S = np.empty((n, self.n_state))
+        G = np.empty((n, self.n_margins))
         if noise is not None:
             noise = np.ascontiguousarray(noise, dtype=float)
-            if noise.shape != (n_samples, N_STATE):
+            if noise.shape != (n_samples, self.n_state):
                 raise ValueError(f"noise must have shape ({n_samples}, 7)")
         pos = ctypes.c_int(delay.pos)
         k = self._native.sampled(_ptr(s0), _ptr(v), _ptr(self.pm), _ptr(self.pc), _ptr(self.pk), self.h, n_sub,
@@ -477,28 +502,33 @@ class EnsembleRollout:
         Constraint vectors, shape (N, 13).
     h
         Integrator step [s].
+    kernel
+        The plant's kernel (:func:`coopctl.kernel.run_kernel`); default the rod's.
     """
 
-    def __init__(self, PM: np.ndarray, pc: np.ndarray, PK: np.ndarray, h: float) -> None:
+    def __init__(self, PM: np.ndarray, pc: np.ndarray, PK: np.ndarray, h: float,
+                 kernel: PlantKernel | None = None) -> None:
         self.PM = np.ascontiguousarray(np.atleast_2d(PM), dtype=float)
         self.PK = np.ascontiguousarray(np.atleast_2d(PK), dtype=float)
         self.pc = np.ascontiguousarray(pc, dtype=float)
+        self._native = kernels(kernel)
+        k = self._native.kernel
         n = self.PM.shape[0]
-        if self.PM.shape != (n, N_PM) or self.PK.shape != (n, N_PK) or self.pc.shape != (N_PC,) or n < 1:
+        if self.PM.shape != (n, k.n_pm) or self.PK.shape != (n, k.n_pk) or self.pc.shape != (k.n_pc,) or n < 1:
             raise ValueError("ensemble parameter arrays have the wrong shapes")
         if not h > 0:
             raise ValueError(f"integrator step h = {h!r} s must be > 0")
         self.n = n
         self.h = float(h)
-        self._native = kernels()
+        self.n_state, self.n_ref = k.n_state, k.n_ref
         self.threads = ensemble_threads()
         """Threads over the scenarios (:func:`ensemble_threads`)."""
         self.order = np.arange(n, dtype=np.intc)
         self._steps = np.zeros(n, dtype=np.intc)
-        self._gmin = np.empty((n, N_CONSTRAINTS))
-        self._s_end = np.empty((n, N_STATE))
-        self._S0 = np.empty((n, N_STATE))
-        self._v = np.empty(N_REF)
+        self._gmin = np.empty((n, k.n_constraints))
+        self._s_end = np.empty((n, k.n_state))
+        self._S0 = np.empty((n, k.n_state))
+        self._v = np.empty(k.n_ref)
         self._fixed = [_ptr(self.PM), _ptr(self.pc), _ptr(self.PK)]
         # addresses taken once (see Rollout): S0, v, PM, pc, PK, order / GMIN, steps, S_END
         self._addr = (_ptr(self._S0), _ptr(self._v), *self._fixed, _ptr(self.order))
@@ -525,14 +555,14 @@ class EnsembleRollout:
             With ``certify``: each scenario runs on to ``n_steps`` after entry.
         """
         s0 = np.asarray(s0, dtype=float)
-        if s0.shape == (N_STATE,):
+        if s0.shape == (self.n_state,):
             self._S0[:] = s0
-        elif s0.shape == (self.n, N_STATE):
+        elif s0.shape == (self.n, self.n_state):
             self._S0[:] = s0
         else:
             raise ValueError(f"s0 must have shape (7,) or ({self.n}, 7), got {s0.shape}")
         v = np.ascontiguousarray(v, dtype=float)
-        if v.shape != (N_REF,):
+        if v.shape != (self.n_ref,):
             raise ValueError(f"v must have shape (2,), got {v.shape}")
         if int(n_steps) < 1:
             raise ValueError(f"n_steps = {n_steps!r} must be >= 1")
@@ -615,18 +645,22 @@ class Linearizer:
     Parameters
     ----------
     pm, pc, pk
-        Plant (15,), controller (14,) and constraint (13,) parameter vectors.
+        Plant (15,), controller (14,) and constraint (13,) parameter vectors (the rod's sizes).
+    kernel
+        The plant's kernel (:func:`coopctl.kernel.run_kernel`); default the rod's.
     """
 
-    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray) -> None:
+    def __init__(self, pm: np.ndarray, pc: np.ndarray, pk: np.ndarray, kernel: PlantKernel | None = None) -> None:
         self.pm = np.ascontiguousarray(pm, dtype=float)
         self.pc = np.ascontiguousarray(pc, dtype=float)
         self.pk = np.ascontiguousarray(pk, dtype=float)
-        self._native = kernels()
+        self._native = kernels(kernel)
+        k = self._native.kernel
+        _check_vectors("Linearizer", k, pm=self.pm, pc=self.pc, pk=self.pk)
+        n, m, ng = k.n_state, k.n_ref, k.n_constraints
         # casadi's dense outputs are column-major: Fortran-ordered buffers read them as is
-        self._bufs = [np.empty((N_STATE, N_STATE), order="F"), np.empty((N_STATE, N_REF), order="F"),
-                      np.empty(N_STATE), np.empty(N_CONSTRAINTS), np.empty((N_CONSTRAINTS, N_STATE), order="F"),
-                      np.empty((N_CONSTRAINTS, N_REF), order="F")]
+        self._bufs = [np.empty((n, n), order="F"), np.empty((n, m), order="F"), np.empty(n), np.empty(ng),
+                      np.empty((ng, n), order="F"), np.empty((ng, m), order="F")]
         # pointers of the fixed arrays, made once (ctypes conversions cost about 1 us each)
         self._fixed = [_ptr(self.pm), _ptr(self.pc), _ptr(self.pk)]
         self._outs = [_ptr(b) for b in self._bufs]

@@ -24,7 +24,7 @@ import numpy as np
 from governors import GovernorContext, options_for, resolve_kind
 
 from .config import Experiment
-from .kernel import sampled_functions, signal_function
+from .kernel import run_kernel, sampled_functions, signal_function
 from .params import ClosedLoopParams
 from .rollout import DelayLine, MarginsAt, Rollout, margins_batch
 from .spec import ConfigError
@@ -310,7 +310,9 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     # the run's parameters, assembled once: the plant, the governor's context and the metrics share them
     params = ClosedLoopParams.from_experiment(exp)
     pm, pc, pk = params.pm, params.pc, params.pk
-    plant = Rollout(pm, pc, pk, h)
+    # the plant's compiled kernel: the rod's, or the general one generated for this plant and its steps
+    kernel = run_kernel(exp.plant.definition, params)
+    plant = Rollout(pm, pc, pk, h, kernel=kernel)
     noise = MeasurementNoise(exp)
     s = exp.initial.vector()
     r = exp.reference.vector()
@@ -336,11 +338,11 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             v_pre = v
             delay.restart(np.asarray(ctrl(s, v, pm, pc)).ravel())  # in place: the governor holds this FIFO
         # the command margins of what the FIFO holds at the start (applied during the first samples)
-        g_pre = margins_batch(s[None, :], v_pre, pm, pc, pk)[0]
+        g_pre = margins_batch(s[None, :], v_pre, pm, pc, pk, kernel)[0]
         rows = command_rows(exp)
         cmd_tail = np.repeat(g_pre[None, rows], d_samples, axis=0)
     # the compiled margins (one C call): the VM's call costs about 150 us, once per period
-    margins_at = MarginsAt(pm, pc, pk)
+    margins_at = MarginsAt(pm, pc, pk, kernel)
 
     S = [s[None, :]]
     V = [v[None, :]]
@@ -359,7 +361,7 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
             reading_noise = ctrl_noise.draw(samples) if ctrl_noise.on else None
             res = plant.run_sampled(s, v, samples, n_sub, delay, reading_noise)
             n = samples * n_sub
-            cmd_tail = _command_margins(res, s, v, n_sub, reading_noise, pm, pc, pk, cmd_tail, rows)
+            cmd_tail = _command_margins(res, s, v, n_sub, reading_noise, pm, pc, pk, cmd_tail, rows, kernel)
         else:
             res = plant.run(s, v, n, record=True)
         switch.append(margins_at(s, v))
@@ -387,7 +389,7 @@ def command_rows(exp: Experiment) -> list[int]:
 
 def _command_margins(res, s0: np.ndarray, v: np.ndarray, n_sub: int, reading_noise: np.ndarray | None,
                      pm: np.ndarray, pc: np.ndarray, pk: np.ndarray, tail: np.ndarray,
-                     rows: list[int]) -> np.ndarray:
+                     rows: list[int], kernel=None) -> np.ndarray:
     """Judge the command margins of a sampled run on the controller's actual commands.
 
     A sampled controller computes f_t and its requests from its reading (the
@@ -402,7 +404,7 @@ def _command_margins(res, s0: np.ndarray, v: np.ndarray, n_sub: int, reading_noi
     n_samples = res.states.shape[0] // n_sub
     at_sample = np.vstack([s0[None, :], res.states[n_sub - 1:-1:n_sub]])[:n_samples]
     reading = at_sample if reading_noise is None else at_sample + reading_noise
-    g = margins_batch(reading, v, pm, pc, pk)[:, rows]
+    g = margins_batch(reading, v, pm, pc, pk, kernel)[:, rows]
     queue = np.vstack([tail, g])
     applied, tail = queue[:n_samples], queue[n_samples:]
     held = np.repeat(applied, n_sub, axis=0)

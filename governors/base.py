@@ -31,7 +31,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from coopctl.kernel import closed_loop_rhs, margin_jacobian_function
+from coopctl.kernel import margin_jacobian_function, run_kernel
 from coopctl.native import CHECK_FN, algorithms
 from coopctl.params import ClosedLoopParams
 from coopctl.plants import DISABLED_MARGIN, Plant
@@ -169,11 +169,14 @@ class GovernorContext:
         self.horizon = horizon
         self.prediction_step = prediction_step
         self.horizon_steps = int(round(horizon / prediction_step))
-        self.rollout = Rollout(params.pm, params.pc, params.pk, prediction_step)
+        self.kernel = run_kernel(self.plant, params, prediction_step)
+        """The plant's compiled kernel (:func:`coopctl.kernel.run_kernel`): every rollout of the context runs it."""
+        self.rollout = Rollout(params.pm, params.pc, params.pk, prediction_step, kernel=self.kernel)
         self.scenario_params = tuple(scenarios)
         self.scenarios = tuple((p.model, p.constraints) for p in self.scenario_params)
         self.ensemble = (EnsembleRollout(np.array([p.pm for p in self.scenario_params]), params.pc,
-                                         np.array([p.pk for p in self.scenario_params]), prediction_step)
+                                         np.array([p.pk for p in self.scenario_params]), prediction_step,
+                                         kernel=self.kernel)
                          if self.scenarios else None)
         self.scenario_steps = 0
         """Integrator steps run by the ensemble so far (its cost, summed over scenarios)."""
@@ -205,7 +208,7 @@ class GovernorContext:
         """
         if self.ensemble is None:  # a nominal governor: an ensemble of one
             self.ensemble = EnsembleRollout(self.rollout.pm[None], self.rollout.pc, self.rollout.pk[None],
-                                            self.prediction_step)
+                                            self.prediction_step, kernel=self.kernel)
         n_sub = max(1, int(math.ceil(sample_time / self.prediction_step - 1e-9)))
         span = sampled_horizon if sampled_horizon > 0 else self.horizon
         n_samples = int(round(span / sample_time))
@@ -272,7 +275,7 @@ class GovernorContext:
         """True when ``s`` is an equilibrium of holding ``v`` in every prediction loop (nominal and
         scenarios): every entry of the closed loop's right-hand side within :attr:`AT_REST_TOL`."""
         if self._rhs is None:
-            self._rhs = closed_loop_rhs()
+            self._rhs = self.plant.closed_loop()
         loops = self.scenario_params or (self.params,)
         return all(float(np.max(np.abs(np.asarray(self._rhs(s, v, p.pm, p.pc))))) <= self.AT_REST_TOL
                    for p in loops)
@@ -326,7 +329,7 @@ class LinearModel:
         """
         if self._linearizer is None:
             r = self._ctx.rollout
-            self._linearizer = Linearizer(r.pm, r.pc, r.pk)
+            self._linearizer = Linearizer(r.pm, r.pc, r.pk, kernel=self._ctx.kernel)
         return self._linearizer
 
     def linearize(self, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:

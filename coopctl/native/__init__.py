@@ -31,10 +31,7 @@ from pathlib import Path
 import casadi as ca
 import platformdirs
 
-from ..kernel import CERT_FIRST_STEPS, SUBSTEPS, native_functions
-from ..plants.rod.closed_loop import N_PC, N_PM, N_REF, N_STATE
-from ..plants.rod.constraints import N_CONSTRAINTS, N_PK
-from ..plants.rod.control_laws import CONTROLLER_PARAM_NAMES
+from ..kernel import CERT_FIRST_STEPS, SUBSTEPS, PlantKernel, rod_kernel
 from ..spec import ConfigError
 from .vm import VMKernels
 
@@ -89,11 +86,12 @@ SHARED_FILES = ("step.c", "certificate.c", "rollout.c", "search.c", "navigation.
 ``-Wall -Wextra -Werror`` clean."""
 
 
-def generated_source() -> str:
-    """The C source of the native layer: CasADi's code for :func:`coopctl.kernel.native_functions`,
-    the size macros, and the files of :data:`DRIVER_FILES` in their order."""
-    funs = native_functions()
-    return casadi_source(funs) + "\n" + size_defines(funs) + driver_source(DRIVER_FILES)
+def generated_source(kernel: PlantKernel | None = None) -> str:
+    """The C source of the native layer for a plant's kernel (default :func:`coopctl.kernel.rod_kernel`):
+    CasADi's code for its functions, the size macros, and the files of :data:`DRIVER_FILES` in their order."""
+    kernel = kernel or rod_kernel()
+    funs = kernel.functions
+    return casadi_source(funs) + "\n" + size_defines(funs, kernel) + driver_source(DRIVER_FILES)
 
 
 def casadi_source(funs) -> str:
@@ -113,23 +111,42 @@ def driver_source(names: tuple[str, ...]) -> str:
     return "\n".join(package.joinpath(name).read_text() for name in names)
 
 
-def size_defines(funs=None) -> str:
-    """The ``COOP_*`` size macros the driver files use, for :func:`coopctl.kernel.native_functions`."""
-    funs = native_functions() if funs is None else funs
+def size_defines(funs=None, kernel: PlantKernel | None = None) -> str:
+    """The ``COOP_*`` size macros the driver files use, for the functions ``funs`` of ``kernel`` (default
+    :func:`coopctl.kernel.rod_kernel` and its functions).
+
+    Sizes from the kernel's plant (``COOP_NS``, ``COOP_NREF``, ``COOP_NPM``, ...); the certificate's box
+    ``COOP_CERT_BOX_INIT`` from its hint (:attr:`coopctl.plants.Plant.certificate_box`); ``COOP_CERTIFIES``
+    0 for a plant without a certificate (its placeholder box of zeros is then never read: the rollout
+    never sets a certificate up); ``COOP_LAW_FF(pc)`` the rod's thrust-law switch (0 for other plants,
+    whose two step functions are one); ``COOP_NO_INTEGRAL(pc)`` whether the loop has no integral state.
+    """
+    kernel = kernel or rod_kernel()
+    funs = kernel.functions if funs is None else funs
     (fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal, beta_d, branch, branch_h,
      pre, pre_nominal) = funs
+    if kernel.certifies:
+        box = kernel.certificate_box
+        cert = (f"#define COOP_CERTIFIES 1\n#define COOP_CERT_BOX_INIT {{{', '.join(repr(float(b)) for b in box)}}}\n"
+                f"#define COOP_NO_INTEGRAL(pc) ((pc)[{kernel.integral_index}] == 0.0)\n")
+    else:
+        cert = ("#define COOP_CERTIFIES 0\n#define COOP_CERT_BOX_INIT {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}\n"
+                "#define COOP_NO_INTEGRAL(pc) ((void)(pc), 0)\n")
+    law = (f"#define COOP_LAW_FF(pc) ((pc)[{kernel.law_index}] > 0.5)\n" if kernel.law_index is not None
+           else "#define COOP_LAW_FF(pc) ((void)(pc), 0)\n")
+    sub = SUBSTEPS if kernel.integrator == "etd2rk" else 1
     sz_arg, sz_res, sz_iw, sz_w = fun.sz_arg(), fun.sz_res(), fun.sz_iw(), fun.sz_w()
     others = funs[1:]
-    return (f"#define COOP_NS {N_STATE}\n#define COOP_NG {N_CONSTRAINTS}\n#define COOP_NREF {N_REF}\n"
-            f"#define COOP_PC_KI {CONTROLLER_PARAM_NAMES.index('k_i')}\n"
-            f"#define COOP_NPM {N_PM}\n#define COOP_NPK {N_PK}\n#define COOP_NPC {N_PC}\n"
+    return (f"#define COOP_NS {kernel.n_state}\n#define COOP_NG {kernel.n_constraints}\n"
+            f"#define COOP_NREF {kernel.n_ref}\n" + cert + law +
+            f"#define COOP_NPM {kernel.n_pm}\n#define COOP_NPK {kernel.n_pk}\n#define COOP_NPC {kernel.n_pc}\n"
             f"#define COOP_SZ_W_BD {max(beta_d.sz_w(), 1)}\n#define COOP_SZ_IW_BD {beta_d.sz_iw()}\n"
             f"#define COOP_NH {branch.size1_out(0)}\n"
             f"#define COOP_SZ_W_BR {max(branch.sz_w(), branch_h.sz_w(), 1)}\n"
             f"#define COOP_SZ_IW_BR {max(branch.sz_iw(), branch_h.sz_iw())}\n"
             f"#define COOP_SZ_ARG {sz_arg}\n#define COOP_SZ_RES {sz_res}\n"
             f"#define COOP_SZ_IW {sz_iw}\n#define COOP_SZ_W {max(sz_w, 1)}\n"
-            f"#define COOP_SUB {SUBSTEPS}\n#define COOP_CERT_FIRST {CERT_FIRST_STEPS}\n"
+            f"#define COOP_SUB {sub}\n#define COOP_CERT_FIRST {CERT_FIRST_STEPS}\n"
             f"#define COOP_SZ_W2 {max(ctrl.sz_w(), 1)}\n#define COOP_SZ_IW2 {ctrl.sz_iw()}\n"
             f"#define COOP_SZ_W3 {max(pstep.sz_w(), 1)}\n#define COOP_SZ_IW3 {pstep.sz_iw()}\n"
             f"#define COOP_SZ_W4 {max(lin.sz_w(), 1)}\n#define COOP_SZ_IW4 {lin.sz_iw()}\n"
@@ -137,7 +154,6 @@ def size_defines(funs=None) -> str:
             f"#define COOP_SZ_W6 {max(marg.sz_w(), 1)}\n#define COOP_SZ_IW6 {marg.sz_iw()}\n"
             f"#define COOP_SZ_W7 {max(fsal.sz_w(), fsal_nominal.sz_w(), 1)}\n"
             f"#define COOP_SZ_IW7 {max(fsal.sz_iw(), fsal_nominal.sz_iw())}\n"
-            f"#define COOP_PC_FF {CONTROLLER_PARAM_NAMES.index('feedforward')}\n"
             f"#define COOP_NQ {max(pre.size1_out(0), pre_nominal.size1_out(0), 1)}\n"
             f"#define COOP_SZ_W_PRE {max(pre.sz_w(), pre_nominal.sz_w(), 1)}\n"
             f"#define COOP_SZ_IW_PRE {max(pre.sz_iw(), pre_nominal.sz_iw())}\n"
@@ -147,13 +163,14 @@ def size_defines(funs=None) -> str:
             f"#define COOP_SZ_RES_MAX {max(*(f.sz_res() for f in others), 8)}\n")
 
 
-def cert_cache_bound() -> int:
+def cert_cache_bound(kernel: PlantKernel | None = None) -> int:
     """Doubles that certainly hold certificate.c's ``coop_cert_cache`` (outside the test build): every
     ``int`` counted as a double, so padding cannot exceed it (the C export's state holds it; its
     source checks the bound at compile time)."""
-    n_t = N_CONSTRAINTS + native_functions()[11].size1_out(0)   # COOP_NT: the margins and branch margins
-    cert = 5 + n_t + N_STATE + 36 + 1 + 36 + n_t + n_t + 6 * n_t + 6 + 2
-    entry = (3 + N_PM + N_PC + N_PK) + 1 + cert
+    k = kernel or rod_kernel()
+    n_t = k.n_constraints + k.functions[11].size1_out(0)   # COOP_NT: the margins and branch margins
+    cert = 5 + n_t + k.n_state + 36 + 1 + 36 + n_t + n_t + 6 * n_t + 6 + 2
+    entry = (3 + k.n_pm + k.n_pc + k.n_pk) + 1 + cert
     return 8 * entry + 2
 
 
@@ -204,6 +221,8 @@ class Library:
     """The compiled library (:class:`coopctl.native.vm.VMKernels` has the same entry points on CasADi's VM)."""
 
     lib: ctypes.CDLL
+    kernel: PlantKernel
+    """The plant kernel the library is generated from (its sizes: :attr:`PlantKernel.n_state`, ...)."""
     fn: object
     sampled: object
     linearize: object
@@ -242,22 +261,30 @@ def check_backend() -> str:
     return value
 
 
-def library(test_build: bool = False) -> Library | None:
+def library(test_build: bool = False, kernel: PlantKernel | None = None) -> Library | None:
     """The compiled library, built once (``None`` without a C compiler or with ``COOPCTL_BACKEND=casadi``).
 
     ``test_build``: the tests' build, a second library compiled with ``COOP_TEST_BUILD`` (see
     ``certificate.c``): its ``coop_rollout`` takes the flag bits 2 and 3 (ignored by the other), and
-    ``cert_cache_clear`` and ``cert_shrinks`` are not ``None``.  The same numbers otherwise."""
-    return _library(bool(test_build))
+    ``cert_cache_clear`` and ``cert_shrinks`` are not ``None``.  The same numbers otherwise.
+    ``kernel``: the plant kernel to generate it from (:func:`coopctl.kernel.plant_kernel`), default the
+    rod's; one library per kernel, compiled once (cached by its source)."""
+    return _library(bool(test_build), kernel or rod_kernel())
 
 
-@functools.lru_cache(maxsize=2)
-def _library(test_build: bool) -> Library | None:
+@functools.lru_cache(maxsize=16)
+def _library(test_build: bool, kernel: PlantKernel) -> Library | None:
     backend = check_backend()
     if backend == "casadi":
+        if kernel is not rod_kernel():
+            raise ConfigError(f"COOPCTL_BACKEND = 'casadi': plant {kernel.plant!r} runs compiled only (the CasADi-VM "
+                              "backend is the rod's); unset it")
         return None
-    path = _compile(generated_source(), _TEST_CFLAGS if test_build else _CFLAGS)
+    path = _compile(generated_source(kernel), _TEST_CFLAGS if test_build else _CFLAGS)
     if path is None:
+        if kernel is not rod_kernel():
+            raise ConfigError(f"plant {kernel.plant!r}: its compiled library could not be built (no C compiler found "
+                              "as $CC, cc, gcc or clang, or it failed: see the warning); it runs compiled only")
         if backend == "native":  # asked for the compiled library: never the VM in its place
             raise ConfigError("COOPCTL_BACKEND = 'native': the compiled library could not be built (no C compiler "
                               "found as $CC, cc, gcc or clang, or it failed: see the warning); unset it for the VM")
@@ -310,7 +337,7 @@ def _library(test_build: bool) -> Library | None:
         shrinks.argtypes = []
         shrinks.restype = ctypes.c_long
     algo = _algorithm_entries(lib)
-    return Library(lib=lib, fn=fn, sampled=sampled, linearize=lin, rest=rest,
+    return Library(lib=lib, kernel=kernel, fn=fn, sampled=sampled, linearize=lin, rest=rest,
                    ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=algo.lyapunov,
                    bisection=bis, trajectory=traj, algorithms=algo, cert_cache_clear=clear, cert_shrinks=shrinks)
 
@@ -381,10 +408,11 @@ def _algorithms_alone() -> Algorithms | None:
     return None if path is None else _algorithm_entries(ctypes.CDLL(str(path)))
 
 
-def kernels() -> Library | VMKernels:
-    """The rollouts' backend, chosen once: the compiled library (:func:`library`), else CasADi's VM
-    (:class:`coopctl.native.vm.VMKernels`, the same entry points)."""
-    lib = library()
+def kernels(kernel: PlantKernel | None = None) -> Library | VMKernels:
+    """The rollouts' backend for a plant kernel (default the rod's), chosen once: the compiled library
+    (:func:`library`), else CasADi's VM (:class:`coopctl.native.vm.VMKernels`, the same entry points; the
+    rod's only: another plant without its library is a :class:`ConfigError` of :func:`library`)."""
+    lib = library(kernel=kernel)
     return lib if lib is not None else _vm_kernels()
 
 

@@ -49,7 +49,9 @@
 #define COOP_CERT_GMIN 1e-3
 #define COOP_CERT_FACTOR 1.1   /* the first-order drop may take 1 / 1.1 = 91 % of a margin */
 #define COOP_CERT_SHRINK 5     /* nonlinear checks failed: the level is quartered, at most 5 times */
-static const double COOP_CERT_BOX[COOP_CN] = {0.3, 1.0, 0.3, 2.0, 0.3, 30.0};
+/* the box is the plant's hint (Plant.certificate_box), generated as COOP_CERT_BOX_INIT by
+   coopctl.native.size_defines; a plant without a certificate (COOP_CERTIFIES 0) never sets one up */
+static const double COOP_CERT_BOX[COOP_CN] = COOP_CERT_BOX_INIT;
 
 /* The test build (COOP_TEST_BUILD defined: coopctl.native.library(test_build=True), for the tests
    alone) adds the reference path of coop_rollout's flag bit 2 (certificates set up whole: no cache,
@@ -111,7 +113,7 @@ static void coop_lin_at(const double* s, const double* v, const double* pm, cons
   casadi_int coop_iwc[COOP_SZ_IW4 + 1];
   const casadi_real* arg[COOP_SZ_ARG_MAX];
   casadi_real* res[COOP_SZ_RES_MAX];
-  double B[COOP_NS * 2], Gv[COOP_NG * 2];
+  double B[COOP_NS * COOP_NREF], Gv[COOP_NG * COOP_NREF];
   arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; arg[4] = pk;
   res[0] = A; res[1] = B; res[2] = f; res[3] = g; res[4] = Gs; res[5] = Gv;
   coop_lin(arg, res, coop_iwc, coop_wc, 0);

@@ -35,9 +35,10 @@ static int coop_rollout_in(coop_cert_cache* cache, const double* s0, const doubl
   double sb[2][COOP_NS], fb[2][COOP_NS + 2], g[COOP_NG], g0[COOP_NG], q[COOP_NQ], x;
   double *s = sb[0], *sn = sb[1], *fst = fb[0], *fst_next = fb[1], *t;
   double key[COOP_KEY];
-  int status, k, i, violated, stop_on_violation = flags & 1, certify = (flags & 2) && !S_out && pc[COOP_PC_KI] == 0.0;
+  int status, k, i, violated, stop_on_violation = flags & 1, certify = COOP_CERTIFIES && (flags & 2) && !S_out && COOP_NO_INTEGRAL(pc);
   int terminal = certify, run_on = flags & 16, entered = 0;
-  /* (the certificate leaves the integral state out: only for loops without integral action) */
+  /* (the certificate leaves the integral state out: only for loops without integral action; COOP_CERTIFIES 0,
+     a plant without a certificate: never, whatever the flags) */
   coop_cert cert;
   cert.ready = 0;
   cert.pending = 0;

@@ -68,7 +68,7 @@ static void coop_step_constants(const double* v, const double* pm, const double*
   casadi_real* res[COOP_SZ_RES_MAX];
   arg[0] = v; arg[1] = pm; arg[2] = pc; arg[3] = pk; arg[4] = &h;
   res[0] = q;
-  if (pc[COOP_PC_FF] > 0.5) coop_pre_feedforward(arg, res, coop_iw_pre, coop_w_pre, 0);
+  if (COOP_LAW_FF(pc)) coop_pre_feedforward(arg, res, coop_iw_pre, coop_w_pre, 0);
   else coop_pre_nominal(arg, res, coop_iw_pre, coop_w_pre, 0);
 }
 
@@ -89,7 +89,7 @@ static void coop_advance_fsal(const double* s, const double* v, const double* pm
   res[3] = fst_next; res[4] = fst_next + COOP_NS; res[5] = fst_next + COOP_NS + 1;
   /* one specialization per thrust law (kernel.hoisted_fsal_functions): the other law's branches
      folded away */
-  if (pc[COOP_PC_FF] > 0.5) coop_fsal_feedforward(arg, res, coop_iw7, coop_w7, 0);
+  if (COOP_LAW_FF(pc)) coop_fsal_feedforward(arg, res, coop_iw7, coop_w7, 0);
   else coop_fsal_nominal(arg, res, coop_iw7, coop_w7, 0);
   if (sw == 0.0) return;
   coop_advance(s, v, pm, pc, pk, h, sn, g, 0);   /* the substeps, as without the carried stage */

@@ -29,6 +29,7 @@ from ..kernel import (
     plant_step_function,
     reference_rhs_function,
     rest_batch_function,
+    rod_kernel,
     sampled_functions,
     step_function,
 )
@@ -53,6 +54,8 @@ class VMKernels:
     """Not the compiled library: no terminal condition."""
 
     def __init__(self) -> None:
+        self.kernel = rod_kernel()
+        """The plant kernel whose functions run (the rod's: the VM backend has no other)."""
         self._step = step_function()
 
     # -- single rollouts ---------------------------------------------------------------------------

@@ -35,6 +35,12 @@ N_REF = 2
 N_PM = len(MODEL_PARAM_NAMES)
 N_PC = len(CONTROLLER_PARAM_NAMES)
 
+CERTIFICATE_BOX = (0.3, 1.0, 0.3, 2.0, 0.3, 30.0)
+"""Half-widths around an equilibrium (x, x_dot, alpha, alpha_dot, beta, beta_dot; SI units) inside
+which the terminal condition's certified set is looked for: the rod's hint
+(:attr:`coopctl.plants.Plant.certificate_box`), generated into the compiled driver as
+``COOP_CERT_BOX_INIT`` (:func:`coopctl.native.size_defines`)."""
+
 
 @dataclass(frozen=True)
 class Symbols:

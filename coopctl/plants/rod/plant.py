@@ -17,6 +17,7 @@ from ...params import loop_vectors
 from ...spec import ConfigError
 from .. import Plant, PlantMetrics, Quantity
 from .attainable import attainable_interval
+from .closed_loop import CERTIFICATE_BOX
 from .constraints import COMMAND_ROWS, CONSTRAINT_NAMES, ConstraintConfig, ConstraintSet
 from .control_laws import THRUST_LAW_EQUATIONS, ControllerParams
 from .equilibria import check_attainable, equilibrium_state, jacobians, steady_reference_intervals
@@ -35,13 +36,6 @@ _DOCS = {"x": "object (UGV joint) position", "x_dot": "object velocity", "alpha"
          "alpha_dot": "inclination rate", "beta": "UAV attitude", "beta_dot": "UAV attitude rate",
          "alpha_integral": "the controller's integral of the inclination error", "u1": "UAV thrust",
          "u2": "UAV torque", "u3": "UGV force"}
-
-CERTIFICATE_BOX = (0.3, 1.0, 0.3, 2.0, 0.3, 30.0)
-"""Half-widths around an equilibrium (x, x_dot, alpha, alpha_dot, beta, beta_dot; SI units) inside
-which the terminal condition's certified set is looked for.  The compiled driver holds the same
-numbers (``COOP_CERT_BOX`` of ``coopctl/native/certificate.c``; ``tests/test_plant_boundary.py``
-checks that they agree until the driver takes them from the plant)."""
-
 
 def _quantities(names: tuple[str, ...]) -> tuple[Quantity, ...]:
     return tuple(Quantity(n, _UNITS[n], _DOCS[n]) for n in names)
