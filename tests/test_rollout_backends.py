@@ -214,9 +214,8 @@ def test_governed_run_on_the_vm_is_the_compiled_one(paper_dir, case):
 def test_every_entry_point_of_the_vm_backend_is_the_compiled_ones(paper_dir, monkeypatch):
     """The one seam (coopctl.native.kernels): margins in a batch and at one state, rest points in a batch
     and the linearization give the compiled library's numbers on the VM backend, to 1e-10."""
-    from coopctl.plants.rod.equilibria import equilibrium_state
-
     import coopctl.rollout as rollout
+    from coopctl.plants.rod.equilibria import equilibrium_state
     from coopctl.rollout import Linearizer, MarginsAt, margins_batch, rest_batch
 
     exp, r = _rollout(paper_dir, "rg.toml", 0.01)
