@@ -132,7 +132,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _summary(m: Mapping) -> str:
-    """The run's one-line summary: ISE/IAE, max alpha, settling, fall, violations and success."""
+    """The run's one-line summary: ISE/IAE, max alpha, settling, fall, violations and success (the rod's
+    metrics); for a plant without those, the smallest margin, the violations and success."""
+    if "settling_time" not in m:
+        return (f"min margin = {m['min_constraint_margin']:.6g}, constraint_violated = {m['constraint_violated']}, "
+                f"time in violation = {m['time_in_violation_s']:g} s, success = {m['success']}")
     settle = "never" if m["settling_time"] is None else f"{m['settling_time']:.3f} s"
     fell = f"at t = {m['fall_time']:.3f} s" if m.get("fall_time") is not None else "no"
     return (f"ISE/IAE = {m['ise_alpha']:.4f}/{m['iae_alpha']:.4f}, max alpha = {m['max_alpha']:.4f} rad, "

@@ -47,7 +47,7 @@ from governors import REGISTRY, options_class, options_for, resolve_kind
 
 from .disturbances import MAX_DELAY_SAMPLES, MIN_STEP, DisturbanceConfig
 from .disturbances import check_multiple as _check_multiple
-from .kernel import CERT_FIRST_STEPS
+from .kernel import CERT_FIRST_STEPS, has_certificate
 from .params import loop_vectors
 from .plants import Plant
 from .plants.registry import DEFAULT as DEFAULT_PLANT
@@ -293,6 +293,17 @@ class Experiment:
                                 gov.prediction_step)
                 _check_multiple("governor.sampled_horizon", gov.sampled_horizon,
                                 "disturbances.controller_sample_time", self.disturbances.controller_sample_time)
+        plant = self.plant.definition
+        if not has_certificate(plant):
+            # a plant on the general kernel: what its generated library does not have is refused by name
+            if gov.kind != "none" and gov.terminal_condition and not getattr(self.controller, "integral_action", False):
+                raise ConfigError(f"governor.terminal_condition = true: plant {plant.name!r} has no compiled "
+                                  "certificate (the terminal condition's certified set is written for the rod's six "
+                                  "fed-back states); allowed governor.terminal_condition = false")
+            if self.disturbances.sampled:
+                raise ConfigError(f"disturbances.controller_sample_time = {self.disturbances.controller_sample_time!r}"
+                                  f" s: plant {plant.name!r} runs its continuous closed loop only (its sampled split "
+                                  "is not generated); allowed 0")
         if gov.kind != "none" and gov.terminal_condition and not self.controller.integral_action:
             # the certificate is set up from step CERT_FIRST_STEPS on: a shorter prediction can never enter
             shortest = (CERT_FIRST_STEPS + 1) * gov.prediction_step

@@ -72,7 +72,7 @@ __all__ = [
     "step_function", "hoisted_fsal_functions", "first_stage_function", "plant_step_function",
     "native_functions",
     "PlantKernel", "RK4_STEP_BOUND", "RK4_MAX_SUBSTEPS", "rod_kernel", "plant_kernel", "run_kernel", "rk4_substeps",
-    "rk4_functions",
+    "rk4_functions", "has_certificate",
 ]
 
 
@@ -805,6 +805,12 @@ def _rk4_kernel(plant, substeps: int) -> PlantKernel:
                        certificate_box=None, law_index=None, integral_index=None)
 
 
+def has_certificate(plant) -> bool:
+    """Whether the plant class's kernel has the compiled terminal condition (:attr:`PlantKernel.certifies`):
+    the rod's closed loop only (``None``, the default plant, included).  Cheap: nothing is generated."""
+    return plant is None or plant.closed_loop() is closed_loop_rhs()
+
+
 def plant_kernel(plant=None, substeps: int = 1) -> PlantKernel:
     """The kernel of a plant class (:class:`coopctl.plants.Plant`); ``None``: the rod's.
 
@@ -819,7 +825,7 @@ def plant_kernel(plant=None, substeps: int = 1) -> PlantKernel:
         Naming the plant: a stiff-mode hint on another closed loop than the rod's (the exponential
         integrator is written for the rod's attitude mode), or a closed loop or margins of the wrong form.
     """
-    if plant is None or plant.closed_loop() is closed_loop_rhs():
+    if has_certificate(plant):
         return rod_kernel()
     if plant.stiff_state is not None:
         raise ConfigError(f"plant.kind = {plant.name!r}: stiff_state = {plant.stiff_state!r}, but the exponential "
@@ -844,7 +850,7 @@ def run_kernel(plant, params, h: float | None = None, v=None) -> PlantKernel:
     v
         The reference (m,) whose steady state is linearized; default the plant's default ``[reference]``.
     """
-    if plant is None or plant.closed_loop() is closed_loop_rhs():
+    if has_certificate(plant):
         return rod_kernel()
     if v is None:
         v = plant.Reference().vector()

@@ -16,10 +16,10 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import BoundaryNorm, ListedColormap  # noqa: E402
 
 from .config import Experiment  # noqa: E402
-from .plants import Plant  # noqa: E402
+from .plants import DISABLED_MARGIN, Plant  # noqa: E402
 from .spec import ConfigError  # noqa: E402
 
-__all__ = ["save_figure", "experiment_caption", "governor_caption", "figure_title", "plant_figure", "plot_sweep",
+__all__ = ["save_figure", "plot_run", "experiment_caption", "governor_caption", "figure_title", "plant_figure", "plot_sweep",
            "plot_sampled_map", "RUN_COLORS", "LIMIT_COLOR", "distinct", "legend_outside"]
 
 def governor_caption(exp: Experiment) -> str:
@@ -97,14 +97,49 @@ def plant_figure(plant: type[Plant], role: str) -> Callable[..., plt.Figure]:
     Raises
     ------
     ConfigError
-        When the plant draws no such figure.
+        When the plant draws no such figure (a run's falls back to :func:`plot_run`).
     """
     named = plant.figures.get(role)
+    if named is None and role == "run":
+        return plot_run
     if named is None:
         raise ConfigError(f"plant {plant.name!r} draws no {role!r} figure (its `figures` has none)")
     module, _, function = named.partition(":")
     # named by the plant at run time: its figures stand in its own package
     return getattr(importlib.import_module(module), function)
+
+
+def plot_run(runs: Sequence[tuple[str, Any]], title: str = "") -> plt.Figure:
+    """Any plant's run figure: its states over time with the applied references (dashed), and its
+    enabled margins (below 0 a violation).
+
+    Parameters
+    ----------
+    runs
+        ``(label, Trajectory)`` pairs (:class:`coopctl.simulation.Trajectory`): ``t`` (N+1,) s, ``states``
+        (N+1, n), ``applied`` (N+1, m) and ``margins`` (N+1, n_margins) in the plant's units.
+    title
+        The figure's title.
+    """
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for label, traj in runs:
+        plant = traj.experiment.plant.definition
+        for i, q in enumerate(plant.states):
+            top.plot(traj.t, traj.states[:, i], label=f"{q.name} [{q.unit}] ({label})")
+        for j, q in enumerate(plant.references):
+            top.plot(traj.t, traj.applied[:, j], "--", label=f"{q.name} applied ({label})")
+        for k, name in enumerate(plant.constraint_names):
+            g = traj.margins[:, k]
+            if (g < DISABLED_MARGIN / 2).any():
+                bottom.plot(traj.t, g, label=f"{name} ({label})")
+    bottom.axhline(0.0, color="k", lw=0.8)
+    top.set_ylabel("states, applied references")
+    bottom.set_ylabel("margins (< 0: violated)")
+    bottom.set_xlabel("t [s]")
+    legend_outside(top)
+    legend_outside(bottom)
+    fig.suptitle(title)
+    return fig
 
 
 def save_figure(fig: plt.Figure, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:

@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 
 from .config import dump_experiment
-from .kernel import SIGNAL_NAMES
+from .kernel import SIGNAL_NAMES, has_certificate
 from .metrics import compute_metrics
+from .params import ClosedLoopParams
 from .plants import Plant
 from .simulation import signals_at
 
@@ -30,10 +31,11 @@ __all__ = ["write_run", "sampled_loop_stable", "json_safe", "atomic_path", "writ
 def trajectory_columns(plant: type[Plant]) -> tuple[str, ...]:
     """trajectory.csv's columns for a plant's runs: ``t``, its measured states, each reference component
     applied (``<name>_applied``), its inputs, then its other states (the rod's: ``t, x, ..., beta_dot,
-    x_applied, alpha_applied, u1, u2, u3, alpha_integral``)."""
+    x_applied, alpha_applied, u1, u2, u3, alpha_integral``).  The inputs are the controller's of
+    :meth:`~coopctl.plants.Plant.parts`: a plant that gives only its closed loop has no input columns."""
     others = tuple(n for n in plant.state_names() if n not in plant.measured)
-    return ("t", *plant.measured, *(f"{r}_applied" for r in plant.reference_names()),
-            *(q.name for q in plant.inputs), *others)
+    inputs = tuple(q.name for q in plant.inputs) if plant.parts() is not None else ()
+    return ("t", *plant.measured, *(f"{r}_applied" for r in plant.reference_names()), *inputs, *others)
 
 
 def json_safe(obj: Any) -> Any:
@@ -101,8 +103,7 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
     S, V = traj.states[::stride], traj.applied[::stride]
     plant = exp.plant.definition
     names = plant.state_names()
-    sig = signals_at(S, V, exp)
-    u = sig[:, [SIGNAL_NAMES.index(q.name) for q in plant.inputs]]
+    u = _inputs_at(S, V, exp)
     measured = [names.index(n) for n in plant.measured]
     others = [i for i, n in enumerate(names) if n not in plant.measured]
     table = np.column_stack([traj.t[::stride], S[:, measured], V, u, S[:, others]])
@@ -116,6 +117,21 @@ def write_run(traj, out: str | Path, figure: bool = True) -> dict[str, Any]:
         with atomic_path(out / "states.png") as tmp:
             plotting.save_figure(fig, tmp.with_suffix(""))
     return metrics
+
+
+def _inputs_at(S: np.ndarray, V: np.ndarray, exp) -> np.ndarray:
+    """The plant's inputs at the recorded states ``S`` (n, n_state) under ``V`` (n, m), shape (n, inputs):
+    the rod's signals, another plant's controller of its :meth:`~coopctl.plants.Plant.parts` (its first
+    outputs), none (n, 0) for a plant without the parts."""
+    plant = exp.plant.definition
+    if has_certificate(plant):
+        return signals_at(S, V, exp)[:, [SIGNAL_NAMES.index(q.name) for q in plant.inputs]]
+    parts = plant.parts()
+    if parts is None:
+        return np.empty((S.shape[0], 0))
+    params = ClosedLoopParams.from_experiment(exp)
+    out = np.asarray(parts[0].map(S.shape[0])(S.T, V.T, params.pm, params.pc)).T
+    return out[:, :len(plant.inputs)]
 
 
 def sampled_loop_stable(exp) -> bool | None:

@@ -200,7 +200,9 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
             scenarios = tuple(p.with_constraints(plant.tighten(p.constraints, dn)) for p in scenarios)
     else:
         inset = gov.projection_inset
-    if scenarios or estimate != pred or unc is not None:
+    # the rod's set carries its steady interval (steady_alpha); another plant's is asked of the plant
+    carried = hasattr(cset, "steady_alpha")
+    if scenarios or estimate != pred or unc is not None or not carried:
         lo, hi = steady([nominal.with_constraints(cset), *scenarios])
     else:
         lo, hi = cset.steady_alpha
@@ -210,7 +212,8 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
                           f"([{lo:.4g}, {hi:.4g}] rad before the inset of {inset:g} rad): narrow "
                           "[uncertainty.model] or lower uncertainty.inset / governor.projection_inset")
     # the steady interval does not enter the constraint vector: the vector of the tightened set is reused
-    cset = dataclasses.replace(cset, steady_alpha=(lo + inset, hi - inset))
+    cset = (dataclasses.replace(cset, steady_alpha=(lo + inset, hi - inset)) if carried
+            else cset.with_steady_interval(lo + inset, hi - inset))
     ctx = GovernorContext(nominal.with_constraints(cset), period=gov.period, horizon=gov.horizon,
                           prediction_step=gov.prediction_step, scenarios=scenarios,
                           early_termination=gov.early_termination, terminal=gov.terminal_condition,

@@ -712,10 +712,10 @@ class Governor(ABC, metaclass=_GovernorMeta):
 
     def _project(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
         """(the projection of ``r``, whether it moved r); cached, since the desired reference rarely changes."""
-        key = (float(r[0]), float(r[1]))
+        key = tuple(float(x) for x in r)  # (any number of references: the plant's)
         if self._projection is None or self._projection[0] != key:
             target = self.context.project(r, inset=self.projection_inset)
-            self._projection = (key, target, bool(target[0] != key[0] or target[1] != key[1]))
+            self._projection = (key, target, any(float(a) != b for a, b in zip(target, key, strict=True)))
         return self._projection[1].copy(), self._projection[2]
 
     def timed_update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:

@@ -113,7 +113,7 @@ class BisectionRG(Governor):
         return 2**n
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
-        if target[0] == self.v[0] and target[1] == self.v[1]:  # (the C update's first test, without the call)
+        if (target == self.v).all():  # (the C update's first test, without the call; any number of references)
             return UpdateInfo(rollouts=0, status=Status.AT_TARGET, extra={"c": 1.0})
         if self._split != 0.5:
             self._split = self._best_split()

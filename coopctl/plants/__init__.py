@@ -26,9 +26,10 @@ experiment file's ``[plant] kind`` (default ``"rod"``, the paper's UAV-UGV rod, 
   tightening (:meth:`Plant.metrics`, :attr:`Plant.figures`, :attr:`Plant.analysis`,
   :attr:`Plant.animation`, :meth:`Plant.sampled_check`, :meth:`Plant.noise_tightening`).
 
-The compiled kernel (:mod:`coopctl.kernel`, :mod:`coopctl.native`) is still generated from the
-rod's modules: a plug-in plant is found and its records validated, then refused
-(:func:`coopctl.plants.registry.check_runnable`) until the kernel is generated per plant.
+The compiled kernel is generated per plant (:func:`coopctl.kernel.plant_kernel`, :mod:`coopctl.native`):
+the rod's with its exponential integrator and certificate, any other plant's (without a stiff-mode hint)
+with the general RK4 step from its :meth:`Plant.closed_loop` and :meth:`Plant.margins`; what that kernel
+does not have yet (the terminal condition's certificate, the sampled split) is refused in one line.
 
 This module holds the interface only and imports nothing of any plant: a plant's own modules
 live below ``coopctl.plants`` and are imported from low layers, which runs this file first.
@@ -292,7 +293,11 @@ class Plant(ABC):
     @abstractmethod
     def constraint_set(cls, config: Any, params: Any) -> Any:
         """The constraint set of the ``[constraints]`` record ``config`` resolved for the plant ``params``:
-        an object with ``vector()`` (the ``pk`` of :meth:`margins`) and ``tightened(delta)``."""
+        an object with ``vector()`` (the ``pk`` of :meth:`margins`), ``tightened(delta)``, ``enabled`` (one
+        bool per margin), ``project_reference(r, inset=0.0)`` (the desired reference (m,) onto the steady
+        admissible set) and ``with_steady_interval(lo, hi)`` (the set with that interval of
+        :attr:`projected_reference`, from :meth:`steady_references` less the governor's inset, as the one
+        ``project_reference`` clips to); the rod's carries its interval as ``steady_alpha`` instead."""
 
     @classmethod
     @abstractmethod

@@ -20,6 +20,7 @@ import inspect
 from collections.abc import Sequence
 from typing import Any
 
+from ..kernel import plant_kernel
 from ..plugins import load_class, load_entry_point, valid_kind
 from ..spec import ConfigError
 from . import Plant
@@ -115,19 +116,16 @@ def _check_plugin(kind: str, cls: Any) -> type[Plant]:
 
 
 def check_runnable(cls: type[Plant]) -> None:
-    """Refuse to run a plant other than the built-ins, in one line naming it.
+    """Check that a plant's compiled kernel can be generated, in one line naming it.
 
-    The plant interface is part 1 of plants as plug-ins: a plug-in plant is found, its records are
-    validated (``[model]`` keys by its ``Params``), but the compiled kernel (:mod:`coopctl.kernel`,
-    :mod:`coopctl.native`) is still generated from the built-in plant's modules, so it cannot be
-    simulated yet.
+    The built-ins pass; a plug-in plant gets the general kernel (:func:`coopctl.kernel.plant_kernel`):
+    its closed loop and margins must be ``casadi.Function`` objects of its sizes, and it may not ask for
+    the exponential integrator (``stiff_state``), which is the rod's.
 
     Raises
     ------
     ConfigError
-        For a plant that is not one of :data:`BUILTIN`.
+        Naming ``plant.kind`` and what is wrong.
     """
     if cls not in BUILTIN.values():
-        raise ConfigError(f"plant.kind = {cls.name!r}: plant {cls.name!r} is found and its [model] is valid, but "
-                          "the compiled kernel is generated from the built-in plants only (plug-in plants run in "
-                          f"part 2 of plants as plug-ins); allowed kind = {' or '.join(map(repr, sorted(BUILTIN)))}")
+        plant_kernel(cls)
