@@ -19,8 +19,8 @@ from .config import Experiment  # noqa: E402
 from .plants import DISABLED_MARGIN, Plant  # noqa: E402
 from .spec import ConfigError  # noqa: E402
 
-__all__ = ["save_figure", "plot_run", "experiment_caption", "governor_caption", "figure_title", "plant_figure", "plot_sweep",
-           "plot_sampled_map", "RUN_COLORS", "LIMIT_COLOR", "distinct", "legend_outside"]
+__all__ = ["save_figure", "plot_run", "experiment_caption", "governor_caption", "figure_title", "plant_figure",
+           "plot_sweep", "plot_sampled_map", "RUN_COLORS", "LIMIT_COLOR", "distinct", "legend_outside"]
 
 def governor_caption(exp: Experiment) -> str:
     """What governs the resolved experiment, in words.
