@@ -602,15 +602,17 @@ def native_functions() -> tuple[ca.Function, ...]:
 
 # the kernel of a run's plant ---------------------------------------------------------------------
 
-RK4_STEP_BOUND = 1.0
+RK4_STEP_BOUND = 0.2
 """The largest ``|lambda| h_sub`` the general integrator allows (lambda the fastest eigenvalue of the
-closed loop's linearization, ``h_sub`` its substep): the left half-disk ``|z| <= 2.6`` lies inside RK4's
-stability region, so this keeps a factor 2.6 from its edge, and the local error (``(lambda h_sub)^5 / 120``
-per substep for a linear mode) at most 1 % of a mode's own decay."""
+closed loop's linearization, ``h_sub`` its substep).  Stability needs only 2.6 (the left half-disk
+``|z| <= 2.6`` lies inside RK4's stability region); accuracy needs less: a mode's error per substep is
+about ``|z|^5 / 120`` of its size, 3e-6 at 0.2, so a lightly damped mode keeps its phase to about
+``1.3e-5 |lambda| T`` over a time ``T`` (at 1.0 it drifted by 0.1 of its amplitude over 80 periods)."""
 
-RK4_MAX_SUBSTEPS = 4096
-"""The most substeps a step of the general integrator may take (a stiffer plant is refused: it needs a
-stiff-mode hint and an implicit or exponential scheme)."""
+RK4_MAX_SUBSTEPS = 64
+"""The most substeps a step of the general integrator may take.  They are unrolled in the generated
+code (its size grows with them); a stiffer plant or a longer step is refused: shorten the steps, or the
+plant needs a stiff-mode hint and a scheme for it (the rod's exponential integrator)."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -704,8 +706,8 @@ def rk4_substeps(plant, v, params, h: float) -> int:
     Raises
     ------
     ConfigError
-        Naming the plant, when more than :data:`RK4_MAX_SUBSTEPS` would be needed, or the Jacobian is not
-        finite.
+        Naming the plant and the steps' keys, when more than :data:`RK4_MAX_SUBSTEPS` would be needed; naming
+        the plant, when the Jacobian is not finite.
     """
     f, _ = _plant_functions(plant)
     s = ca.SX.sym("s", f.size1_in(0))
@@ -722,8 +724,8 @@ def rk4_substeps(plant, v, params, h: float) -> int:
     m = max(1, math.ceil(rate * float(h) / RK4_STEP_BOUND - 1e-12))
     if m > RK4_MAX_SUBSTEPS:
         raise ConfigError(f"plant.kind = {plant.name!r}: its fastest mode ({rate:.3g} 1/s) needs {m} RK4 substeps of a "
-                          f"{h:g} s step (allowed at most {RK4_MAX_SUBSTEPS}); give the plant a stiff_state hint or "
-                          "shorten the steps")
+                          f"{h:g} s step (allowed at most {RK4_MAX_SUBSTEPS}); shorten simulation.step and "
+                          "governor.prediction_step")
     return m
 
 
