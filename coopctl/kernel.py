@@ -676,6 +676,15 @@ def rod_kernel() -> PlantKernel:
                        integral_index=CONTROLLER_PARAM_NAMES.index("k_i"))
 
 
+@functools.lru_cache(maxsize=8)
+def _rod_kernel_with_box(box: tuple[float, ...]) -> PlantKernel:
+    """:func:`rod_kernel` with another certificate box (a rod variant's hint; six half-widths)."""
+    if len(box) != len(CERTIFICATE_BOX):
+        raise ConfigError(f"certificate_box = {box!r}: allowed {len(CERTIFICATE_BOX)} half-widths, one per fed-back "
+                          "state of the rod's certificate")
+    return dataclasses.replace(rod_kernel(), certificate_box=box)
+
+
 def _plant_functions(plant) -> tuple[ca.Function, ca.Function]:
     """The plant's closed loop ``(s, v, pm, pc) -> s_dot`` and margins ``(s, v, pm, pc, pk) -> g``, checked."""
     f, g = plant.closed_loop(), plant.margins()
@@ -817,7 +826,7 @@ def plant_kernel(plant=None, substeps: int = 1) -> PlantKernel:
     """The kernel of a plant class (:class:`coopctl.plants.Plant`); ``None``: the rod's.
 
     A plant whose closed loop is the rod's (:func:`closed_loop_rhs`) gets :func:`rod_kernel`, its
-    exponential integrator and certificate (``substeps`` ignored); a plant without a stiff-mode hint the
+    exponential integrator and certificate, the box its own hint (``substeps`` ignored); a plant without a stiff-mode hint the
     general RK4 kernel (:func:`rk4_functions`) in ``substeps`` substeps a step, built once per plant and
     count.
 
@@ -828,7 +837,10 @@ def plant_kernel(plant=None, substeps: int = 1) -> PlantKernel:
         integrator is written for the rod's attitude mode), or a closed loop or margins of the wrong form.
     """
     if has_certificate(plant):
-        return rod_kernel()
+        box = None if plant is None else plant.certificate_box
+        if box is None or tuple(map(float, box)) == rod_kernel().certificate_box:
+            return rod_kernel()
+        return _rod_kernel_with_box(tuple(map(float, box)))
     if plant.stiff_state is not None:
         raise ConfigError(f"plant.kind = {plant.name!r}: stiff_state = {plant.stiff_state!r}, but the exponential "
                           "integrator is the rod's (its attitude mode); allowed stiff_state = None (the general RK4 "
@@ -853,7 +865,7 @@ def run_kernel(plant, params, h: float | None = None, v=None) -> PlantKernel:
         The reference (m,) whose steady state is linearized; default the plant's default ``[reference]``.
     """
     if has_certificate(plant):
-        return rod_kernel()
+        return plant_kernel(plant)
     if v is None:
         v = plant.Reference().vector()
     steps = [x for x in (params.fine_step, params.prediction_step, h) if x is not None]

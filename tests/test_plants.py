@@ -3,8 +3,8 @@
 An explicit ``[plant] kind = "rod"`` must change nothing (the paper's RG case, bit for bit); an
 unknown kind and a ``[model]`` key the plant does not declare are one-line errors naming the plant;
 a plug-in plant (``module:Class`` in ``plant.plugin_path``, or :func:`register`) has its ``[model]``
-validated by its own record and is then refused in one line (the compiled kernel is the rod's:
-part 1 of plants as plug-ins).
+validated by its own record and its closed loop checked for the kernel generated from it (a plant that
+gives none is refused in one line; plug-in plants that run are ``tests/test_plant_kernel.py``'s).
 """
 
 from __future__ import annotations
@@ -153,14 +153,16 @@ def pendulum_dir(tmp_path):
     return tmp_path, name
 
 
-def test_a_plug_in_plant_validates_its_own_model_then_is_refused(pendulum_dir):
+def test_a_plug_in_plant_validates_its_own_model_and_its_closed_loop(pendulum_dir):
     tmp, name = pendulum_dir
     path = tmp / "exp.toml"
     path.write_text(f'[plant]\nkind = "{name}:Pendulum"\nplugin_path = ["plants"]\n\n[model]\nlength = 0.5\n')
     with pytest.raises(ConfigError) as exc:
         load_experiment(path)
     text = str(exc.value)
-    assert "plant 'pendulum' is found and its [model] is valid" in text and len(text.splitlines()) == 1, text
+    # the [model] is valid; the closed loop (None here) is what the kernel cannot be generated from
+    assert text == ("plant.kind = 'pendulum': its closed_loop() must return a casadi.Function with 4 inputs and one "
+                    "output, got NoneType"), text
     with pytest.raises(ConfigError, match=r"unknown key model\.T_max of plant 'pendulum'; known keys of "
                                           r"\[model\]: length, mass"):
         load_experiment(path, ["model.T_max=1.0"])
@@ -181,8 +183,8 @@ def test_register_a_plant():
 
     try:
         assert register(Toy) is Toy and resolve_kind("toy_rod_variant") is Toy
-        with pytest.raises(ConfigError, match="plant 'toy_rod_variant' is found"):
-            parse_experiment({"plant": {"kind": "toy_rod_variant"}})
+        # the rod's closed loop under another name: the rod's kernel, so it runs
+        assert parse_experiment({"plant": {"kind": "toy_rod_variant"}}).plant.definition is Toy
     finally:
         REGISTRY.pop("toy_rod_variant", None)
 
@@ -197,10 +199,14 @@ def test_register_a_plant():
 
 
 def test_the_rod_s_certificate_box_is_the_compiled_driver_s():
-    """The hint the plant declares and the constant the C driver still holds agree."""
+    """The C driver's box is generated from the hint the plant declares (``COOP_CERT_BOX_INIT``)."""
     import re
+
+    from coopctl.kernel import plant_kernel
+    from coopctl.native import size_defines
     c = (ROOT / "coopctl" / "native" / "certificate.c").read_text()
-    m = re.search(r"COOP_CERT_BOX\[COOP_CN\]\s*=\s*\{([^}]*)\}", c)
+    assert re.search(r"COOP_CERT_BOX\[COOP_CN\]\s*=\s*COOP_CERT_BOX_INIT;", c)
+    m = re.search(r"#define COOP_CERT_BOX_INIT \{([^}]*)\}", size_defines(kernel=plant_kernel(RodPlant)))
     assert m and tuple(float(z) for z in m[1].split(",")) == RodPlant.certificate_box
 
 
