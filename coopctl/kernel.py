@@ -826,9 +826,9 @@ def plant_kernel(plant=None, substeps: int = 1) -> PlantKernel:
     """The kernel of a plant class (:class:`coopctl.plants.Plant`); ``None``: the rod's.
 
     A plant whose closed loop is the rod's (:func:`closed_loop_rhs`) gets :func:`rod_kernel`, its
-    exponential integrator and certificate, the box its own hint (``substeps`` ignored); a plant without a stiff-mode hint the
-    general RK4 kernel (:func:`rk4_functions`) in ``substeps`` substeps a step, built once per plant and
-    count.
+    exponential integrator and certificate, the box its own hint (``substeps`` ignored); a plant without
+    a stiff-mode hint the general RK4 kernel (:func:`rk4_functions`) in ``substeps`` substeps a step,
+    built once per plant and count.
 
     Raises
     ------
