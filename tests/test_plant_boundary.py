@@ -42,9 +42,8 @@ ROD_MODULE = "coopctl.plants.rod"
 MAY_IMPORT_ROD = {"coopctl/plants/registry.py": "the registry lists the built-in plants"}
 
 ALLOWED = {
-    # the compiled stack, generated from the rod's modules until part 2 (native and export: issue 29's files)
-    "coopctl/kernel.py": "builds every CasADi function and the integrator from the rod's closed loop",
-    "coopctl/native/__init__.py": "the C driver's sizes and the rod's generated functions (issue 29's file)",
+    # the compiled stack: the rod's kernel builders beside the general one (native/ takes any plant's kernel)
+    "coopctl/kernel.py": "the rod's kernel (its ETD2RK step, rest points, loop splits) beside the general RK4 one",
     "coopctl/export.py": "the C export writes the rod's vectors and constraint names (issue 29's file)",
     # a false positive of the identifier check
     "coopctl/plotting.py": "plant-agnostic, but matplotlib's alpha= keyword (transparency) is the rod's name",

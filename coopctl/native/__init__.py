@@ -123,7 +123,7 @@ def size_defines(funs=None, kernel: PlantKernel | None = None) -> str:
     """
     kernel = kernel or rod_kernel()
     funs = kernel.functions if funs is None else funs
-    (fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal, beta_d, branch, branch_h,
+    (fun, ctrl, pstep, lin, rest, marg, fsal, first, rhs, fsal_nominal, guess, branch, branch_h,
      pre, pre_nominal) = funs
     if kernel.certifies:
         box = kernel.certificate_box
@@ -140,7 +140,7 @@ def size_defines(funs=None, kernel: PlantKernel | None = None) -> str:
     return (f"#define COOP_NS {kernel.n_state}\n#define COOP_NG {kernel.n_constraints}\n"
             f"#define COOP_NREF {kernel.n_ref}\n" + cert + law +
             f"#define COOP_NPM {kernel.n_pm}\n#define COOP_NPK {kernel.n_pk}\n#define COOP_NPC {kernel.n_pc}\n"
-            f"#define COOP_SZ_W_BD {max(beta_d.sz_w(), 1)}\n#define COOP_SZ_IW_BD {beta_d.sz_iw()}\n"
+            f"#define COOP_SZ_W_BD {max(guess.sz_w(), 1)}\n#define COOP_SZ_IW_BD {guess.sz_iw()}\n"
             f"#define COOP_NH {branch.size1_out(0)}\n"
             f"#define COOP_SZ_W_BR {max(branch.sz_w(), branch_h.sz_w(), 1)}\n"
             f"#define COOP_SZ_IW_BR {max(branch.sz_iw(), branch_h.sz_iw())}\n"
