@@ -296,6 +296,10 @@ class Experiment:
         plant = self.plant.definition
         if not has_certificate(plant):
             # a plant on the general kernel: what its generated library does not have is refused by name
+            if gov.kind in ("erg", "mpc"):
+                raise ConfigError(f"governor.kind = {gov.kind!r}: plant {plant.name!r} is on the general kernel, where "
+                                  "the ERG and the MPC do not run yet (they index the rod's two-component reference "
+                                  "and its margin Jacobian); allowed 'bisection', 'none' or a plug-in governor")
             if gov.kind != "none" and gov.terminal_condition and not getattr(self.controller, "integral_action", False):
                 raise ConfigError(f"governor.terminal_condition = true: plant {plant.name!r} has no compiled "
                                   "certificate (the terminal condition's certified set is written for the rod's six "

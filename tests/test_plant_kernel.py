@@ -354,6 +354,8 @@ def test_a_plug_in_plant_runs_compiled_with_the_bisection_rg(plant_dir):
 @pytest.mark.parametrize("sets, text", [
     (["governor.terminal_condition=true"],
      "governor.terminal_condition = true: plant 'msd' has no compiled certificate"),
+    (["governor.kind=erg"], "governor.kind = 'erg': plant 'msd' is on the general kernel"),
+    (["governor.kind=mpc"], "governor.kind = 'mpc': plant 'msd' is on the general kernel"),
     (["disturbances.controller_sample_time=0.01"],
      "disturbances.controller_sample_time = 0.01 s: plant 'msd' runs its continuous closed loop only"),
 ])
@@ -364,7 +366,8 @@ def test_what_the_general_kernel_lacks_is_refused_in_one_line(plant_dir, sets, t
     for s in sets:
         key, value = s.split("=")
         section, field = key.split(".")
-        data.setdefault(section, {})[field] = float(value) if "." in value else value == "true"
+        data.setdefault(section, {})[field] = (float(value) if "." in value else value == "true"
+                                               if value in ("true", "false") else value)
     with pytest.raises(ConfigError) as err:
         parse_experiment(data)
     assert text in str(err.value) and "\n" not in str(err.value)

@@ -53,8 +53,12 @@ class VMKernels:
     compiled = False
     """Not the compiled library: no terminal condition."""
 
-    def __init__(self) -> None:
-        self.kernel = rod_kernel()
+    def __init__(self, kernel=None) -> None:
+        """``kernel``: the plant kernel asked for (:class:`coopctl.kernel.PlantKernel`); ``None`` or the rod's
+        (the VM backend runs the rod's functions only: another plant's is a ``ValueError``)."""
+        if kernel is not None and kernel.integrator != "etd2rk":
+            raise ValueError(f"the CasADi-VM backend runs the rod's kernel only, not plant {kernel.plant!r}'s")
+        self.kernel = rod_kernel() if kernel is None else kernel
         """The plant kernel whose functions run (the rod's: the VM backend has no other)."""
         self._step = step_function()
 
