@@ -49,7 +49,7 @@ from governors import REGISTRY, Event, Governor, GovernorError, NoOptions, Statu
 
 from . import __version__, native
 from .config import Experiment
-from .kernel import SUBSTEPS, native_functions
+from .kernel import SUBSTEPS, has_certificate, native_functions
 from .plants.rod.closed_loop import N_PC, N_PM
 from .plants.rod.constraints import CONSTRAINT_NAMES, CONSTRAINT_PARAM_NAMES, N_BOUNDS, N_PK
 from .plants.rod.control_laws import CONTROLLER_PARAM_NAMES
@@ -82,14 +82,18 @@ def check_exportable(exp: Experiment) -> None:
     with the trajectory DSM (``kind = "erg"``, ``dsm = "trajectory"``), each
     with its nominal prediction model, any controller model (the steady-state
     interval is computed here, at export time) and any constraint set.
-    Refused: the MPC, the Lyapunov ERG (its update sums with numpy's BLAS,
-    whose order C cannot reproduce bit for bit), user classes, robust
-    governors (``[uncertainty]``: the scenario ensemble is not exported),
+    Refused: a plant not on the rod's kernel (:func:`coopctl.kernel.has_certificate`), the MPC,
+    the Lyapunov ERG (its update sums with numpy's BLAS, whose order C cannot reproduce bit for bit),
+    user classes, robust governors (``[uncertainty]``: the scenario ensemble is not exported),
     sampled prediction and options this exporter does not know.  Every value of the options it
     knows is exported: ``warm_start`` true and false, ``governor.terminal_condition`` and
     ``governor.early_termination`` true and false (the export runs the library's rollout and search,
     :func:`model_source`).
     """
+    plant = exp.plant.definition
+    if not has_certificate(plant):
+        raise ConfigError(f"export: plant.kind = {plant.name!r} cannot be exported: the C export writes the rod's "
+                          "kernel, vectors and constraint names; plants on the general kernel run with coopctl run")
     kind = exp.governor.kind
     if kind not in _KNOWN_KEYS or resolve_kind(kind) is not REGISTRY.get(kind):
         raise ConfigError(f"export: governor.kind = {kind!r} cannot be exported: only the bisection reference "

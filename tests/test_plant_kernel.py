@@ -379,3 +379,14 @@ def test_a_stiff_hint_on_another_plant_is_refused(plant_dir):
                                           r"integrator is the rod's"):
         parse_experiment({"plant": {"kind": f"{name}:StiffHinted", "plugin_path": [str(tmp / "plants")]},
                           "governor": {"terminal_condition": False}})
+
+
+def test_export_of_a_plant_on_the_general_kernel_is_refused_in_one_line(plant_dir):
+    from coopctl.export import check_exportable
+
+    tmp, name = plant_dir
+    exp = parse_experiment({"plant": {"kind": f"{name}:MassSpringDamper", "plugin_path": [str(tmp / "plants")]},
+                            "governor": {"kind": "bisection", "terminal_condition": False}})
+    with pytest.raises(ConfigError, match=r"^export: plant.kind = 'msd' cannot be exported: the C export writes the "
+                                          r"rod's kernel, vectors and constraint names; [^\n]*$"):
+        check_exportable(exp)
