@@ -712,7 +712,7 @@ class Governor(ABC, metaclass=_GovernorMeta):
 
     def _project(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
         """(the projection of ``r``, whether it moved r); cached, since the desired reference rarely changes."""
-        key = tuple(float(x) for x in r)  # (any number of references: the plant's)
+        key = tuple(np.asarray(r, dtype=float).tolist())  # (any number of references: the plant's)
         if self._projection is None or self._projection[0] != key:
             target = self.context.project(r, inset=self.projection_inset)
             self._projection = (key, target, any(float(a) != b for a, b in zip(target, key, strict=True)))

@@ -113,7 +113,7 @@ class BisectionRG(Governor):
         return 2**n
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
-        if (target == self.v).all():  # (the C update's first test, without the call; any number of references)
+        if target.tolist() == self.v.tolist():  # (the C update's first test, without the call; any length)
             return UpdateInfo(rollouts=0, status=Status.AT_TARGET, extra={"c": 1.0})
         if self._split != 0.5:
             self._split = self._best_split()
