@@ -135,8 +135,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _summary(m: Mapping, plant: Any) -> str:
     """The run's one-line summary: the plant's part (:meth:`coopctl.plants.Plant.run_summary`), the
     violations and success."""
-    return (f"{plant.run_summary(m)}, violated = {m['violated']}, "
-            f"constraint_violated = {m['constraint_violated']}, success = {m['success']}")
+    return f"{plant.run_summary(m)}, constraint_violated = {m['constraint_violated']}, success = {m['success']}"
 
 
 def _warn_if_horizon_short(traj) -> bool:

@@ -50,11 +50,10 @@ ROD_MODULE = "coopctl.plants.rod"
 MAY_IMPORT_ROD = {"coopctl/plants/registry.py": "the registry lists the built-in plants"}
 
 ALLOWED = {
-    # the compiled stack, generated from the rod's modules until part 2 (native and export: issue 29's files)
-    "coopctl/kernel.py": "builds every CasADi function and the integrator from the rod's closed loop",
-    "coopctl/native/__init__.py": "the C driver's sizes and the rod's generated functions (per plant: issue 35)",
-    "coopctl/export.py": "the C export writes the rod's vectors and constraint names (per plant: issue 35)",
-    # the prediction layer's sizes, the rod's until the native layer is generated per plant (issue 35)
+    # the compiled stack: the rod's kernel builders beside the general one (native/ takes any plant's kernel)
+    "coopctl/kernel.py": "the rod's kernel (its ETD2RK step, rest points, loop splits) beside the general RK4 one",
+    "coopctl/export.py": "the C export writes the rod's vectors and constraint names (the export is the rod's yet)",
+    # the prediction layer's sizes, the rod's until the rollouts take the run's plant's
     "coopctl/rollout.py": "its buffers take the rod's sizes (N_STATE, N_PM, ...) from the kernel",
     "coopctl/native/vm.py": "the VM backend's buffers take the rod's sizes from the kernel",
     # the governors that move the reference in the rod's two components, bounded by its intervals

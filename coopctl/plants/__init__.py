@@ -26,9 +26,10 @@ experiment file's ``[plant] kind`` (default ``"rod"``, the paper's UAV-UGV rod, 
   tightening (:meth:`Plant.metrics`, :attr:`Plant.figures`, :attr:`Plant.analysis`,
   :attr:`Plant.animation`, :meth:`Plant.sampled_check`, :meth:`Plant.noise_tightening`).
 
-The compiled kernel (:mod:`coopctl.kernel`, :mod:`coopctl.native`) is still generated from the
-rod's modules: a plug-in plant is found and its records validated, then refused
-(:func:`coopctl.plants.registry.check_runnable`) until the kernel is generated per plant.
+The compiled kernel is generated per plant (:func:`coopctl.kernel.plant_kernel`, :mod:`coopctl.native`):
+the rod's with its exponential integrator and certificate, any other plant's (without a stiff-mode hint)
+with the general RK4 step from its :meth:`Plant.closed_loop` and :meth:`Plant.margins`; what that kernel
+does not have yet (the terminal condition's certificate, the sampled split) is refused in one line.
 
 This module holds the interface only and imports nothing of any plant: a plant's own modules
 live below ``coopctl.plants`` and are imported from low layers, which runs this file first.
@@ -239,24 +240,28 @@ class Plant(ABC):
         return {}
 
     @classmethod
-    def reference_interval(cls, constraints: Any) -> tuple[float, float]:
-        """The steady-state admissible interval of :attr:`projected_reference` in the constraint set
-        ``constraints`` (:meth:`constraint_set`'s), in that reference's unit: where a held reference
-        may rest (the projection's interval)."""
-        raise NotImplementedError(f"plant {cls.name!r} declares no steady-state reference interval")
+    def reference_interval(cls, constraints: Any) -> tuple[float, float] | None:
+        """The steady-state admissible interval of :attr:`projected_reference` that the constraint set
+        ``constraints`` (:meth:`constraint_set`'s) carries, in that reference's unit, or ``None`` where
+        it carries none yet (then it is computed from :meth:`steady_references`).  By default the
+        set's ``steady_interval`` attribute, if it has one."""
+        iv = getattr(constraints, "steady_interval", None)
+        return None if iv is None else (float(iv[0]), float(iv[1]))
 
     @classmethod
     def with_reference_interval(cls, constraints: Any, interval: tuple[float, float]) -> Any:
-        """``constraints`` with its steady-state interval of :attr:`projected_reference` replaced by
-        ``interval`` (the robust or inset projection's); its constraint vector unchanged."""
-        raise NotImplementedError(f"plant {cls.name!r} declares no steady-state reference interval")
+        """``constraints`` with its steady-state interval of :attr:`projected_reference` set to ``interval``
+        (the robust or inset projection's), its constraint vector unchanged: by default the set's
+        ``with_steady_interval(lo, hi)``."""
+        return constraints.with_steady_interval(float(interval[0]), float(interval[1]))
 
     @classmethod
     def run_summary(cls, metrics: dict[str, Any]) -> str:
         """The plant's part of ``coopctl run``'s one-line summary, from the run's ``metrics`` (``metrics.json``'s
-        table): by default the settling time; the shared part (violations, success) follows it."""
-        settle = metrics.get("settling_time")
-        return f"settling time = {'never' if settle is None else f'{settle:.3f} s'}"
+        table): by default the smallest margin and the time in violation; the shared part
+        (``constraint_violated``, ``success``) follows it."""
+        return (f"min margin = {metrics['min_constraint_margin']:.6g}, "
+                f"time in violation = {metrics['time_in_violation_s']:g} s")
 
     @classmethod
     def metrics(cls, traj: Any, target: np.ndarray, robust: bool) -> PlantMetrics:
@@ -312,7 +317,11 @@ class Plant(ABC):
     @abstractmethod
     def constraint_set(cls, config: Any, params: Any) -> Any:
         """The constraint set of the ``[constraints]`` record ``config`` resolved for the plant ``params``:
-        an object with ``vector()`` (the ``pk`` of :meth:`margins`) and ``tightened(delta)``."""
+        an object with ``vector()`` (the ``pk`` of :meth:`margins`), ``tightened(delta)``, ``enabled`` (one
+        bool per margin), ``project_reference(r, inset=0.0)`` (the desired reference (m,) onto the steady
+        admissible set) and ``with_steady_interval(lo, hi)`` (the set with that interval of
+        :attr:`projected_reference`, from :meth:`steady_references` less the governor's inset, as the one
+        ``project_reference`` clips to); the rod's carries its interval as ``steady_alpha`` instead."""
 
     @classmethod
     @abstractmethod
