@@ -53,9 +53,9 @@ ALLOWED = {
     # the compiled stack: the rod's kernel builders beside the general one (native/ takes any plant's kernel)
     "coopctl/kernel.py": "the rod's kernel (its ETD2RK step, rest points, loop splits) beside the general RK4 one",
     "coopctl/export.py": "the C export writes the rod's vectors and constraint names (the export is the rod's yet)",
-    # the prediction layer's sizes, the rod's until the rollouts take the run's plant's
-    "coopctl/rollout.py": "its buffers take the rod's sizes (N_STATE, N_PM, ...) from the kernel",
-    "coopctl/native/vm.py": "the VM backend's buffers take the rod's sizes from the kernel",
+    # the rod's parts of the prediction layer (the rollouts themselves take the run's plant's kernel)
+    "coopctl/rollout.py": "rest_batch, the rod's rest points in a batch, sizes its margins by the rod's count",
+    "coopctl/native/vm.py": "the VM backend is the rod's (refused for other plants): the rod's sizes",
     # the governors that move the reference in the rod's two components, bounded by its intervals
     "governors/erg.py": "the navigation field repels from the rod's alpha interval and x bounds",
     "governors/mpc.py": "the QP bounds the reference by the rod's alpha interval and x bounds",
