@@ -848,7 +848,7 @@ def plant_kernel(plant=None, substeps: int = 1) -> PlantKernel:
     return _rk4_kernel(plant, int(substeps))
 
 
-def run_kernel(plant, params, h: float | None = None, v=None) -> PlantKernel:
+def run_kernel(plant, params, h: float | None = None, v=None, scenarios=()) -> PlantKernel:
     """The kernel of a run: :func:`plant_kernel` with the RK4 substeps of the run's longest step.
 
     Parameters
@@ -863,6 +863,10 @@ def run_kernel(plant, params, h: float | None = None, v=None) -> PlantKernel:
         Another step the caller takes [s] (a governor's prediction step outside a run), or ``None``.
     v
         The reference (m,) whose steady state is linearized; default the plant's default ``[reference]``.
+    scenarios
+        Other loops the kernel integrates too (a robust ensemble's scenarios,
+        :class:`coopctl.params.ClosedLoopParams`): the substeps are the largest any of them needs, so a
+        stiffer scenario is integrated as accurately as the nominal loop.
     """
     if has_certificate(plant):
         return plant_kernel(plant)
@@ -871,4 +875,4 @@ def run_kernel(plant, params, h: float | None = None, v=None) -> PlantKernel:
     steps = [x for x in (params.fine_step, params.prediction_step, h) if x is not None]
     if not steps:
         raise ValueError("run_kernel: the loop has no integrator step (ClosedLoopParams.fine_step)")
-    return plant_kernel(plant, rk4_substeps(plant, v, params, max(steps)))
+    return plant_kernel(plant, max(rk4_substeps(plant, v, p, max(steps)) for p in (params, *scenarios)))

@@ -146,6 +146,13 @@ def _module_source(kind: str, module_name: str, search: list[str], section: str)
     parent packages (already imported ones are taken as they are: nothing new runs)."""
     if module_name in sys.modules:
         spec = getattr(sys.modules[module_name], "__spec__", None)
+        where = getattr(spec, "origin", None)
+        found = importlib.machinery.PathFinder.find_spec(module_name, search) if "." not in module_name else None
+        if where and found is not None and found.origin and Path(found.origin).resolve() != Path(where).resolve():
+            # one module name per process: never hand back another folder's module under this name
+            raise ConfigError(f"{section}.kind = {kind!r}: module {module_name!r} is loaded from {where} already; "
+                              f"a second module of that name ({found.origin}) cannot be loaded in this process: "
+                              "rename one")
     else:
         spec, path = None, search
         parts = module_name.split(".")

@@ -169,7 +169,7 @@ class GovernorContext:
         self.horizon = horizon
         self.prediction_step = prediction_step
         self.horizon_steps = int(round(horizon / prediction_step))
-        self.kernel = run_kernel(self.plant, params, prediction_step)
+        self.kernel = run_kernel(self.plant, params, prediction_step, scenarios=scenarios)
         """The plant's compiled kernel (:func:`coopctl.kernel.run_kernel`): every rollout of the context runs it."""
         self.rollout = Rollout(params.pm, params.pc, params.pk, prediction_step, kernel=self.kernel)
         self.scenario_params = tuple(scenarios)

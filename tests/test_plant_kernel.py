@@ -280,7 +280,7 @@ def test_rk4_substeps_from_the_fastest_mode(plant_dir):
     bad = Rollout(params.pm, params.pc, params.pk, h, kernel=plant_kernel(plant, 1)).run(s0, v, n, record=True)
     err_good = np.abs(good.states - ref).max() / np.abs(ref).max()
     print(f"|lambda| = {rate:.1f} 1/s, {m} substeps: relative error {err_good:.1e}")
-    assert err_good < 1e-2
+    assert err_good < 1e-3  # (measured 2.1e-4; half the substeps give 3.2e-3)
     assert not np.all(np.abs(bad.states - ref).max(axis=0) < 1.0)
     with pytest.raises(ConfigError, match=r"plant.kind = 'msd': its fastest mode \(100 1/s\) needs \d+ RK4 substeps "
                                           r"of a 1.5 s step \(allowed at most 64\); shorten simulation.step"):
@@ -328,8 +328,11 @@ def _judged_margins(tmp) -> tuple[np.ndarray, np.ndarray]:
     u = k_p (v - p) - k_d w + k v at the default records (k_p 20, k_d 3, k 2; p_max 1 m, u_max 12 N)."""
     data = np.genfromtxt(tmp / "out" / "trajectory.csv", delimiter=",", names=True)
     p, w, v = data["p"], data["w"], data["p_applied"]
-    u = 20.0 * (v - p) - 3.0 * w + 2.0 * v
-    return 1.0 - p, 12.0 - np.abs(u)
+    # each state with the reference held into it and with the one applied from it (the next row's): the
+    # force jumps at every reference switch, and both sides of the switch must keep the limit
+    v_next = np.append(v[1:], v[-1])
+    u = np.maximum(np.abs(20.0 * (v - p) - 3.0 * w + 2.0 * v), np.abs(20.0 * (v_next - p) - 3.0 * w + 2.0 * v_next))
+    return 1.0 - p, 12.0 - u
 
 
 def test_a_plug_in_plant_runs_compiled_with_the_bisection_rg(plant_dir):
@@ -390,3 +393,42 @@ def test_export_of_a_plant_on_the_general_kernel_is_refused_in_one_line(plant_di
     with pytest.raises(ConfigError, match=r"^export: plant.kind = 'msd' cannot be exported: the C export writes the "
                                           r"rod's kernel, vectors and constraint names; [^\n]*$"):
         check_exportable(exp)
+
+
+def test_a_robust_ensemble_takes_the_substeps_its_stiffest_scenario_needs(plant_dir):
+    """The kernel of a context with scenarios integrates each as accurately as the nominal loop: its RK4
+    substeps are the largest any scenario needs (a stiffer scenario on the nominal count drifts)."""
+    plant = _plant(plant_dir)
+    h = 0.03
+    nominal, stiff = _loop(plant, h), _loop(plant, h, k_p=10000.0, k_d=20.0)
+    m_nominal, m_stiff = run_kernel(plant, nominal).substeps, run_kernel(plant, stiff).substeps
+    assert m_stiff > m_nominal
+    assert run_kernel(plant, nominal, scenarios=[stiff]).substeps == m_stiff
+
+
+def test_an_edited_plug_in_plant_moves_the_sweep_keys(tmp_path):
+    """A sweep keys its points by a plug-in plant's source as by a plug-in governor's: edited, recomputed."""
+    from coopctl.sweep.keys import plugin_fingerprint
+
+    folder = tmp_path / "plants"
+    folder.mkdir()
+    module = f"edited_plant_{os.getpid()}"
+    (folder / f"{module}.py").write_text(PLANT)
+    kind = f"{module}:MassSpringDamper"
+    before = plugin_fingerprint(kind, [str(folder)], "plant")
+    (folder / f"{module}.py").write_text(PLANT + "\n# edited\n")
+    after = plugin_fingerprint(kind, [str(folder)], "plant")
+    assert before is not None and after is not None and before != after
+    assert plugin_fingerprint("rod", [], "plant") is None
+
+
+def test_a_second_module_of_a_loaded_name_is_refused_in_one_line(tmp_path):
+    """Two plug-in folders with a module of the same name: the second is refused, never given the first's class."""
+    module = f"twin_plant_{os.getpid()}"
+    for side in ("a", "b"):
+        (tmp_path / side).mkdir()
+        (tmp_path / side / f"{module}.py").write_text(PLANT)
+    resolve_kind(f"{module}:MassSpringDamper", [str(tmp_path / "a")])
+    with pytest.raises(ConfigError, match=r"is loaded from .* already; a second module of that name") as err:
+        resolve_kind(f"{module}:MassSpringDamper", [str(tmp_path / "b")])
+    assert "\n" not in str(err.value)

@@ -20,7 +20,7 @@ from typing import Any
 
 import coopctl
 import governors
-from governors import locate_kind
+from coopctl.plugins import locate
 
 from .grid import canonical_json
 
@@ -53,11 +53,12 @@ def code_fingerprint() -> str:
     return digest.hexdigest()[:16]
 
 
-def plugin_fingerprint(kind: str, plugin_path: Sequence[str] = ()) -> str | None:
-    """Hash of a plug-in governor's module source, or ``None`` for a registry kind (or an entry point).
+def plugin_fingerprint(kind: str, plugin_path: Sequence[str] = (), section: str = "governor") -> str | None:
+    """Hash of a plug-in's module source (a governor's, or with ``section = "plant"`` a plant's), or ``None``
+    for a registry kind (or an entry point).
 
-    The module file is located as :func:`governors.resolve_kind` locates it
-    (:func:`governors.locate_kind`: ``plugin_path``, then the installed import path).  When the
+    The module file is located as the registries locate it (:func:`coopctl.plugins.locate`:
+    ``plugin_path``, then the installed import path).  When the
     module is already imported in this process from another version of the
     source (edited since), it is reloaded, so that the serial executor and
     forked workers run the code whose hash keys their results.  Only the
@@ -67,7 +68,7 @@ def plugin_fingerprint(kind: str, plugin_path: Sequence[str] = ()) -> str | None
         return None
 
     module = kind.partition(":")[0]
-    origin = locate_kind(kind, plugin_path)
+    origin = locate(kind, plugin_path, section)
     if origin is None or not Path(origin).is_file():
         # nothing to hash: the point resolves (and fails) in the worker with the loader's message
         return hashlib.sha256(f"unlocated:{module}".encode()).hexdigest()[:16]
@@ -85,7 +86,7 @@ def _reexecute(module: Any) -> None:
     Not :func:`importlib.reload`: that looks the module up again on ``sys.path``, where a plug-in
     found through ``governor.plugin_path`` / ``--plugin-path`` is not (``ModuleNotFoundError: spec
     not found``, issue 31).  The module's own spec knows its file and loader, found as
-    :func:`governors.locate_kind` found them.
+    :func:`coopctl.plugins.locate` found them.
     """
     spec = getattr(module, "__spec__", None)
     if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):

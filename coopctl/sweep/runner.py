@@ -267,11 +267,15 @@ def _run_locked(spec: SweepSpec, out: Path, jobs: int | None, executor: str, sch
         if point.experiment is None:
             keys.append(invalid_point_key(data))
             continue
-        gov = point.experiment.governor
-        kind = gov.kind
+        gov, plant = point.experiment.governor, point.experiment.plant
+        kind, plant_kind = gov.kind, f"plant:{plant.kind}"
         if kind not in plugins:
             plugins[kind] = plugin_fingerprint(kind, gov.plugin_path)
-        keys.append(point_key(point.config, code, plugins[kind]))
+        if plant_kind not in plugins:
+            plugins[plant_kind] = plugin_fingerprint(plant.kind, plant.plugin_path, "plant")
+        # a plug-in plant's source keys its points too (None for the built-ins: their keys as before)
+        fingerprint = plugins[kind] if plugins[plant_kind] is None else f"{plugins[kind]}+{plugins[plant_kind]}"
+        keys.append(point_key(point.config, code, fingerprint))
     manifest = {"coopctl_version": __version__, "git_commit": version.get("git_commit"),
                 "code_fingerprint": code, "plugin_fingerprints": {k: v for k, v in plugins.items() if v},
                 "python": sys.version.split()[0], "executor": executor, "points": len(points),
