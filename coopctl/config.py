@@ -300,7 +300,7 @@ class Experiment:
                 raise ConfigError(f"governor.kind = {gov.kind!r}: plant {plant.name!r} is on the general kernel, where "
                                   "the ERG and the MPC do not run yet (they index the rod's two-component reference "
                                   "and its margin Jacobian); allowed 'bisection', 'none' or a plug-in governor")
-            if gov.kind != "none" and gov.terminal_condition and not getattr(self.controller, "integral_action", False):
+            if gov.kind != "none" and gov.terminal_condition:  # (with integral action too: no warning naming k_i)
                 raise ConfigError(f"governor.terminal_condition = true: plant {plant.name!r} has no compiled "
                                   "certificate (the terminal condition's certified set is written for the rod's six "
                                   "fed-back states); allowed governor.terminal_condition = false")
