@@ -97,6 +97,38 @@ int coop_ensemble_mt(const double* S0, const double* v, const double* PM, const 
 
 #define COOP_MAX_DELAY 256
 
+/* The sampled controller's command at the reading y: pushed into the actuator FIFO (buf, 4 * (delay + 1)
+   values, head at *pos), the oldest command, the one applied now, written to w. */
+static void coop_sample_command(const double* y, const double* v, const double* pm, const double* pc, double* buf,
+                                int* pos, int delay, double* w) {
+  casadi_real coop_w2[COOP_SZ_W2];
+  casadi_int coop_iw2[COOP_SZ_IW2 + 1];
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  int slot = *pos;
+  arg[0] = y; arg[1] = v; arg[2] = pm; arg[3] = pc; res[0] = w;
+  coop_ctrl(arg, res, coop_iw2, coop_w2, 0);
+  memcpy(buf + 4 * slot, w, 4 * sizeof(double));   /* newest command */
+  *pos = (slot + 1) % (delay + 1);
+  memcpy(w, buf + 4 * (*pos), 4 * sizeof(double)); /* oldest one is applied */
+}
+
+/* One plant step of length h with the command w held: s advanced in place, its margins into g (a NaN
+   margin made a violation, as coop_nan_low). */
+static void coop_plant_substep(double* s, const double* w, const double* v, const double* pm, const double* pc,
+                               const double* pk, double h, double* g) {
+  casadi_real coop_w3[COOP_SZ_W3];
+  casadi_int coop_iw3[COOP_SZ_IW3 + 1];
+  const casadi_real* arg[COOP_SZ_ARG_MAX];
+  casadi_real* res[COOP_SZ_RES_MAX];
+  double sn[COOP_NS];
+  arg[0] = s; arg[1] = w; arg[2] = v; arg[3] = pm; arg[4] = pc; arg[5] = pk; arg[6] = &h;
+  res[0] = sn; res[1] = g;
+  coop_plant_step(arg, res, coop_iw3, coop_w3, 0);
+  coop_nan_low(g);
+  memcpy(s, sn, sizeof(sn));
+}
+
 /* Sampled, delayed ensemble prediction: for each scenario (in the given
    order), n_samples controller samples of n_sub plant steps of length h from
    S0 row j, starting from a copy of the actuator FIFO (wbuf0, 4 * (delay + 1)
@@ -112,14 +144,8 @@ int coop_ensemble_sampled(const double* S0, const double* v, const double* PM, c
                           const double* PK, const int* order, int n_scen, double h, int n_sub, int n_samples,
                           const double* wbuf0, int wpos0, int delay, double h_cont, int n_cont,
                           double* GMIN, int* steps, double* S_END, int flags) {
-  casadi_real coop_w2[COOP_SZ_W2];
-  casadi_int coop_iw2[COOP_SZ_IW2 + 1];
-  casadi_real coop_w3[COOP_SZ_W3];
-  casadi_int coop_iw3[COOP_SZ_IW3 + 1];
   double s[COOP_NS], sn[COOP_NS], g[COOP_NG], w[4], buf[4 * (COOP_MAX_DELAY + 1)], gc[COOP_NG];
-  const casadi_real* arg[COOP_SZ_ARG_MAX];
-  casadi_real* res[COOP_SZ_RES_MAX];
-  int o, j, k, q, i, pos, slot, taken, violated, stop_on_violation = flags & 1;
+  int o, j, k, q, i, pos, taken, violated, stop_on_violation = flags & 1;
   const double *pm, *pk;
   double* gmin;
   if (delay > COOP_MAX_DELAY) return -2;
@@ -135,18 +161,9 @@ int coop_ensemble_sampled(const double* S0, const double* v, const double* PM, c
     taken = 0;
     violated = 0;
     for (k = 0; k < n_samples && !violated; ++k) {
-      arg[0] = s; arg[1] = v; arg[2] = pm; arg[3] = pc; res[0] = w;
-      coop_ctrl(arg, res, coop_iw2, coop_w2, 0);
-      slot = pos;
-      memcpy(buf + 4 * slot, w, sizeof(w));
-      pos = (slot + 1) % (delay + 1);
-      memcpy(w, buf + 4 * pos, sizeof(w));
+      coop_sample_command(s, v, pm, pc, buf, &pos, delay, w);
       for (q = 0; q < n_sub; ++q) {
-        arg[0] = s; arg[1] = w; arg[2] = v; arg[3] = pm; arg[4] = pc; arg[5] = pk; arg[6] = &h;
-        res[0] = sn; res[1] = g;
-        coop_plant_step(arg, res, coop_iw3, coop_w3, 0);
-        coop_nan_low(g);
-        memcpy(s, sn, sizeof(s));
+        coop_plant_substep(s, w, v, pm, pc, pk, h, g);
         ++taken;
         for (i = 0; i < COOP_NG; ++i) {
           if (g[i] < gmin[i]) gmin[i] = g[i];
@@ -178,30 +195,15 @@ int coop_sampled_rollout(const double* s0, const double* v, const double* pm, co
                          const double* pk, double h, int n_sub, int n_samples, const double* noise,
                          int delay, double* wbuf, int* wpos, double* S_out, double* G_out,
                          double* gmin, double* s_end) {
-  casadi_real coop_w2[COOP_SZ_W2];
-  casadi_int coop_iw2[COOP_SZ_IW2 + 1];
-  casadi_real coop_w3[COOP_SZ_W3];
-  casadi_int coop_iw3[COOP_SZ_IW3 + 1];
-  double s[COOP_NS], sn[COOP_NS], y[COOP_NS], g[COOP_NG], w[4];
-  const casadi_real* arg[COOP_SZ_ARG_MAX];
-  casadi_real* res[COOP_SZ_RES_MAX];
-  int k, j, i, step = 0, slot;
+  double s[COOP_NS], y[COOP_NS], g[COOP_NG], w[4];
+  int k, j, i, step = 0;
   memcpy(s, s0, sizeof(s));
   for (i = 0; i < COOP_NG; ++i) gmin[i] = 1e300;
   for (k = 0; k < n_samples; ++k) {
     for (i = 0; i < COOP_NS; ++i) y[i] = s[i] + (noise ? noise[(size_t)k * COOP_NS + i] : 0.0);
-    arg[0] = y; arg[1] = v; arg[2] = pm; arg[3] = pc; res[0] = w;
-    coop_ctrl(arg, res, coop_iw2, coop_w2, 0);
-    slot = *wpos;
-    memcpy(wbuf + 4 * slot, w, sizeof(w));           /* newest command */
-    *wpos = (slot + 1) % (delay + 1);
-    memcpy(w, wbuf + 4 * (*wpos), sizeof(w));        /* oldest one is applied */
+    coop_sample_command(y, v, pm, pc, wbuf, wpos, delay, w);
     for (j = 0; j < n_sub; ++j) {
-      arg[0] = s; arg[1] = w; arg[2] = v; arg[3] = pm; arg[4] = pc; arg[5] = pk; arg[6] = &h;
-      res[0] = sn; res[1] = g;
-      coop_plant_step(arg, res, coop_iw3, coop_w3, 0);
-      coop_nan_low(g);
-      memcpy(s, sn, sizeof(s));
+      coop_plant_substep(s, w, v, pm, pc, pk, h, g);
       for (i = 0; i < COOP_NG; ++i) if (g[i] < gmin[i]) gmin[i] = g[i];
       if (S_out) memcpy(S_out + (size_t)step * COOP_NS, s, sizeof(s));
       if (G_out) memcpy(G_out + (size_t)step * COOP_NG, g, sizeof(g));
