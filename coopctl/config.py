@@ -45,6 +45,7 @@ import tomli_w
 
 from governors import REGISTRY, options_class, options_for, resolve_kind
 
+from .affine import nonaffine_parts
 from .disturbances import MAX_DELAY_SAMPLES, MIN_STEP, DisturbanceConfig
 from .disturbances import check_multiple as _check_multiple
 from .kernel import CERT_FIRST_STEPS, has_certificate
@@ -294,6 +295,10 @@ class Experiment:
                 _check_multiple("governor.sampled_horizon", gov.sampled_horizon,
                                 "disturbances.controller_sample_time", self.disturbances.controller_sample_time)
         plant = self.plant.definition
+        if resolve_kind(gov.kind, gov.plugin_path).linear_only and (bad := nonaffine_parts(plant)):
+            raise ConfigError(f"governor.kind = {gov.kind!r}: plant {plant.name!r} is not linear ({bad[0]} is not "
+                              "affine in the state and the reference), and this governor is built for a linear loop; "
+                              "allowed a governor for any plant ('bisection', 'erg', 'mpc' or 'none')")
         if not has_certificate(plant):
             # a plant on the general kernel: what its generated library does not have is refused by name
             if gov.kind in ("erg", "mpc"):

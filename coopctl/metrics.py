@@ -100,5 +100,6 @@ def compute_metrics(traj) -> dict[str, Any]:
             "rejected_references": events[Event.REJECTED_REFERENCE.value],
             "qp_unsolved_events": events[Event.QP_UNSOLVED.value],
         })
+        m.update(traj.governor_metrics)
     m.update(version_info())
     return m

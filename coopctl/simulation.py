@@ -93,6 +93,8 @@ class Trajectory:
     """Integrator steps the governor's ensemble ran (summed over scenarios and updates)."""
     params: ClosedLoopParams | None = None
     """The run's closed-loop parameters (built once by :func:`simulate`); :attr:`loop` builds them if absent."""
+    governor_metrics: dict = dataclasses.field(default_factory=dict)
+    """The governor's own numbers of the run (:meth:`governors.base.Governor.run_metrics`)."""
 
     @property
     def loop(self) -> ClosedLoopParams:
@@ -383,7 +385,8 @@ def simulate(exp: Experiment, governor=None, progress: Callable[[float], None] |
     return Trajectory(t=np.arange(n_total + 1) * h, states=np.vstack(S), applied=np.vstack(V),
                       margins=np.vstack(G), desired=r, updates=updates, switch_margins=np.array(switch),
                       wall_s=time.perf_counter() - wall0, experiment=exp, target=target,
-                      scenario_steps=getattr(ctx, "scenario_steps", 0), params=params)
+                      scenario_steps=getattr(ctx, "scenario_steps", 0), params=params,
+                      governor_metrics=dict(getattr(governor, "run_metrics", dict)()))
 
 
 def command_rows(exp: Experiment) -> list[int]:

@@ -78,9 +78,10 @@ from .bisection import BisectionRG
 from .erg import ExplicitRG, LyapunovERG, TrajectoryERG
 from .mpc import MpcGovernor
 from .none import NoGovernor
+from .oinf import OinfRG
 
 __all__ = ["REGISTRY", "BUILTIN", "ENTRY_POINT_GROUP", "Governor", "GovernorContext", "GovernorError", "NoOptions",
-           "UpdateInfo", "Status", "Event", "ExplicitRG", "LyapunovERG", "TrajectoryERG", "resolve_kind",
+           "UpdateInfo", "Status", "Event", "ExplicitRG", "LyapunovERG", "TrajectoryERG", "OinfRG", "resolve_kind",
            "options_class", "options_for", "register", "locate_kind", "plugin_search_path"]
 
 BUILTIN: dict[str, type[Governor]] = {
@@ -88,6 +89,7 @@ BUILTIN: dict[str, type[Governor]] = {
     "bisection": BisectionRG,
     "erg": ExplicitRG,
     "mpc": MpcGovernor,
+    "oinf": OinfRG,
 }
 """The built-in kinds; no plug-in may take one of these names."""
 

@@ -31,6 +31,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from coopctl.affine import AffineLoop, affine_loop
 from coopctl.kernel import margin_jacobian_function, run_kernel
 from coopctl.native import CHECK_FN, algorithms
 from coopctl.params import ClosedLoopParams
@@ -288,6 +289,17 @@ class GovernorContext:
     def project(self, r: np.ndarray, inset: float = 0.0) -> np.ndarray:
         """The desired reference projected on the (robust) steady-state admissible set, shape (2,)."""
         return self.constraints.project_reference(r, inset=inset)
+
+    def affine_loop(self) -> AffineLoop:
+        """The prediction model as matrices, for a linear plant (:func:`coopctl.affine.affine_loop`): its
+        closed loop and enabled margins (tightened as the governor's), read off the plant's CasADi model.
+
+        Raises
+        ------
+        coopctl.spec.ConfigError
+            For a plant that is not linear, naming its first part that is not affine.
+        """
+        return affine_loop(self.plant, self.params.pm, self.params.pc, self.params.pk)
 
 
 class LinearModel:
@@ -596,6 +608,9 @@ class Governor(ABC, metaclass=_GovernorMeta):
     """Option sets under which the shared governor test suite runs this governor."""
     prediction_steps: int | None = None
     """Steps of the start check's prediction (``None``: the governor horizon)."""
+    linear_only: ClassVar[bool] = False
+    """The governor needs a linear plant (its closed loop and margins affine in the state and the reference,
+    :func:`coopctl.affine.nonaffine_parts`): another plant is refused in one line when the file is parsed."""
 
     def __init__(self, context: GovernorContext, options: Any) -> None:
         self.context = context
@@ -689,6 +704,11 @@ class Governor(ABC, metaclass=_GovernorMeta):
 
     def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: EnsembleResult | RolloutResult) -> None:
         """Initialize the governor's own state; :attr:`v` is v0, ``start`` the start check's prediction."""
+
+    def run_metrics(self) -> dict[str, Any]:
+        """The governor's own numbers of a run (JSON-able), merged into ``metrics.json`` after a run; none by
+        default."""
+        return {}
 
     def update(self, t: float, s: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, UpdateInfo]:
         """New applied reference (shape (2,)) from time t [s], state s (7,) and desired r (2,)."""

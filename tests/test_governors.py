@@ -19,9 +19,10 @@ from governors.bisection import BisectionRG
 
 
 def _configs():
-    """(id, --set list) for every registered governor and each of its declared variants."""
+    """(id, --set list) for every registered governor and each of its declared variants (on the rod: the governors
+    for linear plants only, ``linear_only``, run their suite on linear plants, tests/test_oinf.py)."""
     out = []
-    for kind in sorted(k for k in REGISTRY if k != "none"):
+    for kind in sorted(k for k in REGISTRY if k != "none" and not REGISTRY[k].linear_only):
         for variant in REGISTRY[kind].variants:
             sets = [f"governor.kind={kind!r}"] + [f"governor.{kind}.{k}={v!r}" for k, v in variant.items()]
             out.append(pytest.param(sets, id="-".join([kind, *map(str, variant.values())])))
@@ -329,7 +330,11 @@ def test_default_options_are_valid(kind):
     """Each governor builds from its defaults alone (the paper files set some options explicitly)."""
     from coopctl.config import parse_experiment
 
-    gov = build_governor(parse_experiment({"model": {"T_max": 0.85}, "governor": {"kind": kind}}))
+    if REGISTRY[kind].linear_only:  # (on the linear benchmark, which has no certificate)
+        exp = {"plant": {"kind": "double_integrator"}, "governor": {"kind": kind, "terminal_condition": False}}
+    else:
+        exp = {"model": {"T_max": 0.85}, "governor": {"kind": kind}}
+    gov = build_governor(parse_experiment(exp))
     assert type(gov).name == kind
     if kind == "bisection":
         assert gov.options.tolerance == 0.01  # the paper's RG case uses this tolerance too

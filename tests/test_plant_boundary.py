@@ -68,6 +68,13 @@ ALLOWED = {
 }
 """Modules outside the rod's package that still name it, with the reason."""
 
+NAMESAKES = {
+    "governors/oinf.py": {"epsilon": "Gilbert and Tan's steady-state tightening of O-infinity ([governor.oinf] epsilon,"
+                                     " issue 36's key), not the rod controller's epsilon"},
+}
+"""Names a plant-agnostic module shares with the rod by coincidence, each with the reason: only these names are
+passed over in that module, every other rod name still fails it."""
+
 
 def rod_names() -> set[str]:
     """Every name the rod declares, from its own records (more than one letter; see the module's doc)."""
@@ -202,7 +209,7 @@ def test_no_module_outside_the_rod_package_names_the_rod():
         print(f"  {rel}: {why}")
     bad, stale = {}, []
     for rel, path in _modules().items():
-        found = violations(rel, path.read_text(encoding="utf-8"), names)
+        found = [n for n in violations(rel, path.read_text(encoding="utf-8"), names) if n not in NAMESAKES.get(rel, {})]
         if found and rel not in ALLOWED:
             bad[rel] = found
         elif not found and rel in ALLOWED:
@@ -210,3 +217,5 @@ def test_no_module_outside_the_rod_package_names_the_rod():
     assert not bad, f"modules outside {ROD} that name the rod's states, parameters or constraints: {bad}"
     assert not stale, f"plant-agnostic now: remove from ALLOWED: {stale}"
     assert set(ALLOWED) <= set(_modules()), "ALLOWED names a module that does not exist"
+    for rel, shared in NAMESAKES.items():  # a namesake that no longer occurs, or is no rod name, is stale
+        assert set(shared) <= set(violations(rel, _modules()[rel].read_text(encoding="utf-8"), names)), rel

@@ -122,7 +122,7 @@ def test_explicit_plant_kind_rod_gives_identical_results(tmp_path):
 
 
 @pytest.mark.parametrize(("sets", "text"), [
-    (["plant.kind=pendulumx"], "unknown plant.kind = 'pendulumx'; known kinds: rod"),
+    (["plant.kind=pendulumx"], "unknown plant.kind = 'pendulumx'; known kinds: double_integrator, rod"),
     (["model.length=1.0"], "unknown key model.length of plant 'rod'; known keys of [model]: F_max"),
     (["nominal_model.length=1.0"], "unknown key nominal_model.length of plant 'rod'"),
     (["governor.prediction_model.length=1.0"], "unknown key governor.prediction_model.length of plant 'rod'"),

@@ -21,11 +21,12 @@ from collections.abc import Sequence
 from ..kernel import plant_kernel
 from ..plugins import Registry
 from . import Plant
+from .double_integrator import DoubleIntegratorPlant
 from .rod.plant import RodPlant
 
 __all__ = ["REGISTRY", "BUILTIN", "ENTRY_POINT_GROUP", "DEFAULT", "register", "resolve_kind"]
 
-BUILTIN: dict[str, type[Plant]] = {"rod": RodPlant}
+BUILTIN: dict[str, type[Plant]] = {"rod": RodPlant, "double_integrator": DoubleIntegratorPlant}
 """The built-in kinds; no plug-in may take one of these names."""
 
 ENTRY_POINT_GROUP = "coopctl.plants"

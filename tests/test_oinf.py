@@ -1,0 +1,179 @@
+"""The O-infinity reference governor (``kind = "oinf"``) against the bisection RG under matched conditions.
+
+The plant is the linear benchmark (``plant.kind = "double_integrator"``): a mass under PD feedback,
+``p'' = (k_p (v - p) - k_d w) / m``, with position limits ``p_min <= p <= p_max`` and a force limit ``|u| <= u_max``,
+at its default records (typed again here, as the test's own numbers).  The test
+steps it with its own exact zero-order hold (its own matrices, ``scipy.linalg.expm``) and judges every margin
+with its own arithmetic, on the fine grid and on both sides of every reference switch.
+
+Matched conditions: the same tightening on every row (``governor.prediction_margin``, the margins both governors
+read), the same projection, targets whose equilibria keep every margin far above O-infinity's epsilon (so the
+steady rows never bind for either), ``warm_start = false`` and a bisection horizon longer than the determination
+index times the step.  The bisection's c is then O-infinity's kappa less at most one grid step of c: the test
+asserts twice the bisection tolerance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from coopctl.config import parse_experiment
+from coopctl.metrics import compute_metrics
+from coopctl.simulation import build_governor, simulate
+from coopctl.spec import ConfigError
+from governors.oinf import OinfRG, maximal_admissible_set
+
+H = 0.01          # prediction step = fine step [s]
+PERIOD = 0.1      # governor period [s]
+MASS, K_P, K_D = 1.0, 1.0, 1.2
+P_MIN, P_MAX, U_MAX = -1.0, 1.0, 0.5
+MARGIN = 1e-4     # governor.prediction_margin, on every row of both governors
+TOLERANCE = 1e-3  # the bisection's tolerance on c
+
+
+def _experiment(kind: str, **governor) -> object:
+    return parse_experiment({
+        "plant": {"kind": "double_integrator"},
+        "governor": {"kind": kind, "terminal_condition": False, "period": PERIOD, "prediction_step": H,
+                     "prediction_margin": MARGIN, **governor},
+        "simulation": {"duration": 15.0, "step": H, "output_step": H},
+    })
+
+
+@pytest.fixture(scope="module")
+def governors():
+    oinf = build_governor(_experiment("oinf"))
+    horizon = round((oinf.set.index + 50) * H, 2)
+    bis = build_governor(_experiment("bisection", horizon=horizon,
+                                     bisection={"tolerance": TOLERANCE, "warm_start": False}))
+    return oinf, bis
+
+
+def _zoh():
+    """The test's own exact discretization of the loop at the step H: s+ = Ad s + Bd v."""
+    A = np.array([[0.0, 1.0], [-K_P / MASS, -K_D / MASS]])
+    B = np.array([[0.0], [K_P / MASS]])
+    phi = expm(np.block([[A, B], [np.zeros((1, 3))]]) * H)
+    return phi[:2, :2], phi[:2, 2:]
+
+
+def _margins(s, v):
+    """p_max - p, p - p_min, u_max - u, u + u_max (untightened), by the test's own arithmetic."""
+    u = K_P * (v - s[0]) - K_D * s[1]
+    return np.array([P_MAX - s[0], s[0] - P_MIN, U_MAX - u, U_MAX + u])
+
+
+def _drive(leader, other, s0, setpoints, hold_s):
+    """Run ``leader``'s closed loop on the test's plant through ``setpoints`` (each held ``hold_s``); at every update
+    also ask ``other`` at the same (state, applied reference, desired reference).  Returns the pairs of c and the
+    smallest judged margin."""
+    Ad, Bd = _zoh()
+    s = np.array(s0, dtype=float)
+    v = leader.reset(0.0, s, np.array([setpoints[0]]))
+    other.reset(0.0, s, np.array([setpoints[0]]))
+    steps = round(PERIOD / H)
+    pairs, worst, t = [], np.inf, 0.0
+    for r in setpoints:
+        for _ in range(round(hold_s / PERIOD)):
+            other.v = v.copy()  # the same applied reference: the same question
+            v_new, info = leader.update(t, s, np.array([r]))
+            _, info_other = other.update(t, s, np.array([r]))
+            pairs.append((info.extra["c"], info_other.extra["c"]))
+            worst = min(worst, _margins(s, v[0]).min(), _margins(s, v_new[0]).min())  # both sides of the switch
+            v = v_new
+            for _ in range(steps):
+                s = Ad @ s + Bd[:, 0] * v[0]
+                worst = min(worst, _margins(s, v[0]).min())
+            t += PERIOD
+    return np.array(pairs), worst
+
+
+def test_the_set_is_built_and_reported(governors):
+    oinf, _ = governors
+    print(f"O-infinity: determination index {oinf.set.index} steps, {len(oinf.set.q)} rows "
+          f"({oinf.set.generated} generated)")
+    assert 100 < oinf.set.index < 2000 and 10 < len(oinf.set.q) < oinf.set.generated
+    m = compute_metrics(simulate(_experiment("oinf")))
+    assert m["oinf_index_steps"] == oinf.set.index and m["oinf_rows"] == len(oinf.set.q)
+    assert not m["constraint_violated"]
+
+
+def test_the_set_is_invariant_and_admissible_by_the_tests_arithmetic(governors):
+    """Pairs sampled in the set stay in it one step later (exact ZOH), and their predictions keep every margin
+    (less the tightening) for twice the determination index; pairs just outside a row leave it."""
+    oinf, _ = governors
+    Ad, Bd = _zoh()
+    rng = np.random.default_rng(1)
+    z = np.column_stack([rng.uniform(-1.0, 1.0, 20000), rng.uniform(-1.0, 1.0, 20000), rng.uniform(-1.0, 1.0, 20000)])
+    inside = z[[oinf.set.contains(p) for p in z]]
+    assert len(inside) > 200
+    for p in inside[:300]:
+        s, v = p[:2].copy(), p[2]
+        nxt = np.concatenate([Ad @ s + Bd[:, 0] * v, [v]])
+        assert oinf.set.contains(nxt, tol=1e-9)
+        for _ in range(2 * oinf.set.index):
+            assert _margins(s, v).min() >= MARGIN - 1e-9
+            s = Ad @ s + Bd[:, 0] * v
+    outside = z[[not oinf.set.contains(p) for p in z]]
+    assert len(outside) > 200  # (the set is not the whole box: the check above can fail)
+
+
+@pytest.mark.parametrize("leader", ["oinf", "bisection"])
+def test_bisection_matches_oinf_on_random_setpoint_sequences(governors, leader):
+    """20 random sequences of 3 setpoints from random equilibria: at every update c agrees within twice the
+    bisection tolerance, and the leading governor keeps every judged margin >= 0."""
+    oinf, bis = governors
+    lead, other = (oinf, bis) if leader == "oinf" else (bis, oinf)
+    rng = np.random.default_rng(2026 if leader == "oinf" else 36)
+    worst_gap, worst_margin, moved = 0.0, np.inf, 0
+    for _ in range(20):
+        start = rng.uniform(-0.85, 0.85)
+        setpoints = rng.uniform(-0.9, 0.9, 3)
+        pairs, margin = _drive(lead, other, [start, 0.0], setpoints, hold_s=6.0)
+        worst_gap = max(worst_gap, np.abs(pairs[:, 0] - pairs[:, 1]).max())
+        worst_margin = min(worst_margin, margin)
+        moved += int(np.sum((pairs[:, 0] > 0.0) & (pairs[:, 0] < 1.0)))
+    print(f"led by {leader}: largest |c_bisection - kappa_oinf| = {worst_gap:.2e}, smallest judged margin "
+          f"{worst_margin:.3g}, {moved} updates with 0 < c < 1")
+    assert moved > 100  # the constraints were active: the comparison is not all c = 1
+    assert worst_gap <= 2 * TOLERANCE
+    assert worst_margin >= 0.0
+
+
+def test_the_build_refuses_an_unstable_loop():
+    with pytest.raises(Exception, match="spectral radius is 1.01 >= 1"):
+        maximal_admissible_set(np.array([[1.01]]), np.array([[1.0]]), np.zeros(1), np.array([[-1.0]]),
+                               np.zeros((1, 1)), np.array([1.0]), 1e-3, 100)
+
+
+def test_a_nonlinear_plant_is_refused_in_one_line():
+    with pytest.raises(ConfigError) as err:
+        parse_experiment({"governor": {"kind": "oinf"}})
+    msg = str(err.value)
+    assert msg.startswith("governor.kind = 'oinf': plant 'rod' is not linear (the rate of state 'x_dot' is not affine")
+    assert "\n" not in msg
+
+
+@pytest.mark.parametrize("table, text", [
+    ({"uncertainty": {"model": {"mass": [0.8, 1.2]}}, "nominal_model": {"mass": 1.0}},
+     "governor.kind = 'oinf' is nominal"),
+    ({"governor": {"oinf": {"epsilon": 0.0}}}, "governor.oinf.epsilon"),
+    ({"governor": {"oinf": {"max_index": 0}}}, "governor.oinf.max_index"),
+    ({"governor": {"oinf": {"epsilonn": 1.0}}}, "epsilonn"),
+])
+def test_bad_options_are_refused_in_one_line(table, text):
+    data = {"plant": {"kind": "double_integrator"},
+            "governor": {"kind": "oinf", "terminal_condition": False}}
+    for key, sub in table.items():
+        for k, val in sub.items():
+            data.setdefault(key, {})[k] = val
+    with pytest.raises(ConfigError) as err:
+        parse_experiment(data)
+    assert text in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_oinf_class_is_registered():
+    from governors import REGISTRY
+    assert REGISTRY["oinf"] is OinfRG
