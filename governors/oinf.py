@@ -93,13 +93,14 @@ class OinfSet:
         tol
             How far outside a row ``z`` may lie and count as on it (the plant's integration error).
         """
-        slack = self.q - self.P @ z
-        if np.any(slack < -tol):
+        both = self.P @ np.column_stack([z, d])  # (one product for the slacks and the rates)
+        slack = self.q - both[:, 0]
+        if slack.min() < -tol:
             return math.nan
-        slack = np.maximum(slack, 0.0)
-        rate = self.P @ d
-        grow = rate > 0.0
-        return float(min(1.0, np.min(slack[grow] / rate[grow]))) if np.any(grow) else 1.0
+        rate = both[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios = np.where(rate > 0.0, np.maximum(slack, 0.0) / rate, np.inf)
+        return float(min(1.0, ratios.min()))
 
 
 def _normalized(P: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
