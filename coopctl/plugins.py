@@ -165,6 +165,13 @@ def _module_source(kind: str, module_name: str, search: list[str], section: str)
                 # the parent package to read its __path__
                 spec = importlib.machinery.PathFinder.find_spec(name, path)
             if spec is None:
+                here = importlib.machinery.PathFinder.find_spec(name, [os.getcwd()]) if i == 0 else None
+                if here is not None and here.origin:
+                    # found only in the current folder, which is never searched (see plugin_search_path)
+                    raise ConfigError(f"{section}.kind = {kind!r}: module {name!r} is in the current folder "
+                                      f"({here.origin}), which is not searched; add {section}.plugin_path = "
+                                      '["."] to the experiment file (relative to its folder) or pass '
+                                      "--plugin-path .")
                 where = "the plug-in path or the installed import path" if i == 0 else f"package {parts[i - 1]!r}"
                 raise ConfigError(f"{section}.kind = {kind!r}: cannot load it (no module {name!r} on {where}; "
                                   "the current directory is not searched: give its folder with "

@@ -16,10 +16,14 @@ A plug-in's name must differ from the built-in kinds (:data:`BUILTIN`).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
+
+import numpy as np
 
 from ..kernel import plant_kernel
 from ..plugins import Registry
+from ..spec import ConfigError
 from . import Plant
 from .rod.plant import RodPlant
 
@@ -68,8 +72,10 @@ def check_runnable(cls: type[Plant]) -> None:
     """Check that a plant's compiled kernel can be generated, in one line naming it.
 
     The built-ins pass; a plug-in plant gets the general kernel (:func:`coopctl.kernel.plant_kernel`):
-    its closed loop and margins must be ``casadi.Function`` objects of its sizes, and it may not ask for
-    the exponential integrator (``stiff_state``), which is the rod's.
+    its closed loop and margins must be ``casadi.Function`` objects of its sizes, it must name at least one
+    margin, it may not ask for the exponential integrator (``stiff_state``), which is the rod's, and its
+    steady-state map must be an equilibrium of its closed loop at the default records and reference
+    (``|f(steady_state(v), v)|`` within :data:`STEADY_TOL`, the worst state named).
 
     Raises
     ------
@@ -77,4 +83,39 @@ def check_runnable(cls: type[Plant]) -> None:
         Naming ``plant.kind`` and what is wrong.
     """
     if cls not in BUILTIN.values():
-        plant_kernel(cls)
+        _check_plug_in(cls)
+
+
+STEADY_TOL = 1e-6
+"""Largest ``|f(steady_state(v), v)|`` accepted at the default reference, per state and per unit of
+``1 + max|steady_state(v)|`` (in the states' units per second): a map off the dynamics by more is refused."""
+
+
+@functools.lru_cache(maxsize=64)
+def _check_plug_in(cls: type[Plant]) -> None:
+    """The checks of :func:`check_runnable` for a plug-in plant, once per class (a sweep resolves it per point)."""
+    if not cls.constraint_names:
+        raise ConfigError(f"plant.kind = {cls.name!r}: constraint_names is empty; allowed at least one named margin "
+                          "(margins() >= 0 where a constraint holds: the governors keep them)")
+    kernel = plant_kernel(cls)  # sizes of the closed loop and the margins, checked in one line there
+    # the steady-state map against the dynamics at the default records (the governors trust the map)
+    params, controller = cls.Params(), cls.Controller()
+    v = np.asarray(cls.Reference().vector(), dtype=float)
+    try:
+        s = np.asarray(cls.steady_state(v, params, controller), dtype=float).ravel()
+    except (ConfigError, ArithmeticError, ValueError) as exc:
+        raise ConfigError(f"plant.kind = {cls.name!r}: steady_state() fails at the default reference v = {v.tolist()} "
+                          f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+    if s.shape != (kernel.n_state,):
+        raise ConfigError(f"plant.kind = {cls.name!r}: steady_state() returns shape {s.shape}; allowed "
+                          f"({kernel.n_state},), one value per state")
+    pm, pc = cls.param_vector(params), np.asarray(controller.vector(params), dtype=float)
+    f = np.abs(np.asarray(cls.closed_loop()(s, v, pm, pc), dtype=float).ravel())
+    worst = int(np.argmax(f)) if np.isfinite(f).all() else int(np.argmax(~np.isfinite(f)))
+    bound = STEADY_TOL * (1.0 + float(np.abs(s).max(initial=0.0)))
+    if not f[worst] <= bound:
+        q = cls.states[worst]
+        raise ConfigError(f"plant.kind = {cls.name!r}: steady_state() disagrees with closed_loop() at the default "
+                          f"reference v = {v.tolist()}: the residual |f(steady_state(v), v)| is {f[worst]:.3g} "
+                          f"{q.unit}/s in state {q.name!r} (allowed <= {bound:.3g}); the map must be the dynamics' "
+                          "exact equilibrium")
