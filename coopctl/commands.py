@@ -176,16 +176,15 @@ def _warn_if_governor_held(traj) -> None:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     exp = _load(args)
     plant = exp.plant.definition
-    if plant.analysis is None:
-        raise ConfigError(f"plant {plant.name!r} has no analysis (its `analysis` is None)")
     # refused before anything slow is computed: the analysis' cost grows as the cube of the delay
     too_long = exp.disturbances.delay_too_long("coopctl analyze")
     if too_long:
         raise ConfigError(too_long)
     out = OutputFolder(args.out, "analyze")
     out.check()
-    # named by the plant at run time (its analysis stands above its layer); lazy as well: python-control
-    analysis = importlib.import_module(plant.analysis)
+    # named by the plant at run time (its analysis stands above its layer), else any plant's (coopctl.analysis,
+    # from the plant's CasADi model); lazy as well: python-control
+    analysis = importlib.import_module(plant.analysis or "coopctl.analysis")
     # every step that can take a second shows on a terminal: the sampled loop's searches (0.5-2 s),
     # the horizon verdict's predictions, the figures
     bar = tqdm(total=len(analysis.STEPS), desc="analyze", unit="step", leave=False,
@@ -213,16 +212,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     else:
         print(f"horizon verdict: slowest mode {hz['slowest_mode'][0]:.4g} 1/s; the terminal condition does not "
               f"apply ({hz['reason']}): the governor's verdict is the finite horizon's")
-    lim, dm = r["max_stable_sample_time_s"], r["delay_margin_s"]
-
-    def ms(t: float | None) -> str:
-        return "null" if t is None else f"{1e3 * t:.3g} ms"
-
-    cl = r["sampled"]["closed_loop"]
-    here = ("continuous controller" if cl["stable"] is None else
-            f"at the experiment's sampling: spectral radius {cl['spectral_radius']:.4g}, stable {cl['stable']}")
-    print(f"sampled loop: largest stable sample time {ms(lim['no_delay'])} ({ms(lim['one_sample_delay'])} with one "
-          f"sample of delay), delay margin inner {ms(dm['inner'])}, outer {ms(dm['outer'])}; {here}")
+    for line in analysis.lines(r):
+        print(line)
     return 0
 
 

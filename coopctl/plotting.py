@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import BoundaryNorm, ListedColormap  # noqa: E402
+from scipy.linalg import expm  # noqa: E402
 
 from .config import Experiment  # noqa: E402
 from .plants import DISABLED_MARGIN, Plant  # noqa: E402
@@ -420,4 +421,92 @@ def plot_sampled_map(T: np.ndarray, delays: np.ndarray, rho: np.ndarray, limits:
     ax.set_title(figure_title(exp) + "\n" + head, fontsize=8)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
     fig.tight_layout()
+    return fig
+
+
+def plot_linearization(report: dict[str, Any], plant: type[Plant], title: str = "") -> plt.Figure:
+    """Any plant's analysis figure (:mod:`coopctl.analysis`): the closed loop's eigenvalues at the target's
+    equilibrium, and the linearized loop's response to the step from the start's reference to the target.
+
+    Parameters
+    ----------
+    report
+        The :func:`coopctl.analysis.analyze` report (``A`` (n, n), ``B`` (n, m), ``eigenvalues`` [1/s]).
+    plant
+        The plant class (its states' names and units).
+    title
+        The figure's title.
+    """
+    lin = report["linearization"]
+    A, B = np.asarray(lin["A"], dtype=float), np.asarray(lin["B"], dtype=float)
+    ev = np.asarray(lin["eigenvalues"], dtype=float)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    left.plot(ev[:, 0], ev[:, 1], "x", color=RUN_COLORS[0], ms=9)
+    left.axvline(0.0, color="k", lw=0.8)
+    left.axhline(0.0, color="k", lw=0.5)
+    left.set_xlabel("Re [1/s]")
+    left.set_ylabel("Im [1/s]")
+    left.set_title("closed-loop eigenvalues at the target")
+    # the step of the linearized loop: s' = A s + B dv from 0, dv the target's offset from a unit step
+    settle = lin["settling_time_s"]
+    t_end = 1.5 * settle if np.isfinite(settle) and settle > 0 else 10.0
+    t = np.linspace(0.0, t_end, 400)
+    n = A.shape[0]
+    # exact at the samples: one matrix exponential of [[A, B dv], [0, 0]] dt, then its powers
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = A, B @ np.ones(B.shape[1])
+    E, x, rows = expm(M * (t[1] - t[0])), np.zeros(n + 1), []
+    x[n] = 1.0
+    for _ in t:
+        rows.append(x[:n].copy())
+        x = E @ x
+    S = np.array(rows)
+    for i, q in enumerate(plant.states):
+        right.plot(t, S[:, i], color=RUN_COLORS[i % len(RUN_COLORS)], label=f"{q.name} [{q.unit}]")
+    right.set_xlabel("t [s]")
+    right.set_ylabel("state deviation per unit reference step")
+    right.set_title("linearized step response")
+    legend_outside(right)
+    fig.suptitle(title)
+    return fig
+
+
+def plot_overlay(runs: Sequence[tuple[str, np.ndarray]], columns: Sequence[str], plant: type[Plant],
+                 title: str = "") -> plt.Figure:
+    """Any plant's sweep overlay (a plant without ``figures["overlay"]``): one panel per state, each run's
+    curve with its applied reference (dashed) where a reference is named like the state, then one panel
+    of the inputs when trajectory.csv has them.
+
+    Parameters
+    ----------
+    runs
+        ``(label, table)`` pairs: a point's ``trajectory.csv`` rows, shape (N, len(columns)).
+    columns
+        The table's columns (:func:`coopctl.results.trajectory_columns`), ``t`` [s] first.
+    plant
+        The plant class (its states', references' and inputs' names and units).
+    title
+        The figure's title.
+    """
+    inputs = [q for q in plant.inputs if q.name in columns]
+    panels = [*plant.states, *([None] if inputs else [])]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.2 * len(panels) + 0.6), sharex=True, squeeze=False)
+    refs = set(plant.reference_names())
+    for k, (label, table) in enumerate(runs):
+        table = np.atleast_2d(table)
+        t, color = table[:, columns.index("t")], RUN_COLORS[k % len(RUN_COLORS)]
+        for ax, q in zip(axes[:, 0], panels, strict=True):
+            if q is None:
+                for j, u in enumerate(inputs):
+                    ax.plot(t, table[:, columns.index(u.name)], color=color, ls=("-", ":", "-.")[j % 3],
+                            label=f"{u.name} ({label})")
+                continue
+            ax.plot(t, table[:, columns.index(q.name)], color=color, label=label)
+            if q.name in refs:
+                ax.plot(t, table[:, columns.index(f"{q.name}_applied")], "--", color=color, lw=0.8)
+    for ax, q in zip(axes[:, 0], panels, strict=True):
+        ax.set_ylabel("inputs" if q is None else f"{q.name} [{q.unit}]")
+        legend_outside(ax)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.suptitle(f"{title}\n(dashed: applied reference)" if title else "dashed: applied reference")
     return fig

@@ -16,6 +16,7 @@ Every failure is a one-line :class:`coopctl.spec.ConfigError` naming the key (``
 from __future__ import annotations
 
 import ast
+import hashlib
 import importlib
 import importlib.machinery
 import importlib.metadata
@@ -35,6 +36,11 @@ __all__ = ["Registry", "plugin_search_path", "load_class", "load_entry_point", "
 
 ENTRY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*\Z")
 """The form of a bare (entry-point) kind name."""
+
+
+LOADED_SOURCES: dict[str, str] = {}
+"""Module name to the hash (sha256, 16 hex digits) of the source a ``module:Class`` kind's module was first
+imported from in this process, by :func:`load_class`."""
 
 
 def plugin_search_path(plugin_path: Iterable[str] = ()) -> list[str]:
@@ -83,8 +89,13 @@ def load_class(kind: str, plugin_path: Sequence[str], section: str) -> Any:
     spec, source = _module_source(kind, module_name, search, section)
     if not _defines_class(source, attr):
         raise ConfigError(f"{section}.kind = {kind!r}: module {module_name!r} defines no top-level class {attr!r}")
+    fresh = module_name not in sys.modules
     try:
-        return getattr(_import(module_name, spec, search), attr)
+        module = _import(module_name, spec, search)
+        if fresh and getattr(spec, "origin", None):
+            # what was run, so that a sweep's fingerprint re-runs a module only once edited (sweep/keys.py)
+            LOADED_SOURCES[module_name] = hashlib.sha256(Path(spec.origin).read_bytes()).hexdigest()[:16]
+        return getattr(module, attr)
     except Exception as exc:  # any failure of the plug-in's own code is a configuration error here
         raise ConfigError(f"{section}.kind = {kind!r}: cannot load it ({type(exc).__name__}: "
                           f"{' '.join(str(exc).split())})") from None
@@ -169,9 +180,9 @@ def _module_source(kind: str, module_name: str, search: list[str], section: str)
                 if here is not None and here.origin:
                     # found only in the current folder, which is never searched (see plugin_search_path)
                     raise ConfigError(f"{section}.kind = {kind!r}: module {name!r} is in the current folder "
-                                      f"({here.origin}), which is not searched; add {section}.plugin_path = "
-                                      '["."] to the experiment file (relative to its folder) or pass '
-                                      "--plugin-path .")
+                                      f"({here.origin}), but the current directory is not searched; add "
+                                      f'{section}.plugin_path = ["."] to the experiment file (relative to its '
+                                      "folder) or pass --plugin-path .")
                 where = "the plug-in path or the installed import path" if i == 0 else f"package {parts[i - 1]!r}"
                 raise ConfigError(f"{section}.kind = {kind!r}: cannot load it (no module {name!r} on {where}; "
                                   "the current directory is not searched: give its folder with "

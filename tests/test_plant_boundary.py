@@ -18,8 +18,8 @@ module's loop variables and math symbols, and an identifier check cannot tell th
 check catches the modules that use the rod's ``x``.  Neither check sees a module that relies on the
 rod's structure without naming it: the ERG and the MPC governors (``governors/erg.py``,
 ``governors/mpc.py``) still index a two-component reference (x_a, alpha_a) by number and use the
-rod loop's invariance in x; ``coopctl analyze`` prints the rod report's keys; ``plotting.py`` draws
-the rod's sampled-stability map with its unit labels.  The check cannot see those, and says so here.
+rod loop's invariance in x; ``plotting.py`` draws the
+rod's sampled-stability map with its unit labels.  The check cannot see those, and says so here.
 
 Besides the declared names it takes the rod package's own upper-case module constants (its indices
 and sizes, such as ``IA`` and ``N_STATE``, wherever they are re-exported from; a namesake defined

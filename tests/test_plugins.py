@@ -139,8 +139,12 @@ def test_a_module_in_the_current_directory_is_not_imported(work):
     assert str(tmp) == os.getcwd()
     sys.path.insert(0, "")  # as python -m / python -c put it there: still not searched
     try:
-        with pytest.raises(ConfigError, match=r"no module 'cwdgov' .*current directory is not searched"):
+        # not imported, and the one-line message says how to search it
+        with pytest.raises(ConfigError, match=r"^governor.kind = 'cwdgov:Gov': module 'cwdgov' is in the current "
+                                              r"folder \(.*cwdgov.py\), but the current directory is not searched; "
+                                              r'add governor.plugin_path = \["\."\] to the experiment file') as err:
             parse_experiment({"governor": {"kind": "cwdgov:Gov"}})
+        assert "\n" not in str(err.value) and "cwdgov" not in sys.modules
     finally:
         sys.path.remove("")
     assert not (tmp / "IMPORTED").exists()

@@ -145,8 +145,9 @@ class Plant(ABC):
     analysis
         Optional: the module of its analysis (``coopctl analyze``), named, not imported: it holds
         ``STEPS`` (the progress steps' names), ``write_analysis(exp, out, figure=True, progress=None)
-        -> dict`` (writes the folder, returns the report) and ``summary(report) -> str`` (the command's
-        line); ``None`` for none.
+        -> dict`` (writes the folder, returns the report), ``summary(report) -> str`` (the command's
+        line) and ``lines(report) -> list[str]`` (its further lines); ``None``: any plant's analysis,
+        :mod:`coopctl.analysis` (linearization, loop margins where :meth:`parts` is given, the horizon).
     animation
         Optional: ``"package.module:function"`` that animates a run folder (``coopctl animate``), called
         as ``function(run_dir, fps=, speed=, progress=) -> Path``; named, not imported, since a drawing

@@ -204,6 +204,11 @@ class KitPlant(Plant):
 
     def __init_subclass__(cls, **kw: Any) -> None:
         super().__init_subclass__(**kw)
+        for attr in ("Params", "Controller", "Constraints", "Initial", "Reference"):
+            rec = cls.__dict__.get(attr)
+            if isinstance(rec, type) and issubclass(rec, _Validated):
+                # pickle (a sweep's workers) finds a kit record as an attribute of its plant, whatever it is named
+                rec.__module__, rec.__qualname__ = cls.__module__, f"{cls.__qualname__}.{attr}"
         if "Disturbances" not in cls.__dict__:
             cls.Disturbances = _nested(cls, "Disturbances", DisturbanceConfig, MEASURED=tuple(cls.measured))
         if "Uncertainty" not in cls.__dict__ and "Params" in cls.__dict__:

@@ -20,7 +20,7 @@ from typing import Any
 
 import coopctl
 import governors
-from coopctl.plugins import locate
+from coopctl.plugins import LOADED_SOURCES, locate
 
 from .grid import canonical_json
 
@@ -74,7 +74,10 @@ def plugin_fingerprint(kind: str, plugin_path: Sequence[str] = (), section: str 
         return hashlib.sha256(f"unlocated:{module}".encode()).hexdigest()[:16]
     source_hash = hashlib.sha256(Path(origin).read_bytes()).hexdigest()[:16]
     own = any(Path(origin).resolve().is_relative_to(d) for d in _package_dirs())  # reloading those is never needed
-    if module in sys.modules and _loaded_plugins.get(module) != source_hash and not own:
+    # the source the loader ran is known (coopctl.plugins.LOADED_SOURCES): never re-run that same source, whose
+    # classes the parsed experiments hold (a re-run makes new classes: pickling those experiments fails)
+    loaded = _loaded_plugins.get(module, LOADED_SOURCES.get(module))
+    if module in sys.modules and loaded != source_hash and not own:
         _reexecute(sys.modules[module])
     _loaded_plugins[module] = source_hash
     return source_hash

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..config import plant_of
+from ..results import trajectory_columns
 from .spec import SweepSpec
 from .store import atomic_write
 
@@ -83,7 +84,7 @@ def write_table(rows: Sequence[Mapping[str, Any]], out: Path) -> None:
 
 def write_outputs(spec: SweepSpec, rows: Sequence[Mapping[str, Any]], out: str | Path, title: str = "") -> int:
     """Write the sweep's figure (as ``[sweep.plot]`` asks) and ``sweep.json``; return the failed count."""
-    from ..plotting import plant_figure, plot_sweep, save_figure  # lazy: matplotlib (0.7 s), in no worker
+    from ..plotting import plant_figure, plot_overlay, plot_sweep, save_figure  # lazy: matplotlib (0.7 s), in no worker
 
     out = Path(out)
     failed = sum(r["status"] == "failed" for r in rows)
@@ -96,9 +97,12 @@ def write_outputs(spec: SweepSpec, rows: Sequence[Mapping[str, Any]], out: str |
                 path = out / "points" / r["point"] / "trajectory.csv"
                 if path.exists():
                     runs.append((str(r[series]), np.loadtxt(path, delimiter=",", skiprows=1)))
-            # the base experiment's plant draws it; its limits from the first point's metrics row
-            overlay = plant_figure(plant_of(spec.base), "overlay")
-            save_figure(overlay(runs, ok[0], title), out / "figure")
+            plant = plant_of(spec.base)
+            if "overlay" in plant.figures:
+                # the base experiment's plant draws it; its limits from the first point's metrics row
+                save_figure(plant_figure(plant, "overlay")(runs, ok[0], title), out / "figure")
+            else:  # any plant's: its trajectory columns by name
+                save_figure(plot_overlay(runs, trajectory_columns(plant), plant, title), out / "figure")
         else:
             save_figure(plot_sweep(ok, spec.plot, title, plant_of(spec.base)), out / "figure")
     atomic_write(out / "sweep.json", json.dumps({"title": title, "keys": spec.keys, "points": len(rows),

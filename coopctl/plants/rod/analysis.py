@@ -22,7 +22,7 @@ from .report import analyze
 from .sampled import sampled_loops, sampled_stability_map
 from .small_gain import gain_sweep, gamma_out_linearized
 
-__all__ = ["write_analysis", "write_sampled_map", "summary", "STEPS", "SAMPLED_MAP_COLUMNS"]
+__all__ = ["write_analysis", "write_sampled_map", "summary", "lines", "STEPS", "SAMPLED_MAP_COLUMNS"]
 
 
 SAMPLED_MAP_COLUMNS = ("sample_time_s", "delay_samples", "delay_s", "spectral_radius", "stable")
@@ -153,3 +153,19 @@ def summary(report: dict[str, Any]) -> str:
     return (f"gamma_in = {r['gamma_in']:.4g}, gamma_out (linearized) = {r['gamma_out_linearized']:.4g}, "
             f"gamma_out (bound) = {r['gamma_out_bound']:.4g}; small gain holds: linearized "
             f"{r['small_gain_holds_linearized']}, bound {r['small_gain_holds_bound']}")
+
+
+def lines(report: dict[str, Any]) -> list[str]:
+    """The command's further line: the sampled loop's limits and delay margins, and its verdict at the
+    experiment's sampling."""
+    r = report
+    lim, dm = r["max_stable_sample_time_s"], r["delay_margin_s"]
+
+    def ms(t: float | None) -> str:
+        return "null" if t is None else f"{1e3 * t:.3g} ms"
+
+    cl = r["sampled"]["closed_loop"]
+    here = ("continuous controller" if cl["stable"] is None else
+            f"at the experiment's sampling: spectral radius {cl['spectral_radius']:.4g}, stable {cl['stable']}")
+    return [f"sampled loop: largest stable sample time {ms(lim['no_delay'])} ({ms(lim['one_sample_delay'])} with "
+            f"one sample of delay), delay margin inner {ms(dm['inner'])}, outer {ms(dm['outer'])}; {here}"]
