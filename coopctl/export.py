@@ -93,7 +93,11 @@ def check_exportable(exp: Experiment) -> None:
     plant = exp.plant.definition
     if not has_certificate(plant):
         raise ConfigError(f"export: plant.kind = {plant.name!r} cannot be exported: the C export writes the rod's "
-                          "kernel, vectors and constraint names; plants on the general kernel run with coopctl run")
+                          "kernel, vectors and constraint names; its coopgov.c steps the rod's ETD2RK functions (not "
+                          f"the general kernel's RK4 of plant {plant.name!r}), starts from the rod's states "
+                          "(v0 = (s0[0], s0[2])) and projects the reference onto the rod's alpha interval and x "
+                          "bounds, where this plant projects in Python (constraint_set().project_reference); plants "
+                          "on the general kernel run with coopctl run, analyze and sweep")
     kind = exp.governor.kind
     if kind not in _KNOWN_KEYS or resolve_kind(kind) is not REGISTRY.get(kind):
         raise ConfigError(f"export: governor.kind = {kind!r} cannot be exported: only the bisection reference "
