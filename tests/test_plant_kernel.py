@@ -83,7 +83,7 @@ class ConstraintSet:
     p_max: float
     u_max: float
     delta: float = 0.0
-    interval: tuple = (-np.inf, np.inf)
+    steady_interval: tuple | None = None  # the name Plant.reference_interval reads (None: not computed yet)
     enabled = (True, True)
 
     def vector(self):
@@ -93,10 +93,10 @@ class ConstraintSet:
         return dataclasses.replace(self, delta=self.delta + delta)
 
     def with_steady_interval(self, lo, hi):
-        return dataclasses.replace(self, interval=(lo, hi))
+        return dataclasses.replace(self, steady_interval=(lo, hi))
 
     def project_reference(self, r, inset=0.0):
-        lo, hi = self.interval
+        lo, hi = self.steady_interval or (-np.inf, np.inf)
         return np.clip(np.asarray(r, float), lo + inset, hi - inset)
 
 
@@ -432,3 +432,37 @@ def test_a_second_module_of_a_loaded_name_is_refused_in_one_line(tmp_path):
     with pytest.raises(ConfigError, match=r"is loaded from .* already; a second module of that name") as err:
         resolve_kind(f"{module}:MassSpringDamper", [str(tmp_path / "b")])
     assert "\n" not in str(err.value)
+
+
+def test_analyze_and_sweep_a_plant_without_its_parts(plant_dir):
+    """``coopctl analyze`` of a plant with neither an analysis of its own nor the plant and controller apart: the
+    eigenvalues of the Jacobian written out here (m w' = k_p (v - p) - k_d w + k v - k p - c w), no loop margins
+    or sampled verdict (said in one line), the horizon verdict; ``coopctl sweep`` draws the generic overlay."""
+    import json
+
+    tmp, name = plant_dir
+    (tmp / "exp.toml").write_text(_experiment(name, "bisection") + '[sweep]\nsave_trajectories = true\n'
+                                  '[sweep.grid]\n"reference.p" = [0.5, 2.0]\n[sweep.plot]\nkind = "overlay"\n')
+    env = {**os.environ, "COOPCTL_BACKEND": "native"}
+    for out in ("analysis", "sweep"):
+        if (tmp / out).exists():
+            import shutil  # (only to rerun into the same folder)
+            shutil.rmtree(tmp / out)
+    r = subprocess.run([sys.executable, "-m", "coopctl", "analyze", "exp.toml", "--out", "analysis"],
+                       capture_output=True, text=True, timeout=600, cwd=tmp, env=env)
+    assert r.returncode == 0, r.stderr
+    print(r.stdout.strip())
+    assert "sampled loop: no verdict (the plant gives no plant and controller apart" in r.stdout
+    rep = json.loads((tmp / "analysis" / "analysis.json").read_text())
+    assert rep["loop"] is None and rep["sampled"] is None and rep["target"]["p"] < 1.0
+    A = np.array([[0.0, 1.0], [-(20.0 + 2.0) / 1.0, -(3.0 + 0.4) / 1.0]])
+    ev = sorted(np.linalg.eigvals(A), key=lambda e: e.imag)
+    got = sorted((complex(*e) for e in rep["linearization"]["eigenvalues"]), key=lambda e: e.imag)
+    assert np.allclose(got, ev, rtol=1e-12)
+    # the static gain -A^-1 B: p moves (k_p + k) / (k_p + k) = 1 per unit of v, as the steady-state map
+    lin = rep["linearization"]
+    assert np.allclose(lin["static_gain"], [[1.0], [0.0]]) and lin["static_gain_agrees"]
+    r = subprocess.run([sys.executable, "-m", "coopctl", "sweep", "exp.toml", "--out", "sweep", "--jobs", "1"],
+                       capture_output=True, text=True, timeout=600, cwd=tmp, env=env)
+    assert r.returncode == 0, r.stderr
+    assert "2 points (2 computed, 0 reused, 0 failed), table.csv, figure.png" in r.stdout
