@@ -22,6 +22,9 @@ target can compile without CasADi or Python:
   shipped as source and not compiled here;
 - ``Makefile`` and ``README.md``.
 
+A plant on the general kernel (:mod:`coopctl.plants`) exports its bisection RG the same way: its RK4
+kernel's functions, its sizes, its state and reference names in the header, the table and the example.
+
 Because the export compiles the library's own source, it computes the same
 floating-point operations and gives bit-identical applied references for every
 option value (compiled without ``-ffast-math`` and without FMA contraction).
@@ -33,6 +36,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import functools
 import math
 import os
 import re
@@ -82,7 +86,12 @@ def check_exportable(exp: Experiment) -> None:
     with the trajectory DSM (``kind = "erg"``, ``dsm = "trajectory"``), each
     with its nominal prediction model, any controller model (the steady-state
     interval is computed here, at export time) and any constraint set.
-    Refused: a plant not on the rod's kernel (:func:`coopctl.kernel.has_certificate`), the MPC,
+    A plant on the general kernel (not :func:`coopctl.kernel.has_certificate`) exports its bisection RG
+    (without the terminal condition, which the configuration refuses for it) when the C can start and project
+    as the library does: its reference a selection of its states (:meth:`~coopctl.plants.Plant.reference_of`),
+    its projection the clip of :attr:`~coopctl.plants.Plant.projected_reference` to its steady interval (the
+    rod-only certificate is then not compiled, ``COOP_CERTIFIES 0``).
+    Refused: the MPC,
     the Lyapunov ERG (its update sums with numpy's BLAS, whose order C cannot reproduce bit for bit),
     user classes, robust governors (``[uncertainty]``: the scenario ensemble is not exported),
     sampled prediction and options this exporter does not know.  Every value of the options it
@@ -91,13 +100,6 @@ def check_exportable(exp: Experiment) -> None:
     :func:`model_source`).
     """
     plant = exp.plant.definition
-    if not has_certificate(plant):
-        raise ConfigError(f"export: plant.kind = {plant.name!r} cannot be exported: the C export writes the rod's "
-                          "kernel, vectors and constraint names; its coopgov.c steps the rod's ETD2RK functions (not "
-                          f"the general kernel's RK4 of plant {plant.name!r}), starts from the rod's states "
-                          "(v0 = (s0[0], s0[2])) and projects the reference onto the rod's alpha interval and x "
-                          "bounds, where this plant projects in Python (constraint_set().project_reference); plants "
-                          "on the general kernel run with coopctl run, analyze and sweep")
     kind = exp.governor.kind
     if kind not in _KNOWN_KEYS or resolve_kind(kind) is not REGISTRY.get(kind):
         raise ConfigError(f"export: governor.kind = {kind!r} cannot be exported: only the bisection reference "
@@ -120,6 +122,54 @@ def check_exportable(exp: Experiment) -> None:
         if getattr(opts, f.name) != default:
             raise ConfigError(f"export: governor.{kind}.{f.name} is not exported "
                               f"(known keys: {', '.join(_KNOWN_KEYS[kind])})")
+    if not has_certificate(plant):
+        _check_general_plant(exp)
+
+
+def _v0_index(plant: Any) -> tuple[int, ...] | None:
+    """The states the plant's :meth:`~coopctl.plants.Plant.reference_of` reads, one per reference component, or
+    ``None`` when it is not such a selection (then C cannot start as the library starts)."""
+    n = len(plant.states)
+    probe = np.asarray(plant.reference_of(np.arange(n, dtype=float)), dtype=float)
+    index = tuple(int(i) for i in np.round(probe))
+    if (probe.shape != (len(plant.references),) or not np.array_equal(probe, index)
+            or any(not 0 <= i < n for i in index)):
+        return None
+    s = np.random.default_rng(0).normal(size=n)
+    return index if np.array_equal(np.asarray(plant.reference_of(s), dtype=float), s[list(index)]) else None
+
+
+def _check_general_plant(exp: Experiment) -> None:
+    """What the export of a plant on the general kernel needs, each refused in one line naming the plant: the
+    bisection RG, a start the C can read (a reference that is a selection of states) and a projection the C
+    can compute (the projected reference clipped to its steady interval, the other components unchanged)."""
+    plant = exp.plant.definition
+    what = f"export: plant.kind = {plant.name!r}"
+    if exp.governor.kind != "bisection":
+        raise ConfigError(f"{what} is on the general kernel: only the bisection RG (governor.kind = 'bisection') "
+                          "is exported for it (the trajectory ERG's navigation is the rod's)")
+    if _v0_index(plant) is None:
+        raise ConfigError(f"{what} cannot be exported: its reference_of() is not a selection of states, so the "
+                          "exported coopgov_init cannot take the start's reference as the library does")
+    cset = build_context(exp).constraints
+    interval = plant.reference_interval(cset)
+    at = plant.reference_names().index(plant.projected_reference)
+    base = np.asarray(exp.reference.vector(), dtype=float)
+    ok = interval is not None
+    if ok:
+        lo, hi = interval
+        width = max(hi - lo, 1.0)
+        for value in (lo - width, lo, 0.5 * (lo + hi), hi, hi + width):
+            for shift in (0.0, 1.5):
+                r = base + shift
+                r[at] = value
+                want = r.copy()
+                want[at] = min(max(value, lo), hi)  # the C's projection (Python's min and max)
+                ok = ok and np.array_equal(np.asarray(cset.project_reference(r), dtype=float), want)
+    if not ok:
+        raise ConfigError(f"{what} cannot be exported: its constraint set's project_reference() is not the clip of "
+                          f"{plant.projected_reference!r} to its steady interval with the other components unchanged, "
+                          "the projection the exported C computes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -264,6 +314,9 @@ def table_values(exp: Experiment) -> dict[str, Any]:
     ctx = build_context(exp)
     opts = options_for(resolve_kind(kind), dict(exp.governor.options))
     cset = ctx.constraints
+    plant = exp.plant.definition
+    if not has_certificate(plant):
+        return _general_table_values(exp, ctx, opts)
     lo, hi = cset.steady_alpha
     if kind == "erg":
         # ExplicitRG: the target is projected inside the repulsion zone; its rollouts span trajectory_horizon
@@ -313,9 +366,39 @@ def table_values(exp: Experiment) -> dict[str, Any]:
     }
 
 
+def _grid(tolerance: float) -> int:
+    grid, width = 1, 1.0   # BisectionRG._grid
+    while width > tolerance:
+        width *= 0.5
+        grid *= 2
+    return grid
+
+
+def _general_table_values(exp: Experiment, ctx: Any, opts: Any) -> dict[str, Any]:
+    """:func:`table_values` of a plant on the general kernel (the bisection RG, no terminal condition): the
+    projected reference's steady interval in the ``target_alpha_*`` and ``alpha_*`` fields, no x bounds."""
+    plant = exp.plant.definition
+    lo, hi = plant.reference_interval(ctx.constraints)
+    return {
+        "kind": KIND_CODES["bisection"], "pm": np.array(ctx.params.pm), "pc": np.array(ctx.params.pc),
+        "pk": np.array(ctx.params.pk), "h": float(ctx.prediction_step), "horizon_steps": int(ctx.horizon_steps),
+        "period": float(ctx.period), "tolerance": float(opts.tolerance), "min_step": float(opts.min_step),
+        "warm_start": int(bool(opts.warm_start)), "grid": _grid(opts.tolerance), "terminal": int(ctx.terminal),
+        "run_on": int(ctx.terminal and not ctx.early_termination), "at_rest_tol": float(ctx.AT_REST_TOL),
+        "target_alpha_lo": lo, "target_alpha_hi": hi, "x_bounds": 0, "target_x_lo": 0.0, "target_x_hi": 0.0,
+        "alpha_lo": lo, "alpha_hi": hi, "x_lo": 0.0, "x_hi": 0.0, "kappa": 0.0, "eta": 0.0, "influence": 0.0,
+        "static_margin": 0.0, "r_example": exp.reference.vector(), "kernel": ctx.kernel,
+        "names": {"pm": tuple(f.name for f in dataclasses.fields(exp.model)),
+                  "pc": tuple(f"pc[{i}]" for i in range(len(ctx.params.pc))),
+                  "pk": tuple(f"pk[{i}]" for i in range(len(ctx.params.pk))),
+                  "r_example": tuple(f"{r}_d" for r in plant.reference_names())},
+    }
+
+
 def _table_source(values: dict[str, Any], title: str) -> str:
-    names = {"pm": MODEL_PARAM_NAMES, "pc": CONTROLLER_PARAM_NAMES, "r_example": ("x_d", "alpha_d"),
-             "pk": (*CONSTRAINT_PARAM_NAMES[:N_BOUNDS], *(f"enabled: {n}" for n in CONSTRAINT_NAMES))}
+    names = values.get("names") or {
+        "pm": MODEL_PARAM_NAMES, "pc": CONTROLLER_PARAM_NAMES, "r_example": ("x_d", "alpha_d"),
+        "pk": (*CONSTRAINT_PARAM_NAMES[:N_BOUNDS], *(f"enabled: {n}" for n in CONSTRAINT_NAMES))}
     lines = []
     for name, typ, comment in TABLE_FIELDS:
         value = values[name]
@@ -404,7 +487,12 @@ their first stage and constants, the equilibrium's guess and the branch margins 
 its body is ``casadi_f0`` as in the library)."""
 
 
-def strict_casadi(text: str) -> str:
+GENERAL_EXPORT_FUNCTIONS = tuple(k for k in EXPORT_FUNCTIONS if k not in (3, 10, 11, 12))
+"""Those of :data:`EXPORT_FUNCTIONS` a plant on the general kernel calls: not the linearization, the
+equilibrium's guess and the branch margins, which only the certificate calls (not compiled without one)."""
+
+
+def strict_casadi(text: str, count: int = len(EXPORT_FUNCTIONS)) -> str:
     """CasADi's C (:func:`coopctl.native.casadi_source`) post-processed for ``-std=c99 -Wall -Wextra -Werror``.
 
     The metadata functions and the sparsity constants only they use are dropped, each entry point
@@ -440,12 +528,17 @@ def strict_casadi(text: str) -> str:
     text = re.sub(r"^(casadi_real|casadi_int|void|int) (casadi_\w+\()", r"static \1 \2", text, flags=re.M)
     text, n = re.subn(r"(static int casadi_f\d+\(const casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, "
                       r"casadi_real\* w, int mem\) \{\n)", r"\1  (void)iw; (void)w; (void)mem;\n", text)
-    if n != len(EXPORT_FUNCTIONS):
-        raise RuntimeError(f"export: expected {len(EXPORT_FUNCTIONS)} generated CasADi function bodies, found {n}")
-    return text
+    if n != count:
+        raise RuntimeError(f"export: expected {count} generated CasADi function bodies, found {n}")
+
+    def consume_arg(m: re.Match) -> str:
+        # a constant body (the general kernel's placeholders, NaN or 0) reads no input: consume arg too
+        return m[0] if "arg[" in m[0] else m[0].replace("(void)iw;", "(void)arg; (void)iw;", 1)
+
+    return re.sub(r"static int casadi_f\d+\(const casadi_real\*\* arg.*?\n}\n", consume_arg, text, flags=re.S)
 
 
-def model_source() -> tuple[str, dict[str, int]]:
+def model_source(kernel: Any = None) -> tuple[str, dict[str, int]]:
     """``coopgov_model.c``: the library's own C, compiled as one translation unit, and the step's work sizes.
 
     CasADi's functions the shared driver files call (:data:`EXPORT_FUNCTIONS`, generated as the library
@@ -454,9 +547,11 @@ def model_source() -> tuple[str, dict[str, int]]:
     the rollout, the bisection search) unchanged, and the entry points ``coopgov.c`` calls
     (``c_export/coopgov_glue.c``).
     """
-    funs = native_functions()
+    general = kernel is not None and not kernel.certifies
+    funs = kernel.functions if general else native_functions()
     fun = funs[0]
-    casadi = strict_casadi(native.casadi_source([funs[k] for k in EXPORT_FUNCTIONS]))
+    used = GENERAL_EXPORT_FUNCTIONS if general else EXPORT_FUNCTIONS
+    casadi = strict_casadi(native.casadi_source([funs[k] for k in used]), len(used))
     sizes = {"SZ_ARG": int(fun.sz_arg()), "SZ_RES": int(fun.sz_res()), "SZ_IW": int(fun.sz_iw()),
              "SZ_W": max(int(fun.sz_w()), 1), "CERT_CACHE": native.cert_cache_bound()}
     source = (f"/* coopgov_model.c -- the prediction and the search, generated by `coopctl export` (CasADi "
@@ -466,9 +561,47 @@ def model_source() -> tuple[str, dict[str, int]]:
               " * arguments consumed; the bodies are CasADi's text, unchanged), then coopctl's size macros and\n"
               f" * coopctl/native's {', '.join(native.SHARED_FILES)}: the library's own source, the same text,\n"
               " * so the same operations in the same order.  Do not edit. */\n"
-              '#include "coopgov.h"\n\n' + casadi + "\n" + native.size_defines(funs)
+              '#include "coopgov.h"\n\n' + casadi + "\n" + native.size_defines(funs, kernel)
               + native.driver_source(native.SHARED_FILES) + _template("coopgov_glue.c"))
     return source, sizes
+
+
+def _plant_fields(plant: Any, general: bool) -> dict[str, Any]:
+    """The template fields of the plant's sizes, names and indices (for the rod the text it always had)."""
+    states, refs = plant.state_names(), plant.reference_names()
+    columns = plant.trajectory_columns()
+    v0 = _v0_index(plant)
+    at = refs.index(plant.projected_reference)
+    q = next(r for r in plant.references if r.name == plant.projected_reference)
+    return {
+        "NS": len(states), "NREF": len(refs), "NG": len(plant.constraint_names),
+        "REF_UNITS": ", ".join(f"{r.name} [{r.unit}]" for r in plant.references),
+        "V0_INDEX": ", ".join(map(str, v0)), "V0_TEXT": ", ".join(f"s0[{i}]" for i in v0),
+        # the rod's x bounds clip its first component; another plant has none (x_bounds = 0)
+        "PROJECTED": at, "BOXED": at if general else 0, "PROJECTED_NAME": q.name, "PROJECTED_UNIT": q.unit,
+        "STATE_NAMES": ", ".join(states), "REF_NAMES": ", ".join(f"{r}_d" for r in refs),
+        "REF_ARGS": " ".join(f"{r}_d" for r in refs), "REF_EXAMPLE": "0.5 2.0" if not general else
+        " ".join(f"{x:g}" for x in plant.Reference().vector()),
+        "COLUMNS": ", ".join(columns), "NCOL": len(columns),
+        "STATE_COLS": ", ".join(str(columns.index(n)) for n in states),
+        "APPLIED_COLS": ", ".join(str(columns.index(f"{r}_applied")) for r in refs),
+        "REPLAY_HEADER": ",".join(["t", *(f"{r}_applied" for r in refs), "status", "rollouts",
+                                   *(f"recorded_{r}_applied" for r in refs)]),
+    }
+
+
+def _general_text(plant: Any) -> str:
+    """The header's algorithm text for a plant on the general kernel: the bisection RG's, its names."""
+    states, refs = plant.state_names(), plant.reference_names()
+    common = (f" * Every governor period the caller passes the measured state s ({len(states)} values, in\n"
+              f" * coopctl's order {', '.join(states)})\n"
+              f" * and the desired reference r = ({', '.join(f'{r}_d' for r in refs)}); coopgov_update returns\n"
+              f" * the applied reference v = ({', '.join(f'{r}_a' for r in refs)}) for the next period.\n")
+    text = _BISECTION_TEXT.replace(_COMMON_TEXT, common)
+    return text.replace(" *   1. r is projected on the steady-state admissible set (the interval of\n"
+                        " *      applied inclinations, already inset, and the x bounds if enabled);\n",
+                        f" *   1. r is projected on the steady-state admissible set (the interval of\n"
+                        f" *      {plant.projected_reference}, already inset);\n")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -511,7 +644,11 @@ def export_experiment(exp: Experiment, out: str | Path, source: str = "") -> Exp
         If the governor cannot be exported.
     """
     values = table_values(exp)
-    model, sizes = model_source()
+    plant = exp.plant.definition
+    general = not has_certificate(plant)
+    model, sizes = model_source(values["kernel"]) if general else model_source()
+    # the general kernel's RK4 step never redoes a step in substeps (its substeps are inside the one step)
+    substeps = 0 if general else SUBSTEPS
     kind = exp.governor.kind
     title = (exp.title or "untitled experiment").replace("*/", "* /")
     where = (source or "an experiment").replace("*/", "* /")
@@ -533,11 +670,23 @@ def export_experiment(exp: Experiment, out: str | Path, source: str = "") -> Exp
                     f"redone in substeps): at most {wc.step_evals} step evaluations (`COOPGOV_MAX_STEP_EVALS`).")
         name = "explicit reference governor (trajectory DSM)"
     else:
-        span = max(math.pi, (values["x_hi"] - values["x_lo"]) if values["x_bounds"] else DESIGN_SPAN_X)
-        wc = worst_case(values["tolerance"], values["min_step"], span, n, SUBSTEPS, bool(values["warm_start"]))
+        if general:  # the projected component's interval; another component is unbounded
+            others = [DESIGN_SPAN_X] if len(plant.references) > 1 else []
+            span = max([values["alpha_hi"] - values["alpha_lo"], *others])
+        else:
+            span = max(math.pi, (values["x_hi"] - values["x_lo"]) if values["x_bounds"] else DESIGN_SPAN_X)
+        wc = worst_case(values["tolerance"], values["min_step"], span, n, substeps, bool(values["warm_start"]))
         search = (f"{wc.search_steps} (the small-first search on the grid of {values['grid']} points)"
                   if wc.warm_start else f"{wc.bisection_steps} (bisection to tolerance {values['tolerance']!r})")
-        algorithm = _BISECTION_TEXT
+        algorithm = _BISECTION_TEXT if not general else _general_text(plant)
+        if general:
+            redo_c = (f"(the RK4 step of the\n *       general kernel, {values['kernel'].substeps} RK4 substeps inside "
+                      "one evaluation, is never redone)\n")
+            redo_md = "the general kernel's RK4 step is never redone"
+        else:
+            redo_c = (f"(a step whose torque regime\n *       changes, or in which the rod reaches the ground, is "
+                      f"redone in {SUBSTEPS} substeps)\n")
+            redo_md = f"1, plus {SUBSTEPS} when the step is redone in substeps"
         note = (" (min_step = 0: the bracket halves c until it underflows)" if values["min_step"] == 0
                 else f" (min_step = {values['min_step']!r})")
         worst_c = (f" *   rollouts per update   <= COOPGOV_MAX_ROLLOUTS = {wc.rollouts}\n"
@@ -549,9 +698,7 @@ def export_experiment(exp: Experiment, out: str | Path, source: str = "") -> Exp
                    " *         + 1 (the hold check)\n"
                    f" *   steps per rollout     <= COOPGOV_HORIZON_STEPS = {n} (horizon "
                    f"{exp.governor.horizon:g} s / step {h:g} s)\n"
-                   f" *   step evaluations per step <= 1 + COOPGOV_SUBSTEPS = {wc.evals_per_step} (a step whose "
-                   f"torque regime\n *       changes, or in which the rod reaches the ground, is redone in "
-                   f"{SUBSTEPS} substeps)\n"
+                   f" *   step evaluations per step <= 1 + COOPGOV_SUBSTEPS = {wc.evals_per_step} {redo_c}"
                    f" *   => at most COOPGOV_MAX_STEP_EVALS = {wc.rollouts} x {n} x {wc.evals_per_step} = "
                    f"{wc.step_evals}\n"
                    " *      evaluations of coopgov_model_step per update.\n"
@@ -565,20 +712,19 @@ def export_experiment(exp: Experiment, out: str | Path, source: str = "") -> Exp
                     f"{'1 for the smallest step after a hold, ' if wc.warm_start else ''}{search} for the search, "
                     f"{wc.geometric_steps} for the geometric bracket when "
                     f"max|target - v| <= {span:g}, 1 hold check) of at most {n} steps, each step at most "
-                    f"{wc.evals_per_step} evaluations of the CasADi step (1, plus {SUBSTEPS} when the step is "
-                    f"redone in substeps): at most {wc.step_evals} step evaluations (`COOPGOV_MAX_STEP_EVALS`). "
-                    "Larger spans add one rollout per doubling. Typical updates are far cheaper: none when v is "
-                    "at the target, one when the target is admissible at once.")
+                    f"{wc.evals_per_step} evaluations of the CasADi step ({redo_md}): at most {wc.step_evals} step "
+                    "evaluations (`COOPGOV_MAX_STEP_EVALS`). Larger spans add one rollout per doubling. Typical "
+                    "updates are far cheaper: none when v is at the target, one when the target is admissible at once.")
         name = "bisection reference governor"
     fields = {
         "EXPERIMENT": f"{where}: {title}", "COOPCTL_VERSION": __version__, "CASADI_VERSION": ca.__version__,
         "GOVERNOR_NAME": name, "KIND": values["kind"], "ALGORITHM_TEXT": algorithm, "WORST_CASE_TEXT": worst_c,
         "WORST_CASE_MD": worst_md,
         "MAX_ROLLOUTS": wc.rollouts, "BISECTION_STEPS": wc.bisection_steps, "GEOMETRIC_STEPS": wc.geometric_steps,
-        "DESIGN_SPAN": _c_double(wc.design_span), "HORIZON_STEPS": n, "SUBSTEPS": SUBSTEPS,
+        "DESIGN_SPAN": _c_double(wc.design_span), "HORIZON_STEPS": n, "SUBSTEPS": substeps,
         "MAX_EVALS": wc.step_evals, "PERIOD": repr(values["period"]),
-        "NPM": N_PM, "NPC": N_PC, "NPK": N_PK,
-        **sizes,
+        "NPM": len(values["pm"]), "NPC": len(values["pc"]), "NPK": len(values["pk"]),
+        **_plant_fields(plant, general), **sizes,
     }
     out = Path(out)
     (out / "simulink").mkdir(parents=True, exist_ok=True)
@@ -587,10 +733,10 @@ def export_experiment(exp: Experiment, out: str | Path, source: str = "") -> Exp
         "coopgov.c": _template("coopgov.c"),
         "coopgov_model.c": model,
         "coopgov_table.c": _table_source(values, f"{where}: {title}"),
-        "main.c": _template("main.c"),
+        "main.c": _fill(_template("main.c"), fields),
         "Makefile": _template("Makefile"),
         "README.md": _fill(_template("README.md.in"), fields),
-        "simulink/sfun_coopgov.c": _template("sfun_coopgov.c"),
+        "simulink/sfun_coopgov.c": _fill(_template("sfun_coopgov.c"), fields),
     }
     written = []
     for name, text in files.items():
@@ -676,6 +822,16 @@ class _Table(ctypes.Structure):
     _fields_ = [(name, _ctype(typ)) for name, typ, _ in TABLE_FIELDS]
 
 
+@functools.lru_cache(maxsize=16)
+def _table_type(n_pm: int, n_pc: int, n_pk: int, n_ref: int) -> type[ctypes.Structure]:
+    """``coopgov_table`` of a plant's sizes (:class:`_Table` is the rod's)."""
+    if (n_pm, n_pc, n_pk, n_ref) == (N_PM, N_PC, N_PK, 2):
+        return _Table
+    sizes = {"pm": n_pm, "pc": n_pc, "pk": n_pk, "r_example": n_ref}
+    fields = [(name, _ctype(sizes.get(name, typ))) for name, typ, _ in TABLE_FIELDS]
+    return type("_PlantTable", (ctypes.Structure,), {"_fields_": fields})
+
+
 def _dp(a: np.ndarray) -> Any:
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
@@ -700,6 +856,12 @@ class ExportedGovernor(Governor):
     def __init__(self, library: str | Path, context: Any = None, table: dict[str, Any] | None = None) -> None:
         super().__init__(context, NoOptions())
         self.lib = ctypes.CDLL(str(library))
+        # the plant's sizes (the rod's without a context): the library's structs are laid out by them
+        kernel = getattr(context, "kernel", None)
+        n, m = (kernel.n_state, kernel.n_ref) if kernel is not None else (7, 2)
+        table_type = (_table_type(kernel.n_pm, kernel.n_pc, kernel.n_pk, kernel.n_ref) if kernel is not None
+                      else _Table)
+        self._table_type = table_type
         dp = ctypes.POINTER(ctypes.c_double)
         self.lib.coopgov_state_size.restype = ctypes.c_size_t
         self.lib.coopgov_init.argtypes = [ctypes.c_void_p, ctypes.c_void_p, dp, dp]
@@ -711,20 +873,20 @@ class ExportedGovernor(Governor):
         self._state = ctypes.create_string_buffer(int(self.lib.coopgov_state_size()))
         self._table = None
         if table is not None:
-            t = _Table()
-            for key, _ in _Table._fields_:
+            t = table_type()
+            for key, _ in table_type._fields_:
                 value = table[key]
                 if isinstance(value, np.ndarray):
                     getattr(t, key)[:] = [float(x) for x in value]
                 else:
                     setattr(t, key, value)
             self._table = t
-        self.kind = (self._table if self._table is not None else _Table.in_dll(self.lib, "coopgov_params")).kind
+        self.kind = (self._table if self._table is not None else table_type.in_dll(self.lib, "coopgov_params")).kind
         """0: bisection, 1: trajectory ERG (:data:`KIND_CODES`)."""
         self._info = _Info()
-        self._v = np.empty(2)
-        self._s = np.empty(7)
-        self._r = np.empty(2)
+        self._v = np.empty(m)
+        self._s = np.empty(n)
+        self._r = np.empty(m)
         self._addr = (ctypes.addressof(self._state), self._s.ctypes.data, self._r.ctypes.data, self._v.ctypes.data,
                       ctypes.addressof(self._info))
         self.statuses: list[int] = []
@@ -735,7 +897,7 @@ class ExportedGovernor(Governor):
     @property
     def period(self) -> float:
         """The period the library was exported with (its table's ``period``) [s]."""
-        table = self._table if self._table is not None else _Table.in_dll(self.lib, "coopgov_params")
+        table = self._table if self._table is not None else self._table_type.in_dll(self.lib, "coopgov_params")
         return float(table.period)
 
     # the C library does v0, the start check and the projection itself: reset and update bypass

@@ -29,13 +29,8 @@ __all__ = ["write_run", "sampled_loop_stable", "json_safe", "atomic_path", "writ
 
 
 def trajectory_columns(plant: type[Plant]) -> tuple[str, ...]:
-    """trajectory.csv's columns for a plant's runs: ``t``, its measured states, each reference component
-    applied (``<name>_applied``), its inputs, then its other states (the rod's: ``t, x, ..., beta_dot,
-    x_applied, alpha_applied, u1, u2, u3, alpha_integral``).  The inputs are the controller's of
-    :meth:`~coopctl.plants.Plant.parts`: a plant that gives only its closed loop has no input columns."""
-    others = tuple(n for n in plant.state_names() if n not in plant.measured)
-    inputs = tuple(q.name for q in plant.inputs) if plant.parts() is not None else ()
-    return ("t", *plant.measured, *(f"{r}_applied" for r in plant.reference_names()), *inputs, *others)
+    """trajectory.csv's columns for a plant's runs (:meth:`coopctl.plants.Plant.trajectory_columns`)."""
+    return plant.trajectory_columns()
 
 
 def json_safe(obj: Any) -> Any:

@@ -52,7 +52,7 @@ MAY_IMPORT_ROD = {"coopctl/plants/registry.py": "the registry lists the built-in
 ALLOWED = {
     # the compiled stack: the rod's kernel builders beside the general one (native/ takes any plant's kernel)
     "coopctl/kernel.py": "the rod's kernel (its ETD2RK step, rest points, loop splits) beside the general RK4 one",
-    "coopctl/export.py": "the C export writes the rod's vectors and constraint names (the export is the rod's yet)",
+    "coopctl/export.py": "the rod's export (its table's x and alpha fields, its vectors' names) beside the general one",
     # the rod's parts of the prediction layer (the rollouts themselves take the run's plant's kernel)
     "coopctl/rollout.py": "rest_batch, the rod's rest points in a batch, sizes its margins by the rod's count",
     "coopctl/native/vm.py": "the VM backend is the rod's (refused for other plants): the rod's sizes",

@@ -213,6 +213,16 @@ class Pendulum(MassSpringDamper):
 class StiffHinted(MassSpringDamper):
     name = "stiff_hinted"
     stiff_state = "w"
+
+
+class Blended(MassSpringDamper):
+    """Its reference is read from a blend of the states: C cannot start as the library does."""
+
+    name = "blended_reference"
+
+    @classmethod
+    def reference_of(cls, s):
+        return np.array([s[0] + 0.5 * s[1]])
 '''
 
 
@@ -384,14 +394,19 @@ def test_a_stiff_hint_on_another_plant_is_refused(plant_dir):
                           "governor": {"terminal_condition": False}})
 
 
-def test_export_of_a_plant_on_the_general_kernel_is_refused_in_one_line(plant_dir):
+def test_export_of_a_plant_on_the_general_kernel(plant_dir):
+    """The bisection RG of a plant on the general kernel is exportable (its C is compiled and compared with the
+    library in tests/test_two_tank.py); a plant whose start's reference the C cannot read is refused in one line."""
     from coopctl.export import check_exportable
 
     tmp, name = plant_dir
-    exp = parse_experiment({"plant": {"kind": f"{name}:MassSpringDamper", "plugin_path": [str(tmp / "plants")]},
-                            "governor": {"kind": "bisection", "terminal_condition": False}})
-    with pytest.raises(ConfigError, match=r"^export: plant.kind = 'msd' cannot be exported: the C export writes the "
-                                          r"rod's kernel, vectors and constraint names; [^\n]*$"):
+    governor = {"kind": "bisection", "terminal_condition": False}
+    check_exportable(parse_experiment({"plant": {"kind": f"{name}:MassSpringDamper",
+                                                 "plugin_path": [str(tmp / "plants")]}, "governor": governor}))
+    exp = parse_experiment({"plant": {"kind": f"{name}:Blended", "plugin_path": [str(tmp / "plants")]},
+                            "governor": governor})
+    with pytest.raises(ConfigError, match=r"^export: plant.kind = 'blended_reference' cannot be exported: its "
+                                          r"reference_of\(\) is not a selection of states[^\n]*$"):
         check_exportable(exp)
 
 

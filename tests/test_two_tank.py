@@ -12,7 +12,7 @@ under 80 lines.  The file and its experiment are copied to a temporary folder an
   against a frequency sweep of the loop written out here, the sampled-data limit against this file's own
   zero-order-hold spectral radius;
 - ``coopctl sweep``: every point runs, keeps its limits and the overlay is drawn;
-- ``coopctl export``: refused in one line naming the plant and why;
+- ``coopctl export``: the C compiles with the strict flags and decides as the library, bit for bit;
 - the kit's exact steady-state map (also under a mismatched controller model) and its admissible interval
   against the closed form;
 - bad input, each one line naming the plant and the key: no margins, margins of the wrong size, a steady-state
@@ -171,14 +171,40 @@ def test_sweep_runs_every_point_and_draws_the_overlay(folder):
         assert abs(m["h2"][-1] - min(row["referenceh2"], H2_MAX - 0.005 - 1e-4)) < 2e-3
 
 
-def test_export_is_refused_in_one_line(folder):
+def test_export_compiles_strictly_and_decides_as_the_library(folder):
+    """``coopctl export`` of the two-tank plant's bisection RG: the folder compiles with the strict flags without
+    a diagnostic, its applied references are the library's bit for bit (every update's rollouts and status
+    too), and the replay example reads the run's trajectory.csv by the plant's own columns."""
+    from coopctl.config import load_experiment
+    from coopctl.export import STRICT_CFLAGS, ExportedGovernor, compile_export
+    from coopctl.simulation import build_context, simulate
+
     r = _coopctl(folder, "export", "two_tank.toml", "--out", "export")
-    assert r.returncode == 2
-    line = r.stderr.strip()
-    print(line)
-    assert "\n" not in line and line.startswith("coopctl: error: export: plant.kind = 'two_tank' cannot be exported: "
-                                                "the C export writes the rod's kernel")
-    assert not (folder / "export").exists()
+    assert r.returncode == 0, r.stderr
+    print(r.stdout.strip())
+    assert "worst case per update 23 rollouts x 200 steps x 1 step evaluations = 4600" in r.stdout
+    header = (folder / "export" / "coopgov.h").read_text()
+    for line in ("#define COOPGOV_NS 2 ", "#define COOPGOV_NREF 1 ", "#define COOPGOV_NG 6 ",
+                 "#define COOPGOV_SUBSTEPS 0"):
+        assert line in header
+    built = compile_export(folder / "export")
+    assert built.diagnostics == "" and "-Werror" in STRICT_CFLAGS
+    exp = load_experiment(folder / "two_tank.toml")
+    py = simulate(exp)
+    c = simulate(exp, governor=ExportedGovernor(built.library, build_context(exp)))
+    assert len(py.updates) == len(c.updates) == 149
+    assert np.array_equal(py.applied, c.applied)
+    assert [u[2:] for u in py.updates] == [u[2:] for u in c.updates]
+    # the exported governor's run keeps every limit as the library's does (judged from its own trajectory)
+    assert float(np.min(c.margins)) >= 0.0
+    run = folder / "run" / "trajectory.csv"
+    if not run.exists():
+        assert _coopctl(folder, "run", "two_tank.toml", "--out", "run").returncode == 0
+    out = subprocess.run([str(built.library.parent / "coopgov_replay"), str(run)], capture_output=True, text=True,
+                         check=True)
+    rows = out.stdout.strip().splitlines()
+    assert rows[0] == "t,h2_applied,status,rollouts,recorded_h2_applied" and len(rows) == 1 + 149
+    assert "149 updates" in out.stderr
 
 
 @pytest.fixture(scope="module")

@@ -43,16 +43,19 @@ int coopgov_admissible(coopgov_state* st, const double s[COOPGOV_NS], const doub
 }
 
 void coopgov_project(const coopgov_table* p, const double r[COOPGOV_NREF], double target[COOPGOV_NREF]) {
-  /* ConstraintSet.project_reference: min(max(r, lo + inset), hi - inset) as Python's min and max */
-  double a = r[1], x = r[0];
+  /* the constraint set's project_reference: min(max(r, lo + inset), hi - inset) as Python's min and max, on
+     the projected component (and the rod's x bounds when enabled); the other components as they are */
+  int i;
+  double a = r[COOPGOV_PROJECTED], x = r[COOPGOV_BOXED];
   if (p->target_alpha_lo > a) a = p->target_alpha_lo;
   if (p->target_alpha_hi < a) a = p->target_alpha_hi;
   if (p->x_bounds) {
     if (p->target_x_lo > x) x = p->target_x_lo;
     if (p->target_x_hi < x) x = p->target_x_hi;
   }
-  target[0] = x;
-  target[1] = a;
+  for (i = 0; i < COOPGOV_NREF; ++i) target[i] = r[i];
+  target[COOPGOV_BOXED] = x;
+  target[COOPGOV_PROJECTED] = a;
 }
 
 static double coopgov_min_margin(const double* gmin) {
@@ -72,19 +75,19 @@ static int coopgov_finite(const double* a, int n) {
 
 int coopgov_init(coopgov_state* st, const coopgov_table* table, const double s0[COOPGOV_NS],
                  double v_out[COOPGOV_NREF]) {
+  static const int v0_index[COOPGOV_NREF] = COOPGOV_V0_INDEX;
   const coopgov_table* p;
   double gmin[COOPGOV_NG];
   long steps = 0;
-  int ok;
+  int ok, i;
   if (!st || !s0) return COOPGOV_ERR_BAD_INPUT;
   memset(st, 0, sizeof(*st));
   st->table = p = table ? table : &coopgov_params;
   if (!coopgov_finite(s0, COOPGOV_NS)) return COOPGOV_ERR_BAD_INPUT;
-  st->v[0] = s0[0];
-  st->v[1] = s0[2];
+  for (i = 0; i < COOPGOV_NREF; ++i) st->v[i] = s0[v0_index[i]];
   st->initialized = 1;
   st->backoff = 1.0;
-  if (v_out) { v_out[0] = st->v[0]; v_out[1] = st->v[1]; }
+  if (v_out) for (i = 0; i < COOPGOV_NREF; ++i) v_out[i] = st->v[i];
   /* Governor.reset: admissible by the terminal condition, or (where v0 has no certified set, as the
      paper's upright start) at rest at an equilibrium of v0 with every margin kept over the horizon */
   ok = coopgov_rollout(st, s0, st->v, coopgov_flags(p), gmin, &steps);
@@ -112,17 +115,17 @@ int coopgov_update(coopgov_state* st, double t, const double s[COOPGOV_NS], cons
   info->delta = 0.0;
   if (!st || !v_out) return COOPGOV_ERR_BAD_INPUT;
   if (!st->initialized || !st->table) return COOPGOV_ERR_NOT_INITIALIZED;
-  v_out[0] = st->v[0]; v_out[1] = st->v[1];
+  for (i = 0; i < COOPGOV_NREF; ++i) v_out[i] = st->v[i];
   if (!s || !r || !coopgov_finite(s, COOPGOV_NS) || !coopgov_finite(r, COOPGOV_NREF)) return COOPGOV_ERR_BAD_INPUT;
   p = st->table;
   coopgov_project(p, r, target);
   if (p->kind == COOPGOV_ERG_TRAJECTORY) {
     /* TrajectoryERG._update: coopctl/native/trajectory.c */
-    info->projected = target[0] != r[0] || target[1] != r[1];
+    for (i = 0; i < COOPGOV_NREF; ++i) if (target[i] != r[i]) info->projected = 1;
     info->rollouts = 1;
     status = coopgov_native_trajectory(st, s, target, &info->steps) ? COOPGOV_OK : COOPGOV_HOLD;
     info->delta = st->delta;
-    v_out[0] = st->v[0]; v_out[1] = st->v[1];
+    for (i = 0; i < COOPGOV_NREF; ++i) v_out[i] = st->v[i];
     return status;
   }
   for (i = 0; i < COOPGOV_NREF; ++i)  /* numpy.allclose(target, r) */
@@ -130,7 +133,7 @@ int coopgov_update(coopgov_state* st, double t, const double s[COOPGOV_NS], cons
   /* BisectionRG._update: coopctl/native/search.c */
   outcome = coopgov_native_bisection(st, s, target, &c, &info->rollouts, &info->steps);
   if (outcome < 0) return COOPGOV_ERR_BAD_INPUT;   /* a grid < 1: a broken table */
-  v_out[0] = st->v[0]; v_out[1] = st->v[1];
+  for (i = 0; i < COOPGOV_NREF; ++i) v_out[i] = st->v[i];
   info->c = c;
   if (outcome == 2) return COOPGOV_AT_TARGET;
   return outcome == 1 ? COOPGOV_HOLD : COOPGOV_OK;

@@ -1,10 +1,8 @@
 /* main.c -- example: replay a recorded trajectory.csv through the exported governor.
  *
- *   coopgov_replay [trajectory.csv [x_d alpha_d]]
+ *   coopgov_replay [trajectory.csv [@REF_ARGS@]]
  *
- * trajectory.csv is what `coopctl run` writes (columns t, x, x_dot, alpha,
- * alpha_dot, beta, beta_dot, x_applied, alpha_applied, u1, u2, u3,
- * alpha_integral).  At every governor period the recorded state is passed to
+ * trajectory.csv is what `coopctl run` writes (columns @COLUMNS@).  At every governor period the recorded state is passed to
  * coopgov_update as the measurement, with the desired reference given on the
  * command line (default: the exported experiment's).  Each update prints the
  * governor's applied reference beside the recorded one of the next row (the
@@ -20,7 +18,10 @@
 
 #include "coopgov.h"
 
-#define NCOL 13
+#define NCOL @NCOL@
+
+static const int state_col[COOPGOV_NS] = {@STATE_COLS@};     /* the state's columns, in its order */
+static const int applied_col[COOPGOV_NREF] = {@APPLIED_COLS@};  /* the applied reference's */
 
 static int read_row(FILE* f, double* row) {
   int i;
@@ -32,8 +33,7 @@ static int read_row(FILE* f, double* row) {
 
 static void state_of(const double* row, double* s) {
   int i;
-  for (i = 0; i < 6; ++i) s[i] = row[1 + i];
-  s[6] = row[12];
+  for (i = 0; i < COOPGOV_NS; ++i) s[i] = row[state_col[i]];
 }
 
 int main(int argc, char** argv) {
@@ -41,15 +41,15 @@ int main(int argc, char** argv) {
   double r[COOPGOV_NREF], row[NCOL], prev[NCOL], s[COOPGOV_NS], v[COOPGOV_NREF], next_t, dev = 0.0;
   coopgov_state st;
   coopgov_info info;
-  int status, i, updates = 0, k = 1;
+  int status, i, j, updates = 0, k = 1;
   char line[512];
   FILE* f = fopen(path, "r");
   if (!f) {
     fprintf(stderr, "cannot open %s\n", path);
     return 1;
   }
-  r[0] = argc > 3 ? strtod(argv[2], 0) : coopgov_params.r_example[0];
-  r[1] = argc > 3 ? strtod(argv[3], 0) : coopgov_params.r_example[1];
+  for (j = 0; j < COOPGOV_NREF; ++j)
+    r[j] = argc > 1 + COOPGOV_NREF ? strtod(argv[2 + j], 0) : coopgov_params.r_example[j];
   if (!fgets(line, sizeof(line), f) || !read_row(f, row)) {
     fprintf(stderr, "%s: no header or no data\n", path);
     fclose(f);
@@ -57,7 +57,7 @@ int main(int argc, char** argv) {
   }
   state_of(row, s);
   status = coopgov_init(&st, NULL, s, v);
-  printf("t,x_applied,alpha_applied,status,rollouts,recorded_x_applied,recorded_alpha_applied\n");
+  printf("@REPLAY_HEADER@\n");
   if (status != COOPGOV_OK) fprintf(stderr, "warning: the initial state is not admissible (status %d)\n", status);
   next_t = k * coopgov_params.period;
   /* an update at a row is run when a next row follows (the period it starts is recorded) */
@@ -66,9 +66,13 @@ int main(int argc, char** argv) {
     if (fabs(prev[0] - next_t) < 1e-9) {
       state_of(prev, s);
       status = coopgov_update(&st, prev[0], s, r, v, &info);
-      printf("%.10g,%.17g,%.17g,%d,%d,%.10g,%.10g\n", prev[0], v[0], v[1], status, info.rollouts, row[7], row[8]);
-      if (fabs(row[7] - v[0]) > dev) dev = fabs(row[7] - v[0]);
-      if (fabs(row[8] - v[1]) > dev) dev = fabs(row[8] - v[1]);
+      printf("%.10g", prev[0]);
+      for (j = 0; j < COOPGOV_NREF; ++j) printf(",%.17g", v[j]);
+      printf(",%d,%d", status, info.rollouts);
+      for (j = 0; j < COOPGOV_NREF; ++j) printf(",%.10g", row[applied_col[j]]);
+      printf("\n");
+      for (j = 0; j < COOPGOV_NREF; ++j)
+        if (fabs(row[applied_col[j]] - v[j]) > dev) dev = fabs(row[applied_col[j]] - v[j]);
       ++updates;
       next_t = ++k * coopgov_params.period;
     }

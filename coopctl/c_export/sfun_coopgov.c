@@ -8,12 +8,12 @@
  * sources to the model's custom code / RTI build.
  *
  * Block: discrete, sample time = the exported governor period (coopgov_params.period).
- *   input 1  s (7): measured state x, x_dot, alpha, alpha_dot, beta, beta_dot, alpha_integral
- *   input 2  r (2): desired reference x_d [m], alpha_d [rad]
- *   output 1 v (2): applied reference x_a [m], alpha_a [rad]
+ *   input 1  s (@NS@): measured state @STATE_NAMES@
+ *   input 2  r (@NREF@): desired reference @REF_UNITS@
+ *   output 1 v (@NREF@): applied reference @REF_UNITS@
  *   output 2 status (1): coopgov status code (see coopgov.h), -1 when the start was not admissible
  *   output 3 rollouts (1): predictions run in the last update
- * The first sample calls coopgov_init with the state read then (v0 = (x, alpha));
+ * The first sample calls coopgov_init with the state read then (v0 = (@V0_TEXT@));
  * every later sample calls coopgov_update.  The governor state is kept in a
  * DWork vector of bytes (no malloc), one per block instance; coopgov_state
  * holds doubles, so the DWork buffer must be 8-byte aligned (Simulink's are).

@@ -51,7 +51,9 @@
 #define COOP_CERT_SHRINK 5     /* nonlinear checks failed: the level is quartered, at most 5 times */
 /* the box is the plant's hint (Plant.certificate_box), generated as COOP_CERT_BOX_INIT by
    coopctl.native.size_defines; a plant without a certificate (COOP_CERTIFIES 0) never sets one up */
+#if COOP_CERTIFIES
 static const double COOP_CERT_BOX[COOP_CN] = COOP_CERT_BOX_INIT;
+#endif
 
 /* The test build (COOP_TEST_BUILD defined: coopctl.native.library(test_build=True), for the tests
    alone) adds the reference path of coop_rollout's flag bit 2 (certificates set up whole: no cache,
@@ -107,6 +109,7 @@ typedef struct {
 #endif
 } coop_cert_cache;
 
+#if COOP_CERTIFIES
 static void coop_lin_at(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
                         double* A, double* f, double* g, double* Gs) {
   casadi_real coop_wc[COOP_SZ_W4];
@@ -482,3 +485,33 @@ static int coop_cert_holds(const coop_cert* c, const double* s) {
   }
   return V <= c->c_star;
 }
+#else
+/* COOP_CERTIFIES 0, a plant on the general kernel: no certificate is ever set up (rollout.c's certify is the
+   constant 0, so none of these runs).  The certificate above is written for the rod's six fed-back states: it
+   is not compiled for a plant of other sizes (its loops would index past that plant's arrays, which
+   -Wall -Wextra -Werror refuses even where the code cannot run); these stand in for what rollout.c names. */
+static int coop_cert_setup(coop_cert_cache* cache, coop_cert* c, const double* s, const double* v, const double* pm,
+                           const double* pc, const double* pk) {
+  (void)cache; (void)c; (void)s; (void)v; (void)pm; (void)pc; (void)pk;
+  return -1;
+}
+static int coop_cert_in_box(const coop_cert* c, const double* s) { (void)c; (void)s; return 0; }
+static int coop_cert_finish(coop_cert_cache* cache, coop_cert* c, const double* v, const double* pm, const double* pc,
+                            const double* pk) {
+  (void)cache; (void)c; (void)v; (void)pm; (void)pc; (void)pk;
+  return -1;
+}
+static int coop_cert_holds(const coop_cert* c, const double* s) { (void)c; (void)s; return 0; }
+static int coop_cert_verify(coop_cert_cache* cache, coop_cert* c, const double* v, const double* pm, const double* pc,
+                            const double* pk) {
+  (void)cache; (void)c; (void)v; (void)pm; (void)pc; (void)pk;
+  return -1;
+}
+static void coop_cert_key(double* key, const coop_cert* c, const double* v, const double* pm, const double* pc,
+                          const double* pk) {
+  (void)key; (void)c; (void)v; (void)pm; (void)pc; (void)pk;
+}
+static void coop_cert_store(coop_cert_cache* cache, const double* key, int status, const coop_cert* c) {
+  (void)cache; (void)key; (void)status; (void)c;
+}
+#endif

@@ -188,6 +188,16 @@ class Plant(ABC):
         return tuple(q.name for q in cls.references)
 
     @classmethod
+    def trajectory_columns(cls) -> tuple[str, ...]:
+        """trajectory.csv's columns for the plant's runs: ``t``, its measured states, each reference component
+        applied (``<name>_applied``), its inputs, then its other states (the rod's: ``t, x, ..., beta_dot,
+        x_applied, alpha_applied, u1, u2, u3, alpha_integral``).  The inputs are the controller's of
+        :meth:`parts`: a plant that gives only its closed loop has no input columns."""
+        others = tuple(n for n in cls.state_names() if n not in cls.measured)
+        inputs = tuple(q.name for q in cls.inputs) if cls.parts() is not None else ()
+        return ("t", *cls.measured, *(f"{r}_applied" for r in cls.reference_names()), *inputs, *others)
+
+    @classmethod
     def param_names(cls) -> tuple[str, ...]:
         """The ``[model]`` keys a file may set: the fields of :attr:`Params` less its ``NOT_IN_FILES``."""
         hidden = set(getattr(cls.Params, "NOT_IN_FILES", ()))
