@@ -96,6 +96,10 @@ def test_run_keeps_every_limit_and_without_a_governor_breaks_them(folder):
     assert min(worst.values()) >= 0.0
     # the desired 1 m is above h2_max: the governor brings the level up to the projected target (0.8 m less insets)
     assert abs(m["h2"][-1] - (H2_MAX - 0.005 - 1e-4)) < 2e-3
+    # the plant draws no animation: refused in one line
+    r = _coopctl(folder, "animate", "run")
+    assert r.returncode == 2 and r.stderr.strip() == ("coopctl: error: plant 'two_tank' has no animation "
+                                                      "(its `animation` is None)")
     # no governor: the step to 1 m overflows tank 2 and asks the pump for more than it gives
     r = _coopctl(folder, "run", "two_tank.toml", "--out", "none", "--set", "governor.kind=none")
     assert r.returncode == 0, r.stderr

@@ -31,6 +31,10 @@ the rod's with its exponential integrator and certificate, any other plant's (wi
 with the general RK4 step from its :meth:`Plant.closed_loop` and :meth:`Plant.margins`; what that kernel
 does not have yet (the terminal condition's certificate, the sampled split) is refused in one line.
 
+A short plant file declares its records and its model with the kit (:mod:`coopctl.plants.kit`), which derives
+the rest (the closed loop and its split, the margins, the Jacobians, the steady-state admissible set): see
+``docs/byo_plant/two_tank.py``.
+
 This module holds the interface only and imports nothing of any plant: a plant's own modules
 live below ``coopctl.plants`` and are imported from low layers, which runs this file first.
 """
