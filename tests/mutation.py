@@ -35,6 +35,9 @@ MODULES = {
                 "tests/test_governors.py -k 'not property and not mpc and not erg'"),
     "small_gain": ("coopctl/plants/rod/small_gain.py", "tests/test_analysis.py tests/test_sampled_analysis.py"),
     "sampled": ("coopctl/plants/rod/sampled.py", "tests/test_sampled_analysis.py tests/test_analysis.py"),
+    # the sampled loop's algebra, moved out of the rod's sampled.py by issue 35 (any plant's analysis uses it)
+    "sampled_loop": ("coopctl/sampled_loop.py",
+                     "tests/test_sampled_analysis.py tests/test_analysis.py tests/test_two_tank.py"),
     "bisection": ("governors/bisection.py", "tests/test_governors.py -k 'not property and not mpc and not erg'"),
     "erg": ("governors/erg.py", "tests/test_erg.py tests/test_governors.py -k 'not property and not mpc "
             "and not bisection'"),
