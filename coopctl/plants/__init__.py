@@ -31,6 +31,10 @@ the rod's with its exponential integrator and certificate, any other plant's (wi
 with the general RK4 step from its :meth:`Plant.closed_loop` and :meth:`Plant.margins`; what that kernel
 does not have yet (the terminal condition's certificate, the sampled split) is refused in one line.
 
+A short plant file declares its records and its model with the kit (:mod:`coopctl.plants.kit`), which derives
+the rest (the closed loop and its split, the margins, the Jacobians, the steady-state admissible set): see
+``docs/byo_plant/two_tank.py``.
+
 This module holds the interface only and imports nothing of any plant: a plant's own modules
 live below ``coopctl.plants`` and are imported from low layers, which runs this file first.
 """
@@ -145,8 +149,9 @@ class Plant(ABC):
     analysis
         Optional: the module of its analysis (``coopctl analyze``), named, not imported: it holds
         ``STEPS`` (the progress steps' names), ``write_analysis(exp, out, figure=True, progress=None)
-        -> dict`` (writes the folder, returns the report) and ``summary(report) -> str`` (the command's
-        line); ``None`` for none.
+        -> dict`` (writes the folder, returns the report), ``summary(report) -> str`` (the command's
+        line) and ``lines(report) -> list[str]`` (its further lines); ``None``: any plant's analysis,
+        :mod:`coopctl.analysis` (linearization, loop margins where :meth:`parts` is given, the horizon).
     animation
         Optional: ``"package.module:function"`` that animates a run folder (``coopctl animate``), called
         as ``function(run_dir, fps=, speed=, progress=) -> Path``; named, not imported, since a drawing
@@ -185,6 +190,16 @@ class Plant(ABC):
     def reference_names(cls) -> tuple[str, ...]:
         """The names of :attr:`references`, in order."""
         return tuple(q.name for q in cls.references)
+
+    @classmethod
+    def trajectory_columns(cls) -> tuple[str, ...]:
+        """trajectory.csv's columns for the plant's runs: ``t``, its measured states, each reference component
+        applied (``<name>_applied``), its inputs, then its other states (the rod's: ``t, x, ..., beta_dot,
+        x_applied, alpha_applied, u1, u2, u3, alpha_integral``).  The inputs are the controller's of
+        :meth:`parts`: a plant that gives only its closed loop has no input columns."""
+        others = tuple(n for n in cls.state_names() if n not in cls.measured)
+        inputs = tuple(q.name for q in cls.inputs) if cls.parts() is not None else ()
+        return ("t", *cls.measured, *(f"{r}_applied" for r in cls.reference_names()), *inputs, *others)
 
     @classmethod
     def param_names(cls) -> tuple[str, ...]:
