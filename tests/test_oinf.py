@@ -1,7 +1,7 @@
 """The O-infinity reference governor (``kind = "oinf"``) against the bisection RG under matched conditions.
 
 The plant is the linear benchmark (``plant.kind = "double_integrator"``): a mass under PD feedback,
-``p'' = (k_p (v - p) - k_d w) / m``, with position limits ``p_min <= p <= p_max`` and a force limit ``|u| <= u_max``,
+``p'' = (k_p (v - p) - k_d w) / m``, with position limits ``p_min <= p <= p_max`` and force limits ``|u| <= u_max``,
 at its default records (typed again here, as the test's own numbers).  The test
 steps it with its own exact zero-order hold (its own matrices, ``scipy.linalg.expm``) and judges every margin
 with its own arithmetic, on the fine grid and on both sides of every reference switch.
