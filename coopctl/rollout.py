@@ -375,7 +375,8 @@ class Rollout:
 
         ``native/trajectory.c``'s update, the candidate checked as :meth:`run` checks it with
         ``stop_on_violation`` (``n_steps`` steps; ``certify``, ``run_on`` the terminal condition).
-        ``navigation`` the field's constants (8,); ``io`` the DSM [1/s] and back-off, (2,), updated.
+        ``navigation`` the field's constants (:meth:`governors.erg.ExplicitRG.navigation_constants`); ``io`` the
+        DSM [1/s] and back-off, (2,), updated.
         Returns ``(accepted, v_new)``, or ``None`` on the VM (see :meth:`bisection_update`).
         """
         if not self._native.compiled:
@@ -386,6 +387,8 @@ class Rollout:
         accepted = self._native.trajectory(self._addr[0], self._addr[1], self._target_addr, *self._addr[2:], self.h,
                                            int(n_steps), (2 if certify else 0) | (16 if run_on else 0),
                                            navigation.ctypes.data, float(period), float(kappa), io.ctypes.data)
+        if accepted < 0:
+            raise RuntimeError(f"coop_trajectory: outcome {accepted} (navigation constants beyond the C field's room)")
         return bool(accepted), self._v.copy()
 
     def run_sampled(self, s0: np.ndarray, v: np.ndarray, n_samples: int, n_sub: int, delay: DelayLine,

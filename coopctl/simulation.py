@@ -216,6 +216,7 @@ def build_context(exp: Experiment, params: ClosedLoopParams | None = None):
                           "[uncertainty.model] or lower uncertainty.inset / governor.projection_inset")
     # the steady interval does not enter the constraint vector: the vector of the tightened set is reused
     cset = plant.with_reference_interval(cset, (lo + inset, hi - inset))
+    cset = plant.with_reference_inset(cset, inset)  # a polytope of several references (identity for an interval)
     ctx = GovernorContext(nominal.with_constraints(cset), period=gov.period, horizon=gov.horizon,
                           prediction_step=gov.prediction_step, scenarios=scenarios,
                           early_termination=gov.early_termination, terminal=gov.terminal_condition,

@@ -455,11 +455,11 @@ class CompiledSearches:
         Parameters
         ----------
         s, v, target
-            The state (7,), the applied and the projected desired reference (2,).
+            The state (n,), the applied and the projected desired reference (m,).
         steps
             The prediction's steps.
         navigation
-            The navigation field's constants (:meth:`governors.erg.ExplicitRG.navigation_constants`), (8,).
+            The navigation field's constants (:meth:`governors.erg.ExplicitRG.navigation_constants`).
         period, kappa, delta, backoff
             The governor period [s], the DSM gain [1/s], the DSM [1/s] and the back-off of the last update.
 

@@ -54,6 +54,8 @@ from .base import Event, Governor, GovernorError, Status, UpdateInfo
 
 __all__ = ["ErgOptions", "ExplicitRG", "LyapunovERG", "TrajectoryERG"]
 
+_NAV_MAX_REF, _NAV_MAX_ROWS = 8, 64  # COOP_NAV_MAX_REF and COOP_NAV_MAX_ROWS of native/navigation.c
+
 
 @dataclasses.dataclass(frozen=True)
 class ErgOptions:
@@ -108,9 +110,18 @@ class ExplicitRG(Governor):
         super().__init__(context, options)
         context.compiled.algorithms()  # the updates are compiled C: without a compiler, refused here, not later
         cs = context.constraints
-        lo, hi = cs.admissible_reference_alpha()
-        self.alpha_range = (lo, hi)
-        self._x_bounds = cs.x_vector_bounds()
+        H, h = context.plant.reference_rows(cs)
+        self.reference_rows = (np.asarray(H, dtype=float), np.asarray(h, dtype=float))
+        """The steady-state admissible set the field repels from: unit rows ``H v <= h``, H (k, m), h (k,)
+        (:meth:`coopctl.plants.Plant.reference_rows`)."""
+        m = len(context.plant.references)
+        if m > _NAV_MAX_REF or len(h) > _NAV_MAX_ROWS:
+            raise ConfigError(f"governor.kind = 'erg': plant {context.plant.name!r} has {m} references and {len(h)} "
+                              f"rows of its steady admissible set; allowed at most {_NAV_MAX_REF} and {_NAV_MAX_ROWS}")
+        o = self.options
+        self._nav = np.ascontiguousarray(np.concatenate([
+            [m, len(h), o.attraction_smoothing, o.influence, o.static_margin],
+            np.column_stack([self.reference_rows[0], self.reference_rows[1]]).ravel()]), dtype=float)
         self.backoff = 1.0
         """Fraction of the full step tried (halved on a failed check, doubled back on success)."""
 
@@ -121,20 +132,17 @@ class ExplicitRG(Governor):
 
     # navigation field ----------------------------------------------------
     def navigation_constants(self) -> np.ndarray:
-        """The navigation field's constants as the C updates take them, shape (8,): eta, influence and
-        static margin [rad], the admissible alpha_v interval [rad], the x bounds [m], and 1.0 where the x
-        bounds repel (finite), else 0.0."""
-        o = self.options
-        lo, hi = self.alpha_range
-        xlo, xhi = self._x_bounds
-        return np.array([o.attraction_smoothing, o.influence, o.static_margin, lo, hi, xlo, xhi,
-                         1.0 if math.isfinite(xlo) else 0.0])
+        """The navigation field's constants as the C updates take them (``coop_nav_from`` of
+        ``native/entry.c``), shape (5 + k (m + 1),): m, k, eta, influence and static margin (in the
+        references' units), then the k rows ``(a_i, b_i)`` of :attr:`reference_rows`.  Built once."""
+        return self._nav
 
     def navigation(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """rho(r, v) in reference space (x [m], alpha [rad]), shape (2,): ``native/navigation.c``'s field."""
-        rho = np.empty(2)
-        args = [np.ascontiguousarray(a, dtype=float) for a in (r, v, self.navigation_constants())]
-        self.context.compiled.algorithms().navigation(*(a.ctypes.data for a in args), rho.ctypes.data)
+        """rho(r, v) in reference space, shape (m,): ``native/navigation.c``'s field."""
+        rho = np.empty(len(self.context.plant.references))
+        args = [np.ascontiguousarray(a, dtype=float) for a in (r, v)]
+        self.context.compiled.algorithms().navigation(*(a.ctypes.data for a in args), self._nav.ctypes.data,
+                                                       rho.ctypes.data)
         return rho
 
     @property
@@ -155,6 +163,9 @@ class LyapunovERG(ExplicitRG):
         super().__init__(context, options)
         if context.robust:  # also refused at parse time (check_options); here for a context built by hand
             raise ConfigError(_LYAPUNOV_ROBUST)
+        cs = context.constraints
+        self.alpha_range = cs.admissible_reference_alpha()
+        self._x_bounds = cs.x_vector_bounds()
         self._tabulate()
 
     def _tabulate(self) -> None:

@@ -1,5 +1,7 @@
 """The explicit reference governor: options, its DSMs, one rollout per update at most."""
 
+import math
+
 import numpy as np
 import pytest
 from judge import alpha_bounds, assert_independently_safe, recompute_signals
@@ -104,7 +106,7 @@ def test_clip_step_never_overshoots_the_target(step, expected):
     def clip(v, step, target):
         out = np.empty(2)
         args = [np.ascontiguousarray(a, dtype=float) for a in (v, step, target)]
-        algo.clip_step(*(a.ctypes.data for a in args), out.ctypes.data)
+        algo.clip_step(2, *(a.ctypes.data for a in args), out.ctypes.data)
         return out
 
     v, target = np.array([0.1, 1.0]), np.array([0.25, 1.2])
@@ -121,12 +123,24 @@ def test_navigation_field_is_its_oracle(paper_dir):
     both edges of the repulsion zone and the x bounds included."""
     exp = load_experiment(paper_dir / "erg_trajectory.toml", ["constraints.x_bounds=true", "constraints.x_max=1.0"])
     gov = build_governor(exp)
-    lo, hi = gov.alpha_range
+    lo, hi = -gov.reference_rows[1][0], gov.reference_rows[1][1]
+    o = gov.options
+    xlo, xhi = -gov.reference_rows[1][2], gov.reference_rows[1][3]
+    span = o.influence - o.static_margin
     rng = np.random.default_rng(3)
     for _ in range(2000):
         r = np.array([rng.uniform(-1.5, 1.5), rng.uniform(lo, hi)])
         v = np.array([rng.uniform(-1.05, 1.05), rng.uniform(lo - 0.01, hi + 0.01)])
-        assert tuple(gov.navigation(r, v)) == navigation(gov, *r, *v)
+        rho = tuple(gov.navigation(r, v))
+        assert rho == navigation(gov, *r, *v)
+        # the rod's field as it was written for its two coordinates, before the polytope's rows: the same bits
+        dx, da = r[0] - v[0], r[1] - v[1]
+        scale = max(math.hypot(dx, da), o.attraction_smoothing)
+        def ramp(x):
+            return max(x / span, 0.0)
+        ra = da / scale + (ramp(o.influence - (v[1] - lo)) - ramp(o.influence - (hi - v[1])))
+        rx = dx / scale + (ramp(o.influence - (v[0] - xlo)) - ramp(o.influence - (xhi - v[0])))
+        assert rho == (rx, ra)
 
 
 @pytest.mark.parametrize("sets", [[], ["constraints.x_bounds=true", "constraints.x_max=1.0", "reference.x=3.0"],

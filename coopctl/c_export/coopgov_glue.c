@@ -50,9 +50,8 @@ int coopgov_native_trajectory(coopgov_state* st, const double* s, const double* 
   coop_nav nav;
   int accepted;
   coopgov_check(st, s, &chk);
-  nav.eta = p->eta; nav.influence = p->influence; nav.static_margin = p->static_margin;
-  nav.alpha_lo = p->alpha_lo; nav.alpha_hi = p->alpha_hi; nav.x_bounds = p->x_bounds;
-  nav.x_lo = p->x_lo; nav.x_hi = p->x_hi;
+  coop_nav_interval(&nav, p->eta, p->influence, p->static_margin, p->alpha_lo, p->alpha_hi, p->x_bounds, p->x_lo,
+                    p->x_hi);
   accepted = coop_trajectory_update(coop_rollout_check_fn, &chk, st->v, target, &nav, p->period, p->kappa,
                                     &st->delta, &st->backoff);
   *steps = chk.steps;

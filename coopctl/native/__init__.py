@@ -364,7 +364,7 @@ class Algorithms:
     navigation: object
     """``coop_navigation_at``: the navigation field rho(target, v)."""
     clip_step: object
-    """``coop_clip_step_at``: the clipped candidate."""
+    """``coop_clip_step_at(m, v, step, target, cand)``: the clipped candidate of m references."""
     py_hypot: object
     """``coop_py_hypot_at``: Python's ``math.hypot`` as the navigation field computes it."""
 
@@ -385,7 +385,7 @@ def _algorithm_entries(lib: ctypes.CDLL) -> Algorithms:
     nav.argtypes = [dp] * 4
     nav.restype = None
     clip = lib.coop_clip_step_at
-    clip.argtypes = [dp] * 4
+    clip.argtypes = [ctypes.c_int] + [dp] * 4
     clip.restype = None
     hyp = lib.coop_py_hypot_at
     hyp.argtypes = [ctypes.c_double, ctypes.c_double]

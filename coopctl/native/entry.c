@@ -42,12 +42,16 @@ int coop_bisection_cb(coop_py_check_fn fn, void* key, int nref, double* v, const
   return status;
 }
 
-/* the navigation constants in one array: eta, influence, static_margin, alpha_lo, alpha_hi, x_lo, x_hi,
-   x_bounds (0 or 1) */
-static void coop_nav_from(const double* opt, coop_nav* nav) {
-  nav->eta = opt[0]; nav->influence = opt[1]; nav->static_margin = opt[2];
-  nav->alpha_lo = opt[3]; nav->alpha_hi = opt[4]; nav->x_lo = opt[5]; nav->x_hi = opt[6];
-  nav->x_bounds = opt[7] != 0.0;
+/* the navigation constants in one array (governors.erg.ExplicitRG.navigation_constants): m, nrows, eta,
+   influence, static_margin, then the nrows rows of m + 1 values (a_i, b_i).  Returns 0, or -1 when m or
+   nrows exceed coop_nav's room (nothing is read then). */
+static int coop_nav_from(const double* opt, coop_nav* nav) {
+  int i, m = (int)opt[0], nrows = (int)opt[1];
+  if (m < 1 || m > COOP_NAV_MAX_REF || nrows < 0 || nrows > COOP_NAV_MAX_ROWS) return -1;
+  nav->m = m; nav->nrows = nrows;
+  nav->eta = opt[2]; nav->influence = opt[3]; nav->static_margin = opt[4];
+  for (i = 0; i < nrows * (m + 1); ++i) nav->rows[i] = opt[5 + i];
+  return 0;
 }
 
 /* coop_trajectory_update (trajectory.c) over a Python check.  nav: see coop_nav_from; io: delta, backoff (in,
@@ -57,21 +61,20 @@ int coop_trajectory_cb(coop_py_check_fn fn, void* key, double* v, const double* 
   coop_nav n;
   coop_py_check c;
   c.fn = fn; c.key = key;
-  coop_nav_from(nav, &n);
+  if (coop_nav_from(nav, &n) < 0) return -3;  /* m or nrows beyond coop_nav */
   return coop_trajectory_update(coop_py_trampoline, &c, v, target, &n, period, kappa, io, io + 1);
 }
 
 /* rho(target, v) of the navigation field (navigation.c), nav as for coop_trajectory_cb */
 void coop_navigation_at(const double* target, const double* v, const double* nav, double* rho) {
   coop_nav n;
-  coop_nav_from(nav, &n);
-  coop_navigation(target[0], target[1], v[0], v[1], n.eta, n.influence, n.static_margin, n.alpha_lo, n.alpha_hi,
-                  n.x_bounds, n.x_lo, n.x_hi, rho);
+  if (coop_nav_from(nav, &n) < 0) return;
+  coop_navigation_n(&n, target, v, rho);
 }
 
-/* the candidate of the clip (navigation.c's coop_clip_step), for the tests */
-void coop_clip_step_at(const double* v, const double* step, const double* target, double* cand) {
-  coop_clip_step(v[0], v[1], step[0], step[1], target[0], target[1], cand);
+/* the candidate of the clip (navigation.c's coop_clip_step_n) over m references, for the tests */
+void coop_clip_step_at(int m, const double* v, const double* step, const double* target, double* cand) {
+  if (m >= 1 && m <= COOP_NAV_MAX_REF) coop_clip_step_n(m, v, step, target, cand);
 }
 
 /* Python's math.hypot(a, b) as navigation.c computes it, for the tests */

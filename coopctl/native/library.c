@@ -40,7 +40,7 @@ int coop_trajectory(const double* s, double* v, const double* target, const doub
   chk.cache = &coop_thread_cache; chk.s = s; chk.pm = pm; chk.pc = pc; chk.pk = pk; chk.h = h;
   chk.n_steps = n_steps; chk.flags = rollout_flags & 18; chk.steps = 0;
   coop_nav n;
-  coop_nav_from(nav, &n);
+  if (coop_nav_from(nav, &n) < 0) return -3;  /* m or nrows beyond coop_nav */
   return coop_trajectory_update(coop_rollout_check_fn, &chk, v, target, &n, period, kappa, io, io + 1);
 }
 

@@ -256,6 +256,37 @@ class Plant(ABC):
         return constraints.with_steady_interval(float(interval[0]), float(interval[1]))
 
     @classmethod
+    def reference_rows(cls, constraints: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The steady-state admissible set of the applied references that ``constraints`` carries (the
+        governor's inset included), as unit rows ``H v <= h``: ``H`` (k, m), ``h`` (k,), in the references'
+        units.  The ERG's navigation field repels from these rows.
+
+        By default the finite ends of :meth:`reference_interval` on :attr:`projected_reference` (no rows
+        where the set carries no interval); a plant whose set is a polytope of several references returns
+        its rows (:mod:`coopctl.plants.linear`)."""
+        m = len(cls.references)
+        iv = cls.reference_interval(constraints)
+        H, h = np.zeros((0, m)), np.zeros(0)
+        if iv is None:
+            return H, h
+        k = cls.reference_names().index(cls.projected_reference)
+        rows, ends = [], []
+        for sign, end in ((-1.0, iv[0]), (1.0, iv[1])):
+            if np.isfinite(end):
+                a = np.zeros(m)
+                a[k] = sign
+                rows.append(a)
+                ends.append(sign * end)
+        return (np.array(rows), np.array(ends)) if rows else (H, h)
+
+    @classmethod
+    def with_reference_inset(cls, constraints: Any, inset: float) -> Any:
+        """``constraints`` with its steady-state admissible set of the references shrunk by ``inset`` (in the
+        references' units: the governor's projection inset), for a set that is not the interval of
+        :meth:`with_reference_interval`; by default ``constraints`` as it is (the interval carries the inset)."""
+        return constraints
+
+    @classmethod
     def run_summary(cls, metrics: dict[str, Any]) -> str:
         """The plant's part of ``coopctl run``'s one-line summary, from the run's ``metrics`` (``metrics.json``'s
         table): by default the smallest margin and the time in violation; the shared part

@@ -16,27 +16,41 @@ import numpy as np
 from governors.base import Status, UpdateInfo
 
 
-def navigation(gov, r_x: float, r_alpha: float, vx: float, va: float) -> tuple[float, float]:
-    """rho(r, v) of ``gov``'s navigation field (an :class:`governors.erg.ExplicitRG`)."""
+def navigation_rows(gov, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """rho(r, v) of ``gov``'s navigation field (an :class:`governors.erg.ExplicitRG`) over its m references:
+    the attraction, then each row's repulsion summed per component apart, as ``coop_navigation_n``."""
     o = gov.options
-    dx, da = r_x - vx, r_alpha - va
-    scale = max(math.hypot(dx, da), o.attraction_smoothing)
-    rx, ra = dx / scale, da / scale
-    lo, hi = gov.alpha_range
+    H, h = gov.reference_rows
+    m = len(v)
+    d = [float(r[k]) - float(v[k]) for k in range(m)]
+    scale = max(math.hypot(*d), o.attraction_smoothing)
     span = o.influence - o.static_margin
-    ra += max((o.influence - (va - lo)) / span, 0.0) - max((o.influence - (hi - va)) / span, 0.0)
-    xlo, xhi = gov._x_bounds
-    if math.isfinite(xlo):
-        rx += max((o.influence - (vx - xlo)) / span, 0.0) - max((o.influence - (xhi - vx)) / span, 0.0)
-    return rx, ra
+    rep = [0.0] * m
+    for a, b in zip(H.tolist(), h.tolist(), strict=True):
+        av = 0.0
+        for k in range(m):
+            av += a[k] * float(v[k])
+        push = max((o.influence - (b - av)) / span, 0.0)
+        for k in range(m):
+            rep[k] += -a[k] * push
+    return np.array([d[k] / scale + rep[k] for k in range(m)])
+
+
+def navigation(gov, r_x: float, r_alpha: float, vx: float, va: float) -> tuple[float, float]:
+    """rho(r, v) of the rod's two references (:func:`navigation_rows`)."""
+    rho = navigation_rows(gov, np.array([r_x, r_alpha]), np.array([vx, va]))
+    return float(rho[0]), float(rho[1])
 
 
 def clip_step(v: np.ndarray, step: np.ndarray, target: np.ndarray) -> np.ndarray:
     """The candidate v + step, or the target where the step would overshoot it along the attraction."""
-    dx, da = target[0] - v[0], target[1] - v[1]
-    dist = math.hypot(dx, da)
-    if math.hypot(step[0], step[1]) > dist > 0 and step[0] * dx + step[1] * da > 0:
-        return target.copy()
+    d = [float(target[k]) - float(v[k]) for k in range(len(v))]
+    dist = math.hypot(*d)
+    dot = 0.0
+    for k in range(len(v)):
+        dot += float(step[k]) * d[k]
+    if math.hypot(*step) > dist > 0 and dot > 0:
+        return np.array(target, dtype=float).copy()
     return v + step
 
 
@@ -112,7 +126,7 @@ def trajectory_update(gov, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
     """One update of ``gov`` (a :class:`governors.erg.TrajectoryERG`) as ``coop_trajectory_update``."""
     from governors.base import Event
 
-    rho = np.array(navigation(gov, float(target[0]), float(target[1]), float(gov.v[0]), float(gov.v[1])))
+    rho = navigation_rows(gov, target, gov.v)
     step = gov.context.period * gov.backoff * gov.delta * rho
     cand = clip_step(gov.v, step, target)
     res = gov.context.predict_robust(s, cand, steps=gov.prediction_steps, certify=True)

@@ -124,6 +124,17 @@ class RodPlant(Plant):
         return dataclasses.replace(constraints, steady_alpha=(float(interval[0]), float(interval[1])))
 
     @classmethod
+    def reference_rows(cls, constraints: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The rows of ``steady_alpha`` [rad] and, when the x bounds are on, of ``x_lo <= x_a <= x_hi`` [m]
+        (lower before upper, alpha's first: the navigation field's order)."""
+        lo, hi = constraints.admissible_reference_alpha()
+        xlo, xhi = constraints.x_vector_bounds()
+        rows = [([0.0, -1.0], -lo), ([0.0, 1.0], hi)]
+        if np.isfinite(xlo):
+            rows += [([-1.0, 0.0], -xlo), ([1.0, 0.0], xhi)]
+        return np.array([r for r, _ in rows]), np.array([b for _, b in rows])
+
+    @classmethod
     def run_summary(cls, metrics: dict[str, Any]) -> str:
         """ISE/IAE of alpha, its maximum, the settling time, the fall and the alpha bounds' violation (see
         :meth:`Plant.run_summary`)."""
