@@ -44,6 +44,7 @@ from typing import Any
 import tomli_w
 
 from governors import REGISTRY, options_class, options_for, resolve_kind
+from governors.erg import check_weights, lyapunov_refusal
 
 from .disturbances import MAX_DELAY_SAMPLES, MIN_STEP, DisturbanceConfig
 from .disturbances import check_multiple as _check_multiple
@@ -294,12 +295,17 @@ class Experiment:
                 _check_multiple("governor.sampled_horizon", gov.sampled_horizon,
                                 "disturbances.controller_sample_time", self.disturbances.controller_sample_time)
         plant = self.plant.definition
+        if gov.kind == "erg" and gov.options.get("erg") is not None:
+            check_weights(gov.options["erg"], plant)
         if not has_certificate(plant):
             # a plant on the general kernel: what its generated library does not have is refused by name
-            if gov.kind in ("erg", "mpc"):
-                raise ConfigError(f"governor.kind = {gov.kind!r}: plant {plant.name!r} is on the general kernel, where "
-                                  "the ERG and the MPC do not run yet (they index the rod's two-component reference "
-                                  "and its margin Jacobian); allowed 'bisection', 'none' or a plug-in governor")
+            if gov.kind == "mpc":
+                raise ConfigError(f"governor.kind = 'mpc': plant {plant.name!r} is on the general kernel, where the "
+                                  "MPC does not run yet (it indexes the rod's two-component reference and its margin "
+                                  "Jacobian); allowed 'bisection', 'erg', 'none' or a plug-in governor")
+            erg = gov.options.get("erg")
+            if gov.kind == "erg" and erg is not None and erg.dsm == "lyapunov" and not plant.linear:
+                raise ConfigError(lyapunov_refusal(plant))
             if gov.kind != "none" and gov.terminal_condition:  # (with integral action too: no warning naming k_i)
                 raise ConfigError(f"governor.terminal_condition = true: plant {plant.name!r} has no compiled "
                                   "certificate (the terminal condition's certified set is written for the rod's six "

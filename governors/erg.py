@@ -48,6 +48,8 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.linalg
 
+from coopctl.kernel import has_certificate
+from coopctl.plants import DISABLED_MARGIN
 from coopctl.spec import ConfigError, param, validate
 
 from .base import Event, Governor, GovernorError, Status, UpdateInfo
@@ -55,6 +57,7 @@ from .base import Event, Governor, GovernorError, Status, UpdateInfo
 __all__ = ["ErgOptions", "ExplicitRG", "LyapunovERG", "TrajectoryERG"]
 
 _NAV_MAX_REF, _NAV_MAX_ROWS = 8, 64  # COOP_NAV_MAX_REF and COOP_NAV_MAX_ROWS of native/navigation.c
+_ROD_WEIGHTS_DEFAULT = (1.0,) * 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,8 +71,10 @@ class ErgOptions:
                              unit="rad", gt=0)
     static_margin: float = param(0.005, "distance from the bounds where repulsion equals attraction",
                                  unit="rad", ge=0)
-    lyapunov_weights: tuple = param((1.0, 1.0, 1.0, 1.0, 1.0, 1.0),
+    lyapunov_weights: tuple = param(_ROD_WEIGHTS_DEFAULT,
                                     "diagonal of Q in A'P + PA = -Q, one per state (lyapunov dsm)")
+    state_weights: tuple = param((), "diagonal of Q, one per state, for a plant other than the rod (lyapunov "
+                                     "dsm); empty: all 1")
     grid_points: int = param(25, "alpha_v points at which P is tabulated (lyapunov dsm)", ge=2)
     threshold_scale: float = param(0.25, "fraction of the linearized threshold Gamma used (lyapunov dsm)",
                                    gt=0, le=1)
@@ -87,6 +92,11 @@ class ErgOptions:
             raise ConfigError(f"governor.erg.lyapunov_weights = {list(q)!r}: allowed 6 finite numbers > 0, one "
                               "per state x, x_dot, alpha, alpha_dot, beta, beta_dot (Q must be positive definite)")
         object.__setattr__(self, "lyapunov_weights", tuple(float(w) for w in q))
+        sw = self.state_weights
+        if not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 and math.isfinite(w) for w in sw):
+            raise ConfigError(f"governor.erg.state_weights = {list(sw)!r}: allowed finite numbers > 0, one per state "
+                              "(Q must be positive definite)")
+        object.__setattr__(self, "state_weights", tuple(float(w) for w in sw))
 
 
 class ExplicitRG(Governor):
@@ -163,10 +173,54 @@ class LyapunovERG(ExplicitRG):
         super().__init__(context, options)
         if context.robust:  # also refused at parse time (check_options); here for a context built by hand
             raise ConfigError(_LYAPUNOV_ROBUST)
+        plant = context.plant
+        self.affine = not has_certificate(plant)
+        """True on a linear loop (:attr:`coopctl.plants.Plant.linear`): one P and an exact threshold at every
+        reference (:meth:`_setup_affine`); False on the rod: P tabulated over alpha_v (:meth:`_tabulate`)."""
+        check_weights(options, plant)
+        if self.affine:
+            if not plant.linear:  # also refused at parse time (config); here for a context built by hand
+                raise ConfigError(lyapunov_refusal(plant))
+            self._setup_affine()
+            return
         cs = context.constraints
         self.alpha_range = cs.admissible_reference_alpha()
         self._x_bounds = cs.x_vector_bounds()
         self._tabulate()
+
+    def _setup_affine(self) -> None:
+        """The linear loop's tables for ``coop_lyapunov_affine_update`` (``native/entry.c``, ``native/erg.c``).
+
+        The loop is linear, so its one linearization (at v = 0) holds at every reference: the steady state is
+        ``S v`` (S (n, m), from the plant's steady-state map), P solves ``A'P + PA = -Q`` once, and each enabled
+        margin at the steady state of v is ``c0 + D v`` (D = Gs S + Gv), its state gradient ``Gs`` giving
+        ``w = Gs P^-1 Gs'``; the threshold ``Gamma(v) = threshold_scale min g^2 / w`` is then exact per update.
+        """
+        ctx = self.context
+        m = len(ctx.plant.references)
+        zero = np.zeros(m)
+        s0 = ctx.equilibrium(zero)
+        S = np.column_stack([ctx.equilibrium(np.eye(m)[k]) - s0 for k in range(m)])
+        A, _, _, g, Gs, Gv = (np.asarray(x, dtype=float) for x in ctx.linear.linearize(s0, zero))
+        n = A.shape[0]
+        active = g < DISABLED_MARGIN * 0.5
+        g, Gs, Gv = g[active], Gs[active].reshape(-1, n), Gv[active].reshape(-1, m)
+        self.n = n
+        self.P = self._solve_P(A)
+        Pinv = np.linalg.inv(self.P)
+        w = np.einsum("ij,jk,ik->i", Gs, Pinv, Gs)
+        w[np.all(Gs == 0.0, axis=1)] = 0.0
+        c0 = g - Gs @ s0  # the margins at (S v, v): g + Gs (S v - s0) + Gv v
+        D = Gs @ S + Gv
+        o = self.options
+        self._affine_arrays = [np.ascontiguousarray(a, dtype=float).ravel() for a in
+                               (self.P, S, D, c0, w, self._nav, [o.kappa, o.threshold_scale, ctx.period],
+                                np.zeros(n), np.zeros(2 * m + 2))]
+        self._s_buf, self._io = self._affine_arrays[-2:]
+        self._affine_args = (n, m, len(c0), *(a.ctypes.data for a in self._affine_arrays))
+        self._affine_update = ctx.compiled.algorithms().lyapunov_affine
+        self.affine_tables = {"S": S, "D": D, "c0": c0, "w": w}
+        """The linear loop's tables (for the tests' oracle)."""
 
     def _tabulate(self) -> None:
         ctx = self.context
@@ -230,8 +284,11 @@ class LyapunovERG(ExplicitRG):
 
     def _solve_P(self, A: np.ndarray) -> np.ndarray:
         n = A.shape[0]
-        q = np.array(self.options.lyapunov_weights, dtype=float)  # 6 positive numbers (ErgOptions)
-        Q = np.diag(np.append(q, 1.0)[:n])
+        if self.affine:  # one weight per state of the plant (check_weights), all 1 by default
+            Q = np.diag(np.array(self.options.state_weights or (1.0,) * n, dtype=float))
+        else:
+            q = np.array(self.options.lyapunov_weights, dtype=float)  # 6 positive numbers (ErgOptions)
+            Q = np.diag(np.append(q, 1.0)[:n])
         P = scipy.linalg.solve_continuous_lyapunov(A.T, -Q)
         P = 0.5 * (P + P.T)
         ev = np.linalg.eigvalsh(P)
@@ -245,6 +302,8 @@ class LyapunovERG(ExplicitRG):
         self.backoff = 1.0
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
+        if self.affine:
+            return self._update_affine(s, target)
         io = self._io
         self._s_buf[:] = s[: self.n]
         io[0], io[1] = self.v
@@ -258,6 +317,52 @@ class LyapunovERG(ExplicitRG):
             self.v = io[:2].copy()
             return UpdateInfo(rollouts=0, extra={"delta": float(io[5])})
         return UpdateInfo(rollouts=0, status=Status.HOLD, extra={"delta": float(io[5])})
+
+
+    def _update_affine(self, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
+        io, m = self._io, len(self.v)
+        self._s_buf[:] = s[: self.n]
+        io[:m] = self.v
+        io[m:2 * m] = target
+        io[2 * m] = self.backoff
+        accepted = self._affine_update(*self._affine_args)
+        if accepted < 0:
+            raise RuntimeError(f"coop_lyapunov_affine_update: outcome {accepted} ({self.n} states, {m} references)")
+        self.backoff = float(io[2 * m])
+        delta = float(io[2 * m + 1])
+        if accepted:
+            self.v = io[:m].copy()
+            return UpdateInfo(rollouts=0, extra={"delta": delta})
+        return UpdateInfo(rollouts=0, status=Status.HOLD, extra={"delta": delta})
+
+
+def lyapunov_refusal(plant: Any) -> str:
+    """The one-line refusal of the Lyapunov DSM on a plant whose loop is not declared linear."""
+    return (f"governor.erg.dsm = 'lyapunov': plant {plant.name!r} is on the general kernel and its closed loop is "
+            "not declared linear (Plant.linear), so no single P and threshold hold at every reference; allowed "
+            "dsm = 'trajectory'")
+
+
+def check_weights(options: ErgOptions, plant: Any) -> None:
+    """The Lyapunov weights' keys for ``plant``: the rod's ``lyapunov_weights`` (its six states), any other
+    plant's ``state_weights`` (one per state).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key and the plant.
+    """
+    rod = has_certificate(plant)
+    n = len(plant.states)
+    if rod and options.state_weights:
+        raise ConfigError(f"governor.erg.state_weights: plant {plant.name!r} takes governor.erg.lyapunov_weights "
+                          "(one per x, x_dot, alpha, alpha_dot, beta, beta_dot); allowed [] here")
+    if not rod and options.lyapunov_weights != _ROD_WEIGHTS_DEFAULT:
+        raise ConfigError(f"governor.erg.lyapunov_weights: the rod's six states; plant {plant.name!r} takes "
+                          f"governor.erg.state_weights ({n} numbers > 0, one per state)")
+    if not rod and options.state_weights and len(options.state_weights) != n:
+        raise ConfigError(f"governor.erg.state_weights = {list(options.state_weights)!r}: allowed {n} numbers > 0, "
+                          f"one per state of plant {plant.name!r} (or [] for all 1)")
 
 
 class TrajectoryERG(ExplicitRG):

@@ -357,7 +357,10 @@ def test_a_plug_in_plant_runs_compiled_with_the_bisection_rg(plant_dir):
 @pytest.mark.parametrize("sets, text", [
     (["governor.terminal_condition=true"],
      "governor.terminal_condition = true: plant 'msd' has no compiled certificate"),
-    (["governor.kind=erg"], "governor.kind = 'erg': plant 'msd' is on the general kernel"),
+    (["governor.kind=erg", "governor.erg.dsm=lyapunov"],
+     "governor.erg.dsm = 'lyapunov': plant 'msd' is on the general kernel and its closed loop is not declared linear"),
+    (["governor.kind=erg", "governor.erg.lyapunov_weights=2"],
+     "governor.erg.lyapunov_weights: the rod's six states; plant 'msd' takes governor.erg.state_weights (2 numbers"),
     (["governor.kind=mpc"], "governor.kind = 'mpc': plant 'msd' is on the general kernel"),
     (["disturbances.controller_sample_time=0.01"],
      "disturbances.controller_sample_time = 0.01 s: plant 'msd' runs its continuous closed loop only"),
@@ -368,9 +371,12 @@ def test_what_the_general_kernel_lacks_is_refused_in_one_line(plant_dir, sets, t
             "governor": {"kind": "bisection", "terminal_condition": False}}
     for s in sets:
         key, value = s.split("=")
-        section, field = key.split(".")
-        data.setdefault(section, {})[field] = (float(value) if "." in value else value == "true"
-                                               if value in ("true", "false") else value)
+        *path, field = key.split(".")
+        table = data
+        for section in path:
+            table = table.setdefault(section, {})
+        table[field] = (float(value) if "." in value else value == "true" if value in ("true", "false")
+                        else [2.0] * 6 if field == "lyapunov_weights" else value)
     with pytest.raises(ConfigError) as err:
         parse_experiment(data)
     assert text in str(err.value) and "\n" not in str(err.value)

@@ -361,6 +361,8 @@ class Algorithms:
     """``coop_trajectory_cb``: the trajectory ERG's update over a :data:`CHECK_FN`."""
     lyapunov: object
     """``coop_lyapunov_update``: the Lyapunov ERG's update."""
+    lyapunov_affine: object
+    """``coop_lyapunov_affine_update``: the Lyapunov ERG's update of a linear loop."""
     navigation: object
     """``coop_navigation_at``: the navigation field rho(target, v)."""
     clip_step: object
@@ -381,6 +383,9 @@ def _algorithm_entries(lib: ctypes.CDLL) -> Algorithms:
     lyap = lib.coop_lyapunov_update
     lyap.argtypes = [ctypes.c_int, ctypes.c_int] + [dp] * 7
     lyap.restype = ctypes.c_int
+    lyap_affine = lib.coop_lyapunov_affine_update
+    lyap_affine.argtypes = [ctypes.c_int] * 3 + [dp] * 9
+    lyap_affine.restype = ctypes.c_int
     nav = lib.coop_navigation_at
     nav.argtypes = [dp] * 4
     nav.restype = None
@@ -390,8 +395,8 @@ def _algorithm_entries(lib: ctypes.CDLL) -> Algorithms:
     hyp = lib.coop_py_hypot_at
     hyp.argtypes = [ctypes.c_double, ctypes.c_double]
     hyp.restype = ctypes.c_double
-    return Algorithms(lib=lib, bisection=bis, trajectory=traj, lyapunov=lyap, navigation=nav, clip_step=clip,
-                      py_hypot=hyp)
+    return Algorithms(lib=lib, bisection=bis, trajectory=traj, lyapunov=lyap, lyapunov_affine=lyap_affine,
+                      navigation=nav, clip_step=clip, py_hypot=hyp)
 
 
 def algorithms() -> Algorithms | None:

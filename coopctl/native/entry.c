@@ -65,6 +65,23 @@ int coop_trajectory_cb(coop_py_check_fn fn, void* key, double* v, const double* 
   return coop_trajectory_update(coop_py_trampoline, &c, v, target, &n, period, kappa, io, io + 1);
 }
 
+/* The Lyapunov ERG's update of a linear loop (erg.c's coop_affine_delta, coop_lyapunov_search): n states,
+   m references, ng margins; P (n x n), S (n x m), D (ng x m), c0 (ng), w (ng) row-major as coop_affine_dsm;
+   nav as for coop_trajectory_cb; opt: kappa, threshold scale, period; s (n); io: in v (m), target (m), backoff;
+   out the new v and backoff, then the DSM at the old v.  Returns 1 accepted, 0 held, -1 when n exceeds
+   COOP_AFFINE_MAX_N, -3 for navigation constants beyond coop_nav (nothing changed then). */
+int coop_lyapunov_affine_update(int n, int m, int ng, const double* P, const double* S, const double* D,
+                                const double* c0, const double* w, const double* nav, const double* opt,
+                                const double* s, double* io) {
+  coop_affine_dsm a;
+  coop_nav nv;
+  if (n > COOP_AFFINE_MAX_N || n < 1) return -1;
+  if (coop_nav_from(nav, &nv) < 0 || nv.m != m) return -3;
+  a.n = n; a.m = m; a.ng = ng; a.P = P; a.S = S; a.D = D; a.c0 = c0; a.w = w; a.s = s;
+  a.kappa = opt[0]; a.scale = opt[1];
+  return coop_lyapunov_search(coop_affine_delta, &a, &nv, opt[2], io, io + m, io + 2 * m, io + 2 * m + 1);
+}
+
 /* rho(target, v) of the navigation field (navigation.c), nav as for coop_trajectory_cb */
 void coop_navigation_at(const double* target, const double* v, const double* nav, double* rho) {
   coop_nav n;

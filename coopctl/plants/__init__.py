@@ -130,6 +130,10 @@ class Plant(ABC):
     stiff_state
         Optional hint: the state whose relaxation is stiff (the exponential integrator treats its
         linear part exactly); ``None`` for none.
+    linear
+        Whether the closed loop is linear in the state and the reference and its margins affine (one
+        linearization holds at every reference: the Lyapunov ERG's P and threshold are then exact); default
+        False.
     certificate_box
         Optional hint: half-widths around an equilibrium, one per fed-back state, inside which the
         terminal condition's certified set is looked for; ``None`` for none.
@@ -169,6 +173,7 @@ class Plant(ABC):
     command_margins: ClassVar[tuple[str, ...]] = ()
     projected_reference: ClassVar[str] = ""
     stiff_state: ClassVar[str | None] = None
+    linear: ClassVar[bool] = False
     certificate_box: ClassVar[tuple[float, ...] | None] = None
     animation: ClassVar[str | None] = None
     analysis: ClassVar[str | None] = None
