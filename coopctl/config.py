@@ -45,6 +45,7 @@ import tomli_w
 
 from governors import REGISTRY, options_class, options_for, resolve_kind
 from governors.erg import check_weights, lyapunov_refusal
+from governors.mpc import check_weights as check_mpc_weights
 
 from .disturbances import MAX_DELAY_SAMPLES, MIN_STEP, DisturbanceConfig
 from .disturbances import check_multiple as _check_multiple
@@ -297,12 +298,10 @@ class Experiment:
         plant = self.plant.definition
         if gov.kind == "erg" and gov.options.get("erg") is not None:
             check_weights(gov.options["erg"], plant)
+        if gov.kind == "mpc" and gov.options.get("mpc") is not None:
+            check_mpc_weights(gov.options["mpc"], plant)
         if not has_certificate(plant):
             # a plant on the general kernel: what its generated library does not have is refused by name
-            if gov.kind == "mpc":
-                raise ConfigError(f"governor.kind = 'mpc': plant {plant.name!r} is on the general kernel, where the "
-                                  "MPC does not run yet (it indexes the rod's two-component reference and its margin "
-                                  "Jacobian); allowed 'bisection', 'erg', 'none' or a plug-in governor")
             erg = gov.options.get("erg")
             if gov.kind == "erg" and erg is not None and erg.dsm == "lyapunov" and not plant.linear:
                 raise ConfigError(lyapunov_refusal(plant))

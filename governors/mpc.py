@@ -63,13 +63,15 @@ import daqp
 import numpy as np
 import osqp
 import scipy.linalg
+import scipy.optimize
 import scipy.sparse as sp
 
+from coopctl.kernel import has_certificate
 from coopctl.spec import ConfigError, param, validate
 
 from .base import Event, Governor, Status, UpdateInfo
 
-__all__ = ["MpcGovernor", "MpcOptions", "qp_reference_solution"]
+__all__ = ["MpcGovernor", "MpcOptions", "qp_reference_solution", "check_weights"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,8 +83,10 @@ class MpcOptions:
                           choices=("constant", "sequence"))
     linearize_at: str = param("reference", "linearization point: equilibrium of the applied reference, "
                                            "or the current state", choices=("reference", "state"))
-    weight_x: float = param(1.0, "weight on (x_a - x_d)^2", unit="1/m^2", gt=0)
-    weight_alpha: float = param(10.0, "weight on (alpha_a - alpha_d)^2", unit="1/rad^2", gt=0)
+    weight_x: float = param(1.0, "weight on (x_a - x_d)^2 (the rod)", unit="1/m^2", gt=0)
+    weight_alpha: float = param(10.0, "weight on (alpha_a - alpha_d)^2 (the rod)", unit="1/rad^2", gt=0)
+    weights: tuple = param((), "weight on (v_k - r_k)^2 per reference, for a plant other than the rod; "
+                               "empty: all 1")
     weight_rate: float = param(0.1, "weight on the change of the reference per period (>= 0)", ge=0)
     constraint_substeps: int = param(2, "constraint points per period (between-sample tightening)", ge=1)
     qp_margin: float = param(0.01, "tightening of the linearized margins in the QP", ge=0)
@@ -100,6 +104,35 @@ class MpcOptions:
 
     def __post_init__(self) -> None:
         validate(self, "governor.mpc")
+        w = self.weights
+        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 and np.isfinite(x) for x in w):
+            raise ConfigError(f"governor.mpc.weights = {list(w)!r}: allowed finite numbers > 0, one per reference")
+        object.__setattr__(self, "weights", tuple(float(x) for x in w))
+
+
+def check_weights(options: MpcOptions, plant: Any) -> None:
+    """The reference weights' keys for ``plant``: the rod's ``weight_x`` and ``weight_alpha``, any other
+    plant's ``weights`` (one per reference).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key and the plant.
+    """
+    m = len(plant.references)
+    if has_certificate(plant):
+        if options.weights:
+            raise ConfigError(f"governor.mpc.weights: plant {plant.name!r} takes governor.mpc.weight_x and "
+                              "governor.mpc.weight_alpha; allowed [] here")
+        return
+    defaults = MpcOptions()
+    for key in ("weight_x", "weight_alpha"):
+        if getattr(options, key) != getattr(defaults, key):
+            raise ConfigError(f"governor.mpc.{key}: the rod's reference weight; plant {plant.name!r} takes "
+                              f"governor.mpc.weights (one number > 0 per reference, {m})")
+    if options.weights and len(options.weights) != m:
+        raise ConfigError(f"governor.mpc.weights = {list(options.weights)!r}: allowed {m} numbers > 0, one per "
+                          f"reference of plant {plant.name!r} (or [] for all 1)")
 
 
 class MpcGovernor(Governor):
@@ -119,7 +152,10 @@ class MpcGovernor(Governor):
         self.m = options.constraint_substeps
         self.M = self.N * self.m
         self.n = context.linear.n_states
-        self.nv = 2 if options.decision == "constant" else 2 * self.N
+        self.nr = len(context.plant.references)
+        """The references (the decision's values per period)."""
+        check_weights(options, context.plant)
+        self.nv = self.nr if options.decision == "constant" else self.nr * self.N
         self._linearize = context.linear.linearizer  # compiled once, with the rollout
         self.active = context.linear.enabled_constraints
         self.trust = options.trust_region
@@ -135,16 +171,20 @@ class MpcGovernor(Governor):
     # QP structure ----------------------------------------------------------
     def _setup_qp(self) -> None:
         o = self.options
-        W = np.diag([o.weight_x, o.weight_alpha])
+        nr = self.nr
+        if has_certificate(self.context.plant):
+            W = np.diag([o.weight_x, o.weight_alpha])
+        else:
+            W = np.diag(np.array(o.weights or (1.0,) * nr, dtype=float))
         N = self.N
         if o.decision == "constant":
             P = 2 * W
         else:
-            R = o.weight_rate * np.eye(2)
+            R = o.weight_rate * np.eye(nr)
             D = np.eye(N) - np.eye(N, k=-1)  # v_k - v_{k-1}; the first row uses v_{-1} in q
             P = 2 * (np.kron(np.eye(N), W) + np.kron(D.T @ D, R))
         if o.decision == "constant":
-            P = P + 2 * o.weight_rate * np.eye(2)
+            P = P + 2 * o.weight_rate * np.eye(nr)
         self.W = W
         self.P = sp.csc_matrix(np.triu(P))
         """The QP's cost matrix in the decision v (upper triangle), as :attr:`last_qp` states the QP."""
@@ -184,7 +224,7 @@ class MpcGovernor(Governor):
         # OSQP solves the sequence QP in the increments u (v = T u, u_0 = v_0, u_k = v_k - v_{k-1}):
         # the same QP, but the rate penalty is diagonal there and ADMM needs 4-6x fewer iterations
         # on the paper's cases (5,025 against 28,850 over the property test's 12 s run)
-        self._T = None if o.decision == "constant" else np.kron(np.tril(np.ones((N, N))), np.eye(2))
+        self._T = None if o.decision == "constant" else np.kron(np.tril(np.ones((N, N))), np.eye(self.nr))
         T = np.eye(nv) if self._T is None else self._T
         P_solver = T.T @ P @ T
         # dense constraint block (every entry stored, so new values never change the pattern)
@@ -216,12 +256,12 @@ class MpcGovernor(Governor):
         """Linearize, discretize and build the constraint rows L z >= b."""
         ctx = self.context
         v = self.v
-        n = self.n
-        key = (float(v[0]), float(v[1]))
+        n, nr = self.n, self.nr
+        key = tuple(float(x) for x in v)
         if self.options.linearize_at == "reference" and self._cache is not None and self._cache[0] == key:
             # same applied reference: the linear model is the same, only x0 moves
             _, s_lin, g, Gs, Gv, powers, C = self._cache
-            free = powers[1:] @ (np.asarray(s, float)[:n] - s_lin[:n]) + C[1:, :, 2]
+            free = powers[1:] @ (np.asarray(s, float)[:n] - s_lin[:n]) + C[1:, :, nr]
             return g, Gs, Gv, free, C
         if self.options.linearize_at == "reference":
             s_lin = ctx.equilibrium(v)
@@ -235,15 +275,15 @@ class MpcGovernor(Governor):
         Gv = Gv[self.active]
         # exact ZOH over one substep of [B, drift] (the drift as a constant input)
         hs = ctx.period / self.m
-        aug = np.zeros((n + 3, n + 3))
-        aug[:n, :n], aug[:n, n:n + 2], aug[:n, n + 2] = A, B, drift
+        aug = np.zeros((n + nr + 1, n + nr + 1))
+        aug[:n, :n], aug[:n, n:n + nr], aug[:n, n + nr] = A, B, drift
         E = scipy.linalg.expm(aug * hs)
         As, Gam = E[:n, :n], E[:n, n:]
         powers = _matrix_powers(As, self.M)
-        H = powers[:-1] @ Gam                       # (M, n, 3): A_s^l Gamma
-        C = np.concatenate([np.zeros((1, n, 3)), np.cumsum(H, axis=0)])  # C_i = sum_{l<i} H_l
+        H = powers[:-1] @ Gam                       # (M, n, nr + 1): A_s^l Gamma
+        C = np.concatenate([np.zeros((1, n, nr + 1)), np.cumsum(H, axis=0)])  # C_i = sum_{l<i} H_l
         x0 = np.asarray(s, float)[:n] - s_lin[:n]
-        free = powers[1:] @ x0 + C[1:, :, 2]        # (M, n): response to x0 and the drift
+        free = powers[1:] @ x0 + C[1:, :, nr]       # (M, n): response to x0 and the drift
         self._cache = (key, s_lin, g, Gs, Gv, powers, C)
         return g, Gs, Gv, free, C
 
@@ -253,31 +293,29 @@ class MpcGovernor(Governor):
 
     def _margin_rows(self, Gs: np.ndarray, Gv: np.ndarray, C: np.ndarray) -> np.ndarray:
         """The margin rows L (M * n_c, nv): the linearized margins' dependence on the decision."""
-        M, nc = self.M, len(Gs)
+        M, nc, nr = self.M, len(Gs), self.nr
         if self.options.decision == "constant":
-            rows = np.einsum("cn,inv->icv", Gs, C[1:, :, :2]) + Gv[None]   # (M, nc, 2)
-            return rows.reshape(M * nc, 2)
+            rows = np.einsum("cn,inv->icv", Gs, C[1:, :, :nr]) + Gv[None]   # (M, nc, nr)
+            return rows.reshape(M * nc, nr)
         # the response at sample i to the reference of period j depends on i - j m only
         # (C[k] - C[k - m], clipped at 0): one product per lag k = 1..M, gathered per (i, j)
         k = np.arange(1, M + 1)
-        lagged = C[k, :, :2] - C[np.clip(k - self.m, 0, None), :, :2]      # (M, n, 2)
-        per_lag = np.concatenate([np.zeros((self._lag_offset + 1, nc, 2)),
+        lagged = C[k, :, :nr] - C[np.clip(k - self.m, 0, None), :, :nr]      # (M, n, nr)
+        per_lag = np.concatenate([np.zeros((self._lag_offset + 1, nc, nr)),
                                   np.einsum("cn,inv->icv", Gs, lagged)])
-        L = per_lag[self._lag_index].transpose(0, 2, 1, 3)                  # (M, nc, N, 2)
+        L = per_lag[self._lag_index].transpose(0, 2, 1, 3)                  # (M, nc, N, nr)
         # the margin's direct dependence on the reference applied at sample i
         L[np.arange(M), :, self._period_of, :] += Gv[None]
-        return L.reshape(M * nc, 2 * self.N)
+        return L.reshape(M * nc, nr * self.N)
 
     def _box(self) -> tuple[np.ndarray, np.ndarray]:
         if self._bounds is None:  # the constraint set is fixed for the governor's life
-            cs = self.context.constraints
-            self._bounds = (*cs.x_vector_bounds(), *cs.admissible_reference_alpha())
-        lo_x, hi_x, lo_a, hi_a = self._bounds
+            self._bounds = _reference_box(self.context.plant, self.context.constraints)
+        lows, highs = self._bounds
         t = self.trust
-        vx, va = float(self.v[0]), float(self.v[1])
-        lo = [max(lo_x, vx - t), max(lo_a, va - t)]
-        hi = [min(hi_x, vx + t), min(hi_a, va + t)]
-        reps = self.nv // 2
+        lo = [max(b, float(x) - t) for b, x in zip(lows, self.v, strict=True)]
+        hi = [min(b, float(x) + t) for b, x in zip(highs, self.v, strict=True)]
+        reps = self.nv // self.nr
         return np.array(lo * reps), np.array(hi * reps)
 
     def solve_qp(self, s: np.ndarray, target: np.ndarray) -> tuple[str, np.ndarray | None]:
@@ -288,14 +326,14 @@ class MpcGovernor(Governor):
         s
             The measured state, shape (7,).
         target
-            The projected desired reference, shape (2,).
+            The projected desired reference, shape (m,).
 
         Returns
         -------
         status : str
             OSQP's status (``"solved"`` when it, or the closed form below, found the optimum).
         decision : numpy.ndarray or None
-            The first applied reference of the optimum, shape (2,); ``None`` unless solved.
+            The first applied reference of the optimum, shape (m,); ``None`` unless solved.
 
         Notes
         -----
@@ -308,7 +346,7 @@ class MpcGovernor(Governor):
             q = -2 * self.W @ target - 2 * o.weight_rate * self.v
         else:
             q = -2 * np.tile(self.W @ target, self.N)
-            q[:2] -= 2 * o.weight_rate * self.v
+            q[:self.nr] -= 2 * o.weight_rate * self.v
         z = -(self._P_inv @ q)
         g, Gs, Gv, free, C = self._prediction(s)
         entry = self._cache
@@ -338,7 +376,7 @@ class MpcGovernor(Governor):
                             "closed_form": True}
             # OSQP keeps its own last iterate as the next warm start: starting it from this optimum instead
             # (with zero multipliers) cost more iterations in the property tests
-            return "solved", z[:2].copy()
+            return "solved", z[:self.nr].copy()
         if self.solver is None:
             return self._solve_daqp(q, L, rhs, box_lo, box_hi, full, l, u)
         # unpolished, the matrix values are sent every time, even unchanged: OSQP re-scales the problem
@@ -374,13 +412,14 @@ class MpcGovernor(Governor):
             iterations += more
             polish = int(res.info.status_polish)
         # OSQP's answer in v (its iterate in the increments is mapped back whenever finite)
-        z = res.x if self._T is None or not finite else np.cumsum(res.x.reshape(-1, 2), axis=0).reshape(-1)
+        z = (res.x if self._T is None or not finite
+             else np.cumsum(res.x.reshape(-1, self.nr), axis=0).reshape(-1))
         self.last_qp = {"P": self.P, "q": q, "A": full, "l": l, "u": u, "x": z, "status": status,
                         "polish": polish, "exact": exact, "iterations": iterations}
         if not solved:
             return status, None
         self.solver.warm_start(x=res.x)
-        return "solved", np.asarray(z[:2], float)
+        return "solved", np.asarray(z[:self.nr], float)
 
     def _osqp_solve(self) -> Any:
         """``self.solver.solve()``, with OSQP's polishing message kept off the terminal.
@@ -514,7 +553,7 @@ class MpcGovernor(Governor):
         """
         if int(res.info.status_polish) != self.POLISH_SUCCESS or res.y is None:
             return False
-        z = res.x if self._T is None else np.cumsum(res.x.reshape(-1, 2), axis=0).reshape(-1)
+        z = res.x if self._T is None else np.cumsum(res.x.reshape(-1, self.nr), axis=0).reshape(-1)
         y = res.y
         r = full @ z
         tol = self.KKT_TOL * self._bound_scale(l, u)
@@ -548,7 +587,7 @@ class MpcGovernor(Governor):
         if not solved:
             return status, None
         self._lam = np.array(info["lam"], float)
-        return "solved", np.asarray(x[:2], float)
+        return "solved", np.asarray(x[:self.nr], float)
 
     def _daqp_call(self, q: np.ndarray, L: np.ndarray, upper: np.ndarray, lower: np.ndarray,
                    lam: np.ndarray | None) -> tuple[np.ndarray, int, dict]:
@@ -562,11 +601,11 @@ class MpcGovernor(Governor):
         x, _, flag, info = daqp.solve(self._P_dense, q, L, upper, lower, iter_limit=self._daqp_limit, **warm)
         return x, int(flag), info
 
-    @staticmethod
-    def _times_T(rows: np.ndarray) -> np.ndarray:
+    def _times_T(self, rows: np.ndarray) -> np.ndarray:
         """``rows @ T`` for the increments' map T, shape (k, nv): a reverse cumulative sum over the periods."""
         k, nv = rows.shape
-        return rows.reshape(k, nv // 2, 2)[:, ::-1].cumsum(axis=1)[:, ::-1].reshape(k, nv)
+        nr = self.nr
+        return rows.reshape(k, nv // nr, nr)[:, ::-1].cumsum(axis=1)[:, ::-1].reshape(k, nv)
 
     # interface ---------------------------------------------------------------
     def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: Any) -> None:
@@ -613,6 +652,28 @@ def _c_stdout_silenced() -> Iterator[None]:
     """OSQP's messages dropped for the duration: its extension prints through Python's ``sys.stdout``."""
     with contextlib.redirect_stdout(_Discard()):
         yield
+
+
+def _reference_box(plant: Any, constraints: Any) -> tuple[list[float], list[float]]:
+    """The bounds of each reference the QP's box keeps (before the trust region): the rod's x bounds and
+    steady alpha interval; any other plant's bounding box of its steady set (:meth:`Plant.reference_rows`),
+    a linear program per side (scipy's HiGHS), infinite where a side is unbounded."""
+    if has_certificate(plant):
+        lo_x, hi_x = constraints.x_vector_bounds()
+        lo_a, hi_a = constraints.admissible_reference_alpha()
+        return [lo_x, lo_a], [hi_x, hi_a]
+    H, h = plant.reference_rows(constraints)
+    m = len(plant.references)
+    lows, highs = [-np.inf] * m, [np.inf] * m
+    if len(h):
+        for k in range(m):
+            for sign, out in ((1.0, lows), (-1.0, highs)):
+                c = np.zeros(m)
+                c[k] = sign
+                res = scipy.optimize.linprog(c, A_ub=H, b_ub=h, bounds=[(None, None)] * m, method="highs")
+                if res.status == 0:
+                    out[k] = float(res.x[k])
+    return lows, highs
 
 
 def _matrix_powers(A: np.ndarray, m: int) -> np.ndarray:

@@ -4,9 +4,10 @@ A hypothesis property (``ci`` profile: derandomized; :data:`EXAMPLES` examples):
 1-3 references and as many to 3 inputs, stabilized by an LQR gain, its time scaled so its slowest closed-loop
 pole is at -1/s; box bounds on its states and inputs around the start (at rest at a random reference) at a
 random fraction of the excursion the step to the desired reference makes without a governor, some of them
-left infinite.  Each example runs the bisection RG, both ERGs (``dsm = "trajectory"`` and ``"lyapunov"``) and no
-governor through :func:`coopctl.simulation.simulate` (``COOPCTL_BACKEND=native``: the compiled general kernel,
-never the VM).  Judged here, in numpy and not by the run's own margins:
+left infinite.  Each example runs the bisection RG, both ERGs (``dsm = "trajectory"`` and ``"lyapunov"``),
+the MPC (its constant decision, and its sequence linearized at the state) and no governor through
+:func:`coopctl.simulation.simulate` (``COOPCTL_BACKEND=native``: the compiled general kernel, never the VM).
+Judged here, in numpy and not by the run's own margins:
 
 - the recorded states follow the exact solution of the linear loop (``expm``) between grid points (to the
   RK4 kernel's accuracy, 1e-4 of the states' size), so the judge reads the plant's true motion;
@@ -40,6 +41,8 @@ GOVERNORS = {
     "bisection": {"kind": "bisection"},
     "erg_trajectory": {"kind": "erg", "erg": {"dsm": "trajectory"}},
     "erg_lyapunov": {"kind": "erg", "erg": {"dsm": "lyapunov"}},
+    "mpc": {"kind": "mpc"},
+    "mpc_sequence": {"kind": "mpc", "mpc": {"decision": "sequence", "linearize_at": "state"}},
 }
 STEP, DURATION, HORIZON = 0.01, 8.0, 10.0
 RESULTS: list[dict] = []
@@ -221,3 +224,33 @@ def test_the_linear_family_refuses_bad_data_in_one_line():
     with pytest.raises(ConfigError, match=r"^constraints.x0_max: expected a number"):
         cls.Constraints(x0_max="high")
     assert os.environ.get("COOPCTL_BACKEND") == "native"
+
+
+@pytest.mark.parametrize(("table", "text"), [
+    ({"kind": "erg", "erg": {"state_weights": [1.0] * 6}},
+     "governor.erg.state_weights: plant 'rod' takes governor.erg.lyapunov_weights"),
+    ({"kind": "mpc", "mpc": {"weights": [1.0, 2.0]}},
+     "governor.mpc.weights: plant 'rod' takes governor.mpc.weight_x and governor.mpc.weight_alpha"),
+])
+def test_the_general_weights_on_the_rod_are_refused_in_one_line(table, text):
+    with pytest.raises(ConfigError) as err:
+        parse_experiment({"governor": table})
+    assert text in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_weights_of_a_linear_plant_are_checked_in_one_line():
+    A, B = np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]])
+    cls = linear_plant("weights_checked", A, B, np.array([[1.0, 2.0]]), [0], state_upper=[1.0, np.inf])
+    register(cls)
+    for table, text in (({"kind": "erg", "erg": {"dsm": "lyapunov", "state_weights": [1.0]}},
+                         "governor.erg.state_weights = [1.0]: allowed 2 numbers > 0, one per state of plant "
+                         "'weights_checked'"),
+                        ({"kind": "mpc", "mpc": {"weights": [1.0, 1.0]}},
+                         "governor.mpc.weights = [1.0, 1.0]: allowed 1 numbers > 0, one per reference of plant "
+                         "'weights_checked'")):
+        with pytest.raises(ConfigError) as err:
+            parse_experiment({"plant": {"kind": "weights_checked"}, "governor": {**table, "terminal_condition": False}})
+        assert text in str(err.value) and "\n" not in str(err.value)
+    exp = parse_experiment({"plant": {"kind": "weights_checked"}, "governor": {
+        "kind": "erg", "terminal_condition": False, "erg": {"dsm": "lyapunov", "state_weights": [2.0, 1.0]}}})
+    assert exp.governor.options["erg"].state_weights == (2.0, 1.0)

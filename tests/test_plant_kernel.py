@@ -361,7 +361,8 @@ def test_a_plug_in_plant_runs_compiled_with_the_bisection_rg(plant_dir):
      "governor.erg.dsm = 'lyapunov': plant 'msd' is on the general kernel and its closed loop is not declared linear"),
     (["governor.kind=erg", "governor.erg.lyapunov_weights=2"],
      "governor.erg.lyapunov_weights: the rod's six states; plant 'msd' takes governor.erg.state_weights (2 numbers"),
-    (["governor.kind=mpc"], "governor.kind = 'mpc': plant 'msd' is on the general kernel"),
+    (["governor.kind=mpc", "governor.mpc.weight_alpha=2.0"],
+     "governor.mpc.weight_alpha: the rod's reference weight; plant 'msd' takes governor.mpc.weights (one number"),
     (["disturbances.controller_sample_time=0.01"],
      "disturbances.controller_sample_time = 0.01 s: plant 'msd' runs its continuous closed loop only"),
 ])
