@@ -297,9 +297,9 @@ class Experiment:
                                 "disturbances.controller_sample_time", self.disturbances.controller_sample_time)
         plant = self.plant.definition
         if gov.kind == "erg" and gov.options.get("erg") is not None:
-            check_weights(gov.options["erg"], plant)
+            check_weights(gov.options["erg"], plant, has_certificate(plant))
         if gov.kind == "mpc" and gov.options.get("mpc") is not None:
-            check_mpc_weights(gov.options["mpc"], plant)
+            check_mpc_weights(gov.options["mpc"], plant, has_certificate(plant))
         if not has_certificate(plant):
             # a plant on the general kernel: what its generated library does not have is refused by name
             erg = gov.options.get("erg")

@@ -48,8 +48,6 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.linalg
 
-from coopctl.kernel import has_certificate
-from coopctl.plants import DISABLED_MARGIN
 from coopctl.spec import ConfigError, param, validate
 
 from .base import Event, Governor, GovernorError, Status, UpdateInfo
@@ -174,10 +172,11 @@ class LyapunovERG(ExplicitRG):
         if context.robust:  # also refused at parse time (check_options); here for a context built by hand
             raise ConfigError(_LYAPUNOV_ROBUST)
         plant = context.plant
-        self.affine = not has_certificate(plant)
+        rod = context.kernel.certifies  # the rod's kernel (the one with the certificate) or the general one
+        self.affine = not rod
         """True on a linear loop (:attr:`coopctl.plants.Plant.linear`): one P and an exact threshold at every
         reference (:meth:`_setup_affine`); False on the rod: P tabulated over alpha_v (:meth:`_tabulate`)."""
-        check_weights(options, plant)
+        check_weights(options, plant, rod)
         if self.affine:
             if not plant.linear:  # also refused at parse time (config); here for a context built by hand
                 raise ConfigError(lyapunov_refusal(plant))
@@ -203,7 +202,7 @@ class LyapunovERG(ExplicitRG):
         S = np.column_stack([ctx.equilibrium(np.eye(m)[k]) - s0 for k in range(m)])
         A, _, _, g, Gs, Gv = (np.asarray(x, dtype=float) for x in ctx.linear.linearize(s0, zero))
         n = A.shape[0]
-        active = g < DISABLED_MARGIN * 0.5
+        active = ctx.linear.enabled_constraints
         g, Gs, Gv = g[active], Gs[active].reshape(-1, n), Gv[active].reshape(-1, m)
         self.n = n
         self.P = self._solve_P(A)
@@ -343,16 +342,16 @@ def lyapunov_refusal(plant: Any) -> str:
             "dsm = 'trajectory'")
 
 
-def check_weights(options: ErgOptions, plant: Any) -> None:
+def check_weights(options: ErgOptions, plant: Any, rod: bool) -> None:
     """The Lyapunov weights' keys for ``plant``: the rod's ``lyapunov_weights`` (its six states), any other
-    plant's ``state_weights`` (one per state).
+    plant's ``state_weights`` (one per state); ``rod``: the plant runs on the rod's kernel
+    (:func:`coopctl.kernel.has_certificate`).
 
     Raises
     ------
     ConfigError
         One line naming the key and the plant.
     """
-    rod = has_certificate(plant)
     n = len(plant.states)
     if rod and options.state_weights:
         raise ConfigError(f"governor.erg.state_weights: plant {plant.name!r} takes governor.erg.lyapunov_weights "

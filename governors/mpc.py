@@ -66,7 +66,6 @@ import scipy.linalg
 import scipy.optimize
 import scipy.sparse as sp
 
-from coopctl.kernel import has_certificate
 from coopctl.spec import ConfigError, param, validate
 
 from .base import Event, Governor, Status, UpdateInfo
@@ -110,9 +109,10 @@ class MpcOptions:
         object.__setattr__(self, "weights", tuple(float(x) for x in w))
 
 
-def check_weights(options: MpcOptions, plant: Any) -> None:
+def check_weights(options: MpcOptions, plant: Any, rod: bool) -> None:
     """The reference weights' keys for ``plant``: the rod's ``weight_x`` and ``weight_alpha``, any other
-    plant's ``weights`` (one per reference).
+    plant's ``weights`` (one per reference); ``rod``: the plant runs on the rod's kernel
+    (:func:`coopctl.kernel.has_certificate`).
 
     Raises
     ------
@@ -120,7 +120,7 @@ def check_weights(options: MpcOptions, plant: Any) -> None:
         One line naming the key and the plant.
     """
     m = len(plant.references)
-    if has_certificate(plant):
+    if rod:
         if options.weights:
             raise ConfigError(f"governor.mpc.weights: plant {plant.name!r} takes governor.mpc.weight_x and "
                               "governor.mpc.weight_alpha; allowed [] here")
@@ -154,7 +154,9 @@ class MpcGovernor(Governor):
         self.n = context.linear.n_states
         self.nr = len(context.plant.references)
         """The references (the decision's values per period)."""
-        check_weights(options, context.plant)
+        self.rod = context.kernel.certifies
+        """Whether the plant runs on the rod's kernel (its two named references' weights and bounds)."""
+        check_weights(options, context.plant, self.rod)
         self.nv = self.nr if options.decision == "constant" else self.nr * self.N
         self._linearize = context.linear.linearizer  # compiled once, with the rollout
         self.active = context.linear.enabled_constraints
@@ -172,7 +174,7 @@ class MpcGovernor(Governor):
     def _setup_qp(self) -> None:
         o = self.options
         nr = self.nr
-        if has_certificate(self.context.plant):
+        if self.rod:
             W = np.diag([o.weight_x, o.weight_alpha])
         else:
             W = np.diag(np.array(o.weights or (1.0,) * nr, dtype=float))
@@ -310,7 +312,7 @@ class MpcGovernor(Governor):
 
     def _box(self) -> tuple[np.ndarray, np.ndarray]:
         if self._bounds is None:  # the constraint set is fixed for the governor's life
-            self._bounds = _reference_box(self.context.plant, self.context.constraints)
+            self._bounds = _reference_box(self.context.plant, self.context.constraints, self.rod)
         lows, highs = self._bounds
         t = self.trust
         lo = [max(b, float(x) - t) for b, x in zip(lows, self.v, strict=True)]
@@ -654,11 +656,11 @@ def _c_stdout_silenced() -> Iterator[None]:
         yield
 
 
-def _reference_box(plant: Any, constraints: Any) -> tuple[list[float], list[float]]:
+def _reference_box(plant: Any, constraints: Any, rod: bool) -> tuple[list[float], list[float]]:
     """The bounds of each reference the QP's box keeps (before the trust region): the rod's x bounds and
     steady alpha interval; any other plant's bounding box of its steady set (:meth:`Plant.reference_rows`),
     a linear program per side (scipy's HiGHS), infinite where a side is unbounded."""
-    if has_certificate(plant):
+    if rod:
         lo_x, hi_x = constraints.x_vector_bounds()
         lo_a, hi_a = constraints.admissible_reference_alpha()
         return [lo_x, lo_a], [hi_x, hi_a]

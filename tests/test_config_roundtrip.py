@@ -233,9 +233,12 @@ def test_every_field_of_a_full_experiment_moves_the_key(plugin_dir):
                      "governor.bisection.tolerance", "uncertainty.noise", "disturbances.noise_bound"):
         assert required in names
     # plant.kind has no other valid value yet: the rod is the only plant that runs (plug-in plants are
-    # validated and refused, part 1 of plants as plug-ins); its dump and reparse are checked above
-    assert stuck == ["plant.kind"], f"fields no single valid change was found for: {stuck}"
-    assert varied == len(names) - 1 > 120
+    # validated and refused, part 1 of plants as plug-ins); its dump and reparse are checked above.  The
+    # general plants' weights (governor.erg.state_weights, governor.mpc.weights) are refused on the rod, this
+    # base's plant; tests/test_linear_property.py sets them on a linear plant
+    general = ["governor.erg.state_weights", "governor.mpc.weights"]
+    assert stuck == ["plant.kind", *general], f"fields no single valid change was found for: {stuck}"
+    assert varied == len(names) - 3 > 120
 
 
 @st.composite

@@ -20,6 +20,7 @@ Judged here, in numpy and not by the run's own margins:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 
@@ -113,11 +114,10 @@ def _build(n, m, p, seed):
     if not np.isfinite(np.concatenate([upper, lower])).any():
         upper[0] = q0[0] + 0.5 * reach[0] + 0.05
     name = f"random_linear_{n}_{m}_{p}_{seed}"
-    if name not in REGISTRY:
-        register(linear_plant(name, A, B, K, outputs, state_lower=lower[:n], state_upper=upper[:n],
-                              input_lower=lower[n:], input_upper=upper[n:], initial=x0, reference=r))
-    return {"name": name, "A": A, "B": B, "K": K, "outputs": outputs, "Mx": Mx, "Mu": Mu, "x0": x0, "r": r,
-            "v0": v0, "lower": lower, "upper": upper}
+    plant = linear_plant(name, A, B, K, outputs, state_lower=lower[:n], state_upper=upper[:n],
+                         input_lower=lower[n:], input_upper=upper[n:], initial=x0, reference=r)
+    return {"name": name, "plant": plant, "A": A, "B": B, "K": K, "outputs": outputs, "Mx": Mx, "Mu": Mu,
+            "x0": x0, "r": r, "v0": v0, "lower": lower, "upper": upper}
 
 
 def _experiment(case, governor):
@@ -155,6 +155,16 @@ def _judged(case, traj):
     return judged, motion, float(progress)
 
 
+@contextlib.contextmanager
+def _registered(plant):
+    """The plant registered by its name for the duration (the registry is the process's: left as found)."""
+    register(plant)
+    try:
+        yield plant
+    finally:
+        REGISTRY.pop(plant.name, None)
+
+
 @pytest.fixture(autouse=True)
 def _compiled(monkeypatch):
     monkeypatch.setenv("COOPCTL_BACKEND", "native")  # compiled, or an error: never the VM
@@ -168,6 +178,11 @@ def test_governors_keep_random_linear_plants_admissible(dims):
     """0 violations, judged in numpy, for each governor on a random stable linear plant (see the module)."""
     case = _build(*dims)
     assume(case is not None)
+    with _registered(case["plant"]):
+        _property_example(dims, case)
+
+
+def _property_example(dims, case):
     t0 = time.perf_counter()
     row = {"dims": dims}
     try:
@@ -241,7 +256,11 @@ def test_the_general_weights_on_the_rod_are_refused_in_one_line(table, text):
 def test_the_weights_of_a_linear_plant_are_checked_in_one_line():
     A, B = np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]])
     cls = linear_plant("weights_checked", A, B, np.array([[1.0, 2.0]]), [0], state_upper=[1.0, np.inf])
-    register(cls)
+    with _registered(cls):
+        _check_weights_of(cls)
+
+
+def _check_weights_of(cls):
     for table, text in (({"kind": "erg", "erg": {"dsm": "lyapunov", "state_weights": [1.0]}},
                          "governor.erg.state_weights = [1.0]: allowed 2 numbers > 0, one per state of plant "
                          "'weights_checked'"),

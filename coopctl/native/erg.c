@@ -3,22 +3,6 @@
  * is entry.c's coop_lyapunov_affine_update).  Uses navigation.c (the navigation field, the clip, Python's
  * hypot).  Joined after navigation.c (see step.c). */
 
-/* the rod's field and clip (navigation.c) in its two coordinates (x, alpha) */
-static void coop_navigation(double tx, double ta, double vx, double va, double eta, double infl, double sm,
-                            double alo, double ahi, int x_bounds, double xlo, double xhi, double* rho) {
-  coop_nav nav;
-  double t[2], v[2];
-  t[0] = tx; t[1] = ta; v[0] = vx; v[1] = va;
-  coop_nav_interval(&nav, eta, infl, sm, alo, ahi, x_bounds, xlo, xhi);
-  coop_navigation_n(&nav, t, v, rho);
-}
-
-static void coop_clip_step(double vx, double va, double sx, double sa, double tx, double ta, double* cand) {
-  double v[2], step[2], t[2];
-  v[0] = vx; v[1] = va; step[0] = sx; step[1] = sa; t[0] = tx; t[1] = ta;
-  coop_clip_step_n(2, v, step, t, cand);
-}
-
 /* The Lyapunov ERG's update (its Python oracle: tests/oracles/erg.py, LyapunovOracle; the same arithmetic
  * in the same order, Python's hypot included; equal to rounding, since these sums and numpy's BLAS
  * products may differ in the last bit).
