@@ -273,3 +273,39 @@ def _check_weights_of(cls):
     exp = parse_experiment({"plant": {"kind": "weights_checked"}, "governor": {
         "kind": "erg", "terminal_condition": False, "erg": {"dsm": "lyapunov", "state_weights": [2.0, 1.0]}}})
     assert exp.governor.options["erg"].state_weights == (2.0, 1.0)
+
+
+def test_the_linear_lyapunov_update_is_its_oracle():
+    """``coop_lyapunov_affine_update`` (native/erg.c) against its Python oracle (tests/oracles/erg.py): the same
+    decisions, applied references, back-offs and DSMs, bit for bit, along a whole run of a random 3-reference plant
+    and on 300 random states and references."""
+    from oracles.erg import AffineLyapunovOracle
+
+    from coopctl.simulation import build_governor
+    from governors.base import Status
+
+    case = _build(5, 3, 3, 11)
+    with _registered(case["plant"]):
+        exp = _experiment(case, GOVERNORS["erg_lyapunov"])
+        native, oracle_gov = build_governor(exp), build_governor(exp)
+        oracle = AffineLyapunovOracle(oracle_gov)
+        traj = simulate(exp)
+        rng = np.random.default_rng(5)
+        target = native.target(case["r"])
+        states = [*traj.states[:: int(round(0.2 / STEP))], *(case["x0"] + rng.normal(scale=0.2, size=(300, 5)))]
+        v = case["v0"]
+        accepted = 0
+        for i, s in enumerate(states):
+            if i >= len(traj.states[:: int(round(0.2 / STEP))]):
+                v = case["v0"] + rng.normal(scale=0.3, size=3)
+            backoff = float(rng.uniform(0.01, 1.0)) if i % 7 else 1.0
+            for gov in (native, oracle_gov):
+                gov.v, gov.backoff = np.array(v, dtype=float), backoff
+            info = native._update(0.0, s, target)
+            ok, delta = oracle.update(s, target)
+            assert (info.status == Status.HOLD) == (not ok)
+            assert info.extra["delta"] == delta
+            assert np.array_equal(native.v, oracle_gov.v) and native.backoff == oracle_gov.backoff
+            accepted += ok
+            v = native.v
+    assert 0 < accepted < len(states)

@@ -32,6 +32,7 @@ SIGNATURES = [
     ("the clip at the target", r"(hypot\(\*step\)|coop_py_norm\(step,\s*m\))\s*>\s*dist",
      "coopctl/native/navigation.c", "erg.py"),
     ("the Lyapunov DSM's quadratic form", r"VdP\s*=", "coopctl/native/erg.c", "erg.py"),
+    ("the linear loop's Lyapunov threshold", r"g\s*\*\s*g\s*/\s*(a->)?w", "coopctl/native/erg.c", "erg.py"),
     ("the trajectory ERG's back-off halving", r"backoff\s*\*=\s*0\.5", "coopctl/native/trajectory.c", "erg.py"),
 ]
 

@@ -138,3 +138,70 @@ def trajectory_update(gov, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
     gov.backoff *= 0.5
     return UpdateInfo(rollouts=1, status=Status.HOLD, events=(Event.REJECTED_REFERENCE,),
                       extra={"delta": gov.delta, "backoff": gov.backoff})
+
+
+class AffineLyapunovOracle:
+    """The Lyapunov ERG's update on a linear loop (``coop_lyapunov_affine_update``: ``coop_affine_delta`` and
+    ``coop_lyapunov_search`` of ``native/erg.c``) in Python, on ``gov``'s tables (a :class:`governors.erg.LyapunovERG`
+    with ``affine``), with the same arithmetic in the same order."""
+
+    def __init__(self, gov) -> None:
+        self.gov = gov
+        t = gov.affine_tables
+        self.P, self.S, self.D = gov.P.tolist(), t["S"].tolist(), t["D"].tolist()
+        self.c0, self.w = t["c0"].tolist(), t["w"].tolist()
+
+    def delta(self, s: np.ndarray, v: list[float]) -> float:
+        """Delta(s, v): kappa g_min max(Gamma - V, 0) / Gamma, 0 where a margin is not positive."""
+        o = self.gov.options
+        n, m = len(self.P), len(v)
+        e = []
+        for i in range(n):
+            x = float(s[i])
+            for k in range(m):
+                x -= self.S[i][k] * v[k]
+            e.append(x)
+        quad = 0.0
+        for i in range(n):
+            row = 0.0
+            for j in range(n):
+                row += self.P[i][j] * e[j]
+            quad += e[i] * row
+        gmin = gam = math.inf
+        for c0, D, w in zip(self.c0, self.D, self.w, strict=True):
+            g = c0
+            for k in range(m):
+                g += D[k] * v[k]
+            if not g > 0.0:
+                return 0.0
+            gmin = min(gmin, g)
+            if w > 0.0 and g * g / w < gam:
+                gam = g * g / w
+        if gmin == math.inf:
+            return 0.0
+        if gam == math.inf:
+            return o.kappa * gmin
+        gam *= o.threshold_scale
+        return o.kappa * gmin * max(gam - quad, 0.0) / gam
+
+    def update(self, s: np.ndarray, target: np.ndarray) -> tuple[bool, float]:
+        """One update of the governor (its ``v`` and ``backoff`` read and written); (accepted, Delta at the old v)."""
+        gov = self.gov
+        v = [float(x) for x in gov.v]
+        t = [float(x) for x in target]
+        m = len(v)
+        delta = self.delta(s, v)
+        rho = navigation_rows(gov, np.array(t), np.array(v)).tolist()
+        kk = gov.context.period * delta * gov.backoff
+        step = [kk * rho[k] for k in range(m)]
+        backoff = gov.backoff
+        for _ in range(12):
+            cand = clip_step(np.array(v), np.array(step), np.array(t)).tolist()
+            if self.delta(s, cand) > 0:
+                gov.v = np.array(cand)
+                gov.backoff = min(1.0, 2.0 * backoff)
+                return True, delta
+            step = [0.5 * x for x in step]
+            backoff = max(0.5 * backoff, 1e-4)
+        gov.backoff = backoff
+        return False, delta
