@@ -3,9 +3,12 @@
 The applied reference moves as ``v' = Delta(x, v) rho(r, v)``:
 
 - **navigation field** rho: attraction ``(r - v) / max(||r - v||, eta)`` towards
-  the (projected) desired reference, plus a repulsion on alpha_v that grows
-  linearly from 0 at ``influence`` rad from the steady-state admissible
-  bounds to 1 at ``static_margin`` rad from them (likewise for x bounds);
+  the (projected) desired reference, plus a repulsion from each row ``a_i' v <= b_i``
+  of the steady-state admissible set (:meth:`coopctl.plants.Plant.reference_rows`),
+  along ``-a_i``, growing linearly from 0 at ``influence`` from the row to 1 at
+  ``static_margin`` from it, in the references' units: for the rod the rows of its
+  alpha_v interval and, when on, its x bounds [rad, m]; for a linear plant its polytope
+  (:mod:`coopctl.plants.linear`), over its m references;
 - **dynamic safety margin** Delta:
 
   - ``dsm = "lyapunov"``: ``kappa * g_bar(v) * max(Gamma(v) - V(x, v), 0) / Gamma(v)``
@@ -14,6 +17,11 @@ The applied reference moves as ``v' = Delta(x, v) rho(r, v)``:
     margin at the equilibrium of v (so kappa means the same for both DSMs).
     P is tabulated ahead of the run over the admissible alpha_v (Lyapunov
     equation ``A'P + PA = -Q``) and interpolated: an update never solves one.
+    On a plant whose loop is linear (:attr:`coopctl.plants.Plant.linear`, the
+    general kernel) one P holds at every reference, the steady state is ``S v`` and
+    the margins at it affine in v, so Gamma(v) is exact per update
+    (``governor.erg.state_weights``: Q's diagonal, one per state); another plant on
+    the general kernel is refused this DSM in one line.
   - ``dsm = "trajectory"``: ``kappa * (smallest margin)`` along one rollout
     with v held; with ``[uncertainty]``, the smallest margin over every
     scenario's rollout (one compiled ensemble call).  The Lyapunov DSM refuses
@@ -359,6 +367,9 @@ def check_weights(options: ErgOptions, plant: Any, rod: bool) -> None:
     if not rod and options.lyapunov_weights != _ROD_WEIGHTS_DEFAULT:
         raise ConfigError(f"governor.erg.lyapunov_weights: the rod's six states; plant {plant.name!r} takes "
                           f"governor.erg.state_weights ({n} numbers > 0, one per state)")
+    if not rod and options.grid_points != ErgOptions().grid_points:
+        raise ConfigError(f"governor.erg.grid_points: the rod's table of P over alpha_v; plant {plant.name!r} needs "
+                          "none (its loop is linear: one P); allowed the default 25")
     if not rod and options.state_weights and len(options.state_weights) != n:
         raise ConfigError(f"governor.erg.state_weights = {list(options.state_weights)!r}: allowed {n} numbers > 0, "
                           f"one per state of plant {plant.name!r} (or [] for all 1)")

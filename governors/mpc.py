@@ -49,6 +49,12 @@ QP stays feasible and cannot pin the reference (safety rests on the
 certification).  With ``[uncertainty]`` the QP stays on the nominal model,
 its bounds on v are the robust steady-state set, and the certification runs
 over every scenario (one compiled ensemble call): the robust MPC governor.
+
+Any plant runs it, over its m references: the decision holds m values per period, the weights
+are the rod's ``weight_x`` and ``weight_alpha`` or, for another plant, ``weights`` (one per
+reference), and the box on v is the rod's x bounds and steady alpha interval or another plant's
+bounding box of its steady set (:meth:`coopctl.plants.Plant.reference_rows`, a linear program per
+side, once per run).
 """
 
 from __future__ import annotations

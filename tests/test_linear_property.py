@@ -264,6 +264,9 @@ def _check_weights_of(cls):
     for table, text in (({"kind": "erg", "erg": {"dsm": "lyapunov", "state_weights": [1.0]}},
                          "governor.erg.state_weights = [1.0]: allowed 2 numbers > 0, one per state of plant "
                          "'weights_checked'"),
+                        ({"kind": "erg", "erg": {"dsm": "lyapunov", "grid_points": 9}},
+                         "governor.erg.grid_points: the rod's table of P over alpha_v; plant 'weights_checked' needs "
+                         "none"),
                         ({"kind": "mpc", "mpc": {"weights": [1.0, 1.0]}},
                          "governor.mpc.weights = [1.0, 1.0]: allowed 1 numbers > 0, one per reference of plant "
                          "'weights_checked'")):

@@ -19,7 +19,9 @@ experiment file's ``[plant] kind`` (default ``"rod"``, the paper's UAV-UGV rod, 
 - its named constraint margins (:attr:`Plant.constraint_names`, :meth:`Plant.margins`);
 - the steady-state map (the equilibrium at a constant reference, :meth:`Plant.steady_state`)
   and the admissible steady-state set the projection of the desired reference uses
-  (:meth:`Plant.steady_references`);
+  (:meth:`Plant.steady_references`, the interval of :attr:`Plant.projected_reference`; a plant whose
+  set is a polytope of several references gives its rows, :meth:`Plant.reference_rows`, and takes the
+  governor's inset in :meth:`Plant.with_reference_inset`, as :mod:`coopctl.plants.linear` does);
 - optional hints: the state whose mode is stiff (:attr:`Plant.stiff_state`, treated exactly by
   the exponential integrator) and the certificate's box (:attr:`Plant.certificate_box`);
 - optionally its own metrics, figures, analysis, animation, sampled-data verdict and noise
@@ -28,8 +30,9 @@ experiment file's ``[plant] kind`` (default ``"rod"``, the paper's UAV-UGV rod, 
 
 The compiled kernel is generated per plant (:func:`coopctl.kernel.plant_kernel`, :mod:`coopctl.native`):
 the rod's with its exponential integrator and certificate, any other plant's (without a stiff-mode hint)
-with the general RK4 step from its :meth:`Plant.closed_loop` and :meth:`Plant.margins`; what that kernel
-does not have yet (the terminal condition's certificate, the sampled split) is refused in one line.
+with the general RK4 step from its :meth:`Plant.closed_loop` and :meth:`Plant.margins`, where the
+bisection RG, both ERGs (the Lyapunov one for a :attr:`Plant.linear` loop) and the MPC run; what that
+kernel does not have yet (the terminal condition's certificate, the sampled split) is refused in one line.
 
 This module holds the interface only and imports nothing of any plant: a plant's own modules
 live below ``coopctl.plants`` and are imported from low layers, which runs this file first.
