@@ -1,6 +1,6 @@
 """Random stable linear plants (:func:`coopctl.plants.linear.linear_plant`) under every governor, compiled.
 
-A hypothesis property (``ci`` profile: derandomized; :data:`EXAMPLES` examples): a random plant of 2-8 states,
+A hypothesis property (derandomized; :data:`EXAMPLES` examples and two of 8 states): a random plant of 2-8 states,
 1-3 references and as many to 3 inputs, stabilized by an LQR gain, its time scaled so its slowest closed-loop
 pole is at -1/s; box bounds on its states and inputs around the start (at rest at a random reference) at a
 random fraction of the excursion the step to the desired reference makes without a governor, some of them
@@ -27,7 +27,7 @@ import time
 import numpy as np
 import pytest
 import scipy.linalg
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from coopctl.config import parse_experiment
@@ -174,6 +174,8 @@ def _compiled(monkeypatch):
 @settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(dims=plants())
+@example(dims=(8, 3, 3, 0))  # the largest plant, always: 8 states, 3 references, 3 inputs
+@example(dims=(8, 1, 2, 7))
 def test_governors_keep_random_linear_plants_admissible(dims):
     """0 violations, judged in numpy, for each governor on a random stable linear plant (see the module)."""
     case = _build(*dims)
