@@ -44,6 +44,8 @@ from typing import Any
 import tomli_w
 
 from governors import REGISTRY, options_class, options_for, resolve_kind
+from governors.erg import check_weights, lyapunov_refusal
+from governors.mpc import check_weights as check_mpc_weights
 
 from .affine import nonaffine_parts
 from .disturbances import MAX_DELAY_SAMPLES, MIN_STEP, DisturbanceConfig
@@ -299,12 +301,15 @@ class Experiment:
             raise ConfigError(f"governor.kind = {gov.kind!r}: plant {plant.name!r} is not linear ({bad[0]} is not "
                               "affine in the state and the reference), and this governor is built for a linear loop; "
                               "allowed a governor for any plant ('bisection', 'erg', 'mpc' or 'none')")
+        if gov.kind == "erg" and gov.options.get("erg") is not None:
+            check_weights(gov.options["erg"], plant, has_certificate(plant))
+        if gov.kind == "mpc" and gov.options.get("mpc") is not None:
+            check_mpc_weights(gov.options["mpc"], plant, has_certificate(plant))
         if not has_certificate(plant):
             # a plant on the general kernel: what its generated library does not have is refused by name
-            if gov.kind in ("erg", "mpc"):
-                raise ConfigError(f"governor.kind = {gov.kind!r}: plant {plant.name!r} is on the general kernel, where "
-                                  "the ERG and the MPC do not run yet (they index the rod's two-component reference "
-                                  "and its margin Jacobian); allowed 'bisection', 'none' or a plug-in governor")
+            erg = gov.options.get("erg")
+            if gov.kind == "erg" and erg is not None and erg.dsm == "lyapunov" and (bad := nonaffine_parts(plant)):
+                raise ConfigError(lyapunov_refusal(plant, bad))
             if gov.kind != "none" and gov.terminal_condition:  # (with integral action too: no warning naming k_i)
                 raise ConfigError(f"governor.terminal_condition = true: plant {plant.name!r} has no compiled "
                                   "certificate (the terminal condition's certified set is written for the rod's six "

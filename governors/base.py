@@ -31,7 +31,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from coopctl.affine import AffineLoop, affine_loop
+from coopctl.affine import AffineLoop, affine_loop, nonaffine_parts
 from coopctl.kernel import margin_jacobian_function, run_kernel
 from coopctl.native import CHECK_FN, algorithms
 from coopctl.params import ClosedLoopParams
@@ -290,6 +290,11 @@ class GovernorContext:
         """The desired reference projected on the (robust) steady-state admissible set, shape (2,)."""
         return self.constraints.project_reference(r, inset=inset)
 
+    def nonlinear_parts(self) -> tuple[str, ...]:
+        """The parts of the plant's closed loop and margins that are not affine in the state and the reference
+        (:func:`coopctl.affine.nonaffine_parts`); empty for a linear plant."""
+        return nonaffine_parts(self.plant)
+
     def affine_loop(self) -> AffineLoop:
         """The prediction model as matrices, for a linear plant (:func:`coopctl.affine.affine_loop`): its
         closed loop and enabled margins (tightened as the governor's), read off the plant's CasADi model.
@@ -467,11 +472,11 @@ class CompiledSearches:
         Parameters
         ----------
         s, v, target
-            The state (7,), the applied and the projected desired reference (2,).
+            The state (n,), the applied and the projected desired reference (m,).
         steps
             The prediction's steps.
         navigation
-            The navigation field's constants (:meth:`governors.erg.ExplicitRG.navigation_constants`), (8,).
+            The navigation field's constants (:meth:`governors.erg.ExplicitRG.navigation_constants`).
         period, kappa, delta, backoff
             The governor period [s], the DSM gain [1/s], the DSM [1/s] and the back-off of the last update.
 

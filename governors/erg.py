@@ -3,9 +3,12 @@
 The applied reference moves as ``v' = Delta(x, v) rho(r, v)``:
 
 - **navigation field** rho: attraction ``(r - v) / max(||r - v||, eta)`` towards
-  the (projected) desired reference, plus a repulsion on alpha_v that grows
-  linearly from 0 at ``influence`` rad from the steady-state admissible
-  bounds to 1 at ``static_margin`` rad from them (likewise for x bounds);
+  the (projected) desired reference, plus a repulsion from each row ``a_i' v <= b_i``
+  of the steady-state admissible set (:meth:`coopctl.plants.Plant.reference_rows`),
+  along ``-a_i``, growing linearly from 0 at ``influence`` from the row to 1 at
+  ``static_margin`` from it, in the references' units: for the rod the rows of its
+  alpha_v interval and, when on, its x bounds [rad, m]; for a linear plant its polytope
+  (:mod:`coopctl.plants.linear`), over its m references;
 - **dynamic safety margin** Delta:
 
   - ``dsm = "lyapunov"``: ``kappa * g_bar(v) * max(Gamma(v) - V(x, v), 0) / Gamma(v)``
@@ -14,6 +17,11 @@ The applied reference moves as ``v' = Delta(x, v) rho(r, v)``:
     margin at the equilibrium of v (so kappa means the same for both DSMs).
     P is tabulated ahead of the run over the admissible alpha_v (Lyapunov
     equation ``A'P + PA = -Q``) and interpolated: an update never solves one.
+    On a plant whose loop is linear (:func:`coopctl.affine.nonaffine_parts`, the
+    general kernel) one P holds at every reference, the steady state is ``S v`` and
+    the margins at it affine in v, so Gamma(v) is exact per update
+    (``governor.erg.state_weights``: Q's diagonal, one per state); another plant on
+    the general kernel is refused this DSM in one line.
   - ``dsm = "trajectory"``: ``kappa * (smallest margin)`` along one rollout
     with v held; with ``[uncertainty]``, the smallest margin over every
     scenario's rollout (one compiled ensemble call).  The Lyapunov DSM refuses
@@ -54,6 +62,9 @@ from .base import Event, Governor, GovernorError, Status, UpdateInfo
 
 __all__ = ["ErgOptions", "ExplicitRG", "LyapunovERG", "TrajectoryERG"]
 
+_NAV_MAX_REF, _NAV_MAX_ROWS = 8, 64  # COOP_NAV_MAX_REF and COOP_NAV_MAX_ROWS of native/navigation.c
+_ROD_WEIGHTS_DEFAULT = (1.0,) * 6
+
 
 @dataclasses.dataclass(frozen=True)
 class ErgOptions:
@@ -66,8 +77,10 @@ class ErgOptions:
                              unit="rad", gt=0)
     static_margin: float = param(0.005, "distance from the bounds where repulsion equals attraction",
                                  unit="rad", ge=0)
-    lyapunov_weights: tuple = param((1.0, 1.0, 1.0, 1.0, 1.0, 1.0),
+    lyapunov_weights: tuple = param(_ROD_WEIGHTS_DEFAULT,
                                     "diagonal of Q in A'P + PA = -Q, one per state (lyapunov dsm)")
+    state_weights: tuple = param((), "diagonal of Q, one per state, for a plant other than the rod (lyapunov "
+                                     "dsm); empty: all 1")
     grid_points: int = param(25, "alpha_v points at which P is tabulated (lyapunov dsm)", ge=2)
     threshold_scale: float = param(0.25, "fraction of the linearized threshold Gamma used (lyapunov dsm)",
                                    gt=0, le=1)
@@ -85,6 +98,11 @@ class ErgOptions:
             raise ConfigError(f"governor.erg.lyapunov_weights = {list(q)!r}: allowed 6 finite numbers > 0, one "
                               "per state x, x_dot, alpha, alpha_dot, beta, beta_dot (Q must be positive definite)")
         object.__setattr__(self, "lyapunov_weights", tuple(float(w) for w in q))
+        sw = self.state_weights
+        if not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 and math.isfinite(w) for w in sw):
+            raise ConfigError(f"governor.erg.state_weights = {list(sw)!r}: allowed finite numbers > 0, one per state "
+                              "(Q must be positive definite)")
+        object.__setattr__(self, "state_weights", tuple(float(w) for w in sw))
 
 
 class ExplicitRG(Governor):
@@ -108,9 +126,18 @@ class ExplicitRG(Governor):
         super().__init__(context, options)
         context.compiled.algorithms()  # the updates are compiled C: without a compiler, refused here, not later
         cs = context.constraints
-        lo, hi = cs.admissible_reference_alpha()
-        self.alpha_range = (lo, hi)
-        self._x_bounds = cs.x_vector_bounds()
+        H, h = context.plant.reference_rows(cs)
+        self.reference_rows = (np.asarray(H, dtype=float), np.asarray(h, dtype=float))
+        """The steady-state admissible set the field repels from: unit rows ``H v <= h``, H (k, m), h (k,)
+        (:meth:`coopctl.plants.Plant.reference_rows`)."""
+        m = len(context.plant.references)
+        if m > _NAV_MAX_REF or len(h) > _NAV_MAX_ROWS:
+            raise ConfigError(f"governor.kind = 'erg': plant {context.plant.name!r} has {m} references and {len(h)} "
+                              f"rows of its steady admissible set; allowed at most {_NAV_MAX_REF} and {_NAV_MAX_ROWS}")
+        o = self.options
+        self._nav = np.ascontiguousarray(np.concatenate([
+            [m, len(h), o.attraction_smoothing, o.influence, o.static_margin],
+            np.column_stack([self.reference_rows[0], self.reference_rows[1]]).ravel()]), dtype=float)
         self.backoff = 1.0
         """Fraction of the full step tried (halved on a failed check, doubled back on success)."""
 
@@ -121,20 +148,17 @@ class ExplicitRG(Governor):
 
     # navigation field ----------------------------------------------------
     def navigation_constants(self) -> np.ndarray:
-        """The navigation field's constants as the C updates take them, shape (8,): eta, influence and
-        static margin [rad], the admissible alpha_v interval [rad], the x bounds [m], and 1.0 where the x
-        bounds repel (finite), else 0.0."""
-        o = self.options
-        lo, hi = self.alpha_range
-        xlo, xhi = self._x_bounds
-        return np.array([o.attraction_smoothing, o.influence, o.static_margin, lo, hi, xlo, xhi,
-                         1.0 if math.isfinite(xlo) else 0.0])
+        """The navigation field's constants as the C updates take them (``coop_nav_from`` of
+        ``native/entry.c``), shape (5 + k (m + 1),): m, k, eta, influence and static margin (in the
+        references' units), then the k rows ``(a_i, b_i)`` of :attr:`reference_rows`.  Built once."""
+        return self._nav
 
     def navigation(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """rho(r, v) in reference space (x [m], alpha [rad]), shape (2,): ``native/navigation.c``'s field."""
-        rho = np.empty(2)
-        args = [np.ascontiguousarray(a, dtype=float) for a in (r, v, self.navigation_constants())]
-        self.context.compiled.algorithms().navigation(*(a.ctypes.data for a in args), rho.ctypes.data)
+        """rho(r, v) in reference space, shape (m,): ``native/navigation.c``'s field."""
+        rho = np.empty(len(self.context.plant.references))
+        args = [np.ascontiguousarray(a, dtype=float) for a in (r, v)]
+        self.context.compiled.algorithms().navigation(*(a.ctypes.data for a in args), self._nav.ctypes.data,
+                                                       rho.ctypes.data)
         return rho
 
     @property
@@ -155,7 +179,56 @@ class LyapunovERG(ExplicitRG):
         super().__init__(context, options)
         if context.robust:  # also refused at parse time (check_options); here for a context built by hand
             raise ConfigError(_LYAPUNOV_ROBUST)
+        plant = context.plant
+        rod = context.kernel.certifies  # the rod's kernel (the one with the certificate) or the general one
+        self.affine = not rod
+        """True on a plant other than the rod (its loop must be linear, :meth:`GovernorContext.nonlinear_parts`): one P
+        and an exact threshold at every
+        reference (:meth:`_setup_affine`); False on the rod: P tabulated over alpha_v (:meth:`_tabulate`)."""
+        check_weights(options, plant, rod)
+        if self.affine:
+            if bad := context.nonlinear_parts():  # also refused at parse time (config); here for a hand-built context
+                raise ConfigError(lyapunov_refusal(plant, bad))
+            self._setup_affine()
+            return
+        cs = context.constraints
+        self.alpha_range = cs.admissible_reference_alpha()
+        self._x_bounds = cs.x_vector_bounds()
         self._tabulate()
+
+    def _setup_affine(self) -> None:
+        """The linear loop's tables for ``coop_lyapunov_affine_update`` (``native/entry.c``, ``native/erg.c``).
+
+        The loop is linear, so its one linearization (at v = 0) holds at every reference: the steady state is
+        ``S v`` (S (n, m), from the plant's steady-state map), P solves ``A'P + PA = -Q`` once, and each enabled
+        margin at the steady state of v is ``c0 + D v`` (D = Gs S + Gv), its state gradient ``Gs`` giving
+        ``w = Gs P^-1 Gs'``; the threshold ``Gamma(v) = threshold_scale min g^2 / w`` is then exact per update.
+        """
+        ctx = self.context
+        m = len(ctx.plant.references)
+        zero = np.zeros(m)
+        s0 = ctx.equilibrium(zero)
+        S = np.column_stack([ctx.equilibrium(np.eye(m)[k]) - s0 for k in range(m)])
+        A, _, _, g, Gs, Gv = (np.asarray(x, dtype=float) for x in ctx.linear.linearize(s0, zero))
+        n = A.shape[0]
+        active = ctx.linear.enabled_constraints
+        g, Gs, Gv = g[active], Gs[active].reshape(-1, n), Gv[active].reshape(-1, m)
+        self.n = n
+        self.P = self._solve_P(A)
+        Pinv = np.linalg.inv(self.P)
+        w = np.einsum("ij,jk,ik->i", Gs, Pinv, Gs)
+        w[np.all(Gs == 0.0, axis=1)] = 0.0
+        c0 = g - Gs @ s0  # the margins at (S v, v): g + Gs (S v - s0) + Gv v
+        D = Gs @ S + Gv
+        o = self.options
+        self._affine_arrays = [np.ascontiguousarray(a, dtype=float).ravel() for a in
+                               (self.P, S, D, c0, w, self._nav, [o.kappa, o.threshold_scale, ctx.period],
+                                np.zeros(n), np.zeros(2 * m + 2))]
+        self._s_buf, self._io = self._affine_arrays[-2:]
+        self._affine_args = (n, m, len(c0), *(a.ctypes.data for a in self._affine_arrays))
+        self._affine_update = ctx.compiled.algorithms().lyapunov_affine
+        self.affine_tables = {"S": S, "D": D, "c0": c0, "w": w}
+        """The linear loop's tables (for the tests' oracle)."""
 
     def _tabulate(self) -> None:
         ctx = self.context
@@ -219,8 +292,11 @@ class LyapunovERG(ExplicitRG):
 
     def _solve_P(self, A: np.ndarray) -> np.ndarray:
         n = A.shape[0]
-        q = np.array(self.options.lyapunov_weights, dtype=float)  # 6 positive numbers (ErgOptions)
-        Q = np.diag(np.append(q, 1.0)[:n])
+        if self.affine:  # one weight per state of the plant (check_weights), all 1 by default
+            Q = np.diag(np.array(self.options.state_weights or (1.0,) * n, dtype=float))
+        else:
+            q = np.array(self.options.lyapunov_weights, dtype=float)  # 6 positive numbers (ErgOptions)
+            Q = np.diag(np.append(q, 1.0)[:n])
         P = scipy.linalg.solve_continuous_lyapunov(A.T, -Q)
         P = 0.5 * (P + P.T)
         ev = np.linalg.eigvalsh(P)
@@ -234,6 +310,8 @@ class LyapunovERG(ExplicitRG):
         self.backoff = 1.0
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
+        if self.affine:
+            return self._update_affine(s, target)
         io = self._io
         self._s_buf[:] = s[: self.n]
         io[0], io[1] = self.v
@@ -247,6 +325,56 @@ class LyapunovERG(ExplicitRG):
             self.v = io[:2].copy()
             return UpdateInfo(rollouts=0, extra={"delta": float(io[5])})
         return UpdateInfo(rollouts=0, status=Status.HOLD, extra={"delta": float(io[5])})
+
+
+    def _update_affine(self, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
+        io, m = self._io, len(self.v)
+        self._s_buf[:] = s[: self.n]
+        io[:m] = self.v
+        io[m:2 * m] = target
+        io[2 * m] = self.backoff
+        accepted = self._affine_update(*self._affine_args)
+        if accepted < 0:
+            raise RuntimeError(f"coop_lyapunov_affine_update: outcome {accepted} ({self.n} states, {m} references)")
+        self.backoff = float(io[2 * m])
+        delta = float(io[2 * m + 1])
+        if accepted:
+            self.v = io[:m].copy()
+            return UpdateInfo(rollouts=0, extra={"delta": delta})
+        return UpdateInfo(rollouts=0, status=Status.HOLD, extra={"delta": delta})
+
+
+def lyapunov_refusal(plant: Any, nonlinear: tuple[str, ...]) -> str:
+    """The one-line refusal of the Lyapunov DSM on a plant whose loop is not linear (``nonlinear``: its parts that are
+    not affine, :func:`coopctl.affine.nonaffine_parts`)."""
+    return (f"governor.erg.dsm = 'lyapunov': plant {plant.name!r} is on the general kernel and its closed loop is "
+            f"not linear ({nonlinear[0]} is not affine in the state and the reference), so no single P and threshold "
+            "hold at every reference; allowed dsm = 'trajectory'")
+
+
+def check_weights(options: ErgOptions, plant: Any, rod: bool) -> None:
+    """The Lyapunov weights' keys for ``plant``: the rod's ``lyapunov_weights`` (its six states), any other
+    plant's ``state_weights`` (one per state); ``rod``: the plant runs on the rod's kernel
+    (:func:`coopctl.kernel.has_certificate`).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key and the plant.
+    """
+    n = len(plant.states)
+    if rod and options.state_weights:
+        raise ConfigError(f"governor.erg.state_weights: plant {plant.name!r} takes governor.erg.lyapunov_weights "
+                          "(one per x, x_dot, alpha, alpha_dot, beta, beta_dot); allowed [] here")
+    if not rod and options.lyapunov_weights != _ROD_WEIGHTS_DEFAULT:
+        raise ConfigError(f"governor.erg.lyapunov_weights: the rod's six states; plant {plant.name!r} takes "
+                          f"governor.erg.state_weights ({n} numbers > 0, one per state)")
+    if not rod and options.grid_points != ErgOptions().grid_points:
+        raise ConfigError(f"governor.erg.grid_points: the rod's table of P over alpha_v; plant {plant.name!r} needs "
+                          "none (its loop is linear: one P); allowed the default 25")
+    if not rod and options.state_weights and len(options.state_weights) != n:
+        raise ConfigError(f"governor.erg.state_weights = {list(options.state_weights)!r}: allowed {n} numbers > 0, "
+                          f"one per state of plant {plant.name!r} (or [] for all 1)")
 
 
 class TrajectoryERG(ExplicitRG):

@@ -27,11 +27,12 @@ SIGNATURES = [
     ("the skewed split of a robust search", r"split\s*\*\s*\(\s*hi\s*-\s*lo\s*\)", "coopctl/native/search.c",
      "bisection.py"),
     ("the c = 1 tried last while led", r"full_last\s*=", "coopctl/native/search.c", "bisection.py"),
-    ("the navigation field's repulsion", r"\(\s*(o\.influence|infl)\s*-\s*\(\s*va\s*-\s*(lo|alo)\s*\)\s*\)",
+    ("the navigation field's repulsion", r"\(\s*(o\.influence|infl)\s*-\s*\(\s*b\s*-\s*av\s*\)\s*\)",
      "coopctl/native/navigation.c", "erg.py"),
-    ("the clip at the target", r"hypot\(\s*(step\[0\]|sx)\s*,\s*(step\[1\]|sa)\s*\)\s*>\s*dist",
+    ("the clip at the target", r"(hypot\(\*step\)|coop_py_norm\(step,\s*m\))\s*>\s*dist",
      "coopctl/native/navigation.c", "erg.py"),
     ("the Lyapunov DSM's quadratic form", r"VdP\s*=", "coopctl/native/erg.c", "erg.py"),
+    ("the linear loop's Lyapunov threshold", r"g\s*\*\s*g\s*/\s*(a->)?w", "coopctl/native/erg.c", "erg.py"),
     ("the trajectory ERG's back-off halving", r"backoff\s*\*=\s*0\.5", "coopctl/native/trajectory.c", "erg.py"),
 ]
 

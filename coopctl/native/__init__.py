@@ -361,10 +361,12 @@ class Algorithms:
     """``coop_trajectory_cb``: the trajectory ERG's update over a :data:`CHECK_FN`."""
     lyapunov: object
     """``coop_lyapunov_update``: the Lyapunov ERG's update."""
+    lyapunov_affine: object
+    """``coop_lyapunov_affine_update``: the Lyapunov ERG's update of a linear loop."""
     navigation: object
     """``coop_navigation_at``: the navigation field rho(target, v)."""
     clip_step: object
-    """``coop_clip_step_at``: the clipped candidate."""
+    """``coop_clip_step_at(m, v, step, target, cand)``: the clipped candidate of m references."""
     py_hypot: object
     """``coop_py_hypot_at``: Python's ``math.hypot`` as the navigation field computes it."""
 
@@ -381,17 +383,20 @@ def _algorithm_entries(lib: ctypes.CDLL) -> Algorithms:
     lyap = lib.coop_lyapunov_update
     lyap.argtypes = [ctypes.c_int, ctypes.c_int] + [dp] * 7
     lyap.restype = ctypes.c_int
+    lyap_affine = lib.coop_lyapunov_affine_update
+    lyap_affine.argtypes = [ctypes.c_int] * 3 + [dp] * 9
+    lyap_affine.restype = ctypes.c_int
     nav = lib.coop_navigation_at
     nav.argtypes = [dp] * 4
     nav.restype = None
     clip = lib.coop_clip_step_at
-    clip.argtypes = [dp] * 4
+    clip.argtypes = [ctypes.c_int] + [dp] * 4
     clip.restype = None
     hyp = lib.coop_py_hypot_at
     hyp.argtypes = [ctypes.c_double, ctypes.c_double]
     hyp.restype = ctypes.c_double
-    return Algorithms(lib=lib, bisection=bis, trajectory=traj, lyapunov=lyap, navigation=nav, clip_step=clip,
-                      py_hypot=hyp)
+    return Algorithms(lib=lib, bisection=bis, trajectory=traj, lyapunov=lyap, lyapunov_affine=lyap_affine,
+                      navigation=nav, clip_step=clip, py_hypot=hyp)
 
 
 def algorithms() -> Algorithms | None:

@@ -19,7 +19,9 @@ experiment file's ``[plant] kind`` (default ``"rod"``, the paper's UAV-UGV rod, 
 - its named constraint margins (:attr:`Plant.constraint_names`, :meth:`Plant.margins`);
 - the steady-state map (the equilibrium at a constant reference, :meth:`Plant.steady_state`)
   and the admissible steady-state set the projection of the desired reference uses
-  (:meth:`Plant.steady_references`);
+  (:meth:`Plant.steady_references`, the interval of :attr:`Plant.projected_reference`; a plant whose
+  set is a polytope of several references gives its rows, :meth:`Plant.reference_rows`, and takes the
+  governor's inset in :meth:`Plant.with_reference_inset`, as :mod:`coopctl.plants.linear` does);
 - optional hints: the state whose mode is stiff (:attr:`Plant.stiff_state`, treated exactly by
   the exponential integrator) and the certificate's box (:attr:`Plant.certificate_box`);
 - optionally its own metrics, figures, analysis, animation, sampled-data verdict and noise
@@ -28,8 +30,10 @@ experiment file's ``[plant] kind`` (default ``"rod"``, the paper's UAV-UGV rod, 
 
 The compiled kernel is generated per plant (:func:`coopctl.kernel.plant_kernel`, :mod:`coopctl.native`):
 the rod's with its exponential integrator and certificate, any other plant's (without a stiff-mode hint)
-with the general RK4 step from its :meth:`Plant.closed_loop` and :meth:`Plant.margins`; what that kernel
-does not have yet (the terminal condition's certificate, the sampled split) is refused in one line.
+with the general RK4 step from its :meth:`Plant.closed_loop` and :meth:`Plant.margins`, where the
+bisection RG, both ERGs (the Lyapunov one for a linear loop, :func:`coopctl.affine.nonaffine_parts`) and the MPC
+run; what that kernel does not have yet (the terminal condition's certificate, the sampled split) is refused in
+one line.
 
 A short plant file declares its records and its model with the kit (:mod:`coopctl.plants.kit`), which derives
 the rest (the closed loop and its split, the margins, the Jacobians, the steady-state admissible set): see
@@ -269,6 +273,37 @@ class Plant(ABC):
         (the robust or inset projection's), its constraint vector unchanged: by default the set's
         ``with_steady_interval(lo, hi)``."""
         return constraints.with_steady_interval(float(interval[0]), float(interval[1]))
+
+    @classmethod
+    def reference_rows(cls, constraints: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The steady-state admissible set of the applied references that ``constraints`` carries (the
+        governor's inset included), as unit rows ``H v <= h``: ``H`` (k, m), ``h`` (k,), in the references'
+        units.  The ERG's navigation field repels from these rows.
+
+        By default the finite ends of :meth:`reference_interval` on :attr:`projected_reference` (no rows
+        where the set carries no interval); a plant whose set is a polytope of several references returns
+        its rows (:mod:`coopctl.plants.linear`)."""
+        m = len(cls.references)
+        iv = cls.reference_interval(constraints)
+        H, h = np.zeros((0, m)), np.zeros(0)
+        if iv is None:
+            return H, h
+        k = cls.reference_names().index(cls.projected_reference)
+        rows, ends = [], []
+        for sign, end in ((-1.0, iv[0]), (1.0, iv[1])):
+            if np.isfinite(end):
+                a = np.zeros(m)
+                a[k] = sign
+                rows.append(a)
+                ends.append(sign * end)
+        return (np.array(rows), np.array(ends)) if rows else (H, h)
+
+    @classmethod
+    def with_reference_inset(cls, constraints: Any, inset: float) -> Any:
+        """``constraints`` with its steady-state admissible set of the references shrunk by ``inset`` (in the
+        references' units: the governor's projection inset), for a set that is not the interval of
+        :meth:`with_reference_interval`; by default ``constraints`` as it is (the interval carries the inset)."""
+        return constraints
 
     @classmethod
     def run_summary(cls, metrics: dict[str, Any]) -> str:
