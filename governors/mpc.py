@@ -258,7 +258,11 @@ class MpcGovernor(Governor):
                           # two variables, polished: OSQP's Ruiz scaling only slowed ADMM (176 -> 74
                           # iterations per QP without it on mpc.toml, the same optima); the sequence and
                           # the unpolished solver keep it
-                          scaling=0 if o.decision == "constant" and o.polish else 10)
+                          scaling=0 if o.decision == "constant" and o.polish else 10,
+                          # rho adapted every ADAPTIVE_RHO_INTERVAL iterations, never by OSQP's default
+                          # timing rule (interval 0: a fraction of the setup's measured time), under which
+                          # the same QPs gave different iterates, statuses and decisions from run to run
+                          adaptive_rho_interval=self.ADAPTIVE_RHO_INTERVAL)
 
     def _prediction(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """Linearize, discretize and build the constraint rows L z >= b."""
@@ -441,6 +445,9 @@ class MpcGovernor(Governor):
         with _c_stdout_silenced():
             return self.solver.solve(raise_error=False)
 
+    ADAPTIVE_RHO_INTERVAL = 25
+    """ADMM iterations between OSQP's rho adaptations: a fixed count, so that a run's decisions do not depend
+    on the machine's speed (OSQP's default, 0, times its setup and adapts by that)."""
     EARLY_POLISH_ITER = 20
     """ADMM iterations before the constant decision's first polish (:meth:`_vertex_polish`); where that
     iterate does not give the exact optimum, ADMM goes on to ``eps`` (76 iterations a QP on mpc.toml
@@ -613,7 +620,9 @@ class MpcGovernor(Governor):
         """``rows @ T`` for the increments' map T, shape (k, nv): a reverse cumulative sum over the periods."""
         k, nv = rows.shape
         nr = self.nr
-        return rows.reshape(k, nv // nr, nr)[:, ::-1].cumsum(axis=1)[:, ::-1].reshape(k, nv)
+        # contiguous: with one reference the reversed view reshapes without a copy, its strides negative, and
+        # OSQP's update reads a vector's raw buffer forwards (past the end: valgrind's invalid reads)
+        return np.ascontiguousarray(rows.reshape(k, nv // nr, nr)[:, ::-1].cumsum(axis=1)[:, ::-1].reshape(k, nv))
 
     # interface ---------------------------------------------------------------
     def _reset(self, t0: float, s0: np.ndarray, r: np.ndarray, start: Any) -> None:

@@ -232,8 +232,8 @@ def test_every_field_of_a_full_experiment_moves_the_key(plugin_dir):
     for required in ("governor.early_termination", "governor.plugin_path", "governor.rtgov.count",
                      "governor.bisection.tolerance", "uncertainty.noise", "disturbances.noise_bound"):
         assert required in names
-    # plant.kind has no other valid value yet: the rod is the only plant that runs (plug-in plants are
-    # validated and refused, part 1 of plants as plug-ins); its dump and reparse are checked above.  The
+    # plant.kind has no other valid value for this base: its sections are the rod's (another plant's records
+    # refuse the rod's keys); its dump and reparse are checked above.  The
     # general plants' weights (governor.erg.state_weights, governor.mpc.weights) are refused on the rod, this
     # base's plant; tests/test_linear_property.py sets them on a linear plant
     general = ["governor.erg.state_weights", "governor.mpc.weights"]
@@ -245,7 +245,8 @@ def test_every_field_of_a_full_experiment_moves_the_key(plugin_dir):
 def experiments(draw, plugin_dir: str) -> dict[str, Any]:
     """Random valid experiment data: a random subset of the rich base's fields perturbed from their
     declarations, any governor kind (the plug-in included) with random options, a box on or off."""
-    kind = draw(st.sampled_from(sorted(REGISTRY) + ["rtplug:RoundTrip"]))
+    # (the rich base is the rod's: a governor for linear plants only is refused on it, in one line)
+    kind = draw(st.sampled_from(sorted(k for k in REGISTRY if not REGISTRY[k].linear_only) + ["rtplug:RoundTrip"]))
     base = _rich_base(plugin_dir, kind)
     if draw(st.booleans()):
         base["uncertainty"]["enabled"] = True

@@ -305,7 +305,8 @@ def test_polished_osqp_equals_the_exact_optimum_over_the_suite(paper_dir, monkey
 
 def test_polished_osqp_and_daqp_take_the_same_decisions(paper_dir):
     """The paper's MPC case on both solvers: the same updates, references within 1e-9, the exact QP's
-    settling time (11.215 s; OSQP unpolished at eps 1e-4 stopped at 10.97 s)."""
+    settling time (11.215 s; OSQP unpolished at eps 1e-4 stops at 10.955 s, its rho adapted every 25 iterations:
+    10.97 s under OSQP's default interval, which is set from the measured setup time)."""
     runs = {s: simulate(load_experiment(paper_dir / "mpc.toml", [f"governor.mpc.qp_solver='{s}'"]))
             for s in ("osqp", "daqp")}
     a, b = runs["osqp"], runs["daqp"]
@@ -313,7 +314,7 @@ def test_polished_osqp_and_daqp_take_the_same_decisions(paper_dir):
     np.testing.assert_allclose(a.applied, b.applied, rtol=0, atol=1e-9)
     assert compute_metrics(a)["settling_time"] == pytest.approx(11.215, abs=1e-9)
     unpolished = simulate(load_experiment(paper_dir / "mpc.toml", ["governor.mpc.polish=false"]))
-    assert compute_metrics(unpolished)["settling_time"] == pytest.approx(10.97, abs=0.01)
+    assert compute_metrics(unpolished)["settling_time"] == pytest.approx(10.955, abs=0.01)
 
 
 def test_osqp_prints_nothing(paper_dir, capfd):
