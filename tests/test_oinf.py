@@ -65,27 +65,28 @@ def _margins(s, v):
     return np.array([P_MAX - s[0], s[0] - P_MIN, U_MAX - u, U_MAX + u])
 
 
-def _drive(leader, other, s0, setpoints, hold_s):
+def _drive(leader, other, s0, setpoints, hold_s, zoh=None, margins=None):
     """Run ``leader``'s closed loop on the test's plant through ``setpoints`` (each held ``hold_s``); at every update
     also ask ``other`` at the same (state, applied reference, desired reference).  Returns the pairs of c and the
-    smallest judged margin."""
-    Ad, Bd = _zoh()
+    smallest judged margin.  ``zoh`` (Ad, Bd) and ``margins(s, v)`` are the test's plant (default the benchmark's)."""
+    Ad, Bd = _zoh() if zoh is None else zoh
+    margins = margins or (lambda s, v: _margins(s, v[0]))
     s = np.array(s0, dtype=float)
-    v = leader.reset(0.0, s, np.array([setpoints[0]]))
-    other.reset(0.0, s, np.array([setpoints[0]]))
+    v = leader.reset(0.0, s, np.atleast_1d(setpoints[0]))
+    other.reset(0.0, s, np.atleast_1d(setpoints[0]))
     steps = round(PERIOD / H)
     pairs, worst, t = [], np.inf, 0.0
     for r in setpoints:
         for _ in range(round(hold_s / PERIOD)):
             other.v = v.copy()  # the same applied reference: the same question
-            v_new, info = leader.update(t, s, np.array([r]))
-            _, info_other = other.update(t, s, np.array([r]))
+            v_new, info = leader.update(t, s, np.atleast_1d(r))
+            _, info_other = other.update(t, s, np.atleast_1d(r))
             pairs.append((info.extra["c"], info_other.extra["c"]))
-            worst = min(worst, _margins(s, v[0]).min(), _margins(s, v_new[0]).min())  # both sides of the switch
+            worst = min(worst, margins(s, v).min(), margins(s, v_new).min())  # both sides of the switch
             v = v_new
             for _ in range(steps):
-                s = Ad @ s + Bd[:, 0] * v[0]
-                worst = min(worst, _margins(s, v[0]).min())
+                s = Ad @ s + Bd @ v
+                worst = min(worst, margins(s, v).min())
             t += PERIOD
     return np.array(pairs), worst
 
@@ -177,3 +178,56 @@ def test_bad_options_are_refused_in_one_line(table, text):
 def test_the_oinf_class_is_registered():
     from governors import REGISTRY
     assert REGISTRY["oinf"] is OinfRG
+
+
+def test_oinf_matches_bisection_on_a_plant_of_the_random_linear_family():
+    """A plant of the random linear family (tests/test_linear_property.py: 4 states, 1 reference, 2 inputs, LQR
+    feedback, boxes on states and inputs), the same matched comparison on 10 sequences of setpoints inside its
+    steady set, the plant stepped and judged by the test's own matrices."""
+    from test_linear_property import _build  # (the family's generator, shared by its tests)
+
+    from coopctl.plants.registry import REGISTRY, register
+
+    case = _build(4, 1, 2, 9)
+    A, B, K, Mx, Mu, lo, hi = (case[k] for k in ("A", "B", "K", "Mx", "Mu", "lower", "upper"))
+    n = A.shape[0]
+    phi = expm(np.block([[A - B @ K, B @ (Mu + K @ Mx)], [np.zeros((1, n + 1))]]) * H)
+    zoh = (phi[:n, :n], phi[:n, n:])
+
+    def margins(s, v):
+        u = Mu @ v + K @ (Mx @ v - s)
+        g = np.concatenate([s - lo[:n], hi[:n] - s, u - lo[n:], hi[n:] - u])
+        return g[np.isfinite(g)]
+
+    register(case["plant"])
+    try:
+        data = {"plant": {"kind": case["name"]},
+                "governor": {"terminal_condition": False, "period": PERIOD, "prediction_step": H,
+                             "prediction_margin": MARGIN},
+                "simulation": {"step": H, "output_step": H}}
+        oinf = build_governor(parse_experiment({**data, "governor": {**data["governor"], "kind": "oinf"}}))
+        horizon = round((oinf.set.index + 50) * H, 2)
+        bis = build_governor(parse_experiment({**data, "governor": {
+            **data["governor"], "kind": "bisection", "horizon": horizon,
+            "bisection": {"tolerance": TOLERANCE, "warm_start": False}}}))
+        v0, target = case["v0"], oinf.target(case["r"])
+        rng = np.random.default_rng(9)
+        worst_gap, worst_margin, moved = 0.0, np.inf, 0
+        for _ in range(10):
+            # back and forth along the steady set: from near one end to near the other (the limits bind)
+            setpoints = [v0 + f * (target - v0) for f in (rng.uniform(0.85, 0.95), rng.uniform(0.05, 0.15),
+                                                           rng.uniform(0.85, 0.95))]
+            for r in setpoints:  # deep inside the steady set: O-infinity's steady rows bind for neither
+                assert margins(Mx @ r, r).min() > 10 * OinfRG.Options().epsilon
+            pairs, margin = _drive(oinf, bis, case["x0"], setpoints, hold_s=4.0, zoh=zoh, margins=margins)
+            worst_gap = max(worst_gap, np.abs(pairs[:, 0] - pairs[:, 1]).max())
+            worst_margin = min(worst_margin, margin)
+            moved += int(np.sum((pairs[:, 0] > 0.0) & (pairs[:, 0] < 1.0)))
+    finally:
+        REGISTRY.pop(case["name"], None)
+    print(f"{case['name']}: O-infinity index {oinf.set.index} steps, {len(oinf.set.q)} rows; largest "
+          f"|c_bisection - kappa_oinf| = {worst_gap:.2e}, smallest judged margin {worst_margin:.3g}, {moved} updates "
+          "with 0 < c < 1")
+    assert moved > 30
+    assert worst_gap <= 2 * TOLERANCE
+    assert worst_margin >= 0.0
