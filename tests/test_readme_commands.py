@@ -39,6 +39,7 @@ def test_every_coopctl_line_of_the_readme_runs(tmp_path):
     lines = _command_lines()
     assert any(" run " in f" {c} " for c in lines) and any("analyze" in c for c in lines)
     (tmp_path / "experiments").symlink_to(ROOT / "experiments")
+    (tmp_path / "docs").symlink_to(ROOT / "docs")  # (the plant of one's own, docs/byo_plant/)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     outputs = {}
     for line in lines:
