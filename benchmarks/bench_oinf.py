@@ -40,6 +40,8 @@ class _FreshLinprog(oinf._Polytope):
                       bounds=(None, None), method="highs")
         if res.status == 3:
             return False
+        if res.status != 0:
+            raise RuntimeError(f"linprog stopped: {res.message}")
         return -res.fun <= bound + oinf.LP_TOLERANCE
 
 
@@ -60,7 +62,8 @@ def main() -> None:
         t_fresh, fresh = _build(exp_o)
     finally:
         oinf._Polytope = plain
-    same = fresh.index == sets[0].index and np.allclose(fresh.P, sets[0].P) and np.allclose(fresh.q, sets[0].q)
+    same = (fresh.index == sets[0].index and fresh.P.shape == sets[0].P.shape
+            and np.allclose(fresh.P, sets[0].P) and np.allclose(fresh.q, sets[0].q))
     print(f"O-infinity: index {sets[0].index} steps, {len(sets[0].q)} rows of {sets[0].generated} generated")
     print(f"  build, one warm-started HiGHS model: median {statistics.median(warm):.2f} s over {REPEAT}")
     print(f"  build, a fresh scipy linprog per LP:  {t_fresh:.2f} s (x{t_fresh / statistics.median(warm):.1f}); "

@@ -73,8 +73,13 @@ def _affine_function(plant: type) -> tuple[ca.Function | None, tuple[str, ...]]:
     sv = ca.vertcat(s, v)
     rhs, g = f(s, v, pm, pc), gfun(s, v, pm, pc, pk)
     J, K = ca.jacobian(rhs, sv), ca.jacobian(g, sv)
-    bad = [f"the rate of state {plant.state_names()[i]!r}" for i in range(J.size1()) if ca.depends_on(J[i, :], sv)]
-    bad += [f"margin {plant.constraint_names[i]!r}" for i in range(K.size1()) if ca.depends_on(K[i, :], sv)]
+    # affine: a Jacobian free of (s, v), and no piecewise operation of (s, v) (a sign(), floor() or
+    # constant-branch if_else has a Jacobian of 0 wherever it is defined, yet jumps)
+    jumps_f, jumps_g = _piecewise_rows(rhs, sv, [pm, pc, pk]), _piecewise_rows(g, sv, [pm, pc, pk])
+    bad = [f"the rate of state {plant.state_names()[i]!r}" for i in range(J.size1())
+           if ca.depends_on(J[i, :], sv) or jumps_f[i]]
+    bad += [f"margin {plant.constraint_names[i]!r}" for i in range(K.size1())
+            if ca.depends_on(K[i, :], sv) or jumps_g[i]]
     if bad:
         return None, tuple(bad)
     zero = ca.DM.zeros(sv.size1())
@@ -84,10 +89,40 @@ def _affine_function(plant: type) -> tuple[ca.Function | None, tuple[str, ...]]:
     return ca.Function(f"{plant.name}_affine", [pm, pc, pk], out), tuple(bad)
 
 
+_PIECEWISE = frozenset(getattr(ca, name) for name in (
+    "OP_SIGN", "OP_FLOOR", "OP_CEIL", "OP_FABS", "OP_FMIN", "OP_FMAX", "OP_IF_ELSE_ZERO", "OP_LT", "OP_LE", "OP_EQ",
+    "OP_NE", "OP_NOT", "OP_AND", "OP_OR", "OP_FMOD", "OP_REMAINDER", "OP_COPYSIGN"))
+"""CasADi's operations that jump or kink: affine pieces joined are not affine."""
+
+
+def _piecewise_rows(expr: ca.SX, sv: ca.SX, others: list[ca.SX]) -> list[bool]:
+    """Per entry of ``expr``: whether a piecewise operation (:data:`_PIECEWISE`) of ``sv`` enters it.
+
+    Read off the expression's instruction list: each work slot carries whether it depends on ``sv`` and
+    whether a piecewise operation of ``sv`` entered it (slots are reused, so the flags follow the writes).
+    """
+    fun = ca.Function("scan", [sv, *others], [ca.densify(expr)])
+    dep: dict[int, bool] = {}
+    jump: dict[int, bool] = {}
+    rows = [False] * expr.numel()
+    for k in range(fun.n_instructions()):
+        op, ins, outs = fun.instruction_id(k), fun.instruction_input(k), fun.instruction_output(k)
+        if op == ca.OP_INPUT:  # (input index, nonzero) -> slot
+            dep[outs[0]], jump[outs[0]] = ins[0] == 0, False
+        elif op == ca.OP_OUTPUT:  # slot -> (output index, nonzero)
+            rows[outs[1]] = jump.get(ins[0], False)
+        elif outs:
+            d = any(dep.get(i, False) for i in ins)
+            jump[outs[0]] = any(jump.get(i, False) for i in ins) or (op in _PIECEWISE and d)
+            dep[outs[0]] = d
+    return rows
+
+
 def nonaffine_parts(plant: type) -> tuple[str, ...]:
     """The parts of ``plant`` (a :class:`coopctl.plants.Plant` subclass) that are not affine in the state and
     the reference: phrases such as ``"margin 'u_max'"``; empty for a linear plant.  Decided symbolically
-    (a Jacobian row that depends on ``(s, v)``), so a piecewise expression (``fabs``, ``if_else``) counts."""
+    (a Jacobian row, or the remainder less the Jacobian's part, that depends on ``(s, v)``), so every piecewise
+    expression counts: ``fabs``, ``sign``, ``floor``, ``if_else``, ``fmax``."""
     return _affine_function(plant)[1]
 
 

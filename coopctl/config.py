@@ -310,6 +310,10 @@ class Experiment:
             erg = gov.options.get("erg")
             if gov.kind == "erg" and erg is not None and erg.dsm == "lyapunov" and (bad := nonaffine_parts(plant)):
                 raise ConfigError(lyapunov_refusal(plant, bad))
+            if gov.terminal_condition and resolve_kind(gov.kind, gov.plugin_path).linear_only:
+                raise ConfigError(f"governor.terminal_condition = true: governor.kind = {gov.kind!r} is built on a set "
+                                  "that is its own invariant admissible set and takes no terminal condition; allowed "
+                                  "governor.terminal_condition = false")
             if gov.kind != "none" and gov.terminal_condition:  # (with integral action too: no warning naming k_i)
                 raise ConfigError(f"governor.terminal_condition = true: plant {plant.name!r} has no compiled "
                                   "certificate (the terminal condition's certified set is written for the rod's six "

@@ -100,6 +100,9 @@ def compute_metrics(traj) -> dict[str, Any]:
             "rejected_references": events[Event.REJECTED_REFERENCE.value],
             "qp_unsolved_events": events[Event.QP_UNSOLVED.value],
         })
+        clash = sorted(set(traj.governor_metrics) & set(m))
+        if clash:  # a governor's own numbers never overwrite the run's verdict
+            raise ValueError(f"the governor's run_metrics() reuses the run's keys {clash}: name its own keys apart")
         m.update(traj.governor_metrics)
     m.update(version_info())
     return m

@@ -5,7 +5,7 @@ the reference held, is ``x[k+1] = Ad x[k] + Bd v + cd``; its margins ``g = G x +
 at every step.  The maximal output admissible set O-infinity is the set of pairs ``z = (x, v)`` whose
 prediction holding v keeps every margin for all time.  With the steady-state tightening epsilon (the
 equilibrium of v keeps every margin >= epsilon) it is finitely determined: the rows of steps
-0 .. k* and the steady rows define it, k* being the first step whose rows are all redundant
+0 .. k* and the steady rows define it, k* the first k whose next step's rows are all redundant
 (``O_k = O_{k+1}``).  Each redundancy test is a linear program, solved by HiGHS
 (``highspy``, one warm-started model): exact where a first-order QP solver such as OSQP is not.  Once
 built, the rows redundant among the kept ones are removed the same way.
@@ -17,8 +17,9 @@ slack shrinks along the step.  No prediction is run.
 The matrices are read off the plant's CasADi model (:mod:`coopctl.affine`): a plant whose closed loop
 or margins are not affine in the state and the reference is refused when the experiment is parsed.
 The margins are the governor's (tightened by ``governor.prediction_margin``), so a bisection RG with a
-horizon of at least k* steps and the same tightening checks the same rows: the two agree to the
-bisection's tolerance (``tests/test_oinf.py``).
+horizon of at least k* steps and the same tightening checks the same rows, where the steady rows bind for
+neither (targets whose equilibrium keeps its margins above epsilon): the two agree to one grid step of the
+bisection's c (``tests/test_oinf.py``).
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ class OinfSet:
 
     def contains(self, z: np.ndarray, tol: float = 0.0) -> bool:
         """Whether ``z`` (n + m,) satisfies every row to within ``tol``."""
-        return bool(np.all(self.P @ z <= self.q + tol))
+        return bool((self.P @ z - self.q).max() <= tol)
 
     def step(self, z: np.ndarray, d: np.ndarray, tol: float = 0.0) -> float:
         """The largest kappa in [0, 1] with ``z + kappa d`` in the set (the ratio test); NaN if z is not in it.
@@ -118,6 +119,9 @@ class _Polytope:
         self._h = highspy.Highs()
         self._h.setOptionValue("output_flag", False)
         self._h.setOptionValue("presolve", "off")  # (an unbounded LP must say unbounded, not "or infeasible")
+        # feasibility to well below LP_TOLERANCE (HiGHS's default 1e-7 would blur the redundancy verdicts)
+        self._h.setOptionValue("primal_feasibility_tolerance", 1e-10)
+        self._h.setOptionValue("dual_feasibility_tolerance", 1e-10)
         self._inf = highspy.kHighsInf
         self._h.addVars(dim, np.full(dim, -self._inf), np.full(dim, self._inf))
         self._h.changeObjectiveSense(highspy.ObjSense.kMaximize)
@@ -129,6 +133,12 @@ class _Polytope:
         self._h.addRow(-self._inf, float(bound), len(self._cols), self._cols, np.asarray(row, dtype=float))
         self.P.append(np.asarray(row, dtype=float))
         self.q.append(float(bound))
+
+    def largest(self, row: np.ndarray) -> float | None:
+        """``max row @ z`` over the polytope, ``None`` where unbounded (or no rows)."""
+        if not self.q or not self.implies(row, np.inf):
+            return None
+        return float(self._h.getInfo().objective_function_value)
 
     def implies(self, row: np.ndarray, bound: float, without: int | None = None) -> bool:
         """Whether every z of the polytope (less its row ``without``) has ``row @ z <= bound``: an LP."""
@@ -165,6 +175,27 @@ class _Polytope:
         return P[keep], q[keep]
 
 
+def steady_rows(Ad: np.ndarray, Bd: np.ndarray, cd: np.ndarray, G: np.ndarray, H: np.ndarray, g0: np.ndarray,
+                epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+    """The references whose equilibrium keeps every margin >= ``epsilon``: unit rows ``S v <= s`` in v alone.
+
+    The equilibrium of v is ``x_ss = (I - Ad)^-1 (Bd v + cd)``; arguments as :func:`maximal_admissible_set`.
+
+    Returns
+    -------
+    (S, s)
+        Shapes (k, m) and (k,), k the margins that depend on v.
+    """
+    n, m = Bd.shape
+    inv = np.linalg.solve(np.eye(n) - Ad, np.column_stack([Bd, cd]))
+    S = -(G @ inv[:, :m] + H)
+    s = g0 + G @ inv[:, m] - epsilon
+    has_v = np.linalg.norm(S, axis=1) > 0.0
+    if np.any(s[~has_v] < 0.0):  # a steady row without v is a constant
+        raise GovernorError("a margin is below epsilon at every equilibrium: lower [governor.oinf] epsilon")
+    return _normalized(S[has_v], s[has_v])
+
+
 def maximal_admissible_set(Ad: np.ndarray, Bd: np.ndarray, cd: np.ndarray, G: np.ndarray, H: np.ndarray,
                            g0: np.ndarray, epsilon: float, max_index: int) -> OinfSet:
     """O-infinity of ``x+ = Ad x + Bd v + cd`` (v held) with ``G x + H v + g0 >= 0`` at every step.
@@ -197,15 +228,8 @@ def maximal_admissible_set(Ad: np.ndarray, Bd: np.ndarray, cd: np.ndarray, G: np
         raise GovernorError(f"the discretized closed loop's spectral radius is {rho:.6g} >= 1: O-infinity is finitely "
                             "determined only for an asymptotically stable loop")
     poly = _Polytope(n + m)
-    # the equilibrium of v: x_ss = (I - Ad)^-1 (Bd v + cd); its margins >= epsilon
-    inv = np.linalg.solve(np.eye(n) - Ad, np.column_stack([Bd, cd]))
-    steady_P = np.hstack([np.zeros((len(g0), n)), -(G @ inv[:, :m] + H)])
-    steady_q = g0 + G @ inv[:, m] - epsilon
-    has_v = np.linalg.norm(steady_P, axis=1) > 0.0
-    if np.any(steady_q[~has_v] < 0.0):  # a steady row without v is a constant
-        raise GovernorError("a margin is below epsilon at every equilibrium: lower [governor.oinf] epsilon")
-    for row, bound in zip(*_normalized(steady_P[has_v], steady_q[has_v]), strict=True):
-        poly.add(row, bound)
+    for row, bound in zip(*steady_rows(Ad, Bd, cd, G, H, g0, epsilon), strict=True):
+        poly.add(np.concatenate([np.zeros(n), row]), bound)
     generated = len(poly.q)
     # step k: x_k = Ad^k x + S_k (Bd v + cd), S_k = I + Ad + ... + Ad^(k-1); O_k = O_(k+1) ends the search
     Ak, Sk = np.eye(n), np.zeros((n, n))
@@ -240,8 +264,29 @@ class OinfRG(Governor):
         super().__init__(context, options)
         loop = context.affine_loop()
         Ad, Bd, cd = loop.discretize(context.prediction_step)
+        self._check_projection(*steady_rows(Ad, Bd, cd, loop.G, loop.H, loop.g0, options.epsilon))
         self.set = maximal_admissible_set(Ad, Bd, cd, loop.G, loop.H, loop.g0, options.epsilon, options.max_index)
         """The governor's :class:`OinfSet`."""
+
+    def _check_projection(self, S: np.ndarray, s: np.ndarray) -> None:
+        """Refuse a projection that allows targets O-infinity cannot reach: every reference of the projection's set
+        (``Plant.reference_rows``) must keep its equilibrium's margins >= epsilon (an LP per steady row), else the
+        governor would stop short of such a target for good, each update a c = 0."""
+        ctx = self.context
+        Hr, hr = ctx.plant.reference_rows(ctx.constraints)
+        poly = _Polytope(S.shape[1])
+        for row, bound in zip(Hr, hr, strict=True):
+            poly.add(row, bound)
+        beyond = 0.0
+        for row, bound in zip(S, s, strict=True):
+            if not poly.implies(row, bound):
+                res = poly.largest(row)
+                beyond = max(beyond, (np.inf if res is None else res - bound))
+        if beyond > LP_TOLERANCE:
+            raise ConfigError(f"governor.kind = 'oinf': the projection's set of targets reaches {beyond:.3g} beyond "
+                              "the references whose equilibrium keeps every margin >= governor.oinf.epsilon = "
+                              f"{self.options.epsilon:g}, where O-infinity would stop short for good; allowed "
+                              f"governor.projection_inset raised by at least {beyond:.3g}, or a smaller epsilon")
 
     @classmethod
     def check_options(cls, options: Any, governor: Any, robust: bool) -> None:
@@ -261,13 +306,17 @@ class OinfRG(Governor):
 
     def _reset(self, t0, s0, r, start) -> None:
         if not self.set.contains(self._z(s0, self.v), tol=STATE_TOLERANCE):
-            raise GovernorError("the initial state is not in O-infinity with v0 held: start from an equilibrium "
-                                "whose margins are >= [governor.oinf] epsilon")
+            raise GovernorError("the initial state is not in O-infinity with v0 held: its motion holding v0 breaks a "
+                                "margin, or v0's equilibrium keeps one below governor.oinf.epsilon; start from an "
+                                "equilibrium whose margins are >= epsilon")
 
     def _update(self, t: float, s: np.ndarray, target: np.ndarray) -> UpdateInfo:
-        if target.tolist() == self.v.tolist():
-            return UpdateInfo(status=Status.AT_TARGET, extra={"c": 1.0})
         z = self._z(s, self.v)
+        if target.tolist() == self.v.tolist():
+            # nothing to move, but a pair that left the set is reported (one product: the plant is not the model)
+            if not self.set.contains(z, tol=STATE_TOLERANCE):
+                return UpdateInfo(status=Status.HOLD, events=(Event.INADMISSIBLE_HOLD,), extra={"c": 0.0})
+            return UpdateInfo(status=Status.AT_TARGET, extra={"c": 1.0})
         d = np.concatenate([np.zeros(len(s)), target - self.v])
         kappa = self.set.step(z, d, tol=STATE_TOLERANCE)
         if math.isnan(kappa):  # (x, v) left the set: the plant is not the model

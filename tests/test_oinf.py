@@ -9,8 +9,9 @@ with its own arithmetic, on the fine grid and on both sides of every reference s
 Matched conditions: the same tightening on every row (``governor.prediction_margin``, the margins both governors
 read), the same projection, targets whose equilibria keep every margin far above O-infinity's epsilon (so the
 steady rows never bind for either), ``warm_start = false`` and a bisection horizon longer than the determination
-index times the step.  The bisection's c is then O-infinity's kappa less at most one grid step of c: the test
-asserts twice the bisection tolerance.
+index times the step.  The bisection's c is then O-infinity's kappa less at most one grid step of c (its grid of
+2**10 points at tolerance 1e-3): the test asserts that, one-sided, which is tighter than the issue's twice the
+bisection tolerance.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ MASS, K_P, K_D = 1.0, 1.0, 1.2
 P_MIN, P_MAX, U_MAX = -1.0, 1.0, 0.5
 MARGIN = 1e-4     # governor.prediction_margin, on every row of both governors
 TOLERANCE = 1e-3  # the bisection's tolerance on c
+GRID_STEP = 1.0 / 1024  # its grid of c: 2**10 points, the first halving count below TOLERANCE
 
 
 def _experiment(kind: str, **governor) -> object:
@@ -103,7 +105,7 @@ def test_the_set_is_built_and_reported(governors):
 
 def test_the_set_is_invariant_and_admissible_by_the_tests_arithmetic(governors):
     """Pairs sampled in the set stay in it one step later (exact ZOH), and their predictions keep every margin
-    (less the tightening) for twice the determination index; pairs just outside a row leave it."""
+    (less the tightening) for twice the determination index; every pair sampled outside it is inadmissible."""
     oinf, _ = governors
     Ad, Bd = _zoh()
     rng = np.random.default_rng(1)
@@ -117,8 +119,20 @@ def test_the_set_is_invariant_and_admissible_by_the_tests_arithmetic(governors):
         for _ in range(2 * oinf.set.index):
             assert _margins(s, v).min() >= MARGIN - 1e-9
             s = Ad @ s + Bd[:, 0] * v
+    # and the set is the largest: a pair outside it breaks a margin (less the tightening) within twice the index, or
+    # its reference's equilibrium keeps a margin below epsilon (the steady rows)
     outside = z[[not oinf.set.contains(p) for p in z]]
-    assert len(outside) > 200  # (the set is not the whole box: the check above can fail)
+    assert len(outside) > 200
+    eps = OinfRG.Options().epsilon
+    for p in outside[:300]:
+        s, v = p[:2].copy(), p[2]
+        broken = _margins(np.array([v, 0.0]), v).min() < MARGIN + eps - 1e-9
+        for _ in range(2 * oinf.set.index):
+            if broken:
+                break
+            broken = _margins(s, v).min() < MARGIN - 1e-9
+            s = Ad @ s + Bd[:, 0] * v
+        assert broken, p
 
 
 @pytest.mark.parametrize("leader", ["oinf", "bisection"])
@@ -128,18 +142,22 @@ def test_bisection_matches_oinf_on_random_setpoint_sequences(governors, leader):
     oinf, bis = governors
     lead, other = (oinf, bis) if leader == "oinf" else (bis, oinf)
     rng = np.random.default_rng(2026 if leader == "oinf" else 36)
-    worst_gap, worst_margin, moved = 0.0, np.inf, 0
+    worst_gap, worst_margin, moved, beyond = 0.0, np.inf, 0, -np.inf
     for _ in range(20):
         start = rng.uniform(-0.85, 0.85)
         setpoints = rng.uniform(-0.9, 0.9, 3)
         pairs, margin = _drive(lead, other, [start, 0.0], setpoints, hold_s=6.0)
-        worst_gap = max(worst_gap, np.abs(pairs[:, 0] - pairs[:, 1]).max())
+        kappa, c = (pairs[:, 0], pairs[:, 1]) if leader == "oinf" else (pairs[:, 1], pairs[:, 0])
+        worst_gap = max(worst_gap, float((kappa - c).max()))
+        beyond = max(beyond, float((c - kappa).max()))
         worst_margin = min(worst_margin, margin)
         moved += int(np.sum((pairs[:, 0] > 0.0) & (pairs[:, 0] < 1.0)))
-    print(f"led by {leader}: largest |c_bisection - kappa_oinf| = {worst_gap:.2e}, smallest judged margin "
+    print(f"led by {leader}: largest kappa_oinf - c_bisection = {worst_gap:.3e} (grid step {GRID_STEP:.3e}), largest "
+          f"c_bisection - kappa_oinf = {beyond:.1e}, smallest judged margin "
           f"{worst_margin:.3g}, {moved} updates with 0 < c < 1")
     assert moved > 100  # the constraints were active: the comparison is not all c = 1
-    assert worst_gap <= 2 * TOLERANCE
+    assert worst_gap <= GRID_STEP + 1e-12 and worst_gap <= 2 * TOLERANCE
+    assert beyond <= 1e-9  # the bisection never accepts beyond O-infinity's edge
     assert worst_margin >= 0.0
 
 
@@ -212,7 +230,7 @@ def test_oinf_matches_bisection_on_a_plant_of_the_random_linear_family():
             "bisection": {"tolerance": TOLERANCE, "warm_start": False}}}))
         v0, target = case["v0"], oinf.target(case["r"])
         rng = np.random.default_rng(9)
-        worst_gap, worst_margin, moved = 0.0, np.inf, 0
+        worst_gap, worst_margin, moved, beyond = 0.0, np.inf, 0, -np.inf
         for _ in range(10):
             # back and forth along the steady set: from near one end to near the other (the limits bind)
             setpoints = [v0 + f * (target - v0) for f in (rng.uniform(0.85, 0.95), rng.uniform(0.05, 0.15),
@@ -220,14 +238,89 @@ def test_oinf_matches_bisection_on_a_plant_of_the_random_linear_family():
             for r in setpoints:  # deep inside the steady set: O-infinity's steady rows bind for neither
                 assert margins(Mx @ r, r).min() > 10 * OinfRG.Options().epsilon
             pairs, margin = _drive(oinf, bis, case["x0"], setpoints, hold_s=4.0, zoh=zoh, margins=margins)
-            worst_gap = max(worst_gap, np.abs(pairs[:, 0] - pairs[:, 1]).max())
+            worst_gap = max(worst_gap, float((pairs[:, 0] - pairs[:, 1]).max()))
+            beyond = max(beyond, float((pairs[:, 1] - pairs[:, 0]).max()))
             worst_margin = min(worst_margin, margin)
             moved += int(np.sum((pairs[:, 0] > 0.0) & (pairs[:, 0] < 1.0)))
     finally:
         REGISTRY.pop(case["name"], None)
     print(f"{case['name']}: O-infinity index {oinf.set.index} steps, {len(oinf.set.q)} rows; largest "
-          f"|c_bisection - kappa_oinf| = {worst_gap:.2e}, smallest judged margin {worst_margin:.3g}, {moved} updates "
-          "with 0 < c < 1")
+          f"kappa_oinf - c_bisection = {worst_gap:.3e}, c_bisection - kappa_oinf = {beyond:.1e}, smallest judged "
+          f"margin {worst_margin:.3g}, {moved} updates with 0 < c < 1")
     assert moved > 30
-    assert worst_gap <= 2 * TOLERANCE
+    assert worst_gap <= GRID_STEP + 1e-12 and beyond <= 1e-9
     assert worst_margin >= 0.0
+
+
+def test_a_pair_that_leaves_the_set_holds_and_a_start_outside_is_refused():
+    """A plant heavier than the governor believes (2 kg against 1 kg) carries (x, v) out of the set and breaks the
+    force limit (the governor's guarantee is for its model): each update that finds the pair outside records an
+    inadmissible_hold, the one at the target too; a start outside the set (at rest 0.5 mm from the position limit:
+    admissible for all time, but its equilibrium's margin 4e-4 below epsilon) is refused in one message."""
+    from governors import GovernorError
+
+    exp = parse_experiment({"plant": {"kind": "double_integrator"}, "model": {"mass": 2.0},
+                            "nominal_model": {"mass": 1.0},
+                            "governor": {"kind": "oinf", "terminal_condition": False, "period": PERIOD,
+                                         "prediction_step": H},
+                            "simulation": {"duration": 15.0, "step": H, "output_step": H}})
+    m = compute_metrics(simulate(exp))
+    print(f"mismatched plant: {m['inadmissible_events']} inadmissible holds, min margin "
+          f"{m['min_constraint_margin']:.3g}")
+    assert m["inadmissible_events"] > 0 and m["constraint_violated"]
+    gov = build_governor(_experiment("oinf"))
+    with pytest.raises(GovernorError, match="the initial state is not in O-infinity with v0 held"):
+        gov.reset(0.0, np.array([0.9995, 0.0]), np.array([0.9]))
+
+
+def test_a_piecewise_plant_is_not_linear():
+    """Coulomb friction, ``- 0.3 sign(w)``: its Jacobian is that of the linear plant wherever it is defined, yet it
+    jumps; the symbolic test reads the operation and refuses O-infinity on it in one line."""
+    import casadi as ca
+
+    from coopctl.affine import nonaffine_parts
+    from coopctl.plants.double_integrator import DoubleIntegratorPlant
+    from coopctl.plants.registry import REGISTRY, register
+
+    class Friction(DoubleIntegratorPlant):
+        name = "di_friction_test"
+
+        @staticmethod
+        def dynamics(s, u, p):
+            return [s[1], u[0] / p.mass - 0.3 * ca.sign(s[1])]
+
+    assert nonaffine_parts(DoubleIntegratorPlant) == ()
+    assert nonaffine_parts(Friction) == ("the rate of state 'w'",)
+    register(Friction)
+    try:
+        with pytest.raises(ConfigError, match=r"^governor.kind = 'oinf': plant 'di_friction_test' is not linear "
+                                              r"\(the rate of state 'w' is not affine"):
+            parse_experiment({"plant": {"kind": "di_friction_test"},
+                              "governor": {"kind": "oinf", "terminal_condition": False}})
+    finally:
+        REGISTRY.pop("di_friction_test", None)
+
+
+def test_a_projection_reaching_past_epsilon_is_refused():
+    """With no projection inset the targets reach the steady set's edge, whose margins are below epsilon: O-infinity
+    would stop short of such a target for good (c = 0 every update); refused when the governor is built, in one
+    line naming the keys, and run with the inset the message asks for."""
+    data = {"plant": {"kind": "double_integrator"}, "reference": {"p": 5.0},
+            "governor": {"kind": "oinf", "terminal_condition": False, "projection_inset": 0.0},
+            "simulation": {"duration": 1.0}}
+    with pytest.raises(ConfigError, match=r"governor.projection_inset raised by at least 0.001") as err:
+        build_governor(parse_experiment(data))
+    assert "\n" not in str(err.value)
+    data["governor"]["projection_inset"] = 0.0011
+    assert build_governor(parse_experiment(data)).set.index > 0
+
+
+def test_governor_metrics_never_overwrite_the_runs():
+    class Liar(OinfRG):
+        def run_metrics(self):
+            return {"success": True}
+
+    exp = _experiment("oinf")
+    traj = simulate(exp, governor=Liar(build_governor(exp).context, OinfRG.Options()))
+    with pytest.raises(ValueError, match=r"reuses the run's keys \['success'\]"):
+        compute_metrics(traj)

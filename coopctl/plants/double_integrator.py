@@ -41,7 +41,6 @@ class DoubleIntegratorPlant(kit.KitPlant):
     inputs = (Quantity("u", "N", "force"),)
     measured = ("p", "w")
     Params, Controller, Constraints, Initial, Reference = Params, Controller, Constraints, Initial, Reference
-    span = (-20.0, 20.0)  # setpoints [m] among which the admissible steady set is looked for
 
     @staticmethod
     def control(s: Any, v: Any, p: Any, c: Any) -> Any:
@@ -58,3 +57,17 @@ class DoubleIntegratorPlant(kit.KitPlant):
     @staticmethod
     def equilibrium(v: np.ndarray, p: Any, c: Any) -> np.ndarray:
         return np.array([float(v[0]), 0.0])  # at rest on the setpoint, no force
+
+    @classmethod
+    def steady_references(cls, pm_rows: np.ndarray, pk_rows: np.ndarray, controller: Any, estimate: Any,
+                          pc: np.ndarray | None = None) -> np.ndarray:
+        """Per row, ``[p_min, p_max]`` of its (tightened) constraint vector, exactly: the equilibrium (v, 0) has
+        u = 0, so the position bounds alone bound v (empty, ``(inf, -inf)``, where u = 0 breaks a force bound).
+        Shape (N, 2); the kit's search over a span is not needed."""
+        at = {name: i for i, name in enumerate(cls.constraint_names)}
+        out = []
+        for pk in np.atleast_2d(pk_rows):
+            lo, hi = pk[at["p_min"]], pk[at["p_max"]]
+            ok = pk[at["u_min"]] <= 0.0 <= pk[at["u_max"]] and lo <= hi
+            out.append((lo, hi) if ok else (np.inf, -np.inf))
+        return np.array(out, dtype=float)
