@@ -31,6 +31,8 @@ import casadi as ca
 import control
 import numpy as np
 
+from governors import resolve_kind
+
 from .config import Experiment, dump_experiment
 from .horizon import horizon_verdict
 from .kernel import has_certificate
@@ -180,6 +182,8 @@ def analyze(exp: Experiment, progress: Callable[[str], None] | None = None) -> d
     hz = horizon_verdict(finite)
     hz_settling = SETTLING_FACTOR / -hz["slowest_mode"][0] if hz["slowest_mode"][0] < 0 else math.inf
     hz.update(settling_time_s=hz_settling, covers_settling=bool(hz_settling <= exp.governor.horizon))
+    # (a governor whose set covers all time, O-infinity, predicts nothing over the horizon: said, not judged)
+    hz["governor_uses_horizon"] = bool(resolve_kind(exp.governor.kind, exp.governor.plugin_path).uses_horizon)
     report["horizon"] = hz
     return report
 
@@ -223,8 +227,11 @@ def summary(report: dict[str, Any]) -> str:
     lin, hz = report["linearization"], report["horizon"]
     re, im = lin["slowest_mode"]
     text = (f"plant {report['plant']!r}: {'stable' if lin['stable'] else 'UNSTABLE'} at the target, slowest mode "
-            f"{re:.4g}{f' +- {im:.4g}i' if im else ''} 1/s, settling {lin['settling_time_s']:.4g} s; governor.horizon "
-            f"= {hz['horizon_s']:g} s {'covers' if hz['covers_settling'] else 'does not cover'} it")
+            f"{re:.4g}{f' +- {im:.4g}i' if im else ''} 1/s, settling {lin['settling_time_s']:.4g} s; ")
+    if hz.get("governor_uses_horizon", True):
+        text += f"governor.horizon = {hz['horizon_s']:g} s {'covers' if hz['covers_settling'] else 'does not cover'} it"
+    else:
+        text += "the governor predicts over no horizon (its set covers all time)"
     if report["loop"] is not None:
         for name, m in report["loop"]["margins"].items():
             pm = "inf" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.4g} deg"

@@ -202,7 +202,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     _warn_ignored_sweep(args.experiment, "analyze")
     print(f"wrote {args.out}: {analysis.summary(r)}")
     hz = r["horizon"]
-    if hz["applies"]:
+    if not hz.get("governor_uses_horizon", True):
+        print(f"horizon verdict: governor.kind = {exp.governor.kind!r} predicts over no horizon: its set covers all "
+              "time (governor.horizon is used by its start check only)")
+    elif hz["applies"]:
         entry = ", ".join(f"{k} {v:.4g} s" if v is not None else f"{k} violates" for k, v in hz["entry_s"].items())
         need = hz["needed_horizon_s"]
         print(f"horizon verdict: slowest mode {hz['slowest_mode'][0]:.4g} +- {hz['slowest_mode'][1]:.4g}i 1/s; "

@@ -613,6 +613,9 @@ class Governor(ABC, metaclass=_GovernorMeta):
     """Option sets under which the shared governor test suite runs this governor."""
     prediction_steps: int | None = None
     """Steps of the start check's prediction (``None``: the governor horizon)."""
+    uses_horizon: ClassVar[bool] = True
+    """The governor's verdicts come from predictions over ``governor.horizon`` (``coopctl analyze`` judges that
+    horizon); ``False`` for one whose set covers all time (O-infinity)."""
     linear_only: ClassVar[bool] = False
     """The governor needs a linear plant (its closed loop and margins affine in the state and the reference,
     :func:`coopctl.affine.nonaffine_parts`): another plant is refused in one line when the file is parsed."""

@@ -259,6 +259,7 @@ class OinfRG(Governor):
     name = "oinf"
     Options = OinfOptions
     linear_only = True
+    uses_horizon = False
 
     def __init__(self, context, options: OinfOptions) -> None:
         super().__init__(context, options)

@@ -324,3 +324,21 @@ def test_governor_metrics_never_overwrite_the_runs():
     traj = simulate(exp, governor=Liar(build_governor(exp).context, OinfRG.Options()))
     with pytest.raises(ValueError, match=r"reuses the run's keys \['success'\]"):
         compute_metrics(traj)
+
+
+def test_analyze_says_oinf_predicts_over_no_horizon(tmp_path, capsys):
+    """``coopctl analyze`` of the benchmark: the loop's figures, and for O-infinity no horizon judged (its set covers
+    all time), where the bisection RG's horizon is judged against the slowest mode's settling."""
+    import json
+
+    from coopctl.cli import main
+    from paper_repro import experiments_dir
+
+    folder = experiments_dir() / "linear"
+    assert main(["analyze", str(folder / "oinf.toml"), "--out", str(tmp_path / "oinf")]) == 0
+    out = capsys.readouterr().out
+    assert "the governor predicts over no horizon" in out and "covers it" not in out
+    report = json.loads((tmp_path / "oinf" / "analysis.json").read_text())
+    assert report["horizon"]["governor_uses_horizon"] is False
+    assert main(["analyze", str(folder / "bisection.toml"), "--out", str(tmp_path / "bisection")]) == 0
+    assert "governor.horizon = 6 s does not cover it" in capsys.readouterr().out
