@@ -36,6 +36,7 @@ from coopctl.kernel import margin_jacobian_function, run_kernel
 from coopctl.native import CHECK_FN, algorithms
 from coopctl.params import ClosedLoopParams
 from coopctl.plants import DISABLED_MARGIN, Plant
+from coopctl.plants.linear import polytope_interval
 from coopctl.plants.registry import DEFAULT as DEFAULT_PLANT
 from coopctl.plants.registry import REGISTRY as PLANTS
 from coopctl.rollout import (
@@ -289,6 +290,17 @@ class GovernorContext:
     def project(self, r: np.ndarray, inset: float = 0.0) -> np.ndarray:
         """The desired reference projected on the (robust) steady-state admissible set, shape (2,)."""
         return self.constraints.project_reference(r, inset=inset)
+
+    def reference_box(self) -> tuple[list[float], list[float]]:
+        """The bounding box of the steady-state admissible set of the references (:meth:`Plant.reference_rows`,
+        the governor's inset included): per reference its (lowest, highest) value, infinite where a side is
+        unbounded (:func:`coopctl.plants.linear.polytope_interval`, a linear program per side)."""
+        H, h = self.plant.reference_rows(self.constraints)
+        m = len(self.plant.references)
+        if not len(h):
+            return [-np.inf] * m, [np.inf] * m
+        ends = [polytope_interval(H, h, k) for k in range(m)]
+        return [lo for lo, _ in ends], [hi for _, hi in ends]
 
     def nonlinear_parts(self) -> tuple[str, ...]:
         """The parts of the plant's closed loop and margins that are not affine in the state and the reference

@@ -69,7 +69,6 @@ import daqp
 import numpy as np
 import osqp
 import scipy.linalg
-import scipy.optimize
 import scipy.sparse as sp
 
 from coopctl.spec import ConfigError, param, validate
@@ -322,7 +321,12 @@ class MpcGovernor(Governor):
 
     def _box(self) -> tuple[np.ndarray, np.ndarray]:
         if self._bounds is None:  # the constraint set is fixed for the governor's life
-            self._bounds = _reference_box(self.context.plant, self.context.constraints, self.rod)
+            cs = self.context.constraints
+            if self.rod:  # the rod's x bounds and steady alpha interval
+                (lo_x, hi_x), (lo_a, hi_a) = cs.x_vector_bounds(), cs.admissible_reference_alpha()
+                self._bounds = ([lo_x, lo_a], [hi_x, hi_a])
+            else:  # any other plant's bounding box of its steady set
+                self._bounds = self.context.reference_box()
         lows, highs = self._bounds
         t = self.trust
         lo = [max(b, float(x) - t) for b, x in zip(lows, self.v, strict=True)]
@@ -669,28 +673,6 @@ def _c_stdout_silenced() -> Iterator[None]:
     """OSQP's messages dropped for the duration: its extension prints through Python's ``sys.stdout``."""
     with contextlib.redirect_stdout(_Discard()):
         yield
-
-
-def _reference_box(plant: Any, constraints: Any, rod: bool) -> tuple[list[float], list[float]]:
-    """The bounds of each reference the QP's box keeps (before the trust region): the rod's x bounds and
-    steady alpha interval; any other plant's bounding box of its steady set (:meth:`Plant.reference_rows`),
-    a linear program per side (scipy's HiGHS), infinite where a side is unbounded."""
-    if rod:
-        lo_x, hi_x = constraints.x_vector_bounds()
-        lo_a, hi_a = constraints.admissible_reference_alpha()
-        return [lo_x, lo_a], [hi_x, hi_a]
-    H, h = plant.reference_rows(constraints)
-    m = len(plant.references)
-    lows, highs = [-np.inf] * m, [np.inf] * m
-    if len(h):
-        for k in range(m):
-            for sign, out in ((1.0, lows), (-1.0, highs)):
-                c = np.zeros(m)
-                c[k] = sign
-                res = scipy.optimize.linprog(c, A_ub=H, b_ub=h, bounds=[(None, None)] * m, method="highs")
-                if res.status == 0:
-                    out[k] = float(res.x[k])
-    return lows, highs
 
 
 def _matrix_powers(A: np.ndarray, m: int) -> np.ndarray:
