@@ -6,12 +6,15 @@ Every governor that predicts (the bisection RG, nominal and robust; the MPC's ce
 trajectory ERG) accepts a reference v only by the *terminal condition*: the prediction holding v must
 keep every margin until it enters a certified invariant admissible set of v, and enter it within the
 horizon (``governor.terminal_condition = true``, the default; ``native/certificate.c``).  The set is the
-sublevel set ``{(s - xbar)' P (s - xbar) <= c*}`` of the equilibrium xbar(v), with A'P + PA = -I and
-c* chosen so that every margin and every branch margin stays positive on it to first order.
+sublevel set ``{(s - xbar)' P (s - xbar) <= c*}`` of the equilibrium xbar(v), with P the modal Lyapunov
+function of the linearization A (``native/modal.c``: a weighted sum of the squared modal amplitudes;
+A'P + PA = -I where the eigen-decomposition fails) and c* chosen so that every margin and every branch
+margin stays positive on it to first order.
 
 - Proved, for the linearized loop: that sublevel set is invariant and admissible (steps 1-3 of the
-  certificate).  Checked, not proved, for the nonlinear loop: the margins and the decrease of V at
-  the ellipsoid's critical points and axis ends (step 4); over 500 random (state, reference) pairs
+  certificate; P > 0 and A'P + PA < 0 are checked by Cholesky for the P built, not assumed).  Checked,
+  not proved, for the nonlinear loop: the margins and the decrease of V at the ellipsoid's critical
+  points and axis ends (step 4; the level is halved where they fail); over 500 random (state, reference) pairs
   (10,000 x 2 with ``-m slow``) no prediction accepted by the terminal condition violates over 5
   horizons.
 - Recursive feasibility (exact model, the plant stepping as the prediction does): once v is accepted
@@ -42,9 +45,13 @@ c* chosen so that every margin and every branch margin stays positive on it to f
 - No certified set exists for a reference whose inclination is exactly pi/2 under the feedforward
   law (the equilibrium is the law's 0/0 point): such a reference is never accepted, only held as the
   start.
-- Liveness is not guaranteed: on a slow rod a prediction may need far longer than the horizon to enter
-  (case A, I_b = 30: 74.6 s from the paper's start at the soonest), and the governor then holds its start.  The
-  ERG's Lyapunov DSM uses a sublevel set of its own (``governors/erg.py``) and is nominal only.
+- Liveness is measured, not proved: a prediction may need longer than the horizon to enter, and the
+  governor then holds (rg.toml under the nominal law with a 5 s horizon: its first move needs 6.44 s).
+  On the slow rods of issue 28 (slowest modes -0.019 to -0.027 1/s) the short first steps enter
+  within seconds (case A: 2.6 s for 1/16 of the way; 66-90 s with the A'P + PA = -I ellipsoid, under
+  which every case held its start), and cases A-D settle with a 15 s and a 40 s horizon, in
+  1.5-11 minutes (93-645 s) (``docs/methods.md``).  The ERG's Lyapunov DSM uses a sublevel set of its own
+  (``governors/erg.py``) and is nominal only.
 
 ``REGISTRY`` maps a kind (the ``[governor] kind`` key) to its class, like
 scipy's ``solve_ivp`` methods.  A plug-in governor (a subclass of

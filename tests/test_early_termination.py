@@ -190,9 +190,11 @@ def test_cached_and_deferred_certificates_change_no_step(paper_dir):
     its level, and the quadratic form skipped outside the ellipsoid's bounding box (``native/certificate.c``)
     against certificates set up whole at step 100, checks included, never cached and tested by the
     quadratic form alone (flag bit 2, the reference): the same steps, margins and end state, bit for bit.
-    No certificate of these pairs fails its checks at the first level, so flag bit 3 (checks started
-    at 16 times the level, cached apart) makes them quarter it: the deferred checks must then go on
-    stepping to the quartered level, and a certificate cached after its checks must keep that level.
+    Some certificates of these pairs halve their level in the checks (the modal P's first-order
+    ellipsoid reaches where V stops decreasing along the nonlinear loop); flag bit 3 (checks started
+    at 16 times the level, cached apart) makes every one halve it four times more: the deferred checks
+    must then go on stepping to the halved level, and a certificate cached after its checks must keep
+    that level.
     The flag bits and the counters are the test build's (``library(test_build=True)``)."""
     _skip_without_compiler(paper_dir)
     from coopctl.native import library
@@ -218,22 +220,23 @@ def test_cached_and_deferred_certificates_change_no_step(paper_dir):
         early += stopped_early(lazy)
     assert lib.cert_cache_clear() > 100
     assert early > 50
-    assert lib.cert_shrinks() == 0
-    quartered = early = back_to_plain = 0
+    lib.cert_shrinks()
+    halved = early = back_to_plain = 0
     for rollout, s, v in _pairs(paper_dir, 400, seed=7):
         plain = raw(rollout, s, v, 3)
-        lib.cert_shrinks()
+        plain_shrinks = lib.cert_shrinks()
         lazy = raw(rollout, s, v, 3 | 8)
         shrinks = lib.cert_shrinks()
-        quartered += shrinks
+        halved += shrinks - plain_shrinks
         assert lazy == raw(rollout, s, v, 3 | 4 | 8)
         assert lazy == raw(rollout, s, v, 3 | 8)  # its certificate from the cache, checked
+        lib.cert_shrinks()  # (the two reference runs' own halvings: not the next pair's)
         early += stopped_early(lazy)
-        # quartered twice, back to the plain level: it went on stepping after the checks, to the plain stop
-        back_to_plain += shrinks == 2 and lazy == plain and stopped_early(plain)
-    # (measured: 66 quarterings, 193 early stops, 7 back at the plain stop: most of the scaled levels
-    # pass the nonlinear checks at 16 or 4 times the first-order bound that the certificate uses)
-    assert quartered > 30, quartered
+        # halved four times, back to the plain level: it went on stepping after the checks, to the plain stop
+        back_to_plain += shrinks == plain_shrinks + 4 and lazy == plain and stopped_early(plain)
+    # (measured: 107 extra halvings, 195 early stops, 3 back at the plain stop after exactly four: the
+    # box caps most scaled levels, which then start at or near the plain one)
+    assert halved > 30, halved
     assert early > 100, early
     assert back_to_plain > 2, back_to_plain
     assert lib.cert_cache_clear() > 100

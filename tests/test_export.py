@@ -180,13 +180,14 @@ def test_bit_identical_applied_references(paper_dir, base, tmp_path, law, sets):
 
 
 @pytest.mark.parametrize("sets", [(), ("governor.kind='erg'", "governor.erg.dsm='trajectory'"),
-                                  ("governor.horizon=100.0", "simulation.duration=100.0")],
-                         ids=["bisection", "erg", "bisection-horizon100"])
+                                  ("governor.horizon=40.0",)],
+                         ids=["bisection", "erg", "bisection-horizon40"])
 def test_bit_identical_on_the_lightly_damped_rod(base, tmp_path, sets):
     """Issue 30: case A of issue 28 (experiments/sound/case_a.toml: I_b = 30, the exact model; cases B-D
-    are robust, which the export refuses): the export holds where the library holds (15 s) and moves
-    where it moves (100 s horizon), decision for decision."""
-    exp = load_experiment(Path(__file__).resolve().parent.parent / "experiments" / "sound" / "case_a.toml", list(sets))
+    are robust, which the export refuses), its first 80 s: the export holds where the library holds and
+    moves where it moves, decision for decision (the modal certificate, ``modal.c``, compiled in both)."""
+    exp = load_experiment(Path(__file__).resolve().parent.parent / "experiments" / "sound" / "case_a.toml",
+                          [*sets, "simulation.duration=80.0"])
     _same_decisions(exp, _library_for(exp, base, tmp_path))
 
 

@@ -31,6 +31,14 @@ first differ at t = 0.6 s (feedforward, robust) and t = 6.4 s (nominal law), and
 Applied references moved by at most 1.7e-2 (feedforward), 3.7e-2 (nominal) and 4.2e-2 (robust);
 smallest margins by at most 6.5e-4, 3.0e-4 and 3.2e-3; the paper case settles at 13.155 s (was
 13.05 s), its nominal law at 13.335 s (was 13.445 s).  No bisection or MPC decision changed.
+Re-recorded for issue 28 again, the same three trajectory-ERG cases, when the certificate's P became
+the modal Lyapunov function (``native/certificate.c``, ``coop_modal_lyapunov``) in place of A'P + PA = -I's:
+predictions enter their sets sooner, so the DSM (the smallest margin up to entry) covers a shorter
+stretch.  The applied references first differ at t = 0.6 s (feedforward, robust) and 6.6 s (nominal
+law), at 102, 22 and 75 of the 151 samples, by at most 1.9e-3, 3.4e-3 and 8.2e-4; the smallest margins
+moved by at most 6.8e-5, 2.4e-4 and 2.3e-5.  The paper case settles at 13.145 s (was 13.155 s), its
+nominal law at 13.330 s (was 13.335 s), the robust case at 8.635 s as before.  No bisection or MPC
+decision changed.
 Every other case is still the recording from df952f9.
 
 Issue 31 made OSQP the MPC's default again, polished to the QPs' exact optimum: the DAQP recordings

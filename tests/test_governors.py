@@ -168,11 +168,11 @@ def test_input_requests_are_enforced(paper_dir):
     assert_safe(traj, m)
     assert {"torque_request", "force_request"} <= set(independent_margins(traj))
     assert abs(m["final_alpha"] - 2.2) < 0.01 and abs(m["final_x"] - 0.5) < 0.01
-    # with the terminal condition no certificate exists with the input requests enabled (a known
-    # limit, issue 28's note): the governor holds its start, safely
+    # with the terminal condition too: under A'P + PA = -I no certificate was set up here (the governor
+    # held its start); the modal P's is, and the reference is reached
     traj, m = run(paper_dir, ["governor.kind='bisection'"], *sets)
     assert_safe(traj, m)
-    assert abs(m["final_alpha"] - 2.0) < 0.01
+    assert abs(m["final_alpha"] - 2.2) < 0.01 and abs(m["final_x"] - 0.5) < 0.01
 
 
 def test_margin_prevents_creep_and_stall(paper_dir):

@@ -18,13 +18,16 @@ from coopctl.simulation import build_governor, simulate
 ROOT = Path(__file__).resolve().parent.parent
 RG = ROOT / "experiments" / "paper" / "rg.toml"
 CASE_A = ROOT / "experiments" / "sound" / "case_a.toml"
+SHORT = ("controller.thrust_law='nominal'", "governor.horizon=5.0")
+"""rg.toml under the nominal thrust law with a 5 s horizon: near the upright start the law's equilibria are
+unstable (no certified set), so the first move must be a long step, whose prediction enters at 6.44 s."""
 
 
-def _measured_start_entry(path) -> float:
+def _measured_start_entry(path, sets=()) -> float:
     """The test's own measurement: from the start, each halving step toward the target (1 to 1/64 of
     the way) whose plain 600 s prediction keeps its margins, predicted with the terminal condition;
     the soonest entry (the horizon the governor needs for its first move)."""
-    exp = load_experiment(path)
+    exp = load_experiment(path, list(sets))
     gov = build_governor(exp)
     ctx = gov.context
     s0 = exp.initial.vector()
@@ -42,11 +45,13 @@ def _measured_start_entry(path) -> float:
     return min(entries)
 
 
-@pytest.mark.parametrize("path,covers", [(RG, True), (CASE_A, False)], ids=["rg", "case_a"])
-def test_needed_horizon_matches_a_direct_measurement(path, covers):
-    verdict = horizon_verdict(load_experiment(path))
+@pytest.mark.parametrize("path,sets,covers", [(RG, (), True), (CASE_A, (), True), (RG, SHORT, False)],
+                         ids=["rg", "case_a", "nominal_law_5s"])
+def test_needed_horizon_matches_a_direct_measurement(path, sets, covers):
+    """Case A is covered now (the modal certificate: 1.04 s; 74.6 s with the A'P + PA = -I one)."""
+    verdict = horizon_verdict(load_experiment(path, list(sets)))
     assert verdict["applies"] and verdict["reason"] is None
-    assert verdict["entry_s"]["start"] == pytest.approx(_measured_start_entry(path), abs=1e-9)
+    assert verdict["entry_s"]["start"] == pytest.approx(_measured_start_entry(path, sets), abs=1e-9)
     assert all(verdict["entry_s"][k] is not None for k in ("lower_extreme", "upper_extreme"))
     # the verdict's meaning, tested on the governor itself: a horizon just over the start's entry time
     # lets its first update move, one a second under it does not
@@ -54,17 +59,19 @@ def test_needed_horizon_matches_a_direct_measurement(path, covers):
     for horizon, moves in ((math.floor(start) + 1.0, True), (start - 1.0, False)):
         if horizon < 1.1:
             continue
-        exp = load_experiment(path, [f"governor.horizon={horizon!r}", "simulation.duration=0.4"])  # update at 0.2 s
+        # (a 0.4 s run: one update, at 0.2 s)
+        exp = load_experiment(path, [*sets, f"governor.horizon={horizon!r}", "simulation.duration=0.4"])
         traj = simulate(exp)
         assert bool(np.any(traj.applied[-1] != traj.applied[0])) is moves, horizon
     assert verdict["covers"] is covers
+    horizon = load_experiment(path, list(sets)).governor.horizon
     if covers:
-        assert verdict["needed_horizon_s"] < 15.0
+        assert verdict["needed_horizon_s"] < horizon
     else:
         needed = verdict["needed_horizon_s"]
-        assert 15.0 < needed < math.inf
+        assert horizon < needed < math.inf
         # the horizon it names is enough: the governor then reaches its target
-        traj = simulate(load_experiment(path, [f"governor.horizon={math.ceil(needed)}.0",
+        traj = simulate(load_experiment(path, [*sets, f"governor.horizon={math.ceil(needed)}.0",
                                                "simulation.duration=150.0"]))
         assert compute_metrics(traj)["success"]
 
@@ -121,10 +128,11 @@ def test_analyze_without_a_compiler_says_why(tmp_path):
 
 
 def test_run_warns_once_when_the_horizon_held_it_and_never_on_rg(tmp_path, capsys):
-    assert main(["run", str(CASE_A), "--out", str(tmp_path / "a"), "--set", "simulation.duration=20.0"]) == 0
+    sets = [a for kv in SHORT for a in ("--set", kv)]
+    assert main(["run", str(RG), "--out", str(tmp_path / "a"), *sets, "--set", "simulation.duration=20.0"]) == 0
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("coopctl:")]
-    assert len(err) == 1 and "did not enter their certified sets within governor.horizon = 15 s" in err[0]
-    assert "governor.horizon >= 75 s" in err[0]
+    assert len(err) == 1 and "did not enter their certified sets within governor.horizon = 5 s" in err[0]
+    assert "governor.horizon >= 7 s" in err[0]
     assert main(["run", str(RG), "--out", str(tmp_path / "rg")]) == 0
     assert not [line for line in capsys.readouterr().err.splitlines() if line.startswith("coopctl:")]
 
@@ -132,7 +140,8 @@ def test_run_warns_once_when_the_horizon_held_it_and_never_on_rg(tmp_path, capsy
 def test_analyze_reports_the_verdict(tmp_path, capsys):
     import json
 
-    assert main(["analyze", str(CASE_A), "--out", str(tmp_path / "an")]) == 0
+    sets = [a for kv in SHORT for a in ("--set", kv)]
+    assert main(["analyze", str(RG), "--out", str(tmp_path / "an"), *sets]) == 0
     out = capsys.readouterr().out
     assert "horizon verdict" in out and "does not cover it" in out
     report = json.loads((tmp_path / "an" / "analysis.json").read_text())

@@ -1,10 +1,13 @@
 """The terminal condition (issue 28): on lightly damped rods whose 15 s predictions are admissible but
 whose rods peak after the horizon, no governor violates on the true plant, judged by this test's own
-arithmetic (``tests/judge.py``), and where the horizon suffices the target is reached.
+arithmetic (``tests/judge.py``), and every run reaches its target.
 
-Cases A-D are ``experiments/sound/case_*.toml``: with a 15 s horizon none of their predictions from the
-paper's start enters a certified set (the slowest modes decay at 0.019-0.027 1/s), so each governor
-holds its start, at rest, which the start check accepts.
+Cases A-D are ``experiments/sound/case_*.toml`` (15 s horizon, 800 s runs) and
+``case_*_horizon40.toml`` (40 s, 600 s runs).  The certified set is the modal Lyapunov ellipsoid
+(``native/certificate.c``), which a prediction from the paper's start enters within a few seconds for a
+small first step (case A: 2.6 s for 1/16 of the way; the A'P + PA = -I ellipsoid of before needed
+74.6 s at the soonest, and every case held its start).  With the slowest modes at -0.019 to -0.027 1/s
+the runs still take minutes to settle.
 """
 
 from __future__ import annotations
@@ -19,7 +22,6 @@ from hypothesis import strategies as st
 from judge import ROUND_OFF, independent_margins
 
 from coopctl.config import load_experiment, parse_experiment
-from coopctl.metrics import compute_metrics
 from coopctl.simulation import simulate
 from coopctl.spec import ConfigError
 from governors.base import GovernorError
@@ -38,15 +40,38 @@ def _judged(path, sets=()):
 CASES = [("case_a", ()), ("case_b", ()), ("case_c", ()), ("case_d", ()),
          ("case_b", ("model.I_b=20.0",)), ("case_c", ("model.I_b=20.0",)), ("case_c", ("model.I_b=35.0",)),
          ("case_d", ("model.I_b=20.0",)), ("case_d", ("model.I_b=35.0",))]
+IDS = [f"{c}{'-' + s[0] if s else ''}" for c, s in CASES]
 
 
-@pytest.mark.parametrize("case,sets", CASES, ids=[f"{c}{'-' + s[0] if s else ''}" for c, s in CASES])
-def test_no_violation_on_the_true_plant(case, sets):
-    traj, margins, fell = _judged(SOUND / f"{case}.toml", sets)
+def _settled(traj) -> tuple[bool, float | None]:
+    """Whether the run ended at rest on its target (the robust target under ``[uncertainty]``), by this
+    test's arithmetic: the applied reference within 1e-6 of the governor's target, held over the run's
+    last 5 s, and |x_dot|, |alpha_dot| < 1e-3 at its end; and the first time the applied reference was
+    the target.  Under mismatch the rod rests at the true plant's equilibrium for the target, not at it."""
+    target = np.asarray(traj.target, dtype=float)
+    on = np.all(np.abs(traj.applied - target) <= 1e-6, axis=1)
+    tail = traj.t >= traj.t[-1] - 5.0
+    s = traj.states[-1]
+    settled = bool(np.all(on[tail]) and abs(s[1]) < 1e-3 and abs(s[3]) < 1e-3)
+    return settled, (float(traj.t[np.argmax(on)]) if on.any() else None)
+
+
+@pytest.mark.parametrize("horizon", ["", "_horizon40"], ids=["15s", "40s"])
+@pytest.mark.parametrize("case,sets", CASES, ids=IDS)
+def test_no_violation_and_the_target_reached(case, sets, horizon):
+    """0 violations and 0 falls on the true plant, and the run settles on its target, with the 15 s horizon
+    and with 40 s (settling times measured: 93-472 s with 40 s, 158-645 s with 15 s)."""
+    traj, margins, fell = _judged(SOUND / f"{case}{horizon}.toml", sets)
     bad = {k: v for k, v in margins.items() if v < -ROUND_OFF}
     assert not bad and not fell, (bad, fell)
-    # the reason it holds: no 15 s prediction from the start enters a certified set; the start is at rest
-    assert np.array_equal(traj.applied[-1], traj.applied[0])
+    settled, reached = _settled(traj)
+    assert settled, (reached, traj.applied[-1], traj.target)
+
+
+def test_the_finite_horizon_verdict_breaks_case_a():
+    """The violation issue 28 reported (f_t -0.027 N m): the 15 s finite-horizon verdict on case A."""
+    _, margins, _ = _judged(SOUND / "case_a.toml", ("governor.terminal_condition=false", "simulation.duration=80.0"))
+    assert margins["tangential_force"] < -0.02
 
 
 SAMPLED = ("disturbances.controller_sample_time=0.00025", "disturbances.actuator_delay=0.00025",
@@ -63,17 +88,6 @@ def test_sampled_delayed_predictions_keep_the_true_plant_admissible(case):
     if case == "case_c":
         _, finite, _ = _judged(SOUND / f"{case}.toml", (*SAMPLED, "governor.terminal_condition=false"))
         assert finite["tangential_force"] < -0.05
-
-
-def test_case_a_reaches_its_target_when_the_horizon_suffices():
-    """With a 100 s horizon the predictions enter (measured: 74.6 s from the start at the soonest), and the
-    run settles on the target with no violation; the finite-horizon verdict broke the f_t bound here."""
-    traj, margins, fell = _judged(SOUND / "case_a.toml", ("governor.horizon=100.0", "simulation.duration=150.0"))
-    assert min(margins.values()) >= -ROUND_OFF and not fell
-    m = compute_metrics(traj)
-    assert m["success"] and m["settling_time"] < 100.0
-    finite, fmargins, _ = _judged(SOUND / "case_a.toml", ("governor.terminal_condition=false",))
-    assert fmargins["tangential_force"] < -0.02  # the violation issue 28 reported (-0.027 N m)
 
 
 @st.composite

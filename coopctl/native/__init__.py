@@ -66,12 +66,13 @@ def cache_dir() -> Path:
     return path
 
 
-DRIVER_FILES = ("step.c", "certificate.c", "rollout.c", "ensemble.c", "batch.c", "navigation.c", "erg.c", "search.c",
-                "trajectory.c", "entry.c", "library.c")
+DRIVER_FILES = ("step.c", "modal.c", "certificate.c", "rollout.c", "ensemble.c", "batch.c", "navigation.c", "erg.c",
+                "search.c", "trajectory.c", "entry.c", "library.c")
 """The C driver's files, in the order :func:`generated_source` joins them: the dependency order.  They
 become one translation unit after the generated code, so a file uses what the files before it define
 (``static`` functions included) and none compiles alone: ``step.c`` the step helpers and the FSAL
-advance, ``certificate.c`` the early termination's certificate (Newton, the Lyapunov solve, the checks,
+advance, ``modal.c`` a small real matrix's eigen-decomposition (the certificate's modal Lyapunov function),
+``certificate.c`` the early termination's certificate (Newton, the modal Lyapunov function, the checks,
 the caller-owned cache), ``rollout.c`` ``coop_rollout_in``, ``ensemble.c`` ensembles, threads and
 sampled rollouts, ``batch.c`` margins, rest points and linearization in batches, ``navigation.c`` the
 ERG's navigation field and step clip with Python's hypot, ``erg.c`` the Lyapunov ERG's update,
@@ -81,7 +82,7 @@ trajectory ERG's update over any check, ``entry.c`` their entry points for a Pyt
 compiled rollout) with a certificate cache per thread (and the test build's counters).
 :data:`SHARED_FILES` are also the C export's, the same text; :data:`ALGORITHM_FILES` need no plant."""
 
-SHARED_FILES = ("step.c", "certificate.c", "rollout.c", "search.c", "navigation.c", "trajectory.c")
+SHARED_FILES = ("step.c", "modal.c", "certificate.c", "rollout.c", "search.c", "navigation.c", "trajectory.c")
 """The files the C export copies (:mod:`coopctl.export`), in this order: no mutable static state, C99,
 ``-Wall -Wextra -Werror`` clean."""
 
@@ -241,8 +242,17 @@ class Library:
     """Empties the calling thread's cache of early-termination certificates; returns its hit count
     (the test build's only, else ``None``)."""
     cert_shrinks: object | None
-    """The levels the calling thread's certificate checks quartered since the last call (the test
+    """The levels the calling thread's certificate checks halved since the last call (the test
     build's only, else ``None``)."""
+    cert_fallbacks: object | None = None
+    """The certificates the calling thread set up with ``A'P + PA = -I`` because the modal Lyapunov
+    function failed, since the last call (the test build's only, else ``None``)."""
+    modal_decompose: object | None = None
+    """``(A, n, scale, lam, V, W) -> int``: ``modal.c``'s eigen-decomposition (the test build of a plant
+    with a certificate only, else ``None``)."""
+    cert_describe: object | None = None
+    """``(s, v, pm, pc, pk, out)``: the certificate of v set up whole, its status, modal flag, c*, xbar and P
+    written to ``out`` (``library.c``; the test build of a plant with a certificate only, else ``None``)."""
 
 
 BACKENDS = ("auto", "native", "casadi")
@@ -328,7 +338,7 @@ def _library(test_build: bool, kernel: PlantKernel) -> Library | None:
     traj.argtypes = [dp] * 6 + [ctypes.c_double, ctypes.c_int, ctypes.c_int, dp, ctypes.c_double, ctypes.c_double,
                                 dp]
     traj.restype = ctypes.c_int
-    clear = shrinks = None
+    clear = shrinks = fallbacks = modal = describe = None
     if test_build:
         clear = lib.coop_cert_cache_clear
         clear.argtypes = []
@@ -336,10 +346,21 @@ def _library(test_build: bool, kernel: PlantKernel) -> Library | None:
         shrinks = lib.coop_cert_shrinks
         shrinks.argtypes = []
         shrinks.restype = ctypes.c_long
+        fallbacks = lib.coop_cert_fallbacks
+        fallbacks.argtypes = []
+        fallbacks.restype = ctypes.c_long
+        if hasattr(lib, "coop_modal_decompose"):
+            modal = lib.coop_modal_decompose
+            modal.argtypes = [dp, ctypes.c_int, dp, dp, dp, dp]
+            modal.restype = ctypes.c_int
+            describe = lib.coop_cert_describe
+            describe.argtypes = [dp] * 6
+            describe.restype = None
     algo = _algorithm_entries(lib)
     return Library(lib=lib, kernel=kernel, fn=fn, sampled=sampled, linearize=lin, rest=rest,
                    ensemble_sampled=ens_s, margins=marg, ensemble_mt=ens_mt, rhs=rhs, lyapunov=algo.lyapunov,
-                   bisection=bis, trajectory=traj, algorithms=algo, cert_cache_clear=clear, cert_shrinks=shrinks)
+                   bisection=bis, trajectory=traj, algorithms=algo, cert_cache_clear=clear, cert_shrinks=shrinks,
+                   cert_fallbacks=fallbacks, modal_decompose=modal, cert_describe=describe)
 
 
 CHECK_FN = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),

@@ -12,10 +12,13 @@
    1. xbar solves f(xbar, v) = 0 (Newton on the closed loop without ground contact, from the reference
       at rest at the attitude the controller commands there, else from the current predicted state;
       any equilibrium will do: the argument holds for the one found) and is regular: the
-      linearization A = df/ds(xbar) is Hurwitz, which holds iff A' P + P A = -I has a positive
-      definite solution P (checked by Cholesky).
-   2. V(e) = e' P e, e = s - xbar, decreases along the linearized flow, so the linearized tail from a
-      state with V(e) <= c stays in the ellipsoid E_c = {V <= c} for all later times.
+      linearization A = df/ds(xbar) is Hurwitz.
+   2. V(e) = e' P e, e = s - xbar, with P > 0 and A' P + P A < 0 (both checked by Cholesky), decreases
+      along the linearized flow, so the linearized tail from a state with V(e) <= c stays in the
+      ellipsoid E_c = {V <= c} for all later times.  P is the modal Lyapunov function
+      (coop_modal_lyapunov: a weighted sum of the squared modal amplitudes, weighted by the margins
+      each mode takes, so that a lightly damped mode gets the room the margins leave it), or, where
+      the eigen-decomposition fails, the solution of A' P + P A = -I (which exists iff A is Hurwitz).
    3. On E_c each margin g_i is at least g_i(xbar) - sqrt(c G_i' P^-1 G_i) (G_i its gradient at
       xbar) to first order.  The margins are the constraint set's and the loop's branch margins
       (kernel.branch_margins_function: the rod off the ground, every saturation of the law
@@ -29,7 +32,7 @@
       first-order bound is attained (a branch margin's only where that bound is below half its
       value), and at the 12 ends of the ellipsoid's axes: every margin must be
       >= 0 there (the critical margin at least half its first-order bound) and V must decrease there
-      along the nonlinear closed loop; where a check fails the level is quartered (at most
+      along the nonlinear closed loop; where a check fails the level is halved (at most
       COOP_CERT_SHRINK times).
    5. The rollout stops at the first step after which V(e) <= c*.  (Steps 1-4 depend on v and the
       parameter vectors only, not on the state, when Newton starts from the guess: such
@@ -48,7 +51,7 @@
 #define COOP_NT (COOP_NG + COOP_NH)   /* the constraint margins, then the branch margins */
 #define COOP_CERT_GMIN 1e-3
 #define COOP_CERT_FACTOR 1.1   /* the first-order drop may take 1 / 1.1 = 91 % of a margin */
-#define COOP_CERT_SHRINK 5     /* nonlinear checks failed: the level is quartered, at most 5 times */
+#define COOP_CERT_SHRINK 10    /* nonlinear checks failed: the level is halved, at most 10 times */
 /* the box is the plant's hint (Plant.certificate_box), generated as COOP_CERT_BOX_INIT by
    coopctl.native.size_defines; a plant without a certificate (COOP_CERTIFIES 0) never sets one up */
 #if COOP_CERTIFIES
@@ -74,11 +77,12 @@ static const double COOP_CERT_BOX[COOP_CN] = COOP_CERT_BOX_INIT;
 typedef struct {
   int ready, tried_at, pending;    /* pending: xbar found (from the guess), the rest not yet set up */
   int checked;                     /* ready: P and the first-order c* known; checked: step 4 passed at c_star */
+  int modal;                       /* P is the modal Lyapunov function (coop_modal_lyapunov), else A'P + PA = -I's */
   int from_guess;                  /* xbar from the guess: a function of (v, pm, pc, pk) alone, cached */
 #ifdef COOP_TEST_BUILD
   int lazy;                        /* 0 on the tests' reference path (rollout flag bit 2): no cache, no
                                      deferral, the quadratic form without its bounding-box shortcut */
-  double level_scale;              /* 1; 16 with rollout flag bit 3 (tests: step 4 then quarters the level) */
+  double level_scale;              /* 1; 16 with rollout flag bit 3 (tests: step 4 then halves the level) */
 #endif
   double xbar[COOP_NS], P[COOP_CN * COOP_CN], c_star;
   /* what step 4 needs, kept from the set-up: Cholesky factor of P, margins at xbar, which count, and
@@ -105,7 +109,8 @@ typedef struct {
   int n, next;
 #ifdef COOP_TEST_BUILD
   long hits;        /* cache hits, read by coop_cert_cache_clear */
-  long quartered;   /* levels the nonlinear checks quartered, read by coop_cert_shrinks */
+  long halved;      /* levels the nonlinear checks halved, read by coop_cert_shrinks */
+  long fallbacks;   /* certificates set up with A'P + PA = -I (no modal P), read by coop_cert_fallbacks */
 #endif
 } coop_cert_cache;
 
@@ -136,30 +141,12 @@ static void coop_branch_at(const double* s, const double* v, const double* pm, c
   else coop_branch_h(arg, res, coop_iwbr, coop_wbr, 0);   /* the values alone: no Jacobian computed */
 }
 
-/* Solves M x = b in place (n x n, row-major, partial pivoting); returns 0 if singular. */
+/* Solves M x = b in place (n x n, row-major, partial pivoting; n <= 21, the Lyapunov equation's unknowns);
+   returns 0 if singular (a pivot at or below 1e-300).  modal.c's LU. */
 static int coop_solve(double* M, double* b, int n) {
-  int i, j, k, p;
-  double t, m;
-  for (k = 0; k < n; ++k) {
-    p = k;
-    for (i = k + 1; i < n; ++i) if (fabs(M[i * n + k]) > fabs(M[p * n + k])) p = i;
-    if (!(fabs(M[p * n + k]) > 1e-300)) return 0;
-    if (p != k) {
-      for (j = 0; j < n; ++j) { t = M[k * n + j]; M[k * n + j] = M[p * n + j]; M[p * n + j] = t; }
-      t = b[k]; b[k] = b[p]; b[p] = t;
-    }
-    for (i = k + 1; i < n; ++i) {
-      m = M[i * n + k] / M[k * n + k];
-      if (m == 0.0) continue;
-      for (j = k; j < n; ++j) M[i * n + j] -= m * M[k * n + j];
-      b[i] -= m * b[k];
-    }
-  }
-  for (k = n - 1; k >= 0; --k) {
-    t = b[k];
-    for (j = k + 1; j < n; ++j) t -= M[k * n + j] * b[j];
-    b[k] = t / M[k * n + k];
-  }
+  int piv[COOP_CN * (COOP_CN + 1) / 2];
+  if (!coop_lu(M, n, 1e-300, 0, piv)) return 0;
+  coop_lu_solve(M, n, piv, b);
   return 1;
 }
 
@@ -182,6 +169,25 @@ static void coop_chol_solve(const double* L, double* u) {
     for (k = i + 1; k < COOP_CN; ++k) t -= L[k * COOP_CN + i] * u[k];
     u[i] = t / L[i * COOP_CN + i];
   }
+}
+
+/* Cholesky M = L L' (row-major, L lower triangular, zero above): 0 unless M > 0. */
+static int coop_cholesky(const double* M, double* L) {
+  double t;
+  int i, j, k;
+  memset(L, 0, COOP_CN * COOP_CN * sizeof(double));
+  for (j = 0; j < COOP_CN; ++j) {
+    t = M[j * COOP_CN + j];
+    for (k = 0; k < j; ++k) t -= L[j * COOP_CN + k] * L[j * COOP_CN + k];
+    if (!(t > 0.0)) return 0;
+    L[j * COOP_CN + j] = sqrt(t);
+    for (i = j + 1; i < COOP_CN; ++i) {
+      t = M[i * COOP_CN + j];
+      for (k = 0; k < j; ++k) t -= L[i * COOP_CN + k] * L[j * COOP_CN + k];
+      L[i * COOP_CN + j] = t / L[j * COOP_CN + j];
+    }
+  }
+  return 1;
 }
 
 /* One test point xbar + e of the level-c ellipsoid: every margin (constraint and branch) >= 0 there
@@ -260,6 +266,64 @@ static int coop_newton(double* x, const double* v, const double* pm, const doubl
   return 0;
 }
 
+/* The modal Lyapunov function of the 6 x 6 A (column-major, leading dimension COOP_NS): with A = V diag(lam) W,
+   z = W e the modal coordinates and rho_k = |z_k|, V(e) = sum_k d_k rho_k^2 decreases along the linear flow for
+   any d_k > 0, at each mode's own rate 2 Re lam_k.  A' P + P A = -I weights mode k by 1 / (2 |Re lam_k|), so on a
+   lightly damped loop its ellipsoid is thin along the slow modes and wide along the fast ones, whose
+   margins then set its level: a prediction enters only after the slow modes have decayed far (case A:
+   74.6 s).  Here a mode's weight is the largest share of an active margin, or of a half-width of the
+   box, that a unit of it takes (a_jk / g_j with a_jk = |G_j v_k|, and |v_ik| / COOP_CERT_BOX_i; doubled
+   for a conjugate pair; V's columns of unit norm in e_i / COOP_CERT_BOX_i), times
+   (|Re lam_k| / min |Re lam|)^(3/4): the slow modes get the room
+   the margins leave, the fast ones, which decay anyway, less.  The result is checked, not assumed: P > 0
+   and A' P + P A < 0 by Cholesky.  1 on success (P row-major); 0 when the decomposition fails (repeated
+   or defective eigenvalues) or a check does: the caller then solves A' P + P A = -I. */
+static int coop_modal_lyapunov(const double* A, const double* g, const int* active, const double z[][COOP_CN],
+                               double* P) {
+  double Ar[COOP_CN * COOP_CN], N[COOP_CN * COOP_CN], d[COOP_CN], m[COOP_CN], smin = 1e300, t;
+  coop_cx lam[COOP_CN], V[COOP_CN * COOP_CN], W[COOP_CN * COOP_CN], r;
+  int i, j, k;
+  for (i = 0; i < COOP_CN; ++i)
+    for (j = 0; j < COOP_CN; ++j) Ar[i * COOP_CN + j] = A[i + COOP_NS * j];
+  if (!coop_modal(Ar, COOP_CN, COOP_CERT_BOX, lam, V, W)) return 0;
+  for (k = 0; k < COOP_CN; ++k) {
+    if (!(lam[k].re < 0.0)) return 0;
+    smin = fmin(smin, -lam[k].re);
+    m[k] = 0.0;
+    for (j = 0; j < COOP_NT; ++j) {
+      if (!active[j]) continue;
+      r = coop_cx_make(0.0, 0.0);
+      for (i = 0; i < COOP_CN; ++i) r = coop_cx_add(r, coop_cx_mul(coop_cx_make(z[j][i], 0.0), V[i * COOP_CN + k]));
+      m[k] = fmax(m[k], coop_cx_abs(r) / g[j]);
+    }
+    /* the box's half-widths count as margins too: a mode no margin sees (the stiff attitude mode) would
+       otherwise get no weight, and its wide ellipsoid would meet the box at a tiny level */
+    for (i = 0; i < COOP_CN; ++i) m[k] = fmax(m[k], coop_cx_abs(V[i * COOP_CN + k]) / COOP_CERT_BOX[i]);
+    if (lam[k].im != 0.0) m[k] *= 2.0;           /* a pair's two conjugate terms */
+  }
+  for (k = 0; k < COOP_CN; ++k) {
+    t = -lam[k].re / smin;                        /* t^(3/4) without pow, not in the export's math */
+    d[k] = m[k] * sqrt(t) * sqrt(sqrt(t)) / (lam[k].im != 0.0 ? 2.0 : 1.0);
+  }
+  for (i = 0; i < COOP_CN; ++i)
+    for (j = 0; j < COOP_CN; ++j) {
+      t = 0.0;
+      for (k = 0; k < COOP_CN; ++k) t += d[k] * coop_cx_mul(coop_cx_conj(W[k * COOP_CN + i]), W[k * COOP_CN + j]).re;
+      P[i * COOP_CN + j] = t;
+    }
+  for (i = 0; i < COOP_CN; ++i)   /* exact symmetry (the sum above is symmetric to rounding) */
+    for (j = 0; j < i; ++j) P[i * COOP_CN + j] = P[j * COOP_CN + i] = 0.5 * (P[i * COOP_CN + j] + P[j * COOP_CN + i]);
+  for (i = 0; i < COOP_CN; ++i)   /* N = -(A' P + P A) */
+    for (j = 0; j < COOP_CN; ++j) {
+      t = 0.0;
+      for (k = 0; k < COOP_CN; ++k) t += Ar[k * COOP_CN + i] * P[k * COOP_CN + j] + P[i * COOP_CN + k] * Ar[k * COOP_CN + j];
+      N[i * COOP_CN + j] = -t;
+    }
+  for (i = 0; i < COOP_CN; ++i)
+    for (j = 0; j < i; ++j) N[i * COOP_CN + j] = N[j * COOP_CN + i] = 0.5 * (N[i * COOP_CN + j] + N[j * COOP_CN + i]);
+  return coop_cholesky(P, Ar) && coop_cholesky(N, Ar);   /* (Ar reused as scratch) */
+}
+
 /* Steps 1-3 of the certificate at the equilibrium x (Newton converged): P and the first-order level c*
    (c->ready, not yet c->checked: step 4 is coop_cert_verify's, run when the prediction first reaches
    V <= c*).  1 on success, -1 when it cannot be certified (a property of the equilibrium: never retried). */
@@ -268,42 +332,13 @@ static int coop_cert_at(coop_cert* c, const double* x, const double* v, const do
   enum { NU = COOP_CN * (COOP_CN + 1) / 2 };
   double A[COOP_NS * COOP_NS], f[COOP_NS], Gs[COOP_NG * COOP_NS], Hs[COOP_NH * COOP_NS];
   double Ls[NU * NU], q[NU];
-  double cstar = 1e300, t;
+  double cstar = 1e300;
   double *g = c->g, *L = c->L, *wz = c->wz;
   double (*z)[COOP_CN] = c->z;
   int i, j, k, *active = c->active;
   coop_lin_at(x, v, pm, pc, pk, A, f, g, Gs);
   coop_branch_at(x, v, pm, pc, g + COOP_NG, Hs);
   if (!(x[2] > 0.0 && x[2] < 3.141592653589793)) return -1;
-  /* A' P + P A = -I in the 21 unknowns of the symmetric P */
-  memset(Ls, 0, sizeof(Ls));
-  for (i = 0; i < COOP_CN; ++i)
-    for (j = i; j < COOP_CN; ++j) {
-      int r = coop_sym(i, j);
-      for (k = 0; k < COOP_CN; ++k) {
-        Ls[r * NU + coop_sym(k, j)] += A[k + COOP_NS * i];   /* (A')_{ik} P_{kj} */
-        Ls[r * NU + coop_sym(i, k)] += A[k + COOP_NS * j];   /* P_{ik} A_{kj} */
-      }
-      q[r] = i == j ? -1.0 : 0.0;
-    }
-  if (!coop_solve(Ls, q, NU)) return -1;
-  for (i = 0; i < COOP_CN; ++i)
-    for (j = 0; j < COOP_CN; ++j) c->P[i * COOP_CN + j] = q[coop_sym(i, j)];
-  /* Cholesky P = L L' (fails unless P > 0, i.e. unless A is Hurwitz) */
-  memset(L, 0, sizeof(c->L));
-  for (j = 0; j < COOP_CN; ++j) {
-    t = c->P[j * COOP_CN + j];
-    for (k = 0; k < j; ++k) t -= L[j * COOP_CN + k] * L[j * COOP_CN + k];
-    if (!(t > 0.0)) return -1;
-    L[j * COOP_CN + j] = sqrt(t);
-    for (i = j + 1; i < COOP_CN; ++i) {
-      t = c->P[i * COOP_CN + j];
-      for (k = 0; k < j; ++k) t -= L[i * COOP_CN + k] * L[j * COOP_CN + k];
-      L[i * COOP_CN + j] = t / L[j * COOP_CN + j];
-    }
-  }
-  /* the largest level c* whose first-order margin drop is at most 1 / COOP_CERT_FACTOR of every
-     equilibrium margin, inside the box (the nonlinear checks are coop_cert_verify's) */
   for (j = 0; j < COOP_NT; ++j) {
     /* disabled constraint margins are DISABLED = 1e3; the branch margins always count */
     active[j] = j >= COOP_NG || g[j] < 0.5 * 1e3;
@@ -311,6 +346,30 @@ static int coop_cert_at(coop_cert* c, const double* x, const double* v, const do
     if (!active[j]) continue;
     if (!(g[j] > COOP_CERT_GMIN)) return -1;
     for (i = 0; i < COOP_CN; ++i) z[j][i] = j < COOP_NG ? Gs[j + COOP_NG * i] : Hs[(j - COOP_NG) + COOP_NH * i];
+  }
+  c->modal = coop_modal_lyapunov(A, g, active, (const double(*)[COOP_CN])z, c->P);
+  if (!c->modal) {
+    /* A' P + P A = -I in the 21 unknowns of the symmetric P */
+    memset(Ls, 0, sizeof(Ls));
+    for (i = 0; i < COOP_CN; ++i)
+      for (j = i; j < COOP_CN; ++j) {
+        int r = coop_sym(i, j);
+        for (k = 0; k < COOP_CN; ++k) {
+          Ls[r * NU + coop_sym(k, j)] += A[k + COOP_NS * i];   /* (A')_{ik} P_{kj} */
+          Ls[r * NU + coop_sym(i, k)] += A[k + COOP_NS * j];   /* P_{ik} A_{kj} */
+        }
+        q[r] = i == j ? -1.0 : 0.0;
+      }
+    if (!coop_solve(Ls, q, NU)) return -1;
+    for (i = 0; i < COOP_CN; ++i)
+      for (j = 0; j < COOP_CN; ++j) c->P[i * COOP_CN + j] = q[coop_sym(i, j)];
+  }
+  /* Cholesky P = L L' (fails unless P > 0, i.e. unless A is Hurwitz) */
+  if (!coop_cholesky(c->P, L)) return -1;
+  /* the largest level c* whose first-order margin drop is at most 1 / COOP_CERT_FACTOR of every
+     equilibrium margin, inside the box (the nonlinear checks are coop_cert_verify's) */
+  for (j = 0; j < COOP_NT; ++j) {
+    if (!active[j]) continue;
     {
       double G[COOP_CN];
       memcpy(G, z[j], sizeof(G));
@@ -334,7 +393,7 @@ static int coop_cert_at(coop_cert* c, const double* x, const double* v, const do
   return 1;
 }
 
-/* Step 4 of a ready certificate: the nonlinear checks, the level quartered where they fail.  They
+/* Step 4 of a ready certificate: the nonlinear checks, the level halved where they fail.  They
    depend on the certificate alone, not on the state, so running them when the prediction first
    reaches V <= c* (a prediction that never gets there, such as a rejected one, never pays for
    them) gives the level, and so the stop, that running them at set-up gives.  1: checked, c_star
@@ -343,7 +402,7 @@ static int coop_cert_verify(coop_cert_cache* cache, coop_cert* c, const double* 
                             const double* pk) {
   int it;
   (void)cache;   /* (its counter only, in the test build) */
-  for (it = 0; it < COOP_CERT_SHRINK; ++it, c->c_star *= 0.25, COOP_TEST_COUNT(cache->quartered))
+  for (it = 0; it < COOP_CERT_SHRINK; ++it, c->c_star *= 0.5, COOP_TEST_COUNT(cache->halved))
     if (coop_cert_check(c->xbar, c->L, c->P, c->g, c->active, c->wz, c->z, c->c_star, v, pm, pc, pk)) break;
   if (it == COOP_CERT_SHRINK) { c->ready = c->checked = 0; return -1; }
   c->checked = 1;
@@ -424,6 +483,7 @@ static int coop_cert_setup(coop_cert_cache* cache, coop_cert* c, const double* s
       c->from_guess = 1;
       if (!COOP_CERT_LAZY(c)) {
         status = coop_cert_at(c, x, v, pm, pc, pk);
+        if (status == 1 && !c->modal) COOP_TEST_COUNT(cache->fallbacks);
         if (status == 1) status = coop_cert_verify(cache, c, v, pm, pc, pk);
         c->ready = status == 1;
         return status;
@@ -438,6 +498,7 @@ static int coop_cert_setup(coop_cert_cache* cache, coop_cert* c, const double* s
   memcpy(x, s, sizeof(x));
   if (!coop_newton(x, v, pm, pc, pk)) return 0;
   status = coop_cert_at(c, x, v, pm, pc, pk);
+  if (status == 1 && !c->modal) COOP_TEST_COUNT(cache->fallbacks);
   if (status == 1 && !COOP_CERT_LAZY(c)) status = coop_cert_verify(cache, c, v, pm, pc, pk);
   c->ready = status == 1;
   return status;
@@ -461,6 +522,7 @@ static int coop_cert_finish(coop_cert_cache* cache, coop_cert* c, const double* 
   memcpy(x, c->xbar, sizeof(x));
   c->pending = 0;
   status = coop_cert_at(c, x, v, pm, pc, pk);
+  if (status == 1 && !c->modal) COOP_TEST_COUNT(cache->fallbacks);
   c->ready = status == 1;
   coop_cert_key(key, c, v, pm, pc, pk);
   if (COOP_CERT_LAZY(c)) coop_cert_store(cache, key, status, c);

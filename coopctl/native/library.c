@@ -45,12 +45,55 @@ int coop_trajectory(const double* s, double* v, const double* target, const doub
 }
 
 #ifdef COOP_TEST_BUILD
-/* For the tests: the levels the calling thread's nonlinear checks have quartered since the last call. */
+/* For the tests: the levels the calling thread's nonlinear checks have halved since the last call. */
 long coop_cert_shrinks(void) {
-  long n = coop_thread_cache.quartered;
-  coop_thread_cache.quartered = 0;
+  long n = coop_thread_cache.halved;
+  coop_thread_cache.halved = 0;
   return n;
 }
+
+/* For the tests: the certificates the calling thread set up with A'P + PA = -I, the modal P having
+   failed (certificate.c, coop_modal_lyapunov), since the last call. */
+long coop_cert_fallbacks(void) {
+  long n = coop_thread_cache.fallbacks;
+  coop_thread_cache.fallbacks = 0;
+  return n;
+}
+
+#if COOP_CERTIFIES
+/* For the tests: modal.c's decomposition of the real n x n A (row-major) with V's columns of unit norm in
+   e_i / scale_i; lam (n) and V, W (n x n, row-major) as (re, im) pairs.  Its return value. */
+int coop_modal_decompose(const double* A, int n, const double* scale, double* lam, double* V, double* W) {
+  coop_cx l[COOP_MODAL_N], v[COOP_MODAL_N * COOP_MODAL_N], w[COOP_MODAL_N * COOP_MODAL_N];
+  int i, ok = coop_modal(A, n, scale, l, v, w);
+  for (i = 0; ok && i < n; ++i) { lam[2 * i] = l[i].re; lam[2 * i + 1] = l[i].im; }
+  for (i = 0; ok && i < n * n; ++i) {
+    V[2 * i] = v[i].re; V[2 * i + 1] = v[i].im;
+    W[2 * i] = w[i].re; W[2 * i + 1] = w[i].im;
+  }
+  return ok;
+}
+#endif
+
+#if COOP_CERTIFIES
+/* For the tests: the certificate of v set up whole (no cache, its nonlinear checks run), from the guess or
+   else from the state s.  out: the status (1 certified, -1 not, 0 Newton failed), whether P is the modal
+   one, c*, xbar (COOP_NS), then P (COOP_CN x COOP_CN, row-major): 3 + COOP_NS + COOP_CN^2 doubles. */
+void coop_cert_describe(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
+                        double* out) {
+  coop_cert c;
+  int status;
+  memset(&c, 0, sizeof(c));
+  c.lazy = 0;
+  c.level_scale = 1.0;
+  status = coop_cert_setup(&coop_thread_cache, &c, s, v, pm, pc, pk);
+  out[0] = status;
+  out[1] = c.modal;
+  out[2] = c.c_star;
+  memcpy(out + 3, c.xbar, sizeof(c.xbar));
+  memcpy(out + 3 + COOP_NS, c.P, sizeof(c.P));
+}
+#endif
 
 /* For the tests: empties the calling thread's cache, and returns the hits it had counted. */
 long coop_cert_cache_clear(void) {

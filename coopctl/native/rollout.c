@@ -23,7 +23,7 @@
    otherwise), bit 2 sets certificates up whole, their nonlinear checks included,
    without the cache, the box's wait and the bounding-box shortcut, which must
    change nothing, and bit 3 starts the nonlinear checks at 16 times the
-   first-order level (cached apart), so that they quarter it (twice, where the
+   first-order level (cached apart), so that they halve it (four times, where the
    level itself passes), which no certificate of the tests' distributions
    otherwise does.  cache: the certificates' cache (certificate.c), caller-owned.  Returns the number
    of steps taken.  (The library's entry point coop_rollout, library.c, passes its thread's cache.) */

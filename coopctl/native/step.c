@@ -1,12 +1,14 @@
 /* step.c -- one step of the closed loop, and what a step needs: coopctl's C driver, first of its files.
  *
  * The native layer's C is these files joined in the order of coopctl.native.DRIVER_FILES (step.c,
- * certificate.c, rollout.c, ensemble.c, batch.c, navigation.c, erg.c, search.c, library.c) after CasADi's generated
+ * modal.c, certificate.c, rollout.c, ensemble.c, batch.c, navigation.c, erg.c, search.c, trajectory.c, entry.c,
+ * library.c) after CasADi's generated
  * functions (coop_step, coop_ctrl, coop_plant_step, coop_lin, coop_rest, coop_rhs, coop_margins,
  * coop_fsal_feedforward, coop_fsal_nominal, coop_first, coop_beta_d, coop_branch, coop_branch_h,
  * coop_pre_feedforward, coop_pre_nominal) and the COOP_* size macros, into one translation unit:
  * a file may use what the files before it define (the join order is the dependency order), and none
- * is compiled alone.  step.c, certificate.c, rollout.c, search.c and navigation.c are also the C export's
+ * is compiled alone.  step.c, modal.c, certificate.c, rollout.c, search.c, navigation.c and trajectory.c are also
+ * the C export's
  * (coopctl.export: the same text in its coopgov_model.c), so they follow its rules: C99,
  * -Wall -Wextra -Werror clean, no malloc, no mutable static state (CasADi's work arrays are each
  * caller's stack arrays, the certificates' cache is passed in).
