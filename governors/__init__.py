@@ -12,7 +12,8 @@ A'P + PA = -I where the eigen-decomposition fails) and c* chosen so that every m
 margin stays positive on it to first order.
 
 - Proved, for the linearized loop: that sublevel set is invariant and admissible (steps 1-3 of the
-  certificate; P > 0 and A'P + PA < 0 are checked by Cholesky for the P built, not assumed).  Checked,
+  certificate; the modal P's P > 0 and A'P + PA < 0 are checked by Cholesky, not assumed; the fallback
+  solves A'P + PA = -I and checks P > 0).  Checked,
   not proved, for the nonlinear loop: the margins and the decrease of V at the ellipsoid's critical
   points and axis ends (step 4; the level is halved where they fail); over 500 random (state, reference) pairs
   (10,000 x 2 with ``-m slow``) no prediction accepted by the terminal condition violates over 5
@@ -48,7 +49,7 @@ margin stays positive on it to first order.
 - Liveness is measured, not proved: a prediction may need longer than the horizon to enter, and the
   governor then holds (rg.toml under the nominal law with a 5 s horizon: its first move needs 6.44 s).
   On the slow rods of issue 28 (slowest modes -0.019 to -0.027 1/s) the short first steps enter
-  within seconds (case A: 2.6 s for 1/16 of the way; 66-90 s with the A'P + PA = -I ellipsoid, under
+  within seconds (case A: 2.6 s for 1/16 of the way; 74.6-90.1 s with the A'P + PA = -I ellipsoid, under
   which every case held its start), and cases A-D settle with a 15 s and a 40 s horizon, in
   1.5-11 minutes (93-645 s) (``docs/methods.md``).  The ERG's Lyapunov DSM uses a sublevel set of its own
   (``governors/erg.py``) and is nominal only.

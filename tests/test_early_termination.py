@@ -192,9 +192,9 @@ def test_cached_and_deferred_certificates_change_no_step(paper_dir):
     quadratic form alone (flag bit 2, the reference): the same steps, margins and end state, bit for bit.
     Some certificates of these pairs halve their level in the checks (the modal P's first-order
     ellipsoid reaches where V stops decreasing along the nonlinear loop); flag bit 3 (checks started
-    at 16 times the level, cached apart) makes every one halve it four times more: the deferred checks
-    must then go on stepping to the halved level, and a certificate cached after its checks must keep
-    that level.
+    at 16 times the level, cached apart, unless the box caps it first) makes them halve it up to four
+    times more: the deferred checks must then go on stepping to the halved level, and a certificate
+    cached after its checks must keep that level.
     The flag bits and the counters are the test build's (``library(test_build=True)``)."""
     _skip_without_compiler(paper_dir)
     from coopctl.native import library

@@ -48,7 +48,8 @@ def _measured_start_entry(path, sets=()) -> float:
 @pytest.mark.parametrize("path,sets,covers", [(RG, (), True), (CASE_A, (), True), (RG, SHORT, False)],
                          ids=["rg", "case_a", "nominal_law_5s"])
 def test_needed_horizon_matches_a_direct_measurement(path, sets, covers):
-    """Case A is covered now (the modal certificate: 1.04 s; 74.6 s with the A'P + PA = -I one)."""
+    """Case A is covered now (the modal certificate: the start's entry 1.00 s, needed 1.04 s with the set's
+    extremes; the start's entry was 74.6 s with the A'P + PA = -I one)."""
     verdict = horizon_verdict(load_experiment(path, list(sets)))
     assert verdict["applies"] and verdict["reason"] is None
     assert verdict["entry_s"]["start"] == pytest.approx(_measured_start_entry(path, sets), abs=1e-9)

@@ -97,6 +97,24 @@ def test_the_decomposition_is_numpys(case):
 
 
 @pytest.mark.parametrize("A", [
+    # a complex pair 1e-8 off the real axis, and two real eigenvalues 1e-8 apart (sqrt(tr^2/4 - det) lost both)
+    np.array([[-1.0, 1e-8], [-1e-8, -1.0]]),
+    np.array([[1.0, 2.0], [3.0, 4.0]]) @ np.diag([-1.0, -1.0 - 1e-8]) @ np.linalg.inv([[1.0, 2.0], [3.0, 4.0]]),
+    # a real eigenvalue of -0.0126 beside a stiff pair -1212 +- 7220i: the complex QR leaves 5.5e-12 of
+    # imaginary noise on it, which must not make it complex (found by review; the generator's own draw)
+    np.array([[488.4949912547787, -3717.2348410961613, 1975.022795909666],
+              [3391.393373925372, -6280.916680340354, 7223.084632149639],
+              [276.70782258108983, -8876.896344816225, 3368.7910791761346]]),
+], ids=["pair_1e-8_off_the_axis", "reals_1e-8_apart", "small_real_beside_a_stiff_pair"])
+def test_near_degenerate_but_well_conditioned_matrices_decompose(A):
+    ok, lam, V, W = _decompose(A, np.ones(len(A)))
+    assert ok
+    assert np.abs(np.sort_complex(lam) - np.sort_complex(np.linalg.eigvals(A))).max() <= 1e-7 * np.abs(A).max()
+    assert np.abs(A @ V - V * lam).max() <= 1e-8 * np.abs(A).max() * np.abs(V).max()
+    assert np.abs(V @ W - np.eye(len(A))).max() <= 1e-8
+
+
+@pytest.mark.parametrize("A", [
     np.array([[-1.0, 1.0, 0.0], [0.0, -1.0, 1.0], [0.0, 0.0, -1.0]]),  # a Jordan block: one eigenvector
     -np.eye(3),                                                          # repeated: inverse iteration gives one
 ], ids=["jordan", "repeated"])
@@ -123,7 +141,10 @@ def _references():
     return out
 
 
-def test_the_certificate_is_an_invariant_admissible_ellipsoid_to_first_order():
+@pytest.mark.parametrize("identity_q", [False, True], ids=["modal", "fallback"])
+def test_the_certificate_is_an_invariant_admissible_ellipsoid_to_first_order(identity_q):
+    """Both P's: the modal one, and the fallback's A'P + PA = -I (forced by the test build's flag; then
+    also A'P + PA = -I to 1e-9 by this test's arithmetic)."""
     lib = _lib()
     branch = branch_margins_function()
     certified = modal = 0
@@ -131,7 +152,7 @@ def test_the_certificate_is_an_invariant_admissible_ellipsoid_to_first_order():
         r = ctx.rollout
         out = np.zeros(3 + 7 + N * N)
         lib.cert_describe(_ptr(np.ascontiguousarray(s0)), _ptr(np.ascontiguousarray(v)), _ptr(r.pm), _ptr(r.pc),
-                          _ptr(r.pk), _ptr(out))
+                          _ptr(r.pk), int(identity_q), _ptr(out))
         if out[0] != 1:
             continue  # not certifiable here (the nominal law's unstable equilibria near pi/2)
         certified += 1
@@ -146,6 +167,8 @@ def test_the_certificate_is_an_invariant_admissible_ellipsoid_to_first_order():
         assert np.allclose(P, P.T, rtol=0, atol=1e-12 * np.abs(P).max())
         assert np.linalg.eigvalsh(P).min() > 0
         assert np.linalg.eigvalsh(A.T @ P + P @ A).max() < 0
+        if identity_q:
+            assert np.abs(A.T @ P + P @ A + np.eye(N)).max() <= 1e-9 * np.abs(A).max() * np.abs(P).max()
         Pinv = np.linalg.inv(P)
         drop = np.sqrt(c_star * np.einsum("ij,jk,ik->i", G_all, Pinv, G_all))
         assert np.all((g_all - drop)[active] >= (1 - 1 / 1.1) * g_all[active] - 1e-9)
@@ -159,5 +182,22 @@ def test_the_certificate_is_an_invariant_admissible_ellipsoid_to_first_order():
             for t in (0.1, 1.0, 10.0, 50.0, 200.0):
                 f = scipy.linalg.expm(A * t) @ e
                 assert f @ P @ f <= c_star * (1 + 1e-9)
-    # not vacuous, and the modal P is the one set up (no fallback to A'P + PA = -I on these loops)
-    assert certified >= 15 and modal == certified, (certified, modal)
+    # not vacuous, and the P asked for is the one set up (no fallback to A'P + PA = -I on these loops)
+    assert certified >= 15 and modal == (0 if identity_q else certified), (certified, modal)
+
+
+def test_no_certificate_falls_back_over_the_early_termination_pairs(paper_dir):
+    """The modal P is the one the rollouts set up: over 300 (state, reference) pairs of the early-termination
+    tests' distribution (``tests/test_early_termination.py``), none fell back to A'P + PA = -I (the test
+    build's counter), and the predictions did enter certified sets."""
+    from test_early_termination import HORIZON_STEPS, _pairs
+
+    lib = _lib()
+    lib.cert_cache_clear()
+    lib.cert_fallbacks()
+    entered = 0
+    for rollout, s, v in _pairs(paper_dir, 300, seed=12):
+        rollout._native = lib
+        entered += rollout.run(s, v, HORIZON_STEPS, stop_on_violation=True, certify=True).admissible
+    assert entered > 100, entered
+    assert lib.cert_fallbacks() == 0

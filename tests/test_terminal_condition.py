@@ -60,7 +60,7 @@ def _settled(traj) -> tuple[bool, float | None]:
 @pytest.mark.parametrize("case,sets", CASES, ids=IDS)
 def test_no_violation_and_the_target_reached(case, sets, horizon):
     """0 violations and 0 falls on the true plant, and the run settles on its target, with the 15 s horizon
-    and with 40 s (settling times measured: 93-472 s with 40 s, 158-645 s with 15 s)."""
+    and with 40 s (settling times measured: 93-484 s with 40 s, 158-645 s with 15 s)."""
     traj, margins, fell = _judged(SOUND / f"{case}{horizon}.toml", sets)
     bad = {k: v for k, v in margins.items() if v < -ROUND_OFF}
     assert not bad and not fell, (bad, fell)

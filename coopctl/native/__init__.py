@@ -251,8 +251,9 @@ class Library:
     """``(A, n, scale, lam, V, W) -> int``: ``modal.c``'s eigen-decomposition (the test build of a plant
     with a certificate only, else ``None``)."""
     cert_describe: object | None = None
-    """``(s, v, pm, pc, pk, out)``: the certificate of v set up whole, its status, modal flag, c*, xbar and P
-    written to ``out`` (``library.c``; the test build of a plant with a certificate only, else ``None``)."""
+    """``(s, v, pm, pc, pk, identity_q, out)``: the certificate of v set up whole (``identity_q``: with
+    ``A'P + PA = -I``, the fallback), its status, modal flag, c*, xbar and P written to ``out``
+    (``library.c``; the test build of a plant with a certificate only, else ``None``)."""
 
 
 BACKENDS = ("auto", "native", "casadi")
@@ -354,7 +355,7 @@ def _library(test_build: bool, kernel: PlantKernel) -> Library | None:
             modal.argtypes = [dp, ctypes.c_int, dp, dp, dp, dp]
             modal.restype = ctypes.c_int
             describe = lib.coop_cert_describe
-            describe.argtypes = [dp] * 6
+            describe.argtypes = [dp] * 5 + [ctypes.c_int, dp]
             describe.restype = None
     algo = _algorithm_entries(lib)
     return Library(lib=lib, kernel=kernel, fn=fn, sampled=sampled, linearize=lin, rest=rest,

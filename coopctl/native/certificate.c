@@ -67,10 +67,12 @@ static const double COOP_CERT_BOX[COOP_CN] = COOP_CERT_BOX_INIT;
 #ifdef COOP_TEST_BUILD
 #define COOP_CERT_LAZY(c) ((c)->lazy)
 #define COOP_CERT_LEVEL_SCALE(c) ((c)->level_scale)
+#define COOP_CERT_IDENTITY_Q(c) ((c)->identity_q)
 #define COOP_TEST_COUNT(n) (++(n))
 #else
 #define COOP_CERT_LAZY(c) ((void)(c), 1)          /* (c evaluated and discarded: no unused parameter) */
 #define COOP_CERT_LEVEL_SCALE(c) ((void)(c), 1.0)
+#define COOP_CERT_IDENTITY_Q(c) ((void)(c), 0)
 #define COOP_TEST_COUNT(n) ((void)0)
 #endif
 
@@ -83,6 +85,8 @@ typedef struct {
   int lazy;                        /* 0 on the tests' reference path (rollout flag bit 2): no cache, no
                                      deferral, the quadratic form without its bounding-box shortcut */
   double level_scale;              /* 1; 16 with rollout flag bit 3 (tests: step 4 then halves the level) */
+  int identity_q;                  /* 1: P from A'P + PA = -I, the modal P not tried (coop_cert_describe's
+                                      tests of the fallback) */
 #endif
   double xbar[COOP_NS], P[COOP_CN * COOP_CN], c_star;
   /* what step 4 needs, kept from the set-up: Cholesky factor of P, margins at xbar, which count, and
@@ -274,13 +278,14 @@ static int coop_newton(double* x, const double* v, const double* pm, const doubl
    74.6 s).  Here a mode's weight is the largest share of an active margin, or of a half-width of the
    box, that a unit of it takes (a_jk / g_j with a_jk = |G_j v_k|, and |v_ik| / COOP_CERT_BOX_i; doubled
    for a conjugate pair; V's columns of unit norm in e_i / COOP_CERT_BOX_i), times
-   (|Re lam_k| / min |Re lam|)^(3/4): the slow modes get the room
-   the margins leave, the fast ones, which decay anyway, less.  The result is checked, not assumed: P > 0
-   and A' P + P A < 0 by Cholesky.  1 on success (P row-major); 0 when the decomposition fails (repeated
-   or defective eigenvalues) or a check does: the caller then solves A' P + P A = -I. */
-static int coop_modal_lyapunov(const double* A, const double* g, const int* active, const double z[][COOP_CN],
+   (|Re lam_k| / min |Re lam|)^(3/4): the slow modes get the room the margins leave, the fast ones,
+   which decay anyway, less.  grad holds the active margins' gradients (rows of COOP_CN).  The result is
+   checked, not assumed: P > 0 and A' P + P A < 0 (with room for rounding) by Cholesky.  1 on success
+   (P row-major); 0 when the decomposition fails (repeated or defective eigenvalues, or nearly so) or a
+   check does: the caller then solves A' P + P A = -I. */
+static int coop_modal_lyapunov(const double* A, const double* g, const int* active, const double grad[][COOP_CN],
                                double* P) {
-  double Ar[COOP_CN * COOP_CN], N[COOP_CN * COOP_CN], d[COOP_CN], m[COOP_CN], smin = 1e300, t;
+  double Ar[COOP_CN * COOP_CN], N[COOP_CN * COOP_CN], d[COOP_CN], m[COOP_CN], smin = 1e300, t, an;
   coop_cx lam[COOP_CN], V[COOP_CN * COOP_CN], W[COOP_CN * COOP_CN], r;
   int i, j, k;
   for (i = 0; i < COOP_CN; ++i)
@@ -293,7 +298,7 @@ static int coop_modal_lyapunov(const double* A, const double* g, const int* acti
     for (j = 0; j < COOP_NT; ++j) {
       if (!active[j]) continue;
       r = coop_cx_make(0.0, 0.0);
-      for (i = 0; i < COOP_CN; ++i) r = coop_cx_add(r, coop_cx_mul(coop_cx_make(z[j][i], 0.0), V[i * COOP_CN + k]));
+      for (i = 0; i < COOP_CN; ++i) r = coop_cx_add(r, coop_cx_mul(coop_cx_make(grad[j][i], 0.0), V[i * COOP_CN + k]));
       m[k] = fmax(m[k], coop_cx_abs(r) / g[j]);
     }
     /* the box's half-widths count as margins too: a mode no margin sees (the stiff attitude mode) would
@@ -321,6 +326,11 @@ static int coop_modal_lyapunov(const double* A, const double* g, const int* acti
     }
   for (i = 0; i < COOP_CN; ++i)
     for (j = 0; j < i; ++j) N[i * COOP_CN + j] = N[j * COOP_CN + i] = 0.5 * (N[i * COOP_CN + j] + N[j * COOP_CN + i]);
+  /* N > 0 with room for its own rounding (each entry a sum of 2 COOP_CN products up to |A| |P|, so off by
+     about 12 eps |A| |P|, and its eigenvalues by 6 times that): N - 1e-14 |A| |P| I must be positive
+     definite.  (A stiff, lightly damped loop has lambda_min(N) near 1e-12 |A| |P|.) */
+  for (t = 0.0, an = 0.0, i = 0; i < COOP_CN * COOP_CN; ++i) { t = fmax(t, fabs(P[i])); an = fmax(an, fabs(Ar[i])); }
+  for (i = 0; i < COOP_CN; ++i) N[i * COOP_CN + i] -= 1e-14 * an * t;
   return coop_cholesky(P, Ar) && coop_cholesky(N, Ar);   /* (Ar reused as scratch) */
 }
 
@@ -347,7 +357,7 @@ static int coop_cert_at(coop_cert* c, const double* x, const double* v, const do
     if (!(g[j] > COOP_CERT_GMIN)) return -1;
     for (i = 0; i < COOP_CN; ++i) z[j][i] = j < COOP_NG ? Gs[j + COOP_NG * i] : Hs[(j - COOP_NG) + COOP_NH * i];
   }
-  c->modal = coop_modal_lyapunov(A, g, active, (const double(*)[COOP_CN])z, c->P);
+  c->modal = !COOP_CERT_IDENTITY_Q(c) && coop_modal_lyapunov(A, g, active, (const double(*)[COOP_CN])z, c->P);
   if (!c->modal) {
     /* A' P + P A = -I in the 21 unknowns of the symmetric P */
     memset(Ls, 0, sizeof(Ls));

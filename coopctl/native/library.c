@@ -77,15 +77,17 @@ int coop_modal_decompose(const double* A, int n, const double* scale, double* la
 
 #if COOP_CERTIFIES
 /* For the tests: the certificate of v set up whole (no cache, its nonlinear checks run), from the guess or
-   else from the state s.  out: the status (1 certified, -1 not, 0 Newton failed), whether P is the modal
-   one, c*, xbar (COOP_NS), then P (COOP_CN x COOP_CN, row-major): 3 + COOP_NS + COOP_CN^2 doubles. */
+   else from the state s; identity_q: with P from A'P + PA = -I (the fallback) instead of the modal P.
+   out: the status (1 certified, -1 not, 0 Newton failed), whether P is the modal one, c*, xbar (COOP_NS),
+   then P (COOP_CN x COOP_CN, row-major): 3 + COOP_NS + COOP_CN^2 doubles. */
 void coop_cert_describe(const double* s, const double* v, const double* pm, const double* pc, const double* pk,
-                        double* out) {
+                        int identity_q, double* out) {
   coop_cert c;
   int status;
   memset(&c, 0, sizeof(c));
   c.lazy = 0;
   c.level_scale = 1.0;
+  c.identity_q = identity_q;
   status = coop_cert_setup(&coop_thread_cache, &c, s, v, pm, pc, pk);
   out[0] = status;
   out[1] = c.modal;

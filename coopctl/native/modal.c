@@ -127,7 +127,7 @@ static void coop_lu_solve(const double* M, int n, const int* piv, double* b) {
    then the complex QR algorithm with Wilkinson shifts and deflation.  1 on convergence. */
 static int coop_eigenvalues(const double* A, int n, coop_cx* lam) {
   double R[COOP_MODAL_N * COOP_MODAL_N], y, t;
-  coop_cx H[COOP_MODAL_N * COOP_MODAL_N], cs[COOP_MODAL_N], sn[COOP_MODAL_N], mu, a, b, c, d, tr, det, dsc, m1,
+  coop_cx H[COOP_MODAL_N * COOP_MODAL_N], cs[COOP_MODAL_N], sn[COOP_MODAL_N], mu, a, b, c, d, tr, half, dsc, m1,
       m2, x1, x2, t1, t2;
   int i, j, k, m, p, lo, hi, it = 0, total = 0;
   memcpy(R, A, (size_t)(n * n) * sizeof(double));
@@ -157,9 +157,11 @@ static int coop_eigenvalues(const double* A, int n, coop_cx* lam) {
     if (lo == hi) { lam[hi] = H[hi * n + hi]; --hi; it = 0; continue; }
     if (++it > 60 || ++total > 60 * n) return 0;
     a = H[(hi - 1) * n + hi - 1]; b = H[(hi - 1) * n + hi]; c = H[hi * n + hi - 1]; d = H[hi * n + hi];
+    /* the trailing 2 x 2's eigenvalues (a + d)/2 +- sqrt(((a - d)/2)^2 + b c): not sqrt(tr^2/4 - det), whose
+       cancellation loses a gap or an imaginary part below 1e-8 of the eigenvalues (the QR then stalls) */
     tr = coop_cx_mul(coop_cx_make(0.5, 0.0), coop_cx_add(a, d));
-    det = coop_cx_sub(coop_cx_mul(a, d), coop_cx_mul(b, c));
-    dsc = coop_cx_sqrt(coop_cx_sub(coop_cx_mul(tr, tr), det));
+    half = coop_cx_mul(coop_cx_make(0.5, 0.0), coop_cx_sub(a, d));
+    dsc = coop_cx_sqrt(coop_cx_add(coop_cx_mul(half, half), coop_cx_mul(b, c)));
     m1 = coop_cx_add(tr, dsc); m2 = coop_cx_sub(tr, dsc);
     mu = coop_cx_abs(coop_cx_sub(m1, d)) <= coop_cx_abs(coop_cx_sub(m2, d)) ? m1 : m2;  /* Wilkinson's */
     if (it % 11 == 10)                          /* an exceptional shift out of a cycle */
@@ -191,7 +193,7 @@ static int coop_eigenvalues(const double* A, int n, coop_cx* lam) {
    distinct eigenvalues: conjugate pairs exactly conjugate (their vectors too), real ones real.  V's
    columns are scaled to unit norm in the coordinates e_i / scale_i.  1 on success; 0 when the QR
    iteration fails, the eigenvalues are not distinct enough to give independent vectors, or a
-   residual |A V - V lam| or |V W - I| exceeds 1e-8 (relative). */
+   residual exceeds 1e-8: |A v - lam v| relative to |A| |v|, |V W - I| absolute. */
 static int coop_modal(const double* A, int n, const double* scale, coop_cx* lam, coop_cx* V, coop_cx* W) {
   coop_cx M[COOP_MODAL_N * COOP_MODAL_N], x[COOP_MODAL_N], r;
   double an = 0.0, nrm, tiny, err;
@@ -202,7 +204,8 @@ static int coop_modal(const double* A, int n, const double* scale, coop_cx* lam,
   tiny = 1e-14 * an;
   for (k = 0; k < n; ++k) {                     /* pair the conjugates, make the real ones real */
     if (done[k]) continue;
-    if (fabs(lam[k].im) <= 1e-10 * (coop_cx_abs(lam[k]) + an * 1e-6)) { lam[k].im = 0.0; done[k] = 1; continue; }
+    /* the complex QR leaves about eps |A| of imaginary noise on a real eigenvalue: below 1e3 eps |A| it is real */
+    if (fabs(lam[k].im) <= 2.2e-13 * an) { lam[k].im = 0.0; done[k] = 1; continue; }
     for (j = -1, i = k + 1; i < n; ++i)
       if (!done[i] && (j < 0 || coop_cx_abs(coop_cx_sub(lam[i], coop_cx_conj(lam[k])))
                                     < coop_cx_abs(coop_cx_sub(lam[j], coop_cx_conj(lam[k])))))

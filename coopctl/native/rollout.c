@@ -46,6 +46,7 @@ static int coop_rollout_in(coop_cert_cache* cache, const double* s0, const doubl
 #ifdef COOP_TEST_BUILD
   cert.lazy = !(flags & 4);
   cert.level_scale = (flags & 8) ? 16.0 : 1.0;
+  cert.identity_q = 0;
 #endif
   cert.tried_at = -COOP_CERT_RETRY;
   memcpy(s, s0, COOP_NS * sizeof(double));
